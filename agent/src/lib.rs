@@ -1,0 +1,1 @@
+//! Advantage actor-critic (A2C) in Burn; see the A2C issue.

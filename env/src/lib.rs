@@ -1,0 +1,20 @@
+//! Gymnasium-style environments for Epersist.
+//!
+//! [`Env`] is the contract every environment keeps (`reset`, `step` with `terminated` and
+//! `truncated`, observation and action spaces); [`VecEnv`] steps N of them in parallel with rayon
+//! into one contiguous observation buffer; [`CartPole`] is gymnasium's CartPole-v1, used to
+//! validate the learner before it meets the robot.
+
+pub mod cartpole;
+pub mod env;
+pub mod error;
+pub mod rng;
+pub mod space;
+pub mod vec_env;
+
+pub use cartpole::CartPole;
+pub use env::{Env, Step};
+pub use error::EnvError;
+pub use rng::EnvRng;
+pub use space::{BoxSpace, Space};
+pub use vec_env::{EpisodeInfo, VecEnv};

@@ -1,0 +1,345 @@
+//! N environments stepped in parallel with rayon, auto-reset, one contiguous observation buffer.
+
+use rayon::prelude::*;
+
+use crate::env::Env;
+use crate::error::EnvError;
+
+/// Statistics of one finished episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeInfo {
+    /// Which environment of the batch it ran in.
+    pub env_index: usize,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Number of steps.
+    pub len: u32,
+    /// Ended by its time limit rather than a terminal state.
+    pub truncated: bool,
+}
+
+/// Per-environment outputs and episode accumulators, kept together so one rayon task touches
+/// one contiguous region.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    ep_return: f64,
+    ep_len: u32,
+    finished: Option<(f64, u32)>,
+}
+
+/// At least this much work per rayon task (ns), so task overhead (~1 µs) stays small.
+const MIN_TASK_NS: u64 = 50_000;
+
+/// A batch of environments stepped together.
+///
+/// After [`VecEnv::step`], [`VecEnv::obs`] holds the next observation of every environment; one
+/// whose episode ended was reset automatically, its first new observation is in `obs` and its
+/// last observation of the old episode in [`VecEnv::final_obs`] (so a learner can bootstrap on
+/// truncation). Each environment owns its generator and is seeded `seed + i`, gymnasium's
+/// convention, so results are bit-identical whatever the thread count.
+pub struct VecEnv<E: Env> {
+    envs: Vec<E>,
+    obs_dim: usize,
+    act_dim: usize,
+    obs: Vec<f32>,
+    final_obs: Vec<f32>,
+    slots: Vec<Slot>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    finished: Vec<EpisodeInfo>,
+    chunk: usize,
+    started: bool,
+}
+
+impl<E: Env> VecEnv<E> {
+    /// A batch over `envs` (at least one, all with the same spaces).
+    pub fn new(envs: Vec<E>) -> Result<Self, VecEnvError> {
+        let first = envs.first().ok_or(VecEnvError::Empty)?;
+        let obs_dim = first.observation_space().dim();
+        let act_dim = first.action_space().flat_dim();
+        if let Some(i) = envs.iter().position(|e| {
+            e.observation_space().dim() != obs_dim || e.action_space() != first.action_space()
+        }) {
+            return Err(VecEnvError::MixedSpaces { index: i });
+        }
+        let per_task = MIN_TASK_NS / u64::from(first.step_cost_hint_ns().max(1));
+        let n = envs.len();
+        Ok(Self {
+            obs_dim,
+            act_dim,
+            obs: vec![0.0; n * obs_dim],
+            final_obs: vec![0.0; n * obs_dim],
+            slots: vec![Slot::default(); n],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            finished: Vec::new(),
+            chunk: per_task.clamp(1, n as u64) as usize,
+            started: false,
+            envs,
+        })
+    }
+
+    /// A batch of `n` environments made by `make(i)`.
+    pub fn from_fn(n: usize, make: impl FnMut(usize) -> E) -> Result<Self, VecEnvError> {
+        Self::new((0..n).map(make).collect())
+    }
+
+    /// Environments per rayon task; the default comes from [`Env::step_cost_hint_ns`].
+    #[must_use]
+    pub fn with_chunk(mut self, chunk: usize) -> Self {
+        self.chunk = chunk.max(1);
+        self
+    }
+
+    /// Number of environments.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Always false: a batch holds at least one environment.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Values per observation.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Values per action.
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
+    /// The environments, e.g. to read their spaces.
+    pub fn envs(&self) -> &[E] {
+        &self.envs
+    }
+
+    /// Mutable access to the environments (e.g. to change a setting between episodes).
+    pub fn envs_mut(&mut self) -> &mut [E] {
+        &mut self.envs
+    }
+
+    /// Current observations, `[len × obs_dim]`, row `i` for environment `i`.
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// Last observation of the episode that ended in the latest step, row `i` valid where
+    /// `terminated[i] || truncated[i]`.
+    pub fn final_obs(&self) -> &[f32] {
+        &self.final_obs
+    }
+
+    /// Rewards of the latest step.
+    pub fn rewards(&self) -> &[f32] {
+        &self.rewards
+    }
+
+    /// Terminal flags of the latest step.
+    pub fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+
+    /// Time-limit flags of the latest step.
+    pub fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+
+    /// Episodes that finished in the latest step.
+    pub fn finished(&self) -> &[EpisodeInfo] {
+        &self.finished
+    }
+
+    /// Resets every environment, environment `i` with seed `seed + i`; returns the observations.
+    pub fn reset(&mut self, seed: u64) -> Result<&[f32], EnvError> {
+        let od = self.obs_dim;
+        let chunk = self.chunk;
+        self.envs
+            .par_chunks_mut(chunk)
+            .zip(self.obs.par_chunks_mut(chunk * od))
+            .enumerate()
+            .try_for_each(|(c, (envs, obs))| {
+                for (j, (env, o)) in envs.iter_mut().zip(obs.chunks_mut(od)).enumerate() {
+                    let i = (c * chunk + j) as u64;
+                    env.reset(Some(seed.wrapping_add(i)), o)?;
+                }
+                Ok(())
+            })?;
+        self.slots.fill(Slot::default());
+        self.finished.clear();
+        self.started = true;
+        Ok(&self.obs)
+    }
+
+    /// Steps every environment with its row of `actions` (`[len × act_dim]`), resetting those
+    /// whose episode ended.
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), EnvError> {
+        if !self.started {
+            return Err(EnvError::NeedsReset);
+        }
+        if actions.len() != self.envs.len() * self.act_dim {
+            return Err(EnvError::ActionShape {
+                expected: self.envs.len() * self.act_dim,
+                got: actions.len(),
+            });
+        }
+        let (od, ad, chunk) = (self.obs_dim, self.act_dim, self.chunk);
+        self.envs
+            .par_chunks_mut(chunk)
+            .zip(self.obs.par_chunks_mut(chunk * od))
+            .zip(self.final_obs.par_chunks_mut(chunk * od))
+            .zip(self.slots.par_chunks_mut(chunk))
+            .zip(actions.par_chunks(chunk * ad))
+            .try_for_each(|((((envs, obs), fin), slots), acts)| {
+                let rows = envs
+                    .iter_mut()
+                    .zip(obs.chunks_mut(od))
+                    .zip(fin.chunks_mut(od))
+                    .zip(slots.iter_mut())
+                    .zip(acts.chunks(ad));
+                for ((((env, o), f), slot), a) in rows {
+                    let s = env.step(a, o)?;
+                    slot.reward = s.reward;
+                    slot.terminated = s.terminated;
+                    slot.truncated = s.truncated;
+                    slot.ep_return += f64::from(s.reward);
+                    slot.ep_len += 1;
+                    slot.finished = None;
+                    if s.done() {
+                        f.copy_from_slice(o);
+                        slot.finished = Some((slot.ep_return, slot.ep_len));
+                        slot.ep_return = 0.0;
+                        slot.ep_len = 0;
+                        env.reset(None, o)?;
+                    }
+                }
+                Ok(())
+            })?;
+        self.finished.clear();
+        for (i, slot) in self.slots.iter().enumerate() {
+            self.rewards[i] = slot.reward;
+            self.terminated[i] = slot.terminated;
+            self.truncated[i] = slot.truncated;
+            if let Some((ret, len)) = slot.finished {
+                self.finished.push(EpisodeInfo {
+                    env_index: i,
+                    ret,
+                    len,
+                    truncated: slot.truncated && !slot.terminated,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a [`VecEnv`] could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum VecEnvError {
+    /// No environments were given.
+    #[error("a VecEnv needs at least one environment")]
+    Empty,
+    /// An environment's spaces differ from the first one's.
+    #[error("environment {index} has different observation or action spaces from environment 0")]
+    MixedSpaces {
+        /// The first mismatching environment.
+        index: usize,
+    },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cartpole::tests::balancing_action;
+    use crate::cartpole::{CartPole, MAX_EPISODE_STEPS};
+    use crate::rng::rng_from_seed;
+    use rand::RngExt;
+
+    /// Runs `steps` random-action steps on `n` CartPoles in a pool of `threads` threads and
+    /// returns every observation, reward and flag seen.
+    fn trace(threads: usize, n: usize, steps: usize, chunk: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<bool>)> {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut v = VecEnv::from_fn(n, |_| CartPole::new()).unwrap().with_chunk(chunk);
+            v.reset(42).unwrap();
+            let mut rng = rng_from_seed(9);
+            let mut out = Vec::new();
+            for _ in 0..steps {
+                let acts: Vec<f32> = (0..n).map(|_| rng.random_range(0..2u8) as f32).collect();
+                v.step(&acts).unwrap();
+                out.push((v.obs().to_vec(), v.rewards().to_vec(), v.terminated().to_vec()));
+            }
+            out
+        })
+    }
+
+    #[test]
+    fn identical_trajectories_for_one_and_two_threads() {
+        let one = trace(1, 16, 300, 3);
+        let two = trace(2, 16, 300, 3);
+        assert_eq!(one, two);
+    }
+
+    #[test]
+    fn auto_reset_keeps_the_final_observation_and_flags() {
+        let mut v = VecEnv::from_fn(3, |_| CartPole::new()).unwrap();
+        v.reset(1).unwrap();
+        let mut ended = 0;
+        let mut steps_in_episode = [0u32; 3];
+        for _ in 0..200 {
+            // Always pushing right topples every pole within a few dozen steps.
+            v.step(&[1.0; 3]).unwrap();
+            for i in 0..3 {
+                steps_in_episode[i] += 1;
+                if v.terminated()[i] {
+                    ended += 1;
+                    let fin = &v.final_obs()[i * 4..i * 4 + 4];
+                    let theta = fin[2].abs();
+                    let x = fin[0].abs();
+                    assert!(theta > 0.2094 || x > 2.4, "terminated inside the bounds: {fin:?}");
+                    let new = &v.obs()[i * 4..i * 4 + 4];
+                    assert!(new.iter().all(|s| s.abs() <= 0.05), "not reset: {new:?}");
+                    let info = v.finished().iter().find(|e| e.env_index == i).unwrap();
+                    assert_eq!(info.len, steps_in_episode[i]);
+                    assert_eq!(info.ret, f64::from(steps_in_episode[i]));
+                    assert!(!info.truncated);
+                    steps_in_episode[i] = 0;
+                }
+                assert!(!v.truncated()[i]);
+            }
+        }
+        assert!(ended >= 3);
+    }
+
+    #[test]
+    fn truncation_is_flagged_and_not_terminal() {
+        let mut v = VecEnv::from_fn(1, |_| CartPole::new()).unwrap();
+        v.reset(0).unwrap();
+        let mut obs = [0.0; 4];
+        v.envs_mut()[0].set_state([0.0; 4], &mut obs).unwrap();
+        for k in 0..MAX_EPISODE_STEPS {
+            let a = balancing_action(&v.obs()[..4]);
+            v.step(&[a]).unwrap();
+            assert!(!v.terminated()[0], "fell at step {k}");
+        }
+        assert!(v.truncated()[0]);
+        assert_eq!(v.finished()[0].len, MAX_EPISODE_STEPS);
+        assert!(v.finished()[0].truncated);
+    }
+
+    #[test]
+    fn refuses_bad_input() {
+        let mut v = VecEnv::from_fn(2, |_| CartPole::new()).unwrap();
+        assert_eq!(v.step(&[0.0, 0.0]), Err(EnvError::NeedsReset));
+        v.reset(0).unwrap();
+        assert!(matches!(v.step(&[0.0]), Err(EnvError::ActionShape { .. })));
+        assert!(VecEnv::<CartPole>::new(vec![]).is_err());
+    }
+}

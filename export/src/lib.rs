@@ -1,0 +1,1 @@
+//! Checkpoint → fixed-point code for the firmware; see the exporter issue.

@@ -1,0 +1,24 @@
+//! The Epersist robot's brain, as the ESP32 runs it: `#![no_std]`, no heap, no build-time inputs.
+//!
+//! Everything between the chip's pins and the controller's numbers lives here exactly once:
+//! MPU6050 raw counts → SI units, start-up gyro zeroing, the complementary filter of the paper's
+//! eq. 5, and the actuation mapping (controller output → PWM duty with dead-zone compensation).
+//! The simulator links this crate, so a policy in training sees exactly what the chip computes.
+#![no_std]
+
+pub mod actuation;
+pub mod axes;
+pub mod error;
+pub mod filter;
+pub mod gyro_zero;
+pub mod imu;
+pub mod sensing;
+pub mod units;
+
+pub use actuation::{Actuation, Direction, DriveMode, MotorCommand};
+pub use axes::{Axis, AxisMap};
+pub use error::ConfigError;
+pub use filter::ComplementaryFilter;
+pub use gyro_zero::{GyroZeroing, ZeroingStatus};
+pub use imu::{AccelRange, GyroRange, ImuScale, ImuSample, OffsetRegisters, RawSample};
+pub use sensing::{Attitude, Sensing, SensingConfig, SensingOutput};
