@@ -1,1 +1,16 @@
-//! Advantage actor-critic (A2C) in Burn; see the A2C issue.
+//! Advantage actor-critic (A2C) in Burn.
+//!
+//! The networks are Burn modules ([`network::ActorCritic`]) and the loss is differentiated by
+//! Burn's autodiff; parameters live in a [`params::ParamStore`] of plain vectors that the
+//! optimizer, the checkpoint and the fast f32 rollout path ([`epersist_export::Mlp`]) share.
+
+pub mod a2c;
+pub mod buffer;
+pub mod config;
+pub mod device;
+pub mod distribution;
+pub mod init;
+pub mod normalizer;
+pub mod optim;
+pub mod network;
+pub mod params;

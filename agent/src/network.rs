@@ -1,0 +1,54 @@
+//! The actor and critic as Burn modules: two similar MLPs, as the paper describes.
+
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use epersist_export::Activation;
+
+/// An MLP: `Linear` layers with one activation between them (none after the last).
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+    #[module(skip)]
+    activation: Activation,
+}
+
+impl Mlp {
+    /// A `d_in → hidden… → d_out` MLP on `device` (weights are overwritten from a
+    /// [`crate::params::ParamStore`], so the initializer here does not matter).
+    pub fn new(d_in: usize, hidden: &[usize], d_out: usize, activation: Activation, device: &Device) -> Self {
+        let mut widths = vec![d_in];
+        widths.extend_from_slice(hidden);
+        widths.push(d_out);
+        let layers = widths.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        Self { layers, activation }
+    }
+
+    /// Forward pass: `[batch, d_in]` → `[batch, d_out]`.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let n = self.layers.len();
+        let mut h = x;
+        for (k, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(h);
+            if k + 1 < n {
+                h = match self.activation {
+                    Activation::Tanh => h.tanh(),
+                    Activation::Relu => burn::tensor::activation::relu(h),
+                };
+            }
+        }
+        h
+    }
+}
+
+/// Actor (action means or logits), critic (state value) and, for continuous actions, the
+/// state-independent log standard deviation of the Gaussian policy.
+#[derive(Module, Debug)]
+pub struct ActorCritic {
+    /// Policy network.
+    pub actor: Mlp,
+    /// Value network.
+    pub critic: Mlp,
+    /// Log-std per action dimension (continuous actions only).
+    pub log_std: Option<Param<Tensor<1>>>,
+}

@@ -1,0 +1,279 @@
+//! The checkpoint file: named f32 tensors plus one JSON metadata document, in safetensors.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+
+use crate::atomic::write_atomic;
+use crate::error::CheckpointError;
+use crate::mlp::{Activation, Dense, Mlp};
+
+/// The safetensors metadata key that holds the [`CheckpointMeta`] JSON.
+pub const META_KEY: &str = "epersist";
+/// The format version this crate writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// What the environment looked like to the policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// Environment name, e.g. `"cartpole"` or `"twsbr"`.
+    pub name: String,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// The action space.
+    pub action: ActionSpec,
+    /// Largest possible episode return, for normalised scores.
+    pub max_episode_return: Option<f32>,
+}
+
+/// The action space and how the policy's output maps onto it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum ActionSpec {
+    /// Continuous: the actor outputs the Gaussian mean; the action is the mean clipped to `[low, high]`.
+    Box {
+        /// Lower bounds.
+        low: Vec<f32>,
+        /// Upper bounds.
+        high: Vec<f32>,
+    },
+    /// Discrete: the actor outputs logits; the action is the arg-max index.
+    Discrete {
+        /// Number of actions.
+        n: usize,
+    },
+}
+
+impl ActionSpec {
+    /// Width of the actor's output layer (means or logits).
+    pub fn actor_outputs(&self) -> usize {
+        match self {
+            Self::Box { low, .. } => low.len(),
+            Self::Discrete { n } => *n,
+        }
+    }
+
+    /// Values one action takes in a flat action buffer.
+    pub fn flat_dim(&self) -> usize {
+        match self {
+            Self::Box { low, .. } => low.len(),
+            Self::Discrete { .. } => 1,
+        }
+    }
+}
+
+/// Shapes of the two networks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NetworkSpec {
+    /// Hidden widths of the actor.
+    pub actor_hidden: Vec<usize>,
+    /// Hidden widths of the critic.
+    pub critic_hidden: Vec<usize>,
+    /// Activation between hidden layers.
+    pub activation: Activation,
+}
+
+/// Running observation normaliser settings; its mean and variance are the tensors
+/// `obs_norm.mean` and `obs_norm.var`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObsNormSpec {
+    /// Normalised observations are clipped to `±clip`.
+    pub clip: f32,
+    /// Added to the variance before the square root.
+    pub epsilon: f32,
+    /// Number of observations the statistics were computed from.
+    pub count: f64,
+}
+
+/// Everything in a checkpoint besides its tensors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// Always [`FORMAT_VERSION`] for files this crate writes.
+    pub format_version: u32,
+    /// The environment the policy was trained on.
+    pub env: EnvSpec,
+    /// Network shapes.
+    pub network: NetworkSpec,
+    /// Observation normaliser, if training used one.
+    pub obs_norm: Option<ObsNormSpec>,
+    /// Environment steps taken so far.
+    pub steps: u64,
+    /// Gradient updates done so far.
+    pub updates: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// The resolved training configuration.
+    pub config: serde_json::Value,
+    /// Trainer-owned resume state (optimizer step count, RNG streams, …).
+    #[serde(default)]
+    pub state: serde_json::Value,
+}
+
+/// One f32 tensor: shape and row-major data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    /// Dimensions.
+    pub shape: Vec<usize>,
+    /// `shape.iter().product()` values, row-major.
+    pub data: Vec<f32>,
+}
+
+impl Tensor {
+    /// A tensor, if `data` fills `shape` exactly.
+    pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Option<Self> {
+        (shape.iter().product::<usize>() == data.len()).then_some(Self { shape, data })
+    }
+}
+
+/// A whole checkpoint in memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Checkpoint {
+    /// The metadata document.
+    pub meta: CheckpointMeta,
+    /// Tensors by name: `actor.<k>.weight` `[d_in, d_out]`, `actor.<k>.bias`, `actor.log_std`,
+    /// `critic.<k>.*`, `obs_norm.mean`, `obs_norm.var`, `optim.*`.
+    pub tensors: BTreeMap<String, Tensor>,
+}
+
+impl Checkpoint {
+    /// Serialises to safetensors bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+        let meta = serde_json::to_string(&self.meta).map_err(|e| e.to_string())?;
+        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
+            .tensors
+            .iter()
+            .map(|(k, t)| {
+                let b = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+                (k.clone(), t.shape.clone(), b)
+            })
+            .collect();
+        let views = bytes
+            .iter()
+            .map(|(k, s, b)| Ok((k.as_str(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+            .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
+            .map_err(|e| e.to_string())?;
+        let info = HashMap::from([(META_KEY.to_string(), meta)]);
+        safetensors::serialize(views, Some(info)).map_err(|e| e.to_string())
+    }
+
+    /// Writes the checkpoint to `path` atomically (a reader never sees a half-written file).
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        let bytes = self.to_bytes().map_err(|reason| CheckpointError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        })?;
+        write_atomic(path, &bytes).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
+    /// Reads and checks a checkpoint file.
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Parses and checks checkpoint bytes; `path` only names the source in errors.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, CheckpointError> {
+        let corrupt = |reason: String| CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let invalid = |reason: String| CheckpointError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| corrupt(e.to_string()))?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| corrupt(e.to_string()))?;
+        let meta_json = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(META_KEY))
+            .ok_or_else(|| invalid(format!("no `{META_KEY}` metadata: not an Epersist checkpoint")))?;
+        let meta: CheckpointMeta = serde_json::from_str(meta_json)
+            .map_err(|e| invalid(format!("metadata is not a valid checkpoint description: {e}")))?;
+        if meta.format_version != FORMAT_VERSION {
+            return Err(invalid(format!(
+                "format version {} is not supported (this build reads version {FORMAT_VERSION})",
+                meta.format_version
+            )));
+        }
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.tensors() {
+            if view.dtype() != Dtype::F32 {
+                return Err(invalid(format!("tensor `{name}` is {:?}, expected F32", view.dtype())));
+            }
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                return Err(invalid(format!("tensor `{name}` holds a non-finite value at index {i}")));
+            }
+            tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
+        }
+        let ck = Self { meta, tensors };
+        ck.actor().map_err(invalid)?;
+        ck.critic().map_err(invalid)?;
+        ck.obs_norm_stats().map_err(invalid)?;
+        Ok(ck)
+    }
+
+    /// A tensor by name, with its expected shape checked.
+    pub fn tensor(&self, name: &str, shape: &[usize]) -> Result<&Tensor, String> {
+        let t = self.tensors.get(name).ok_or_else(|| format!("tensor `{name}` is missing"))?;
+        if t.shape != shape {
+            return Err(format!("tensor `{name}` has shape {:?}, expected {shape:?}", t.shape));
+        }
+        Ok(t)
+    }
+
+    fn mlp(&self, prefix: &str, hidden: &[usize], d_out: usize) -> Result<Mlp, String> {
+        let mut widths = vec![self.meta.env.obs_dim];
+        widths.extend_from_slice(hidden);
+        widths.push(d_out);
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(k, w)| {
+                let weight = self.tensor(&format!("{prefix}.{k}.weight"), &[w[0], w[1]])?;
+                let bias = self.tensor(&format!("{prefix}.{k}.bias"), &[w[1]])?;
+                Ok(Dense { d_in: w[0], d_out: w[1], weight: weight.data.clone(), bias: bias.data.clone() })
+            })
+            .collect::<Result<Vec<_>, String>>()?;
+        Ok(Mlp { layers, activation: self.meta.network.activation })
+    }
+
+    /// The actor network (outputs Gaussian means or logits).
+    pub fn actor(&self) -> Result<Mlp, String> {
+        let n = &self.meta.network;
+        self.mlp("actor", &n.actor_hidden, self.meta.env.action.actor_outputs())
+    }
+
+    /// The critic network (outputs one value).
+    pub fn critic(&self) -> Result<Mlp, String> {
+        self.mlp("critic", &self.meta.network.critic_hidden, 1)
+    }
+
+    /// The normaliser's mean and variance, if the checkpoint has a normaliser.
+    pub fn obs_norm_stats(&self) -> Result<Option<(&[f32], &[f32])>, String> {
+        let Some(spec) = &self.meta.obs_norm else { return Ok(None) };
+        if !(spec.clip.is_finite() && spec.clip > 0.0 && spec.epsilon.is_finite() && spec.epsilon >= 0.0) {
+            return Err("obs_norm clip must be positive and epsilon non-negative".into());
+        }
+        let d = self.meta.env.obs_dim;
+        let mean = self.tensor("obs_norm.mean", &[d])?;
+        let var = self.tensor("obs_norm.var", &[d])?;
+        if let Some(i) = var.data.iter().position(|v| *v < 0.0) {
+            return Err(format!("tensor `obs_norm.var` is negative at index {i}"));
+        }
+        Ok(Some((&mean.data, &var.data)))
+    }
+}

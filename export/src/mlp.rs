@@ -1,0 +1,143 @@
+//! A plain f32 multilayer perceptron: the float reference the fixed-point export is measured
+//! against, and the fast path for rollouts and evaluation (no autodiff, no allocation per call).
+
+use serde::{Deserialize, Serialize};
+
+/// Hidden-layer activation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// Hyperbolic tangent (SB3's default for A2C).
+    #[default]
+    Tanh,
+    /// Rectified linear unit: cheaper on CPUs and in fixed point on the chip.
+    Relu,
+}
+
+impl Activation {
+    /// Applies the activation to one value.
+    #[inline]
+    pub fn apply(self, x: f32) -> f32 {
+        match self {
+            Self::Tanh => x.tanh(),
+            Self::Relu => x.max(0.0),
+        }
+    }
+}
+
+/// One fully connected layer, `y = x·W + b`, with `W` stored `[d_in, d_out]` row-major as Burn's
+/// `nn::Linear` stores it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    /// Input width.
+    pub d_in: usize,
+    /// Output width.
+    pub d_out: usize,
+    /// `d_in × d_out` weights, `weight[i * d_out + o]`.
+    pub weight: Vec<f32>,
+    /// `d_out` biases.
+    pub bias: Vec<f32>,
+}
+
+impl Dense {
+    /// `out = x·W + b` for one input row.
+    #[inline]
+    pub fn forward(&self, x: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(&self.bias);
+        for (xi, row) in x.iter().zip(self.weight.chunks_exact(self.d_out)) {
+            for (o, w) in out.iter_mut().zip(row) {
+                *o += xi * w;
+            }
+        }
+    }
+}
+
+/// Dense layers with one activation between them (none after the last).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp {
+    /// The layers, input first.
+    pub layers: Vec<Dense>,
+    /// Activation after every layer but the last.
+    pub activation: Activation,
+}
+
+impl Mlp {
+    /// Input width.
+    pub fn d_in(&self) -> usize {
+        self.layers.first().map_or(0, |l| l.d_in)
+    }
+
+    /// Output width.
+    pub fn d_out(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.d_out)
+    }
+
+    /// The widest layer output, the scratch size [`Mlp::forward`] needs per buffer.
+    pub fn max_width(&self) -> usize {
+        self.layers.iter().map(|l| l.d_out).max().unwrap_or(0).max(self.d_in())
+    }
+
+    /// Multiply-accumulates per forward pass.
+    pub fn macs(&self) -> usize {
+        self.layers.iter().map(|l| l.d_in * l.d_out).sum()
+    }
+
+    /// One forward pass of row `x` into `out`, using `scratch` (two buffers of
+    /// [`Mlp::max_width`]) for the hidden activations.
+    pub fn forward(&self, x: &[f32], out: &mut [f32], scratch: &mut MlpScratch) {
+        let n = self.layers.len();
+        let (a, b) = (&mut scratch.a, &mut scratch.b);
+        a.resize(self.max_width(), 0.0);
+        b.resize(self.max_width(), 0.0);
+        a[..x.len()].copy_from_slice(x);
+        let mut width = x.len();
+        for (k, layer) in self.layers.iter().enumerate() {
+            let dst = &mut b[..layer.d_out];
+            layer.forward(&a[..width], dst);
+            if k + 1 < n {
+                for v in dst.iter_mut() {
+                    *v = self.activation.apply(*v);
+                }
+            }
+            width = layer.d_out;
+            std::mem::swap(a, b);
+        }
+        out.copy_from_slice(&a[..width]);
+    }
+
+    /// Forward passes of `rows` inputs laid out `[rows × d_in]` into `[rows × d_out]`.
+    pub fn forward_batch(&self, x: &[f32], out: &mut [f32], scratch: &mut MlpScratch) {
+        let (di, d_o) = (self.d_in(), self.d_out());
+        for (xi, oi) in x.chunks_exact(di).zip(out.chunks_exact_mut(d_o)) {
+            self.forward(xi, oi, scratch);
+        }
+    }
+}
+
+/// Reusable hidden-activation buffers for [`Mlp::forward`].
+#[derive(Debug, Clone, Default)]
+pub struct MlpScratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn forward_matches_a_hand_computation() {
+        let mlp = Mlp {
+            layers: vec![
+                Dense { d_in: 2, d_out: 2, weight: vec![1.0, -1.0, 0.5, 2.0], bias: vec![0.0, 0.1] },
+                Dense { d_in: 2, d_out: 1, weight: vec![1.0, 1.0], bias: vec![-0.2] },
+            ],
+            activation: Activation::Relu,
+        };
+        // h = relu([1*1 + 2*0.5, 1*-1 + 2*2 + 0.1]) = [2, 3.1]; y = 2 + 3.1 - 0.2
+        let mut out = [0.0];
+        mlp.forward(&[1.0, 2.0], &mut out, &mut MlpScratch::default());
+        assert!((out[0] - 4.9).abs() < 1e-6);
+        assert_eq!(mlp.macs(), 6);
+    }
+}
