@@ -6,6 +6,7 @@
 
 pub mod a2c;
 pub mod buffer;
+pub mod checkpoint;
 pub mod config;
 pub mod device;
 pub mod distribution;

@@ -7,7 +7,8 @@ use epersist_env::rng::rng_from_seed;
 use epersist_env::{CartPole, Env, Space, VecEnv};
 use rand::RngExt;
 
-use crate::cli::{BenchEnvArgs, EnvName};
+use crate::cli::BenchEnvArgs;
+use crate::config::EnvName;
 
 /// Measures VecEnv step throughput with uniformly random actions and prints `steps_per_s=<n>`.
 pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {

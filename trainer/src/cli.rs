@@ -1,8 +1,11 @@
 //! Command-line definition and dispatch.
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 
-use crate::bench;
+use std::path::PathBuf;
+
+use crate::config::{self, EnvName};
+use crate::{bench, train};
 
 /// The Epersist command line.
 #[derive(Debug, Parser)]
@@ -16,6 +19,8 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Train an A2C policy (defaults: the paper robot; see `--env`).
+    Train(TrainArgs),
     /// Measure throughput.
     Bench {
         /// What to measure.
@@ -31,12 +36,40 @@ pub enum BenchCommand {
     Env(BenchEnvArgs),
 }
 
-/// The environments the command line knows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum EnvName {
-    /// Gymnasium's CartPole-v1.
-    Cartpole,
+/// Arguments of `epersist train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// TOML config file (see `configs/`); keys not given keep their defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one config key, e.g. `--set agent.learning_rate=3e-4` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Environment (picks its default settings).
+    #[arg(long, value_enum)]
+    pub env: Option<EnvName>,
+    /// Seed (same seed and config → same run).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Environment-step budget.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Environments stepped in parallel.
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Stop when the mean return of the last 20 training episodes reaches this.
+    #[arg(long)]
+    pub target_return: Option<f64>,
+    /// Run directory (default: a fresh `runs/<env>-seed<seed>`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
+
+/// The environment `train` uses when neither `--env` nor the config names one.
+pub const DEFAULT_ENV: EnvName = EnvName::Cartpole;
 
 /// Arguments of `epersist bench env`.
 #[derive(Debug, Clone, clap::Args)]
@@ -67,6 +100,20 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 /// Runs one parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Train(args) => {
+            let mut sets = args.sets.clone();
+            let flags = [
+                ("seed", args.seed.map(|v| v.to_string())),
+                ("steps", args.steps.map(|v| v.to_string())),
+                ("envs", args.envs.map(|v| v.to_string())),
+                ("target_return", args.target_return.map(|v| format!("{v:?}"))),
+            ];
+            sets.extend(flags.into_iter().filter_map(|(k, v)| v.map(|v| format!("{k}={v}"))));
+            let cfg = config::resolve(args.config.as_deref(), &sets, args.env, DEFAULT_ENV)?;
+            let summary = train::train(&cfg, &train::RunOptions { out: args.out, quiet: args.quiet })?;
+            train::print_summary(&summary);
+            Ok(())
+        }
         Command::Bench {
             what: BenchCommand::Env(args),
         } => bench::env(&args),

@@ -2,3 +2,6 @@
 
 pub mod bench;
 pub mod cli;
+pub mod config;
+pub mod eval;
+pub mod train;

@@ -1,0 +1,145 @@
+//! The learner ↔ the frozen checkpoint format of `epersist-export`.
+//!
+//! Tensors: every parameter under its store name (`actor.<k>.weight` `[d_in, d_out]`,
+//! `actor.<k>.bias`, `critic.<k>.*`, `log_std`), `obs_norm.mean`/`obs_norm.var` (f32, for
+//! readers), `optim.s1`/`optim.s2` (flat optimizer state). The metadata's `state.agent` holds what
+//! resuming needs exactly: the A2C config, optimizer step count, the generator, the normaliser in
+//! f64, and the recent episode returns.
+
+use std::collections::BTreeMap;
+
+use epersist_env::Env;
+use epersist_export::checkpoint::FORMAT_VERSION;
+use epersist_export::{Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::a2c::{A2c, AgentError, AgentRng};
+use crate::config::A2cConfig;
+use crate::normalizer::ObsNormalizer;
+use crate::optim::Optimizer;
+
+#[derive(Serialize, Deserialize)]
+struct NormState {
+    mean: Vec<f64>,
+    var: Vec<f64>,
+    count: f64,
+}
+
+#[derive(Serialize, Deserialize)]
+struct AgentState {
+    config: A2cConfig,
+    optimizer_steps: u64,
+    /// The generator as JSON text: its 128-bit state does not fit a JSON value tree.
+    rng: String,
+    normalizer: Option<NormState>,
+    recent_returns: Vec<f64>,
+}
+
+fn bad(msg: impl Into<String>) -> AgentError {
+    AgentError::Unsupported(msg.into())
+}
+
+impl A2c {
+    /// The learner as a checkpoint. `env_name` and `max_episode_return` describe the environment;
+    /// `config` is the resolved training configuration; `trainer_state` is kept under `state.trainer`.
+    pub fn to_checkpoint(
+        &self,
+        env_name: &str,
+        max_episode_return: Option<f32>,
+        config: serde_json::Value,
+        trainer_state: serde_json::Value,
+    ) -> Checkpoint {
+        let mut tensors = BTreeMap::new();
+        let store = self.params();
+        for slot in &store.slots {
+            tensors.insert(slot.name.clone(), Tensor { shape: slot.shape.clone(), data: store.values[slot.range()].to_vec() });
+        }
+        let (s1, s2) = self.optimizer().state();
+        tensors.insert("optim.s1".into(), Tensor { shape: vec![s1.len()], data: s1.to_vec() });
+        if !s2.is_empty() {
+            tensors.insert("optim.s2".into(), Tensor { shape: vec![s2.len()], data: s2.to_vec() });
+        }
+        let norm = self.normalizer();
+        if let Some(n) = norm {
+            let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<_>>();
+            tensors.insert("obs_norm.mean".into(), Tensor { shape: vec![n.mean().len()], data: f(n.mean()) });
+            tensors.insert("obs_norm.var".into(), Tensor { shape: vec![n.var().len()], data: f(n.var()) });
+        }
+        let agent = AgentState {
+            config: self.config().clone(),
+            optimizer_steps: self.optimizer().steps(),
+            rng: serde_json::to_string(self.rng()).unwrap_or_default(),
+            normalizer: norm.map(|n| NormState { mean: n.mean().to_vec(), var: n.var().to_vec(), count: n.count() }),
+            recent_returns: self.recent_returns(),
+        };
+        let meta = CheckpointMeta {
+            format_version: FORMAT_VERSION,
+            env: EnvSpec {
+                name: env_name.to_string(),
+                obs_dim: self.obs_dim(),
+                action: self.action().clone(),
+                max_episode_return,
+            },
+            network: NetworkSpec {
+                actor_hidden: self.config().hidden.clone(),
+                critic_hidden: self.config().hidden.clone(),
+                activation: self.config().activation,
+            },
+            obs_norm: norm.map(|n| ObsNormSpec { clip: n.clip(), epsilon: n.epsilon(), count: n.count() }),
+            steps: self.steps(),
+            updates: self.updates(),
+            episodes: self.episodes(),
+            config,
+            state: serde_json::json!({
+                "agent": serde_json::to_value(&agent).expect("agent state is plain JSON data"),
+                "trainer": trainer_state,
+            }),
+        };
+        Checkpoint { meta, tensors }
+    }
+
+    /// A learner restored from a checkpoint, for `n_envs` environments shaped like `env`:
+    /// parameters, optimizer state, normaliser, generator and counters all continue.
+    pub fn from_checkpoint<E: Env>(ck: &Checkpoint, env: &E, n_envs: usize) -> Result<Self, AgentError> {
+        let state: AgentState = serde_json::from_value(ck.meta.state["agent"].clone())
+            .map_err(|e| bad(format!("checkpoint has no usable agent state (is it a training checkpoint?): {e}")))?;
+        let rng: AgentRng = serde_json::from_str(&state.rng)
+            .map_err(|e| bad(format!("checkpoint's generator state is unreadable: {e}")))?;
+        let mut agent = A2c::new(state.config.clone(), env, n_envs, 0)?;
+        if agent.obs_dim() != ck.meta.env.obs_dim || *agent.action() != ck.meta.env.action {
+            return Err(bad(format!(
+                "checkpoint was trained on `{}` with {} observations and action {:?}; this environment has {} and {:?}",
+                ck.meta.env.name,
+                ck.meta.env.obs_dim,
+                ck.meta.env.action,
+                agent.obs_dim(),
+                agent.action()
+            )));
+        }
+        let mut values = vec![0.0; agent.params().len()];
+        for slot in &agent.params().slots {
+            let t = ck.tensor(&slot.name, &slot.shape).map_err(bad)?;
+            values[slot.range()].copy_from_slice(&t.data);
+        }
+        let n = values.len();
+        let take = |name: &str| ck.tensors.get(name).map(|t| t.data.clone()).unwrap_or_default();
+        let optimizer = Optimizer::from_state(state.config.optimizer.clone(), n, take("optim.s1"), take("optim.s2"), state.optimizer_steps)
+            .ok_or_else(|| bad("optimizer state does not match the parameters"))?;
+        let normalizer = match (state.config.normalize_obs, state.normalizer) {
+            (true, Some(s)) if s.mean.len() == agent.obs_dim() && s.var.len() == agent.obs_dim() => Some(
+                ObsNormalizer::from_stats(s.mean, s.var, s.count, state.config.obs_clip, ObsNormalizer::EPSILON),
+            ),
+            (false, None) => None,
+            _ => return Err(bad("observation normaliser state does not match the configuration")),
+        };
+        agent.restore(
+            values,
+            optimizer,
+            normalizer,
+            rng,
+            (ck.meta.steps, ck.meta.updates, ck.meta.episodes),
+            state.recent_returns,
+        );
+        Ok(agent)
+    }
+}

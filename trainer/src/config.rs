@@ -1,0 +1,228 @@
+//! The training configuration: TOML file, `--set key=value` overrides, validation naming the key.
+
+use std::path::{Path, PathBuf};
+
+use epersist_agent::config::A2cConfig;
+use serde::{Deserialize, Serialize};
+
+/// Environments `train` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum EnvName {
+    /// Gymnasium's CartPole-v1 (for validating the learner).
+    Cartpole,
+}
+
+impl EnvName {
+    /// The name as written in configs and checkpoints.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Cartpole => "cartpole",
+        }
+    }
+}
+
+/// Periodic deterministic evaluation on held-out seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Environment steps between evaluations (and `best` checkpoint updates).
+    pub interval_steps: u64,
+    /// Episodes per evaluation.
+    pub episodes: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { interval_steps: 25_000, episodes: 10 }
+    }
+}
+
+/// Everything `epersist train` runs with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment to train on.
+    pub env: EnvName,
+    /// Seed of environments (`seed + i`) and agent; evaluation uses `EVAL_SEED_OFFSET + seed`.
+    pub seed: u64,
+    /// Environment-step budget.
+    pub steps: u64,
+    /// Environments stepped in parallel.
+    pub envs: usize,
+    /// Stop once the mean return of the last 20 training episodes reaches this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_return: Option<f64>,
+    /// Evaluation settings.
+    #[serde(default)]
+    pub eval: EvalConfig,
+    /// A2C hyper-parameters.
+    #[serde(default)]
+    pub agent: A2cConfig,
+}
+
+/// Evaluation seeds start here (plus the run seed), disjoint from training seeds `seed + i`.
+pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
+
+impl TrainConfig {
+    /// The defaults for `env`: for CartPole the RL-zoo A2C settings (8 envs, n_steps 5, RMSprop,
+    /// lr 7e-4, γ 0.99, λ 1.0, ent_coef 0), 5e5 steps.
+    pub fn defaults_for(env: EnvName) -> Self {
+        match env {
+            EnvName::Cartpole => Self {
+                env,
+                seed: 0,
+                steps: 500_000,
+                envs: 8,
+                target_return: None,
+                eval: EvalConfig::default(),
+                agent: A2cConfig::default(),
+            },
+        }
+    }
+
+    /// Checks every value; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, reason: &str| Err(ConfigError::Invalid { key: key.into(), reason: reason.into() });
+        if self.steps == 0 {
+            return bad("steps", "must be at least 1");
+        }
+        if self.envs == 0 || self.envs > 65_536 {
+            return bad("envs", "must be in 1..=65536");
+        }
+        if self.target_return.is_some_and(|r| !r.is_finite()) {
+            return bad("target_return", "must be a finite number");
+        }
+        if self.eval.interval_steps == 0 {
+            return bad("eval.interval_steps", "must be at least 1");
+        }
+        if self.eval.episodes == 0 {
+            return bad("eval.episodes", "must be at least 1");
+        }
+        self.agent
+            .validate()
+            .map_err(|e| ConfigError::Invalid { key: e.key, reason: e.reason })
+    }
+
+    /// The configuration as TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+/// A configuration that cannot be used; every variant names the key or file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The config file could not be read.
+    #[error("cannot read config file {}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// TOML syntax error, unknown key or wrong type.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// The file, or `--set`.
+        origin: String,
+        /// The parser's message (it names the key and position).
+        message: String,
+    },
+    /// A `--set` argument that is not `key=value`.
+    #[error("--set `{0}`: expected key=value, e.g. --set agent.learning_rate=3e-4")]
+    SetSyntax(String),
+    /// A value out of range.
+    #[error("invalid `{key}`: {reason}")]
+    Invalid {
+        /// The key.
+        key: String,
+        /// What it must be.
+        reason: String,
+    },
+}
+
+/// Sets `key` (dotted path) in a TOML table to `raw`, read as a TOML value when it parses as
+/// one (numbers, booleans, arrays) and as a string otherwise.
+fn set_dotted(table: &mut toml::Table, key: &str, raw: &str) -> Result<(), ConfigError> {
+    let value = match format!("v = {raw}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.into())),
+        Err(_) => toml::Value::String(raw.into()),
+    };
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(ConfigError::SetSyntax(format!("{key}={raw}")));
+    }
+    let mut t = table;
+    for p in &parts[..parts.len() - 1] {
+        let entry = t.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = match entry {
+            toml::Value::Table(inner) => inner,
+            _ => {
+                return Err(ConfigError::Parse {
+                    origin: "--set".into(),
+                    message: format!("`{p}` in `{key}` is a value, not a section"),
+                });
+            }
+        };
+    }
+    t.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+/// Builds the configuration: defaults for the environment, then the file, then `--set`s.
+/// `env_override` (from `--env`) picks the defaults and wins over the file's `env`.
+pub fn resolve(
+    file: Option<&Path>,
+    sets: &[String],
+    env_override: Option<EnvName>,
+    default_env: EnvName,
+) -> Result<TrainConfig, ConfigError> {
+    let (file_table, origin) = match file {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read { path: p.into(), source })?;
+            let t: toml::Table = text
+                .parse()
+                .map_err(|e: toml::de::Error| ConfigError::Parse { origin: p.display().to_string(), message: e.to_string() })?;
+            (t, p.display().to_string())
+        }
+        None => (toml::Table::new(), "--set".to_string()),
+    };
+    let env = match (env_override, file_table.get("env")) {
+        (Some(e), _) => e,
+        (None, Some(v)) => v.clone().try_into().map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: origin.clone(),
+            message: format!("`env`: {e}"),
+        })?,
+        (None, None) => default_env,
+    };
+    let defaults = TrainConfig::defaults_for(env);
+    let mut table: toml::Table = toml::Table::try_from(&defaults).map_err(|e| ConfigError::Parse {
+        origin: "defaults".into(),
+        message: e.to_string(),
+    })?;
+    merge(&mut table, file_table);
+    for s in sets {
+        let (k, v) = s.split_once('=').ok_or_else(|| ConfigError::SetSyntax(s.clone()))?;
+        set_dotted(&mut table, k.trim(), v.trim())?;
+    }
+    table.insert("env".into(), toml::Value::String(env.as_str().into()));
+    // Round-trip through text so the parser's messages name the offending key.
+    let text = toml::to_string(&table).map_err(|e| ConfigError::Parse { origin: origin.clone(), message: e.to_string() })?;
+    let cfg: TrainConfig =
+        toml::from_str(&text).map_err(|e| ConfigError::Parse { origin: format!("{origin} (merged with defaults)"), message: e.to_string() })?;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Overlays `over` onto `base`, section by section.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}

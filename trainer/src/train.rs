@@ -1,0 +1,195 @@
+//! `epersist train`: the A2C training loop with evaluation, checkpoints and a summary.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use epersist_agent::a2c::A2c;
+use epersist_env::{CartPole, Env, VecEnv};
+use epersist_export::atomic::write_atomic;
+use epersist_export::{Checkpoint, Policy};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::Serialize;
+
+use crate::config::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
+use crate::eval::{EvalSummary, run_episodes};
+
+/// Where and how a run writes.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The run directory (`None`: a fresh `runs/<env>-seed<seed>[-k]`).
+    pub out: Option<PathBuf>,
+    /// No progress bar.
+    pub quiet: bool,
+}
+
+/// The run's end-of-training summary, also written to `summary.json` (the paper's Table 3).
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Environment name.
+    pub env: String,
+    /// Run seed.
+    pub seed: u64,
+    /// Environment steps taken.
+    pub steps: u64,
+    /// Training episodes finished.
+    pub episodes: u64,
+    /// Gradient updates.
+    pub updates: u64,
+    /// Wall time of training, seconds.
+    pub wall_s: f64,
+    /// Environment steps per second of wall time (rollout and update together).
+    pub steps_per_s: f64,
+    /// Whether `target_return` was reached (false when none was set).
+    pub target_reached: bool,
+    /// Mean return of the last 20 training episodes.
+    pub last20_mean_return: Option<f64>,
+    /// Best deterministic evaluation mean return (the `best` checkpoint).
+    pub best_eval_return: f64,
+    /// Final deterministic evaluation mean return (the `latest` checkpoint).
+    pub final_eval_return: f64,
+    /// Final evaluation success rate.
+    pub final_success_rate: f64,
+    /// Largest possible episode return.
+    pub max_return: Option<f32>,
+    /// The run directory.
+    pub run_dir: PathBuf,
+}
+
+/// Picks and prepares the run directory, refusing one that holds a previous run's checkpoints
+/// or cannot be written, before any training starts.
+pub fn prepare_run_dir(out: Option<&Path>, cfg: &TrainConfig) -> anyhow::Result<PathBuf> {
+    let dir = match out {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let base = PathBuf::from("runs").join(format!("{}-seed{}", cfg.env.as_str(), cfg.seed));
+            let mut d = base.clone();
+            let mut k = 2;
+            while d.exists() {
+                d = PathBuf::from(format!("{}-{k}", base.display()));
+                k += 1;
+            }
+            d
+        }
+    };
+    if dir.join("latest.safetensors").exists() {
+        bail!(
+            "{} already holds a run (latest.safetensors); choose another --out so it is not overwritten",
+            dir.display()
+        );
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+    let probe = dir.join(".write-test");
+    write_atomic(&probe, b"ok")
+        .and_then(|()| std::fs::remove_file(&probe))
+        .with_context(|| format!("run directory {} is not writable", dir.display()))?;
+    Ok(dir)
+}
+
+/// Trains with `cfg`, writing into the run directory; returns the summary.
+pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
+    cfg.validate()?;
+    let dir = prepare_run_dir(opts.out.as_deref(), cfg)?;
+    write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
+        .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
+    match cfg.env {
+        EnvName::Cartpole => run(cfg, opts, &dir, CartPole::new),
+    }
+}
+
+fn run<E: Env, F: Fn() -> E + Sync>(cfg: &TrainConfig, opts: &RunOptions, dir: &Path, make: F) -> anyhow::Result<Summary> {
+    let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
+    let probe = make();
+    let max_return = probe.max_episode_return();
+    let mut agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
+    agent.set_planned_steps(cfg.steps);
+    agent.start(&mut envs, cfg.seed)?;
+    let config_json = serde_json::to_value(cfg)?;
+    let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64).map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i).collect();
+
+    let bar = if opts.quiet { ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::hidden()) } else { ProgressBar::new(cfg.steps) };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+
+    let save = |agent: &A2c, name: &str| -> anyhow::Result<()> {
+        let ck: Checkpoint = agent.to_checkpoint(cfg.env.as_str(), max_return, config_json.clone(), serde_json::Value::Null);
+        let path = dir.join(format!("{name}.safetensors"));
+        ck.save(&path).with_context(|| format!("saving checkpoint {}", path.display()))
+    };
+    let evaluate = |agent: &A2c| -> anyhow::Result<EvalSummary> {
+        let ck = agent.to_checkpoint(cfg.env.as_str(), max_return, serde_json::Value::Null, serde_json::Value::Null);
+        let policy = Policy::from_checkpoint(&ck).map_err(anyhow::Error::msg)?;
+        Ok(EvalSummary::of(&run_episodes(&make, &policy, &eval_seeds)?))
+    };
+
+    let t0 = Instant::now();
+    let mut next_eval = cfg.eval.interval_steps;
+    let mut best = f64::NEG_INFINITY;
+    let mut target_reached = false;
+    while agent.steps() < cfg.steps {
+        agent.collect(&mut envs)?;
+        agent.update().context("training stopped; the checkpoints on disk are from the last good evaluation")?;
+        if agent.steps() >= next_eval {
+            next_eval += cfg.eval.interval_steps;
+            let e = evaluate(&agent)?;
+            save(&agent, "latest")?;
+            if e.mean_return > best {
+                best = e.mean_return;
+                save(&agent, "best")?;
+            }
+        }
+        bar.set_position(agent.steps().min(cfg.steps));
+        if let Some(r) = agent.recent_mean_return() {
+            bar.set_message(format!("last-20 return {r:.1}"));
+            if cfg.target_return.is_some_and(|t| r >= t) {
+                target_reached = true;
+                break;
+            }
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let final_eval = evaluate(&agent)?;
+    save(&agent, "latest")?;
+    if final_eval.mean_return > best {
+        best = final_eval.mean_return;
+        save(&agent, "best")?;
+    }
+    let summary = Summary {
+        env: cfg.env.as_str().into(),
+        seed: cfg.seed,
+        steps: agent.steps(),
+        episodes: agent.episodes(),
+        updates: agent.updates(),
+        wall_s: wall,
+        steps_per_s: agent.steps() as f64 / wall.max(1e-9),
+        target_reached,
+        last20_mean_return: agent.recent_mean_return(),
+        best_eval_return: best,
+        final_eval_return: final_eval.mean_return,
+        final_success_rate: final_eval.success_rate,
+        max_return,
+        run_dir: dir.to_path_buf(),
+    };
+    let json = serde_json::to_string_pretty(&summary)?;
+    write_atomic(&dir.join("summary.json"), json.as_bytes()).context("writing summary.json")?;
+    Ok(summary)
+}
+
+/// The summary as the paper's Table 3 lays it out.
+pub fn print_summary(s: &Summary) {
+    let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
+    println!("Training summary ({}, seed {})", s.env, s.seed);
+    println!("  trained episodes              {}", s.episodes);
+    println!("  trained steps                 {}", s.steps);
+    println!("  total training time           {:.2} s ({:.0} steps/s)", s.wall_s, s.steps_per_s);
+    println!("  maximum possible return       {}", opt(s.max_return.map(f64::from)));
+    println!("  best evaluation return        {:.2}", s.best_eval_return);
+    println!("  final evaluation return       {:.2} (success {:.0} %)", s.final_eval_return, 100.0 * s.final_success_rate);
+    println!("  last-20 training return       {}", opt(s.last20_mean_return));
+    println!("  target reached                {}", s.target_reached);
+    println!("  run directory                 {}", s.run_dir.display());
+}
