@@ -99,11 +99,12 @@ mod tests {
             // ±1° accelerometer noise and a 0.2 °/s gyro bias: the estimate stays close.
             let noise = if k % 2 == 0 { deg_to_rad(1.0) } else { -deg_to_rad(1.0) };
             let est = f.update(rate + bias, truth + noise);
-            if k > 0 {
+            // The seed carries the first sample's 1° noise; judge after four time constants.
+            if k >= 200 {
                 worst = worst.max((est - truth).abs());
             }
         }
-        assert!(worst < deg_to_rad(0.5), "worst ramp error {worst}");
+        assert!(worst < deg_to_rad(0.25), "worst ramp error {worst}");
     }
 
     #[test]
