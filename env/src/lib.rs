@@ -9,6 +9,7 @@ pub mod cartpole;
 pub mod env;
 pub mod error;
 pub mod rng;
+pub mod robot;
 pub mod space;
 pub mod vec_env;
 
@@ -16,5 +17,6 @@ pub use cartpole::CartPole;
 pub use env::{Env, Step};
 pub use error::EnvError;
 pub use rng::EnvRng;
+pub use robot::{RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
 pub use space::{BoxSpace, Space};
 pub use vec_env::{EpisodeInfo, VecEnv};

@@ -31,7 +31,7 @@ struct Slot {
 }
 
 /// At least this much work per rayon task (ns), so task overhead (~1 µs) stays small.
-const MIN_TASK_NS: u64 = 50_000;
+pub const MIN_TASK_NS: u64 = 50_000;
 
 /// A batch of environments stepped together.
 ///
@@ -51,7 +51,8 @@ pub struct VecEnv<E: Env> {
     terminated: Vec<bool>,
     truncated: Vec<bool>,
     finished: Vec<EpisodeInfo>,
-    chunk: usize,
+    cost_ns: u64,
+    chunk: Option<usize>,
     started: bool,
 }
 
@@ -66,7 +67,7 @@ impl<E: Env> VecEnv<E> {
         }) {
             return Err(VecEnvError::MixedSpaces { index: i });
         }
-        let per_task = MIN_TASK_NS / u64::from(first.step_cost_hint_ns().max(1));
+        let cost_ns = u64::from(first.step_cost_hint_ns().max(1));
         let n = envs.len();
         Ok(Self {
             obs_dim,
@@ -78,7 +79,8 @@ impl<E: Env> VecEnv<E> {
             terminated: vec![false; n],
             truncated: vec![false; n],
             finished: Vec::new(),
-            chunk: per_task.clamp(1, n as u64) as usize,
+            cost_ns,
+            chunk: None,
             started: false,
             envs,
         })
@@ -89,11 +91,27 @@ impl<E: Env> VecEnv<E> {
         Self::new((0..n).map(make).collect())
     }
 
-    /// Environments per rayon task; the default comes from [`Env::step_cost_hint_ns`].
+    /// Environments per rayon task (default: from [`Env::step_cost_hint_ns`], see
+    /// [`VecEnv::chunk`]).
     #[must_use]
     pub fn with_chunk(mut self, chunk: usize) -> Self {
-        self.chunk = chunk.max(1);
+        self.chunk = Some(chunk.max(1));
         self
+    }
+
+    /// Environments per rayon task in the current thread pool: the whole batch in one task when
+    /// it is cheaper than [`MIN_TASK_NS`], otherwise at least that much work per task (so idle
+    /// workers can steal) but never fewer tasks than threads.
+    pub fn chunk(&self) -> usize {
+        if let Some(c) = self.chunk {
+            return c;
+        }
+        let n = self.envs.len();
+        if n as u64 * self.cost_ns < MIN_TASK_NS {
+            return n;
+        }
+        let per_task = (MIN_TASK_NS / self.cost_ns).max(1) as usize;
+        per_task.min(n.div_ceil(rayon::current_num_threads().max(1))).max(1)
     }
 
     /// Number of environments.
@@ -160,7 +178,7 @@ impl<E: Env> VecEnv<E> {
     /// Resets every environment, environment `i` with seed `seed + i`; returns the observations.
     pub fn reset(&mut self, seed: u64) -> Result<&[f32], EnvError> {
         let od = self.obs_dim;
-        let chunk = self.chunk;
+        let chunk = self.chunk();
         self.envs
             .par_chunks_mut(chunk)
             .zip(self.obs.par_chunks_mut(chunk * od))
@@ -190,7 +208,7 @@ impl<E: Env> VecEnv<E> {
                 got: actions.len(),
             });
         }
-        let (od, ad, chunk) = (self.obs_dim, self.act_dim, self.chunk);
+        let (od, ad, chunk) = (self.obs_dim, self.act_dim, self.chunk());
         self.envs
             .par_chunks_mut(chunk)
             .zip(self.obs.par_chunks_mut(chunk * od))

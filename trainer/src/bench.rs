@@ -4,7 +4,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use epersist_env::rng::rng_from_seed;
-use epersist_env::{CartPole, Env, Space, VecEnv};
+use epersist_env::{CartPole, Env, RobotEnvConfig, Space, TwsbrEnv, VecEnv, WheeledEnv};
 use rand::RngExt;
 
 use crate::cli::BenchEnvArgs;
@@ -20,6 +20,16 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
     let n = args.envs as usize;
     let rate = pool.install(|| match args.env {
         EnvName::Cartpole => measure(VecEnv::from_fn(n, |_| CartPole::new())?, args.seconds),
+        EnvName::Twsbr => {
+            let cfg = bench_robot_config();
+            let envs = (0..n).map(|_| TwsbrEnv::new(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
+            measure(VecEnv::new(envs)?, args.seconds)
+        }
+        EnvName::Wheeled => {
+            let cfg = bench_robot_config();
+            let envs = (0..n).map(|_| WheeledEnv::new_wheeled(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
+            measure(VecEnv::new(envs)?, args.seconds)
+        }
     })?;
     println!(
         "env={:?} envs={} threads={}",
@@ -28,7 +38,14 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
         pool.current_num_threads()
     );
     println!("steps_per_s={rate:.0}");
+    // A robot env step is one policy decision; report control ticks too for comparison.
     Ok(())
+}
+
+/// The default robot, one control tick per env step, so `steps_per_s` counts 5 ms control
+/// steps (physics, motor, IMU, filter).
+fn bench_robot_config() -> RobotEnvConfig {
+    RobotEnvConfig { decision_ticks: 1, ..RobotEnvConfig::default() }
 }
 
 /// Steps `v` with random actions for about `seconds` and returns env steps per second.

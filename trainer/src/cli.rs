@@ -69,13 +69,13 @@ pub struct TrainArgs {
 }
 
 /// The environment `train` uses when neither `--env` nor the config names one.
-pub const DEFAULT_ENV: EnvName = EnvName::Cartpole;
+pub const DEFAULT_ENV: EnvName = EnvName::Twsbr;
 
 /// Arguments of `epersist bench env`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchEnvArgs {
     /// Environment to step.
-    #[arg(long, value_enum, default_value_t = EnvName::Cartpole)]
+    #[arg(long, value_enum, default_value_t = EnvName::Twsbr)]
     pub env: EnvName,
     /// Number of environments in the VecEnv.
     #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=65536))]

@@ -2,13 +2,18 @@
 
 use std::path::{Path, PathBuf};
 
-use epersist_agent::config::A2cConfig;
+use epersist_agent::config::{A2cConfig, LrSchedule};
+use epersist_env::RobotEnvConfig;
 use serde::{Deserialize, Serialize};
 
 /// Environments `train` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum EnvName {
+    /// The paper's robot in rapier3d (the default).
+    Twsbr,
+    /// The wheeled-pendulum reduced model of the same robot.
+    Wheeled,
     /// Gymnasium's CartPole-v1 (for validating the learner).
     Cartpole,
 }
@@ -17,6 +22,8 @@ impl EnvName {
     /// The name as written in configs and checkpoints.
     pub fn as_str(self) -> &'static str {
         match self {
+            Self::Twsbr => "twsbr",
+            Self::Wheeled => "wheeled",
             Self::Cartpole => "cartpole",
         }
     }
@@ -59,6 +66,9 @@ pub struct TrainConfig {
     /// A2C hyper-parameters.
     #[serde(default)]
     pub agent: A2cConfig,
+    /// The robot simulation (`twsbr` and `wheeled`; ignored by `cartpole`).
+    #[serde(default)]
+    pub sim: RobotEnvConfig,
 }
 
 /// Evaluation seeds start here (plus the run seed), disjoint from training seeds `seed + i`.
@@ -77,7 +87,36 @@ impl TrainConfig {
                 target_return: None,
                 eval: EvalConfig::default(),
                 agent: A2cConfig::default(),
+                sim: RobotEnvConfig::default(),
             },
+            EnvName::Twsbr | EnvName::Wheeled => Self::robot_defaults(env),
+        }
+    }
+
+    /// The robot's training defaults: IMU noise and domain randomisation on, observation
+    /// normalisation, and the settings chosen by the measurements in the README.
+    fn robot_defaults(env: EnvName) -> Self {
+        let mut sim = RobotEnvConfig::default();
+        sim.randomize.enabled = true;
+        Self {
+            env,
+            seed: 0,
+            steps: 600_000,
+            envs: 16,
+            target_return: None,
+            eval: EvalConfig { interval_steps: 50_000, episodes: 20 },
+            agent: A2cConfig {
+                n_steps: 8,
+                gamma: 0.99,
+                gae_lambda: 0.95,
+                ent_coef: 0.0,
+                learning_rate: 1e-3,
+                lr_schedule: LrSchedule::Linear,
+                normalize_obs: true,
+                log_std_init: -0.5,
+                ..A2cConfig::default()
+            },
+            sim,
         }
     }
 
@@ -101,7 +140,8 @@ impl TrainConfig {
         }
         self.agent
             .validate()
-            .map_err(|e| ConfigError::Invalid { key: e.key, reason: e.reason })
+            .map_err(|e| ConfigError::Invalid { key: e.key, reason: e.reason })?;
+        self.sim.validate().map_err(|e| ConfigError::Invalid { key: e.key, reason: e.reason })
     }
 
     /// The configuration as TOML text.

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use epersist_agent::a2c::A2c;
-use epersist_env::{CartPole, Env, VecEnv};
+use epersist_env::{CartPole, Env, TwsbrEnv, VecEnv, WheeledEnv};
 use epersist_export::atomic::write_atomic;
 use epersist_export::{Checkpoint, Policy};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -94,6 +94,14 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
     match cfg.env {
         EnvName::Cartpole => run(cfg, opts, &dir, CartPole::new),
+        EnvName::Twsbr => {
+            let proto = TwsbrEnv::new(cfg.sim.clone())?;
+            run(cfg, opts, &dir, || proto.clone())
+        }
+        EnvName::Wheeled => {
+            let proto = WheeledEnv::new_wheeled(cfg.sim.clone())?;
+            run(cfg, opts, &dir, || proto.clone())
+        }
     }
 }
 

@@ -1,0 +1,151 @@
+//! The simulated MPU6050: true motion → the raw int16 counts its data registers would hold.
+
+use epersist_firmware::imu::{ImuScale, RawSample};
+use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad};
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// Sensor imperfections. Defaults: MPU-6000/6050 datasheet figures where it gives them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImuParams {
+    /// Gyro rate-noise density, °/s/√Hz (datasheet: 0.005).
+    pub gyro_noise_density: f32,
+    /// Accelerometer noise density, g/√Hz (datasheet: 400 µg/√Hz).
+    pub accel_noise_density: f32,
+    /// Digital low-pass filter bandwidth, Hz (`DLPF_CFG` = 3: 44 Hz accel, 42 Hz gyro, ≈ 5 ms delay).
+    pub dlpf_hz: f32,
+    /// Standard deviation of the gyro bias left after the Table 2 offset registers, °/s per
+    /// axis (assumption: 0.3; start-up zeroing removes it).
+    pub gyro_residual_std: f32,
+    /// Standard deviation of the accelerometer bias left after the offset registers, g per axis
+    /// (assumption: 0.02, i.e. 20 mg).
+    pub accel_residual_std: f32,
+    /// Gyro bias random walk, °/s/√s (assumption: 0.01; what zeroing cannot remove).
+    pub gyro_bias_walk: f32,
+    /// Noise on/off (off gives the exact quantised reading; tests use it).
+    pub noise: bool,
+}
+
+impl Default for ImuParams {
+    fn default() -> Self {
+        Self {
+            gyro_noise_density: 0.005,
+            accel_noise_density: 400e-6,
+            dlpf_hz: 44.0,
+            gyro_residual_std: 0.3,
+            accel_residual_std: 0.01,
+            gyro_bias_walk: 0.01,
+            noise: true,
+        }
+    }
+}
+
+/// One simulated MPU6050 unit: its residual biases, filter state and scale.
+#[derive(Debug, Clone)]
+pub struct ImuModel {
+    params: ImuParams,
+    scale: ImuScale,
+    dt: f32,
+    gyro_bias: [f32; 3],
+    accel_bias: [f32; 3],
+    lp_accel: [f32; 3],
+    lp_gyro: [f32; 3],
+    primed: bool,
+}
+
+fn normal(rng: &mut impl Rng) -> f32 {
+    StandardNormal.sample(rng)
+}
+
+impl ImuModel {
+    /// A unit sampled every `dt` seconds with the given scale; biases zero until [`ImuModel::draw_unit`].
+    pub fn new(params: ImuParams, scale: ImuScale, dt: f32) -> Self {
+        Self { params, scale, dt, gyro_bias: [0.0; 3], accel_bias: [0.0; 3], lp_accel: [0.0; 3], lp_gyro: [0.0; 3], primed: false }
+    }
+
+    /// The sensor parameters.
+    pub fn params(&self) -> &ImuParams {
+        &self.params
+    }
+
+    /// Draws this unit's residual biases (what is left after the offset registers) and forgets
+    /// the filter state. With noise off the residuals are zero.
+    pub fn draw_unit(&mut self, rng: &mut impl Rng) {
+        let (g, a) = if self.params.noise {
+            (deg_to_rad(self.params.gyro_residual_std), self.params.accel_residual_std * STANDARD_GRAVITY)
+        } else {
+            (0.0, 0.0)
+        };
+        self.gyro_bias = std::array::from_fn(|_| g * normal(rng));
+        self.accel_bias = std::array::from_fn(|_| a * normal(rng));
+        self.primed = false;
+    }
+
+    /// The current gyro bias, rad/s.
+    pub fn gyro_bias(&self) -> [f32; 3] {
+        self.gyro_bias
+    }
+
+    /// The accelerometer's residual bias, m/s².
+    pub fn accel_bias(&self) -> [f32; 3] {
+        self.accel_bias
+    }
+
+    /// One sample: true specific force (m/s²) and angular rate (rad/s), both in the chip's axes,
+    /// through the low-pass filter, biases, noise, quantisation and saturation.
+    pub fn sample(&mut self, specific_force: [f32; 3], rate: [f32; 3], rng: &mut impl Rng) -> RawSample {
+        let beta = 1.0 - (-std::f32::consts::TAU * self.params.dlpf_hz * self.dt).exp();
+        if !self.primed {
+            self.lp_accel = specific_force;
+            self.lp_gyro = rate;
+            self.primed = true;
+        }
+        for i in 0..3 {
+            self.lp_accel[i] += beta * (specific_force[i] - self.lp_accel[i]);
+            self.lp_gyro[i] += beta * (rate[i] - self.lp_gyro[i]);
+        }
+        let noise = self.params.noise;
+        let bw = self.params.dlpf_hz.sqrt();
+        let (gs, as_) = if noise {
+            (deg_to_rad(self.params.gyro_noise_density) * bw, self.params.accel_noise_density * STANDARD_GRAVITY * bw)
+        } else {
+            (0.0, 0.0)
+        };
+        if noise {
+            let walk = deg_to_rad(self.params.gyro_bias_walk) * self.dt.sqrt();
+            for b in &mut self.gyro_bias {
+                *b += walk * normal(rng);
+            }
+        }
+        let mut raw = RawSample::default();
+        for i in 0..3 {
+            let a = self.lp_accel[i] + self.accel_bias[i] + if noise { as_ * normal(rng) } else { 0.0 };
+            let g = self.lp_gyro[i] + self.gyro_bias[i] + if noise { gs * normal(rng) } else { 0.0 };
+            raw.accel[i] = quantise(a / self.scale.accel_si_per_lsb());
+            raw.gyro[i] = quantise(g / self.scale.gyro_si_per_lsb());
+        }
+        raw
+    }
+}
+
+/// Rounds to the nearest count and saturates to the int16 register range.
+fn quantise(counts: f32) -> i16 {
+    counts.round().clamp(f32::from(i16::MIN), f32::from(i16::MAX)) as i16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::rng_from_seed;
+
+    #[test]
+    fn saturates_instead_of_wrapping() {
+        let mut imu = ImuModel::new(ImuParams { noise: false, ..ImuParams::default() }, ImuScale::default(), 0.005);
+        let mut rng = rng_from_seed(0);
+        let raw = imu.sample([0.0, 0.0, 10.0 * STANDARD_GRAVITY], [0.0, 0.0, -20.0], &mut rng);
+        assert_eq!(raw.accel[2], i16::MAX);
+        assert_eq!(raw.gyro[2], i16::MIN);
+    }
+}

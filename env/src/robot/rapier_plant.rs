@@ -1,0 +1,285 @@
+//! The rapier3d robot: ground, a chassis carrying the pendulum mass, two wheels on revolute
+//! joints driven by force-based velocity motors.
+//!
+//! World axes: Z up, X along the axle (the chip's X), forward is −Y (the way a positive pitch
+//! leans: a right-handed rotation about +X tips +Z towards −Y). Wheels collide as spheres of the
+//! wheel radius (point contact, as a thin tyre gives, and far cheaper than cylinder contact); their
+//! mass properties are set explicitly as discs plus the reflected rotor inertia.
+
+use rapier3d::prelude::*;
+
+use super::motor::MotorDrive;
+use super::params::RobotParams;
+use super::plant::{Plant, PlantState};
+
+/// Physics settings, chosen with the accuracy check in the tests (pitch within 0.5° RMS of a
+/// 1 ms, high-iteration reference over a 5 s trajectory).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhysicsSettings {
+    /// Physics sub-steps per control period.
+    pub substeps: u32,
+    /// Solver iterations per sub-step.
+    pub solver_iterations: u32,
+    /// Internal PGS iterations per solver iteration.
+    pub pgs_iterations: u32,
+}
+
+impl Default for PhysicsSettings {
+    fn default() -> Self {
+        Self { substeps: 1, solver_iterations: 1, pgs_iterations: 1 }
+    }
+}
+
+#[derive(Clone)]
+struct Sets {
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    joints: ImpulseJointSet,
+    multibody: MultibodyJointSet,
+    islands: IslandManager,
+    broad_phase: BroadPhaseBvh,
+    narrow_phase: NarrowPhase,
+    soft: SoftBodySet,
+    ccd: CCDSolver,
+}
+
+#[derive(Clone, Copy)]
+struct Handles {
+    chassis: RigidBodyHandle,
+    wheels: [RigidBodyHandle; 2],
+    joints: [ImpulseJointHandle; 2],
+    chassis_collider: ColliderHandle,
+    ground_collider: ColliderHandle,
+}
+
+/// The rapier3d plant.
+pub struct RapierPlant {
+    settings: PhysicsSettings,
+    params: Option<RobotParams>,
+    template: Option<(Sets, Handles)>,
+    sets: Option<(Sets, Handles)>,
+    pipeline: PhysicsPipeline,
+    integration: IntegrationParameters,
+    imu_local: Vector,
+    com_local: Vector,
+    origin_y: f32,
+}
+
+impl Clone for RapierPlant {
+    fn clone(&self) -> Self {
+        // The pipeline holds only scratch buffers; a fresh one steps identically.
+        Self {
+            settings: self.settings,
+            params: self.params.clone(),
+            template: self.template.clone(),
+            sets: self.sets.clone(),
+            pipeline: PhysicsPipeline::new(),
+            integration: self.integration,
+            imu_local: self.imu_local,
+            com_local: self.com_local,
+            origin_y: self.origin_y,
+        }
+    }
+}
+
+impl RapierPlant {
+    /// A plant with the given physics settings (built on the first reset).
+    pub fn new(settings: PhysicsSettings) -> Self {
+        Self {
+            settings,
+            params: None,
+            template: None,
+            sets: None,
+            pipeline: PhysicsPipeline::new(),
+            integration: IntegrationParameters::default(),
+            imu_local: Vector::ZERO,
+            com_local: Vector::ZERO,
+            origin_y: 0.0,
+        }
+    }
+
+    /// The physics settings.
+    pub fn settings(&self) -> PhysicsSettings {
+        self.settings
+    }
+
+    fn build(p: &RobotParams) -> (Sets, Handles) {
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let mut joints = ImpulseJointSet::new();
+        let r = p.wheel_radius();
+        let ground = bodies.insert(RigidBodyBuilder::fixed());
+        let ground_collider = colliders.insert_with_parent(
+            ColliderBuilder::cuboid(100.0, 100.0, 0.05)
+                .translation(Vector::new(0.0, 0.0, -0.05))
+                .friction(p.friction)
+                .friction_combine_rule(CoefficientCombineRule::Min),
+            ground,
+            &mut bodies,
+        );
+        let [ix, iy, iz] = p.chassis_inertia();
+        let chassis = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(0.0, 0.0, r))
+                .can_sleep(false)
+                .additional_mass_properties(MassProperties::new(
+                    Vector::new(0.0, 0.0, p.chassis_com_height()),
+                    p.chassis_mass(),
+                    Vector::new(ix, iy, iz),
+                )),
+        );
+        // The body box starts 1 cm below the axle, so it reaches the ground before the robot
+        // lies flat.
+        let chassis_collider = colliders.insert_with_parent(
+            ColliderBuilder::cuboid(p.body_width / 2.0, p.body_depth / 2.0, p.body_height / 2.0)
+                .translation(Vector::new(0.0, 0.0, p.body_height / 2.0 - 0.01))
+                .density(0.0)
+                .friction(0.5),
+            chassis,
+            &mut bodies,
+        );
+        let i_axle = p.wheel_axle_inertia();
+        let i_diam = 0.25 * p.wheel_mass * r * r;
+        let mut wheels = [chassis; 2];
+        let mut jh = [ImpulseJointHandle::invalid(); 2];
+        for (k, side) in [-1.0f32, 1.0].into_iter().enumerate() {
+            let x = side * p.wheel_spacing / 2.0;
+            let w = bodies.insert(
+                RigidBodyBuilder::dynamic()
+                    .translation(Vector::new(x, 0.0, r))
+                    .can_sleep(false)
+                    .additional_mass_properties(MassProperties::new(Vector::ZERO, p.wheel_mass, Vector::new(i_axle, i_diam, i_diam))),
+            );
+            colliders.insert_with_parent(
+                ColliderBuilder::ball(r).density(0.0).friction(p.friction).friction_combine_rule(CoefficientCombineRule::Min),
+                w,
+                &mut bodies,
+            );
+            let joint = RevoluteJointBuilder::new(Vector::X)
+                .local_anchor1(Vector::new(x, 0.0, 0.0))
+                .local_anchor2(Vector::ZERO)
+                .contacts_enabled(false)
+                .motor_model(MotorModel::ForceBased)
+                .motor_velocity(0.0, 0.0)
+                .motor_max_force(1e3);
+            jh[k] = joints.insert(chassis, w, joint, true);
+            wheels[k] = w;
+        }
+        let sets = Sets {
+            bodies,
+            colliders,
+            joints,
+            multibody: MultibodyJointSet::new(),
+            islands: IslandManager::new(),
+            broad_phase: BroadPhaseBvh::new(),
+            narrow_phase: NarrowPhase::new(),
+            soft: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+        };
+        (sets, Handles { chassis, wheels, joints: jh, chassis_collider, ground_collider })
+    }
+}
+
+impl Plant for RapierPlant {
+    fn reset(&mut self, params: &RobotParams, pitch: f32) {
+        if self.params.as_ref() != Some(params) || self.template.is_none() {
+            self.template = Some(Self::build(params));
+            self.params = Some(params.clone());
+            self.imu_local = Vector::new(0.0, 0.0, params.imu_height);
+            self.com_local = Vector::new(0.0, 0.0, params.chassis_com_height());
+        }
+        let Some(template) = &self.template else { return };
+        let (mut sets, h) = template.clone();
+        let r = params.wheel_radius();
+        let rot = Rotation::from_rotation_x(pitch);
+        if let Some(c) = sets.bodies.get_mut(h.chassis) {
+            c.set_position(Pose::from_parts(Vector::new(0.0, 0.0, r), rot), true);
+        }
+        for (k, side) in [-1.0f32, 1.0].into_iter().enumerate() {
+            if let Some(w) = sets.bodies.get_mut(h.wheels[k]) {
+                w.set_position(Pose::from_parts(Vector::new(side * params.wheel_spacing / 2.0, 0.0, r), rot), true);
+            }
+        }
+        self.origin_y = 0.0;
+        self.sets = Some((sets, h));
+    }
+
+    fn set_drives(&mut self, left: MotorDrive, right: MotorDrive) {
+        let Some((sets, h)) = &mut self.sets else { return };
+        for (jh, d) in h.joints.iter().zip([left, right]) {
+            if let Some(j) = sets.joints.get_mut(*jh, true) {
+                if let Some(rev) = j.data.as_revolute_mut() {
+                    rev.set_motor_velocity(d.target, d.factor);
+                }
+            }
+        }
+    }
+
+    fn step(&mut self, dt: f32) {
+        let Some((sets, _)) = &mut self.sets else { return };
+        let n = self.settings.substeps.max(1);
+        self.integration.dt = dt / n as f32;
+        self.integration.num_solver_iterations = self.settings.solver_iterations.max(1) as usize;
+        self.integration.num_internal_pgs_iterations = self.settings.pgs_iterations.max(1) as usize;
+        // Centimetre-scale robot: rapier's tolerances scale with the length unit.
+        self.integration.length_unit = 0.05;
+        let gravity = Vector::new(0.0, 0.0, -epersist_firmware::units::STANDARD_GRAVITY);
+        for _ in 0..n {
+            self.pipeline.step(
+                gravity,
+                &self.integration,
+                &mut sets.islands,
+                &mut sets.broad_phase,
+                &mut sets.narrow_phase,
+                &mut sets.bodies,
+                &mut sets.colliders,
+                &mut sets.joints,
+                &mut sets.multibody,
+                &mut sets.soft,
+                &mut sets.ccd,
+                &(),
+                &(),
+            );
+        }
+    }
+
+    fn state(&self) -> PlantState {
+        let Some((sets, h)) = &self.sets else { return PlantState::default() };
+        let c = &sets.bodies[h.chassis];
+        let q = *c.rotation();
+        let inv = q.inverse();
+        let zb = q * Vector::Z;
+        let xb = q * Vector::X;
+        let omega = c.angvel();
+        let omega_body = inv * omega;
+        let arm = q * (self.imu_local - self.com_local);
+        let v_imu = c.linvel() + omega.cross(arm);
+        // Row i of Rᵀ is body axis i expressed in the world.
+        let rows = [xb, q * Vector::Y, zb];
+        let wheel_speed = h
+            .wheels
+            .iter()
+            .map(|w| (sets.bodies[*w].angvel() - omega).dot(xb))
+            .sum::<f32>()
+            / 2.0;
+        let mid = (sets.bodies[h.wheels[0]].translation() + sets.bodies[h.wheels[1]].translation()) * 0.5;
+        let vmid = (sets.bodies[h.wheels[0]].linvel() + sets.bodies[h.wheels[1]].linvel()) * 0.5;
+        let on_ground = sets
+            .narrow_phase
+            .contact_pair(h.chassis_collider, h.ground_collider)
+            .is_some_and(|p| p.has_any_active_contact());
+        PlantState {
+            pitch: (-zb.y).atan2(zb.z),
+            pitch_rate: omega_body.x,
+            omega_body: omega_body.to_array(),
+            imu_velocity: v_imu.to_array(),
+            world_to_body: rows.map(|r| r.to_array()),
+            wheel_speed,
+            position: -(mid.y - self.origin_y),
+            speed: -vmid.y,
+            yaw: xb.y.atan2(xb.x),
+            body_on_ground: on_ground,
+        }
+    }
+}

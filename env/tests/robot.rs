@@ -1,0 +1,227 @@
+//! The simulated robot behaves like the paper's robot should: it falls without control, a
+//! full-state feedback law holds it, rapier and the wheeled model agree, and its MPU6050 reads
+//! what a real one would after the firmware's conversion and zeroing.
+
+use epersist_env::robot::imu::{ImuModel, ImuParams};
+use epersist_env::robot::{Plant, RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
+use epersist_env::rng::rng_from_seed;
+use epersist_env::{Env, VecEnv};
+use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad, rad_to_deg};
+use epersist_firmware::{Sensing, SensingConfig, SensingOutput};
+
+fn quiet() -> RobotEnvConfig {
+    RobotEnvConfig { imu: ImuParams { noise: false, ..ImuParams::default() }, ..RobotEnvConfig::default() }
+}
+
+/// Seconds until the uncontrolled robot passes the 30° cut-off from `pitch0`, at tick resolution.
+fn fall_time<P: Plant>(env: &mut RobotEnv<P>, pitch0: f32) -> f32 {
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset_with_pitch(Some(0), pitch0, &mut obs).unwrap();
+    for k in 1..=2000 {
+        let s = env.step(&[0.0], &mut obs).unwrap();
+        if s.terminated {
+            return k as f32 * env.config().control_dt * env.config().decision_ticks as f32;
+        }
+    }
+    f32::INFINITY
+}
+
+/// A hand-written full-state feedback law on the simulator's truth (pitch, pitch rate, forward
+/// speed, position): positive pitch drives the wheels forward under the falling body.
+fn feedback(env: &impl TruthEnv) -> f32 {
+    let t = env.truth_state();
+    15.0 * t.0 + 0.8 * t.1 + 3.0 * t.2 + 1.0 * t.3
+}
+
+trait TruthEnv {
+    fn truth_state(&self) -> (f32, f32, f32, f32);
+}
+
+impl<P: Plant> TruthEnv for RobotEnv<P> {
+    fn truth_state(&self) -> (f32, f32, f32, f32) {
+        let t = self.truth();
+        (t.pitch, t.pitch_rate, t.speed, t.position)
+    }
+}
+
+/// Pitch trajectory (one value per decision) under the feedback law from `pitch0`.
+fn controlled<P: Plant>(env: &mut RobotEnv<P>, pitch0: f32, decisions: usize) -> Vec<f32> {
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset_with_pitch(Some(0), pitch0, &mut obs).unwrap();
+    let mut out = Vec::new();
+    for _ in 0..decisions {
+        let u = feedback(env);
+        let s = env.step(&[u], &mut obs).unwrap();
+        out.push(env.truth().pitch);
+        if s.terminated {
+            break;
+        }
+    }
+    out
+}
+
+fn rms_deg(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    rad_to_deg((a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>() / n as f32).sqrt())
+}
+
+#[test]
+fn uncontrolled_robot_falls_and_both_models_agree_on_the_fall_time() {
+    let cfg = RobotEnvConfig { decision_ticks: 1, ..quiet() };
+    let rapier = fall_time(&mut TwsbrEnv::new(cfg.clone()).unwrap(), deg_to_rad(5.0));
+    let wheeled = fall_time(&mut WheeledEnv::new_wheeled(cfg).unwrap(), deg_to_rad(5.0));
+    assert!(rapier.is_finite() && wheeled.is_finite(), "did not fall: rapier {rapier}, wheeled {wheeled}");
+    assert!(rapier < 2.0, "a 7 cm pendulum falls from 5° in well under 2 s, took {rapier}");
+    assert!((rapier - wheeled).abs() <= 0.25 * rapier, "fall times differ: rapier {rapier} s, wheeled {wheeled} s");
+}
+
+#[test]
+fn full_state_feedback_holds_the_rapier_robot_for_10_s() {
+    let mut env = TwsbrEnv::new(quiet()).unwrap();
+    let traj = controlled(&mut env, deg_to_rad(5.0), 1000);
+    assert_eq!(traj.len(), 1000, "fell after {} decisions", traj.len());
+    let last = rad_to_deg(traj.last().unwrap().abs());
+    assert!(last < 1.0, "still {last}° off upright after 10 s");
+}
+
+#[test]
+fn rapier_and_the_wheeled_model_agree_in_the_linear_range() {
+    let cfg = quiet();
+    let r = controlled(&mut TwsbrEnv::new(cfg.clone()).unwrap(), deg_to_rad(3.0), 300);
+    let w = controlled(&mut WheeledEnv::new_wheeled(cfg).unwrap(), deg_to_rad(3.0), 300);
+    assert_eq!((r.len(), w.len()), (300, 300));
+    let rms = rms_deg(&r, &w);
+    assert!(rms < 0.25, "rapier and wheeled pitch differ by {rms}° RMS over 3 s");
+}
+
+#[test]
+fn default_physics_settings_are_within_half_a_degree_of_a_fine_reference() {
+    let mut fine = quiet();
+    fine.physics.substeps = 5; // 1 ms
+    fine.physics.solver_iterations = 8;
+    let reference = controlled(&mut TwsbrEnv::new(fine).unwrap(), deg_to_rad(10.0), 500);
+    let ours = controlled(&mut TwsbrEnv::new(quiet()).unwrap(), deg_to_rad(10.0), 500);
+    assert_eq!((reference.len(), ours.len()), (500, 500));
+    let rms = rms_deg(&reference, &ours);
+    assert!(rms < 0.5, "default settings are {rms}° RMS from the 1 ms reference over 5 s");
+}
+
+/// Raw samples of a still chip tilted by `pitch`, through the IMU model (noise, gyro residual
+/// and drift, accel residual per `imu`), into the firmware's sensing; returns the last attitude,
+/// the mean converted accel, and the unit's accel residual.
+fn still_chip(pitch: f32, seed: u64, imu: ImuParams) -> (epersist_firmware::Attitude, [f32; 3], [f32; 3]) {
+    let dt = 0.005;
+    let mut sensing = Sensing::new(SensingConfig::default()).unwrap();
+    let mut imu = ImuModel::new(imu, *sensing.scale(), dt);
+    let mut rng = rng_from_seed(seed);
+    imu.draw_unit(&mut rng);
+    let (s, c) = pitch.sin_cos();
+    let f = [0.0, STANDARD_GRAVITY * s, STANDARD_GRAVITY * c];
+    let mut last = None;
+    let mut mean = [0.0f32; 3];
+    let n = 600;
+    for _ in 0..(n + 200) {
+        let raw = imu.sample(f, [0.0; 3], &mut rng);
+        let si = sensing.scale().to_si(&raw);
+        if let SensingOutput::Attitude(a) = sensing.update(&raw) {
+            last = Some(a);
+            for i in 0..3 {
+                mean[i] += si.accel[i] / n as f32;
+            }
+        }
+    }
+    (last.expect("zeroing finished"), mean, imu.accel_bias())
+}
+
+#[test]
+fn simulated_imu_at_rest_reads_one_g_and_no_rate_after_zeroing() {
+    for seed in 0..5 {
+        let (a, accel, _) = still_chip(0.0, seed, ImuParams::default());
+        let g = accel[2] / STANDARD_GRAVITY;
+        assert!((g - 1.0).abs() < 0.05, "seed {seed}: vertical axis reads {g} g");
+        assert!(rad_to_deg(a.pitch_rate).abs() < 0.2, "seed {seed}: rate {}°/s after zeroing", rad_to_deg(a.pitch_rate));
+    }
+}
+
+#[test]
+fn held_tilt_is_estimated_within_one_degree() {
+    let tilt = deg_to_rad(8.0);
+    for seed in 0..5 {
+        // A unit whose accelerometer the offset registers cancel exactly: noise, gyro residual
+        // and gyro drift remain, and the filter must still land within 1°.
+        let calibrated = ImuParams { accel_residual_std: 0.0, ..ImuParams::default() };
+        let (a, _, _) = still_chip(tilt, seed, calibrated);
+        let err = rad_to_deg(a.pitch - tilt);
+        assert!(err.abs() < 1.0, "seed {seed}: filter pitch off by {err}°");
+        // With the default accelerometer residual, the only extra error is the tilt that the
+        // residual itself fakes (the filter cannot know it), to within noise.
+        let (a, _, b) = still_chip(tilt, seed, ImuParams::default());
+        let g = STANDARD_GRAVITY;
+        let faked = (g * tilt.sin() + b[1]).atan2(g * tilt.cos() + b[2]) - tilt;
+        let err = rad_to_deg(a.pitch - tilt - faked);
+        assert!(err.abs() < 0.3, "seed {seed}: {err}° beyond the residual's own {}°", rad_to_deg(faked));
+    }
+}
+
+#[test]
+fn randomisation_is_reproducible_per_seed() {
+    let mut cfg = RobotEnvConfig::default();
+    cfg.randomize.enabled = true;
+    let run = |seed: u64| {
+        let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
+        let mut obs = vec![0.0; env.observation_space().dim()];
+        env.reset(Some(seed), &mut obs).unwrap();
+        let mut trace = obs.clone();
+        for _ in 0..20 {
+            env.step(&[0.05], &mut obs).unwrap();
+            trace.extend_from_slice(&obs);
+        }
+        (env.episode_params().clone(), trace)
+    };
+    let (p1, t1) = run(11);
+    let (p2, t2) = run(11);
+    let (p3, _) = run(12);
+    assert_eq!(p1, p2);
+    assert_eq!(t1, t2);
+    assert_ne!(p1, p3);
+    assert_ne!(p1, RobotParams::default());
+}
+
+#[test]
+fn robot_vec_env_is_identical_for_one_and_two_threads() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut cfg = RobotEnvConfig::default();
+            cfg.randomize.enabled = true;
+            let mut v = VecEnv::from_fn(4, |_| TwsbrEnv::new(cfg.clone()).unwrap()).unwrap().with_chunk(1);
+            v.reset(5).unwrap();
+            let mut out = Vec::new();
+            for k in 0..200 {
+                let a: Vec<f32> = (0..4).map(|i| ((k * 7 + i * 3) % 11) as f32 / 5.0 - 1.0).collect();
+                v.step(&a).unwrap();
+                out.extend_from_slice(v.obs());
+            }
+            out
+        })
+    };
+    assert_eq!(run(1), run(2));
+}
+
+#[test]
+fn bad_configuration_names_the_key() {
+    let mut cfg = RobotEnvConfig::default();
+    cfg.robot.wheel_diameter = -0.05;
+    let e = TwsbrEnv::new(cfg).err().unwrap().to_string();
+    assert!(e.contains("sim.robot.wheel_diameter"), "{e}");
+    let cfg = RobotEnvConfig { control_dt: 0.0, ..RobotEnvConfig::default() };
+    assert!(TwsbrEnv::new(cfg).err().unwrap().to_string().contains("sim.control_dt"));
+}
+
+#[test]
+fn nan_actions_are_refused() {
+    let mut env = TwsbrEnv::new(quiet()).unwrap();
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset(Some(0), &mut obs).unwrap();
+    assert!(env.step(&[f32::NAN], &mut obs).is_err());
+}
