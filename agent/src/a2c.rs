@@ -32,7 +32,9 @@ pub enum AgentError {
     #[error("environment: {0}")]
     Env(#[from] EnvError),
     /// A loss, gradient or parameter became NaN or infinite; parameters were left as before it.
-    #[error("non-finite {what} in update {update}: training stopped, parameters kept from update {last_good}")]
+    #[error(
+        "non-finite {what} in update {update}: training stopped, parameters kept from update {last_good}"
+    )]
     NonFinite {
         /// What went non-finite (`loss`, `gradient`, `parameters`).
         what: &'static str,
@@ -69,11 +71,18 @@ fn action_spec(space: &Space) -> Result<ActionSpec, AgentError> {
         Space::Discrete(n) if *n >= 2 => Ok(ActionSpec::Discrete { n: *n }),
         Space::Box(b) if b.dim() >= 1 => {
             if b.low().iter().chain(b.high()).any(|v| !v.is_finite()) {
-                return Err(AgentError::Unsupported("continuous actions need finite bounds".into()));
+                return Err(AgentError::Unsupported(
+                    "continuous actions need finite bounds".into(),
+                ));
             }
-            Ok(ActionSpec::Box { low: b.low().to_vec(), high: b.high().to_vec() })
+            Ok(ActionSpec::Box {
+                low: b.low().to_vec(),
+                high: b.high().to_vec(),
+            })
         }
-        other => Err(AgentError::Unsupported(format!("unsupported action space {other:?}"))),
+        other => Err(AgentError::Unsupported(format!(
+            "unsupported action space {other:?}"
+        ))),
     }
 }
 
@@ -107,10 +116,17 @@ pub const RECENT_EPISODES: usize = 20;
 
 impl A2c {
     /// A fresh learner for environments shaped like `env`, `n_envs` of them, seeded by `seed`.
-    pub fn new<E: Env>(config: A2cConfig, env: &E, n_envs: usize, seed: u64) -> Result<Self, AgentError> {
+    pub fn new<E: Env>(
+        config: A2cConfig,
+        env: &E,
+        n_envs: usize,
+        seed: u64,
+    ) -> Result<Self, AgentError> {
         config.validate()?;
         if n_envs == 0 {
-            return Err(AgentError::Unsupported("at least one environment is needed".into()));
+            return Err(AgentError::Unsupported(
+                "at least one environment is needed".into(),
+            ));
         }
         let obs_dim = env.observation_space().dim();
         let action = action_spec(env.action_space())?;
@@ -130,11 +146,19 @@ impl A2c {
             init::init_network(&mut store, "critic", init::VALUE_GAIN, &mut rng);
         }
         let optimizer = Optimizer::new(config.optimizer.clone(), store.len());
-        let normalizer = config.normalize_obs.then(|| ObsNormalizer::new(obs_dim, config.obs_clip));
+        let normalizer = config
+            .normalize_obs
+            .then(|| ObsNormalizer::new(obs_dim, config.obs_clip));
         let mut agent = Self {
             buffer: RolloutBuffer::new(config.n_steps, n_envs, obs_dim, action.flat_dim()),
-            actor: Mlp { layers: Vec::new(), activation: config.activation },
-            critic: Mlp { layers: Vec::new(), activation: config.activation },
+            actor: Mlp {
+                layers: Vec::new(),
+                activation: config.activation,
+            },
+            critic: Mlp {
+                layers: Vec::new(),
+                activation: config.activation,
+            },
             config,
             obs_dim,
             action,
@@ -219,7 +243,8 @@ impl A2c {
 
     /// Mean return of the last [`RECENT_EPISODES`] finished training episodes, if that many finished.
     pub fn recent_mean_return(&self) -> Option<f64> {
-        (self.recent.len() == RECENT_EPISODES).then(|| self.recent.iter().sum::<f64>() / RECENT_EPISODES as f64)
+        (self.recent.len() == RECENT_EPISODES)
+            .then(|| self.recent.iter().sum::<f64>() / RECENT_EPISODES as f64)
     }
 
     /// Restores counters, normaliser, optimizer state and generator (used by checkpoint loading).
@@ -262,11 +287,22 @@ impl A2c {
             .map(|(k, w)| epersist_export::Dense {
                 d_in: w[0],
                 d_out: w[1],
-                weight: self.store.get(&format!("{prefix}.{k}.weight")).unwrap_or_default().to_vec(),
-                bias: self.store.get(&format!("{prefix}.{k}.bias")).unwrap_or_default().to_vec(),
+                weight: self
+                    .store
+                    .get(&format!("{prefix}.{k}.weight"))
+                    .unwrap_or_default()
+                    .to_vec(),
+                bias: self
+                    .store
+                    .get(&format!("{prefix}.{k}.bias"))
+                    .unwrap_or_default()
+                    .to_vec(),
             })
             .collect();
-        Mlp { layers, activation: self.config.activation }
+        Mlp {
+            layers,
+            activation: self.config.activation,
+        }
     }
 
     /// Normalises raw observations in place with the current statistics (no update).
@@ -285,7 +321,10 @@ impl A2c {
     }
 
     fn check_envs<E: Env>(&self, envs: &VecEnv<E>) -> Result<(), AgentError> {
-        if envs.len() != self.n_envs || envs.obs_dim() != self.obs_dim || envs.act_dim() != self.action.flat_dim() {
+        if envs.len() != self.n_envs
+            || envs.obs_dim() != self.obs_dim
+            || envs.act_dim() != self.action.flat_dim()
+        {
             return Err(AgentError::Unsupported(format!(
                 "the agent was built for {} envs with {} observations and {} actions, got {} with {} and {}",
                 self.n_envs,
@@ -366,9 +405,9 @@ impl A2c {
             self.steps += n as u64;
             let rewards = envs.rewards().to_vec();
             let mut final_values = vec![0.0f32; 1];
-            for e in 0..n {
+            for (e, &reward) in rewards.iter().enumerate() {
                 let truncated = envs.truncated()[e] && !envs.terminated()[e];
-                let mut r = rewards[e];
+                let mut r = reward;
                 if truncated {
                     // Bootstrap on truncation (SB3): the time limit is not a terminal state.
                     let mut fin = envs.final_obs()[e * od..(e + 1) * od].to_vec();
@@ -391,7 +430,8 @@ impl A2c {
         let obs = std::mem::take(&mut self.last_obs);
         self.values_of(&obs, &mut values);
         self.last_obs = obs;
-        self.buffer.compute_gae(&values, self.config.gamma, self.config.gae_lambda);
+        self.buffer
+            .compute_gae(&values, self.config.gamma, self.config.gae_lambda);
         Ok(())
     }
 
@@ -419,26 +459,39 @@ impl A2c {
             adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
         }
         let model = self.store.load_into(self.model.clone(), &dev);
-        let obs = Tensor::<2>::from_data(TensorData::new(self.buffer.obs.clone(), [b, self.obs_dim]), &dev);
+        let obs = Tensor::<2>::from_data(
+            TensorData::new(self.buffer.obs.clone(), [b, self.obs_dim]),
+            &dev,
+        );
         let adv_t = Tensor::<2>::from_data(TensorData::new(adv, [b, 1]), &dev);
-        let ret_t = Tensor::<2>::from_data(TensorData::new(self.buffer.returns.clone(), [b, 1]), &dev);
+        let ret_t =
+            Tensor::<2>::from_data(TensorData::new(self.buffer.returns.clone(), [b, 1]), &dev);
         // Forward: [b, obs_dim] → actor outputs [b, k] and values [b, 1].
         let out = model.actor.forward(obs.clone());
         let values = model.critic.forward(obs);
         let (log_prob, entropy) = match &self.action {
             ActionSpec::Box { .. } => {
-                let acts = Tensor::<2>::from_data(TensorData::new(self.buffer.actions.clone(), [b, k]), &dev);
+                let acts = Tensor::<2>::from_data(
+                    TensorData::new(self.buffer.actions.clone(), [b, k]),
+                    &dev,
+                );
                 let log_std = model.log_std.as_ref().map(|p| p.val()).ok_or_else(|| {
                     AgentError::Unsupported("continuous policy without log_std".into())
                 })?;
-                (distribution::gaussian_log_prob_t(acts, out, log_std.clone()), distribution::gaussian_entropy_t(log_std))
+                (
+                    distribution::gaussian_log_prob_t(acts, out, log_std.clone()),
+                    distribution::gaussian_entropy_t(log_std),
+                )
             }
             ActionSpec::Discrete { .. } => {
                 let mut one_hot = vec![0.0f32; b * k];
                 for (i, a) in self.buffer.actions.iter().enumerate() {
                     one_hot[i * k + *a as usize] = 1.0;
                 }
-                distribution::categorical_t(out, Tensor::<2>::from_data(TensorData::new(one_hot, [b, k]), &dev))
+                distribution::categorical_t(
+                    out,
+                    Tensor::<2>::from_data(TensorData::new(one_hot, [b, k]), &dev),
+                )
             }
         };
         // The loss as SB3 writes it: policy gradient, value MSE × vf_coef, −entropy × ent_coef.
@@ -450,12 +503,24 @@ impl A2c {
             + entropy_loss.mul_scalar(self.config.ent_coef);
         let grads = loss.backward();
         let mut g = ParamStore::grads_of(&model, &grads);
-        let scalars = Tensor::cat(vec![policy_loss.detach(), value_loss.detach(), entropy.detach(), loss.detach()], 0)
-            .into_data()
-            .try_into_vec::<f32>()
-            .map_err(|e| AgentError::Unsupported(format!("reading the loss: {e:?}")))?;
+        let scalars = Tensor::cat(
+            vec![
+                policy_loss.detach(),
+                value_loss.detach(),
+                entropy.detach(),
+                loss.detach(),
+            ],
+            0,
+        )
+        .into_data()
+        .try_into_vec::<f32>()
+        .map_err(|e| AgentError::Unsupported(format!("reading the loss: {e:?}")))?;
         let update = self.updates + 1;
-        let non_finite = |what| AgentError::NonFinite { what, update, last_good: self.updates };
+        let non_finite = |what| AgentError::NonFinite {
+            what,
+            update,
+            last_good: self.updates,
+        };
         if scalars.iter().any(|v| !v.is_finite()) {
             return Err(non_finite("loss"));
         }
@@ -505,7 +570,9 @@ impl A2c {
 
     /// The Burn module with the current parameters on the plain device (for tests and tools).
     pub fn module(&self) -> ActorCritic {
-        self.store.load_into(self.model.clone(), &device::cpu()).valid()
+        self.store
+            .load_into(self.model.clone(), &device::cpu())
+            .valid()
     }
 
     /// Replaces a parameter value (for fault-injection tests of the NaN guard).
@@ -520,8 +587,16 @@ pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
     let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / n;
     let my = mean(&mut target.iter().map(|&v| f64::from(v)));
     let vy = mean(&mut target.iter().map(|&v| (f64::from(v) - my).powi(2)));
-    let diff: Vec<f64> = target.iter().zip(pred).map(|(y, p)| f64::from(y - p)).collect();
+    let diff: Vec<f64> = target
+        .iter()
+        .zip(pred)
+        .map(|(y, p)| f64::from(y - p))
+        .collect();
     let md = diff.iter().sum::<f64>() / n;
     let vd = diff.iter().map(|d| (d - md).powi(2)).sum::<f64>() / n;
-    if vy == 0.0 { f32::NAN } else { (1.0 - vd / vy) as f32 }
+    if vy == 0.0 {
+        f32::NAN
+    } else {
+        (1.0 - vd / vy) as f32
+    }
 }

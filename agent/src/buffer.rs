@@ -59,11 +59,15 @@ impl RolloutBuffer {
     /// rewards were stored, so a `done` here never carries value across an episode boundary.
     pub fn compute_gae(&mut self, last_values: &[f32], gamma: f32, lambda: f32) {
         let n = self.n_envs;
-        for e in 0..n {
+        for (e, &last) in last_values.iter().enumerate().take(n) {
             let mut gae = 0.0f32;
             for t in (0..self.n_steps).rev() {
                 let i = t * n + e;
-                let next_value = if t + 1 == self.n_steps { last_values[e] } else { self.values[i + n] };
+                let next_value = if t + 1 == self.n_steps {
+                    last
+                } else {
+                    self.values[i + n]
+                };
                 let not_done = if self.dones[i] { 0.0 } else { 1.0 };
                 let delta = self.rewards[i] + gamma * next_value * not_done - self.values[i];
                 gae = delta + gamma * lambda * not_done * gae;
@@ -93,11 +97,13 @@ mod tests {
         // t1: δ = 4.6 − 3 = 1.6 (done: no bootstrap from t2), A = 1.6.
         // t0: δ = 1 + 0.9·3 − 2 = 1.7, A = 1.7 + 0.45·1.6 = 2.42.
         let want = [2.42, 1.6, 3.25, -5.0];
-        for (a, w) in b.advantages.iter().zip(want) {
-            assert!((a - w).abs() < 1e-5, "{:?} vs {want:?}", b.advantages);
-        }
-        for i in 0..4 {
-            assert!((b.returns[i] - (want[i] + b.values[i])).abs() < 1e-5);
+        for (i, w) in want.iter().enumerate() {
+            assert!(
+                (b.advantages[i] - w).abs() < 1e-5,
+                "{:?} vs {want:?}",
+                b.advantages
+            );
+            assert!((b.returns[i] - (w + b.values[i])).abs() < 1e-5);
         }
     }
 

@@ -52,24 +52,58 @@ impl A2c {
         let mut tensors = BTreeMap::new();
         let store = self.params();
         for slot in &store.slots {
-            tensors.insert(slot.name.clone(), Tensor { shape: slot.shape.clone(), data: store.values[slot.range()].to_vec() });
+            tensors.insert(
+                slot.name.clone(),
+                Tensor {
+                    shape: slot.shape.clone(),
+                    data: store.values[slot.range()].to_vec(),
+                },
+            );
         }
         let (s1, s2) = self.optimizer().state();
-        tensors.insert("optim.s1".into(), Tensor { shape: vec![s1.len()], data: s1.to_vec() });
+        tensors.insert(
+            "optim.s1".into(),
+            Tensor {
+                shape: vec![s1.len()],
+                data: s1.to_vec(),
+            },
+        );
         if !s2.is_empty() {
-            tensors.insert("optim.s2".into(), Tensor { shape: vec![s2.len()], data: s2.to_vec() });
+            tensors.insert(
+                "optim.s2".into(),
+                Tensor {
+                    shape: vec![s2.len()],
+                    data: s2.to_vec(),
+                },
+            );
         }
         let norm = self.normalizer();
         if let Some(n) = norm {
             let f = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<_>>();
-            tensors.insert("obs_norm.mean".into(), Tensor { shape: vec![n.mean().len()], data: f(n.mean()) });
-            tensors.insert("obs_norm.var".into(), Tensor { shape: vec![n.var().len()], data: f(n.var()) });
+            tensors.insert(
+                "obs_norm.mean".into(),
+                Tensor {
+                    shape: vec![n.mean().len()],
+                    data: f(n.mean()),
+                },
+            );
+            tensors.insert(
+                "obs_norm.var".into(),
+                Tensor {
+                    shape: vec![n.var().len()],
+                    data: f(n.var()),
+                },
+            );
         }
         let agent = AgentState {
             config: self.config().clone(),
             optimizer_steps: self.optimizer().steps(),
             rng: serde_json::to_string(self.rng()).unwrap_or_default(),
-            normalizer: norm.map(|n| NormState { mean: n.mean().to_vec(), var: n.var().to_vec(), count: n.count() }),
+            normalizer: norm.map(|n| NormState {
+                mean: n.mean().to_vec(),
+                var: n.var().to_vec(),
+                count: n.count(),
+            }),
             recent_returns: self.recent_returns(),
         };
         let meta = CheckpointMeta {
@@ -85,7 +119,11 @@ impl A2c {
                 critic_hidden: self.config().hidden.clone(),
                 activation: self.config().activation,
             },
-            obs_norm: norm.map(|n| ObsNormSpec { clip: n.clip(), epsilon: n.epsilon(), count: n.count() }),
+            obs_norm: norm.map(|n| ObsNormSpec {
+                clip: n.clip(),
+                epsilon: n.epsilon(),
+                count: n.count(),
+            }),
             steps: self.steps(),
             updates: self.updates(),
             episodes: self.episodes(),
@@ -100,9 +138,17 @@ impl A2c {
 
     /// A learner restored from a checkpoint, for `n_envs` environments shaped like `env`:
     /// parameters, optimizer state, normaliser, generator and counters all continue.
-    pub fn from_checkpoint<E: Env>(ck: &Checkpoint, env: &E, n_envs: usize) -> Result<Self, AgentError> {
-        let state: AgentState = serde_json::from_value(ck.meta.state["agent"].clone())
-            .map_err(|e| bad(format!("checkpoint has no usable agent state (is it a training checkpoint?): {e}")))?;
+    pub fn from_checkpoint<E: Env>(
+        ck: &Checkpoint,
+        env: &E,
+        n_envs: usize,
+    ) -> Result<Self, AgentError> {
+        let state: AgentState =
+            serde_json::from_value(ck.meta.state["agent"].clone()).map_err(|e| {
+                bad(format!(
+                    "checkpoint has no usable agent state (is it a training checkpoint?): {e}"
+                ))
+            })?;
         let rng: AgentRng = serde_json::from_str(&state.rng)
             .map_err(|e| bad(format!("checkpoint's generator state is unreadable: {e}")))?;
         let mut agent = A2c::new(state.config.clone(), env, n_envs, 0)?;
@@ -122,15 +168,38 @@ impl A2c {
             values[slot.range()].copy_from_slice(&t.data);
         }
         let n = values.len();
-        let take = |name: &str| ck.tensors.get(name).map(|t| t.data.clone()).unwrap_or_default();
-        let optimizer = Optimizer::from_state(state.config.optimizer.clone(), n, take("optim.s1"), take("optim.s2"), state.optimizer_steps)
-            .ok_or_else(|| bad("optimizer state does not match the parameters"))?;
+        let take = |name: &str| {
+            ck.tensors
+                .get(name)
+                .map(|t| t.data.clone())
+                .unwrap_or_default()
+        };
+        let optimizer = Optimizer::from_state(
+            state.config.optimizer.clone(),
+            n,
+            take("optim.s1"),
+            take("optim.s2"),
+            state.optimizer_steps,
+        )
+        .ok_or_else(|| bad("optimizer state does not match the parameters"))?;
         let normalizer = match (state.config.normalize_obs, state.normalizer) {
-            (true, Some(s)) if s.mean.len() == agent.obs_dim() && s.var.len() == agent.obs_dim() => Some(
-                ObsNormalizer::from_stats(s.mean, s.var, s.count, state.config.obs_clip, ObsNormalizer::EPSILON),
-            ),
+            (true, Some(s))
+                if s.mean.len() == agent.obs_dim() && s.var.len() == agent.obs_dim() =>
+            {
+                Some(ObsNormalizer::from_stats(
+                    s.mean,
+                    s.var,
+                    s.count,
+                    state.config.obs_clip,
+                    ObsNormalizer::EPSILON,
+                ))
+            }
             (false, None) => None,
-            _ => return Err(bad("observation normaliser state does not match the configuration")),
+            _ => {
+                return Err(bad(
+                    "observation normaliser state does not match the configuration",
+                ));
+            }
         };
         agent.restore(
             values,

@@ -91,7 +91,10 @@ impl A2cConfig {
     /// Checks every value; the error names the first bad key (prefixed `agent.`).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| {
-            Err(ConfigError { key: format!("agent.{key}"), reason: reason.to_string() })
+            Err(ConfigError {
+                key: format!("agent.{key}"),
+                reason: reason.to_string(),
+            })
         };
         let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
         let nonneg = |v: f32| v.is_finite() && v >= 0.0;
@@ -113,7 +116,8 @@ impl A2cConfig {
         if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
             return bad("max_grad_norm", "must be positive");
         }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0 && self.learning_rate < 1.0) {
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0 && self.learning_rate < 1.0)
+        {
             return bad("learning_rate", "must be in (0, 1)");
         }
         if let Err((k, r)) = self.optimizer.validate() {

@@ -22,4 +22,8 @@ pub fn autodiff() -> Device {
 }
 
 /// Name of the compiled backend, for logs and benchmarks.
-pub const BACKEND: &str = if cfg!(feature = "ndarray") { "ndarray" } else { "flex" };
+pub const BACKEND: &str = if cfg!(feature = "ndarray") {
+    "ndarray"
+} else {
+    "flex"
+};

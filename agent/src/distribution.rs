@@ -75,7 +75,10 @@ mod tests {
         let want = -0.5 * (-1.0f32).exp() - 0.5 - HALF_LN_2PI;
         assert!((lp - want).abs() < 1e-6, "{lp} vs {want}");
         // Standard normal at 0 in two dims: 2 × −½ln2π.
-        assert!((gaussian_log_prob(&[0.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]) + 2.0 * HALF_LN_2PI).abs() < 1e-6);
+        assert!(
+            (gaussian_log_prob(&[0.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]) + 2.0 * HALF_LN_2PI).abs()
+                < 1e-6
+        );
         assert!((gaussian_entropy(&[0.0]) - 1.418_938_5).abs() < 1e-6);
         assert!((gaussian_entropy(&[0.3, -0.1]) - (2.0 * 1.418_938_5 + 0.2)).abs() < 1e-5);
     }

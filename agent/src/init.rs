@@ -18,19 +18,27 @@ pub const VALUE_GAIN: f32 = 1.0;
 /// distribution is uniform (Haar), as `torch.nn.init.orthogonal_`.
 pub fn orthogonal(rows: usize, cols: usize, gain: f32, rng: &mut impl rand::Rng) -> Vec<f32> {
     // Orthonormalise the vectors of the shorter side, each of the longer side's length.
-    let (k, n) = if rows <= cols { (rows, cols) } else { (cols, rows) };
+    let (k, n) = if rows <= cols {
+        (rows, cols)
+    } else {
+        (cols, rows)
+    };
     let mut q: Vec<Vec<f64>> = (0..k)
-        .map(|_| (0..n).map(|_| rng.sample::<f64, _>(StandardNormal)).collect())
+        .map(|_| {
+            (0..n)
+                .map(|_| rng.sample::<f64, _>(StandardNormal))
+                .collect()
+        })
         .collect();
     for i in 0..k {
-        for j in 0..i {
-            let d: f64 = (0..n).map(|t| q[i][t] * q[j][t]).sum();
-            for t in 0..n {
-                q[i][t] -= d * q[j][t];
-            }
+        let (done, rest) = q.split_at_mut(i);
+        let qi = &mut rest[0];
+        for qj in done.iter() {
+            let d: f64 = qi.iter().zip(qj).map(|(a, b)| a * b).sum();
+            qi.iter_mut().zip(qj).for_each(|(a, b)| *a -= d * b);
         }
-        let norm = q[i].iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
-        q[i].iter_mut().for_each(|v| *v /= norm);
+        let norm = qi.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
+        qi.iter_mut().for_each(|v| *v /= norm);
     }
     let mut out = vec![0.0f32; rows * cols];
     for r in 0..rows {
@@ -44,12 +52,26 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f32, rng: &mut impl rand::Rng)
 
 /// Re-initialises `prefix.<k>.weight` orthogonally and `prefix.<k>.bias` to zero for every layer
 /// `k` of one network, the last layer with `head_gain`.
-pub fn init_network(store: &mut ParamStore, prefix: &str, head_gain: f32, rng: &mut impl rand::Rng) {
-    let layers = (0..).take_while(|k| store.slot(&format!("{prefix}.{k}.weight")).is_some()).count();
+pub fn init_network(
+    store: &mut ParamStore,
+    prefix: &str,
+    head_gain: f32,
+    rng: &mut impl rand::Rng,
+) {
+    let layers = (0..)
+        .take_while(|k| store.slot(&format!("{prefix}.{k}.weight")).is_some())
+        .count();
     for k in 0..layers {
         let name = format!("{prefix}.{k}.weight");
-        let shape = store.slot(&name).map(|s| s.shape.clone()).unwrap_or_default();
-        let gain = if k + 1 == layers { head_gain } else { HIDDEN_GAIN };
+        let shape = store
+            .slot(&name)
+            .map(|s| s.shape.clone())
+            .unwrap_or_default();
+        let gain = if k + 1 == layers {
+            head_gain
+        } else {
+            HIDDEN_GAIN
+        };
         // Burn stores [d_in, d_out]; torch's orthogonal_ works on [d_out, d_in]. Orthogonality of
         // the transpose is the same property, so draw [d_out, d_in] and transpose.
         let (d_in, d_out) = (shape[0], shape[1]);
@@ -97,7 +119,11 @@ mod tests {
             for a in 0..k {
                 for b in 0..k {
                     let want = if a == b { gain * gain } else { 0.0 };
-                    assert!((g[a * k + b] - want).abs() < 1e-4 * (1.0 + gain * gain), "{rows}x{cols} at {a},{b}: {}", g[a * k + b]);
+                    assert!(
+                        (g[a * k + b] - want).abs() < 1e-4 * (1.0 + gain * gain),
+                        "{rows}x{cols} at {a},{b}: {}",
+                        g[a * k + b]
+                    );
                 }
             }
         }

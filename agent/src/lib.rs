@@ -11,7 +11,7 @@ pub mod config;
 pub mod device;
 pub mod distribution;
 pub mod init;
+pub mod network;
 pub mod normalizer;
 pub mod optim;
-pub mod network;
 pub mod params;

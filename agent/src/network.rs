@@ -16,11 +16,20 @@ pub struct Mlp {
 impl Mlp {
     /// A `d_in → hidden… → d_out` MLP on `device` (weights are overwritten from a
     /// [`crate::params::ParamStore`], so the initializer here does not matter).
-    pub fn new(d_in: usize, hidden: &[usize], d_out: usize, activation: Activation, device: &Device) -> Self {
+    pub fn new(
+        d_in: usize,
+        hidden: &[usize],
+        d_out: usize,
+        activation: Activation,
+        device: &Device,
+    ) -> Self {
         let mut widths = vec![d_in];
         widths.extend_from_slice(hidden);
         widths.push(d_out);
-        let layers = widths.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        let layers = widths
+            .windows(2)
+            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .collect();
         Self { layers, activation }
     }
 

@@ -19,12 +19,24 @@ impl ObsNormalizer {
 
     /// A normaliser of `dim`-wide observations clipping to `±clip`.
     pub fn new(dim: usize, clip: f32) -> Self {
-        Self { mean: vec![0.0; dim], var: vec![1.0; dim], count: Self::INITIAL_COUNT, clip, epsilon: Self::EPSILON }
+        Self {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: Self::INITIAL_COUNT,
+            clip,
+            epsilon: Self::EPSILON,
+        }
     }
 
     /// A normaliser with given statistics (from a checkpoint).
     pub fn from_stats(mean: Vec<f64>, var: Vec<f64>, count: f64, clip: f32, epsilon: f32) -> Self {
-        Self { mean, var, count, clip, epsilon }
+        Self {
+            mean,
+            var,
+            count,
+            clip,
+            epsilon,
+        }
     }
 
     /// Running mean.
@@ -96,7 +108,12 @@ mod tests {
             n.update(chunk);
         }
         for j in 0..2 {
-            let col: Vec<f64> = data.iter().skip(j).step_by(2).map(|&v| f64::from(v)).collect();
+            let col: Vec<f64> = data
+                .iter()
+                .skip(j)
+                .step_by(2)
+                .map(|&v| f64::from(v))
+                .collect();
             let m = col.iter().sum::<f64>() / col.len() as f64;
             let v = col.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / col.len() as f64;
             assert!((n.mean()[j] - m).abs() < 1e-3 && (n.var()[j] - v).abs() < 1e-2 * v);

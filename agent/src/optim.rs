@@ -48,7 +48,10 @@ fn default_adam_eps() -> f32 {
 
 impl Default for OptimizerConfig {
     fn default() -> Self {
-        Self::Rmsprop { alpha: default_alpha(), eps: default_rms_eps() }
+        Self::Rmsprop {
+            alpha: default_alpha(),
+            eps: default_rms_eps(),
+        }
     }
 }
 
@@ -100,13 +103,33 @@ impl Optimizer {
             OptimizerConfig::Adam { .. } => vec![0.0; n],
             OptimizerConfig::Rmsprop { .. } => Vec::new(),
         };
-        Self { config, s1: vec![0.0; n], s2, steps: 0 }
+        Self {
+            config,
+            s1: vec![0.0; n],
+            s2,
+            steps: 0,
+        }
     }
 
     /// Restores saved state; `None` if the lengths do not fit `n` parameters.
-    pub fn from_state(config: OptimizerConfig, n: usize, s1: Vec<f32>, s2: Vec<f32>, steps: u64) -> Option<Self> {
-        let want2 = if matches!(config, OptimizerConfig::Adam { .. }) { n } else { 0 };
-        (s1.len() == n && s2.len() == want2).then_some(Self { config, s1, s2, steps })
+    pub fn from_state(
+        config: OptimizerConfig,
+        n: usize,
+        s1: Vec<f32>,
+        s2: Vec<f32>,
+        steps: u64,
+    ) -> Option<Self> {
+        let want2 = if matches!(config, OptimizerConfig::Adam { .. }) {
+            n
+        } else {
+            0
+        };
+        (s1.len() == n && s2.len() == want2).then_some(Self {
+            config,
+            s1,
+            s2,
+            steps,
+        })
     }
 
     /// The configuration.
@@ -138,7 +161,12 @@ impl Optimizer {
                 let t = self.steps as i32;
                 let c1 = 1.0 - beta1.powi(t);
                 let c2 = 1.0 - beta2.powi(t);
-                for (((p, g), m), v) in params.iter_mut().zip(grads).zip(&mut self.s1).zip(&mut self.s2) {
+                for (((p, g), m), v) in params
+                    .iter_mut()
+                    .zip(grads)
+                    .zip(&mut self.s1)
+                    .zip(&mut self.s2)
+                {
                     *m = beta1 * *m + (1.0 - beta1) * g;
                     *v = beta2 * *v + (1.0 - beta2) * g * g;
                     *p -= lr * (*m / c1) / ((*v / c2).sqrt() + eps);
@@ -151,7 +179,11 @@ impl Optimizer {
 /// Scales `grads` so their global L2 norm is at most `max_norm` (as `torch.nn.utils.
 /// clip_grad_norm_`); returns the norm before clipping.
 pub fn clip_global_norm(grads: &mut [f32], max_norm: f32) -> f32 {
-    let norm = grads.iter().map(|g| f64::from(*g) * f64::from(*g)).sum::<f64>().sqrt() as f32;
+    let norm = grads
+        .iter()
+        .map(|g| f64::from(*g) * f64::from(*g))
+        .sum::<f64>()
+        .sqrt() as f32;
     let scale = max_norm / (norm + 1e-6);
     if scale < 1.0 {
         grads.iter_mut().for_each(|g| *g *= scale);
@@ -189,15 +221,28 @@ mod tests {
 
     #[test]
     fn adam_first_step_is_lr_times_sign() {
-        let mut o = Optimizer::new(OptimizerConfig::Adam { beta1: 0.9, beta2: 0.999, eps: 1e-8 }, 2);
+        let mut o = Optimizer::new(
+            OptimizerConfig::Adam {
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+            },
+            2,
+        );
         let mut p = [0.0f32, 0.0];
         o.step(&mut p, &[5.0, -0.3], 0.1);
-        assert!((p[0] + 0.1).abs() < 1e-5 && (p[1] - 0.1).abs() < 1e-5, "{p:?}");
+        assert!(
+            (p[0] + 0.1).abs() < 1e-5 && (p[1] - 0.1).abs() < 1e-5,
+            "{p:?}"
+        );
     }
 
     #[test]
     fn bad_hyper_parameters_are_named() {
-        let c = OptimizerConfig::Rmsprop { alpha: 1.5, eps: 1e-5 };
+        let c = OptimizerConfig::Rmsprop {
+            alpha: 1.5,
+            eps: 1e-5,
+        };
         assert_eq!(c.validate().unwrap_err().0, "optimizer.alpha");
     }
 }

@@ -46,7 +46,11 @@ pub struct ParamStore {
 
 /// Burn's module path (`actor.layers.0.weight`) → the checkpoint name (`actor.0.weight`).
 fn checkpoint_name(path: &[String]) -> String {
-    let parts: Vec<&str> = path.iter().map(String::as_str).filter(|p| *p != "layers").collect();
+    let parts: Vec<&str> = path
+        .iter()
+        .map(String::as_str)
+        .filter(|p| *p != "layers")
+        .collect();
     parts.join(".")
 }
 
@@ -88,7 +92,11 @@ impl ParamStore {
             path: Vec::new(),
             grads: None,
             f: |path: &[String], t: Tensor<1>, shape: Vec<usize>| {
-                let slot = ParamSlot { name: checkpoint_name(path), shape, offset };
+                let slot = ParamSlot {
+                    name: checkpoint_name(path),
+                    shape,
+                    offset,
+                };
                 offset += slot.len();
                 slots.push(slot);
                 parts.push(t);
@@ -150,14 +158,23 @@ impl ParamStore {
                     return param;
                 };
                 self.next += 1;
-                let data = TensorData::new(self.store.values[slot.range()].to_vec(), slot.shape.clone());
+                let data =
+                    TensorData::new(self.store.values[slot.range()].to_vec(), slot.shape.clone());
                 let t = Tensor::<D>::from_data(data, self.device);
-                let t = if self.device.is_autodiff() { t.require_grad() } else { t };
+                let t = if self.device.is_autodiff() {
+                    t.require_grad()
+                } else {
+                    t
+                };
                 let (id, _, mapper) = param.consume();
                 Param::from_mapped_value(id, t, mapper)
             }
         }
-        module.map(&mut Load { store: self, next: 0, device })
+        module.map(&mut Load {
+            store: self,
+            next: 0,
+            device,
+        })
     }
 }
 

@@ -36,8 +36,14 @@ fn a_30k_step_cartpole_run_learns() {
         a.update().unwrap();
     }
     let last20 = a.recent_mean_return().unwrap();
-    assert!(last20 >= 100.0, "last-20 mean return {last20} after 30k steps (untrained: {start})");
-    assert!(start < 50.0, "an untrained policy should fall quickly, got {start}");
+    assert!(
+        last20 >= 100.0,
+        "last-20 mean return {last20} after 30k steps (untrained: {start})"
+    );
+    assert!(
+        start < 50.0,
+        "an untrained policy should fall quickly, got {start}"
+    );
 }
 
 #[test]
@@ -50,8 +56,18 @@ fn burn_forward_matches_the_f32_rollout_network() {
     let m = a.module();
     let obs: Vec<f32> = (0..12).map(|i| (i as f32 * 0.61).sin() * 0.2).collect();
     let x = Tensor::<2>::from_data(TensorData::new(obs.clone(), [3, 4]), &device::cpu());
-    let burn_out = m.actor.forward(x).into_data().try_into_vec::<f32>().unwrap();
-    let ck = a.to_checkpoint("cartpole", Some(500.0), serde_json::Value::Null, serde_json::Value::Null);
+    let burn_out = m
+        .actor
+        .forward(x)
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap();
+    let ck = a.to_checkpoint(
+        "cartpole",
+        Some(500.0),
+        serde_json::Value::Null,
+        serde_json::Value::Null,
+    );
     let actor = ck.actor().unwrap();
     let mut ours = vec![0.0; 6];
     actor.forward_batch(&obs, &mut ours, &mut Default::default());
@@ -68,17 +84,27 @@ fn checkpoint_round_trip_gives_identical_actions_and_optimizer_state() {
         a.update().unwrap();
     }
     let path = tmp("roundtrip.safetensors");
-    let ck = a.to_checkpoint("cartpole", Some(500.0), serde_json::json!({"x": 1}), serde_json::Value::Null);
+    let ck = a.to_checkpoint(
+        "cartpole",
+        Some(500.0),
+        serde_json::json!({"x": 1}),
+        serde_json::Value::Null,
+    );
     ck.save(&path).unwrap();
     let loaded = Checkpoint::load(&path).unwrap();
     assert_eq!(loaded, ck);
     let mut b = A2c::from_checkpoint(&loaded, &envs.envs()[0], 8).unwrap();
     assert_eq!(b.params(), a.params());
     assert_eq!(b.optimizer(), a.optimizer());
-    assert_eq!((b.steps(), b.updates(), b.episodes()), (a.steps(), a.updates(), a.episodes()));
+    assert_eq!(
+        (b.steps(), b.updates(), b.episodes()),
+        (a.steps(), a.updates(), a.episodes())
+    );
     let mut policy = epersist_export::Policy::from_checkpoint(&loaded).unwrap();
     for i in 0..50 {
-        let obs: Vec<f32> = (0..4).map(|j| ((i * 4 + j) as f32 * 0.37).sin() * 0.1).collect();
+        let obs: Vec<f32> = (0..4)
+            .map(|j| ((i * 4 + j) as f32 * 0.37).sin() * 0.1)
+            .collect();
         let (mut x, mut y, mut z) = ([0.0], [0.0], [0.0]);
         a.act_deterministic(&obs, &mut x);
         b.act_deterministic(&obs, &mut y);
@@ -103,12 +129,22 @@ fn checkpoint_round_trip_gives_identical_actions_and_optimizer_state() {
 fn truncated_or_corrupt_checkpoints_are_refused_naming_the_file() {
     let (a, _) = cartpole_agent(3);
     let path = tmp("good.safetensors");
-    a.to_checkpoint("cartpole", Some(500.0), serde_json::Value::Null, serde_json::Value::Null).save(&path).unwrap();
+    a.to_checkpoint(
+        "cartpole",
+        Some(500.0),
+        serde_json::Value::Null,
+        serde_json::Value::Null,
+    )
+    .save(&path)
+    .unwrap();
     let bytes = std::fs::read(&path).unwrap();
     let cases: Vec<(&str, Vec<u8>)> = vec![
         ("truncated.safetensors", bytes[..bytes.len() / 2].to_vec()),
         ("header-only.safetensors", bytes[..6].to_vec()),
-        ("garbage.safetensors", b"definitely not a checkpoint at all".to_vec()),
+        (
+            "garbage.safetensors",
+            b"definitely not a checkpoint at all".to_vec(),
+        ),
         ("empty.safetensors", Vec::new()),
     ];
     for (name, data) in cases {
@@ -125,20 +161,35 @@ fn truncated_or_corrupt_checkpoints_are_refused_naming_the_file() {
 #[test]
 fn nan_weights_in_a_checkpoint_are_refused() {
     let (a, _) = cartpole_agent(4);
-    let mut ck = a.to_checkpoint("cartpole", Some(500.0), serde_json::Value::Null, serde_json::Value::Null);
+    let mut ck = a.to_checkpoint(
+        "cartpole",
+        Some(500.0),
+        serde_json::Value::Null,
+        serde_json::Value::Null,
+    );
     ck.tensors.get_mut("actor.1.weight").unwrap().data[7] = f32::NAN;
     let p = tmp("nan.safetensors");
     std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
     let err = Checkpoint::load(&p).unwrap_err().to_string();
-    assert!(err.contains("actor.1.weight") && err.contains("non-finite"), "{err}");
+    assert!(
+        err.contains("actor.1.weight") && err.contains("non-finite"),
+        "{err}"
+    );
 }
 
 #[test]
 fn a_checkpoint_for_another_environment_is_refused() {
     let (a, _) = cartpole_agent(5);
-    let mut ck = a.to_checkpoint("cartpole", Some(500.0), serde_json::Value::Null, serde_json::Value::Null);
+    let mut ck = a.to_checkpoint(
+        "cartpole",
+        Some(500.0),
+        serde_json::Value::Null,
+        serde_json::Value::Null,
+    );
     ck.meta.env.action = epersist_export::ActionSpec::Discrete { n: 3 };
-    let err = A2c::from_checkpoint(&ck, &CartPole::new(), 8).err().unwrap();
+    let err = A2c::from_checkpoint(&ck, &CartPole::new(), 8)
+        .err()
+        .unwrap();
     assert!(matches!(err, AgentError::Unsupported(_)), "{err}");
 }
 
@@ -151,7 +202,17 @@ fn a_nan_in_the_parameters_stops_the_update_and_keeps_the_parameters() {
     let before = a.params().clone();
     a.collect(&mut envs).unwrap();
     let err = a.update().unwrap_err();
-    assert!(matches!(err, AgentError::NonFinite { update: 2, last_good: 1, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            AgentError::NonFinite {
+                update: 2,
+                last_good: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
     assert!(err.to_string().contains("update 2"), "{err}");
     assert_eq!(a.params().values.len(), before.values.len());
     assert_eq!(a.updates(), 1);

@@ -144,6 +144,10 @@ impl Env for CartPole {
         Some(MAX_EPISODE_STEPS as f32)
     }
 
+    fn position(&self) -> Option<f32> {
+        Some(self.state[0] as f32)
+    }
+
     fn step_cost_hint_ns(&self) -> u32 {
         30
     }
@@ -192,10 +196,25 @@ pub(crate) mod tests {
         let mut env = CartPole::new();
         let mut obs = [0.0; 4];
         env.reset(Some(0), &mut obs).unwrap();
-        assert!(matches!(env.step(&[2.0], &mut obs), Err(EnvError::InvalidAction { .. })));
-        assert!(matches!(env.step(&[0.5], &mut obs), Err(EnvError::InvalidAction { .. })));
-        assert!(matches!(env.step(&[f32::NAN], &mut obs), Err(EnvError::InvalidAction { .. })));
-        assert!(matches!(env.step(&[0.0, 1.0], &mut obs), Err(EnvError::ActionShape { .. })));
-        assert!(matches!(env.step(&[0.0], &mut [0.0; 3]), Err(EnvError::ObservationShape { .. })));
+        assert!(matches!(
+            env.step(&[2.0], &mut obs),
+            Err(EnvError::InvalidAction { .. })
+        ));
+        assert!(matches!(
+            env.step(&[0.5], &mut obs),
+            Err(EnvError::InvalidAction { .. })
+        ));
+        assert!(matches!(
+            env.step(&[f32::NAN], &mut obs),
+            Err(EnvError::InvalidAction { .. })
+        ));
+        assert!(matches!(
+            env.step(&[0.0, 1.0], &mut obs),
+            Err(EnvError::ActionShape { .. })
+        ));
+        assert!(matches!(
+            env.step(&[0.0], &mut [0.0; 3]),
+            Err(EnvError::ObservationShape { .. })
+        ));
     }
 }

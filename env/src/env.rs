@@ -42,6 +42,11 @@ pub trait Env: Send {
         None
     }
 
+    /// Horizontal travel since the last reset, m (for drift reports), if the environment has one.
+    fn position(&self) -> Option<f32> {
+        None
+    }
+
     /// Rough cost of one `step` in nanoseconds; [`crate::VecEnv`] sizes its rayon chunks from it
     /// so a microsecond step is not drowned in task overhead.
     fn step_cost_hint_ns(&self) -> u32 {

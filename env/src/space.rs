@@ -11,7 +11,10 @@ impl BoxSpace {
     /// A box with the given bounds; `None` if their lengths differ or some `low > high` or NaN.
     pub fn new(low: Vec<f32>, high: Vec<f32>) -> Option<Self> {
         let ok = low.len() == high.len()
-            && low.iter().zip(&high).all(|(l, h)| !l.is_nan() && !h.is_nan() && l <= h);
+            && low
+                .iter()
+                .zip(&high)
+                .all(|(l, h)| !l.is_nan() && !h.is_nan() && l <= h);
         ok.then_some(Self { low, high })
     }
 
@@ -41,8 +44,7 @@ impl BoxSpace {
     /// True when `x` has the right length and lies inside the bounds.
     pub fn contains(&self, x: &[f32]) -> bool {
         x.len() == self.dim()
-            && x
-                .iter()
+            && x.iter()
                 .zip(self.low.iter().zip(&self.high))
                 .all(|(v, (l, h))| *v >= *l && *v <= *h)
     }

@@ -111,7 +111,9 @@ impl<E: Env> VecEnv<E> {
             return n;
         }
         let per_task = (MIN_TASK_NS / self.cost_ns).max(1) as usize;
-        per_task.min(n.div_ceil(rayon::current_num_threads().max(1))).max(1)
+        per_task
+            .min(n.div_ceil(rayon::current_num_threads().max(1)))
+            .max(1)
     }
 
     /// Number of environments.
@@ -282,17 +284,31 @@ mod tests {
 
     /// Runs `steps` random-action steps on `n` CartPoles in a pool of `threads` threads and
     /// returns every observation, reward and flag seen.
-    fn trace(threads: usize, n: usize, steps: usize, chunk: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<bool>)> {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    fn trace(
+        threads: usize,
+        n: usize,
+        steps: usize,
+        chunk: usize,
+    ) -> Vec<(Vec<f32>, Vec<f32>, Vec<bool>)> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
-            let mut v = VecEnv::from_fn(n, |_| CartPole::new()).unwrap().with_chunk(chunk);
+            let mut v = VecEnv::from_fn(n, |_| CartPole::new())
+                .unwrap()
+                .with_chunk(chunk);
             v.reset(42).unwrap();
             let mut rng = rng_from_seed(9);
             let mut out = Vec::new();
             for _ in 0..steps {
                 let acts: Vec<f32> = (0..n).map(|_| rng.random_range(0..2u8) as f32).collect();
                 v.step(&acts).unwrap();
-                out.push((v.obs().to_vec(), v.rewards().to_vec(), v.terminated().to_vec()));
+                out.push((
+                    v.obs().to_vec(),
+                    v.rewards().to_vec(),
+                    v.terminated().to_vec(),
+                ));
             }
             out
         })
@@ -314,21 +330,24 @@ mod tests {
         for _ in 0..200 {
             // Always pushing right topples every pole within a few dozen steps.
             v.step(&[1.0; 3]).unwrap();
-            for i in 0..3 {
-                steps_in_episode[i] += 1;
+            for (i, steps) in steps_in_episode.iter_mut().enumerate() {
+                *steps += 1;
                 if v.terminated()[i] {
                     ended += 1;
                     let fin = &v.final_obs()[i * 4..i * 4 + 4];
                     let theta = fin[2].abs();
                     let x = fin[0].abs();
-                    assert!(theta > 0.2094 || x > 2.4, "terminated inside the bounds: {fin:?}");
+                    assert!(
+                        theta > 0.2094 || x > 2.4,
+                        "terminated inside the bounds: {fin:?}"
+                    );
                     let new = &v.obs()[i * 4..i * 4 + 4];
                     assert!(new.iter().all(|s| s.abs() <= 0.05), "not reset: {new:?}");
                     let info = v.finished().iter().find(|e| e.env_index == i).unwrap();
-                    assert_eq!(info.len, steps_in_episode[i]);
-                    assert_eq!(info.ret, f64::from(steps_in_episode[i]));
+                    assert_eq!(info.len, *steps);
+                    assert_eq!(info.ret, f64::from(*steps));
                     assert!(!info.truncated);
-                    steps_in_episode[i] = 0;
+                    *steps = 0;
                 }
                 assert!(!v.truncated()[i]);
             }

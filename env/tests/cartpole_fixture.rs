@@ -59,14 +59,32 @@ fn cartpole_matches_gymnasium_step_for_step() {
                 ours[i],
                 row.state[i]
             );
-            assert_eq!(obs[i], row.state[i] as f32, "observation is the f32 cast of the state");
+            assert_eq!(
+                obs[i], row.state[i] as f32,
+                "observation is the f32 cast of the state"
+            );
         }
-        assert_eq!(s.reward, row.reward, "episode {} step {}", row.episode, row.step);
-        assert_eq!(s.terminated, row.terminated, "episode {} step {}", row.episode, row.step);
-        assert_eq!(s.truncated, row.truncated, "episode {} step {}", row.episode, row.step);
+        assert_eq!(
+            s.reward, row.reward,
+            "episode {} step {}",
+            row.episode, row.step
+        );
+        assert_eq!(
+            s.terminated, row.terminated,
+            "episode {} step {}",
+            row.episode, row.step
+        );
+        assert_eq!(
+            s.truncated, row.truncated,
+            "episode {} step {}",
+            row.episode, row.step
+        );
         truncations += usize::from(s.truncated);
         checked += 1;
     }
-    assert_eq!(truncations, 1, "the fixture's long episode ends by truncation at 500");
+    assert_eq!(
+        truncations, 1,
+        "the fixture's long episode ends by truncation at 500"
+    );
     assert!(checked > 500);
 }

@@ -2,15 +2,21 @@
 //! full-state feedback law holds it, rapier and the wheeled model agree, and its MPU6050 reads
 //! what a real one would after the firmware's conversion and zeroing.
 
+use epersist_env::rng::rng_from_seed;
 use epersist_env::robot::imu::{ImuModel, ImuParams};
 use epersist_env::robot::{Plant, RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
-use epersist_env::rng::rng_from_seed;
 use epersist_env::{Env, VecEnv};
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad, rad_to_deg};
 use epersist_firmware::{Sensing, SensingConfig, SensingOutput};
 
 fn quiet() -> RobotEnvConfig {
-    RobotEnvConfig { imu: ImuParams { noise: false, ..ImuParams::default() }, ..RobotEnvConfig::default() }
+    RobotEnvConfig {
+        imu: ImuParams {
+            noise: false,
+            ..ImuParams::default()
+        },
+        ..RobotEnvConfig::default()
+    }
 }
 
 /// Seconds until the uncontrolled robot passes the 30° cut-off from `pitch0`, at tick resolution.
@@ -67,12 +73,24 @@ fn rms_deg(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn uncontrolled_robot_falls_and_both_models_agree_on_the_fall_time() {
-    let cfg = RobotEnvConfig { decision_ticks: 1, ..quiet() };
+    let cfg = RobotEnvConfig {
+        decision_ticks: 1,
+        ..quiet()
+    };
     let rapier = fall_time(&mut TwsbrEnv::new(cfg.clone()).unwrap(), deg_to_rad(5.0));
     let wheeled = fall_time(&mut WheeledEnv::new_wheeled(cfg).unwrap(), deg_to_rad(5.0));
-    assert!(rapier.is_finite() && wheeled.is_finite(), "did not fall: rapier {rapier}, wheeled {wheeled}");
-    assert!(rapier < 2.0, "a 7 cm pendulum falls from 5° in well under 2 s, took {rapier}");
-    assert!((rapier - wheeled).abs() <= 0.25 * rapier, "fall times differ: rapier {rapier} s, wheeled {wheeled} s");
+    assert!(
+        rapier.is_finite() && wheeled.is_finite(),
+        "did not fall: rapier {rapier}, wheeled {wheeled}"
+    );
+    assert!(
+        rapier < 2.0,
+        "a 7 cm pendulum falls from 5° in well under 2 s, took {rapier}"
+    );
+    assert!(
+        (rapier - wheeled).abs() <= 0.25 * rapier,
+        "fall times differ: rapier {rapier} s, wheeled {wheeled} s"
+    );
 }
 
 #[test]
@@ -87,11 +105,22 @@ fn full_state_feedback_holds_the_rapier_robot_for_10_s() {
 #[test]
 fn rapier_and_the_wheeled_model_agree_in_the_linear_range() {
     let cfg = quiet();
-    let r = controlled(&mut TwsbrEnv::new(cfg.clone()).unwrap(), deg_to_rad(3.0), 300);
-    let w = controlled(&mut WheeledEnv::new_wheeled(cfg).unwrap(), deg_to_rad(3.0), 300);
+    let r = controlled(
+        &mut TwsbrEnv::new(cfg.clone()).unwrap(),
+        deg_to_rad(3.0),
+        300,
+    );
+    let w = controlled(
+        &mut WheeledEnv::new_wheeled(cfg).unwrap(),
+        deg_to_rad(3.0),
+        300,
+    );
     assert_eq!((r.len(), w.len()), (300, 300));
     let rms = rms_deg(&r, &w);
-    assert!(rms < 0.25, "rapier and wheeled pitch differ by {rms}° RMS over 3 s");
+    assert!(
+        rms < 0.25,
+        "rapier and wheeled pitch differ by {rms}° RMS over 3 s"
+    );
 }
 
 #[test]
@@ -103,13 +132,20 @@ fn default_physics_settings_are_within_half_a_degree_of_a_fine_reference() {
     let ours = controlled(&mut TwsbrEnv::new(quiet()).unwrap(), deg_to_rad(10.0), 500);
     assert_eq!((reference.len(), ours.len()), (500, 500));
     let rms = rms_deg(&reference, &ours);
-    assert!(rms < 0.5, "default settings are {rms}° RMS from the 1 ms reference over 5 s");
+    assert!(
+        rms < 0.5,
+        "default settings are {rms}° RMS from the 1 ms reference over 5 s"
+    );
 }
 
 /// Raw samples of a still chip tilted by `pitch`, through the IMU model (noise, gyro residual
 /// and drift, accel residual per `imu`), into the firmware's sensing; returns the last attitude,
 /// the mean converted accel, and the unit's accel residual.
-fn still_chip(pitch: f32, seed: u64, imu: ImuParams) -> (epersist_firmware::Attitude, [f32; 3], [f32; 3]) {
+fn still_chip(
+    pitch: f32,
+    seed: u64,
+    imu: ImuParams,
+) -> (epersist_firmware::Attitude, [f32; 3], [f32; 3]) {
     let dt = 0.005;
     let mut sensing = Sensing::new(SensingConfig::default()).unwrap();
     let mut imu = ImuModel::new(imu, *sensing.scale(), dt);
@@ -125,8 +161,8 @@ fn still_chip(pitch: f32, seed: u64, imu: ImuParams) -> (epersist_firmware::Atti
         let si = sensing.scale().to_si(&raw);
         if let SensingOutput::Attitude(a) = sensing.update(&raw) {
             last = Some(a);
-            for i in 0..3 {
-                mean[i] += si.accel[i] / n as f32;
+            for (m, a) in mean.iter_mut().zip(si.accel) {
+                *m += a / n as f32;
             }
         }
     }
@@ -138,8 +174,15 @@ fn simulated_imu_at_rest_reads_one_g_and_no_rate_after_zeroing() {
     for seed in 0..5 {
         let (a, accel, _) = still_chip(0.0, seed, ImuParams::default());
         let g = accel[2] / STANDARD_GRAVITY;
-        assert!((g - 1.0).abs() < 0.05, "seed {seed}: vertical axis reads {g} g");
-        assert!(rad_to_deg(a.pitch_rate).abs() < 0.2, "seed {seed}: rate {}°/s after zeroing", rad_to_deg(a.pitch_rate));
+        assert!(
+            (g - 1.0).abs() < 0.05,
+            "seed {seed}: vertical axis reads {g} g"
+        );
+        assert!(
+            rad_to_deg(a.pitch_rate).abs() < 0.2,
+            "seed {seed}: rate {}°/s after zeroing",
+            rad_to_deg(a.pitch_rate)
+        );
     }
 }
 
@@ -149,7 +192,10 @@ fn held_tilt_is_estimated_within_one_degree() {
     for seed in 0..5 {
         // A unit whose accelerometer the offset registers cancel exactly: noise, gyro residual
         // and gyro drift remain, and the filter must still land within 1°.
-        let calibrated = ImuParams { accel_residual_std: 0.0, ..ImuParams::default() };
+        let calibrated = ImuParams {
+            accel_residual_std: 0.0,
+            ..ImuParams::default()
+        };
         let (a, _, _) = still_chip(tilt, seed, calibrated);
         let err = rad_to_deg(a.pitch - tilt);
         assert!(err.abs() < 1.0, "seed {seed}: filter pitch off by {err}°");
@@ -159,7 +205,11 @@ fn held_tilt_is_estimated_within_one_degree() {
         let g = STANDARD_GRAVITY;
         let faked = (g * tilt.sin() + b[1]).atan2(g * tilt.cos() + b[2]) - tilt;
         let err = rad_to_deg(a.pitch - tilt - faked);
-        assert!(err.abs() < 0.3, "seed {seed}: {err}° beyond the residual's own {}°", rad_to_deg(faked));
+        assert!(
+            err.abs() < 0.3,
+            "seed {seed}: {err}° beyond the residual's own {}°",
+            rad_to_deg(faked)
+        );
     }
 }
 
@@ -190,15 +240,22 @@ fn randomisation_is_reproducible_per_seed() {
 #[test]
 fn robot_vec_env_is_identical_for_one_and_two_threads() {
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let mut cfg = RobotEnvConfig::default();
             cfg.randomize.enabled = true;
-            let mut v = VecEnv::from_fn(4, |_| TwsbrEnv::new(cfg.clone()).unwrap()).unwrap().with_chunk(1);
+            let mut v = VecEnv::from_fn(4, |_| TwsbrEnv::new(cfg.clone()).unwrap())
+                .unwrap()
+                .with_chunk(1);
             v.reset(5).unwrap();
             let mut out = Vec::new();
             for k in 0..200 {
-                let a: Vec<f32> = (0..4).map(|i| ((k * 7 + i * 3) % 11) as f32 / 5.0 - 1.0).collect();
+                let a: Vec<f32> = (0..4)
+                    .map(|i| ((k * 7 + i * 3) % 11) as f32 / 5.0 - 1.0)
+                    .collect();
                 v.step(&a).unwrap();
                 out.extend_from_slice(v.obs());
             }
@@ -214,8 +271,17 @@ fn bad_configuration_names_the_key() {
     cfg.robot.wheel_diameter = -0.05;
     let e = TwsbrEnv::new(cfg).err().unwrap().to_string();
     assert!(e.contains("sim.robot.wheel_diameter"), "{e}");
-    let cfg = RobotEnvConfig { control_dt: 0.0, ..RobotEnvConfig::default() };
-    assert!(TwsbrEnv::new(cfg).err().unwrap().to_string().contains("sim.control_dt"));
+    let cfg = RobotEnvConfig {
+        control_dt: 0.0,
+        ..RobotEnvConfig::default()
+    };
+    assert!(
+        TwsbrEnv::new(cfg)
+            .err()
+            .unwrap()
+            .to_string()
+            .contains("sim.control_dt")
+    );
 }
 
 #[test]

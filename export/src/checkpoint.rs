@@ -111,6 +111,9 @@ pub struct CheckpointMeta {
     pub state: serde_json::Value,
 }
 
+/// The normaliser's `(mean, var)` slices.
+pub type NormStats<'a> = (&'a [f32], &'a [f32]);
+
 /// One f32 tensor: shape and row-major data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tensor {
@@ -195,9 +198,16 @@ impl Checkpoint {
             .metadata()
             .as_ref()
             .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| invalid(format!("no `{META_KEY}` metadata: not an Epersist checkpoint")))?;
-        let meta: CheckpointMeta = serde_json::from_str(meta_json)
-            .map_err(|e| invalid(format!("metadata is not a valid checkpoint description: {e}")))?;
+            .ok_or_else(|| {
+                invalid(format!(
+                    "no `{META_KEY}` metadata: not an Epersist checkpoint"
+                ))
+            })?;
+        let meta: CheckpointMeta = serde_json::from_str(meta_json).map_err(|e| {
+            invalid(format!(
+                "metadata is not a valid checkpoint description: {e}"
+            ))
+        })?;
         if meta.format_version != FORMAT_VERSION {
             return Err(invalid(format!(
                 "format version {} is not supported (this build reads version {FORMAT_VERSION})",
@@ -207,7 +217,10 @@ impl Checkpoint {
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             if view.dtype() != Dtype::F32 {
-                return Err(invalid(format!("tensor `{name}` is {:?}, expected F32", view.dtype())));
+                return Err(invalid(format!(
+                    "tensor `{name}` is {:?}, expected F32",
+                    view.dtype()
+                )));
             }
             let data: Vec<f32> = view
                 .data()
@@ -215,9 +228,17 @@ impl Checkpoint {
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                 .collect();
             if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-                return Err(invalid(format!("tensor `{name}` holds a non-finite value at index {i}")));
+                return Err(invalid(format!(
+                    "tensor `{name}` holds a non-finite value at index {i}"
+                )));
             }
-            tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
+            tensors.insert(
+                name,
+                Tensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
         }
         let ck = Self { meta, tensors };
         ck.actor().map_err(invalid)?;
@@ -228,9 +249,15 @@ impl Checkpoint {
 
     /// A tensor by name, with its expected shape checked.
     pub fn tensor(&self, name: &str, shape: &[usize]) -> Result<&Tensor, String> {
-        let t = self.tensors.get(name).ok_or_else(|| format!("tensor `{name}` is missing"))?;
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| format!("tensor `{name}` is missing"))?;
         if t.shape != shape {
-            return Err(format!("tensor `{name}` has shape {:?}, expected {shape:?}", t.shape));
+            return Err(format!(
+                "tensor `{name}` has shape {:?}, expected {shape:?}",
+                t.shape
+            ));
         }
         Ok(t)
     }
@@ -245,16 +272,28 @@ impl Checkpoint {
             .map(|(k, w)| {
                 let weight = self.tensor(&format!("{prefix}.{k}.weight"), &[w[0], w[1]])?;
                 let bias = self.tensor(&format!("{prefix}.{k}.bias"), &[w[1]])?;
-                Ok(Dense { d_in: w[0], d_out: w[1], weight: weight.data.clone(), bias: bias.data.clone() })
+                Ok(Dense {
+                    d_in: w[0],
+                    d_out: w[1],
+                    weight: weight.data.clone(),
+                    bias: bias.data.clone(),
+                })
             })
             .collect::<Result<Vec<_>, String>>()?;
-        Ok(Mlp { layers, activation: self.meta.network.activation })
+        Ok(Mlp {
+            layers,
+            activation: self.meta.network.activation,
+        })
     }
 
     /// The actor network (outputs Gaussian means or logits).
     pub fn actor(&self) -> Result<Mlp, String> {
         let n = &self.meta.network;
-        self.mlp("actor", &n.actor_hidden, self.meta.env.action.actor_outputs())
+        self.mlp(
+            "actor",
+            &n.actor_hidden,
+            self.meta.env.action.actor_outputs(),
+        )
     }
 
     /// The critic network (outputs one value).
@@ -263,9 +302,15 @@ impl Checkpoint {
     }
 
     /// The normaliser's mean and variance, if the checkpoint has a normaliser.
-    pub fn obs_norm_stats(&self) -> Result<Option<(&[f32], &[f32])>, String> {
-        let Some(spec) = &self.meta.obs_norm else { return Ok(None) };
-        if !(spec.clip.is_finite() && spec.clip > 0.0 && spec.epsilon.is_finite() && spec.epsilon >= 0.0) {
+    pub fn obs_norm_stats(&self) -> Result<Option<NormStats<'_>>, String> {
+        let Some(spec) = &self.meta.obs_norm else {
+            return Ok(None);
+        };
+        if !(spec.clip.is_finite()
+            && spec.clip > 0.0
+            && spec.epsilon.is_finite()
+            && spec.epsilon >= 0.0)
+        {
             return Err("obs_norm clip must be positive and epsilon non-negative".into());
         }
         let d = self.meta.env.obs_dim;

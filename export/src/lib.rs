@@ -13,7 +13,9 @@ pub mod error;
 pub mod mlp;
 pub mod policy;
 
-pub use checkpoint::{ActionSpec, Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor};
+pub use checkpoint::{
+    ActionSpec, Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor,
+};
 pub use error::CheckpointError;
 pub use mlp::{Activation, Dense, Mlp};
 pub use policy::Policy;

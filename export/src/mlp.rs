@@ -74,7 +74,12 @@ impl Mlp {
 
     /// The widest layer output, the scratch size [`Mlp::forward`] needs per buffer.
     pub fn max_width(&self) -> usize {
-        self.layers.iter().map(|l| l.d_out).max().unwrap_or(0).max(self.d_in())
+        self.layers
+            .iter()
+            .map(|l| l.d_out)
+            .max()
+            .unwrap_or(0)
+            .max(self.d_in())
     }
 
     /// Multiply-accumulates per forward pass.
@@ -129,8 +134,18 @@ mod tests {
     fn forward_matches_a_hand_computation() {
         let mlp = Mlp {
             layers: vec![
-                Dense { d_in: 2, d_out: 2, weight: vec![1.0, -1.0, 0.5, 2.0], bias: vec![0.0, 0.1] },
-                Dense { d_in: 2, d_out: 1, weight: vec![1.0, 1.0], bias: vec![-0.2] },
+                Dense {
+                    d_in: 2,
+                    d_out: 2,
+                    weight: vec![1.0, -1.0, 0.5, 2.0],
+                    bias: vec![0.0, 0.1],
+                },
+                Dense {
+                    d_in: 2,
+                    d_out: 1,
+                    weight: vec![1.0, 1.0],
+                    bias: vec![-0.2],
+                },
             ],
             activation: Activation::Relu,
         };

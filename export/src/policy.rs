@@ -22,7 +22,9 @@ impl Policy {
         let norm = match (ck.obs_norm_stats()?, &ck.meta.obs_norm) {
             (Some((mean, var)), Some(spec)) => Some((
                 mean.to_vec(),
-                var.iter().map(|v| 1.0 / (v + spec.epsilon).sqrt()).collect(),
+                var.iter()
+                    .map(|v| 1.0 / (v + spec.epsilon).sqrt())
+                    .collect(),
                 spec.clip,
             )),
             _ => None,
@@ -76,7 +78,10 @@ impl Policy {
                     .y
                     .iter()
                     .enumerate()
-                    .fold((0, f32::NEG_INFINITY), |b, (i, v)| if *v > b.1 { (i, *v) } else { b });
+                    .fold(
+                        (0, f32::NEG_INFINITY),
+                        |b, (i, v)| if *v > b.1 { (i, *v) } else { b },
+                    );
                 action[0] = best.0 as f32;
             }
         }

@@ -85,7 +85,13 @@ impl Actuation {
 
     /// A mapping with dead zone `dead_zone` (duty fraction in [0, 1)) and the given drive mode.
     pub fn new(dead_zone: f32, drive_mode: DriveMode) -> Result<Self, ConfigError> {
-        check_range(dead_zone, 0.0, 0.95, "actuation.dead_zone", "a duty fraction in [0, 0.95]")?;
+        check_range(
+            dead_zone,
+            0.0,
+            0.95,
+            "actuation.dead_zone",
+            "a duty fraction in [0, 0.95]",
+        )?;
         Ok(Self {
             dead_zone,
             drive_mode,
@@ -152,7 +158,10 @@ mod tests {
 
     #[test]
     fn duty_counts_cover_the_timer_range() {
-        let full = MotorCommand { duty: 1.0, direction: Direction::Forward };
+        let full = MotorCommand {
+            duty: 1.0,
+            direction: Direction::Forward,
+        };
         assert_eq!(full.duty_counts(8), 255);
         assert_eq!(MotorCommand::OFF.duty_counts(10), 0);
     }

@@ -25,7 +25,10 @@ impl ComplementaryFilter {
     pub fn new(alpha: f32, dt: f32) -> Result<Self, ConfigError> {
         check_range(alpha, 0.0, 1.0, "filter.alpha", "a number in [0, 1]")?;
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(ConfigError::new("filter.dt", "a positive number of seconds"));
+            return Err(ConfigError::new(
+                "filter.dt",
+                "a positive number of seconds",
+            ));
         }
         Ok(Self {
             alpha,
@@ -81,10 +84,17 @@ mod tests {
         let mut est = 0.0;
         for k in 0..400 {
             // Accelerometer noise of ±0.5°, gyro reads a small residual bias.
-            let noise = if k % 2 == 0 { deg_to_rad(0.5) } else { -deg_to_rad(0.5) };
+            let noise = if k % 2 == 0 {
+                deg_to_rad(0.5)
+            } else {
+                -deg_to_rad(0.5)
+            };
             est = f.update(deg_to_rad(0.05), tilt + noise);
         }
-        assert!((est - tilt).abs() < deg_to_rad(1.0), "estimate {est} vs {tilt}");
+        assert!(
+            (est - tilt).abs() < deg_to_rad(1.0),
+            "estimate {est} vs {tilt}"
+        );
     }
 
     #[test]
@@ -97,7 +107,11 @@ mod tests {
         for k in 0..400 {
             let truth = rate * dt * k as f32;
             // ±1° accelerometer noise and a 0.2 °/s gyro bias: the estimate stays close.
-            let noise = if k % 2 == 0 { deg_to_rad(1.0) } else { -deg_to_rad(1.0) };
+            let noise = if k % 2 == 0 {
+                deg_to_rad(1.0)
+            } else {
+                -deg_to_rad(1.0)
+            };
             let est = f.update(rate + bias, truth + noise);
             // The seed carries the first sample's 1° noise; judge after four time constants.
             if k >= 200 {
@@ -116,8 +130,17 @@ mod tests {
 
     #[test]
     fn refuses_bad_parameters() {
-        assert_eq!(ComplementaryFilter::new(1.5, 0.005).unwrap_err().field, "filter.alpha");
-        assert_eq!(ComplementaryFilter::new(f32::NAN, 0.005).unwrap_err().field, "filter.alpha");
-        assert_eq!(ComplementaryFilter::new(0.9, 0.0).unwrap_err().field, "filter.dt");
+        assert_eq!(
+            ComplementaryFilter::new(1.5, 0.005).unwrap_err().field,
+            "filter.alpha"
+        );
+        assert_eq!(
+            ComplementaryFilter::new(f32::NAN, 0.005).unwrap_err().field,
+            "filter.alpha"
+        );
+        assert_eq!(
+            ComplementaryFilter::new(0.9, 0.0).unwrap_err().field,
+            "filter.dt"
+        );
     }
 }

@@ -63,7 +63,8 @@ impl GyroZeroing {
             // i32 holds 65535 samples of ±32768: `samples` is a u16, so the sum cannot overflow.
             self.sum[i] += i32::from(g);
         }
-        let moved = (0..3).any(|i| i32::from(self.max[i]) - i32::from(self.min[i]) > i32::from(self.max_spread));
+        let moved = (0..3)
+            .any(|i| i32::from(self.max[i]) - i32::from(self.min[i]) > i32::from(self.max_spread));
         if moved {
             self.restart();
             return ZeroingStatus::Restarted;

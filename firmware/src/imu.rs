@@ -183,14 +183,15 @@ impl OffsetRegisters {
 
     /// How far the accel offset registers move the raw data registers at `range`, in raw counts.
     pub fn accel_shift_counts(&self, range: AccelRange) -> [f32; 3] {
-        let per = ACCEL_RAW_LSB_PER_OFFSET_LSB_AT_2G * range.lsb_per_g() / AccelRange::G2.lsb_per_g();
+        let per =
+            ACCEL_RAW_LSB_PER_OFFSET_LSB_AT_2G * range.lsb_per_g() / AccelRange::G2.lsb_per_g();
         self.accel.map(|o| f32::from(o) * per)
     }
 
     /// How far the gyro offset registers move the raw data registers at `range`, in raw counts.
     pub fn gyro_shift_counts(&self, range: GyroRange) -> [f32; 3] {
-        let per =
-            GYRO_RAW_LSB_PER_OFFSET_LSB_AT_250DPS * range.lsb_per_dps() / GyroRange::Dps250.lsb_per_dps();
+        let per = GYRO_RAW_LSB_PER_OFFSET_LSB_AT_250DPS * range.lsb_per_dps()
+            / GyroRange::Dps250.lsb_per_dps();
         self.gyro.map(|o| f32::from(o) * per)
     }
 }
@@ -241,8 +242,17 @@ mod tests {
     #[test]
     fn paper_offsets_shift_the_data_registers_as_i2cdevlib_documents() {
         let p = OffsetRegisters::PAPER;
-        assert_eq!(p.accel_shift_counts(AccelRange::G2), [-14240.0, 6000.0, 21600.0]);
-        assert_eq!(p.accel_shift_counts(AccelRange::G16), [-1780.0, 750.0, 2700.0]);
-        assert_eq!(p.gyro_shift_counts(GyroRange::Dps250), [720.0, 304.0, 244.0]);
+        assert_eq!(
+            p.accel_shift_counts(AccelRange::G2),
+            [-14240.0, 6000.0, 21600.0]
+        );
+        assert_eq!(
+            p.accel_shift_counts(AccelRange::G16),
+            [-1780.0, 750.0, 2700.0]
+        );
+        assert_eq!(
+            p.gyro_shift_counts(GyroRange::Dps250),
+            [720.0, 304.0, 244.0]
+        );
     }
 }

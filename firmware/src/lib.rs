@@ -20,5 +20,5 @@ pub use axes::{Axis, AxisMap};
 pub use error::ConfigError;
 pub use filter::ComplementaryFilter;
 pub use gyro_zero::{GyroZeroing, ZeroingStatus};
-pub use imu::{AccelRange, GyroRange, ImuScale, ImuSample, OffsetRegisters, RawSample};
+pub use imu::{AccelRange, GyroRange, ImuSample, ImuScale, OffsetRegisters, RawSample};
 pub use sensing::{Attitude, Sensing, SensingConfig, SensingOutput};

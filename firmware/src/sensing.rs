@@ -162,7 +162,11 @@ mod tests {
     fn still_sample(pitch: f32, gyro_bias: i16) -> RawSample {
         let g = 16384.0;
         RawSample {
-            accel: [0, (g * libm::sinf(pitch)) as i16, (g * libm::cosf(pitch)) as i16],
+            accel: [
+                0,
+                (g * libm::sinf(pitch)) as i16,
+                (g * libm::cosf(pitch)) as i16,
+            ],
             gyro: [gyro_bias, -gyro_bias, 0],
         }
     }
@@ -187,7 +191,11 @@ mod tests {
                 SensingOutput::Calibrating => panic!("calibrated pipeline reported calibrating"),
             }
         }
-        assert!(last.pitch_rate.abs() < 1e-6, "bias left in rate: {}", last.pitch_rate);
+        assert!(
+            last.pitch_rate.abs() < 1e-6,
+            "bias left in rate: {}",
+            last.pitch_rate
+        );
         assert!((last.pitch - tilt).abs() < deg_to_rad(1.0));
     }
 

@@ -22,12 +22,16 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
         EnvName::Cartpole => measure(VecEnv::from_fn(n, |_| CartPole::new())?, args.seconds),
         EnvName::Twsbr => {
             let cfg = bench_robot_config();
-            let envs = (0..n).map(|_| TwsbrEnv::new(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
+            let envs = (0..n)
+                .map(|_| TwsbrEnv::new(cfg.clone()))
+                .collect::<Result<Vec<_>, _>>()?;
             measure(VecEnv::new(envs)?, args.seconds)
         }
         EnvName::Wheeled => {
             let cfg = bench_robot_config();
-            let envs = (0..n).map(|_| WheeledEnv::new_wheeled(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
+            let envs = (0..n)
+                .map(|_| WheeledEnv::new_wheeled(cfg.clone()))
+                .collect::<Result<Vec<_>, _>>()?;
             measure(VecEnv::new(envs)?, args.seconds)
         }
     })?;
@@ -45,7 +49,10 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
 /// The default robot, one control tick per env step, so `steps_per_s` counts 5 ms control
 /// steps (physics, motor, IMU, filter).
 fn bench_robot_config() -> RobotEnvConfig {
-    RobotEnvConfig { decision_ticks: 1, ..RobotEnvConfig::default() }
+    RobotEnvConfig {
+        decision_ticks: 1,
+        ..RobotEnvConfig::default()
+    }
 }
 
 /// Steps `v` with random actions for about `seconds` and returns env steps per second.
@@ -56,7 +63,9 @@ fn measure<E: Env>(mut v: VecEnv<E>, seconds: f64) -> anyhow::Result<f64> {
     let block = 64;
     let width = v.len() * v.act_dim();
     let actions: Vec<f32> = match v.envs()[0].action_space().clone() {
-        Space::Discrete(k) => (0..block * width).map(|_| rng.random_range(0..k) as f32).collect(),
+        Space::Discrete(k) => (0..block * width)
+            .map(|_| rng.random_range(0..k) as f32)
+            .collect(),
         Space::Box(b) => (0..block * width)
             .map(|j| {
                 let d = j % b.dim();

@@ -9,7 +9,11 @@ use crate::{bench, train};
 
 /// The Epersist command line.
 #[derive(Debug, Parser)]
-#[command(name = "epersist", version, about = "Train, evaluate and ship a self-balancing robot's controller")]
+#[command(
+    name = "epersist",
+    version,
+    about = "Train, evaluate and ship a self-balancing robot's controller"
+)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]
@@ -21,6 +25,8 @@ pub struct Cli {
 pub enum Command {
     /// Train an A2C policy (defaults: the paper robot; see `--env`).
     Train(TrainArgs),
+    /// Evaluate controllers on the same fresh, seeded episodes.
+    Eval(crate::evaluate::EvalArgs),
     /// Measure throughput.
     Bench {
         /// What to measure.
@@ -89,7 +95,9 @@ pub struct BenchEnvArgs {
 }
 
 fn parse_seconds(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
     if v.is_finite() && v > 0.0 && v <= 3600.0 {
         Ok(v)
     } else {
@@ -106,14 +114,28 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 ("seed", args.seed.map(|v| v.to_string())),
                 ("steps", args.steps.map(|v| v.to_string())),
                 ("envs", args.envs.map(|v| v.to_string())),
-                ("target_return", args.target_return.map(|v| format!("{v:?}"))),
+                (
+                    "target_return",
+                    args.target_return.map(|v| format!("{v:?}")),
+                ),
             ];
-            sets.extend(flags.into_iter().filter_map(|(k, v)| v.map(|v| format!("{k}={v}"))));
+            sets.extend(
+                flags
+                    .into_iter()
+                    .filter_map(|(k, v)| v.map(|v| format!("{k}={v}"))),
+            );
             let cfg = config::resolve(args.config.as_deref(), &sets, args.env, DEFAULT_ENV)?;
-            let summary = train::train(&cfg, &train::RunOptions { out: args.out, quiet: args.quiet })?;
+            let summary = train::train(
+                &cfg,
+                &train::RunOptions {
+                    out: args.out,
+                    quiet: args.quiet,
+                },
+            )?;
             train::print_summary(&summary);
             Ok(())
         }
+        Command::Eval(args) => crate::evaluate::eval(&args).map(|_| ()),
         Command::Bench {
             what: BenchCommand::Env(args),
         } => bench::env(&args),

@@ -41,7 +41,10 @@ pub struct EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { interval_steps: 25_000, episodes: 10 }
+        Self {
+            interval_steps: 25_000,
+            episodes: 10,
+        }
     }
 }
 
@@ -104,7 +107,10 @@ impl TrainConfig {
             steps: 600_000,
             envs: 16,
             target_return: None,
-            eval: EvalConfig { interval_steps: 50_000, episodes: 20 },
+            eval: EvalConfig {
+                interval_steps: 50_000,
+                episodes: 20,
+            },
             agent: A2cConfig {
                 n_steps: 8,
                 gamma: 0.99,
@@ -122,7 +128,12 @@ impl TrainConfig {
 
     /// Checks every value; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |key: &str, reason: &str| Err(ConfigError::Invalid { key: key.into(), reason: reason.into() });
+        let bad = |key: &str, reason: &str| {
+            Err(ConfigError::Invalid {
+                key: key.into(),
+                reason: reason.into(),
+            })
+        };
         if self.steps == 0 {
             return bad("steps", "must be at least 1");
         }
@@ -138,10 +149,14 @@ impl TrainConfig {
         if self.eval.episodes == 0 {
             return bad("eval.episodes", "must be at least 1");
         }
-        self.agent
-            .validate()
-            .map_err(|e| ConfigError::Invalid { key: e.key, reason: e.reason })?;
-        self.sim.validate().map_err(|e| ConfigError::Invalid { key: e.key, reason: e.reason })
+        self.agent.validate().map_err(|e| ConfigError::Invalid {
+            key: e.key,
+            reason: e.reason,
+        })?;
+        self.sim.validate().map_err(|e| ConfigError::Invalid {
+            key: e.key,
+            reason: e.reason,
+        })
     }
 
     /// The configuration as TOML text.
@@ -172,6 +187,14 @@ pub enum ConfigError {
     /// A `--set` argument that is not `key=value`.
     #[error("--set `{0}`: expected key=value, e.g. --set agent.learning_rate=3e-4")]
     SetSyntax(String),
+    /// A key that no setting has (a typo, or a setting of another version).
+    #[error("{origin}: unknown key `{key}`")]
+    UnknownKey {
+        /// The file, or `--set`.
+        origin: String,
+        /// The full dotted key.
+        key: String,
+    },
     /// A value out of range.
     #[error("invalid `{key}`: {reason}")]
     Invalid {
@@ -186,7 +209,9 @@ pub enum ConfigError {
 /// one (numbers, booleans, arrays) and as a string otherwise.
 fn set_dotted(table: &mut toml::Table, key: &str, raw: &str) -> Result<(), ConfigError> {
     let value = match format!("v = {raw}").parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.into())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.into())),
         Err(_) => toml::Value::String(raw.into()),
     };
     let parts: Vec<&str> = key.split('.').collect();
@@ -195,7 +220,9 @@ fn set_dotted(table: &mut toml::Table, key: &str, raw: &str) -> Result<(), Confi
     }
     let mut t = table;
     for p in &parts[..parts.len() - 1] {
-        let entry = t.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         t = match entry {
             toml::Value::Table(inner) => inner,
             _ => {
@@ -220,39 +247,99 @@ pub fn resolve(
 ) -> Result<TrainConfig, ConfigError> {
     let (file_table, origin) = match file {
         Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read { path: p.into(), source })?;
+            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                path: p.into(),
+                source,
+            })?;
             let t: toml::Table = text
                 .parse()
-                .map_err(|e: toml::de::Error| ConfigError::Parse { origin: p.display().to_string(), message: e.to_string() })?;
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    origin: p.display().to_string(),
+                    message: e.to_string(),
+                })?;
             (t, p.display().to_string())
         }
         None => (toml::Table::new(), "--set".to_string()),
     };
     let env = match (env_override, file_table.get("env")) {
         (Some(e), _) => e,
-        (None, Some(v)) => v.clone().try_into().map_err(|e: toml::de::Error| ConfigError::Parse {
-            origin: origin.clone(),
-            message: format!("`env`: {e}"),
-        })?,
+        (None, Some(v)) => {
+            v.clone()
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    origin: origin.clone(),
+                    message: format!("`env`: {e}"),
+                })?
+        }
         (None, None) => default_env,
     };
     let defaults = TrainConfig::defaults_for(env);
-    let mut table: toml::Table = toml::Table::try_from(&defaults).map_err(|e| ConfigError::Parse {
-        origin: "defaults".into(),
-        message: e.to_string(),
-    })?;
+    let mut table: toml::Table =
+        toml::Table::try_from(&defaults).map_err(|e| ConfigError::Parse {
+            origin: "defaults".into(),
+            message: e.to_string(),
+        })?;
+    check_known(&table, &file_table, "", &origin)?;
     merge(&mut table, file_table);
     for s in sets {
-        let (k, v) = s.split_once('=').ok_or_else(|| ConfigError::SetSyntax(s.clone()))?;
+        let (k, v) = s
+            .split_once('=')
+            .ok_or_else(|| ConfigError::SetSyntax(s.clone()))?;
+        let mut one = toml::Table::new();
+        set_dotted(&mut one, k.trim(), v.trim())?;
+        check_known(&table, &one, "", "--set")?;
         set_dotted(&mut table, k.trim(), v.trim())?;
     }
     table.insert("env".into(), toml::Value::String(env.as_str().into()));
     // Round-trip through text so the parser's messages name the offending key.
-    let text = toml::to_string(&table).map_err(|e| ConfigError::Parse { origin: origin.clone(), message: e.to_string() })?;
-    let cfg: TrainConfig =
-        toml::from_str(&text).map_err(|e| ConfigError::Parse { origin: format!("{origin} (merged with defaults)"), message: e.to_string() })?;
+    let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
+        origin: origin.clone(),
+        message: e.to_string(),
+    })?;
+    let cfg: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        origin: format!("{origin} (merged with defaults)"),
+        message: e.to_string(),
+    })?;
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// Keys that are valid although the defaults leave them out.
+const OPTIONAL_KEYS: [&str; 1] = ["target_return"];
+/// Sections whose keys depend on a `kind` tag; serde checks them.
+const TAGGED_SECTIONS: [&str; 1] = ["agent.optimizer"];
+
+/// Refuses any key of `over` that the defaults do not have, naming its full dotted path.
+fn check_known(
+    defaults: &toml::Table,
+    over: &toml::Table,
+    prefix: &str,
+    origin: &str,
+) -> Result<(), ConfigError> {
+    for (k, v) in over {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match (defaults.get(k), v) {
+            (None, _)
+                if prefix.is_empty() && (OPTIONAL_KEYS.contains(&k.as_str()) || k == "env") => {}
+            (None, _) => {
+                return Err(ConfigError::UnknownKey {
+                    origin: origin.into(),
+                    key,
+                });
+            }
+            (Some(toml::Value::Table(d)), toml::Value::Table(o))
+                if !TAGGED_SECTIONS.contains(&key.as_str()) =>
+            {
+                check_known(d, o, &key, origin)?
+            }
+            _ => {}
+        }
+    }
+    Ok(())
 }
 
 /// Overlays `over` onto `base`, section by section.

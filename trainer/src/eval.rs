@@ -15,6 +15,8 @@ pub struct EpisodeResult {
     pub len: u32,
     /// Ended in a terminal state (fell) rather than by the time limit.
     pub terminated: bool,
+    /// Horizontal distance from the start at the end, m (the encoderless robot's drift).
+    pub drift_m: f64,
 }
 
 /// Summary of a set of episodes.
@@ -28,6 +30,10 @@ pub struct EvalSummary {
     pub success_rate: f64,
     /// Mean episode length in steps.
     pub mean_len: f64,
+    /// Mean distance from the start at the episode end, m.
+    pub mean_drift_m: f64,
+    /// Largest distance from the start at an episode end, m.
+    pub max_drift_m: f64,
 }
 
 impl EvalSummary {
@@ -39,6 +45,8 @@ impl EvalSummary {
             mean_return: results.iter().map(|r| r.ret).sum::<f64>() / n,
             success_rate: results.iter().filter(|r| !r.terminated).count() as f64 / n,
             mean_len: results.iter().map(|r| f64::from(r.len)).sum::<f64>() / n,
+            mean_drift_m: results.iter().map(|r| r.drift_m).sum::<f64>() / n,
+            max_drift_m: results.iter().map(|r| r.drift_m).fold(0.0, f64::max),
         }
     }
 }
@@ -65,7 +73,14 @@ pub fn run_episodes<E: Env, F: Fn() -> E + Sync>(
                     ret += f64::from(s.reward);
                     len += 1;
                     if s.done() {
-                        return Ok(EpisodeResult { seed, ret, len, terminated: s.terminated });
+                        let drift_m = f64::from(env.position().unwrap_or(0.0).abs());
+                        return Ok(EpisodeResult {
+                            seed,
+                            ret,
+                            len,
+                            terminated: s.terminated,
+                            drift_m,
+                        });
                     }
                 }
             },

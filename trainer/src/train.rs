@@ -78,7 +78,8 @@ pub fn prepare_run_dir(out: Option<&Path>, cfg: &TrainConfig) -> anyhow::Result<
             dir.display()
         );
     }
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create run directory {}", dir.display()))?;
     let probe = dir.join(".write-test");
     write_atomic(&probe, b"ok")
         .and_then(|()| std::fs::remove_file(&probe))
@@ -105,7 +106,12 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
     }
 }
 
-fn run<E: Env, F: Fn() -> E + Sync>(cfg: &TrainConfig, opts: &RunOptions, dir: &Path, make: F) -> anyhow::Result<Summary> {
+fn run<E: Env, F: Fn() -> E + Sync>(
+    cfg: &TrainConfig,
+    opts: &RunOptions,
+    dir: &Path,
+    make: F,
+) -> anyhow::Result<Summary> {
     let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
     let probe = make();
     let max_return = probe.max_episode_return();
@@ -113,9 +119,15 @@ fn run<E: Env, F: Fn() -> E + Sync>(cfg: &TrainConfig, opts: &RunOptions, dir: &
     agent.set_planned_steps(cfg.steps);
     agent.start(&mut envs, cfg.seed)?;
     let config_json = serde_json::to_value(cfg)?;
-    let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64).map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i).collect();
+    let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64)
+        .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
+        .collect();
 
-    let bar = if opts.quiet { ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::hidden()) } else { ProgressBar::new(cfg.steps) };
+    let bar = if opts.quiet {
+        ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::hidden())
+    } else {
+        ProgressBar::new(cfg.steps)
+    };
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
@@ -123,12 +135,23 @@ fn run<E: Env, F: Fn() -> E + Sync>(cfg: &TrainConfig, opts: &RunOptions, dir: &
     );
 
     let save = |agent: &A2c, name: &str| -> anyhow::Result<()> {
-        let ck: Checkpoint = agent.to_checkpoint(cfg.env.as_str(), max_return, config_json.clone(), serde_json::Value::Null);
+        let ck: Checkpoint = agent.to_checkpoint(
+            cfg.env.as_str(),
+            max_return,
+            config_json.clone(),
+            serde_json::Value::Null,
+        );
         let path = dir.join(format!("{name}.safetensors"));
-        ck.save(&path).with_context(|| format!("saving checkpoint {}", path.display()))
+        ck.save(&path)
+            .with_context(|| format!("saving checkpoint {}", path.display()))
     };
     let evaluate = |agent: &A2c| -> anyhow::Result<EvalSummary> {
-        let ck = agent.to_checkpoint(cfg.env.as_str(), max_return, serde_json::Value::Null, serde_json::Value::Null);
+        let ck = agent.to_checkpoint(
+            cfg.env.as_str(),
+            max_return,
+            serde_json::Value::Null,
+            serde_json::Value::Null,
+        );
         let policy = Policy::from_checkpoint(&ck).map_err(anyhow::Error::msg)?;
         Ok(EvalSummary::of(&run_episodes(&make, &policy, &eval_seeds)?))
     };
@@ -139,7 +162,9 @@ fn run<E: Env, F: Fn() -> E + Sync>(cfg: &TrainConfig, opts: &RunOptions, dir: &
     let mut target_reached = false;
     while agent.steps() < cfg.steps {
         agent.collect(&mut envs)?;
-        agent.update().context("training stopped; the checkpoints on disk are from the last good evaluation")?;
+        agent.update().context(
+            "training stopped; the checkpoints on disk are from the last good evaluation",
+        )?;
         if agent.steps() >= next_eval {
             next_eval += cfg.eval.interval_steps;
             let e = evaluate(&agent)?;
@@ -193,11 +218,24 @@ pub fn print_summary(s: &Summary) {
     println!("Training summary ({}, seed {})", s.env, s.seed);
     println!("  trained episodes              {}", s.episodes);
     println!("  trained steps                 {}", s.steps);
-    println!("  total training time           {:.2} s ({:.0} steps/s)", s.wall_s, s.steps_per_s);
-    println!("  maximum possible return       {}", opt(s.max_return.map(f64::from)));
+    println!(
+        "  total training time           {:.2} s ({:.0} steps/s)",
+        s.wall_s, s.steps_per_s
+    );
+    println!(
+        "  maximum possible return       {}",
+        opt(s.max_return.map(f64::from))
+    );
     println!("  best evaluation return        {:.2}", s.best_eval_return);
-    println!("  final evaluation return       {:.2} (success {:.0} %)", s.final_eval_return, 100.0 * s.final_success_rate);
-    println!("  last-20 training return       {}", opt(s.last20_mean_return));
+    println!(
+        "  final evaluation return       {:.2} (success {:.0} %)",
+        s.final_eval_return,
+        100.0 * s.final_success_rate
+    );
+    println!(
+        "  last-20 training return       {}",
+        opt(s.last20_mean_return)
+    );
     println!("  target reached                {}", s.target_reached);
     println!("  run directory                 {}", s.run_dir.display());
 }

@@ -47,7 +47,13 @@ pub struct RewardConfig {
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        Self { pitch: 1.0, speed: 0.1, speed_scale: 0.5, effort: 0.05, smoothness: 0.2 }
+        Self {
+            pitch: 1.0,
+            speed: 0.1,
+            speed_scale: 0.5,
+            effort: 0.05,
+            smoothness: 0.2,
+        }
     }
 }
 
@@ -75,7 +81,16 @@ pub struct Randomization {
 
 impl Default for Randomization {
     fn default() -> Self {
-        Self { enabled: false, mass: 0.1, com_height: 0.1, friction: 0.2, motor: 0.1, dead_zone: 0.05, imu_noise: 0.5, latency_ticks: 1 }
+        Self {
+            enabled: false,
+            mass: 0.1,
+            com_height: 0.1,
+            friction: 0.2,
+            motor: 0.1,
+            dead_zone: 0.05,
+            imu_noise: 0.5,
+            latency_ticks: 1,
+        }
     }
 }
 
@@ -162,8 +177,16 @@ impl RobotEnvConfig {
 
     /// Checks every value; the error names the key.
     pub fn validate(&self) -> Result<(), EnvConfigError> {
-        let bad = |key: &str, reason: &str| Err(EnvConfigError { key: format!("sim.{key}"), reason: reason.into() });
-        self.robot.validate().map_err(|e| EnvConfigError { key: format!("sim.robot.{}", e.field), reason: e.to_string() })?;
+        let bad = |key: &str, reason: &str| {
+            Err(EnvConfigError {
+                key: format!("sim.{key}"),
+                reason: reason.into(),
+            })
+        };
+        self.robot.validate().map_err(|e| EnvConfigError {
+            key: format!("sim.robot.{}", e.field),
+            reason: e.to_string(),
+        })?;
         let pos = |v: f32| v.is_finite() && v > 0.0;
         if !(pos(self.control_dt) && self.control_dt <= 0.1) {
             return bad("control_dt", "must be in (0, 0.1] seconds");
@@ -180,13 +203,18 @@ impl RobotEnvConfig {
         if !(pos(self.max_pitch_deg) && self.max_pitch_deg < 90.0) {
             return bad("max_pitch_deg", "must be in (0, 90)");
         }
-        if !(self.start_pitch_deg.is_finite() && self.start_pitch_deg >= 0.0 && self.start_pitch_deg < self.max_pitch_deg) {
+        if !(self.start_pitch_deg.is_finite()
+            && self.start_pitch_deg >= 0.0
+            && self.start_pitch_deg < self.max_pitch_deg)
+        {
             return bad("start_pitch_deg", "must be in [0, max_pitch_deg)");
         }
         if self.action_history > 16 {
             return bad("action_history", "must be at most 16");
         }
-        if !(self.dead_zone_compensation.is_finite() && (0.0..0.95).contains(&self.dead_zone_compensation)) {
+        if !(self.dead_zone_compensation.is_finite()
+            && (0.0..0.95).contains(&self.dead_zone_compensation))
+        {
             return bad("dead_zone_compensation", "must be a duty in [0, 0.95)");
         }
         if !(self.filter_alpha.is_finite() && (0.0..=1.0).contains(&self.filter_alpha)) {
@@ -205,11 +233,21 @@ impl RobotEnvConfig {
             return bad("imu.dlpf_hz", "must be in (0, 500]");
         }
         let r = &self.reward;
-        if [r.pitch, r.speed, r.effort, r.smoothness].iter().any(|w| !(w.is_finite() && *w >= 0.0)) || !pos(r.speed_scale) {
-            return bad("reward", "weights must be non-negative and speed_scale positive");
+        if [r.pitch, r.speed, r.effort, r.smoothness]
+            .iter()
+            .any(|w| !(w.is_finite() && *w >= 0.0))
+            || !pos(r.speed_scale)
+        {
+            return bad(
+                "reward",
+                "weights must be non-negative and speed_scale positive",
+            );
         }
         let z = &self.randomize;
-        if [z.mass, z.com_height, z.friction, z.motor, z.imu_noise].iter().any(|v| !(v.is_finite() && (0.0..0.9).contains(v))) {
+        if [z.mass, z.com_height, z.friction, z.motor, z.imu_noise]
+            .iter()
+            .any(|v| !(v.is_finite() && (0.0..0.9).contains(v)))
+        {
             return bad("randomize", "relative spreads must be in [0, 0.9)");
         }
         if !(z.dead_zone.is_finite() && (0.0..0.5).contains(&z.dead_zone)) {

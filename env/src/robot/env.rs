@@ -71,7 +71,10 @@ impl RobotEnv<WheeledPlant> {
 }
 
 fn cfg_err(key: &str, e: impl std::fmt::Display) -> EnvConfigError {
-    EnvConfigError { key: key.into(), reason: e.to_string() }
+    EnvConfigError {
+        key: key.into(),
+        reason: e.to_string(),
+    }
 }
 
 impl<P: Plant> RobotEnv<P> {
@@ -86,7 +89,8 @@ impl<P: Plant> RobotEnv<P> {
         };
         let sensing = Sensing::new(sensing_cfg).map_err(|e| cfg_err("sim.filter_alpha", e))?;
         let drive_mode = DriveMode::from(config.drive_mode);
-        let actuation = Actuation::new(config.dead_zone_compensation, drive_mode).map_err(|e| cfg_err("sim.dead_zone_compensation", e))?;
+        let actuation = Actuation::new(config.dead_zone_compensation, drive_mode)
+            .map_err(|e| cfg_err("sim.dead_zone_compensation", e))?;
         let max = deg_to_rad(config.max_pitch_deg);
         let mut low = vec![-max, -20.0];
         let mut high = vec![max, 20.0];
@@ -96,7 +100,8 @@ impl<P: Plant> RobotEnv<P> {
             low.extend([-5.0, -f32::INFINITY]);
             high.extend([5.0, f32::INFINITY]);
         }
-        let obs_space = BoxSpace::new(low, high).ok_or_else(|| cfg_err("sim", "observation bounds"))?;
+        let obs_space =
+            BoxSpace::new(low, high).ok_or_else(|| cfg_err("sim", "observation bounds"))?;
         let imu = ImuModel::new(config.imu.clone(), *sensing.scale(), config.control_dt);
         Ok(Self {
             motor: MotorModel::new(&config.robot),
@@ -155,7 +160,13 @@ impl<P: Plant> RobotEnv<P> {
         self.latency = self.config.latency_ticks as usize;
         if z.enabled {
             let rng = &mut self.rng;
-            let mut spread = |s: f32| if s > 0.0 { 1.0 + rng.random_range(-s..=s) } else { 1.0 };
+            let mut spread = |s: f32| {
+                if s > 0.0 {
+                    1.0 + rng.random_range(-s..=s)
+                } else {
+                    1.0
+                }
+            };
             p.body_mass *= spread(z.mass);
             p.pendulum_mass *= spread(z.mass);
             p.wheel_mass *= spread(z.mass);
@@ -168,7 +179,9 @@ impl<P: Plant> RobotEnv<P> {
             imu_params.gyro_noise_density *= spread(z.imu_noise);
             imu_params.accel_noise_density *= spread(z.imu_noise);
             if z.dead_zone > 0.0 {
-                p.motor_dead_zone = (p.motor_dead_zone + self.rng.random_range(-z.dead_zone..=z.dead_zone)).clamp(0.0, 0.9);
+                p.motor_dead_zone = (p.motor_dead_zone
+                    + self.rng.random_range(-z.dead_zone..=z.dead_zone))
+                .clamp(0.0, 0.9);
             }
             self.latency += self.rng.random_range(0..=z.latency_ticks) as usize;
         }
@@ -178,7 +191,12 @@ impl<P: Plant> RobotEnv<P> {
     }
 
     /// Starts an episode at a given pitch (radians) instead of a random one; `seed` as in `reset`.
-    pub fn reset_with_pitch(&mut self, seed: Option<u64>, pitch: f32, obs: &mut [f32]) -> Result<(), EnvError> {
+    pub fn reset_with_pitch(
+        &mut self,
+        seed: Option<u64>,
+        pitch: f32,
+        obs: &mut [f32],
+    ) -> Result<(), EnvError> {
         check_obs(&self.obs_space, obs)?;
         if let Some(s) = seed {
             self.rng = rng_from_seed(s);
@@ -211,7 +229,9 @@ impl<P: Plant> RobotEnv<P> {
     /// The specific force a still robot's IMU reads, in its axes.
     fn rest_specific_force(&self) -> [f32; 3] {
         let up = [0.0, 0.0, STANDARD_GRAVITY];
-        self.truth.world_to_body.map(|row| row.iter().zip(up).map(|(r, u)| r * u).sum())
+        self.truth
+            .world_to_body
+            .map(|row| row.iter().zip(up).map(|(r, u)| r * u).sum())
     }
 
     fn write_obs(&self, obs: &mut [f32]) {
@@ -238,10 +258,17 @@ impl<P: Plant> RobotEnv<P> {
         let v = self.truth.imu_velocity;
         // Specific force = acceleration of the mounting point − gravity, in the chip's axes; the
         // finite difference over the tick includes the lever-arm terms α×r and ω×(ω×r).
-        let f_world: [f32; 3] = std::array::from_fn(|i| (v[i] - self.prev_imu_velocity[i]) / dt + if i == 2 { STANDARD_GRAVITY } else { 0.0 });
+        let f_world: [f32; 3] = std::array::from_fn(|i| {
+            (v[i] - self.prev_imu_velocity[i]) / dt + if i == 2 { STANDARD_GRAVITY } else { 0.0 }
+        });
         self.prev_imu_velocity = v;
-        let f_body = self.truth.world_to_body.map(|row| row.iter().zip(f_world).map(|(r, f)| r * f).sum());
-        let raw = self.imu.sample(f_body, self.truth.omega_body, &mut self.rng);
+        let f_body = self
+            .truth
+            .world_to_body
+            .map(|row| row.iter().zip(f_world).map(|(r, f)| r * f).sum());
+        let raw = self
+            .imu
+            .sample(f_body, self.truth.omega_body, &mut self.rng);
         if let SensingOutput::Attitude(a) = self.sensing.update(&raw) {
             self.attitude = a;
         }
@@ -262,7 +289,11 @@ impl<P: Plant> Env for RobotEnv<P> {
             self.rng = rng_from_seed(s);
         }
         let max = deg_to_rad(self.config.start_pitch_deg);
-        let pitch = if max > 0.0 { self.rng.random_range(-max..=max) } else { 0.0 };
+        let pitch = if max > 0.0 {
+            self.rng.random_range(-max..=max)
+        } else {
+            0.0
+        };
         self.reset_with_pitch(None, pitch, obs)
     }
 
@@ -273,7 +304,11 @@ impl<P: Plant> Env for RobotEnv<P> {
         }
         let a = action[0];
         if !a.is_finite() {
-            return Err(EnvError::InvalidAction { index: 0, value: a, reason: "must be a finite number" });
+            return Err(EnvError::InvalidAction {
+                index: 0,
+                value: a,
+                reason: "must be a finite number",
+            });
         }
         let u = a.clamp(-1.0, 1.0);
         for _ in 0..self.config.decision_ticks {
@@ -296,15 +331,24 @@ impl<P: Plant> Env for RobotEnv<P> {
             let p = t.pitch / max;
             let v = (t.speed / w.speed_scale).powi(2).min(1.0);
             let du = u - prev;
-            (1.0 - w.pitch * p * p - w.speed * v - w.effort * u * u - w.smoothness * du * du).clamp(0.0, 1.0)
+            (1.0 - w.pitch * p * p - w.speed * v - w.effort * u * u - w.smoothness * du * du)
+                .clamp(0.0, 1.0)
         };
         self.needs_reset = terminated || truncated;
         self.write_obs(obs);
-        Ok(Step { reward, terminated, truncated })
+        Ok(Step {
+            reward,
+            terminated,
+            truncated,
+        })
     }
 
     fn max_episode_return(&self) -> Option<f32> {
         Some(self.max_decisions as f32)
+    }
+
+    fn position(&self) -> Option<f32> {
+        Some(self.truth.position)
     }
 
     fn step_cost_hint_ns(&self) -> u32 {

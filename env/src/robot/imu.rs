@@ -62,7 +62,16 @@ fn normal(rng: &mut impl Rng) -> f32 {
 impl ImuModel {
     /// A unit sampled every `dt` seconds with the given scale; biases zero until [`ImuModel::draw_unit`].
     pub fn new(params: ImuParams, scale: ImuScale, dt: f32) -> Self {
-        Self { params, scale, dt, gyro_bias: [0.0; 3], accel_bias: [0.0; 3], lp_accel: [0.0; 3], lp_gyro: [0.0; 3], primed: false }
+        Self {
+            params,
+            scale,
+            dt,
+            gyro_bias: [0.0; 3],
+            accel_bias: [0.0; 3],
+            lp_accel: [0.0; 3],
+            lp_gyro: [0.0; 3],
+            primed: false,
+        }
     }
 
     /// The sensor parameters.
@@ -74,7 +83,10 @@ impl ImuModel {
     /// the filter state. With noise off the residuals are zero.
     pub fn draw_unit(&mut self, rng: &mut impl Rng) {
         let (g, a) = if self.params.noise {
-            (deg_to_rad(self.params.gyro_residual_std), self.params.accel_residual_std * STANDARD_GRAVITY)
+            (
+                deg_to_rad(self.params.gyro_residual_std),
+                self.params.accel_residual_std * STANDARD_GRAVITY,
+            )
         } else {
             (0.0, 0.0)
         };
@@ -95,7 +107,12 @@ impl ImuModel {
 
     /// One sample: true specific force (m/s²) and angular rate (rad/s), both in the chip's axes,
     /// through the low-pass filter, biases, noise, quantisation and saturation.
-    pub fn sample(&mut self, specific_force: [f32; 3], rate: [f32; 3], rng: &mut impl Rng) -> RawSample {
+    pub fn sample(
+        &mut self,
+        specific_force: [f32; 3],
+        rate: [f32; 3],
+        rng: &mut impl Rng,
+    ) -> RawSample {
         let beta = 1.0 - (-std::f32::consts::TAU * self.params.dlpf_hz * self.dt).exp();
         if !self.primed {
             self.lp_accel = specific_force;
@@ -109,7 +126,10 @@ impl ImuModel {
         let noise = self.params.noise;
         let bw = self.params.dlpf_hz.sqrt();
         let (gs, as_) = if noise {
-            (deg_to_rad(self.params.gyro_noise_density) * bw, self.params.accel_noise_density * STANDARD_GRAVITY * bw)
+            (
+                deg_to_rad(self.params.gyro_noise_density) * bw,
+                self.params.accel_noise_density * STANDARD_GRAVITY * bw,
+            )
         } else {
             (0.0, 0.0)
         };
@@ -121,8 +141,10 @@ impl ImuModel {
         }
         let mut raw = RawSample::default();
         for i in 0..3 {
-            let a = self.lp_accel[i] + self.accel_bias[i] + if noise { as_ * normal(rng) } else { 0.0 };
-            let g = self.lp_gyro[i] + self.gyro_bias[i] + if noise { gs * normal(rng) } else { 0.0 };
+            let a =
+                self.lp_accel[i] + self.accel_bias[i] + if noise { as_ * normal(rng) } else { 0.0 };
+            let g =
+                self.lp_gyro[i] + self.gyro_bias[i] + if noise { gs * normal(rng) } else { 0.0 };
             raw.accel[i] = quantise(a / self.scale.accel_si_per_lsb());
             raw.gyro[i] = quantise(g / self.scale.gyro_si_per_lsb());
         }
@@ -132,7 +154,9 @@ impl ImuModel {
 
 /// Rounds to the nearest count and saturates to the int16 register range.
 fn quantise(counts: f32) -> i16 {
-    counts.round().clamp(f32::from(i16::MIN), f32::from(i16::MAX)) as i16
+    counts
+        .round()
+        .clamp(f32::from(i16::MIN), f32::from(i16::MAX)) as i16
 }
 
 #[cfg(test)]
@@ -142,9 +166,20 @@ mod tests {
 
     #[test]
     fn saturates_instead_of_wrapping() {
-        let mut imu = ImuModel::new(ImuParams { noise: false, ..ImuParams::default() }, ImuScale::default(), 0.005);
+        let mut imu = ImuModel::new(
+            ImuParams {
+                noise: false,
+                ..ImuParams::default()
+            },
+            ImuScale::default(),
+            0.005,
+        );
         let mut rng = rng_from_seed(0);
-        let raw = imu.sample([0.0, 0.0, 10.0 * STANDARD_GRAVITY], [0.0, 0.0, -20.0], &mut rng);
+        let raw = imu.sample(
+            [0.0, 0.0, 10.0 * STANDARD_GRAVITY],
+            [0.0, 0.0, -20.0],
+            &mut rng,
+        );
         assert_eq!(raw.accel[2], i16::MAX);
         assert_eq!(raw.gyro[2], i16::MIN);
     }

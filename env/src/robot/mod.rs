@@ -10,7 +10,7 @@ pub mod plant;
 pub mod rapier_plant;
 pub mod wheeled;
 
-pub use config::{DriveModeName, RewardConfig, Randomization, RobotEnvConfig};
+pub use config::{DriveModeName, Randomization, RewardConfig, RobotEnvConfig};
 pub use env::{RobotEnv, TwsbrEnv, WheeledEnv};
 pub use params::RobotParams;
 pub use plant::{Plant, PlantState};

@@ -46,7 +46,8 @@ impl MotorModel {
         Self {
             damping: p.motor_damping(),
             gear_friction: p.gear_friction,
-            supply_speed: p.motor_no_load_speed * p.motor_supply_voltage() / p.motor_nominal_voltage,
+            supply_speed: p.motor_no_load_speed * p.motor_supply_voltage()
+                / p.motor_nominal_voltage,
             dead_zone: p.motor_dead_zone,
         }
     }
@@ -59,14 +60,25 @@ impl MotorModel {
     /// The velocity motor that `cmd` produces in `mode`.
     pub fn drive(&self, cmd: MotorCommand, mode: DriveMode) -> MotorDrive {
         let d = ((cmd.duty - self.dead_zone) / (1.0 - self.dead_zone)).clamp(0.0, 1.0);
-        let signed_speed = if cmd.signed_duty() >= 0.0 { self.supply_speed } else { -self.supply_speed };
+        let signed_speed = if cmd.signed_duty() >= 0.0 {
+            self.supply_speed
+        } else {
+            -self.supply_speed
+        };
         let b = self.gear_friction;
         let (drive_gain, target_speed) = match mode {
             DriveMode::Brake => (self.damping, d * signed_speed),
             DriveMode::Coast => (d * self.damping, signed_speed),
         };
         let factor = drive_gain + b;
-        MotorDrive { target: if factor > 0.0 { drive_gain * target_speed / factor } else { 0.0 }, factor }
+        MotorDrive {
+            target: if factor > 0.0 {
+                drive_gain * target_speed / factor
+            } else {
+                0.0
+            },
+            factor,
+        }
     }
 }
 
@@ -77,7 +89,10 @@ mod tests {
 
     #[test]
     fn brake_mode_is_a_linear_motor_and_coast_mode_free_wheels_at_zero_duty() {
-        let p = RobotParams { gear_friction: 0.0, ..RobotParams::default() };
+        let p = RobotParams {
+            gear_friction: 0.0,
+            ..RobotParams::default()
+        };
         let m = MotorModel::new(&p);
         let act = Actuation::new(p.motor_dead_zone, DriveMode::Brake).unwrap();
         // With the firmware's dead-zone compensation matching the motor's, torque at stall is
@@ -88,13 +103,21 @@ mod tests {
         let stall = p.motor_stall_torque * p.motor_supply_voltage() / p.motor_nominal_voltage;
         assert!((t_full - stall).abs() < 1e-5, "{t_full} vs {stall}");
         // Brake at zero duty resists motion; coast does not.
-        let off = MotorCommand { duty: 0.0, direction: Direction::Forward };
+        let off = MotorCommand {
+            duty: 0.0,
+            direction: Direction::Forward,
+        };
         assert!(m.drive(off, DriveMode::Brake).torque(10.0) < -0.01);
         assert_eq!(m.drive(off, DriveMode::Coast).torque(10.0), 0.0);
         // Below the dead zone nothing drives.
-        let low = MotorCommand { duty: 0.1, direction: Direction::Reverse };
+        let low = MotorCommand {
+            duty: 0.1,
+            direction: Direction::Reverse,
+        };
         assert_eq!(m.drive(low, DriveMode::Brake).torque(0.0), 0.0);
         // Full speed in reverse is the negative no-load speed.
-        assert!((m.drive(act.command(-1.0), DriveMode::Brake).target + m.full_speed()).abs() < 1e-4);
+        assert!(
+            (m.drive(act.command(-1.0), DriveMode::Brake).target + m.full_speed()).abs() < 1e-4
+        );
     }
 }

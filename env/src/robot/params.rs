@@ -138,20 +138,34 @@ impl RobotParams {
 
     /// Height of the chassis' (body + pendulum) centre of mass above the axle, m.
     pub fn chassis_com_height(&self) -> f32 {
-        (self.body_mass * self.body_com_height + self.pendulum_mass * self.pendulum_height) / self.chassis_mass()
+        (self.body_mass * self.body_com_height + self.pendulum_mass * self.pendulum_height)
+            / self.chassis_mass()
     }
 
     /// Chassis inertia about its centre of mass, kg·m², about the axle direction (pitch), the
     /// forward direction (roll) and the vertical (yaw): the body as a uniform box, the pendulum
     /// as a point mass, combined with the parallel-axis theorem.
     pub fn chassis_inertia(&self) -> [f32; 3] {
-        let (m, w, d, h) = (self.body_mass, self.body_width, self.body_depth, self.body_height);
+        let (m, w, d, h) = (
+            self.body_mass,
+            self.body_width,
+            self.body_depth,
+            self.body_height,
+        );
         let c = self.chassis_com_height();
-        let body = [m * (d * d + h * h) / 12.0, m * (w * w + h * h) / 12.0, m * (w * w + d * d) / 12.0];
+        let body = [
+            m * (d * d + h * h) / 12.0,
+            m * (w * w + h * h) / 12.0,
+            m * (w * w + d * d) / 12.0,
+        ];
         let db = self.body_com_height - c;
         let dp = self.pendulum_height - c;
         let pend = self.pendulum_mass * dp * dp;
-        [body[0] + m * db * db + pend, body[1] + m * db * db + pend, body[2]]
+        [
+            body[0] + m * db * db + pend,
+            body[1] + m * db * db + pend,
+            body[2],
+        ]
     }
 
     /// One wheel's inertia about its axle including the motor rotor reflected through the
@@ -195,7 +209,11 @@ impl RobotParams {
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(ParamsError { field, value, reason: "must be a positive finite number" });
+                return Err(ParamsError {
+                    field,
+                    value,
+                    reason: "must be a positive finite number",
+                });
             }
         }
         let nonneg = [
@@ -205,32 +223,57 @@ impl RobotParams {
         ];
         for (field, value) in nonneg {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(ParamsError { field, value, reason: "must be a non-negative finite number" });
+                return Err(ParamsError {
+                    field,
+                    value,
+                    reason: "must be a non-negative finite number",
+                });
             }
         }
         if !(self.motor_dead_zone.is_finite() && (0.0..0.95).contains(&self.motor_dead_zone)) {
-            return Err(ParamsError { field: "motor_dead_zone", value: self.motor_dead_zone, reason: "must be a duty in [0, 0.95)" });
+            return Err(ParamsError {
+                field: "motor_dead_zone",
+                value: self.motor_dead_zone,
+                reason: "must be a duty in [0, 0.95)",
+            });
         }
         if self.driver_drop >= self.battery_voltage {
-            return Err(ParamsError { field: "driver_drop", value: self.driver_drop, reason: "must be below battery_voltage" });
+            return Err(ParamsError {
+                field: "driver_drop",
+                value: self.driver_drop,
+                reason: "must be below battery_voltage",
+            });
         }
         if self.body_width >= self.wheel_spacing {
-            return Err(ParamsError { field: "body_width", value: self.body_width, reason: "must be narrower than wheel_spacing" });
+            return Err(ParamsError {
+                field: "body_width",
+                value: self.body_width,
+                reason: "must be narrower than wheel_spacing",
+            });
         }
         Ok(())
     }
 
     /// Parameters from TOML text (missing fields keep their defaults), validated.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ParamsFileError> {
-        let p: Self = toml::from_str(text).map_err(|e| ParamsFileError::Parse { path: origin.into(), message: e.to_string() })?;
-        p.validate().map_err(|source| ParamsFileError::Invalid { path: origin.into(), source })?;
+        let p: Self = toml::from_str(text).map_err(|e| ParamsFileError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
+        p.validate().map_err(|source| ParamsFileError::Invalid {
+            path: origin.into(),
+            source,
+        })?;
         Ok(p)
     }
 
     /// Parameters from a TOML file, validated.
     pub fn load(path: &std::path::Path) -> Result<Self, ParamsFileError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ParamsFileError::Read { path: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ParamsFileError::Read {
+            path: origin.clone(),
+            source,
+        })?;
         Self::from_toml(&text, &origin)
     }
 }
@@ -244,22 +287,35 @@ mod tests {
         let p = RobotParams::default();
         p.validate().unwrap();
         assert_eq!((p.body_mass, p.pendulum_mass), (0.135, 0.060));
-        assert_eq!((p.wheel_diameter, p.wheel_spacing, p.friction), (0.05, 0.20, 1.15));
+        assert_eq!(
+            (p.wheel_diameter, p.wheel_spacing, p.friction),
+            (0.05, 0.20, 1.15)
+        );
         let c = p.chassis_com_height();
         assert!(c > p.body_com_height && c < p.pendulum_height);
     }
 
     #[test]
     fn bad_values_are_refused_naming_the_field() {
-        let e = RobotParams::from_toml("wheel_diameter = 0.0", "t.toml").unwrap_err().to_string();
+        let e = RobotParams::from_toml("wheel_diameter = 0.0", "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("wheel_diameter") && e.contains("t.toml"), "{e}");
-        let e = RobotParams::from_toml("body_mass = -0.1", "t.toml").unwrap_err().to_string();
+        let e = RobotParams::from_toml("body_mass = -0.1", "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("body_mass"), "{e}");
-        let e = RobotParams::from_toml("body_mass = nan", "t.toml").unwrap_err().to_string();
+        let e = RobotParams::from_toml("body_mass = nan", "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("body_mass"), "{e}");
-        let e = RobotParams::from_toml("wheel_diamter = 0.05", "t.toml").unwrap_err().to_string();
+        let e = RobotParams::from_toml("wheel_diamter = 0.05", "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("wheel_diamter"), "{e}");
-        let e = RobotParams::from_toml("friction = \"high\"", "t.toml").unwrap_err().to_string();
+        let e = RobotParams::from_toml("friction = \"high\"", "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("friction"), "{e}");
     }
 }

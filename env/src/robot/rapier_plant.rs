@@ -27,7 +27,11 @@ pub struct PhysicsSettings {
 
 impl Default for PhysicsSettings {
     fn default() -> Self {
-        Self { substeps: 1, solver_iterations: 1, pgs_iterations: 1 }
+        Self {
+            substeps: 1,
+            solver_iterations: 1,
+            pgs_iterations: 1,
+        }
     }
 }
 
@@ -149,10 +153,17 @@ impl RapierPlant {
                 RigidBodyBuilder::dynamic()
                     .translation(Vector::new(x, 0.0, r))
                     .can_sleep(false)
-                    .additional_mass_properties(MassProperties::new(Vector::ZERO, p.wheel_mass, Vector::new(i_axle, i_diam, i_diam))),
+                    .additional_mass_properties(MassProperties::new(
+                        Vector::ZERO,
+                        p.wheel_mass,
+                        Vector::new(i_axle, i_diam, i_diam),
+                    )),
             );
             colliders.insert_with_parent(
-                ColliderBuilder::ball(r).density(0.0).friction(p.friction).friction_combine_rule(CoefficientCombineRule::Min),
+                ColliderBuilder::ball(r)
+                    .density(0.0)
+                    .friction(p.friction)
+                    .friction_combine_rule(CoefficientCombineRule::Min),
                 w,
                 &mut bodies,
             );
@@ -177,7 +188,16 @@ impl RapierPlant {
             soft: SoftBodySet::new(),
             ccd: CCDSolver::new(),
         };
-        (sets, Handles { chassis, wheels, joints: jh, chassis_collider, ground_collider })
+        (
+            sets,
+            Handles {
+                chassis,
+                wheels,
+                joints: jh,
+                chassis_collider,
+                ground_collider,
+            },
+        )
     }
 }
 
@@ -189,7 +209,9 @@ impl Plant for RapierPlant {
             self.imu_local = Vector::new(0.0, 0.0, params.imu_height);
             self.com_local = Vector::new(0.0, 0.0, params.chassis_com_height());
         }
-        let Some(template) = &self.template else { return };
+        let Some(template) = &self.template else {
+            return;
+        };
         let (mut sets, h) = template.clone();
         let r = params.wheel_radius();
         let rot = Rotation::from_rotation_x(pitch);
@@ -198,7 +220,10 @@ impl Plant for RapierPlant {
         }
         for (k, side) in [-1.0f32, 1.0].into_iter().enumerate() {
             if let Some(w) = sets.bodies.get_mut(h.wheels[k]) {
-                w.set_position(Pose::from_parts(Vector::new(side * params.wheel_spacing / 2.0, 0.0, r), rot), true);
+                w.set_position(
+                    Pose::from_parts(Vector::new(side * params.wheel_spacing / 2.0, 0.0, r), rot),
+                    true,
+                );
             }
         }
         self.origin_y = 0.0;
@@ -206,18 +231,22 @@ impl Plant for RapierPlant {
     }
 
     fn set_drives(&mut self, left: MotorDrive, right: MotorDrive) {
-        let Some((sets, h)) = &mut self.sets else { return };
+        let Some((sets, h)) = &mut self.sets else {
+            return;
+        };
         for (jh, d) in h.joints.iter().zip([left, right]) {
-            if let Some(j) = sets.joints.get_mut(*jh, true) {
-                if let Some(rev) = j.data.as_revolute_mut() {
-                    rev.set_motor_velocity(d.target, d.factor);
-                }
+            if let Some(j) = sets.joints.get_mut(*jh, true)
+                && let Some(rev) = j.data.as_revolute_mut()
+            {
+                rev.set_motor_velocity(d.target, d.factor);
             }
         }
     }
 
     fn step(&mut self, dt: f32) {
-        let Some((sets, _)) = &mut self.sets else { return };
+        let Some((sets, _)) = &mut self.sets else {
+            return;
+        };
         let n = self.settings.substeps.max(1);
         self.integration.dt = dt / n as f32;
         self.integration.num_solver_iterations = self.settings.solver_iterations.max(1) as usize;
@@ -245,7 +274,9 @@ impl Plant for RapierPlant {
     }
 
     fn state(&self) -> PlantState {
-        let Some((sets, h)) = &self.sets else { return PlantState::default() };
+        let Some((sets, h)) = &self.sets else {
+            return PlantState::default();
+        };
         let c = &sets.bodies[h.chassis];
         let q = *c.rotation();
         let inv = q.inverse();
@@ -263,7 +294,8 @@ impl Plant for RapierPlant {
             .map(|w| (sets.bodies[*w].angvel() - omega).dot(xb))
             .sum::<f32>()
             / 2.0;
-        let mid = (sets.bodies[h.wheels[0]].translation() + sets.bodies[h.wheels[1]].translation()) * 0.5;
+        let mid =
+            (sets.bodies[h.wheels[0]].translation() + sets.bodies[h.wheels[1]].translation()) * 0.5;
         let vmid = (sets.bodies[h.wheels[0]].linvel() + sets.bodies[h.wheels[1]].linvel()) * 0.5;
         let on_ground = sets
             .narrow_phase

@@ -91,7 +91,15 @@ pub struct WheeledPlant {
 impl WheeledPlant {
     /// A plant with `substeps` RK4 steps per control period.
     pub fn new(substeps: u32) -> Self {
-        Self { substeps: substeps.max(1), k: None, imu_height: 0.0, body_height: 0.0, body_depth: 0.0, x: [0.0; 4], drives: [MotorDrive::default(); 2] }
+        Self {
+            substeps: substeps.max(1),
+            k: None,
+            imu_height: 0.0,
+            body_height: 0.0,
+            body_depth: 0.0,
+            x: [0.0; 4],
+            drives: [MotorDrive::default(); 2],
+        }
     }
 
     /// The state `[θ, θ̇, φ, φ̇]`.
@@ -131,12 +139,16 @@ impl Plant for WheeledPlant {
             let k2 = self.deriv(&k, add(x, k1, h / 2.0));
             let k3 = self.deriv(&k, add(x, k2, h / 2.0));
             let k4 = self.deriv(&k, add(x, k3, h));
-            self.x = std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+            self.x = std::array::from_fn(|i| {
+                x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            });
         }
     }
 
     fn state(&self) -> PlantState {
-        let Some(k) = self.k else { return PlantState::default() };
+        let Some(k) = self.k else {
+            return PlantState::default();
+        };
         let [th, thd, phi, phid] = self.x.map(|v| v as f32);
         let speed = k.radius * phid;
         let (s, c) = th.sin_cos();
@@ -146,9 +158,14 @@ impl Plant for WheeledPlant {
         let v_fwd = speed + h * c * thd;
         let v_up = -h * s * thd;
         // Body corners (front/back, bottom 1 cm below the axle and top) against the ground.
-        let on_ground = [(-1.0f32, -0.01f32), (1.0, -0.01), (-1.0, self.body_height - 0.01), (1.0, self.body_height - 0.01)]
-            .iter()
-            .any(|(side, z)| k.radius + z * c - side * self.body_depth / 2.0 * s < 0.0);
+        let on_ground = [
+            (-1.0f32, -0.01f32),
+            (1.0, -0.01),
+            (-1.0, self.body_height - 0.01),
+            (1.0, self.body_height - 0.01),
+        ]
+        .iter()
+        .any(|(side, z)| k.radius + z * c - side * self.body_depth / 2.0 * s < 0.0);
         PlantState {
             pitch: th,
             pitch_rate: thd,
@@ -171,7 +188,10 @@ pub fn linearize(p: &RobotParams) -> ([[f64; 4]; 4], [f64; 4]) {
     let k = WheeledConstants::new(p);
     let r = f64::from(k.radius);
     let d = f64::from(2.0 * (p.motor_damping() + p.gear_friction));
-    let stall_per_u = f64::from(2.0 * p.motor_damping() * p.motor_no_load_speed * p.motor_supply_voltage() / p.motor_nominal_voltage);
+    let stall_per_u = f64::from(
+        2.0 * p.motor_damping() * p.motor_no_load_speed * p.motor_supply_voltage()
+            / p.motor_nominal_voltage,
+    );
     // Full state in (θ, θ̇, p, ṗ) → accelerations of θ and p.
     let f = |x: [f64; 4], u: f64| -> (f64, f64) {
         let phid = x[3] / r;

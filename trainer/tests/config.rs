@@ -1,0 +1,76 @@
+//! The configuration: shipped files equal the defaults, bad input is refused naming the key.
+
+use epersist_trainer::config::{EnvName, TrainConfig, resolve};
+use std::path::Path;
+
+fn file(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("configs")
+        .join(name)
+}
+
+#[test]
+fn shipped_configs_are_exactly_the_defaults() {
+    let twsbr = resolve(Some(&file("twsbr.toml")), &[], None, EnvName::Cartpole).unwrap();
+    assert_eq!(twsbr, TrainConfig::defaults_for(EnvName::Twsbr));
+    let cartpole = resolve(Some(&file("cartpole.toml")), &[], None, EnvName::Twsbr).unwrap();
+    assert_eq!(cartpole, TrainConfig::defaults_for(EnvName::Cartpole));
+}
+
+#[test]
+fn set_overrides_reach_the_config() {
+    let sets = [
+        "agent.learning_rate=3e-4".to_string(),
+        "sim.robot.body_mass=0.2".into(),
+        "envs=4".into(),
+        "agent.activation=relu".into(),
+    ];
+    let c = resolve(None, &sets, Some(EnvName::Twsbr), EnvName::Twsbr).unwrap();
+    assert_eq!(c.agent.learning_rate, 3e-4);
+    assert_eq!(c.sim.robot.body_mass, 0.2);
+    assert_eq!(c.envs, 4);
+    assert_eq!(c.agent.activation, epersist_export::Activation::Relu);
+}
+
+fn err(sets: &[&str]) -> String {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    resolve(None, &sets, Some(EnvName::Twsbr), EnvName::Twsbr)
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
+    let e = err(&["agent.learnig_rate=0.1"]);
+    assert!(e.contains("`agent.learnig_rate`"), "{e}");
+    let e = err(&["sim.robot.wheel_diamter=0.05"]);
+    assert!(e.contains("`sim.robot.wheel_diamter`"), "{e}");
+    let e = err(&["agent.n_steps=\"five\""]);
+    assert!(e.contains("n_steps"), "{e}");
+    let e = err(&["agent.gamma=1.5"]);
+    assert!(e.contains("agent.gamma"), "{e}");
+    let e = err(&["sim.robot.wheel_diameter=-1"]);
+    assert!(e.contains("sim.robot.wheel_diameter"), "{e}");
+    let e = err(&["envs=0"]);
+    assert!(e.contains("envs"), "{e}");
+    let e = err(&["no-equals-sign"]);
+    assert!(e.contains("no-equals-sign"), "{e}");
+}
+
+#[test]
+fn a_missing_or_broken_config_file_is_named() {
+    let missing = Path::new("/nonexistent/epersist.toml");
+    let e = resolve(Some(missing), &[], None, EnvName::Twsbr)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("/nonexistent/epersist.toml"), "{e}");
+    let dir = std::env::temp_dir().join(format!("epersist-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "steps = [unclosed").unwrap();
+    let e = resolve(Some(&bad), &[], None, EnvName::Twsbr)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("bad.toml"), "{e}");
+}
