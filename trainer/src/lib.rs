@@ -5,4 +5,5 @@ pub mod cli;
 pub mod config;
 pub mod eval;
 pub mod evaluate;
+pub mod logger;
 pub mod train;

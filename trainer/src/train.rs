@@ -1,6 +1,7 @@
 //! `epersist train`: the A2C training loop with evaluation, checkpoints and a summary.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -13,6 +14,22 @@ use serde::Serialize;
 
 use crate::config::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
 use crate::eval::{EvalSummary, run_episodes};
+use crate::logger::TbLogger;
+
+/// Set by Ctrl-C; the loop stops at the next update and saves `latest`.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Updates between TensorBoard records.
+const LOG_EVERY_UPDATES: u64 = 20;
+
+/// Routes Ctrl-C to [`INTERRUPTED`] (once per process; a second install is a no-op).
+fn install_interrupt_handler() {
+    static INSTALLED: std::sync::Once = std::sync::Once::new();
+    INSTALLED.call_once(|| {
+        // If another handler owns SIGINT (an embedding program), Ctrl-C keeps its default effect.
+        let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst));
+    });
+}
 
 /// Where and how a run writes.
 #[derive(Debug, Clone)]
@@ -42,6 +59,8 @@ pub struct Summary {
     pub steps_per_s: f64,
     /// Whether `target_return` was reached (false when none was set).
     pub target_reached: bool,
+    /// Stopped early by Ctrl-C (`latest` holds the state at the stop).
+    pub interrupted: bool,
     /// Mean return of the last 20 training episodes.
     pub last20_mean_return: Option<f64>,
     /// Best deterministic evaluation mean return (the `best` checkpoint).
@@ -112,6 +131,9 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     dir: &Path,
     make: F,
 ) -> anyhow::Result<Summary> {
+    let mut tb = TbLogger::new(&dir.join("tb"))?;
+    install_interrupt_handler();
+    INTERRUPTED.store(false, Ordering::SeqCst);
     let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
     let probe = make();
     let max_return = probe.max_episode_return();
@@ -160,14 +182,45 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     let mut next_eval = cfg.eval.interval_steps;
     let mut best = f64::NEG_INFINITY;
     let mut target_reached = false;
+    let mut interrupted = false;
+    let (mut last_log_t, mut last_log_steps) = (Instant::now(), 0u64);
     while agent.steps() < cfg.steps {
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
         agent.collect(&mut envs)?;
-        agent.update().context(
+        let stats = agent.update().context(
             "training stopped; the checkpoints on disk are from the last good evaluation",
         )?;
-        if agent.steps() >= next_eval {
+        let step = agent.steps();
+        if agent.updates() % LOG_EVERY_UPDATES == 0 {
+            let now = Instant::now();
+            let secs = now.duration_since(last_log_t).as_secs_f64().max(1e-9);
+            let rate = (step - last_log_steps) as f64 / secs;
+            (last_log_t, last_log_steps) = (now, step);
+            if let Some(r) = agent.recent_mean_return() {
+                tb.scalar("rollout/ep_return", r, step);
+            }
+            tb.scalar("train/policy_loss", f64::from(stats.policy_loss), step);
+            tb.scalar("train/value_loss", f64::from(stats.value_loss), step);
+            tb.scalar("train/entropy", f64::from(stats.entropy), step);
+            tb.scalar(
+                "train/explained_variance",
+                f64::from(stats.explained_variance),
+                step,
+            );
+            tb.scalar("train/grad_norm", f64::from(stats.grad_norm), step);
+            tb.scalar("train/lr", f64::from(stats.learning_rate), step);
+            tb.scalar("time/steps_per_s", rate, step);
+        }
+        if step >= next_eval {
             next_eval += cfg.eval.interval_steps;
             let e = evaluate(&agent)?;
+            tb.scalar("eval/return", e.mean_return, step);
+            tb.scalar("eval/success_rate", e.success_rate, step);
+            tb.scalar("eval/drift_m", e.mean_drift_m, step);
+            tb.flush();
             save(&agent, "latest")?;
             if e.mean_return > best {
                 best = e.mean_return;
@@ -186,6 +239,9 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     let wall = t0.elapsed().as_secs_f64();
     bar.finish_and_clear();
     let final_eval = evaluate(&agent)?;
+    tb.scalar("eval/return", final_eval.mean_return, agent.steps());
+    tb.scalar("eval/success_rate", final_eval.success_rate, agent.steps());
+    tb.flush();
     save(&agent, "latest")?;
     if final_eval.mean_return > best {
         best = final_eval.mean_return;
@@ -200,6 +256,7 @@ fn run<E: Env, F: Fn() -> E + Sync>(
         wall_s: wall,
         steps_per_s: agent.steps() as f64 / wall.max(1e-9),
         target_reached,
+        interrupted,
         last20_mean_return: agent.recent_mean_return(),
         best_eval_return: best,
         final_eval_return: final_eval.mean_return,
@@ -237,5 +294,8 @@ pub fn print_summary(s: &Summary) {
         opt(s.last20_mean_return)
     );
     println!("  target reached                {}", s.target_reached);
+    if s.interrupted {
+        println!("  interrupted (Ctrl-C)          latest.safetensors holds the state at the stop");
+    }
     println!("  run directory                 {}", s.run_dir.display());
 }

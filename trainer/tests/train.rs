@@ -22,13 +22,33 @@ fn short(env: EnvName, steps: u64) -> TrainConfig {
 fn a_short_robot_run_writes_checkpoints_config_and_summary() {
     let dir = tmp("robot");
     let cfg = short(EnvName::Twsbr, 8_192);
-    let s = train(&cfg, &RunOptions { out: Some(dir.clone()), quiet: true }).unwrap();
+    let s = train(
+        &cfg,
+        &RunOptions {
+            out: Some(dir.clone()),
+            quiet: true,
+        },
+    )
+    .unwrap();
     assert!(s.steps >= 8_192 && s.episodes > 0);
-    for f in ["latest.safetensors", "best.safetensors", "config.toml", "summary.json"] {
+    for f in [
+        "latest.safetensors",
+        "best.safetensors",
+        "config.toml",
+        "summary.json",
+    ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    for k in ["steps", "episodes", "wall_s", "target_reached", "best_eval_return", "max_return"] {
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    for k in [
+        "steps",
+        "episodes",
+        "wall_s",
+        "target_reached",
+        "best_eval_return",
+        "max_return",
+    ] {
         assert!(summary.get(k).is_some(), "summary.json lacks {k}");
     }
     assert_eq!(summary["max_return"], 1000.0);
@@ -37,17 +57,38 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
     let back: TrainConfig = toml::from_str(&written).unwrap();
     assert_eq!(back, cfg);
     // A second run into the same directory is refused instead of overwriting it.
-    let e = train(&cfg, &RunOptions { out: Some(dir.clone()), quiet: true }).unwrap_err().to_string();
+    let e = train(
+        &cfg,
+        &RunOptions {
+            out: Some(dir.clone()),
+            quiet: true,
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("already holds a run"), "{e}");
 
     // eval's JSON line has the documented shape.
-    let args = EvalArgs { controllers: vec![dir.join("best.safetensors")], episodes: 2, seed: 3, duration: Some(1.0), json: true };
+    let args = EvalArgs {
+        controllers: vec![dir.join("best.safetensors")],
+        episodes: 2,
+        seed: 3,
+        duration: Some(1.0),
+        json: true,
+    };
     let r = eval(&args).unwrap();
     let v = serde_json::to_value(&r).unwrap();
     assert_eq!(v["episodes"], 2);
     assert_eq!(v["seed"], 3);
     let c = &v["controllers"][0];
-    for k in ["name", "success_rate", "mean_return", "max_return", "normalized_score", "drift_m"] {
+    for k in [
+        "name",
+        "success_rate",
+        "mean_return",
+        "max_return",
+        "normalized_score",
+        "drift_m",
+    ] {
         assert!(c.get(k).is_some(), "controller entry lacks {k}");
     }
     assert_eq!(c["max_return"], 100.0, "1 s at 100 decisions/s");
@@ -55,7 +96,13 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
 
 #[test]
 fn eval_refuses_a_missing_checkpoint_naming_it() {
-    let args = EvalArgs { controllers: vec!["/nonexistent/best.safetensors".into()], episodes: 1, seed: 0, duration: None, json: false };
+    let args = EvalArgs {
+        controllers: vec!["/nonexistent/best.safetensors".into()],
+        episodes: 1,
+        seed: 0,
+        duration: None,
+        json: false,
+    };
     let e = format!("{:#}", eval(&args).unwrap_err());
     assert!(e.contains("/nonexistent/best.safetensors"), "{e}");
 }
@@ -64,8 +111,151 @@ fn eval_refuses_a_missing_checkpoint_naming_it() {
 fn the_same_seed_gives_the_same_run() {
     let run = |name: &str| {
         let dir = tmp(name);
-        let s = train(&short(EnvName::Cartpole, 4_000), &RunOptions { out: Some(dir.clone()), quiet: true }).unwrap();
-        (s.episodes, std::fs::read(dir.join("latest.safetensors")).unwrap())
+        let s = train(
+            &short(EnvName::Cartpole, 4_000),
+            &RunOptions {
+                out: Some(dir.clone()),
+                quiet: true,
+            },
+        )
+        .unwrap();
+        (
+            s.episodes,
+            std::fs::read(dir.join("latest.safetensors")).unwrap(),
+        )
     };
     assert_eq!(run("seed-a"), run("seed-b"));
+}
+
+/// CRC-32C (Castagnoli), bitwise: the checksum TFRecord framing uses.
+fn crc32c(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0x82F6_3B78
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+fn masked(crc: u32) -> u32 {
+    (crc.rotate_right(15)).wrapping_add(0xa282_ead8)
+}
+
+/// Splits a TensorBoard event file into its records, checking both CRCs of each.
+fn records(bytes: &[u8]) -> Vec<&[u8]> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < bytes.len() {
+        let len_bytes = &bytes[i..i + 8];
+        let len = u64::from_le_bytes(len_bytes.try_into().unwrap()) as usize;
+        let len_crc = u32::from_le_bytes(bytes[i + 8..i + 12].try_into().unwrap());
+        assert_eq!(
+            len_crc,
+            masked(crc32c(len_bytes)),
+            "bad length CRC at byte {i}"
+        );
+        let data = &bytes[i + 12..i + 12 + len];
+        let data_crc = u32::from_le_bytes(bytes[i + 12 + len..i + 16 + len].try_into().unwrap());
+        assert_eq!(data_crc, masked(crc32c(data)), "bad data CRC at byte {i}");
+        out.push(data);
+        i += 16 + len;
+    }
+    out
+}
+
+#[test]
+fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
+    let dir = tmp("tb");
+    let mut cfg = short(EnvName::Twsbr, 12_800);
+    cfg.eval.interval_steps = 6_400;
+    train(
+        &cfg,
+        &RunOptions {
+            out: Some(dir.clone()),
+            quiet: true,
+        },
+    )
+    .unwrap();
+    let tb = dir.join("tb");
+    let files: Vec<_> = std::fs::read_dir(&tb)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains("tfevents"))
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let recs = records(&bytes);
+    assert!(recs.len() > 10, "only {} records", recs.len());
+    let all: Vec<u8> = recs.concat();
+    let has = |tag: &str| all.windows(tag.len()).any(|w| w == tag.as_bytes());
+    for tag in [
+        "rollout/ep_return",
+        "train/value_loss",
+        "train/policy_loss",
+        "train/entropy",
+        "train/explained_variance",
+        "train/lr",
+        "time/steps_per_s",
+        "eval/return",
+        "eval/success_rate",
+    ] {
+        assert!(has(tag), "no `{tag}` record");
+    }
+}
+
+#[test]
+fn an_unwritable_output_directory_is_refused_before_training() {
+    let e = train(
+        &short(EnvName::Cartpole, 1000),
+        &RunOptions {
+            out: Some("/proc/epersist-no".into()),
+            quiet: true,
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("/proc/epersist-no"), "{e}");
+}
+
+#[test]
+fn ctrl_c_stops_cleanly_and_saves_latest() {
+    let dir = tmp("sigint");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_epersist"))
+        .args([
+            "train",
+            "--env",
+            "cartpole",
+            "--quiet",
+            "--steps",
+            "100000000",
+            "--out",
+        ])
+        .arg(&dir)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The handler is installed right after the TensorBoard directory is created.
+    let t0 = std::time::Instant::now();
+    while !dir.join("tb").exists() && t0.elapsed() < std::time::Duration::from_secs(60) {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "exit status {status:?}");
+    let ck = epersist_export::Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
+    assert!(ck.meta.steps > 0);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true);
 }
