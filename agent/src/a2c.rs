@@ -86,6 +86,77 @@ fn action_spec(space: &Space) -> Result<ActionSpec, AgentError> {
     }
 }
 
+/// One environment's rows of the rollout buffer and its sampling state, for a rollout chunk.
+struct EnvRows<'a> {
+    obs: &'a mut [f32],
+    actions: &'a mut [f32],
+    rewards: &'a mut [f32],
+    dones: &'a mut [bool],
+    values: &'a mut [f32],
+    log_probs: &'a mut [f32],
+    raw: &'a mut [f32],
+    last_raw: &'a mut [f32],
+    rng: &'a mut AgentRng,
+    last_value: &'a mut f32,
+}
+
+/// The fixed policy of one rollout, shared read-only by the rollout chunks.
+struct RolloutPolicy<'a> {
+    actor: &'a Mlp,
+    critic: &'a Mlp,
+    normalizer: Option<&'a ObsNormalizer>,
+    action: &'a ActionSpec,
+    std: Vec<f32>,
+    log_std: &'a [f32],
+}
+
+impl RolloutPolicy<'_> {
+    fn normalize(&self, raw: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(raw);
+        if let Some(n) = self.normalizer {
+            n.normalize(out);
+        }
+    }
+
+    /// Samples an action from the actor's output `out` into `stored` (as the learner keeps it)
+    /// and `env_action` (as the environment gets it); returns its log-probability.
+    fn sample(
+        &self,
+        out: &[f32],
+        rng: &mut AgentRng,
+        stored: &mut [f32],
+        env_action: &mut [f32],
+    ) -> f32 {
+        match self.action {
+            ActionSpec::Box { low, high } => {
+                for j in 0..out.len() {
+                    let z: f32 = rng.sample(StandardNormal);
+                    stored[j] = out[j] + self.std[j] * z;
+                    env_action[j] = stored[j].clamp(low[j], high[j]);
+                }
+                distribution::gaussian_log_prob(stored, out, self.log_std)
+            }
+            ActionSpec::Discrete { .. } => {
+                let mut lp = vec![0.0; out.len()];
+                distribution::log_softmax(out, &mut lp);
+                let u: f32 = rng.random();
+                let mut acc = 0.0;
+                let mut idx = out.len() - 1;
+                for (j, l) in lp.iter().enumerate() {
+                    acc += l.exp();
+                    if u < acc {
+                        idx = j;
+                        break;
+                    }
+                }
+                stored[0] = idx as f32;
+                env_action[0] = idx as f32;
+                lp[idx]
+            }
+        }
+    }
+}
+
 /// The A2C learner and its state: parameters, optimizer, normaliser, generator, counters.
 pub struct A2c {
     config: A2cConfig,
@@ -102,7 +173,8 @@ pub struct A2c {
     scratch: MlpScratch,
     rng: AgentRng,
     buffer: RolloutBuffer,
-    last_obs: Vec<f32>,
+    last_raw: Vec<f32>,
+    env_rngs: Vec<AgentRng>,
     steps: u64,
     updates: u64,
     episodes: u64,
@@ -170,13 +242,17 @@ impl A2c {
             device,
             scratch: MlpScratch::default(),
             rng,
-            last_obs: vec![0.0; n_envs * obs_dim],
+            last_raw: vec![0.0; n_envs * obs_dim],
+            env_rngs: Vec::new(),
             steps: 0,
             updates: 0,
             episodes: 0,
             planned_steps: 0,
             recent: VecDeque::new(),
         };
+        agent.env_rngs = (0..n_envs)
+            .map(|_| AgentRng::seed_from_u64(agent.rng.random()))
+            .collect();
         agent.refresh_f32();
         Ok(agent)
     }
@@ -216,9 +292,14 @@ impl A2c {
         self.normalizer.as_ref()
     }
 
-    /// The generator, for checkpoints.
+    /// The initialisation generator, for checkpoints.
     pub fn rng(&self) -> &AgentRng {
         &self.rng
+    }
+
+    /// The per-environment sampling generators, for checkpoints.
+    pub fn env_rngs(&self) -> &[AgentRng] {
+        &self.env_rngs
     }
 
     /// Environment steps taken.
@@ -254,9 +335,13 @@ impl A2c {
         optimizer: Optimizer,
         normalizer: Option<ObsNormalizer>,
         rng: AgentRng,
+        env_rngs: Vec<AgentRng>,
         counters: (u64, u64, u64),
         recent: Vec<f64>,
     ) {
+        if env_rngs.len() == self.n_envs {
+            self.env_rngs = env_rngs;
+        }
         self.store.values = values;
         self.optimizer = optimizer;
         self.normalizer = normalizer;
@@ -316,7 +401,10 @@ impl A2c {
     pub fn start<E: Env>(&mut self, envs: &mut VecEnv<E>, seed: u64) -> Result<(), AgentError> {
         self.check_envs(envs)?;
         let obs = envs.reset(seed)?.to_vec();
-        self.take_obs(obs);
+        if let Some(n) = &mut self.normalizer {
+            n.update(&obs);
+        }
+        self.last_raw = obs;
         Ok(())
     }
 
@@ -338,100 +426,115 @@ impl A2c {
         Ok(())
     }
 
-    /// Updates the normaliser with raw observations and stores them normalised as `last_obs`.
-    fn take_obs(&mut self, mut obs: Vec<f32>) {
-        if let Some(n) = &mut self.normalizer {
-            n.update(&obs);
-            n.normalize(&mut obs);
-        }
-        self.last_obs = obs;
-    }
-
-    fn values_of(&mut self, obs: &[f32], out: &mut [f32]) {
-        self.critic.forward_batch(obs, out, &mut self.scratch);
-    }
-
     /// Collects one rollout of `n_steps` from `envs` into the buffer and computes GAE.
+    ///
+    /// Each rayon chunk of environments runs its whole rollout (policy, sampling, env steps)
+    /// with one fork-join; every environment samples from its own generator and the policy and
+    /// normaliser are fixed for the rollout, so the result does not depend on the thread count.
+    /// The normaliser then folds in the rollout's observations (SB3 does it step by step).
     pub fn collect<E: Env>(&mut self, envs: &mut VecEnv<E>) -> Result<(), AgentError> {
         self.check_envs(envs)?;
-        let (n, od) = (self.n_envs, self.obs_dim);
-        let k = self.action.actor_outputs();
+        let (n, od, t_max) = (self.n_envs, self.obs_dim, self.config.n_steps);
         let ad = self.action.flat_dim();
-        let mut out = vec![0.0f32; n * k];
-        let mut env_actions = vec![0.0f32; n * ad];
-        let mut values = vec![0.0f32; n];
         let log_std: Vec<f32> = self.store.get("log_std").unwrap_or_default().to_vec();
-        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
-        for t in 0..self.config.n_steps {
-            let obs = std::mem::take(&mut self.last_obs);
-            self.actor.forward_batch(&obs, &mut out, &mut self.scratch);
-            self.values_of(&obs, &mut values);
-            let row = t * n;
-            for e in 0..n {
-                let o = &out[e * k..(e + 1) * k];
-                let a = &mut self.buffer.actions[(row + e) * ad..(row + e + 1) * ad];
-                let ea = &mut env_actions[e * ad..(e + 1) * ad];
-                self.buffer.log_probs[row + e] = match &self.action {
-                    ActionSpec::Box { low, high } => {
-                        for j in 0..k {
-                            let z: f32 = self.rng.sample(StandardNormal);
-                            a[j] = o[j] + std[j] * z;
-                            ea[j] = a[j].clamp(low[j], high[j]);
-                        }
-                        distribution::gaussian_log_prob(a, o, &log_std)
+        let gamma = self.config.gamma;
+        let mut raw = vec![0.0f32; n * t_max * od];
+        let mut last_values = vec![0.0f32; n];
+        let policy = RolloutPolicy {
+            actor: &self.actor,
+            critic: &self.critic,
+            normalizer: self.normalizer.as_ref(),
+            action: &self.action,
+            std: log_std.iter().map(|l| l.exp()).collect(),
+            log_std: &log_std,
+        };
+        let b = &mut self.buffer;
+        let mut rows: Vec<EnvRows<'_>> = b
+            .obs
+            .chunks_mut(t_max * od)
+            .zip(b.actions.chunks_mut(t_max * ad))
+            .zip(b.rewards.chunks_mut(t_max))
+            .zip(b.dones.chunks_mut(t_max))
+            .zip(b.values.chunks_mut(t_max))
+            .zip(b.log_probs.chunks_mut(t_max))
+            .zip(raw.chunks_mut(t_max * od))
+            .zip(self.last_raw.chunks_mut(od))
+            .zip(self.env_rngs.iter_mut())
+            .zip(last_values.iter_mut())
+            .map(
+                |(
+                    (
+                        (
+                            ((((((obs, actions), rewards), dones), values), log_probs), raw),
+                            last_raw,
+                        ),
+                        rng,
+                    ),
+                    last_value,
+                )| {
+                    EnvRows {
+                        obs,
+                        actions,
+                        rewards,
+                        dones,
+                        values,
+                        log_probs,
+                        raw,
+                        last_raw,
+                        rng,
+                        last_value,
                     }
-                    ActionSpec::Discrete { .. } => {
-                        let mut lp = vec![0.0; k];
-                        distribution::log_softmax(o, &mut lp);
-                        let u: f32 = self.rng.random();
-                        let mut acc = 0.0;
-                        let mut idx = k - 1;
-                        for (j, l) in lp.iter().enumerate() {
-                            acc += l.exp();
-                            if u < acc {
-                                idx = j;
-                                break;
-                            }
-                        }
-                        a[0] = idx as f32;
-                        ea[0] = idx as f32;
-                        lp[idx]
+                },
+            )
+            .collect();
+        envs.par_chunks(&mut rows, |chunk, rows| {
+            let mut scratch = MlpScratch::default();
+            let mut x = vec![0.0f32; od];
+            let mut out = vec![0.0f32; policy.action.actor_outputs()];
+            let mut v = [0.0f32];
+            let mut env_action = vec![0.0f32; ad];
+            for (j, r) in rows.iter_mut().enumerate() {
+                for t in 0..t_max {
+                    policy.normalize(r.last_raw, &mut x);
+                    policy.actor.forward(&x, &mut out, &mut scratch);
+                    policy.critic.forward(&x, &mut v, &mut scratch);
+                    r.obs[t * od..(t + 1) * od].copy_from_slice(&x);
+                    r.values[t] = v[0];
+                    let a = &mut r.actions[t * ad..(t + 1) * ad];
+                    r.log_probs[t] = policy.sample(&out, r.rng, a, &mut env_action);
+                    let s = chunk.step(j, &env_action)?;
+                    let mut reward = s.reward;
+                    if s.truncated && !s.terminated {
+                        // Bootstrap on truncation (SB3): the time limit is not a terminal state.
+                        policy.normalize(chunk.final_obs(j), &mut x);
+                        policy.critic.forward(&x, &mut v, &mut scratch);
+                        reward += gamma * v[0];
                     }
-                };
-            }
-            self.buffer.obs[row * od..(row + n) * od].copy_from_slice(&obs);
-            self.buffer.values[row..row + n].copy_from_slice(&values);
-            envs.step(&env_actions)?;
-            self.steps += n as u64;
-            let rewards = envs.rewards().to_vec();
-            let mut final_values = vec![0.0f32; 1];
-            for (e, &reward) in rewards.iter().enumerate() {
-                let truncated = envs.truncated()[e] && !envs.terminated()[e];
-                let mut r = reward;
-                if truncated {
-                    // Bootstrap on truncation (SB3): the time limit is not a terminal state.
-                    let mut fin = envs.final_obs()[e * od..(e + 1) * od].to_vec();
-                    self.normalize_obs(&mut fin);
-                    self.values_of(&fin, &mut final_values);
-                    r += self.config.gamma * final_values[0];
+                    r.rewards[t] = reward;
+                    r.dones[t] = s.done();
+                    r.last_raw.copy_from_slice(chunk.obs(j));
+                    r.raw[t * od..(t + 1) * od].copy_from_slice(chunk.obs(j));
                 }
-                self.buffer.rewards[row + e] = r;
-                self.buffer.dones[row + e] = envs.terminated()[e] || envs.truncated()[e];
+                policy.normalize(r.last_raw, &mut x);
+                policy.critic.forward(&x, &mut v, &mut scratch);
+                *r.last_value = v[0];
             }
-            for ep in envs.finished() {
-                self.episodes += 1;
-                if self.recent.len() == RECENT_EPISODES {
-                    self.recent.pop_front();
-                }
-                self.recent.push_back(ep.ret);
+            Ok(())
+        })?;
+        drop(rows);
+        self.steps += (n * t_max) as u64;
+        for ep in envs.finished() {
+            self.episodes += 1;
+            if self.recent.len() == RECENT_EPISODES {
+                self.recent.pop_front();
             }
-            self.take_obs(envs.obs().to_vec());
+            self.recent.push_back(ep.ret);
         }
-        let obs = std::mem::take(&mut self.last_obs);
-        self.values_of(&obs, &mut values);
-        self.last_obs = obs;
+        if let Some(norm) = &mut self.normalizer {
+            norm.update(&raw);
+        }
         self.buffer
-            .compute_gae(&values, self.config.gamma, self.config.gae_lambda);
+            .compute_gae(&last_values, gamma, self.config.gae_lambda);
         Ok(())
     }
 

@@ -1,6 +1,7 @@
 //! The rollout buffer (`n_steps × n_envs`, plain `Vec<f32>`) and GAE(λ).
 
-/// One rollout of `n_steps` steps of `n_envs` environments, row `t * n_envs + e`.
+/// One rollout of `n_steps` steps of `n_envs` environments, env-major: row `e * n_steps + t`,
+/// so each environment's transitions are contiguous and a rollout chunk writes its own rows.
 #[derive(Debug, Clone)]
 pub struct RolloutBuffer {
     /// Steps per rollout.
@@ -58,15 +59,15 @@ impl RolloutBuffer {
     /// (the critic on the observations after the rollout). Truncation was handled when the
     /// rewards were stored, so a `done` here never carries value across an episode boundary.
     pub fn compute_gae(&mut self, last_values: &[f32], gamma: f32, lambda: f32) {
-        let n = self.n_envs;
-        for (e, &last) in last_values.iter().enumerate().take(n) {
+        let steps = self.n_steps;
+        for (e, &last) in last_values.iter().enumerate().take(self.n_envs) {
             let mut gae = 0.0f32;
-            for t in (0..self.n_steps).rev() {
-                let i = t * n + e;
-                let next_value = if t + 1 == self.n_steps {
+            for t in (0..steps).rev() {
+                let i = e * steps + t;
+                let next_value = if t + 1 == steps {
                     last
                 } else {
-                    self.values[i + n]
+                    self.values[i + 1]
                 };
                 let not_done = if self.dones[i] { 0.0 } else { 1.0 };
                 let delta = self.rewards[i] + gamma * next_value * not_done - self.values[i];

@@ -31,6 +31,9 @@ struct AgentState {
     optimizer_steps: u64,
     /// The generator as JSON text: its 128-bit state does not fit a JSON value tree.
     rng: String,
+    /// Per-environment sampling generators, each as JSON text.
+    #[serde(default)]
+    env_rngs: Vec<String>,
     normalizer: Option<NormState>,
     recent_returns: Vec<f64>,
 }
@@ -99,6 +102,11 @@ impl A2c {
             config: self.config().clone(),
             optimizer_steps: self.optimizer().steps(),
             rng: serde_json::to_string(self.rng()).unwrap_or_default(),
+            env_rngs: self
+                .env_rngs()
+                .iter()
+                .map(|r| serde_json::to_string(r).unwrap_or_default())
+                .collect(),
             normalizer: norm.map(|n| NormState {
                 mean: n.mean().to_vec(),
                 var: n.var().to_vec(),
@@ -151,6 +159,16 @@ impl A2c {
             })?;
         let rng: AgentRng = serde_json::from_str(&state.rng)
             .map_err(|e| bad(format!("checkpoint's generator state is unreadable: {e}")))?;
+        let env_rngs = state
+            .env_rngs
+            .iter()
+            .map(|r| serde_json::from_str::<AgentRng>(r))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| {
+                bad(format!(
+                    "checkpoint's sampling generators are unreadable: {e}"
+                ))
+            })?;
         let mut agent = A2c::new(state.config.clone(), env, n_envs, 0)?;
         if agent.obs_dim() != ck.meta.env.obs_dim || *agent.action() != ck.meta.env.action {
             return Err(bad(format!(
@@ -206,6 +224,7 @@ impl A2c {
             optimizer,
             normalizer,
             rng,
+            env_rngs,
             (ck.meta.steps, ck.meta.updates, ck.meta.episodes),
             state.recent_returns,
         );

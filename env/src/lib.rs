@@ -19,4 +19,4 @@ pub use error::EnvError;
 pub use rng::EnvRng;
 pub use robot::{RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
 pub use space::{BoxSpace, Space};
-pub use vec_env::{EpisodeInfo, VecEnv};
+pub use vec_env::{EnvChunk, EpisodeInfo, VecEnv};

@@ -2,7 +2,7 @@
 
 use rayon::prelude::*;
 
-use crate::env::Env;
+use crate::env::{Env, Step};
 use crate::error::EnvError;
 
 /// Statistics of one finished episode.
@@ -27,7 +27,6 @@ struct Slot {
     truncated: bool,
     ep_return: f64,
     ep_len: u32,
-    finished: Option<(f64, u32)>,
 }
 
 /// At least this much work per rayon task (ns), so task overhead (~1 µs) stays small.
@@ -201,62 +200,145 @@ impl<E: Env> VecEnv<E> {
     /// Steps every environment with its row of `actions` (`[len × act_dim]`), resetting those
     /// whose episode ended.
     pub fn step(&mut self, actions: &[f32]) -> Result<(), EnvError> {
-        if !self.started {
-            return Err(EnvError::NeedsReset);
-        }
         if actions.len() != self.envs.len() * self.act_dim {
             return Err(EnvError::ActionShape {
                 expected: self.envs.len() * self.act_dim,
                 got: actions.len(),
             });
         }
-        let (od, ad, chunk) = (self.obs_dim, self.act_dim, self.chunk());
-        self.envs
+        let ad = self.act_dim;
+        let mut rows: Vec<&[f32]> = actions.chunks(ad).collect();
+        self.par_chunks(&mut rows, |chunk, acts| {
+            for (j, a) in acts.iter().enumerate() {
+                chunk.step(j, a)?;
+            }
+            Ok(())
+        })
+    }
+
+    /// Runs `f` on disjoint chunks of the environments in parallel, each chunk with the matching
+    /// slice of `state` (one entry per environment). Inside, [`EnvChunk::step`] steps an
+    /// environment with the same auto-reset and bookkeeping as [`VecEnv::step`], as many times
+    /// as `f` likes: a learner can run a whole rollout per chunk with one fork-join instead of
+    /// one per step. Afterwards the per-step accessors describe each environment's last step and
+    /// [`VecEnv::finished`] lists every episode that ended, ordered by (step, environment) so the
+    /// order does not depend on the thread count.
+    pub fn par_chunks<S: Send, F>(&mut self, state: &mut [S], f: F) -> Result<(), EnvError>
+    where
+        F: Fn(&mut EnvChunk<'_, E>, &mut [S]) -> Result<(), EnvError> + Sync,
+    {
+        if !self.started {
+            return Err(EnvError::NeedsReset);
+        }
+        if state.len() != self.envs.len() {
+            return Err(EnvError::ActionShape {
+                expected: self.envs.len(),
+                got: state.len(),
+            });
+        }
+        let (od, chunk) = (self.obs_dim, self.chunk());
+        let finished: Vec<Vec<(u32, EpisodeInfo)>> = self
+            .envs
             .par_chunks_mut(chunk)
             .zip(self.obs.par_chunks_mut(chunk * od))
             .zip(self.final_obs.par_chunks_mut(chunk * od))
             .zip(self.slots.par_chunks_mut(chunk))
-            .zip(actions.par_chunks(chunk * ad))
-            .try_for_each(|((((envs, obs), fin), slots), acts)| {
-                let rows = envs
-                    .iter_mut()
-                    .zip(obs.chunks_mut(od))
-                    .zip(fin.chunks_mut(od))
-                    .zip(slots.iter_mut())
-                    .zip(acts.chunks(ad));
-                for ((((env, o), f), slot), a) in rows {
-                    let s = env.step(a, o)?;
-                    slot.reward = s.reward;
-                    slot.terminated = s.terminated;
-                    slot.truncated = s.truncated;
-                    slot.ep_return += f64::from(s.reward);
-                    slot.ep_len += 1;
-                    slot.finished = None;
-                    if s.done() {
-                        f.copy_from_slice(o);
-                        slot.finished = Some((slot.ep_return, slot.ep_len));
-                        slot.ep_return = 0.0;
-                        slot.ep_len = 0;
-                        env.reset(None, o)?;
-                    }
-                }
-                Ok(())
-            })?;
-        self.finished.clear();
+            .zip(state.par_chunks_mut(chunk))
+            .enumerate()
+            .map(|(c, ((((envs, obs), final_obs), slots), st))| {
+                let mut ch = EnvChunk {
+                    first: c * chunk,
+                    obs_dim: od,
+                    envs,
+                    obs,
+                    final_obs,
+                    slots,
+                    steps: vec![0; st.len()],
+                    finished: Vec::new(),
+                };
+                f(&mut ch, st)?;
+                Ok(ch.finished)
+            })
+            .collect::<Result<_, EnvError>>()?;
+        let mut all: Vec<(u32, EpisodeInfo)> = finished.into_iter().flatten().collect();
+        all.sort_by_key(|(t, e)| (*t, e.env_index));
+        self.finished = all.into_iter().map(|(_, e)| e).collect();
         for (i, slot) in self.slots.iter().enumerate() {
             self.rewards[i] = slot.reward;
             self.terminated[i] = slot.terminated;
             self.truncated[i] = slot.truncated;
-            if let Some((ret, len)) = slot.finished {
-                self.finished.push(EpisodeInfo {
-                    env_index: i,
-                    ret,
-                    len,
-                    truncated: slot.truncated && !slot.terminated,
-                });
-            }
         }
         Ok(())
+    }
+}
+
+/// A chunk of a [`VecEnv`]'s environments, stepped from inside [`VecEnv::par_chunks`].
+pub struct EnvChunk<'a, E: Env> {
+    first: usize,
+    obs_dim: usize,
+    envs: &'a mut [E],
+    obs: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    slots: &'a mut [Slot],
+    steps: Vec<u32>,
+    finished: Vec<(u32, EpisodeInfo)>,
+}
+
+impl<E: Env> EnvChunk<'_, E> {
+    /// Environments in this chunk.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// True for an empty chunk.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Index in the whole batch of this chunk's environment `j`.
+    pub fn index(&self, j: usize) -> usize {
+        self.first + j
+    }
+
+    /// Current observation of environment `j`.
+    pub fn obs(&self, j: usize) -> &[f32] {
+        &self.obs[j * self.obs_dim..(j + 1) * self.obs_dim]
+    }
+
+    /// Last observation of the episode that environment `j`'s latest step ended.
+    pub fn final_obs(&self, j: usize) -> &[f32] {
+        &self.final_obs[j * self.obs_dim..(j + 1) * self.obs_dim]
+    }
+
+    /// Steps environment `j`; if the episode ends, keeps its final observation and resets it.
+    pub fn step(&mut self, j: usize, action: &[f32]) -> Result<Step, EnvError> {
+        let od = self.obs_dim;
+        let o = &mut self.obs[j * od..(j + 1) * od];
+        let env = &mut self.envs[j];
+        let slot = &mut self.slots[j];
+        let s = env.step(action, o)?;
+        slot.reward = s.reward;
+        slot.terminated = s.terminated;
+        slot.truncated = s.truncated;
+        slot.ep_return += f64::from(s.reward);
+        slot.ep_len += 1;
+        if s.done() {
+            self.final_obs[j * od..(j + 1) * od].copy_from_slice(o);
+            self.finished.push((
+                self.steps[j],
+                EpisodeInfo {
+                    env_index: self.first + j,
+                    ret: slot.ep_return,
+                    len: slot.ep_len,
+                    truncated: s.truncated && !s.terminated,
+                },
+            ));
+            slot.ep_return = 0.0;
+            slot.ep_len = 0;
+            env.reset(None, o)?;
+        }
+        self.steps[j] += 1;
+        Ok(s)
     }
 }
 
