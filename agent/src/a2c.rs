@@ -86,6 +86,18 @@ fn action_spec(space: &Space) -> Result<ActionSpec, AgentError> {
     }
 }
 
+/// Everything a checkpoint restores into a fresh learner.
+pub(crate) struct Restored {
+    pub(crate) values: Vec<f32>,
+    pub(crate) optimizer: Optimizer,
+    pub(crate) normalizer: Option<ObsNormalizer>,
+    pub(crate) rng: AgentRng,
+    pub(crate) env_rngs: Vec<AgentRng>,
+    /// Steps, updates, episodes.
+    pub(crate) counters: (u64, u64, u64),
+    pub(crate) recent: Vec<f64>,
+}
+
 /// One environment's rows of the rollout buffer and its sampling state, for a rollout chunk.
 struct EnvRows<'a> {
     obs: &'a mut [f32],
@@ -329,25 +341,16 @@ impl A2c {
     }
 
     /// Restores counters, normaliser, optimizer state and generator (used by checkpoint loading).
-    pub(crate) fn restore(
-        &mut self,
-        values: Vec<f32>,
-        optimizer: Optimizer,
-        normalizer: Option<ObsNormalizer>,
-        rng: AgentRng,
-        env_rngs: Vec<AgentRng>,
-        counters: (u64, u64, u64),
-        recent: Vec<f64>,
-    ) {
-        if env_rngs.len() == self.n_envs {
-            self.env_rngs = env_rngs;
+    pub(crate) fn restore(&mut self, r: Restored) {
+        if r.env_rngs.len() == self.n_envs {
+            self.env_rngs = r.env_rngs;
         }
-        self.store.values = values;
-        self.optimizer = optimizer;
-        self.normalizer = normalizer;
-        self.rng = rng;
-        (self.steps, self.updates, self.episodes) = counters;
-        self.recent = recent.into_iter().collect();
+        self.store.values = r.values;
+        self.optimizer = r.optimizer;
+        self.normalizer = r.normalizer;
+        self.rng = r.rng;
+        (self.steps, self.updates, self.episodes) = r.counters;
+        self.recent = r.recent.into_iter().collect();
         self.refresh_f32();
     }
 

@@ -13,7 +13,7 @@ use epersist_export::checkpoint::FORMAT_VERSION;
 use epersist_export::{Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::a2c::{A2c, AgentError, AgentRng};
+use crate::a2c::{A2c, AgentError, AgentRng, Restored};
 use crate::config::A2cConfig;
 use crate::normalizer::ObsNormalizer;
 use crate::optim::Optimizer;
@@ -219,15 +219,15 @@ impl A2c {
                 ));
             }
         };
-        agent.restore(
+        agent.restore(Restored {
             values,
             optimizer,
             normalizer,
             rng,
             env_rngs,
-            (ck.meta.steps, ck.meta.updates, ck.meta.episodes),
-            state.recent_returns,
-        );
+            counters: (ck.meta.steps, ck.meta.updates, ck.meta.episodes),
+            recent: state.recent_returns,
+        });
         Ok(agent)
     }
 }
