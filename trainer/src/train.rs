@@ -55,8 +55,12 @@ pub struct Summary {
     pub updates: u64,
     /// Wall time of training, seconds.
     pub wall_s: f64,
-    /// Environment steps per second of wall time (rollout and update together).
+    /// Environment steps per second of wall time, evaluations included.
     pub steps_per_s: f64,
+    /// Seconds spent in periodic evaluations.
+    pub eval_s: f64,
+    /// Environment steps per second of rollout and update alone (wall time minus evaluations).
+    pub train_steps_per_s: f64,
     /// Whether `target_return` was reached (false when none was set).
     pub target_reached: bool,
     /// Stopped early by Ctrl-C (`latest` holds the state at the stop).
@@ -183,6 +187,7 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     let mut best = f64::NEG_INFINITY;
     let mut target_reached = false;
     let mut interrupted = false;
+    let mut eval_s = 0.0;
     let (mut last_log_t, mut last_log_steps) = (Instant::now(), 0u64);
     while agent.steps() < cfg.steps {
         if INTERRUPTED.load(Ordering::SeqCst) {
@@ -216,7 +221,9 @@ fn run<E: Env, F: Fn() -> E + Sync>(
         }
         if step >= next_eval {
             next_eval += cfg.eval.interval_steps;
+            let te = Instant::now();
             let e = evaluate(&agent)?;
+            eval_s += te.elapsed().as_secs_f64();
             tb.scalar("eval/return", e.mean_return, step);
             tb.scalar("eval/success_rate", e.success_rate, step);
             tb.scalar("eval/drift_m", e.mean_drift_m, step);
@@ -255,6 +262,8 @@ fn run<E: Env, F: Fn() -> E + Sync>(
         updates: agent.updates(),
         wall_s: wall,
         steps_per_s: agent.steps() as f64 / wall.max(1e-9),
+        eval_s,
+        train_steps_per_s: agent.steps() as f64 / (wall - eval_s).max(1e-9),
         target_reached,
         interrupted,
         last20_mean_return: agent.recent_mean_return(),
@@ -276,8 +285,12 @@ pub fn print_summary(s: &Summary) {
     println!("  trained episodes              {}", s.episodes);
     println!("  trained steps                 {}", s.steps);
     println!(
-        "  total training time           {:.2} s ({:.0} steps/s)",
-        s.wall_s, s.steps_per_s
+        "  total training time           {:.2} s ({:.0} steps/s; {:.2} s of it evaluating)",
+        s.wall_s, s.steps_per_s, s.eval_s
+    );
+    println!(
+        "  rollout + update throughput   {:.0} env steps/s",
+        s.train_steps_per_s
     );
     println!(
         "  maximum possible return       {}",
