@@ -291,3 +291,54 @@ fn nan_actions_are_refused() {
     env.reset(Some(0), &mut obs).unwrap();
     assert!(env.step(&[f32::NAN], &mut obs).is_err());
 }
+
+#[test]
+fn the_linearisation_predicts_the_nonlinear_wheeled_model_near_upright() {
+    use epersist_env::robot::motor::MotorModel;
+    use epersist_env::robot::wheeled::{WheeledPlant, linearize};
+    use epersist_firmware::{Actuation, DriveMode};
+    let p = RobotParams::default();
+    let (a, b) = linearize(&p);
+    assert!(
+        a[1][0] > 0.0,
+        "gravity must destabilise pitch: A[1][0] = {}",
+        a[1][0]
+    );
+    assert!(
+        b[1] < 0.0 && b[3] > 0.0,
+        "driving forward pitches the body back: B = {b:?}"
+    );
+    let motor = MotorModel::new(&p);
+    let act = Actuation::new(p.motor_dead_zone, DriveMode::Brake).unwrap();
+    for (theta0, u) in [(deg_to_rad(1.0), 0.0f32), (0.0, 0.3)] {
+        let mut plant = WheeledPlant::new(10);
+        plant.reset(&p, theta0);
+        let d = motor.drive(act.command(u), DriveMode::Brake);
+        plant.set_drives(d, d);
+        // Linear model [θ, θ̇, p, ṗ], fine Euler steps.
+        let mut x = [f64::from(theta0), 0.0, 0.0, 0.0];
+        let h = 1e-5;
+        for _ in 0..100 {
+            plant.step(0.001);
+            for _ in 0..100 {
+                let dx: Vec<f64> = (0..4)
+                    .map(|i| (0..4).map(|j| a[i][j] * x[j]).sum::<f64>() + b[i] * f64::from(u))
+                    .collect();
+                for i in 0..4 {
+                    x[i] += h * dx[i];
+                }
+            }
+        }
+        let s = plant.state();
+        let (nl, lin) = (f64::from(s.pitch), x[0]);
+        assert!(
+            (nl - lin).abs() < 0.05 * lin.abs().max(deg_to_rad(0.5) as f64),
+            "after 0.1 s: nonlinear {nl}, linear {lin}"
+        );
+        let (nl_p, lin_p) = (f64::from(s.position), x[2]);
+        assert!(
+            (nl_p - lin_p).abs() < 0.05 * lin_p.abs().max(1e-3),
+            "position: nonlinear {nl_p}, linear {lin_p}"
+        );
+    }
+}

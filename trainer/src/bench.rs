@@ -19,20 +19,20 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
     let pool = pool.build().context("building the rayon thread pool")?;
     let n = args.envs as usize;
     let rate = pool.install(|| match args.env {
-        EnvName::Cartpole => measure(VecEnv::from_fn(n, |_| CartPole::new())?, args.seconds),
+        EnvName::Cartpole => measure(VecEnv::from_fn(n, |_| CartPole::new())?, args),
         EnvName::Twsbr => {
             let cfg = bench_robot_config();
             let envs = (0..n)
                 .map(|_| TwsbrEnv::new(cfg.clone()))
                 .collect::<Result<Vec<_>, _>>()?;
-            measure(VecEnv::new(envs)?, args.seconds)
+            measure(VecEnv::new(envs)?, args)
         }
         EnvName::Wheeled => {
             let cfg = bench_robot_config();
             let envs = (0..n)
                 .map(|_| WheeledEnv::new_wheeled(cfg.clone()))
                 .collect::<Result<Vec<_>, _>>()?;
-            measure(VecEnv::new(envs)?, args.seconds)
+            measure(VecEnv::new(envs)?, args)
         }
     })?;
     println!(
@@ -56,7 +56,9 @@ fn bench_robot_config() -> RobotEnvConfig {
 }
 
 /// Steps `v` with random actions for about `seconds` and returns env steps per second.
-fn measure<E: Env>(mut v: VecEnv<E>, seconds: f64) -> anyhow::Result<f64> {
+fn measure<E: Env>(mut v: VecEnv<E>, args: &BenchEnvArgs) -> anyhow::Result<f64> {
+    let seconds = args.seconds;
+    let per_join = args.steps_per_join as usize;
     v.reset(0)?;
     let mut rng = rng_from_seed(0);
     // Pre-draw a block of actions so the measurement is the environments, not the RNG.
@@ -74,21 +76,39 @@ fn measure<E: Env>(mut v: VecEnv<E>, seconds: f64) -> anyhow::Result<f64> {
             })
             .collect(),
     };
-    let warm = Instant::now();
+    let ad = v.act_dim();
     let mut k = 0;
+    // One call advances every environment `per_join` steps: `step` per step, or one
+    // `par_chunks` section per `per_join` steps.
+    let advance = |v: &mut VecEnv<E>, k: &mut usize| -> Result<(), epersist_env::EnvError> {
+        if per_join == 1 {
+            v.step(&actions[(*k % block) * width..][..width])?;
+        } else {
+            let mut idx: Vec<usize> = (0..v.len()).collect();
+            let base = *k;
+            v.par_chunks(&mut idx, |chunk, idx| {
+                for (j, &e) in idx.iter().enumerate() {
+                    for t in 0..per_join {
+                        let row = ((base + t) % block) * width + e * ad;
+                        chunk.step(j, &actions[row..row + ad])?;
+                    }
+                }
+                Ok(())
+            })?;
+        }
+        *k += per_join;
+        Ok(())
+    };
+    let warm = Instant::now();
     while warm.elapsed() < Duration::from_millis(200) {
-        v.step(&actions[(k % block) * width..][..width])?;
-        k += 1;
+        advance(&mut v, &mut k)?;
     }
     let budget = Duration::from_secs_f64(seconds);
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed() < budget {
-        for _ in 0..16 {
-            v.step(&actions[(k % block) * width..][..width])?;
-            k += 1;
-        }
-        steps += 16;
+        advance(&mut v, &mut k)?;
+        steps += per_join as u64;
     }
     Ok((steps * v.len() as u64) as f64 / start.elapsed().as_secs_f64())
 }

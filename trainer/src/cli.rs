@@ -92,6 +92,10 @@ pub struct BenchEnvArgs {
     /// Rayon threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Steps per fork-join: 1 measures `VecEnv::step`; more measures `VecEnv::par_chunks`, the
+    /// path rollouts take (each chunk runs this many steps per parallel section).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub steps_per_join: u32,
 }
 
 fn parse_seconds(s: &str) -> Result<f64, String> {
