@@ -342,3 +342,30 @@ fn the_linearisation_predicts_the_nonlinear_wheeled_model_near_upright() {
         );
     }
 }
+
+#[test]
+fn resetting_in_place_with_new_masses_equals_a_freshly_built_robot() {
+    use epersist_env::robot::rapier_plant::{PhysicsSettings, RapierPlant};
+    let heavy = RobotParams {
+        body_mass: 0.15,
+        pendulum_mass: 0.07,
+        body_com_height: 0.045,
+        friction: 0.9,
+        ..RobotParams::default()
+    };
+    let run = |plant: &mut RapierPlant| {
+        plant.reset(&heavy, deg_to_rad(4.0));
+        let mut out = Vec::new();
+        for _ in 0..200 {
+            plant.step(0.005);
+            let s = plant.state();
+            out.push((s.pitch, s.position, s.wheel_speed));
+        }
+        out
+    };
+    let mut reused = RapierPlant::new(PhysicsSettings::default());
+    reused.reset(&RobotParams::default(), 0.0);
+    reused.step(0.005);
+    let mut fresh = RapierPlant::new(PhysicsSettings::default());
+    assert_eq!(run(&mut reused), run(&mut fresh));
+}

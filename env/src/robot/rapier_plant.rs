@@ -52,6 +52,7 @@ struct Sets {
 struct Handles {
     chassis: RigidBodyHandle,
     wheels: [RigidBodyHandle; 2],
+    wheel_colliders: [ColliderHandle; 2],
     joints: [ImpulseJointHandle; 2],
     chassis_collider: ColliderHandle,
     ground_collider: ColliderHandle,
@@ -68,6 +69,45 @@ pub struct RapierPlant {
     imu_local: Vector,
     com_local: Vector,
     origin_y: f32,
+}
+
+/// The chassis (body + pendulum) mass properties, CoM above the axle.
+fn chassis_mass_properties(p: &RobotParams) -> MassProperties {
+    let [ix, iy, iz] = p.chassis_inertia();
+    MassProperties::new(
+        Vector::new(0.0, 0.0, p.chassis_com_height()),
+        p.chassis_mass(),
+        Vector::new(ix, iy, iz),
+    )
+}
+
+/// One wheel's mass properties: a disc plus the reflected rotor about the axle.
+fn wheel_mass_properties(p: &RobotParams) -> MassProperties {
+    let r = p.wheel_radius();
+    let i_diam = 0.25 * p.wheel_mass * r * r;
+    MassProperties::new(
+        Vector::ZERO,
+        p.wheel_mass,
+        Vector::new(p.wheel_axle_inertia(), i_diam, i_diam),
+    )
+}
+
+/// True when two parameter sets give the same shapes and joint positions, so a template world
+/// can be reused with new masses and friction.
+fn same_geometry(a: &RobotParams, b: &RobotParams) -> bool {
+    (
+        a.wheel_diameter,
+        a.wheel_spacing,
+        a.body_width,
+        a.body_depth,
+        a.body_height,
+    ) == (
+        b.wheel_diameter,
+        b.wheel_spacing,
+        b.body_width,
+        b.body_depth,
+        b.body_height,
+    )
 }
 
 impl Clone for RapierPlant {
@@ -122,16 +162,11 @@ impl RapierPlant {
             ground,
             &mut bodies,
         );
-        let [ix, iy, iz] = p.chassis_inertia();
         let chassis = bodies.insert(
             RigidBodyBuilder::dynamic()
                 .translation(Vector::new(0.0, 0.0, r))
                 .can_sleep(false)
-                .additional_mass_properties(MassProperties::new(
-                    Vector::new(0.0, 0.0, p.chassis_com_height()),
-                    p.chassis_mass(),
-                    Vector::new(ix, iy, iz),
-                )),
+                .additional_mass_properties(chassis_mass_properties(p)),
         );
         // The body box starts 1 cm below the axle, so it reaches the ground before the robot
         // lies flat.
@@ -143,9 +178,8 @@ impl RapierPlant {
             chassis,
             &mut bodies,
         );
-        let i_axle = p.wheel_axle_inertia();
-        let i_diam = 0.25 * p.wheel_mass * r * r;
         let mut wheels = [chassis; 2];
+        let mut wheel_colliders = [chassis_collider; 2];
         let mut jh = [ImpulseJointHandle::invalid(); 2];
         for (k, side) in [-1.0f32, 1.0].into_iter().enumerate() {
             let x = side * p.wheel_spacing / 2.0;
@@ -153,13 +187,9 @@ impl RapierPlant {
                 RigidBodyBuilder::dynamic()
                     .translation(Vector::new(x, 0.0, r))
                     .can_sleep(false)
-                    .additional_mass_properties(MassProperties::new(
-                        Vector::ZERO,
-                        p.wheel_mass,
-                        Vector::new(i_axle, i_diam, i_diam),
-                    )),
+                    .additional_mass_properties(wheel_mass_properties(p)),
             );
-            colliders.insert_with_parent(
+            wheel_colliders[k] = colliders.insert_with_parent(
                 ColliderBuilder::ball(r)
                     .density(0.0)
                     .friction(p.friction)
@@ -193,6 +223,7 @@ impl RapierPlant {
             Handles {
                 chassis,
                 wheels,
+                wheel_colliders,
                 joints: jh,
                 chassis_collider,
                 ground_collider,
@@ -203,16 +234,39 @@ impl RapierPlant {
 
 impl Plant for RapierPlant {
     fn reset(&mut self, params: &RobotParams, pitch: f32) {
-        if self.params.as_ref() != Some(params) || self.template.is_none() {
+        let geometry_changed = self
+            .params
+            .as_ref()
+            .is_none_or(|old| !same_geometry(old, params));
+        if geometry_changed || self.template.is_none() {
             self.template = Some(Self::build(params));
-            self.params = Some(params.clone());
-            self.imu_local = Vector::new(0.0, 0.0, params.imu_height);
-            self.com_local = Vector::new(0.0, 0.0, params.chassis_com_height());
         }
+        self.params = Some(params.clone());
+        self.imu_local = Vector::new(0.0, 0.0, params.imu_height);
+        self.com_local = Vector::new(0.0, 0.0, params.chassis_com_height());
         let Some(template) = &self.template else {
             return;
         };
+        // Reset in place: the template's sets (≈1 µs to clone), then this episode's masses and
+        // friction, which domain randomisation changes without touching the geometry.
         let (mut sets, h) = template.clone();
+        if let Some(c) = sets.bodies.get_mut(h.chassis) {
+            c.set_additional_mass_properties(chassis_mass_properties(params), true);
+        }
+        for w in h.wheels {
+            if let Some(b) = sets.bodies.get_mut(w) {
+                b.set_additional_mass_properties(wheel_mass_properties(params), true);
+            }
+        }
+        for c in [
+            h.ground_collider,
+            h.wheel_colliders[0],
+            h.wheel_colliders[1],
+        ] {
+            if let Some(c) = sets.colliders.get_mut(c) {
+                c.set_friction(params.friction);
+            }
+        }
         let r = params.wheel_radius();
         let rot = Rotation::from_rotation_x(pitch);
         if let Some(c) = sets.bodies.get_mut(h.chassis) {
