@@ -4,11 +4,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use epersist_env::rng::rng_from_seed;
-use epersist_env::{CartPole, Env, RobotEnvConfig, Space, TwsbrEnv, VecEnv, WheeledEnv};
+use epersist_env::{Env, RobotEnvConfig, Space, VecEnv};
 use rand::RngExt;
 
 use crate::cli::BenchEnvArgs;
-use crate::config::EnvName;
+use crate::envs::{WithEnv, with_env};
 
 /// Measures VecEnv step throughput with uniformly random actions and prints `steps_per_s=<n>`.
 pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
@@ -18,23 +18,7 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
     }
     let pool = pool.build().context("building the rayon thread pool")?;
     let n = args.envs as usize;
-    let rate = pool.install(|| match args.env {
-        EnvName::Cartpole => measure(VecEnv::from_fn(n, |_| CartPole::new())?, args),
-        EnvName::Twsbr => {
-            let cfg = bench_robot_config();
-            let envs = (0..n)
-                .map(|_| TwsbrEnv::new(cfg.clone()))
-                .collect::<Result<Vec<_>, _>>()?;
-            measure(VecEnv::new(envs)?, args)
-        }
-        EnvName::Wheeled => {
-            let cfg = bench_robot_config();
-            let envs = (0..n)
-                .map(|_| WheeledEnv::new_wheeled(cfg.clone()))
-                .collect::<Result<Vec<_>, _>>()?;
-            measure(VecEnv::new(envs)?, args)
-        }
-    })?;
+    let rate = pool.install(|| with_env(args.env, &bench_robot_config(), Throughput { args }))?;
     println!(
         "env={:?} envs={} threads={}",
         args.env,
@@ -42,8 +26,21 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
         pool.current_num_threads()
     );
     println!("steps_per_s={rate:.0}");
-    // A robot env step is one policy decision; report control ticks too for comparison.
     Ok(())
+}
+
+struct Throughput<'a> {
+    args: &'a BenchEnvArgs,
+}
+
+impl WithEnv for Throughput<'_> {
+    type Output = f64;
+    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<f64> {
+        measure(
+            VecEnv::from_fn(self.args.envs as usize, |_| make())?,
+            self.args,
+        )
+    }
 }
 
 /// The default robot, one control tick per env step, so `steps_per_s` counts 5 ms control

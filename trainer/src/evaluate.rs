@@ -3,12 +3,13 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use epersist_env::{CartPole, TwsbrEnv, WheeledEnv};
+use epersist_env::Env;
 use epersist_export::{Checkpoint, Policy};
 use serde::Serialize;
 
-use crate::config::{EnvName, TrainConfig};
-use crate::eval::{EvalSummary, run_episodes};
+use crate::config::TrainConfig;
+use crate::envs::{WithEnv, with_env};
+use crate::eval::{EpisodeResult, EvalSummary, run_episodes};
 
 /// Evaluation seeds start here (plus `seed·10000`), disjoint from training seeds (`seed + i`) and
 /// from the seeds that selected the `best` checkpoint ([`crate::config::EVAL_SEED_OFFSET`]).
@@ -32,6 +33,20 @@ pub struct EvalArgs {
     /// Print one JSON object on the last line.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Deterministic episodes of one policy, and the environment's largest possible return.
+struct Episodes<'a> {
+    policy: &'a Policy,
+    seeds: &'a [u64],
+}
+
+impl WithEnv for Episodes<'_> {
+    type Output = (Vec<EpisodeResult>, Option<f64>);
+    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
+        let max = make().max_episode_return().map(f64::from);
+        Ok((run_episodes(make, self.policy, self.seeds)?, max))
+    }
 }
 
 /// One controller's results.
@@ -98,22 +113,15 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             .with_context(|| format!("{}: --duration", path.display()))?;
         let policy =
             Policy::from_checkpoint(&ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let results = match cfg.env {
-            EnvName::Cartpole => run_episodes(CartPole::new, &policy, &seeds)?,
-            EnvName::Twsbr => {
-                let proto = TwsbrEnv::new(cfg.sim.clone())?;
-                run_episodes(|| proto.clone(), &policy, &seeds)?
-            }
-            EnvName::Wheeled => {
-                let proto = WheeledEnv::new_wheeled(cfg.sim.clone())?;
-                run_episodes(|| proto.clone(), &policy, &seeds)?
-            }
-        };
+        let (results, max_return) = with_env(
+            cfg.env,
+            &cfg.sim,
+            Episodes {
+                policy: &policy,
+                seeds: &seeds,
+            },
+        )?;
         let s = EvalSummary::of(&results);
-        let max_return = match cfg.env {
-            EnvName::Cartpole => Some(500.0),
-            _ => Some(f64::from(cfg.sim.decisions_per_episode())),
-        };
         reports.push(ControllerReport {
             name: path.display().to_string(),
             success_rate: s.success_rate,

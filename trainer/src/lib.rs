@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod envs;
 pub mod eval;
 pub mod evaluate;
 pub mod logger;

@@ -6,13 +6,14 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use epersist_agent::a2c::A2c;
-use epersist_env::{CartPole, Env, TwsbrEnv, VecEnv, WheeledEnv};
+use epersist_env::{Env, VecEnv};
 use epersist_export::atomic::write_atomic;
 use epersist_export::{Checkpoint, Policy};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
-use crate::config::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
+use crate::config::{EVAL_SEED_OFFSET, TrainConfig};
+use crate::envs::{WithEnv, with_env};
 use crate::eval::{EvalSummary, run_episodes};
 use crate::logger::TbLogger;
 
@@ -116,16 +117,27 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
     let dir = prepare_run_dir(opts.out.as_deref(), cfg)?;
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
-    match cfg.env {
-        EnvName::Cartpole => run(cfg, opts, &dir, CartPole::new),
-        EnvName::Twsbr => {
-            let proto = TwsbrEnv::new(cfg.sim.clone())?;
-            run(cfg, opts, &dir, || proto.clone())
-        }
-        EnvName::Wheeled => {
-            let proto = WheeledEnv::new_wheeled(cfg.sim.clone())?;
-            run(cfg, opts, &dir, || proto.clone())
-        }
+    with_env(
+        cfg.env,
+        &cfg.sim,
+        Training {
+            cfg,
+            opts,
+            dir: &dir,
+        },
+    )
+}
+
+struct Training<'a> {
+    cfg: &'a TrainConfig,
+    opts: &'a RunOptions,
+    dir: &'a Path,
+}
+
+impl WithEnv for Training<'_> {
+    type Output = Summary;
+    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Summary> {
+        run(self.cfg, self.opts, self.dir, make)
     }
 }
 
