@@ -168,6 +168,7 @@ impl Checkpoint {
             reason,
         })?;
         write_atomic(path, &bytes).map_err(|source| CheckpointError::Io {
+            action: "write",
             path: path.to_path_buf(),
             source,
         })
@@ -176,6 +177,7 @@ impl Checkpoint {
     /// Reads and checks a checkpoint file.
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
         let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            action: "read",
             path: path.to_path_buf(),
             source,
         })?;

@@ -6,8 +6,10 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// The file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("cannot {action} {}", path.display())]
     Io {
+        /// `"read"` or `"write"`.
+        action: &'static str,
         /// The checkpoint file.
         path: PathBuf,
         /// The I/O error.

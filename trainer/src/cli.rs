@@ -69,6 +69,10 @@ pub struct TrainArgs {
     /// Run directory (default: a fresh `runs/<env>-seed<seed>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Continue the run in DIR from its `latest` checkpoint (its config.toml, plus any
+    /// `--set`/`--steps` given, e.g. a larger budget).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "env"])]
+    pub resume: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -128,14 +132,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     .into_iter()
                     .filter_map(|(k, v)| v.map(|v| format!("{k}={v}"))),
             );
-            let cfg = config::resolve(args.config.as_deref(), &sets, args.env, DEFAULT_ENV)?;
-            let summary = train::train(
-                &cfg,
-                &train::RunOptions {
-                    out: args.out,
-                    quiet: args.quiet,
-                },
-            )?;
+            let (file, out) = match &args.resume {
+                Some(dir) => (Some(dir.join("config.toml")), Some(dir.clone())),
+                None => (args.config.clone(), args.out.clone()),
+            };
+            let cfg = config::resolve(file.as_deref(), &sets, args.env, DEFAULT_ENV)?;
+            let opts = train::RunOptions {
+                out,
+                quiet: args.quiet,
+                resume: args.resume.is_some(),
+            };
+            let summary = train::train(&cfg, &opts)?;
             train::print_summary(&summary);
             Ok(())
         }

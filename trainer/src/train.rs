@@ -39,6 +39,32 @@ pub struct RunOptions {
     pub out: Option<PathBuf>,
     /// No progress bar.
     pub quiet: bool,
+    /// Continue the run in `out` from its `latest` checkpoint.
+    pub resume: bool,
+}
+
+/// What the trainer keeps in a checkpoint's `state.trainer` to continue a run.
+#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
+struct TrainerState {
+    /// The segment the next rollout starts (environments are reset at each segment's start).
+    segment: u64,
+    /// Step count of the next periodic evaluation.
+    next_eval: u64,
+    /// Best evaluation return so far.
+    best: f64,
+}
+
+/// Seed of segment `k`'s environment reset (segment 0 is the run seed itself).
+fn segment_seed(seed: u64, segment: u64) -> u64 {
+    if segment == 0 {
+        seed
+    } else {
+        // SplitMix64 of (seed, segment): far from the `seed + i` training and eval seeds.
+        let mut z = seed ^ segment.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
 }
 
 /// The run's end-of-training summary, also written to `summary.json` (the paper's Table 3).
@@ -56,7 +82,7 @@ pub struct Summary {
     pub updates: u64,
     /// Wall time of training, seconds.
     pub wall_s: f64,
-    /// Environment steps per second of wall time, evaluations included.
+    /// Environment steps of this invocation per second of its wall time, evaluations included.
     pub steps_per_s: f64,
     /// Seconds spent in periodic evaluations.
     pub eval_s: f64,
@@ -82,7 +108,11 @@ pub struct Summary {
 
 /// Picks and prepares the run directory, refusing one that holds a previous run's checkpoints
 /// or cannot be written, before any training starts.
-pub fn prepare_run_dir(out: Option<&Path>, cfg: &TrainConfig) -> anyhow::Result<PathBuf> {
+pub fn prepare_run_dir(
+    out: Option<&Path>,
+    cfg: &TrainConfig,
+    resume: bool,
+) -> anyhow::Result<PathBuf> {
     let dir = match out {
         Some(p) => p.to_path_buf(),
         None => {
@@ -96,7 +126,7 @@ pub fn prepare_run_dir(out: Option<&Path>, cfg: &TrainConfig) -> anyhow::Result<
             d
         }
     };
-    if dir.join("latest.safetensors").exists() {
+    if !resume && dir.join("latest.safetensors").exists() {
         bail!(
             "{} already holds a run (latest.safetensors); choose another --out so it is not overwritten",
             dir.display()
@@ -114,7 +144,10 @@ pub fn prepare_run_dir(out: Option<&Path>, cfg: &TrainConfig) -> anyhow::Result<
 /// Trains with `cfg`, writing into the run directory; returns the summary.
 pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
     cfg.validate()?;
-    let dir = prepare_run_dir(opts.out.as_deref(), cfg)?;
+    if opts.resume && opts.out.is_none() {
+        bail!("resuming needs the run directory");
+    }
+    let dir = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
     with_env(
@@ -153,9 +186,30 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
     let probe = make();
     let max_return = probe.max_episode_return();
-    let mut agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
+    let (mut agent, mut state) = if opts.resume {
+        let path = dir.join("latest.safetensors");
+        let ck = Checkpoint::load(&path).context("resuming")?;
+        let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
+            .with_context(|| format!("resuming from {}", path.display()))?;
+        let state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
+            .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
+        (agent, state)
+    } else {
+        let agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
+        (
+            agent,
+            TrainerState {
+                segment: 0,
+                next_eval: cfg.eval.interval_steps,
+                best: f64::NEG_INFINITY,
+            },
+        )
+    };
     agent.set_planned_steps(cfg.steps);
-    agent.start(&mut envs, cfg.seed)?;
+    // Environments restart at each segment (after every periodic checkpoint), so a resumed run
+    // rebuilds exactly the environment state an uninterrupted one has; the cut episodes end
+    // like a time limit, bootstrapped from the critic.
+    let mut reset_pending = true;
     let config_json = serde_json::to_value(cfg)?;
     let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64)
         .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
@@ -172,12 +226,12 @@ fn run<E: Env, F: Fn() -> E + Sync>(
             .progress_chars("=> "),
     );
 
-    let save = |agent: &A2c, name: &str| -> anyhow::Result<()> {
+    let save = |agent: &A2c, state: &TrainerState, name: &str| -> anyhow::Result<()> {
         let ck: Checkpoint = agent.to_checkpoint(
             cfg.env.as_str(),
             max_return,
             config_json.clone(),
-            serde_json::Value::Null,
+            serde_json::to_value(state)?,
         );
         let path = dir.join(format!("{name}.safetensors"));
         ck.save(&path)
@@ -195,16 +249,19 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     };
 
     let t0 = Instant::now();
-    let mut next_eval = cfg.eval.interval_steps;
-    let mut best = f64::NEG_INFINITY;
     let mut target_reached = false;
     let mut interrupted = false;
     let mut eval_s = 0.0;
-    let (mut last_log_t, mut last_log_steps) = (Instant::now(), 0u64);
+    let start_steps = agent.steps();
+    let (mut last_log_t, mut last_log_steps) = (Instant::now(), start_steps);
     while agent.steps() < cfg.steps {
         if INTERRUPTED.load(Ordering::SeqCst) {
             interrupted = true;
             break;
+        }
+        if reset_pending {
+            agent.start(&mut envs, segment_seed(cfg.seed, state.segment))?;
+            reset_pending = false;
         }
         agent.collect(&mut envs)?;
         let stats = agent.update().context(
@@ -231,8 +288,10 @@ fn run<E: Env, F: Fn() -> E + Sync>(
             tb.scalar("train/lr", f64::from(stats.learning_rate), step);
             tb.scalar("time/steps_per_s", rate, step);
         }
-        if step >= next_eval {
-            next_eval += cfg.eval.interval_steps;
+        if step >= state.next_eval {
+            state.next_eval += cfg.eval.interval_steps;
+            state.segment += 1;
+            reset_pending = true;
             let te = Instant::now();
             let e = evaluate(&agent)?;
             eval_s += te.elapsed().as_secs_f64();
@@ -240,11 +299,11 @@ fn run<E: Env, F: Fn() -> E + Sync>(
             tb.scalar("eval/success_rate", e.success_rate, step);
             tb.scalar("eval/drift_m", e.mean_drift_m, step);
             tb.flush();
-            save(&agent, "latest")?;
-            if e.mean_return > best {
-                best = e.mean_return;
-                save(&agent, "best")?;
+            if e.mean_return > state.best {
+                state.best = e.mean_return;
+                save(&agent, &state, "best")?;
             }
+            save(&agent, &state, "latest")?;
         }
         bar.set_position(agent.steps().min(cfg.steps));
         if let Some(r) = agent.recent_mean_return() {
@@ -261,11 +320,11 @@ fn run<E: Env, F: Fn() -> E + Sync>(
     tb.scalar("eval/return", final_eval.mean_return, agent.steps());
     tb.scalar("eval/success_rate", final_eval.success_rate, agent.steps());
     tb.flush();
-    save(&agent, "latest")?;
-    if final_eval.mean_return > best {
-        best = final_eval.mean_return;
-        save(&agent, "best")?;
+    if final_eval.mean_return > state.best {
+        state.best = final_eval.mean_return;
+        save(&agent, &state, "best")?;
     }
+    save(&agent, &state, "latest")?;
     let summary = Summary {
         env: cfg.env.as_str().into(),
         seed: cfg.seed,
@@ -273,13 +332,13 @@ fn run<E: Env, F: Fn() -> E + Sync>(
         episodes: agent.episodes(),
         updates: agent.updates(),
         wall_s: wall,
-        steps_per_s: agent.steps() as f64 / wall.max(1e-9),
+        steps_per_s: (agent.steps() - start_steps) as f64 / wall.max(1e-9),
         eval_s,
-        train_steps_per_s: agent.steps() as f64 / (wall - eval_s).max(1e-9),
+        train_steps_per_s: (agent.steps() - start_steps) as f64 / (wall - eval_s).max(1e-9),
         target_reached,
         interrupted,
         last20_mean_return: agent.recent_mean_return(),
-        best_eval_return: best,
+        best_eval_return: state.best,
         final_eval_return: final_eval.mean_return,
         final_success_rate: final_eval.success_rate,
         max_return,

@@ -10,6 +10,14 @@ fn tmp(name: &str) -> std::path::PathBuf {
     d
 }
 
+fn opts(dir: &std::path::Path, resume: bool) -> RunOptions {
+    RunOptions {
+        out: Some(dir.to_path_buf()),
+        quiet: true,
+        resume,
+    }
+}
+
 fn short(env: EnvName, steps: u64) -> TrainConfig {
     let mut c = TrainConfig::defaults_for(env);
     c.steps = steps;
@@ -27,6 +35,7 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
         &RunOptions {
             out: Some(dir.clone()),
             quiet: true,
+            resume: false,
         },
     )
     .unwrap();
@@ -62,6 +71,7 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
         &RunOptions {
             out: Some(dir.clone()),
             quiet: true,
+            resume: false,
         },
     )
     .unwrap_err()
@@ -116,6 +126,7 @@ fn the_same_seed_gives_the_same_run() {
             &RunOptions {
                 out: Some(dir.clone()),
                 quiet: true,
+                resume: false,
             },
         )
         .unwrap();
@@ -179,6 +190,7 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
         &RunOptions {
             out: Some(dir.clone()),
             quiet: true,
+            resume: false,
         },
     )
     .unwrap();
@@ -216,6 +228,7 @@ fn an_unwritable_output_directory_is_refused_before_training() {
         &RunOptions {
             out: Some("/proc/epersist-no".into()),
             quiet: true,
+            resume: false,
         },
     )
     .unwrap_err()
@@ -258,4 +271,43 @@ fn ctrl_c_stops_cleanly_and_saves_latest() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], true);
+}
+
+#[test]
+fn a_resumed_run_matches_an_uninterrupted_one() {
+    let mut whole = short(EnvName::Twsbr, 12_800);
+    whole.eval.interval_steps = 6_400;
+    // The first part has a smaller budget; a linear schedule would decay over it instead.
+    whole.agent.lr_schedule = epersist_agent::config::LrSchedule::Constant;
+    let a = tmp("resume-a");
+    train(&whole, &opts(&a, false)).unwrap();
+    let b = tmp("resume-b");
+    let mut first = whole.clone();
+    first.steps = 6_400;
+    train(&first, &opts(&b, false)).unwrap();
+    // Resuming continues the step count from the checkpoint and ends where `a` ended.
+    let s = train(&whole, &opts(&b, true)).unwrap();
+    assert_eq!(s.steps, 12_800);
+    let ca = epersist_export::Checkpoint::load(&a.join("latest.safetensors")).unwrap();
+    let cb = epersist_export::Checkpoint::load(&b.join("latest.safetensors")).unwrap();
+    assert_eq!(
+        (ca.meta.steps, ca.meta.updates, ca.meta.episodes),
+        (cb.meta.steps, cb.meta.updates, cb.meta.episodes)
+    );
+    assert_eq!(
+        ca.tensors, cb.tensors,
+        "parameters, normaliser and optimizer state differ"
+    );
+    assert_eq!(ca.meta.state, cb.meta.state);
+}
+
+#[test]
+fn resuming_without_a_checkpoint_is_refused_naming_the_file() {
+    let dir = tmp("resume-none");
+    std::fs::create_dir_all(&dir).unwrap();
+    let e = format!(
+        "{:#}",
+        train(&short(EnvName::Cartpole, 1000), &opts(&dir, true)).unwrap_err()
+    );
+    assert!(e.contains("latest.safetensors"), "{e}");
 }

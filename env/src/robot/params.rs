@@ -100,7 +100,7 @@ pub struct ParamsError {
 #[derive(Debug, thiserror::Error)]
 pub enum ParamsFileError {
     /// The file could not be read.
-    #[error("cannot read robot parameters {path}: {source}")]
+    #[error("cannot read robot parameters {path}")]
     Read {
         /// The file.
         path: String,
@@ -116,12 +116,12 @@ pub enum ParamsFileError {
         message: String,
     },
     /// A value out of range.
-    #[error("robot parameters {path}: {source}")]
+    #[error("robot parameters {path}: {reason}")]
     Invalid {
         /// The file.
         path: String,
         /// The bad value.
-        source: ParamsError,
+        reason: ParamsError,
     },
 }
 
@@ -260,9 +260,9 @@ impl RobotParams {
             path: origin.into(),
             message: e.to_string(),
         })?;
-        p.validate().map_err(|source| ParamsFileError::Invalid {
+        p.validate().map_err(|reason| ParamsFileError::Invalid {
             path: origin.into(),
-            source,
+            reason,
         })?;
         Ok(p)
     }
