@@ -41,13 +41,21 @@ impl Mlp {
             h = layer.forward(h);
             if k + 1 < n {
                 h = match self.activation {
-                    Activation::Tanh => h.tanh(),
+                    Activation::Tanh => tanh_via_exp(h),
                     Activation::Relu => burn::tensor::activation::relu(h),
                 };
             }
         }
         h
     }
+}
+
+/// `tanh(x) = 1 − 2/(e^{2x} + 1)`, in f32 throughout. burn-ndarray 0.22 evaluates `tanh` through
+/// f64 (`(a as f64).tanh()`), which was a third of a robot training run's time; this form costs
+/// one f32 `exp` per element and saturates correctly (e^{2x} → ∞ gives 1, → 0 gives −1).
+fn tanh_via_exp(x: Tensor<2>) -> Tensor<2> {
+    let e = x.mul_scalar(2.0).exp();
+    e.add_scalar(1.0).recip().mul_scalar(-2.0).add_scalar(1.0)
 }
 
 /// Actor (action means or logits), critic (state value) and, for continuous actions, the

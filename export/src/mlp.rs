@@ -19,7 +19,9 @@ impl Activation {
     #[inline]
     pub fn apply(self, x: f32) -> f32 {
         match self {
-            Self::Tanh => x.tanh(),
+            // The same f32 form the Burn network uses (one `exp`; libm's tanhf is slower):
+            // 1 − 2/(e^{2x} + 1), which saturates to ±1 without overflow trouble.
+            Self::Tanh => 1.0 - 2.0 / ((2.0 * x).exp() + 1.0),
             Self::Relu => x.max(0.0),
         }
     }
@@ -129,6 +131,19 @@ pub struct MlpScratch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tanh_form_is_accurate_everywhere() {
+        let mut worst = 0.0f64;
+        for k in -200_000..=200_000 {
+            let x = k as f32 * 1e-4;
+            let err = (f64::from(Activation::Tanh.apply(x)) - f64::from(x).tanh()).abs();
+            worst = worst.max(err);
+        }
+        assert!(worst < 2e-7, "worst absolute error {worst}");
+        assert_eq!(Activation::Tanh.apply(1e4), 1.0);
+        assert_eq!(Activation::Tanh.apply(-1e4), -1.0);
+    }
 
     #[test]
     fn forward_matches_a_hand_computation() {
