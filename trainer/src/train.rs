@@ -144,33 +144,35 @@ pub fn prepare_run_dir(
 /// Trains with `cfg`, writing into the run directory; returns the summary.
 pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
     cfg.validate()?;
+    with_env(cfg.env, &cfg.sim, Training { cfg, opts })
+}
+
+/// Trains with `cfg` on environments made by `make` instead of the one `cfg.env` names (for
+/// custom environments; checkpoints still record `cfg.env`'s name).
+pub fn train_with<E: Env, F: Fn() -> E + Sync>(
+    cfg: &TrainConfig,
+    opts: &RunOptions,
+    make: F,
+) -> anyhow::Result<Summary> {
+    cfg.validate()?;
     if opts.resume && opts.out.is_none() {
         bail!("resuming needs the run directory");
     }
     let dir = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
-    with_env(
-        cfg.env,
-        &cfg.sim,
-        Training {
-            cfg,
-            opts,
-            dir: &dir,
-        },
-    )
+    run(cfg, opts, &dir, make)
 }
 
 struct Training<'a> {
     cfg: &'a TrainConfig,
     opts: &'a RunOptions,
-    dir: &'a Path,
 }
 
 impl WithEnv for Training<'_> {
     type Output = Summary;
     fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Summary> {
-        run(self.cfg, self.opts, self.dir, make)
+        train_with(self.cfg, self.opts, make)
     }
 }
 

@@ -311,3 +311,66 @@ fn resuming_without_a_checkpoint_is_refused_naming_the_file() {
     );
     assert!(e.contains("latest.safetensors"), "{e}");
 }
+
+/// CartPole whose observations turn NaN after a shared number of steps, to inject a fault.
+#[derive(Clone)]
+struct Faulty {
+    inner: epersist_env::CartPole,
+    steps: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    after: u64,
+}
+
+impl epersist_env::Env for Faulty {
+    fn observation_space(&self) -> &epersist_env::BoxSpace {
+        self.inner.observation_space()
+    }
+    fn action_space(&self) -> &epersist_env::Space {
+        self.inner.action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), epersist_env::EnvError> {
+        self.inner.reset(seed, obs)
+    }
+    fn step(
+        &mut self,
+        a: &[f32],
+        obs: &mut [f32],
+    ) -> Result<epersist_env::Step, epersist_env::EnvError> {
+        let s = self.inner.step(a, obs)?;
+        if self.steps.fetch_add(1, std::sync::atomic::Ordering::SeqCst) >= self.after {
+            obs.fill(f32::NAN);
+        }
+        Ok(s)
+    }
+}
+
+#[test]
+fn nan_injection_stops_the_run_and_leaves_best_and_latest_loadable() {
+    use epersist_env::Env;
+    let dir = tmp("nan");
+    let mut cfg = short(EnvName::Cartpole, 100_000);
+    cfg.eval.interval_steps = 2_000;
+    let steps = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let proto = Faulty {
+        inner: epersist_env::CartPole::new(),
+        steps: steps.clone(),
+        after: 5_000,
+    };
+    // Evaluation episodes step the same counter; the fault starts once 5,000 steps were taken.
+    let err = epersist_trainer::train::train_with(&cfg, &opts(&dir, false), || proto.clone())
+        .unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("non-finite") && msg.contains("update"),
+        "{msg}"
+    );
+    for name in ["latest.safetensors", "best.safetensors"] {
+        let ck = epersist_export::Checkpoint::load(&dir.join(name)).unwrap();
+        assert!(ck.meta.steps >= 2_000, "{name} at {} steps", ck.meta.steps);
+        assert!(
+            ck.tensors
+                .values()
+                .all(|t| t.data.iter().all(|v| v.is_finite()))
+        );
+    }
+    let _ = proto.inner.observation_space();
+}
