@@ -109,7 +109,7 @@ impl TrainConfig {
             target_return: None,
             eval: EvalConfig {
                 interval_steps: 50_000,
-                episodes: 20,
+                episodes: 50,
             },
             agent: A2cConfig {
                 n_steps: 8,
