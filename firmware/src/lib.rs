@@ -12,6 +12,7 @@ pub mod error;
 pub mod filter;
 pub mod gyro_zero;
 pub mod imu;
+pub mod pid;
 pub mod sensing;
 pub mod units;
 
