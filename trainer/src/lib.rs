@@ -7,4 +7,5 @@ pub mod envs;
 pub mod eval;
 pub mod evaluate;
 pub mod logger;
+pub mod lqr;
 pub mod train;

@@ -1,0 +1,130 @@
+//! LQR: the optimal linear state feedback the paper lacks, on the wheeled model's linearisation.
+//!
+//! The continuous model `ẋ = A·x + B·u` is discretised at the control period with a zero-order
+//! hold (the exponential of the augmented matrix `[[A, B], [0, 0]]·dt`), and the discrete
+//! algebraic Riccati equation `P = Q + AᵀPA − AᵀPB(R + BᵀPB)⁻¹BᵀPA` is solved by iterating it to
+//! a fixed point; the gain is `K = (R + BᵀPB)⁻¹BᵀPA` and the law `u = −K·x`.
+
+use nalgebra::DMatrix;
+
+/// Why an LQR design failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LqrError {
+    /// Matrix shapes do not fit together.
+    #[error("LQR: {0}")]
+    Shape(&'static str),
+    /// `R + BᵀPB` became singular.
+    #[error("LQR: R + BᵀPB is singular; R must be positive definite")]
+    Singular,
+    /// The iteration did not settle (an unstabilisable system or bad weights).
+    #[error("LQR: the Riccati iteration did not converge in {0} iterations")]
+    NoConvergence(usize),
+}
+
+/// Zero-order-hold discretisation of `ẋ = A·x + B·u` over `dt`.
+pub fn discretize(a: &DMatrix<f64>, b: &DMatrix<f64>, dt: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+    let (n, m) = (a.nrows(), b.ncols());
+    let mut aug = DMatrix::zeros(n + m, n + m);
+    aug.view_mut((0, 0), (n, n)).copy_from(&(a * dt));
+    aug.view_mut((0, n), (n, m)).copy_from(&(b * dt));
+    let e = aug.exp();
+    (
+        e.view((0, 0), (n, n)).into_owned(),
+        e.view((0, n), (n, m)).into_owned(),
+    )
+}
+
+/// The stabilising solution of the discrete algebraic Riccati equation.
+pub fn dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<DMatrix<f64>, LqrError> {
+    let n = a.nrows();
+    if a.ncols() != n
+        || b.nrows() != n
+        || q.shape() != (n, n)
+        || r.shape() != (b.ncols(), b.ncols())
+    {
+        return Err(LqrError::Shape("A n×n, B n×m, Q n×n, R m×m"));
+    }
+    const MAX_ITER: usize = 1_000_000;
+    let mut p = q.clone();
+    for _ in 0..MAX_ITER {
+        let s = r + b.transpose() * &p * b;
+        let s_inv = s.try_inverse().ok_or(LqrError::Singular)?;
+        let next =
+            q + a.transpose() * &p * a - a.transpose() * &p * b * s_inv * b.transpose() * &p * a;
+        let change = (&next - &p).abs().max();
+        p = next;
+        if change <= 1e-13 * p.abs().max().max(1.0) {
+            return Ok(p);
+        }
+    }
+    Err(LqrError::NoConvergence(MAX_ITER))
+}
+
+/// A discrete LQR design: the gain `K` (`u = −K·x`), the Riccati solution and the discrete model.
+#[derive(Debug, Clone)]
+pub struct Lqr {
+    /// Feedback gain, m×n.
+    pub k: DMatrix<f64>,
+    /// Riccati solution.
+    pub p: DMatrix<f64>,
+    /// Discrete A.
+    pub ad: DMatrix<f64>,
+    /// Discrete B.
+    pub bd: DMatrix<f64>,
+}
+
+impl Lqr {
+    /// Designs the controller for the continuous model `(a, b)` sampled every `dt` seconds.
+    pub fn design(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        dt: f64,
+    ) -> Result<Self, LqrError> {
+        let (ad, bd) = discretize(a, b, dt);
+        let p = dare(&ad, &bd, q, r)?;
+        let s = r + bd.transpose() * &p * &bd;
+        let k = s.try_inverse().ok_or(LqrError::Singular)? * bd.transpose() * &p * &ad;
+        Ok(Self { k, p, ad, bd })
+    }
+
+    /// Eigenvalues of the closed loop `A_d − B_d·K` (inside the unit circle when stable).
+    pub fn closed_loop_poles(&self) -> Vec<(f64, f64)> {
+        let cl = &self.ad - &self.bd * &self.k;
+        cl.complex_eigenvalues()
+            .iter()
+            .map(|c| (c.re, c.im))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scalar_riccati_matches_the_closed_form() {
+        // a = 1.1, b = q = r = 1: p² − 1.21p − 1 = 0, p = (1.21 + √(1.21² + 4))/2.
+        let one = DMatrix::from_element(1, 1, 1.0);
+        let p = dare(&DMatrix::from_element(1, 1, 1.1), &one, &one, &one).unwrap();
+        let want = (1.21 + (1.21f64 * 1.21 + 4.0).sqrt()) / 2.0;
+        assert!((p[(0, 0)] - want).abs() < 1e-9, "{} vs {want}", p[(0, 0)]);
+    }
+
+    #[test]
+    fn zero_order_hold_of_an_integrator_is_exact() {
+        // ẋ = u: A_d = 1, B_d = dt.
+        let (ad, bd) = discretize(
+            &DMatrix::zeros(1, 1),
+            &DMatrix::from_element(1, 1, 1.0),
+            0.005,
+        );
+        assert!((ad[(0, 0)] - 1.0).abs() < 1e-12 && (bd[(0, 0)] - 0.005).abs() < 1e-12);
+    }
+}
