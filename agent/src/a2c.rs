@@ -661,17 +661,7 @@ impl A2c {
         self.normalize_obs(&mut x);
         let mut out = vec![0.0; self.action.actor_outputs()];
         self.actor.forward(&x, &mut out, &mut self.scratch);
-        match &self.action {
-            ActionSpec::Box { low, high } => {
-                for j in 0..out.len() {
-                    action[j] = out[j].clamp(low[j], high[j]);
-                }
-            }
-            ActionSpec::Discrete { .. } => {
-                let best = (0..out.len()).fold(0, |b, j| if out[j] > out[b] { j } else { b });
-                action[0] = best as f32;
-            }
-        }
+        self.action.deterministic_action(&out, action);
     }
 
     /// The Burn module with the current parameters on the plain device (for tests and tools).

@@ -20,6 +20,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// Creates `dir` if needed and proves it writable by writing and removing a probe file, so a
+/// caller can refuse an unusable directory before any real work starts.
+pub fn ensure_writable_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let probe = dir.join(".write-test");
+    write_atomic(&probe, b"ok")?;
+    std::fs::remove_file(&probe)
+}
+
 /// `dir/.name.tmp-<pid>`: same directory (so the rename is atomic), hidden, unique per process.
 fn temp_sibling(path: &Path) -> PathBuf {
     let name = path

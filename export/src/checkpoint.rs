@@ -55,6 +55,28 @@ impl ActionSpec {
         }
     }
 
+    /// The deterministic action for actor output `out`: the mean clipped to the box, or the
+    /// index of the largest logit (the first one on ties).
+    pub fn deterministic_action(&self, out: &[f32], action: &mut [f32]) {
+        match self {
+            Self::Box { low, high } => {
+                for (((a, m), l), h) in action.iter_mut().zip(out).zip(low).zip(high) {
+                    *a = m.clamp(*l, *h);
+                }
+            }
+            Self::Discrete { .. } => {
+                let best = out
+                    .iter()
+                    .enumerate()
+                    .fold(
+                        (0, f32::NEG_INFINITY),
+                        |b, (i, v)| if *v > b.1 { (i, *v) } else { b },
+                    );
+                action[0] = best.0 as f32;
+            }
+        }
+    }
+
     /// Values one action takes in a flat action buffer.
     pub fn flat_dim(&self) -> usize {
         match self {

@@ -67,23 +67,6 @@ impl Policy {
         self.normalize(obs, &mut x);
         self.actor.forward(&x, &mut self.y, &mut self.scratch);
         self.x = x;
-        match &self.action {
-            ActionSpec::Box { low, high } => {
-                for (((a, m), l), h) in action.iter_mut().zip(&self.y).zip(low).zip(high) {
-                    *a = m.clamp(*l, *h);
-                }
-            }
-            ActionSpec::Discrete { .. } => {
-                let best = self
-                    .y
-                    .iter()
-                    .enumerate()
-                    .fold(
-                        (0, f32::NEG_INFINITY),
-                        |b, (i, v)| if *v > b.1 { (i, *v) } else { b },
-                    );
-                action[0] = best.0 as f32;
-            }
-        }
+        self.action.deterministic_action(&self.y, action);
     }
 }

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use epersist_export::atomic::write_atomic;
+use epersist_export::atomic::ensure_writable_dir;
 use tensorboard_rs::summary_writer::SummaryWriter;
 
 /// Scalars for TensorBoard.
@@ -21,12 +21,12 @@ impl TbLogger {
     /// A logger writing into `dir` (created), refused before any writer exists if `dir` is not
     /// writable.
     pub fn new(dir: &Path) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create TensorBoard directory {}", dir.display()))?;
-        let probe = dir.join(".write-test");
-        write_atomic(&probe, b"ok")
-            .and_then(|()| std::fs::remove_file(&probe))
-            .with_context(|| format!("TensorBoard directory {} is not writable", dir.display()))?;
+        ensure_writable_dir(dir).with_context(|| {
+            format!(
+                "TensorBoard directory {} cannot be created or written",
+                dir.display()
+            )
+        })?;
         Ok(Self {
             writer: SummaryWriter::new(dir),
             dir: dir.to_path_buf(),

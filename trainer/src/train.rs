@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use epersist_agent::a2c::A2c;
 use epersist_env::{Env, VecEnv};
-use epersist_export::atomic::write_atomic;
+use epersist_export::atomic::{ensure_writable_dir, write_atomic};
 use epersist_export::{Checkpoint, Policy};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
@@ -132,12 +132,12 @@ pub fn prepare_run_dir(
             dir.display()
         );
     }
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("cannot create run directory {}", dir.display()))?;
-    let probe = dir.join(".write-test");
-    write_atomic(&probe, b"ok")
-        .and_then(|()| std::fs::remove_file(&probe))
-        .with_context(|| format!("run directory {} is not writable", dir.display()))?;
+    ensure_writable_dir(&dir).with_context(|| {
+        format!(
+            "run directory {} cannot be created or written",
+            dir.display()
+        )
+    })?;
     Ok(dir)
 }
 
