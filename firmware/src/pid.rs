@@ -166,53 +166,27 @@ mod tests {
         assert!((c.update(3.0, 0.51) + 1.0).abs() < 1e-3);
     }
 
+    /// The field a construction with these arguments is refused for.
+    fn refused(kp: f32, dt: f32, lo: f32, hi: f32) -> &'static str {
+        Pid::new(
+            PidGains {
+                kp,
+                ki: 0.0,
+                kd: 0.0,
+            },
+            dt,
+            lo,
+            hi,
+        )
+        .unwrap_err()
+        .field
+    }
+
     #[test]
     fn bad_gains_and_inputs_are_refused() {
-        assert_eq!(
-            Pid::new(
-                PidGains {
-                    kp: f32::NAN,
-                    ki: 0.0,
-                    kd: 0.0
-                },
-                0.01,
-                -1.0,
-                1.0
-            )
-            .unwrap_err()
-            .field,
-            "pid.kp"
-        );
-        assert_eq!(
-            Pid::new(
-                PidGains {
-                    kp: 1.0,
-                    ki: 0.0,
-                    kd: 0.0
-                },
-                0.0,
-                -1.0,
-                1.0
-            )
-            .unwrap_err()
-            .field,
-            "pid.dt"
-        );
-        assert_eq!(
-            Pid::new(
-                PidGains {
-                    kp: 1.0,
-                    ki: 0.0,
-                    kd: 0.0
-                },
-                0.01,
-                1.0,
-                -1.0
-            )
-            .unwrap_err()
-            .field,
-            "pid.output_limits"
-        );
+        assert_eq!(refused(f32::NAN, 0.01, -1.0, 1.0), "pid.kp");
+        assert_eq!(refused(1.0, 0.0, -1.0, 1.0), "pid.dt");
+        assert_eq!(refused(1.0, 0.01, 1.0, -1.0), "pid.output_limits");
         let mut c = pid(1.0, 1.0, 1.0);
         c.update(0.0, 0.1);
         let before = c.clone();

@@ -30,15 +30,7 @@ fn short(env: EnvName, steps: u64) -> TrainConfig {
 fn a_short_robot_run_writes_checkpoints_config_and_summary() {
     let dir = tmp("robot");
     let cfg = short(EnvName::Twsbr, 8_192);
-    let s = train(
-        &cfg,
-        &RunOptions {
-            out: Some(dir.clone()),
-            quiet: true,
-            resume: false,
-        },
-    )
-    .unwrap();
+    let s = train(&cfg, &opts(&dir, false)).unwrap();
     assert!(s.steps >= 8_192 && s.episodes > 0);
     for f in [
         "latest.safetensors",
@@ -66,16 +58,7 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
     let back: TrainConfig = toml::from_str(&written).unwrap();
     assert_eq!(back, cfg);
     // A second run into the same directory is refused instead of overwriting it.
-    let e = train(
-        &cfg,
-        &RunOptions {
-            out: Some(dir.clone()),
-            quiet: true,
-            resume: false,
-        },
-    )
-    .unwrap_err()
-    .to_string();
+    let e = train(&cfg, &opts(&dir, false)).unwrap_err().to_string();
     assert!(e.contains("already holds a run"), "{e}");
 
     // eval's JSON line has the documented shape.
@@ -121,15 +104,7 @@ fn eval_refuses_a_missing_checkpoint_naming_it() {
 fn the_same_seed_gives_the_same_run() {
     let run = |name: &str| {
         let dir = tmp(name);
-        let s = train(
-            &short(EnvName::Cartpole, 4_000),
-            &RunOptions {
-                out: Some(dir.clone()),
-                quiet: true,
-                resume: false,
-            },
-        )
-        .unwrap();
+        let s = train(&short(EnvName::Cartpole, 4_000), &opts(&dir, false)).unwrap();
         (
             s.episodes,
             std::fs::read(dir.join("latest.safetensors")).unwrap(),
@@ -185,15 +160,7 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
     let dir = tmp("tb");
     let mut cfg = short(EnvName::Twsbr, 12_800);
     cfg.eval.interval_steps = 6_400;
-    train(
-        &cfg,
-        &RunOptions {
-            out: Some(dir.clone()),
-            quiet: true,
-            resume: false,
-        },
-    )
-    .unwrap();
+    train(&cfg, &opts(&dir, false)).unwrap();
     let tb = dir.join("tb");
     let files: Vec<_> = std::fs::read_dir(&tb)
         .unwrap()
@@ -225,11 +192,7 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
 fn an_unwritable_output_directory_is_refused_before_training() {
     let e = train(
         &short(EnvName::Cartpole, 1000),
-        &RunOptions {
-            out: Some("/proc/epersist-no".into()),
-            quiet: true,
-            resume: false,
-        },
+        &opts(std::path::Path::new("/proc/epersist-no"), false),
     )
     .unwrap_err()
     .to_string();
