@@ -8,6 +8,7 @@
 
 pub mod actuation;
 pub mod axes;
+pub mod balance;
 pub mod error;
 pub mod filter;
 pub mod gyro_zero;
@@ -18,8 +19,10 @@ pub mod units;
 
 pub use actuation::{Actuation, Direction, DriveMode, MotorCommand};
 pub use axes::{Axis, AxisMap};
+pub use balance::{Balance, BalanceGains, SpeedEstimator, SpeedEstimatorConfig};
 pub use error::ConfigError;
 pub use filter::ComplementaryFilter;
 pub use gyro_zero::{GyroZeroing, ZeroingStatus};
 pub use imu::{AccelRange, GyroRange, ImuSample, ImuScale, OffsetRegisters, RawSample};
+pub use pid::{Pid, PidGains};
 pub use sensing::{Attitude, Sensing, SensingConfig, SensingOutput};

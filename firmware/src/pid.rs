@@ -98,14 +98,28 @@ impl Pid {
         if !(setpoint.is_finite() && measurement.is_finite()) {
             return 0.0;
         }
-        let e = setpoint - measurement;
-        let p = self.gains.kp * e;
         // Derivative on the measurement: −Kd·dy/dt equals Kd·de/dt for a constant setpoint and
         // ignores setpoint steps. The first sample has no history, so no derivative.
-        let d = match self.prev_measurement {
-            Some(prev) => -self.gains.kd * (measurement - prev) / self.dt,
+        let rate = match self.prev_measurement {
+            Some(prev) => (measurement - prev) / self.dt,
             None => 0.0,
         };
+        self.step(setpoint, measurement, rate)
+    }
+
+    /// One sample with the measurement's rate measured directly (a balancing robot's gyro),
+    /// which is less noisy than differencing the filtered angle. Non-finite input returns 0.
+    pub fn update_with_rate(&mut self, setpoint: f32, measurement: f32, rate: f32) -> f32 {
+        if !(setpoint.is_finite() && measurement.is_finite() && rate.is_finite()) {
+            return 0.0;
+        }
+        self.step(setpoint, measurement, rate)
+    }
+
+    fn step(&mut self, setpoint: f32, measurement: f32, rate: f32) -> f32 {
+        let e = setpoint - measurement;
+        let p = self.gains.kp * e;
+        let d = -self.gains.kd * rate;
         self.prev_measurement = Some(measurement);
         let candidate = self.integral + self.gains.ki * e * self.dt;
         let unclamped = p + candidate + d;
@@ -192,6 +206,14 @@ mod tests {
         let before = c.clone();
         assert_eq!(c.update(f32::NAN, 0.0), 0.0);
         assert_eq!(c, before);
+    }
+
+    #[test]
+    fn a_measured_rate_replaces_the_difference() {
+        let mut c = pid(1.0, 0.0, 0.5);
+        // e = −0.1, P = −0.1, D = −0.5·2 = −1.
+        assert!((c.update_with_rate(0.0, 0.1, 2.0) + 1.1).abs() < 1e-6);
+        assert_eq!(c.update_with_rate(0.0, 0.1, f32::NAN), 0.0);
     }
 
     #[test]
