@@ -8,7 +8,7 @@ use epersist_env::{Env, RobotEnvConfig, Space, VecEnv};
 use rand::RngExt;
 
 use crate::cli::BenchEnvArgs;
-use crate::envs::{WithEnv, with_env};
+use crate::envs::{SimEnv, WithEnv, with_env};
 
 /// Measures VecEnv step throughput with uniformly random actions and prints `steps_per_s=<n>`.
 pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
@@ -35,7 +35,7 @@ struct Throughput<'a> {
 
 impl WithEnv for Throughput<'_> {
     type Output = f64;
-    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<f64> {
+    fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<f64> {
         measure(
             VecEnv::from_fn(self.args.envs as usize, |_| make())?,
             self.args,

@@ -27,6 +27,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Evaluate controllers on the same fresh, seeded episodes.
     Eval(crate::evaluate::EvalArgs),
+    /// Tune the shipped PID cascade's gains in simulation; writes a control file.
+    TunePid(crate::tune::TuneArgs),
     /// Measure throughput.
     Bench {
         /// What to measure.
@@ -147,6 +149,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eval(args) => crate::evaluate::eval(&args).map(|_| ()),
+        Command::TunePid(args) => crate::tune::tune(&args).map(|_| ()),
         Command::Bench {
             what: BenchCommand::Env(args),
         } => bench::env(&args),

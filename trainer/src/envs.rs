@@ -1,15 +1,159 @@
 //! The one place a configured environment name becomes an environment type.
 
-use epersist_env::{CartPole, Env, RobotEnvConfig, TwsbrEnv, WheeledEnv};
+use epersist_env::robot::Plant;
+use epersist_env::{CartPole, Env, EnvError, RobotEnv, RobotEnvConfig, TwsbrEnv, WheeledEnv};
 
 use crate::config::EnvName;
+
+/// How an evaluation episode starts and what disturbs it (`eval --scenario`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Scenario {
+    /// Start at rest, tilted uniformly within ±10° (the seed draws the tilt).
+    Tilt10,
+    /// Start at rest, tilted exactly +10° (forward): the paper's Fig. 6 situation.
+    Lean10,
+    /// Start within ±1° of upright, then at 2 s a push of 0.04 N·s at the chassis' centre of
+    /// mass, its direction drawn from the seed.
+    Push,
+}
+
+impl Scenario {
+    /// When the disturbance happens, s (metrics count from here).
+    pub fn disturbance_time(self) -> f32 {
+        match self {
+            Self::Tilt10 | Self::Lean10 => 0.0,
+            Self::Push => 2.0,
+        }
+    }
+
+    /// The name as written on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Tilt10 => "tilt10",
+            Self::Lean10 => "lean10",
+            Self::Push => "push",
+        }
+    }
+
+    /// The push impulse, N·s (before its direction is drawn).
+    pub const PUSH_IMPULSE: f32 = 0.04;
+}
+
+/// An environment `train` and `eval` can run: an [`Env`] plus what evaluation measures.
+pub trait SimEnv: Env + Clone {
+    /// Seconds per step.
+    fn step_seconds(&self) -> f32;
+    /// The true pitch (pole angle) in radians and position in metres, for metrics and plots.
+    fn sample(&self) -> (f32, f32);
+    /// Starts an episode of `scenario` (None: the environment's own start distribution).
+    fn begin(
+        &mut self,
+        seed: u64,
+        scenario: Option<Scenario>,
+        obs: &mut [f32],
+    ) -> anyhow::Result<()>;
+    /// Applies the scenario's disturbance due after `step` steps, if any.
+    fn disturb(&mut self, seed: u64, scenario: Option<Scenario>, step: u32)
+    -> Result<(), EnvError>;
+    /// The robot configuration, for controllers that need the robot model.
+    fn robot(&self) -> Option<&RobotEnvConfig>;
+}
+
+impl SimEnv for CartPole {
+    fn step_seconds(&self) -> f32 {
+        0.02
+    }
+    fn sample(&self) -> (f32, f32) {
+        let s = self.state();
+        (s[2] as f32, s[0] as f32)
+    }
+    fn begin(
+        &mut self,
+        seed: u64,
+        scenario: Option<Scenario>,
+        obs: &mut [f32],
+    ) -> anyhow::Result<()> {
+        if let Some(s) = scenario {
+            anyhow::bail!(
+                "scenario `{}` needs a robot environment (twsbr, wheeled), not cartpole",
+                s.name()
+            );
+        }
+        Ok(self.reset(Some(seed), obs)?)
+    }
+    fn disturb(&mut self, _: u64, _: Option<Scenario>, _: u32) -> Result<(), EnvError> {
+        Ok(())
+    }
+    fn robot(&self) -> Option<&RobotEnvConfig> {
+        None
+    }
+}
+
+impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
+    fn step_seconds(&self) -> f32 {
+        self.config().control_dt * self.config().decision_ticks as f32
+    }
+    fn sample(&self) -> (f32, f32) {
+        let t = self.truth();
+        (t.pitch, t.position)
+    }
+    fn begin(
+        &mut self,
+        seed: u64,
+        scenario: Option<Scenario>,
+        obs: &mut [f32],
+    ) -> anyhow::Result<()> {
+        // The start tilt comes from its own stream so that every scenario sees the same robot,
+        // sensor and latency draws for a seed.
+        let u = unit_from_seed(seed);
+        let pitch = match scenario {
+            None => return Ok(self.reset(Some(seed), obs)?),
+            Some(Scenario::Tilt10) => (2.0 * u - 1.0) * 10f32.to_radians(),
+            Some(Scenario::Lean10) => 10f32.to_radians(),
+            Some(Scenario::Push) => (2.0 * u - 1.0) * 1f32.to_radians(),
+        };
+        Ok(self.reset_with_pitch(Some(seed), pitch, obs)?)
+    }
+    fn disturb(
+        &mut self,
+        seed: u64,
+        scenario: Option<Scenario>,
+        step: u32,
+    ) -> Result<(), EnvError> {
+        if scenario == Some(Scenario::Push) {
+            let at = (Scenario::Push.disturbance_time() / self.step_seconds()).round() as u32;
+            if step == at {
+                let sign = if unit_from_seed(seed ^ 0x9E37_79B9) < 0.5 {
+                    -1.0
+                } else {
+                    1.0
+                };
+                self.push(sign * Scenario::PUSH_IMPULSE)?;
+            }
+        }
+        Ok(())
+    }
+    fn robot(&self) -> Option<&RobotEnvConfig> {
+        Some(self.config())
+    }
+}
+
+/// A number in [0, 1) from a seed (splitmix64), independent of the environment's own stream.
+fn unit_from_seed(seed: u64) -> f32 {
+    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 40) as f32 / (1u64 << 24) as f32
+}
 
 /// Work that runs on whichever environment a configuration names, built by `make`.
 pub trait WithEnv {
     /// What the work produces.
     type Output;
     /// Runs the work on environments from `make`.
-    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output>;
+    fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output>;
 }
 
 /// Builds the environment `env` (robot envs from `sim`, checked) and runs `work` on it.

@@ -1,11 +1,14 @@
-//! Deterministic evaluation of a policy on seeded episodes, episodes run in parallel.
+//! Deterministic evaluation of a controller on seeded episodes, episodes run in parallel.
 
-use epersist_env::{Env, EnvError};
 use epersist_export::Policy;
 use rayon::prelude::*;
 
+use crate::control::{Controller, PolicyController};
+use crate::envs::{Scenario, SimEnv};
+use crate::metrics::{EpisodeMetrics, Trace};
+
 /// The outcome of one evaluation episode.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeResult {
     /// The episode's seed.
     pub seed: u64,
@@ -17,6 +20,10 @@ pub struct EpisodeResult {
     pub terminated: bool,
     /// Horizontal distance from the start at the end, m (the encoderless robot's drift).
     pub drift_m: f64,
+    /// Settling, overshoot, distance, effort, smoothness.
+    pub metrics: EpisodeMetrics,
+    /// The whole trace, for the episodes asked for.
+    pub trace: Option<Trace>,
 }
 
 /// Summary of a set of episodes.
@@ -51,39 +58,106 @@ impl EvalSummary {
     }
 }
 
+/// How to run a set of episodes.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EpisodeSpec<'a> {
+    /// One episode per seed.
+    pub seeds: &'a [u64],
+    /// Start and disturbance (None: the environment's own resets).
+    pub scenario: Option<Scenario>,
+    /// Which episodes keep their whole trace.
+    pub keep: Keep,
+}
+
+/// Which episodes of a set keep their trace.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Keep {
+    /// None (metrics only).
+    #[default]
+    None,
+    /// The episode with this index into the seeds.
+    One(usize),
+    /// Every episode.
+    All,
+}
+
+/// Runs one episode per seed with a fresh controller from `controller` each, in parallel.
+pub fn run_controlled<E, F, C>(
+    make: F,
+    controller: C,
+    spec: EpisodeSpec<'_>,
+) -> anyhow::Result<Vec<EpisodeResult>>
+where
+    E: SimEnv,
+    F: Fn() -> E + Sync,
+    C: Fn() -> Box<dyn Controller> + Sync,
+{
+    let from = f64::from(spec.scenario.map_or(0.0, Scenario::disturbance_time));
+    spec.seeds
+        .par_iter()
+        .enumerate()
+        .map(|(i, &seed)| {
+            let mut env = make();
+            let mut ctl = controller();
+            ctl.reset();
+            let mut obs = vec![0.0; env.observation_space().dim()];
+            let mut action = vec![0.0; env.action_space().flat_dim()];
+            env.begin(seed, spec.scenario, &mut obs)?;
+            let dt = f64::from(env.step_seconds());
+            let start_position = f64::from(env.sample().1);
+            let (mut ret, mut len) = (0.0, 0u32);
+            let mut trace = Trace::default();
+            let record = |trace: &mut Trace, env: &E, len: u32, u: f64| {
+                let (pitch, position) = env.sample();
+                trace.push(
+                    f64::from(len) * dt,
+                    f64::from(pitch).to_degrees(),
+                    f64::from(position) - start_position,
+                    u,
+                );
+            };
+            record(&mut trace, &env, 0, 0.0);
+            loop {
+                env.disturb(seed, spec.scenario, len)?;
+                ctl.act(&obs, &mut action);
+                let s = env.step(&action, &mut obs)?;
+                ret += f64::from(s.reward);
+                len += 1;
+                record(&mut trace, &env, len, f64::from(action[0]));
+                if s.done() {
+                    let drift_m = f64::from(env.position().unwrap_or(0.0).abs());
+                    let metrics = EpisodeMetrics::of(&trace, from, s.terminated);
+                    return Ok(EpisodeResult {
+                        seed,
+                        ret,
+                        len,
+                        terminated: s.terminated,
+                        drift_m,
+                        metrics,
+                        trace: match spec.keep {
+                            Keep::All => Some(trace),
+                            Keep::One(k) if k == i => Some(trace),
+                            _ => None,
+                        },
+                    });
+                }
+            }
+        })
+        .collect()
+}
+
 /// Runs one deterministic episode per seed with `policy` on environments from `make`.
-pub fn run_episodes<E: Env, F: Fn() -> E + Sync>(
+pub fn run_episodes<E: SimEnv, F: Fn() -> E + Sync>(
     make: F,
     policy: &Policy,
     seeds: &[u64],
-) -> Result<Vec<EpisodeResult>, EnvError> {
-    seeds
-        .par_iter()
-        .map_init(
-            || policy.clone(),
-            |policy, &seed| {
-                let mut env = make();
-                let mut obs = vec![0.0; env.observation_space().dim()];
-                let mut action = vec![0.0; env.action_space().flat_dim()];
-                env.reset(Some(seed), &mut obs)?;
-                let (mut ret, mut len) = (0.0, 0u32);
-                loop {
-                    policy.act(&obs, &mut action);
-                    let s = env.step(&action, &mut obs)?;
-                    ret += f64::from(s.reward);
-                    len += 1;
-                    if s.done() {
-                        let drift_m = f64::from(env.position().unwrap_or(0.0).abs());
-                        return Ok(EpisodeResult {
-                            seed,
-                            ret,
-                            len,
-                            terminated: s.terminated,
-                            drift_m,
-                        });
-                    }
-                }
-            },
-        )
-        .collect()
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    run_controlled(
+        make,
+        || Box::new(PolicyController(policy.clone())),
+        EpisodeSpec {
+            seeds,
+            ..EpisodeSpec::default()
+        },
+    )
 }

@@ -1,15 +1,19 @@
-//! `epersist eval`: controllers on the same fresh, seeded, randomised episodes.
+//! `epersist eval`: controllers on the same fresh, seeded, randomised episodes, with the paper's
+//! comparison metrics, a table, CSV and the Fig. 6 plots.
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use epersist_env::Env;
-use epersist_export::{Checkpoint, Policy};
+use epersist_export::Checkpoint;
 use serde::Serialize;
 
-use crate::config::TrainConfig;
-use crate::envs::{WithEnv, with_env};
-use crate::eval::{EpisodeResult, EvalSummary, run_episodes};
+use crate::config::{EnvName, TrainConfig};
+use crate::control::{ControlConfig, ControllerFactory, ControllerSpec, factory};
+use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
+use crate::eval::{EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled};
+use crate::metrics::{EpisodeMetrics, MetricsSummary, SETTLING_BAND_DEG, Trace};
+use crate::plot::{self, Panel, Series};
 
 /// Evaluation seeds start here (plus `seed·10000`), disjoint from training seeds (`seed + i`) and
 /// from the seeds that selected the `best` checkpoint ([`crate::config::EVAL_SEED_OFFSET`]).
@@ -18,34 +22,60 @@ pub const FRESH_SEED_OFFSET: u64 = 2_000_000;
 /// Arguments of `epersist eval`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
-    /// A checkpoint file (repeatable); all run on the same episodes.
+    /// `pid` (shipped cascade), `pid:paper` (the paper's gains), `lqr`, or a checkpoint file;
+    /// repeatable, all run on the same episodes.
     #[arg(long = "controller", required = true)]
-    pub controllers: Vec<PathBuf>,
+    pub controllers: Vec<String>,
     /// Episodes per controller.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub episodes: u32,
     /// Seed of the episode set.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// How episodes start and what disturbs them (default: the environment's own resets, which
+    /// for the robot are the training distribution, ±10°).
+    #[arg(long, value_enum)]
+    pub scenario: Option<Scenario>,
+    /// Environment when no checkpoint names one (default twsbr).
+    #[arg(long, value_enum)]
+    pub env: Option<EnvName>,
+    /// Control file with PID gains and LQR weights (default: the shipped ones).
+    #[arg(long, value_name = "FILE")]
+    pub control: Option<PathBuf>,
     /// Episode length in seconds (robot envs; default: the training config's).
     #[arg(long)]
     pub duration: Option<f32>,
+    /// Also write the per-controller metrics as CSV.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Write the paper's Fig. 6 (pitch and position over time, controllers overlaid) as PNG and
+    /// SVG into DIR, with the traces as CSV.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// Which episode (index into the set) the plot shows.
+    #[arg(long, default_value_t = 0)]
+    pub plot_episode: u32,
     /// Print one JSON object on the last line.
     #[arg(long)]
     pub json: bool,
 }
 
-/// Deterministic episodes of one policy, and the environment's largest possible return.
-struct Episodes<'a> {
-    policy: &'a Policy,
-    seeds: &'a [u64],
-}
-
-impl WithEnv for Episodes<'_> {
-    type Output = (Vec<EpisodeResult>, Option<f64>);
-    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
-        let max = make().max_episode_return().map(f64::from);
-        Ok((run_episodes(make, self.policy, self.seeds)?, max))
+impl EvalArgs {
+    /// The command line's defaults for `controllers` (for library users and tests).
+    pub fn new(controllers: &[&str]) -> Self {
+        Self {
+            controllers: controllers.iter().map(|s| s.to_string()).collect(),
+            episodes: 50,
+            seed: 0,
+            scenario: None,
+            env: None,
+            control: None,
+            duration: None,
+            csv: None,
+            plot: None,
+            plot_episode: 0,
+            json: false,
+        }
     }
 }
 
@@ -68,6 +98,9 @@ pub struct ControllerReport {
     pub max_drift_m: f64,
     /// Mean episode length in steps.
     pub mean_len: f64,
+    /// Settling, overshoot, oscillation, distance, effort, smoothness (see `metrics`).
+    #[serde(flatten)]
+    pub metrics: MetricsSummary,
 }
 
 /// The whole evaluation, as printed with `--json`.
@@ -77,84 +110,299 @@ pub struct EvalReport {
     pub episodes: u32,
     /// The seed of the episode set.
     pub seed: u64,
+    /// The environment.
+    pub env: EnvName,
+    /// The scenario (None: the environment's own resets).
+    pub scenario: Option<Scenario>,
+    /// |pitch| band that counts as settled, degrees.
+    pub settling_band_deg: f64,
     /// Per controller.
     pub controllers: Vec<ControllerReport>,
 }
 
-/// Runs the evaluation and prints the table (and the JSON line with `--json`).
-pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
-    let seeds: Vec<u64> = (0..u64::from(args.episodes))
-        .map(|i| FRESH_SEED_OFFSET + args.seed * 10_000 + i)
-        .collect();
-    let mut reports = Vec::new();
-    let mut first_env: Option<(String, usize)> = None;
-    for path in &args.controllers {
+/// Episodes of every controller on one environment.
+struct Episodes<'a> {
+    factories: &'a [ControllerFactory],
+    spec: EpisodeSpec<'a>,
+}
+
+impl WithEnv for Episodes<'_> {
+    type Output = (Vec<Vec<EpisodeResult>>, Option<f64>);
+    fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
+        let max = make().max_episode_return().map(f64::from);
+        let mut all = Vec::new();
+        for f in self.factories {
+            all.push(run_controlled(&make, f, self.spec)?);
+        }
+        Ok((all, max))
+    }
+}
+
+/// The environment and configuration the controllers run on: the first checkpoint's, else the
+/// defaults of `--env`.
+fn environment(
+    args: &EvalArgs,
+    specs: &[ControllerSpec],
+) -> anyhow::Result<(EnvName, TrainConfig)> {
+    let mut first: Option<(String, usize, TrainConfig)> = None;
+    for spec in specs {
+        let ControllerSpec::Checkpoint(path) = spec else {
+            continue;
+        };
         let ck = Checkpoint::load(path).context("loading controller")?;
-        let mut cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
+        let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
             format!("{}: the checkpoint carries no usable training config, so its environment cannot be rebuilt", path.display())
         })?;
         let key = (ck.meta.env.name.clone(), ck.meta.env.obs_dim);
-        match &first_env {
-            None => first_env = Some(key),
-            Some(k) if *k != key => bail!(
-                "{} was trained on `{}` ({} observations) but the first controller on `{}` ({}); compare controllers of one environment",
+        match &first {
+            None => first = Some((key.0, key.1, cfg)),
+            Some((name, dim, _)) if (name, dim) != (&key.0, &key.1) => bail!(
+                "{} was trained on `{}` ({} observations) but the first checkpoint on `{name}` ({dim}); compare controllers of one environment",
                 path.display(),
                 key.0,
                 key.1,
-                k.0,
-                k.1
             ),
             Some(_) => {}
         }
-        if let Some(d) = args.duration {
-            cfg.sim.episode_seconds = d;
-        }
-        cfg.validate()
-            .with_context(|| format!("{}: --duration", path.display()))?;
-        let policy =
-            Policy::from_checkpoint(&ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let (results, max_return) = with_env(
-            cfg.env,
-            &cfg.sim,
-            Episodes {
-                policy: &policy,
-                seeds: &seeds,
-            },
-        )?;
-        let s = EvalSummary::of(&results);
-        reports.push(ControllerReport {
-            name: path.display().to_string(),
-            success_rate: s.success_rate,
-            mean_return: s.mean_return,
-            max_return,
-            normalized_score: max_return.map(|m| s.mean_return / m),
-            drift_m: s.mean_drift_m,
-            max_drift_m: s.max_drift_m,
-            mean_len: s.mean_len,
-        });
     }
+    match first {
+        Some((_, _, cfg)) => {
+            if let Some(e) = args.env
+                && e != cfg.env
+            {
+                bail!(
+                    "--env {} but the checkpoints were trained on {}",
+                    e.as_str(),
+                    cfg.env.as_str()
+                );
+            }
+            Ok((cfg.env, cfg))
+        }
+        None => {
+            let env = args.env.unwrap_or(EnvName::Twsbr);
+            Ok((env, TrainConfig::defaults_for(env)))
+        }
+    }
+}
+
+/// Runs the evaluation and prints the table (and the JSON line with `--json`).
+pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
+    let specs = args
+        .controllers
+        .iter()
+        .map(|s| ControllerSpec::parse(s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let control = match &args.control {
+        Some(p) => ControlConfig::load(p)?,
+        None => ControlConfig::default(),
+    };
+    let (env, mut cfg) = environment(args, &specs)?;
+    if let Some(d) = args.duration {
+        cfg.sim.episode_seconds = d;
+    }
+    cfg.validate().context("--duration")?;
+    if args.plot_episode >= args.episodes {
+        bail!(
+            "--plot-episode {} is not one of the {} episodes",
+            args.plot_episode,
+            args.episodes
+        );
+    }
+    let robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled).then_some(&cfg.sim);
+    let factories = specs
+        .iter()
+        .map(|s| factory(s, &control, robot).with_context(|| format!("controller `{}`", s.name())))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let seeds: Vec<u64> = (0..u64::from(args.episodes))
+        .map(|i| FRESH_SEED_OFFSET + args.seed * 10_000 + i)
+        .collect();
+    let spec = EpisodeSpec {
+        seeds: &seeds,
+        scenario: args.scenario,
+        keep: match args.plot {
+            Some(_) => Keep::One(args.plot_episode as usize),
+            None => Keep::None,
+        },
+    };
+    let (results, max_return) = with_env(
+        env,
+        &cfg.sim,
+        Episodes {
+            factories: &factories,
+            spec,
+        },
+    )?;
+    let reports: Vec<ControllerReport> = specs
+        .iter()
+        .zip(&results)
+        .map(|(spec, r)| {
+            let s = EvalSummary::of(r);
+            let m: Vec<EpisodeMetrics> = r.iter().map(|e| e.metrics).collect();
+            ControllerReport {
+                name: spec.name(),
+                success_rate: s.success_rate,
+                mean_return: s.mean_return,
+                max_return,
+                normalized_score: max_return.map(|m| s.mean_return / m),
+                drift_m: s.mean_drift_m,
+                max_drift_m: s.max_drift_m,
+                mean_len: s.mean_len,
+                metrics: MetricsSummary::of(&m),
+            }
+        })
+        .collect();
     let report = EvalReport {
         episodes: args.episodes,
         seed: args.seed,
+        env,
+        scenario: args.scenario,
+        settling_band_deg: SETTLING_BAND_DEG,
         controllers: reports,
     };
-    println!(
-        "{:<40} {:>8} {:>10} {:>8} {:>9} {:>9}",
-        "controller", "success", "return", "score", "drift m", "max m"
-    );
-    for c in &report.controllers {
-        println!(
-            "{:<40} {:>7.1}% {:>10.2} {:>8.3} {:>9.3} {:>9.3}",
-            c.name,
-            100.0 * c.success_rate,
-            c.mean_return,
-            c.normalized_score.unwrap_or(f64::NAN),
-            c.drift_m,
-            c.max_drift_m
-        );
+    print_table(&report);
+    if let Some(path) = &args.csv {
+        write_csv(path, &report)?;
+        println!("metrics CSV: {}", path.display());
+    }
+    if let Some(dir) = &args.plot {
+        let traces: Vec<(String, Trace)> = specs
+            .iter()
+            .zip(&results)
+            .filter_map(|(s, r)| {
+                r.iter()
+                    .find_map(|e| e.trace.clone())
+                    .map(|t| (s.name(), t))
+            })
+            .collect();
+        let files = plot_fig6(dir, &traces, args.scenario)?;
+        println!("Fig. 6: {}", files.join(", "));
     }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     }
     Ok(report)
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or("-".into(), |v| format!("{v:.prec$}"))
+}
+
+fn print_table(r: &EvalReport) {
+    println!(
+        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7}",
+        "controller",
+        "success",
+        "settled",
+        "settle s",
+        "overshoot°",
+        "osc",
+        "dist m",
+        "drift m",
+        "effort",
+        "|Δu|"
+    );
+    for c in &r.controllers {
+        let m = &c.metrics;
+        println!(
+            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4}",
+            c.name,
+            100.0 * c.success_rate,
+            100.0 * m.settled_rate,
+            opt(m.settling_time_s, 2),
+            m.overshoot_deg,
+            m.oscillations,
+            opt(m.distance_m, 3),
+            c.drift_m,
+            m.effort,
+            m.smoothness
+        );
+    }
+}
+
+fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
+    let mut s = String::from(
+        "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,mean_return,normalized_score\n",
+    );
+    let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    for c in &r.controllers {
+        let m = &c.metrics;
+        s += &format!(
+            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            c.name.replace('"', "\"\""),
+            c.success_rate,
+            m.settled_rate,
+            o(m.settling_time_s),
+            o(m.max_settling_time_s),
+            m.overshoot_deg,
+            m.oscillations,
+            o(m.distance_m),
+            c.drift_m,
+            c.max_drift_m,
+            m.effort,
+            m.smoothness,
+            c.mean_return,
+            o(c.normalized_score)
+        );
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create directory {}", dir.display()))?;
+    }
+    epersist_export::atomic::write_atomic(path, s.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Writes `fig6.png`, `fig6.svg` and `fig6.csv` into `dir`.
+fn plot_fig6(
+    dir: &std::path::Path,
+    traces: &[(String, Trace)],
+    scenario: Option<Scenario>,
+) -> anyhow::Result<Vec<String>> {
+    let series = |f: &dyn Fn(&Trace) -> &Vec<f64>| -> Vec<Series> {
+        traces
+            .iter()
+            .map(|(name, t)| Series {
+                label: name.clone(),
+                points: t.t.iter().copied().zip(f(t).iter().copied()).collect(),
+            })
+            .collect()
+    };
+    let what = scenario.map_or("default start", Scenario::name);
+    let panels = [
+        Panel {
+            title: format!("Pitch over time ({what})"),
+            x_label: "time (s)".into(),
+            y_label: "pitch (deg)".into(),
+            series: series(&|t| &t.pitch_deg),
+        },
+        Panel {
+            title: "Position over time".into(),
+            x_label: "time (s)".into(),
+            y_label: "position (m)".into(),
+            series: series(&|t| &t.position_m),
+        },
+    ];
+    let [png, svg] = plot::write(dir, "fig6", &panels)?;
+    let csv = dir.join("fig6.csv");
+    let mut f = Vec::new();
+    writeln!(f, "controller,t_s,pitch_deg,position_m,u")?;
+    for (name, t) in traces {
+        for i in 0..t.t.len() {
+            writeln!(
+                f,
+                "\"{}\",{},{},{},{}",
+                name.replace('"', "\"\""),
+                t.t[i],
+                t.pitch_deg[i],
+                t.position_m[i],
+                t.u[i]
+            )?;
+        }
+    }
+    epersist_export::atomic::write_atomic(&csv, &f)
+        .with_context(|| format!("writing {}", csv.display()))?;
+    Ok([png, svg, csv]
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect())
 }

@@ -3,9 +3,13 @@
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod control;
 pub mod envs;
 pub mod eval;
 pub mod evaluate;
 pub mod logger;
 pub mod lqr;
+pub mod metrics;
+pub mod plot;
 pub mod train;
+pub mod tune;

@@ -6,14 +6,14 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use epersist_agent::a2c::A2c;
-use epersist_env::{Env, VecEnv};
+use epersist_env::VecEnv;
 use epersist_export::atomic::{ensure_writable_dir, write_atomic};
 use epersist_export::{Checkpoint, Policy};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
 use crate::config::{EVAL_SEED_OFFSET, TrainConfig};
-use crate::envs::{WithEnv, with_env};
+use crate::envs::{SimEnv, WithEnv, with_env};
 use crate::eval::{EvalSummary, run_episodes};
 use crate::logger::TbLogger;
 
@@ -149,7 +149,7 @@ pub fn train(cfg: &TrainConfig, opts: &RunOptions) -> anyhow::Result<Summary> {
 
 /// Trains with `cfg` on environments made by `make` instead of the one `cfg.env` names (for
 /// custom environments; checkpoints still record `cfg.env`'s name).
-pub fn train_with<E: Env, F: Fn() -> E + Sync>(
+pub fn train_with<E: SimEnv, F: Fn() -> E + Sync>(
     cfg: &TrainConfig,
     opts: &RunOptions,
     make: F,
@@ -171,12 +171,12 @@ struct Training<'a> {
 
 impl WithEnv for Training<'_> {
     type Output = Summary;
-    fn run<E: Env + Clone, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Summary> {
+    fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Summary> {
         train_with(self.cfg, self.opts, make)
     }
 }
 
-fn run<E: Env, F: Fn() -> E + Sync>(
+fn run<E: SimEnv, F: Fn() -> E + Sync>(
     cfg: &TrainConfig,
     opts: &RunOptions,
     dir: &Path,

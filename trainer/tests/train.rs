@@ -62,12 +62,13 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
     assert!(e.contains("already holds a run"), "{e}");
 
     // eval's JSON line has the documented shape.
+    let best = dir.join("best.safetensors");
     let args = EvalArgs {
-        controllers: vec![dir.join("best.safetensors")],
         episodes: 2,
         seed: 3,
         duration: Some(1.0),
         json: true,
+        ..EvalArgs::new(&[best.to_str().unwrap()])
     };
     let r = eval(&args).unwrap();
     let v = serde_json::to_value(&r).unwrap();
@@ -89,14 +90,10 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
 
 #[test]
 fn eval_refuses_a_missing_checkpoint_naming_it() {
-    let args = EvalArgs {
-        controllers: vec!["/nonexistent/best.safetensors".into()],
-        episodes: 1,
-        seed: 0,
-        duration: None,
-        json: false,
-    };
-    let e = format!("{:#}", eval(&args).unwrap_err());
+    let e = format!(
+        "{:#}",
+        eval(&EvalArgs::new(&["/nonexistent/best.safetensors"])).unwrap_err()
+    );
     assert!(e.contains("/nonexistent/best.safetensors"), "{e}");
 }
 
@@ -303,6 +300,35 @@ impl epersist_env::Env for Faulty {
             obs.fill(f32::NAN);
         }
         Ok(s)
+    }
+}
+
+impl epersist_trainer::envs::SimEnv for Faulty {
+    fn step_seconds(&self) -> f32 {
+        epersist_trainer::envs::SimEnv::step_seconds(&self.inner)
+    }
+    fn sample(&self) -> (f32, f32) {
+        epersist_trainer::envs::SimEnv::sample(&self.inner)
+    }
+    fn begin(
+        &mut self,
+        seed: u64,
+        scenario: Option<epersist_trainer::envs::Scenario>,
+        obs: &mut [f32],
+    ) -> anyhow::Result<()> {
+        anyhow::ensure!(scenario.is_none(), "no scenarios");
+        Ok(epersist_env::Env::reset(self, Some(seed), obs)?)
+    }
+    fn disturb(
+        &mut self,
+        _: u64,
+        _: Option<epersist_trainer::envs::Scenario>,
+        _: u32,
+    ) -> Result<(), epersist_env::EnvError> {
+        Ok(())
+    }
+    fn robot(&self) -> Option<&epersist_env::RobotEnvConfig> {
+        None
     }
 }
 

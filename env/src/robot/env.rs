@@ -147,6 +147,21 @@ impl<P: Plant> RobotEnv<P> {
         self.attitude
     }
 
+    /// Pushes the robot: a horizontal impulse in N·s at the chassis' centre of mass, positive
+    /// forward, before the next step. Refuses a non-finite impulse.
+    pub fn push(&mut self, impulse: f32) -> Result<(), EnvError> {
+        if !impulse.is_finite() {
+            return Err(EnvError::InvalidAction {
+                index: 0,
+                value: impulse,
+                reason: "a push impulse must be a finite number",
+            });
+        }
+        self.plant.push(impulse);
+        self.truth = self.plant.state();
+        Ok(())
+    }
+
     /// The firmware's sensing pipeline (for tests that inspect zeroing).
     pub fn sensing(&self) -> &Sensing {
         &self.sensing

@@ -38,6 +38,9 @@ pub trait Plant: Send {
     fn step(&mut self, dt: f32);
     /// The current true state.
     fn state(&self) -> PlantState;
+    /// Applies a horizontal impulse (N·s, positive forward) at the chassis' centre of mass: a
+    /// push, for disturbance-rejection scenarios.
+    fn push(&mut self, impulse: f32);
 }
 
 /// `world_to_body` for a rotation of `pitch` about X.

@@ -327,6 +327,16 @@ impl Plant for RapierPlant {
         }
     }
 
+    fn push(&mut self, impulse: f32) {
+        let Some((sets, h)) = &mut self.sets else {
+            return;
+        };
+        if let Some(c) = sets.bodies.get_mut(h.chassis) {
+            // Forward is world −Y.
+            c.apply_impulse(Vector::new(0.0, -impulse, 0.0), true);
+        }
+    }
+
     fn state(&self) -> PlantState {
         let Some((sets, h)) = &self.sets else {
             return PlantState::default();

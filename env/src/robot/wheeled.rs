@@ -145,6 +145,28 @@ impl Plant for WheeledPlant {
         }
     }
 
+    fn push(&mut self, impulse: f32) {
+        let Some(k) = self.k else { return };
+        // The CoM's forward position is r·φ + l·sinθ, so the impulse J acts on (φ, θ) through
+        // the Jacobian (r, l·cosθ): Δq̇ = M⁻¹·(r, l·cosθ)ᵀ·J with M the mass matrix.
+        let (m_w, i_w, m, l, i_b, r) = (
+            f64::from(k.wheel_mass),
+            f64::from(k.wheel_inertia),
+            f64::from(k.body_mass),
+            f64::from(k.com_height),
+            f64::from(k.body_inertia),
+            f64::from(k.radius),
+        );
+        let c = self.x[0].cos();
+        let a11 = (m_w + m) * r * r + i_w;
+        let a12 = m * r * l * c;
+        let a22 = m * l * l + i_b;
+        let det = a11 * a22 - a12 * a12;
+        let (g_phi, g_theta) = (r * f64::from(impulse), l * c * f64::from(impulse));
+        self.x[3] += (a22 * g_phi - a12 * g_theta) / det;
+        self.x[1] += (a11 * g_theta - a12 * g_phi) / det;
+    }
+
     fn state(&self) -> PlantState {
         let Some(k) = self.k else {
             return PlantState::default();

@@ -1,0 +1,343 @@
+//! Controllers `eval` drives on the same episodes: the shipped PID cascade, the paper's PID gains,
+//! LQR, and trained policies. All of them see only what the firmware sees: the observation's
+//! filtered pitch and zeroed gyro rate (policies also their action history), never the
+//! simulator's truth.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use epersist_env::robot::motor::speed_estimator_config;
+use epersist_env::robot::wheeled::linearize;
+use epersist_env::{RobotEnvConfig, RobotParams};
+use epersist_export::{Checkpoint, Policy};
+use epersist_firmware::{Balance, BalanceGains, PidGains, SpeedEstimator};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::lqr::Lqr;
+
+/// Something that turns an observation into an action, with memory between steps.
+pub trait Controller: Send {
+    /// Forgets everything from the previous episode.
+    fn reset(&mut self);
+    /// The action for `obs`.
+    fn act(&mut self, obs: &[f32], action: &mut [f32]);
+}
+
+/// The shipped PID cascade's gains (`[pid]` in a control file); the output is the controller
+/// output in [−1, 1], pitch in radians.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PidConfig {
+    /// Pitch loop Kp, per rad.
+    pub kp: f32,
+    /// Pitch loop Ki, per rad·s.
+    pub ki: f32,
+    /// Pitch loop Kd, per rad/s.
+    pub kd: f32,
+    /// Outer loop: pitch setpoint per m/s of estimated speed, rad·s/m.
+    pub speed: f32,
+    /// Outer loop: pitch setpoint per m of estimated position, rad/m.
+    pub position: f32,
+    /// Largest pitch setpoint of the outer loop, degrees.
+    pub max_lean_deg: f32,
+}
+
+impl Default for PidConfig {
+    /// The gains `epersist tune-pid --seed 0` found (24 randomised ±10° episodes, 211
+    /// candidates, started from kp 6, ki 2, kd 0.25, speed 0.15, position 0.05; README,
+    /// "Classical control"). The position gain went to almost nothing: the position estimate
+    /// integrates the speed estimate's model error, so holding it costs more than it saves.
+    fn default() -> Self {
+        Self {
+            kp: 4.138_475_4,
+            ki: 0.061_370_16,
+            kd: 0.218_919_16,
+            speed: 0.936_442_6,
+            position: 0.000_198_657_06,
+            max_lean_deg: 8.0,
+        }
+    }
+}
+
+impl PidConfig {
+    /// The firmware gains.
+    pub fn gains(&self) -> BalanceGains {
+        BalanceGains {
+            pitch: PidGains {
+                kp: self.kp,
+                ki: self.ki,
+                kd: self.kd,
+            },
+            speed: self.speed,
+            position: self.position,
+            max_lean: self.max_lean_deg.to_radians(),
+        }
+    }
+}
+
+/// The paper's gains (Kp 1970, Ki 21950, Kd 19.5), read as: error in radians, output in 8-bit
+/// PWM counts (±255 full scale), sampled at our decision period; no outer loop, as in the paper.
+pub const PAPER_PID: PidGains = PidGains {
+    kp: 1970.0 / 255.0,
+    ki: 21950.0 / 255.0,
+    kd: 19.5 / 255.0,
+};
+
+/// LQR weights (`[lqr]` in a control file) on the state `[θ, θ̇, p, ṗ]` and the output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LqrConfig {
+    /// Diagonal of Q for `[θ (rad), θ̇ (rad/s), p (m), ṗ (m/s)]`.
+    pub q: [f64; 4],
+    /// R, the weight of the output u ∈ [−1, 1].
+    pub r: f64,
+}
+
+impl Default for LqrConfig {
+    /// Bryson's rule: 1/(largest acceptable value)² with 0.1 rad, 1 rad/s, 0.3 m, 0.3 m/s, u 1.
+    fn default() -> Self {
+        Self {
+            q: [100.0, 1.0, 11.0, 11.0],
+            r: 1.0,
+        }
+    }
+}
+
+/// A control file: the shipped PID gains and the LQR weights.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    /// The shipped PID cascade.
+    pub pid: PidConfig,
+    /// The LQR design.
+    pub lqr: LqrConfig,
+}
+
+impl ControlConfig {
+    /// Reads a control file (see `configs/control.toml`); unknown keys are refused.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read control file {}", path.display()))?;
+        let c: Self =
+            toml::from_str(&text).with_context(|| format!("control file {}", path.display()))?;
+        c.validate()
+            .with_context(|| format!("control file {}", path.display()))?;
+        Ok(c)
+    }
+
+    /// Checks the values; the error names the key.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let p = &self.pid;
+        for (k, v) in [
+            ("pid.kp", p.kp),
+            ("pid.ki", p.ki),
+            ("pid.kd", p.kd),
+            ("pid.speed", p.speed),
+            ("pid.position", p.position),
+        ] {
+            if !v.is_finite() {
+                bail!("invalid `{k}`: must be a finite number");
+            }
+        }
+        if !(p.max_lean_deg.is_finite() && (0.0..=45.0).contains(&p.max_lean_deg)) {
+            bail!("invalid `pid.max_lean_deg`: must be in [0, 45]");
+        }
+        if !self.lqr.q.iter().all(|v| v.is_finite() && *v >= 0.0) {
+            bail!("invalid `lqr.q`: must be four non-negative numbers");
+        }
+        if !(self.lqr.r.is_finite() && self.lqr.r > 0.0) {
+            bail!("invalid `lqr.r`: must be a positive number");
+        }
+        Ok(())
+    }
+}
+
+/// A controller named on the command line.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControllerSpec {
+    /// The shipped PID cascade (`pid`).
+    Pid,
+    /// The paper's gains on pitch alone (`pid:paper`).
+    PaperPid,
+    /// LQR on the estimated state (`lqr`).
+    Lqr,
+    /// A trained policy checkpoint.
+    Checkpoint(PathBuf),
+}
+
+impl ControllerSpec {
+    /// Parses `pid`, `pid:paper`, `lqr` or a checkpoint path (which must exist).
+    pub fn parse(s: &str) -> anyhow::Result<Self> {
+        Ok(match s {
+            "pid" => Self::Pid,
+            "pid:paper" => Self::PaperPid,
+            "lqr" => Self::Lqr,
+            other => {
+                let path = PathBuf::from(other);
+                if !path.is_file() {
+                    bail!(
+                        "unknown controller `{other}`: expected pid, pid:paper, lqr or a checkpoint file (no such file)"
+                    );
+                }
+                Self::Checkpoint(path)
+            }
+        })
+    }
+
+    /// The name as given.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Pid => "pid".into(),
+            Self::PaperPid => "pid:paper".into(),
+            Self::Lqr => "lqr".into(),
+            Self::Checkpoint(p) => p.display().to_string(),
+        }
+    }
+}
+
+/// The decision period of a robot environment, s.
+pub fn decision_dt(sim: &RobotEnvConfig) -> f32 {
+    sim.control_dt * sim.decision_ticks as f32
+}
+
+/// The shipped PID cascade on the robot observation `[pitch, rate, …]`.
+#[derive(Debug, Clone)]
+pub struct PidController {
+    balance: Balance,
+}
+
+impl PidController {
+    /// The cascade with `gains` for the nominal robot of `sim`.
+    pub fn new(gains: BalanceGains, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
+        let est = speed_estimator_config(&sim.robot);
+        let balance =
+            Balance::new(gains, est, decision_dt(sim)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(Self { balance })
+    }
+}
+
+impl Controller for PidController {
+    fn reset(&mut self) {
+        self.balance.reset();
+    }
+    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        action[0] = self.balance.update(obs[0], obs[1]);
+    }
+}
+
+/// LQR state feedback on `[filtered pitch, gyro rate, estimated position, estimated speed]`.
+#[derive(Debug, Clone)]
+pub struct LqrController {
+    k: [f32; 4],
+    estimator: SpeedEstimator,
+}
+
+/// The LQR design for the nominal robot of `sim`, at its decision period.
+pub fn design_lqr(params: &RobotParams, dt: f32, weights: &LqrConfig) -> anyhow::Result<Lqr> {
+    let (a, b) = linearize(params);
+    let a = DMatrix::from_fn(4, 4, |i, j| a[i][j]);
+    let b = DMatrix::from_fn(4, 1, |i, _| b[i]);
+    let q = DMatrix::from_diagonal(&DVector::from_row_slice(&weights.q));
+    let r = DMatrix::from_element(1, 1, weights.r);
+    Ok(Lqr::design(&a, &b, &q, &r, f64::from(dt))?)
+}
+
+impl LqrController {
+    /// LQR with `weights` for the nominal robot of `sim`.
+    pub fn new(weights: &LqrConfig, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
+        let dt = decision_dt(sim);
+        let l = design_lqr(&sim.robot, dt, weights)?;
+        let est = SpeedEstimator::new(speed_estimator_config(&sim.robot), dt)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(Self {
+            k: std::array::from_fn(|j| l.k[(0, j)] as f32),
+            estimator: est,
+        })
+    }
+
+    /// The gain `K` (`u = −K·x`).
+    pub fn gain(&self) -> [f32; 4] {
+        self.k
+    }
+}
+
+impl Controller for LqrController {
+    fn reset(&mut self) {
+        self.estimator.reset();
+    }
+    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        let x = [
+            obs[0],
+            obs[1],
+            self.estimator.position(),
+            self.estimator.speed(),
+        ];
+        let u = -self.k.iter().zip(x).map(|(k, x)| k * x).sum::<f32>();
+        let u = if u.is_finite() {
+            u.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        self.estimator.update(u, obs[1]);
+        action[0] = u;
+    }
+}
+
+/// A trained policy (deterministic action).
+#[derive(Debug, Clone)]
+pub struct PolicyController(pub Policy);
+
+impl Controller for PolicyController {
+    fn reset(&mut self) {}
+    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        self.0.act(obs, action);
+    }
+}
+
+/// Builds a fresh controller; `Send + Sync` so episodes can each clone one.
+pub type ControllerFactory = Box<dyn Fn() -> Box<dyn Controller> + Send + Sync>;
+
+/// The factory for `spec` on robot `sim` (None for a non-robot environment, which only
+/// checkpoints can control).
+pub fn factory(
+    spec: &ControllerSpec,
+    control: &ControlConfig,
+    sim: Option<&RobotEnvConfig>,
+) -> anyhow::Result<ControllerFactory> {
+    let need_robot = |what: &str| {
+        sim.with_context(|| {
+            format!("`{what}` controls the robot environments (twsbr, wheeled) only")
+        })
+    };
+    Ok(match spec {
+        ControllerSpec::Pid => {
+            let c = PidController::new(control.pid.gains(), need_robot("pid")?)?;
+            Box::new(move || Box::new(c.clone()))
+        }
+        ControllerSpec::PaperPid => {
+            let gains = BalanceGains {
+                pitch: PAPER_PID,
+                speed: 0.0,
+                position: 0.0,
+                max_lean: 0.0,
+            };
+            let c = PidController::new(gains, need_robot("pid:paper")?)?;
+            Box::new(move || Box::new(c.clone()))
+        }
+        ControllerSpec::Lqr => {
+            let c = LqrController::new(&control.lqr, need_robot("lqr")?)?;
+            Box::new(move || Box::new(c.clone()))
+        }
+        ControllerSpec::Checkpoint(path) => {
+            let p = load_policy(path)?;
+            Box::new(move || Box::new(PolicyController(p.clone())))
+        }
+    })
+}
+
+/// Loads a checkpoint's policy, naming the file in any error.
+pub fn load_policy(path: &Path) -> anyhow::Result<Policy> {
+    let ck = Checkpoint::load(path).context("loading controller")?;
+    Policy::from_checkpoint(&ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}

@@ -1,0 +1,232 @@
+//! What the paper compares controllers by, computed from one episode's trace.
+//!
+//! Definitions (all from the simulator's true pitch and position, from the disturbance on):
+//! - settling time: the first time after which |pitch| stays within [`SETTLING_BAND_DEG`] to
+//!   the end of the episode (none if it never does or the robot fell);
+//! - overshoot: the largest pitch on the far side of upright from the initial excursion;
+//! - oscillations: sign changes of pitch, counted with a ±[`CROSSING_HYSTERESIS_DEG`] band so
+//!   that sensor-noise chatter around zero does not count;
+//! - distance: the path length travelled (∫|ṗ| dt) until settled, or to the end if never;
+//! - effort: mean u²; smoothness: mean |Δu| per step (lower is smoother).
+
+use serde::Serialize;
+
+/// |pitch| under this counts as settled, degrees.
+pub const SETTLING_BAND_DEG: f64 = 2.0;
+/// A zero crossing counts once pitch has gone this far past zero, degrees.
+pub const CROSSING_HYSTERESIS_DEG: f64 = 0.25;
+
+/// One episode, one sample per controller decision.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Trace {
+    /// Time of each sample, s.
+    pub t: Vec<f64>,
+    /// True pitch, degrees.
+    pub pitch_deg: Vec<f64>,
+    /// True position, m.
+    pub position_m: Vec<f64>,
+    /// Controller output.
+    pub u: Vec<f64>,
+}
+
+impl Trace {
+    /// Appends one sample.
+    pub fn push(&mut self, t: f64, pitch_deg: f64, position_m: f64, u: f64) {
+        self.t.push(t);
+        self.pitch_deg.push(pitch_deg);
+        self.position_m.push(position_m);
+        self.u.push(u);
+    }
+}
+
+/// The metrics of one episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EpisodeMetrics {
+    /// Seconds from the disturbance until |pitch| stays in the band; None if never.
+    pub settling_time_s: Option<f64>,
+    /// Largest pitch past upright on the side opposite the first excursion, degrees.
+    pub overshoot_deg: f64,
+    /// Zero crossings of pitch (with hysteresis).
+    pub oscillations: u32,
+    /// Path length until settled (or to the end), m.
+    pub distance_m: f64,
+    /// Mean u².
+    pub effort: f64,
+    /// Mean |Δu| per step.
+    pub smoothness: f64,
+}
+
+impl EpisodeMetrics {
+    /// Metrics of `trace` counted from time `from` (the disturbance); `fell` marks an episode
+    /// that ended by falling (never settled).
+    pub fn of(trace: &Trace, from: f64, fell: bool) -> Self {
+        let start = trace
+            .t
+            .iter()
+            .position(|&t| t >= from)
+            .unwrap_or(trace.t.len());
+        let t = &trace.t[start..];
+        let th = &trace.pitch_deg[start..];
+        let p = &trace.position_m[start..];
+        let u = &trace.u[start..];
+        let n = t.len();
+        if n == 0 {
+            return Self {
+                settling_time_s: None,
+                overshoot_deg: 0.0,
+                oscillations: 0,
+                distance_m: 0.0,
+                effort: 0.0,
+                smoothness: 0.0,
+            };
+        }
+        // The last sample outside the band; settled from the next one on.
+        let settled_index = match th.iter().rposition(|v| v.abs() > SETTLING_BAND_DEG) {
+            None => Some(0),
+            Some(i) if i + 1 < n => Some(i + 1),
+            Some(_) => None,
+        };
+        let settled_index = if fell { None } else { settled_index };
+        let settling_time_s = settled_index.map(|i| t[i] - from);
+        let first_sign = th
+            .iter()
+            .find(|v| v.abs() > CROSSING_HYSTERESIS_DEG)
+            .map_or(0.0, |v| v.signum());
+        let overshoot_deg = th.iter().map(|v| -first_sign * v).fold(0.0, f64::max);
+        let mut oscillations = 0;
+        let mut side = 0.0;
+        for &v in th {
+            if v.abs() > CROSSING_HYSTERESIS_DEG {
+                let s = v.signum();
+                if side != 0.0 && s != side {
+                    oscillations += 1;
+                }
+                side = s;
+            }
+        }
+        let end = settled_index.unwrap_or(n - 1);
+        let distance_m = p[..=end].windows(2).map(|w| (w[1] - w[0]).abs()).sum();
+        let effort = u.iter().map(|v| v * v).sum::<f64>() / n as f64;
+        let smoothness = if n > 1 {
+            u.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / (n - 1) as f64
+        } else {
+            0.0
+        };
+        Self {
+            settling_time_s,
+            overshoot_deg,
+            oscillations,
+            distance_m,
+            effort,
+            smoothness,
+        }
+    }
+}
+
+/// Means over episodes (settling time and distance over the settled ones).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MetricsSummary {
+    /// Fraction of episodes that settled.
+    pub settled_rate: f64,
+    /// Mean settling time of the settled episodes, s (None if none settled).
+    pub settling_time_s: Option<f64>,
+    /// Largest settling time of the settled episodes, s.
+    pub max_settling_time_s: Option<f64>,
+    /// Mean overshoot, degrees.
+    pub overshoot_deg: f64,
+    /// Mean zero crossings.
+    pub oscillations: f64,
+    /// Mean path length until settled, over the settled episodes, m.
+    pub distance_m: Option<f64>,
+    /// Mean u².
+    pub effort: f64,
+    /// Mean |Δu|.
+    pub smoothness: f64,
+}
+
+impl MetricsSummary {
+    /// Summarises per-episode metrics.
+    pub fn of(m: &[EpisodeMetrics]) -> Self {
+        let n = m.len().max(1) as f64;
+        let settled: Vec<&EpisodeMetrics> =
+            m.iter().filter(|e| e.settling_time_s.is_some()).collect();
+        let mean_settled = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
+            (!settled.is_empty())
+                .then(|| settled.iter().map(|e| f(e)).sum::<f64>() / settled.len() as f64)
+        };
+        Self {
+            settled_rate: settled.len() as f64 / n,
+            settling_time_s: mean_settled(&|e| e.settling_time_s.unwrap_or(0.0)),
+            max_settling_time_s: settled
+                .iter()
+                .filter_map(|e| e.settling_time_s)
+                .reduce(f64::max),
+            overshoot_deg: m.iter().map(|e| e.overshoot_deg).sum::<f64>() / n,
+            oscillations: m.iter().map(|e| f64::from(e.oscillations)).sum::<f64>() / n,
+            distance_m: mean_settled(&|e| e.distance_m),
+            effort: m.iter().map(|e| e.effort).sum::<f64>() / n,
+            smoothness: m.iter().map(|e| e.smoothness).sum::<f64>() / n,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trace(pitch: &[f64], pos: &[f64], u: &[f64]) -> Trace {
+        let mut tr = Trace::default();
+        for i in 0..pitch.len() {
+            tr.push(i as f64 * 0.5, pitch[i], pos[i], u[i]);
+        }
+        tr
+    }
+
+    #[test]
+    fn a_known_trace_gives_known_metrics() {
+        // Starts at +10°, crosses to −3° (overshoot 3), back to +1 (second crossing), settles.
+        let pitch = [10.0, 4.0, -3.0, -1.0, 1.0, 0.5, 0.2, 0.1];
+        let pos = [0.0, 0.1, 0.3, 0.2, 0.2, 0.25, 0.25, 0.25];
+        let u = [1.0, 0.5, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let m = EpisodeMetrics::of(&trace(&pitch, &pos, &u), 0.0, false);
+        // Last sample outside ±2° is index 2 (−3°): settled from index 3, t = 1.5 s.
+        assert_eq!(m.settling_time_s, Some(1.5));
+        assert_eq!(m.overshoot_deg, 3.0);
+        assert_eq!(m.oscillations, 2);
+        // Path until index 3: 0.1 + 0.2 + 0.1.
+        assert!((m.distance_m - 0.4).abs() < 1e-12);
+        assert!((m.effort - 1.5 / 8.0).abs() < 1e-12);
+        assert!((m.smoothness - 2.0 / 7.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_fall_or_a_late_excursion_never_settles() {
+        let m = EpisodeMetrics::of(&trace(&[1.0, 5.0], &[0.0, 0.0], &[0.0, 0.0]), 0.0, false);
+        assert_eq!(m.settling_time_s, None);
+        let m = EpisodeMetrics::of(&trace(&[1.0, 1.0], &[0.0, 0.0], &[0.0, 0.0]), 0.0, true);
+        assert_eq!(m.settling_time_s, None);
+        // Noise within the hysteresis band is not an oscillation.
+        let m = EpisodeMetrics::of(
+            &trace(&[0.1, -0.1, 0.2, -0.2], &[0.0; 4], &[0.0; 4]),
+            0.0,
+            false,
+        );
+        assert_eq!((m.oscillations, m.settling_time_s), (0, Some(0.0)));
+    }
+
+    #[test]
+    fn metrics_count_from_the_disturbance() {
+        // Upright until 1 s, pushed to 4°, back by 2 s.
+        let pitch = [0.0, 0.0, 4.0, 3.0, 1.0, 0.0];
+        let m = EpisodeMetrics::of(&trace(&pitch, &[0.0; 6], &[0.0; 6]), 1.0, false);
+        assert_eq!(m.settling_time_s, Some(1.0));
+        let s = MetricsSummary::of(&[
+            m,
+            EpisodeMetrics {
+                settling_time_s: None,
+                ..m
+            },
+        ]);
+        assert_eq!((s.settled_rate, s.settling_time_s), (0.5, Some(1.0)));
+    }
+}

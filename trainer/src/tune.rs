@@ -1,0 +1,291 @@
+//! `epersist tune-pid`: the shipped PID cascade's gains by search in simulation, instead of the
+//! paper's trial and error.
+//!
+//! The cost of a gain set is its mean over randomised episodes (common to every candidate, so
+//! candidates are compared on the same robots, sensors and starts) of
+//!
+//! ```text
+//! ITAE/(T²/2)/0.02 rad + |drift|/0.5 m + effort/0.25 + smoothness/0.05 + 10·(unfinished fraction)
+//! ```
+//!
+//! ITAE = ∫ t·|θ| dt penalises slow settling and lingering tilt; each term is scaled by what is
+//! "acceptable" (0.02 rad mean tilt, 0.5 m drift, a quarter of full effort, 5 % output change per
+//! step), and a fall costs 10 times the fraction of the episode it cut off, so any candidate that
+//! stays up beats one that falls. The search works in log-gain space: a seeded random search over
+//! wide ranges, then a (1+1) evolution strategy with the 1/5th success rule around the best.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use rand::{RngExt, SeedableRng};
+use serde::Serialize;
+
+use crate::config::{EnvName, TrainConfig};
+use crate::control::{ControlConfig, Controller, PidConfig, PidController};
+use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
+use crate::eval::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
+
+/// Tuning episodes start here, disjoint from training, `best` selection and `eval` seeds.
+pub const TUNE_SEED_OFFSET: u64 = 3_000_000;
+
+/// Arguments of `epersist tune-pid`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TuneArgs {
+    /// Seed of the search and of its episode set.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Randomised episodes each candidate is scored on.
+    #[arg(long, default_value_t = 24, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    pub episodes: u32,
+    /// Candidates drawn at random before the local search.
+    #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub random: u32,
+    /// Local-search candidates after the random ones.
+    #[arg(long, default_value_t = 150, value_parser = clap::value_parser!(u32).range(0..=100_000))]
+    pub local: u32,
+    /// Environment to tune on.
+    #[arg(long, value_enum, default_value_t = EnvName::Twsbr)]
+    pub env: EnvName,
+    /// Where to write the control file with the tuned gains.
+    #[arg(long, value_name = "FILE", default_value = "runs/tuned-pid.toml")]
+    pub out: PathBuf,
+    /// Start the search from this control file's gains (default: the shipped ones).
+    #[arg(long, value_name = "FILE")]
+    pub control: Option<PathBuf>,
+}
+
+/// The searched gains in log space, with their ranges for the random phase.
+const RANGES: [(f32, f32); 5] = [
+    (0.5, 60.0),   // kp per rad
+    (0.01, 60.0),  // ki per rad·s
+    (0.005, 2.0),  // kd per rad/s
+    (0.005, 2.0),  // speed, rad per m/s
+    (0.0005, 1.0), // position, rad per m
+];
+
+fn to_pid(x: &[f32; 5], max_lean_deg: f32) -> PidConfig {
+    let g = x.map(f32::exp);
+    PidConfig {
+        kp: g[0],
+        ki: g[1],
+        kd: g[2],
+        speed: g[3],
+        position: g[4],
+        max_lean_deg,
+    }
+}
+
+fn from_pid(p: &PidConfig) -> [f32; 5] {
+    [p.kp, p.ki, p.kd, p.speed, p.position].map(|v| v.max(1e-6).ln())
+}
+
+/// The cost of one episode (see the module docs).
+pub fn episode_cost(r: &EpisodeResult, max_len: u32) -> f64 {
+    let tr = r.trace.as_ref();
+    let (itae, horizon) = match tr {
+        Some(t) => {
+            let dt = t.t.get(1).copied().unwrap_or(0.0);
+            let itae: f64 =
+                t.t.iter()
+                    .zip(&t.pitch_deg)
+                    .map(|(t, p)| t * p.to_radians().abs() * dt)
+                    .sum();
+            (itae, dt * f64::from(max_len))
+        }
+        None => (0.0, 1.0),
+    };
+    let unfinished = if r.terminated {
+        1.0 - f64::from(r.len) / f64::from(max_len.max(1))
+    } else {
+        0.0
+    };
+    itae / (horizon * horizon / 2.0).max(1e-9) / 0.02
+        + r.drift_m / 0.5
+        + r.metrics.effort / 0.25
+        + r.metrics.smoothness / 0.05
+        + 10.0 * unfinished
+}
+
+/// A tuning result.
+#[derive(Debug, Clone, Serialize)]
+pub struct TuneReport {
+    /// The gains found.
+    pub pid: PidConfigReport,
+    /// Mean cost on the tuning episodes.
+    pub cost: f64,
+    /// Fraction of tuning episodes kept upright.
+    pub success_rate: f64,
+    /// Candidates evaluated.
+    pub candidates: u32,
+    /// The control file written.
+    pub out: String,
+}
+
+/// Gains as printed.
+#[derive(Debug, Clone, Serialize)]
+pub struct PidConfigReport {
+    /// Kp.
+    pub kp: f32,
+    /// Ki.
+    pub ki: f32,
+    /// Kd.
+    pub kd: f32,
+    /// Speed gain.
+    pub speed: f32,
+    /// Position gain.
+    pub position: f32,
+    /// Lean limit, degrees.
+    pub max_lean_deg: f32,
+}
+
+struct Scorer<'a> {
+    candidates: &'a [PidConfig],
+    seeds: &'a [u64],
+}
+
+impl WithEnv for Scorer<'_> {
+    type Output = Vec<(f64, f64)>;
+    fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
+        let proto = make();
+        let sim = proto
+            .robot()
+            .context("tune-pid needs a robot environment (twsbr, wheeled)")?
+            .clone();
+        let max_len = sim.decisions_per_episode();
+        let mut out = Vec::with_capacity(self.candidates.len());
+        for c in self.candidates {
+            let ctl = PidController::new(c.gains(), &sim)?;
+            let n = self.seeds.len();
+            // Every episode's trace is kept: the cost needs the whole pitch history.
+            let results = run_controlled(
+                &make,
+                || Box::new(ctl.clone()) as Box<dyn Controller>,
+                EpisodeSpec {
+                    seeds: self.seeds,
+                    scenario: Some(Scenario::Tilt10),
+                    keep: Keep::All,
+                },
+            )?;
+            let cost = results
+                .iter()
+                .map(|r| episode_cost(r, max_len))
+                .sum::<f64>()
+                / n as f64;
+            let ok = results.iter().filter(|r| !r.terminated).count() as f64 / n as f64;
+            out.push((cost, ok));
+        }
+        Ok(out)
+    }
+}
+
+/// Runs the search, prints the gains and writes the control file.
+pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
+    let mut control = match &args.control {
+        Some(p) => ControlConfig::load(p)?,
+        None => ControlConfig::default(),
+    };
+    let cfg = TrainConfig::defaults_for(args.env);
+    let seeds: Vec<u64> = (0..u64::from(args.episodes))
+        .map(|i| TUNE_SEED_OFFSET + args.seed * 10_000 + i)
+        .collect();
+    let lean = control.pid.max_lean_deg;
+    let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<(f64, f64)>> {
+        let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
+        with_env(
+            args.env,
+            &cfg.sim,
+            Scorer {
+                candidates: &candidates,
+                seeds: &seeds,
+            },
+        )
+    };
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(args.seed);
+    let mut pool: Vec<[f32; 5]> = vec![from_pid(&control.pid)];
+    for _ in 0..args.random {
+        pool.push(std::array::from_fn(|j| {
+            let (lo, hi) = RANGES[j];
+            rng.random_range(lo.ln()..=hi.ln())
+        }));
+    }
+    let scores = score(&pool)?;
+    let (mut best, mut best_score) = pool
+        .iter()
+        .zip(&scores)
+        .min_by(|a, b| a.1.0.total_cmp(&b.1.0))
+        .map(|(x, s)| (*x, *s))
+        .context("no candidates")?;
+    let mut sigma = 0.5f32;
+    let mut evaluated = pool.len() as u32;
+    // (1+1)-ES in batches of two (one per core) with the 1/5th success rule.
+    let mut left = args.local;
+    while left > 0 {
+        let batch = left.min(2);
+        let xs: Vec<[f32; 5]> = (0..batch)
+            .map(|_| {
+                std::array::from_fn(|j| {
+                    let z: f32 = rng.sample(rand_distr::StandardNormal);
+                    best[j] + sigma * z
+                })
+            })
+            .collect();
+        let s = score(&xs)?;
+        evaluated += batch;
+        left -= batch;
+        let mut improved = false;
+        for (x, sc) in xs.iter().zip(s) {
+            if sc.0 < best_score.0 {
+                best = *x;
+                best_score = sc;
+                improved = true;
+            }
+        }
+        sigma *= if improved { 1.5 } else { 0.9 };
+        sigma = sigma.clamp(0.02, 2.0);
+    }
+    control.pid = to_pid(&best, lean);
+    write_control(&args.out, &control)?;
+    let p = control.pid;
+    println!(
+        "tuned on {} episodes ({} candidates): kp={:.4} ki={:.4} kd={:.4} speed={:.4} position={:.5} max_lean_deg={}",
+        args.episodes, evaluated, p.kp, p.ki, p.kd, p.speed, p.position, p.max_lean_deg
+    );
+    println!(
+        "cost {:.4}, upright in {:.1}% of the tuning episodes",
+        best_score.0,
+        100.0 * best_score.1
+    );
+    println!(
+        "control file: {} (use with `epersist eval --control {}`)",
+        args.out.display(),
+        args.out.display()
+    );
+    Ok(TuneReport {
+        pid: PidConfigReport {
+            kp: p.kp,
+            ki: p.ki,
+            kd: p.kd,
+            speed: p.speed,
+            position: p.position,
+            max_lean_deg: p.max_lean_deg,
+        },
+        cost: best_score.0,
+        success_rate: best_score.1,
+        candidates: evaluated,
+        out: args.out.display().to_string(),
+    })
+}
+
+fn write_control(path: &Path, c: &ControlConfig) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create directory {}", dir.display()))?;
+    }
+    let text = format!(
+        "# Written by `epersist tune-pid`; load with `--control {}`.\n{}",
+        path.display(),
+        toml::to_string_pretty(c)?
+    );
+    epersist_export::atomic::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}

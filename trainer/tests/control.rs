@@ -1,0 +1,192 @@
+//! Classical control and the PID-versus-RL comparison: the acceptance runs of the controllers
+//! issue, the encoderless speed estimate, and the refusals.
+
+use std::path::PathBuf;
+
+use epersist_env::robot::imu::ImuParams;
+use epersist_env::robot::motor::speed_estimator_config;
+use epersist_env::{Env, RobotEnvConfig, TwsbrEnv};
+use epersist_firmware::Balance;
+use epersist_trainer::control::ControlConfig;
+use epersist_trainer::envs::Scenario;
+use epersist_trainer::evaluate::{EvalArgs, eval};
+use epersist_trainer::tune::{TuneArgs, tune};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn reference_policy() -> String {
+    root()
+        .join("firmware/policy/reference.safetensors")
+        .display()
+        .to_string()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("epersist-control-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn tuned_pid_and_lqr_hold_all_50_randomised_episodes_and_fig6_comes_out_of_one_call() {
+    let plots = tmp("fig6");
+    let csv = plots.join("metrics.csv");
+    let policy = reference_policy();
+    let args = EvalArgs {
+        plot: Some(plots.clone()),
+        csv: Some(csv.clone()),
+        json: true,
+        ..EvalArgs::new(&["pid", "lqr", &policy])
+    };
+    let r = eval(&args).unwrap();
+    // The training distribution: randomised robot, IMU noise and residual offsets, ±10° starts.
+    assert_eq!(r.episodes, 50);
+    for c in &r.controllers[..2] {
+        assert_eq!(c.success_rate, 1.0, "{} fell: {c:?}", c.name);
+        let settle = c.metrics.settling_time_s.unwrap();
+        assert!(settle > 0.0 && settle < 10.0, "{}: {settle}", c.name);
+    }
+    let v = serde_json::to_value(&r).unwrap();
+    for k in [
+        "success_rate",
+        "settling_time_s",
+        "overshoot_deg",
+        "oscillations",
+        "distance_m",
+        "effort",
+        "smoothness",
+    ] {
+        assert!(v["controllers"][0].get(k).is_some(), "JSON lacks {k}");
+    }
+    for f in ["fig6.png", "fig6.svg", "fig6.csv"] {
+        let bytes = std::fs::read(plots.join(f)).unwrap();
+        assert!(bytes.len() > 1000, "{f} is {} bytes", bytes.len());
+    }
+    assert_eq!(
+        &std::fs::read(plots.join("fig6.png")).unwrap()[..4],
+        b"\x89PNG"
+    );
+    let svg = std::fs::read_to_string(plots.join("fig6.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("lqr"));
+    let table = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(table.lines().count(), 4, "{table}");
+    let traces = std::fs::read_to_string(plots.join("fig6.csv")).unwrap();
+    // One episode of 10 s at 100 decisions/s per controller that stays up, plus the start.
+    assert!(traces.lines().filter(|l| l.starts_with("\"pid\"")).count() == 1001);
+}
+
+#[test]
+fn the_paper_gains_and_a_push_scenario_run() {
+    let args = EvalArgs {
+        episodes: 8,
+        scenario: Some(Scenario::Push),
+        ..EvalArgs::new(&["pid", "pid:paper", "lqr"])
+    };
+    let r = eval(&args).unwrap();
+    assert_eq!(r.controllers.len(), 3);
+    assert_eq!(r.controllers[0].success_rate, 1.0);
+    assert_eq!(r.controllers[2].success_rate, 1.0);
+    // Metrics count from the push at 2 s: settling takes a measurable time after it.
+    assert!(r.controllers[0].metrics.settling_time_s.unwrap() > 0.05);
+}
+
+#[test]
+fn unknown_controllers_bad_checkpoints_and_wrong_environments_are_refused() {
+    let e = format!("{:#}", eval(&EvalArgs::new(&["pdi"])).unwrap_err());
+    assert!(e.contains("unknown controller `pdi`"), "{e}");
+    let bad = tmp("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    let file = bad.join("corrupt.safetensors");
+    std::fs::write(&file, b"not a checkpoint").unwrap();
+    let e = format!(
+        "{:#}",
+        eval(&EvalArgs::new(&["pid", file.to_str().unwrap()])).unwrap_err()
+    );
+    assert!(e.contains("corrupt.safetensors"), "{e}");
+    let args = EvalArgs {
+        env: Some(epersist_trainer::config::EnvName::Cartpole),
+        ..EvalArgs::new(&["lqr"])
+    };
+    let e = format!("{:#}", eval(&args).unwrap_err());
+    assert!(e.contains("robot environments"), "{e}");
+    let args = EvalArgs {
+        plot_episode: 50,
+        ..EvalArgs::new(&["pid"])
+    };
+    assert!(format!("{:#}", eval(&args).unwrap_err()).contains("--plot-episode"));
+}
+
+#[test]
+fn the_shipped_control_file_equals_the_defaults_and_bad_files_name_the_key() {
+    let c = ControlConfig::load(&root().join("configs/control.toml")).unwrap();
+    assert_eq!(c, ControlConfig::default());
+    let dir = tmp("cfg");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("c.toml");
+    std::fs::write(&f, "[pid]\nkq = 1.0\n").unwrap();
+    let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
+    assert!(e.contains("kq"), "{e}");
+    std::fs::write(&f, "[lqr]\nr = -1.0\n").unwrap();
+    let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
+    assert!(e.contains("lqr.r"), "{e}");
+}
+
+#[test]
+fn the_encoderless_speed_estimate_tracks_the_true_speed() {
+    let cfg = RobotEnvConfig {
+        imu: ImuParams {
+            noise: false,
+            ..ImuParams::default()
+        },
+        ..RobotEnvConfig::default()
+    };
+    let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
+    let dt = cfg.control_dt * cfg.decision_ticks as f32;
+    let mut b = Balance::new(
+        ControlConfig::default().pid.gains(),
+        speed_estimator_config(&cfg.robot),
+        dt,
+    )
+    .unwrap();
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset_with_pitch(Some(1), 8f32.to_radians(), &mut obs)
+        .unwrap();
+    let (mut err2, mut speed2) = (0.0f64, 0.0f64);
+    for _ in 0..300 {
+        let u = b.update(obs[0], obs[1]);
+        env.step(&[u], &mut obs).unwrap();
+        let truth = f64::from(env.truth().speed);
+        err2 += (f64::from(b.estimator().speed()) - truth).powi(2);
+        speed2 += truth * truth;
+    }
+    // The recovery from 8° moves the robot; the estimate follows it within a third of its size.
+    let rel = (err2 / speed2).sqrt();
+    assert!(speed2 / 300.0 > 1e-4, "the robot hardly moved");
+    assert!(rel < 0.35, "relative RMS speed error {rel}");
+}
+
+#[test]
+fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
+    let dir = tmp("tune");
+    let run = |name: &str| {
+        let out = dir.join(name);
+        let args = TuneArgs {
+            seed: 5,
+            episodes: 4,
+            random: 3,
+            local: 2,
+            env: epersist_trainer::config::EnvName::Twsbr,
+            out: out.clone(),
+            control: None,
+        };
+        let r = tune(&args).unwrap();
+        (r.cost, ControlConfig::load(&out).unwrap())
+    };
+    let (cost_a, a) = run("a.toml");
+    let (cost_b, b) = run("b.toml");
+    assert_eq!((cost_a, &a), (cost_b, &b));
+    // The shipped gains are candidate 0, so the result is never worse than them on this set.
+    assert!(cost_a.is_finite());
+}
