@@ -27,6 +27,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Evaluate controllers on the same fresh, seeded episodes.
     Eval(crate::evaluate::EvalArgs),
+    /// The paper's model analysis (eq. 3–4), our wheeled model, closed-loop poles and responses.
+    Analyze(crate::analyze::AnalyzeArgs),
     /// Tune the shipped PID cascade's gains in simulation; writes a control file.
     TunePid(crate::tune::TuneArgs),
     /// Measure throughput.
@@ -149,6 +151,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eval(args) => crate::evaluate::eval(&args).map(|_| ()),
+        Command::Analyze(args) => crate::analyze::analyze(&args).map(|_| ()),
         Command::TunePid(args) => crate::tune::tune(&args).map(|_| ()),
         Command::Bench {
             what: BenchCommand::Env(args),

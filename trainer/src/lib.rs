@@ -1,5 +1,6 @@
 //! The `epersist` command line's library half: everything `main` dispatches to.
 
+pub mod analyze;
 pub mod bench;
 pub mod cli;
 pub mod config;
