@@ -9,9 +9,11 @@
 
 pub mod atomic;
 pub mod checkpoint;
+pub mod embed;
 pub mod error;
 pub mod mlp;
 pub mod policy;
+pub mod quantize;
 
 pub use checkpoint::{
     ActionSpec, Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor,

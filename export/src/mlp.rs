@@ -112,6 +112,28 @@ impl Mlp {
         out.copy_from_slice(&a[..width]);
     }
 
+    /// Every layer's output before its activation for input `x` (for calibrating the
+    /// fixed-point export).
+    pub fn pre_activations(&self, x: &[f32], scratch: &mut MlpScratch) -> Vec<Vec<f32>> {
+        let n = self.layers.len();
+        let mut out = Vec::with_capacity(n);
+        let a = &mut scratch.a;
+        a.clear();
+        a.extend_from_slice(x);
+        for (k, layer) in self.layers.iter().enumerate() {
+            let mut y = vec![0.0; layer.d_out];
+            layer.forward(a, &mut y);
+            out.push(y.clone());
+            if k + 1 < n {
+                for v in &mut y {
+                    *v = self.activation.apply(*v);
+                }
+            }
+            *a = y;
+        }
+        out
+    }
+
     /// Forward passes of `rows` inputs laid out `[rows × d_in]` into `[rows × d_out]`.
     pub fn forward_batch(&self, x: &[f32], out: &mut [f32], scratch: &mut MlpScratch) {
         let (di, d_o) = (self.d_in(), self.d_out());

@@ -44,6 +44,13 @@ impl Policy {
         &self.actor
     }
 
+    /// The normaliser as `(mean, 1/sqrt(var + ε), clip)`, if the policy has one.
+    pub fn normalizer(&self) -> Option<(&[f32], &[f32], f32)> {
+        self.norm
+            .as_ref()
+            .map(|(m, s, c)| (m.as_slice(), s.as_slice(), *c))
+    }
+
     /// The action space.
     pub fn action_spec(&self) -> &ActionSpec {
         &self.action

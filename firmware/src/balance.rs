@@ -254,6 +254,13 @@ impl Balance {
         u
     }
 
+    /// Advances the estimator with an output another controller sent (so a later switch to this
+    /// controller starts from a current speed estimate).
+    pub fn observe(&mut self, output: f32, pitch_rate: f32) {
+        self.estimator.update(output, pitch_rate);
+        self.last_output = output;
+    }
+
     /// The last output.
     pub fn last_output(&self) -> f32 {
         self.last_output

@@ -9,17 +9,20 @@
 pub mod actuation;
 pub mod axes;
 pub mod balance;
+pub mod control;
 pub mod error;
 pub mod filter;
 pub mod gyro_zero;
 pub mod imu;
 pub mod pid;
+pub mod qmlp;
 pub mod sensing;
 pub mod units;
 
 pub use actuation::{Actuation, Direction, DriveMode, MotorCommand};
 pub use axes::{Axis, AxisMap};
 pub use balance::{Balance, BalanceGains, SpeedEstimator, SpeedEstimatorConfig};
+pub use control::{ControlLoop, Mode, PolicyFn, QPolicyRunner, Tick};
 pub use error::ConfigError;
 pub use filter::ComplementaryFilter;
 pub use gyro_zero::{GyroZeroing, ZeroingStatus};

@@ -27,6 +27,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Evaluate controllers on the same fresh, seeded episodes.
     Eval(crate::evaluate::EvalArgs),
+    /// Export a checkpoint as fixed-point Rust source for the firmware.
+    Export(crate::export_cmd::ExportArgs),
     /// The paper's model analysis (eq. 3–4), our wheeled model, closed-loop poles and responses.
     Analyze(crate::analyze::AnalyzeArgs),
     /// Tune the shipped PID cascade's gains in simulation; writes a control file.
@@ -151,6 +153,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eval(args) => crate::evaluate::eval(&args).map(|_| ()),
+        Command::Export(args) => crate::export_cmd::export(&args).map(|_| ()),
         Command::Analyze(args) => crate::analyze::analyze(&args).map(|_| ()),
         Command::TunePid(args) => crate::tune::tune(&args).map(|_| ()),
         Command::Bench {

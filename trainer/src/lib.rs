@@ -8,6 +8,7 @@ pub mod control;
 pub mod envs;
 pub mod eval;
 pub mod evaluate;
+pub mod export_cmd;
 pub mod logger;
 pub mod lqr;
 pub mod metrics;

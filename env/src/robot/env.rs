@@ -3,7 +3,9 @@
 use std::collections::VecDeque;
 
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad};
-use epersist_firmware::{Actuation, Attitude, DriveMode, Sensing, SensingConfig, SensingOutput};
+use epersist_firmware::{
+    Actuation, Attitude, DriveMode, MotorCommand, RawSample, Sensing, SensingConfig, SensingOutput,
+};
 use rand::RngExt;
 
 use super::config::{EnvConfigError, RobotEnvConfig};
@@ -42,7 +44,7 @@ pub struct RobotEnv<P: Plant> {
     imu: ImuModel,
     params: RobotParams,
     latency: usize,
-    queue: VecDeque<f32>,
+    queue: VecDeque<MotorCommand>,
     history: Vec<f32>,
     attitude: Attitude,
     prev_imu_velocity: [f32; 3],
@@ -233,7 +235,8 @@ impl<P: Plant> RobotEnv<P> {
             self.attitude = a;
         }
         self.queue.clear();
-        self.queue.extend(std::iter::repeat_n(0.0, self.latency));
+        let off = self.actuation.command(0.0);
+        self.queue.extend(std::iter::repeat_n(off, self.latency));
         self.history.fill(0.0);
         self.decisions = 0;
         self.needs_reset = false;
@@ -260,11 +263,26 @@ impl<P: Plant> RobotEnv<P> {
         }
     }
 
-    /// One control tick: command → motors → physics → IMU → firmware sensing.
+    /// One control tick: controller output → the firmware's actuation mapping → [`Self::tick_command`].
     fn tick(&mut self, u: f32) {
-        self.queue.push_back(u);
-        let applied = self.queue.pop_front().unwrap_or(0.0);
-        let cmd = self.actuation.command(applied);
+        let cmd = self.actuation.command(u);
+        self.tick_command(cmd);
+    }
+
+    /// A raw sample of the robot held still where it stands (what the chip reads while it is
+    /// held for gyro zeroing), without advancing time.
+    pub fn held_sample(&mut self) -> RawSample {
+        let rest = self.rest_specific_force();
+        self.imu.sample(rest, [0.0; 3], &mut self.rng)
+    }
+
+    /// One control tick driven by a motor command as the chip's PWM and direction pins would
+    /// set it (after the configured latency): motors → physics → MPU6050 model. Returns the raw
+    /// counts the chip's data registers hold afterwards; for software-in-the-loop runs, which
+    /// read termination from [`Self::truth`] themselves.
+    pub fn tick_command(&mut self, cmd: MotorCommand) -> RawSample {
+        self.queue.push_back(cmd);
+        let cmd = self.queue.pop_front().unwrap_or(cmd);
         let drive = self.motor.drive(cmd, self.drive_mode);
         self.plant.set_drives(drive, drive);
         let dt = self.config.control_dt;
@@ -287,6 +305,7 @@ impl<P: Plant> RobotEnv<P> {
         if let SensingOutput::Attitude(a) = self.sensing.update(&raw) {
             self.attitude = a;
         }
+        raw
     }
 }
 

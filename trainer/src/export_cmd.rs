@@ -1,0 +1,201 @@
+//! `epersist export`: a checkpoint → fixed-point Rust source for the firmware, with its error
+//! measured against the float policy on rollout states.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use epersist_export::quantize::{
+    LoopSpec, QFormat, Quantized, action_errors, firmware_source, fnv1a64, quantize,
+};
+use epersist_export::{Checkpoint, Policy};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::TrainConfig;
+use crate::envs::{SimEnv, WithEnv, with_env};
+
+/// Calibration episodes start here; report episodes follow them.
+pub const EXPORT_SEED_OFFSET: u64 = 4_000_000;
+
+/// Arguments of `epersist export`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ExportArgs {
+    /// The checkpoint to export.
+    pub checkpoint: PathBuf,
+    /// Weight precision: q15 (16-bit) or q7 (8-bit).
+    #[arg(long, default_value = "q15")]
+    pub format: QFormat,
+    /// Where to write the Rust source (default: beside the checkpoint, `<name>.<format>.rs`).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Also print one JSON object on the last line.
+    #[arg(long)]
+    pub report: bool,
+    /// Rollout episodes for calibration and, as many again on other seeds, for the report.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    pub episodes: u32,
+}
+
+/// What the export measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExportReport {
+    /// The source file written.
+    pub out: String,
+    /// Weight format.
+    pub format: QFormat,
+    /// Largest |fixed − float| action on the report states, as a fraction of the action range.
+    pub max_abs_error_frac: f64,
+    /// Mean of the same.
+    pub mean_abs_error_frac: f64,
+    /// Report states (from rollouts on seeds not used for calibration).
+    pub states: usize,
+    /// Flash bytes of the policy data.
+    pub flash_bytes: usize,
+    /// RAM bytes per inference.
+    pub ram_bytes: usize,
+    /// Multiply-accumulates per inference.
+    pub macs: usize,
+}
+
+/// Observations of the float policy's rollouts, one episode per seed.
+struct Rollouts<'a> {
+    policy: &'a Policy,
+    seeds: &'a [u64],
+}
+
+impl WithEnv for Rollouts<'_> {
+    type Output = Vec<Vec<f32>>;
+    fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
+        let per: Vec<Vec<Vec<f32>>> = self
+            .seeds
+            .par_iter()
+            .map(|&seed| -> anyhow::Result<Vec<Vec<f32>>> {
+                let mut env = make();
+                let mut p = self.policy.clone();
+                let mut obs = vec![0.0; env.observation_space().dim()];
+                let mut a = vec![0.0; env.action_space().flat_dim()];
+                env.reset(Some(seed), &mut obs)?;
+                let mut out = vec![obs.clone()];
+                loop {
+                    p.act(&obs, &mut a);
+                    let s = env.step(&a, &mut obs)?;
+                    if s.done() {
+                        return Ok(out);
+                    }
+                    out.push(obs.clone());
+                }
+            })
+            .collect::<anyhow::Result<_>>()?;
+        Ok(per.into_iter().flatten().collect())
+    }
+}
+
+/// Rollout observations of `ck`'s policy on its own environment, seeds `first..first + n`.
+pub fn rollout_states(
+    ck: &Checkpoint,
+    path: &Path,
+    first: u64,
+    n: u32,
+) -> anyhow::Result<Vec<Vec<f32>>> {
+    let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
+        format!(
+            "{}: the checkpoint carries no usable training config",
+            path.display()
+        )
+    })?;
+    let policy =
+        Policy::from_checkpoint(ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let seeds: Vec<u64> = (first..first + u64::from(n)).collect();
+    with_env(
+        cfg.env,
+        &cfg.sim,
+        Rollouts {
+            policy: &policy,
+            seeds: &seeds,
+        },
+    )
+}
+
+/// Quantises `path` with rollout calibration; returns the source and the measurements (nothing
+/// is written).
+pub fn export_source(
+    path: &Path,
+    format: QFormat,
+    episodes: u32,
+) -> anyhow::Result<(String, Quantized, ExportReport)> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let ck = Checkpoint::from_bytes(&bytes, path)?;
+    let spec = LoopSpec::of(&ck).with_context(|| format!("{}", path.display()))?;
+    let calib = rollout_states(&ck, path, EXPORT_SEED_OFFSET, episodes)?;
+    let held_out = rollout_states(
+        &ck,
+        path,
+        EXPORT_SEED_OFFSET + u64::from(episodes),
+        episodes,
+    )?;
+    let q = quantize(&ck, format, Some(&calib)).with_context(|| format!("{}", path.display()))?;
+    let policy =
+        Policy::from_checkpoint(&ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let (max, mean) = action_errors(&q, &policy, &held_out);
+    let source = firmware_source(
+        &q,
+        &spec,
+        fnv1a64(&bytes),
+        &format!(
+            "{} rollout states of {episodes} episodes (seeds from {EXPORT_SEED_OFFSET})",
+            calib.len()
+        ),
+    );
+    let report = ExportReport {
+        out: String::new(),
+        format,
+        max_abs_error_frac: max,
+        mean_abs_error_frac: mean,
+        states: held_out.len(),
+        flash_bytes: q.flash_bytes(),
+        ram_bytes: q.ram_bytes(),
+        macs: q.macs(),
+    };
+    Ok((source, q, report))
+}
+
+/// Runs `epersist export`.
+pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
+    let out = args.out.clone().unwrap_or_else(|| {
+        let stem = args
+            .checkpoint
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "policy".into());
+        args.checkpoint
+            .with_file_name(format!("{stem}.{}.rs", args.format.name()))
+    });
+    let (source, _, mut report) = export_source(&args.checkpoint, args.format, args.episodes)?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create directory {}", dir.display()))?;
+    }
+    epersist_export::atomic::write_atomic(&out, source.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    report.out = out.display().to_string();
+    println!(
+        "exported {} as {}: {}",
+        args.checkpoint.display(),
+        report.format.name(),
+        report.out
+    );
+    println!(
+        "action error vs float on {} rollout states: max {:.3} %, mean {:.4} % of the action range",
+        report.states,
+        100.0 * report.max_abs_error_frac,
+        100.0 * report.mean_abs_error_frac
+    );
+    println!(
+        "flash {} bytes, RAM {} bytes per inference, {} MACs per inference",
+        report.flash_bytes, report.ram_bytes, report.macs
+    );
+    if args.report {
+        println!("{}", serde_json::to_string(&report)?);
+    }
+    Ok(report)
+}
