@@ -165,53 +165,68 @@ impl<'a> QLayer<'a> {
 
     /// `out = act(W·x + b)` for one input vector.
     pub fn forward(&self, x: &[i16], out: &mut [i16]) {
+        let n = self.d_out.min(out.len());
+        let out = &mut out[..n];
+        let x = &x[..self.d_in.min(x.len())];
         let bias_shift = i32::from(self.acc_frac) - i32::from(self.bias_frac);
-        let shift_out = i32::from(self.acc_frac) - i32::from(self.activation.out_frac());
-        let shift_tanh = i32::from(self.acc_frac) - TANH_ARG_FRAC as i32;
-        for (o, y) in out.iter_mut().enumerate().take(self.d_out) {
-            let b = i64::from(self.bias[o]);
-            let b = if bias_shift >= 0 {
+        let bias = |b: &i32| {
+            let b = i64::from(*b);
+            if bias_shift >= 0 {
                 b << bias_shift
             } else {
                 b >> (-bias_shift)
-            };
-            let acc: i64 = match self.weights {
-                QWeights::Q7(w) => {
-                    let row = &w[o * self.d_in..(o + 1) * self.d_in];
-                    // |x·w| ≤ 2^22 and d_in ≤ 2^9: the i32 sum cannot overflow.
-                    let mut s: i32 = 0;
-                    for (xi, wi) in x.iter().zip(row) {
-                        s += i32::from(*xi) * i32::from(*wi);
-                    }
-                    i64::from(s)
+            }
+        };
+        match self.weights {
+            QWeights::Q7(w) => {
+                for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
+                    *y = self.finish(i64::from(dot_q7(x, row)) + bias(b));
                 }
-                QWeights::Q15(w) => {
-                    let row = &w[o * self.d_in..(o + 1) * self.d_in];
-                    let mut s: i64 = 0;
-                    for (xi, wi) in x.iter().zip(row) {
-                        s += i64::from(i32::from(*xi) * i32::from(*wi));
-                    }
-                    s
+            }
+            QWeights::Q15(w) => {
+                for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
+                    *y = self.finish(dot_q15(x, row) + bias(b));
                 }
-            } + b;
-            *y = match self.activation {
-                QActivation::Tanh => {
-                    let arg = if shift_tanh >= 0 {
-                        (acc + if shift_tanh > 0 {
-                            1i64 << (shift_tanh - 1)
-                        } else {
-                            0
-                        }) >> shift_tanh
-                    } else {
-                        acc << (-shift_tanh)
-                    };
-                    tanh_q(arg.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32)
-                }
-                QActivation::Relu { .. } => requantize(acc.max(0), shift_out),
-                QActivation::Linear { .. } => requantize(acc, shift_out),
-            };
+            }
         }
     }
+
+    /// The activation and requantisation of one accumulator.
+    #[inline(always)]
+    fn finish(&self, acc: i64) -> i16 {
+        let shift_out = i32::from(self.acc_frac) - i32::from(self.activation.out_frac());
+        match self.activation {
+            QActivation::Tanh => {
+                let s = i32::from(self.acc_frac) - TANH_ARG_FRAC as i32;
+                let arg = if s > 0 {
+                    (acc + (1i64 << (s - 1))) >> s
+                } else {
+                    acc << (-s)
+                };
+                tanh_q(arg.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32)
+            }
+            QActivation::Relu { .. } => requantize(acc.max(0), shift_out),
+            QActivation::Linear { .. } => requantize(acc, shift_out),
+        }
+    }
+}
+
+/// `Σ x·w` with i32 accumulation: |x·w| ≤ 2^22 and at most 2^9 terms, so it cannot overflow.
+#[inline(always)]
+fn dot_q7(x: &[i16], w: &[i8]) -> i32 {
+    x.iter()
+        .zip(w)
+        .map(|(a, b)| i32::from(*a) * i32::from(*b))
+        .sum()
+}
+
+/// `Σ x·w` with i64 accumulation: each i16·i16 product fits i32, their sum may not.
+#[inline(always)]
+fn dot_q15(x: &[i16], w: &[i16]) -> i64 {
+    x.iter()
+        .zip(w)
+        .map(|(a, b)| i64::from(i32::from(*a) * i32::from(*b)))
+        .sum()
 }
 
 /// A fixed-point MLP over borrowed layers.
