@@ -14,6 +14,8 @@ pub mod error;
 pub mod filter;
 pub mod gyro_zero;
 pub mod imu;
+pub mod l298n;
+pub mod mpu6050;
 pub mod pid;
 pub mod qmlp;
 pub mod sensing;
