@@ -196,6 +196,11 @@ impl Balance {
         }
     }
 
+    /// The speed setpoint, m/s.
+    pub fn speed_setpoint(&self) -> f32 {
+        self.speed_setpoint
+    }
+
     /// Adds a fixed trim to the pitch setpoint, rad (the paper's app sends a pitch setpoint).
     pub fn set_pitch_offset(&mut self, offset: f32) {
         if offset.is_finite() {

@@ -150,6 +150,16 @@ impl<P: PolicyFn> ControlLoop<P> {
         &mut self.balance
     }
 
+    /// The PID cascade.
+    pub fn balance(&self) -> &Balance {
+        &self.balance
+    }
+
+    /// The actuation mapping (dead zone, drive mode).
+    pub fn actuation(&self) -> &Actuation {
+        &self.actuation
+    }
+
     /// The sensing pipeline.
     pub fn sensing(&self) -> &Sensing {
         &self.sensing
@@ -206,5 +216,103 @@ impl<P: PolicyFn> ControlLoop<P> {
             output: self.output,
             attitude,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::balance::{BalanceGains, SpeedEstimatorConfig};
+    use crate::pid::PidGains;
+    use crate::sensing::SensingConfig;
+
+    /// A policy that always answers the same.
+    struct Constant(f32);
+    impl PolicyFn for Constant {
+        fn act(&mut self, _: &[f32]) -> Option<f32> {
+            Some(self.0)
+        }
+    }
+
+    fn control(policy: f32) -> ControlLoop<Constant> {
+        let sensing = Sensing::new(SensingConfig {
+            zeroing_samples: 10,
+            ..SensingConfig::default()
+        })
+        .unwrap();
+        let balance = Balance::new(
+            BalanceGains {
+                pitch: PidGains {
+                    kp: 4.0,
+                    ki: 1.0,
+                    kd: 0.2,
+                },
+                speed: 0.9,
+                position: 0.0,
+                max_lean: 0.14,
+            },
+            SpeedEstimatorConfig {
+                full_speed: 20.0,
+                wheel_radius: 0.025,
+                time_constant: 0.05,
+            },
+            0.01,
+        )
+        .unwrap();
+        ControlLoop::new(
+            sensing,
+            Actuation::default(),
+            balance,
+            Constant(policy),
+            2,
+            2,
+        )
+        .unwrap()
+    }
+
+    fn still(pitch: f32) -> RawSample {
+        RawSample {
+            accel: [
+                0,
+                (16384.0 * libm::sinf(pitch)) as i16,
+                (16384.0 * libm::cosf(pitch)) as i16,
+            ],
+            gyro: [0; 3],
+        }
+    }
+
+    #[test]
+    fn the_policy_decides_every_decision_ticks_and_holds_between() {
+        let mut c = control(0.4);
+        c.set_mode(Mode::Policy);
+        let mut outputs = [0.0f32; 6];
+        let mut k = 0;
+        while k < 6 {
+            if let Tick::Drive { output, .. } = c.tick(&still(0.05)) {
+                outputs[k] = output;
+                k += 1;
+            }
+        }
+        assert!(outputs.iter().all(|o| *o == 0.4));
+        assert_eq!(c.tick(&still(0.05)), c.tick(&still(0.05)));
+    }
+
+    #[test]
+    fn switching_from_the_policy_to_pid_is_bumpless() {
+        let mut c = control(0.3);
+        c.set_mode(Mode::Policy);
+        for _ in 0..40 {
+            c.tick(&still(0.02));
+        }
+        assert_eq!(c.output(), 0.3);
+        c.set_mode(Mode::Pid);
+        let mut first = None;
+        while first.is_none() {
+            if let Tick::Drive { output, .. } = c.tick(&still(0.02)) {
+                first = Some(output);
+            }
+        }
+        let jump = (first.unwrap() - 0.3).abs();
+        assert!(jump < 0.02, "output jumped by {jump}");
     }
 }

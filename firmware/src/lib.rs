@@ -7,6 +7,7 @@
 #![no_std]
 
 pub mod actuation;
+pub mod app;
 pub mod axes;
 pub mod balance;
 pub mod control;
@@ -17,7 +18,9 @@ pub mod imu;
 pub mod l298n;
 pub mod mpu6050;
 pub mod pid;
+pub mod protocol;
 pub mod qmlp;
+pub mod safety;
 pub mod sensing;
 pub mod units;
 

@@ -1,0 +1,335 @@
+//! The whole robot: MPU6050 → control loop → safety → L298N, and the command link. The board
+//! glue only owns the peripherals, calls [`Robot::tick`] at the control rate with the time and
+//! the battery voltage, and passes link bytes to [`Robot::receive`].
+
+use core::fmt::Write;
+
+use embedded_hal::i2c::I2c;
+
+use crate::actuation::MotorCommand;
+use crate::balance::BalanceGains;
+use crate::control::{ControlLoop, Mode, PolicyFn, Tick};
+use crate::imu::RawSample;
+use crate::l298n::{Bridge, L298n};
+use crate::mpu6050::Mpu6050;
+use crate::pid::PidGains;
+use crate::protocol::{self, Command, LineBuffer, LineEvent, MAX_LINE, Reply, Telemetry};
+use crate::safety::{Safety, SafetyConfig, SafetyDecision, SafetyInput, SafetyState, compensate};
+use crate::sensing::Attitude;
+
+/// Replies and telemetry lines are at most this long.
+pub const MAX_REPLY: usize = 96;
+
+/// What one tick did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickReport {
+    /// The supervisor's state after the tick.
+    pub state: SafetyState,
+    /// The safety decision.
+    pub decision: SafetyDecision,
+    /// Left motor command sent.
+    pub left: MotorCommand,
+    /// Right motor command sent.
+    pub right: MotorCommand,
+    /// The attitude, once calibrated and when the IMU answered.
+    pub attitude: Option<Attitude>,
+    /// The motor driver refused the command (the motors were then switched off if possible).
+    pub motor_error: bool,
+}
+
+/// Settings of the robot beyond its parts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotConfig {
+    /// Safety rules.
+    pub safety: SafetyConfig,
+    /// Battery voltage the controllers were tuned at (duty is scaled for sag), V.
+    pub nominal_battery_v: f32,
+    /// Control ticks per second.
+    pub tick_hz: u32,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            safety: SafetyConfig::default(),
+            nominal_battery_v: 7.4,
+            tick_hz: 200,
+        }
+    }
+}
+
+/// The robot's firmware state.
+#[derive(Debug)]
+pub struct Robot<I, L, R, P: PolicyFn> {
+    imu: Mpu6050<I>,
+    motors: L298n<L, R>,
+    control: ControlLoop<P>,
+    safety: Safety,
+    config: RobotConfig,
+    turn: f32,
+    telemetry_every: u32,
+    telemetry_countdown: u32,
+    command_seen: bool,
+    last_raw: Option<RawSample>,
+    last_tick_us: Option<u32>,
+    time_ms: u32,
+    battery_v: Option<f32>,
+    last: (MotorCommand, MotorCommand),
+    attitude: Option<Attitude>,
+    lines: LineBuffer<MAX_LINE>,
+}
+
+impl<I, L, R, P> Robot<I, L, R, P>
+where
+    I: I2c,
+    L: Bridge,
+    R: Bridge<Error = L::Error>,
+    P: PolicyFn,
+{
+    /// Assembles the robot from an initialised IMU, the bridge and the control loop.
+    pub fn new(
+        imu: Mpu6050<I>,
+        motors: L298n<L, R>,
+        control: ControlLoop<P>,
+        config: RobotConfig,
+    ) -> Self {
+        Self {
+            imu,
+            motors,
+            control,
+            safety: Safety::new(config.safety),
+            config,
+            turn: 0.0,
+            telemetry_every: 0,
+            telemetry_countdown: 0,
+            command_seen: false,
+            last_raw: None,
+            last_tick_us: None,
+            time_ms: 0,
+            battery_v: None,
+            last: (MotorCommand::OFF, MotorCommand::OFF),
+            attitude: None,
+            lines: LineBuffer::default(),
+        }
+    }
+
+    /// The control loop (mode, gains, estimator).
+    pub fn control(&self) -> &ControlLoop<P> {
+        &self.control
+    }
+
+    /// The supervisor's state.
+    pub fn safety_state(&self) -> SafetyState {
+        self.safety.state()
+    }
+
+    /// The drivers back, e.g. to put the chip to sleep.
+    pub fn release(self) -> (Mpu6050<I>, L298n<L, R>) {
+        (self.imu, self.motors)
+    }
+
+    /// One control tick at `now_us` (a free-running microsecond clock) with the battery voltage
+    /// if one is wired.
+    pub fn tick(&mut self, now_us: u32, battery_v: Option<f32>) -> TickReport {
+        let gap = self.last_tick_us.map_or(0, |t| now_us.wrapping_sub(t));
+        self.last_tick_us = Some(now_us);
+        self.time_ms = now_us / 1000;
+        self.battery_v = battery_v;
+        let (imu_ok, same, attitude) = match self.imu.read_raw() {
+            Ok(raw) => {
+                let same = self.last_raw == Some(raw);
+                self.last_raw = Some(raw);
+                let a = match self.control.tick(&raw) {
+                    Tick::Drive { attitude, .. } => Some(attitude),
+                    Tick::Calibrating => None,
+                };
+                (true, same, a)
+            }
+            Err(_) => (false, false, None),
+        };
+        self.attitude = attitude;
+        let decision = self.safety.update(&SafetyInput {
+            imu_ok,
+            same_sample: same,
+            pitch_deg: attitude.map(|a| a.pitch.to_degrees()),
+            tick_gap_us: gap,
+            battery_v,
+            command_seen: core::mem::take(&mut self.command_seen),
+        });
+        if decision.link_timeout {
+            self.control.balance_mut().set_speed_setpoint(0.0);
+            self.turn = 0.0;
+        }
+        if decision.just_armed {
+            self.control.reset_controllers();
+        }
+        let (left, right) = if decision.motors {
+            let u = self.control.output();
+            let act = *self.control.actuation();
+            let v = self.config.nominal_battery_v;
+            let side = |x: f32| {
+                let d = compensate(x.abs(), v, battery_v);
+                act.command(d.copysign(x))
+            };
+            (side(u + self.turn), side(u - self.turn))
+        } else {
+            (MotorCommand::OFF, MotorCommand::OFF)
+        };
+        let motor_error = self.motors.drive(left, right).is_err();
+        if motor_error {
+            let _ = self.motors.off();
+        }
+        self.last = (left, right);
+        TickReport {
+            state: self.safety.state(),
+            decision,
+            left,
+            right,
+            attitude,
+            motor_error,
+        }
+    }
+
+    /// A telemetry frame now.
+    pub fn telemetry(&self) -> Telemetry {
+        let a = self.attitude.unwrap_or_default();
+        Telemetry {
+            time_ms: self.time_ms,
+            pitch_deg: a.pitch.to_degrees(),
+            rate_dps: a.pitch_rate.to_degrees(),
+            duty_left: self.last.0.signed_duty(),
+            duty_right: self.last.1.signed_duty(),
+            mode: self.control.mode(),
+            state: self.safety.state().name(),
+            battery_v: self.battery_v,
+        }
+    }
+
+    /// The periodic telemetry frame, if one is due this tick (call once per tick).
+    pub fn telemetry_due(&mut self) -> Option<Telemetry> {
+        if self.telemetry_every == 0 {
+            return None;
+        }
+        if self.telemetry_countdown == 0 {
+            self.telemetry_countdown = self.telemetry_every - 1;
+            Some(self.telemetry())
+        } else {
+            self.telemetry_countdown -= 1;
+            None
+        }
+    }
+
+    /// Feeds bytes from the link; `send` gets each reply line (without newline).
+    pub fn receive(&mut self, bytes: &[u8], mut send: impl FnMut(&str)) {
+        for &b in bytes {
+            let mut reply = Reply::<MAX_REPLY>::default();
+            match self.lines.push(b) {
+                LineEvent::Pending => continue,
+                LineEvent::Overflow => {
+                    let e = protocol::ProtoError::TooLong;
+                    let _ = write!(reply, "ERR {} {e}", e.code());
+                }
+                LineEvent::Line(line) => {
+                    // Copy out: handling needs `self` mutably.
+                    let mut buf = [0u8; MAX_LINE];
+                    let n = line.len().min(MAX_LINE);
+                    buf[..n].copy_from_slice(&line[..n]);
+                    self.handle_line(&buf[..n], &mut reply);
+                }
+            }
+            send(reply.as_str());
+        }
+    }
+
+    /// Handles one line, writing exactly one reply line into `reply`; a refused line changes
+    /// nothing.
+    pub fn handle_line(&mut self, line: &[u8], reply: &mut impl Write) {
+        let cmd = match protocol::parse(line) {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = write!(reply, "ERR {} {e}", e.code());
+                return;
+            }
+        };
+        let b = self.control.balance().gains();
+        let result = match cmd {
+            Command::Ping => write!(reply, "OK PONG"),
+            Command::Version => write!(
+                reply,
+                "OK VER {} epersist-firmware {}",
+                protocol::VERSION,
+                env!("CARGO_PKG_VERSION")
+            ),
+            Command::Pitch(deg) => {
+                self.control
+                    .balance_mut()
+                    .set_pitch_offset(deg.to_radians());
+                write!(reply, "OK PITCH {deg}")
+            }
+            Command::Speed(v) => {
+                self.control.balance_mut().set_speed_setpoint(v);
+                write!(reply, "OK SPEED {v}")
+            }
+            Command::Turn(t) => {
+                self.turn = t;
+                write!(reply, "OK TURN {t}")
+            }
+            Command::Mode(m) => {
+                self.control.set_mode(m);
+                write!(
+                    reply,
+                    "OK MODE {}",
+                    if m == Mode::Pid { "PID" } else { "RL" }
+                )
+            }
+            Command::GetGains => write!(
+                reply,
+                "OK GAINS {} {} {} {} {}",
+                b.pitch.kp, b.pitch.ki, b.pitch.kd, b.speed, b.position
+            ),
+            Command::SetGains(g) => {
+                let gains = BalanceGains {
+                    pitch: PidGains {
+                        kp: g[0],
+                        ki: g[1],
+                        kd: g[2],
+                    },
+                    speed: g[3],
+                    position: g[4],
+                    max_lean: b.max_lean,
+                };
+                match self.control.balance_mut().set_gains(gains) {
+                    Ok(()) => write!(
+                        reply,
+                        "OK GAINS {} {} {} {} {}",
+                        g[0], g[1], g[2], g[3], g[4]
+                    ),
+                    Err(e) => {
+                        let _ = write!(reply, "ERR 7 {e}");
+                        return;
+                    }
+                }
+            }
+            Command::Start => {
+                self.safety.set_stopped(false);
+                write!(reply, "OK START")
+            }
+            Command::Stop => {
+                self.safety.set_stopped(true);
+                write!(reply, "OK STOP")
+            }
+            Command::Telemetry(hz) => {
+                self.telemetry_every = if hz == 0 {
+                    0
+                } else {
+                    (self.config.tick_hz / u32::from(hz)).max(1)
+                };
+                self.telemetry_countdown = 0;
+                write!(reply, "OK TELEM {hz}")
+            }
+            Command::TelemetryOnce => self.telemetry().write(reply),
+        };
+        let _ = result;
+        self.command_seen = true;
+    }
+}

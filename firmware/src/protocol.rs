@@ -1,0 +1,518 @@
+//! The command link: a versioned, transport-agnostic line protocol for a phone over a BLE UART
+//! service (Nordic UART Service) or a serial port.
+//!
+//! One command per line (`\n`, an optional `\r` before it is dropped), ASCII, words separated by
+//! spaces; every line gets exactly one reply line, `OK …` or `ERR <code> <reason>`. Malformed,
+//! over-long or out-of-range input gets an error reply and changes nothing. The README's
+//! "Command link" section is the specification; [`Command::write`] produces the canonical form.
+
+use core::fmt::{self, Write};
+
+use crate::control::Mode;
+
+/// Protocol version, reported by `VER` and in every `OK VER` reply.
+pub const VERSION: u32 = 1;
+/// Longest accepted line, bytes (without the newline).
+pub const MAX_LINE: usize = 64;
+
+/// Limits of the settable values.
+pub mod limits {
+    /// Pitch offset, degrees.
+    pub const PITCH_DEG: f32 = 10.0;
+    /// Speed setpoint, m/s: the encoderless speed estimate is an open-loop motor model, and in
+    /// simulation 0.2 m/s already drove the motors into saturation and the robot over.
+    pub const SPEED: f32 = 0.1;
+    /// Turn: differential output added to one wheel and taken from the other.
+    pub const TURN: f32 = 0.3;
+    /// Pitch-loop gains (kp, ki, kd) at most this.
+    pub const GAIN: f32 = 1000.0;
+    /// Outer-loop gains (speed, position) at most this.
+    pub const OUTER_GAIN: f32 = 10.0;
+    /// Telemetry rate, Hz (0 = off).
+    pub const TELEMETRY_HZ: u16 = 50;
+}
+
+/// A parsed command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    /// `PING` → `OK PONG`.
+    Ping,
+    /// `VER` → `OK VER 1 epersist-firmware <version>`.
+    Version,
+    /// `PITCH <deg>`: pitch setpoint trim (the paper's app sends a pitch setpoint).
+    Pitch(f32),
+    /// `SPEED <m/s>`: forward speed setpoint.
+    Speed(f32),
+    /// `TURN <u>`: differential output, positive turns right.
+    Turn(f32),
+    /// `MODE PID` or `MODE RL`.
+    Mode(Mode),
+    /// `GAINS?`: read the PID cascade's gains.
+    GetGains,
+    /// `GAINS <kp> <ki> <kd> <speed> <position>`: set them.
+    SetGains([f32; 5]),
+    /// `START`: allow the motors (they arm once calibrated and upright).
+    Start,
+    /// `STOP`: motors off until `START`.
+    Stop,
+    /// `TELEM <hz>`: periodic telemetry (0 stops it).
+    Telemetry(u16),
+    /// `TELEM?`: one telemetry frame now.
+    TelemetryOnce,
+}
+
+/// Why a line was refused; the code is stable across versions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProtoError {
+    /// Longer than [`MAX_LINE`].
+    TooLong,
+    /// Not printable ASCII.
+    NotText,
+    /// Nothing but spaces.
+    Empty,
+    /// The first word is no command.
+    UnknownCommand,
+    /// Too few or too many arguments.
+    ArgCount,
+    /// Argument `n` (1-based) is not a number / not a valid word.
+    BadArgument(u8),
+    /// Argument `n` (1-based) is outside its range.
+    OutOfRange(u8),
+}
+
+impl ProtoError {
+    /// The numeric code in `ERR <code> …`.
+    pub fn code(self) -> u8 {
+        match self {
+            Self::TooLong => 1,
+            Self::NotText => 2,
+            Self::Empty => 3,
+            Self::UnknownCommand => 4,
+            Self::ArgCount => 5,
+            Self::BadArgument(_) => 6,
+            Self::OutOfRange(_) => 7,
+        }
+    }
+}
+
+impl fmt::Display for ProtoError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::TooLong => write!(f, "line longer than {MAX_LINE} bytes"),
+            Self::NotText => write!(f, "not printable ASCII"),
+            Self::Empty => write!(f, "empty line"),
+            Self::UnknownCommand => write!(f, "unknown command"),
+            Self::ArgCount => write!(f, "wrong number of arguments"),
+            Self::BadArgument(n) => write!(f, "argument {n} is not valid"),
+            Self::OutOfRange(n) => write!(f, "argument {n} is out of range"),
+        }
+    }
+}
+
+fn number(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
+    let v: f32 = word.parse().map_err(|_| ProtoError::BadArgument(index))?;
+    if !v.is_finite() {
+        return Err(ProtoError::BadArgument(index));
+    }
+    if v.abs() > limit {
+        return Err(ProtoError::OutOfRange(index));
+    }
+    Ok(v)
+}
+
+fn gain(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
+    let v = number(word, index, f32::MAX)?;
+    if !(0.0..=limit).contains(&v) {
+        return Err(ProtoError::OutOfRange(index));
+    }
+    Ok(v)
+}
+
+/// Parses one line (without its newline).
+pub fn parse(line: &[u8]) -> Result<Command, ProtoError> {
+    if line.len() > MAX_LINE {
+        return Err(ProtoError::TooLong);
+    }
+    if !line.iter().all(|b| (0x20..0x7f).contains(b) || *b == b'\t') {
+        return Err(ProtoError::NotText);
+    }
+    // Printable ASCII is valid UTF-8.
+    let text = core::str::from_utf8(line).map_err(|_| ProtoError::NotText)?;
+    let mut words = text.split_ascii_whitespace();
+    let Some(head) = words.next() else {
+        return Err(ProtoError::Empty);
+    };
+    let mut args = [""; 6];
+    let mut n = 0;
+    for w in words {
+        if n == args.len() {
+            return Err(ProtoError::ArgCount);
+        }
+        args[n] = w;
+        n += 1;
+    }
+    let args = &args[..n];
+    let want = |k: usize| {
+        if n == k {
+            Ok(())
+        } else {
+            Err(ProtoError::ArgCount)
+        }
+    };
+    let upper = |s: &str, t: &str| s.eq_ignore_ascii_case(t);
+    Ok(match head {
+        h if upper(h, "PING") => want(0).map(|_| Command::Ping)?,
+        h if upper(h, "VER") => want(0).map(|_| Command::Version)?,
+        h if upper(h, "PITCH") => {
+            want(1)?;
+            Command::Pitch(number(args[0], 1, limits::PITCH_DEG)?)
+        }
+        h if upper(h, "SPEED") => {
+            want(1)?;
+            Command::Speed(number(args[0], 1, limits::SPEED)?)
+        }
+        h if upper(h, "TURN") => {
+            want(1)?;
+            Command::Turn(number(args[0], 1, limits::TURN)?)
+        }
+        h if upper(h, "MODE") => {
+            want(1)?;
+            match args[0] {
+                a if upper(a, "PID") => Command::Mode(Mode::Pid),
+                a if upper(a, "RL") => Command::Mode(Mode::Policy),
+                _ => return Err(ProtoError::BadArgument(1)),
+            }
+        }
+        h if upper(h, "GAINS?") => want(0).map(|_| Command::GetGains)?,
+        h if upper(h, "GAINS") => {
+            want(5)?;
+            let mut g = [0.0; 5];
+            for (k, (v, a)) in g.iter_mut().zip(args).enumerate() {
+                let limit = if k < 3 {
+                    limits::GAIN
+                } else {
+                    limits::OUTER_GAIN
+                };
+                *v = gain(a, k as u8 + 1, limit)?;
+            }
+            Command::SetGains(g)
+        }
+        h if upper(h, "START") => want(0).map(|_| Command::Start)?,
+        h if upper(h, "STOP") => want(0).map(|_| Command::Stop)?,
+        h if upper(h, "TELEM?") => want(0).map(|_| Command::TelemetryOnce)?,
+        h if upper(h, "TELEM") => {
+            want(1)?;
+            let hz: u16 = args[0].parse().map_err(|_| ProtoError::BadArgument(1))?;
+            if hz > limits::TELEMETRY_HZ {
+                return Err(ProtoError::OutOfRange(1));
+            }
+            Command::Telemetry(hz)
+        }
+        _ => return Err(ProtoError::UnknownCommand),
+    })
+}
+
+impl Command {
+    /// The canonical line for this command (no newline); `parse` of it gives it back.
+    pub fn write(&self, w: &mut impl Write) -> fmt::Result {
+        match self {
+            Self::Ping => w.write_str("PING"),
+            Self::Version => w.write_str("VER"),
+            Self::Pitch(v) => write!(w, "PITCH {v}"),
+            Self::Speed(v) => write!(w, "SPEED {v}"),
+            Self::Turn(v) => write!(w, "TURN {v}"),
+            Self::Mode(Mode::Pid) => w.write_str("MODE PID"),
+            Self::Mode(Mode::Policy) => w.write_str("MODE RL"),
+            Self::GetGains => w.write_str("GAINS?"),
+            Self::SetGains(g) => write!(w, "GAINS {} {} {} {} {}", g[0], g[1], g[2], g[3], g[4]),
+            Self::Start => w.write_str("START"),
+            Self::Stop => w.write_str("STOP"),
+            Self::Telemetry(hz) => write!(w, "TELEM {hz}"),
+            Self::TelemetryOnce => w.write_str("TELEM?"),
+        }
+    }
+}
+
+/// What a line buffer produced for one byte.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LineEvent<'a> {
+    /// Nothing yet.
+    Pending,
+    /// A complete line (without `\r\n`).
+    Line(&'a [u8]),
+    /// A line was too long; it was discarded up to its newline.
+    Overflow,
+}
+
+/// Collects bytes from the transport into lines, in a fixed buffer.
+#[derive(Debug, Clone)]
+pub struct LineBuffer<const N: usize> {
+    buf: [u8; N],
+    len: usize,
+    overflow: bool,
+}
+
+impl<const N: usize> Default for LineBuffer<N> {
+    fn default() -> Self {
+        Self {
+            buf: [0; N],
+            len: 0,
+            overflow: false,
+        }
+    }
+}
+
+impl<const N: usize> LineBuffer<N> {
+    /// Feeds one byte.
+    pub fn push(&mut self, byte: u8) -> LineEvent<'_> {
+        match byte {
+            b'\n' => {
+                let was_overflow = core::mem::take(&mut self.overflow);
+                let len = core::mem::take(&mut self.len);
+                if was_overflow {
+                    return LineEvent::Overflow;
+                }
+                let line = &self.buf[..len];
+                let line = line.strip_suffix(b"\r").unwrap_or(line);
+                LineEvent::Line(line)
+            }
+            _ if self.overflow => LineEvent::Pending,
+            _ if self.len == N => {
+                self.overflow = true;
+                self.len = 0;
+                LineEvent::Pending
+            }
+            b => {
+                self.buf[self.len] = b;
+                self.len += 1;
+                LineEvent::Pending
+            }
+        }
+    }
+}
+
+/// A reply being written into a fixed buffer; output past its end is dropped, never panics.
+#[derive(Debug, Clone)]
+pub struct Reply<const N: usize> {
+    buf: [u8; N],
+    len: usize,
+}
+
+impl<const N: usize> Default for Reply<N> {
+    fn default() -> Self {
+        Self {
+            buf: [0; N],
+            len: 0,
+        }
+    }
+}
+
+impl<const N: usize> Reply<N> {
+    /// The bytes written so far.
+    pub fn as_bytes(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
+    /// The text written so far.
+    pub fn as_str(&self) -> &str {
+        // Only `write_str` fills the buffer, and it cuts at character boundaries.
+        core::str::from_utf8(self.as_bytes()).unwrap_or("")
+    }
+
+    /// Empties the buffer.
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+}
+
+impl<const N: usize> Write for Reply<N> {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        let room = N - self.len;
+        let mut take = s.len().min(room);
+        while !s.is_char_boundary(take) {
+            take -= 1;
+        }
+        self.buf[self.len..self.len + take].copy_from_slice(&s.as_bytes()[..take]);
+        self.len += take;
+        if take < s.len() {
+            Err(fmt::Error)
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// One telemetry frame: `T <ms> <pitch °> <rate °/s> <left duty> <right duty> <PID|RL>
+/// <state> <battery V or ->`, duties signed in [−1, 1].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Telemetry {
+    /// Milliseconds since boot.
+    pub time_ms: u32,
+    /// Filtered pitch, degrees.
+    pub pitch_deg: f32,
+    /// Pitch rate, degrees/s.
+    pub rate_dps: f32,
+    /// Left motor duty, signed.
+    pub duty_left: f32,
+    /// Right motor duty, signed.
+    pub duty_right: f32,
+    /// Active controller.
+    pub mode: Mode,
+    /// Safety state name.
+    pub state: &'static str,
+    /// Battery voltage, if measured.
+    pub battery_v: Option<f32>,
+}
+
+impl Telemetry {
+    /// Writes the frame (no newline).
+    pub fn write(&self, w: &mut impl Write) -> fmt::Result {
+        write!(
+            w,
+            "T {} {:.2} {:.1} {:.3} {:.3} {} {}",
+            self.time_ms,
+            self.pitch_deg,
+            self.rate_dps,
+            self.duty_left,
+            self.duty_right,
+            match self.mode {
+                Mode::Pid => "PID",
+                Mode::Policy => "RL",
+            },
+            self.state
+        )?;
+        match self.battery_v {
+            Some(v) => write!(w, " {v:.2}"),
+            None => w.write_str(" -"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::string::String;
+    use std::vec;
+
+    use super::*;
+    use proptest::prelude::*;
+
+    fn text(c: &Command) -> String {
+        let mut s = String::new();
+        c.write(&mut s).unwrap();
+        s
+    }
+
+    #[test]
+    fn every_command_round_trips() {
+        let all = [
+            Command::Ping,
+            Command::Version,
+            Command::Pitch(-2.5),
+            Command::Speed(0.075),
+            Command::Turn(-0.3),
+            Command::Mode(Mode::Pid),
+            Command::Mode(Mode::Policy),
+            Command::GetGains,
+            Command::SetGains([4.1, 0.06, 0.22, 0.94, 0.0002]),
+            Command::Start,
+            Command::Stop,
+            Command::Telemetry(20),
+            Command::TelemetryOnce,
+        ];
+        for c in all {
+            assert_eq!(parse(text(&c).as_bytes()), Ok(c), "{}", text(&c));
+        }
+        // Case and surrounding spaces do not matter.
+        assert_eq!(parse(b"  mode rl "), Ok(Command::Mode(Mode::Policy)));
+    }
+
+    #[test]
+    fn malformed_lines_are_refused_with_their_reason() {
+        assert_eq!(parse(b""), Err(ProtoError::Empty));
+        assert_eq!(parse(b"FLY"), Err(ProtoError::UnknownCommand));
+        assert_eq!(parse(b"PITCH"), Err(ProtoError::ArgCount));
+        assert_eq!(parse(b"PITCH 1 2"), Err(ProtoError::ArgCount));
+        assert_eq!(parse(b"PITCH abc"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"PITCH NaN"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"PITCH inf"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"PITCH 11"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"SPEED -0.2"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"GAINS 1 2 3 4 -1"), Err(ProtoError::OutOfRange(5)));
+        assert_eq!(parse(b"TELEM 51"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"TELEM -1"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"MODE LQR"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"PI\xffNG"), Err(ProtoError::NotText));
+        assert_eq!(parse(&[b'A'; 65]), Err(ProtoError::TooLong));
+    }
+
+    #[test]
+    fn the_line_buffer_splits_lines_and_discards_overlong_ones() {
+        let mut b = LineBuffer::<8>::default();
+        let mut lines = std::vec::Vec::new();
+        for &c in b"PING\r\n0123456789ABC\nVER\n" {
+            match b.push(c) {
+                LineEvent::Line(l) => lines.push(std::format!("L:{}", String::from_utf8_lossy(l))),
+                LineEvent::Overflow => lines.push("overflow".into()),
+                LineEvent::Pending => {}
+            }
+        }
+        assert_eq!(lines, ["L:PING", "overflow", "L:VER"]);
+    }
+
+    #[test]
+    fn replies_truncate_instead_of_panicking() {
+        let mut r = Reply::<4>::default();
+        assert!(write!(r, "OK PONG").is_err());
+        assert_eq!(r.as_str(), "OK P");
+        let mut r = Reply::<2>::default();
+        let _ = r.write_str("é!");
+        assert_eq!(r.as_str(), "é");
+    }
+
+    fn command() -> impl Strategy<Value = Command> {
+        let f = |l: f32| -l..=l;
+        prop_oneof![
+            Just(Command::Ping),
+            Just(Command::Version),
+            f(limits::PITCH_DEG).prop_map(Command::Pitch),
+            f(limits::SPEED).prop_map(Command::Speed),
+            f(limits::TURN).prop_map(Command::Turn),
+            Just(Command::Mode(Mode::Pid)),
+            Just(Command::Mode(Mode::Policy)),
+            Just(Command::GetGains),
+            (
+                0.0..=limits::GAIN,
+                0.0..=limits::GAIN,
+                0.0..=limits::GAIN,
+                0.0..=limits::OUTER_GAIN,
+                0.0..=limits::OUTER_GAIN
+            )
+                .prop_map(|(a, b, c, d, e)| Command::SetGains([a, b, c, d, e])),
+            Just(Command::Start),
+            Just(Command::Stop),
+            (0..=limits::TELEMETRY_HZ).prop_map(Command::Telemetry),
+            Just(Command::TelemetryOnce),
+        ]
+    }
+
+    proptest! {
+        #[test]
+        fn any_valid_command_round_trips(c in command()) {
+            prop_assert_eq!(parse(text(&c).as_bytes()), Ok(c));
+        }
+
+        #[test]
+        fn arbitrary_bytes_never_panic_and_lines_stay_bounded(
+            bytes in proptest::collection::vec(any::<u8>(), 0..400)
+        ) {
+            let mut b = LineBuffer::<MAX_LINE>::default();
+            for c in bytes {
+                if let LineEvent::Line(l) = b.push(c) {
+                    prop_assert!(l.len() <= MAX_LINE);
+                    let _ = parse(l);
+                }
+            }
+        }
+    }
+}
