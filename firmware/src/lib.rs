@@ -11,6 +11,7 @@ pub mod app;
 pub mod axes;
 pub mod balance;
 pub mod control;
+pub mod defaults;
 pub mod error;
 pub mod filter;
 pub mod gyro_zero;

@@ -49,13 +49,14 @@ impl Default for PidConfig {
     /// "Classical control"). The position gain went to almost nothing: the position estimate
     /// integrates the speed estimate's model error, so holding it costs more than it saves.
     fn default() -> Self {
+        let g = epersist_firmware::defaults::SHIPPED_GAINS;
         Self {
-            kp: 4.138_475_4,
-            ki: 0.061_370_16,
-            kd: 0.218_919_16,
-            speed: 0.936_442_6,
-            position: 0.000_198_657_06,
-            max_lean_deg: 8.0,
+            kp: g.pitch.kp,
+            ki: g.pitch.ki,
+            kd: g.pitch.kd,
+            speed: g.speed,
+            position: g.position,
+            max_lean_deg: g.max_lean.to_degrees(),
         }
     }
 }

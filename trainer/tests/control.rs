@@ -190,3 +190,19 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     // The shipped gains are candidate 0, so the result is never worse than them on this set.
     assert!(cost_a.is_finite());
 }
+
+#[test]
+fn the_firmware_defaults_are_the_shipped_gains_and_the_table_1_estimator() {
+    use epersist_firmware::defaults::{SHIPPED_GAINS, TABLE1_ESTIMATOR};
+    assert_eq!(ControlConfig::default().pid.gains(), SHIPPED_GAINS);
+    let e = speed_estimator_config(&epersist_env::RobotParams::default());
+    assert!(
+        (e.full_speed - TABLE1_ESTIMATOR.full_speed).abs() < 1e-4,
+        "{e:?}"
+    );
+    assert_eq!(e.wheel_radius, TABLE1_ESTIMATOR.wheel_radius);
+    assert!(
+        (e.time_constant - TABLE1_ESTIMATOR.time_constant).abs() < 1e-6,
+        "{e:?}"
+    );
+}
