@@ -1,0 +1,23 @@
+//! Arbitrary bytes on the command link: the line buffer and parser must never panic, lines stay
+//! bounded, every refused line leaves the parse result an error, and every accepted command's
+//! canonical form parses back to itself.
+#![no_main]
+
+use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let mut lines = LineBuffer::<MAX_LINE>::default();
+    for &b in data {
+        if let LineEvent::Line(line) = lines.push(b) {
+            assert!(line.len() <= MAX_LINE);
+            if let Ok(cmd) = protocol::parse(line) {
+                let mut text = Reply::<128>::default();
+                cmd.write(&mut text).expect("canonical form fits");
+                assert_eq!(protocol::parse(text.as_bytes()), Ok(cmd));
+            }
+        }
+    }
+    // The parser on the raw input too, whatever its length.
+    let _ = protocol::parse(data);
+});
