@@ -139,7 +139,8 @@ pub struct QLayer<'a> {
 /// Why a fixed-point network cannot run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QError {
-    /// A layer's weight or bias count does not match its shape, or layers do not chain.
+    /// A layer's weight or bias count does not match its shape, layers do not chain, or a q15
+    /// weight is −32768 (the kernel sums pairs of products in i32, which needs |w| ≤ 32767).
     Shape {
         /// The layer.
         layer: usize,
@@ -152,7 +153,12 @@ impl<'a> QLayer<'a> {
     fn check(&self, layer: usize) -> Result<(), QError> {
         let n = match self.weights {
             QWeights::Q7(w) => w.len(),
-            QWeights::Q15(w) => w.len(),
+            QWeights::Q15(w) => {
+                if w.contains(&i16::MIN) {
+                    return Err(QError::Shape { layer });
+                }
+                w.len()
+            }
         };
         if n != self.d_in * self.d_out
             || self.bias.len() != self.d_out
@@ -178,6 +184,17 @@ impl<'a> QLayer<'a> {
             }
         };
         match self.weights {
+            // All-i32 path: |Σx·w| ≤ 2^22·256 = 2^30 fits, and a bias that would overflow the
+            // sum takes the i64 path; on RV32 this avoids 64-bit shifts and adds per output.
+            QWeights::Q7(w) if bias_shift == 0 && self.d_in <= 256 => {
+                for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
+                    let dot = dot_q7(x, row);
+                    *y = match dot.checked_add(*b) {
+                        Some(acc) => self.finish32(acc),
+                        None => self.finish(i64::from(dot) + i64::from(*b)),
+                    };
+                }
+            }
             QWeights::Q7(w) => {
                 for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
                     *y = self.finish(i64::from(dot_q7(x, row)) + bias(b));
@@ -188,6 +205,20 @@ impl<'a> QLayer<'a> {
                     *y = self.finish(dot_q15(x, row) + bias(b));
                 }
             }
+        }
+    }
+
+    /// [`Self::finish`] for an i32 accumulator, bit for bit (tested), without 64-bit arithmetic.
+    #[inline(always)]
+    fn finish32(&self, acc: i32) -> i16 {
+        let shift_out = i32::from(self.acc_frac) - i32::from(self.activation.out_frac());
+        match self.activation {
+            QActivation::Tanh => {
+                let s = i32::from(self.acc_frac) - TANH_ARG_FRAC as i32;
+                tanh_q(round_shift32(acc, s))
+            }
+            QActivation::Relu { .. } => saturate16(round_shift32(acc.max(0), shift_out)),
+            QActivation::Linear { .. } => saturate16(round_shift32(acc, shift_out)),
         }
     }
 
@@ -211,22 +242,62 @@ impl<'a> QLayer<'a> {
     }
 }
 
-/// `Σ x·w` with i32 accumulation: |x·w| ≤ 2^22 and at most 2^9 terms, so it cannot overflow.
+/// `round(acc / 2^s)` half up (a saturating left shift for `s ≤ 0`), without overflow:
+/// `((acc >> (s−1)) + 1) >> 1` equals `(acc + 2^(s−1)) >> s` for every `acc`.
 #[inline(always)]
-fn dot_q7(x: &[i16], w: &[i8]) -> i32 {
-    x.iter()
-        .zip(w)
-        .map(|(a, b)| i32::from(*a) * i32::from(*b))
-        .sum()
+fn round_shift32(acc: i32, s: i32) -> i32 {
+    if s > 0 {
+        let s = s.min(32) as u32;
+        ((acc >> (s - 1)) + 1) >> 1
+    } else {
+        let l = (-s).min(31) as u32;
+        let v = i64::from(acc) << l;
+        v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+    }
 }
 
-/// `Σ x·w` with i64 accumulation: each i16·i16 product fits i32, their sum may not.
+#[inline(always)]
+fn saturate16(v: i32) -> i16 {
+    v.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16
+}
+
+/// `Σ x·w` with i32 accumulation: |x·w| ≤ 2^22 and at most 2^9 terms, so it cannot overflow.
+/// Unrolled by four by hand: RV32 cores (the ESP32-C3) have no SIMD and LLVM does not unroll
+/// this loop for them, so the loop overhead per MAC drops from 3 instructions to under 1.
+#[inline(always)]
+fn dot_q7(x: &[i16], w: &[i8]) -> i32 {
+    let (xc, xr) = x.as_chunks::<4>();
+    let (wc, wr) = w.as_chunks::<4>();
+    let mut s = 0i32;
+    for (a, b) in xc.iter().zip(wc) {
+        s += i32::from(a[0]) * i32::from(b[0])
+            + i32::from(a[1]) * i32::from(b[1])
+            + i32::from(a[2]) * i32::from(b[2])
+            + i32::from(a[3]) * i32::from(b[3]);
+    }
+    for (a, b) in xr.iter().zip(wr) {
+        s += i32::from(*a) * i32::from(*b);
+    }
+    s
+}
+
+/// `Σ x·w` with i64 accumulation. Each i16·i16 product is below 2^30 in magnitude because
+/// [`QMlp::validate`] refuses a q15 weight of −32768, so two products are summed in i32 before
+/// the (on RV32, five-instruction) 64-bit add.
 #[inline(always)]
 fn dot_q15(x: &[i16], w: &[i16]) -> i64 {
-    x.iter()
-        .zip(w)
-        .map(|(a, b)| i64::from(i32::from(*a) * i32::from(*b)))
-        .sum()
+    let (xc, xr) = x.as_chunks::<4>();
+    let (wc, wr) = w.as_chunks::<4>();
+    let mut s = 0i64;
+    for (a, b) in xc.iter().zip(wc) {
+        let p0 = i32::from(a[0]) * i32::from(b[0]) + i32::from(a[1]) * i32::from(b[1]);
+        let p1 = i32::from(a[2]) * i32::from(b[2]) + i32::from(a[3]) * i32::from(b[3]);
+        s += i64::from(p0) + i64::from(p1);
+    }
+    for (a, b) in xr.iter().zip(wr) {
+        s += i64::from(i32::from(*a) * i32::from(*b));
+    }
+    s
 }
 
 /// A fixed-point MLP over borrowed layers.
@@ -267,7 +338,8 @@ impl<'a> QMlp<'a> {
         self.layers.iter().map(|l| l.d_in * l.d_out).sum()
     }
 
-    /// One forward pass: `input` (with `input_frac` bits) into `out` (the last layer's format),
+    /// One forward pass (on a network [`QMlp::validate`] accepted): `input` (with `input_frac`
+    /// bits) into `out` (the last layer's format),
     /// using `scratch` of at least `2·max_width` values.
     pub fn forward(
         &self,
@@ -328,18 +400,28 @@ impl<'a> QPolicy<'a> {
         }
         let scale = (1u32 << self.mlp.input_frac) as f32;
         for i in 0..n {
-            let z = ((obs[i] - self.obs_mean[i]) * self.obs_inv_std[i])
-                .clamp(-self.obs_clip, self.obs_clip);
-            // NaN becomes 0 through the saturating cast: a bad sample cannot produce a wild action.
-            input[i] = libm::roundf(z * scale).clamp(-32768.0, 32767.0) as i16;
+            let z = (obs[i] - self.obs_mean[i]) * self.obs_inv_std[i];
+            // A NaN sample becomes the mean, not a wild action; max/min (not `clamp`) cannot
+            // panic whatever the clip holds.
+            let z = if z.is_nan() {
+                0.0
+            } else {
+                z.max(-self.obs_clip).min(self.obs_clip)
+            };
+            // Round half away from zero with a saturating cast: no libm call (soft float on RV32).
+            let v = z * scale;
+            let q = (if v >= 0.0 { v + 0.5 } else { v - 0.5 }) as i32;
+            input[i] = q.clamp(-32768, 32767) as i16;
         }
         let mut out = [0i16; 1];
         self.mlp.forward(&input[..n], &mut out, scratch)?;
         let frac = self.mlp.layers[self.mlp.layers.len() - 1]
             .activation
             .out_frac();
-        let a = f32::from(out[0]) / (1u32 << frac) as f32;
-        Ok(a.clamp(self.action_low, self.action_high))
+        // 2^−frac built from its bits (exact): a multiply instead of a soft-float division.
+        let unit = f32::from_bits((127 - u32::from(frac)) << 23);
+        let a = f32::from(out[0]) * unit;
+        Ok(a.max(self.action_low).min(self.action_high))
     }
 }
 
@@ -417,6 +499,49 @@ mod tests {
             mlp.forward(&input, &mut out, &mut [0i16; 1]),
             Err(QError::Buffer)
         );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_i32_path_equals_the_i64_path(acc in (i32::MIN + 1)..i32::MAX, frac in 0u8..31, out in 0u8..16, kind in 0u8..3) {
+            static W: [i8; 1] = [0];
+            static B: [i32; 1] = [0];
+            let activation = match kind {
+                0 => QActivation::Tanh,
+                1 => QActivation::Relu { out_frac: out },
+                _ => QActivation::Linear { out_frac: out },
+            };
+            let l = QLayer {
+                d_in: 1,
+                d_out: 1,
+                weights: QWeights::Q7(&W),
+                bias: &B,
+                bias_frac: frac,
+                acc_frac: frac,
+                activation,
+            };
+            proptest::prop_assert_eq!(l.finish32(acc), l.finish(i64::from(acc)));
+        }
+    }
+
+    #[test]
+    fn a_q15_weight_of_minus_32768_is_refused() {
+        static W: [i16; 2] = [i16::MIN, 1];
+        static B: [i32; 1] = [0];
+        static L: [QLayer<'static>; 1] = [QLayer {
+            d_in: 2,
+            d_out: 1,
+            weights: QWeights::Q15(&W),
+            bias: &B,
+            bias_frac: 0,
+            acc_frac: 0,
+            activation: QActivation::Linear { out_frac: 0 },
+        }];
+        let m = QMlp {
+            layers: &L,
+            input_frac: 0,
+        };
+        assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
     }
 
     #[test]
