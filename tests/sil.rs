@@ -3,30 +3,16 @@
 //! the PWM duty → motor model. 20 fixed seeds, 30 s each, starts spread over ±10°, the robot,
 //! motors and sensor randomised as in training.
 
-use std::path::PathBuf;
+mod common;
 
-use epersist_env::robot::motor::speed_estimator_config;
-use epersist_env::{RobotEnvConfig, TwsbrEnv};
-use epersist_export::{Checkpoint, Policy};
-use epersist_firmware::{
-    Actuation, Balance, ControlLoop, DriveMode, Mode, PolicyFn, Sensing, Tick,
-};
-use epersist_trainer::config::TrainConfig;
-use epersist_trainer::control::ControlConfig;
+use common::{control_loop, reference, sim, start};
+use epersist_env::TwsbrEnv;
+use epersist_export::Policy;
+use epersist_firmware::{Mode, PolicyFn, Tick};
 use rayon::prelude::*;
 
 const SEEDS: u64 = 20;
 const SECONDS: f32 = 30.0;
-
-fn reference() -> Checkpoint {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("firmware/policy/reference.safetensors");
-    Checkpoint::load(&p).unwrap()
-}
-
-fn sim() -> RobotEnvConfig {
-    let cfg: TrainConfig = serde_json::from_value(reference().meta.config).unwrap();
-    cfg.sim
-}
 
 /// The float policy as the loop's policy.
 #[derive(Clone)]
@@ -45,26 +31,10 @@ fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64) -> f32 {
     let cfg = sim();
     let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
     let mut obs = vec![0.0; 4];
-    let pitch = (-10.0 + 20.0 * seed as f32 / (SEEDS - 1) as f32).to_radians();
-    env.reset_with_pitch(Some(9_000 + seed), pitch, &mut obs)
+    let (env_seed, pitch) = start(seed);
+    env.reset_with_pitch(Some(env_seed), pitch, &mut obs)
         .unwrap();
-    let dt = cfg.control_dt * cfg.decision_ticks as f32;
-    let balance = Balance::new(
-        ControlConfig::default().pid.gains(),
-        speed_estimator_config(&cfg.robot),
-        dt,
-    )
-    .unwrap();
-    let mut ctl = ControlLoop::new(
-        Sensing::new(*env.sensing().config()).unwrap(),
-        Actuation::new(cfg.dead_zone_compensation, DriveMode::from(cfg.drive_mode)).unwrap(),
-        balance,
-        policy.clone(),
-        cfg.decision_ticks,
-        cfg.action_history,
-    )
-    .unwrap();
-    ctl.set_mode(mode);
+    let mut ctl = control_loop(&env, policy.clone(), mode);
     // Held still at the start tilt until the firmware has zeroed its gyro.
     let mut raw = env.held_sample();
     let mut tick = ctl.tick(&raw);

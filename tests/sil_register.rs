@@ -4,23 +4,20 @@
 //! on 20 fixed seeds from ±10° with PID and with the fixed-point policy, and the safety rules
 //! fire when provoked.
 
+mod common;
+
 use std::cell::RefCell;
 use std::rc::Rc;
 
+use common::{control_loop, sim, start};
 use embedded_hal::i2c::{ErrorKind, ErrorType, I2c, Operation};
 use embedded_hal::pwm::SetDutyCycle;
-use epersist_env::robot::motor::speed_estimator_config;
-use epersist_env::{RobotEnvConfig, TwsbrEnv};
-use epersist_export::Checkpoint;
+use epersist_env::TwsbrEnv;
 use epersist_firmware::app::{Robot, RobotConfig, TickReport};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config, reg};
 use epersist_firmware::safety::{SafetyConfig, SafetyState, Trip};
-use epersist_firmware::{
-    Actuation, Balance, ControlLoop, Direction, DriveMode, Mode, MotorCommand, RawSample, Sensing,
-};
-use epersist_trainer::config::TrainConfig;
-use epersist_trainer::control::ControlConfig;
+use epersist_firmware::{Direction, DriveMode, Mode, MotorCommand, RawSample};
 
 /// The simulated chip's registers as the bus sees them.
 #[derive(Default)]
@@ -99,14 +96,6 @@ struct Rig<P: epersist_firmware::PolicyFn> {
     max_pitch: f32,
 }
 
-fn sim() -> RobotEnvConfig {
-    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("firmware/policy/reference.safetensors");
-    let cfg: TrainConfig =
-        serde_json::from_value(Checkpoint::load(&p).unwrap().meta.config).unwrap();
-    cfg.sim
-}
-
 impl<P: epersist_firmware::PolicyFn> Rig<P> {
     /// The robot at `pitch`, its firmware initialised over the bus, with `policy` in `mode`.
     /// The arming band is widened to 12° so that a start at 10° arms while held (a person holds
@@ -125,23 +114,7 @@ impl<P: epersist_firmware::PolicyFn> Rig<P> {
             left: BrakeBridge::new(pwm[0].clone(), pwm[1].clone()).unwrap(),
             right: BrakeBridge::new(pwm[2].clone(), pwm[3].clone()).unwrap(),
         };
-        let dt = cfg.control_dt * cfg.decision_ticks as f32;
-        let balance = Balance::new(
-            ControlConfig::default().pid.gains(),
-            speed_estimator_config(&cfg.robot),
-            dt,
-        )
-        .unwrap();
-        let mut control = ControlLoop::new(
-            Sensing::new(*env.sensing().config()).unwrap(),
-            Actuation::new(cfg.dead_zone_compensation, DriveMode::Brake).unwrap(),
-            balance,
-            policy,
-            cfg.decision_ticks,
-            cfg.action_history,
-        )
-        .unwrap();
-        control.set_mode(mode);
+        let control = control_loop(&env, policy, mode);
         let config = RobotConfig {
             safety: SafetyConfig {
                 rearm_deg: 12.0,
@@ -218,9 +191,9 @@ impl embedded_hal::delay::DelayNs for NoDelay {
 }
 
 fn seconds_up<P: epersist_firmware::PolicyFn>(seed: u64, policy: P, mode: Mode) -> f32 {
-    let pitch = (-10.0 + 20.0 * seed as f32 / 19.0).to_radians();
     // The same 20 episodes as tests/sil.rs.
-    let mut rig = Rig::new(9_000 + seed, pitch, policy, mode);
+    let (env_seed, pitch) = start(seed);
+    let mut rig = Rig::new(env_seed, pitch, policy, mode);
     rig.hold_until_armed();
     // Keep the link alive with a telemetry request each second, as a phone app would.
     for k in 0..6000u32 {

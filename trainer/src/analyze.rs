@@ -558,10 +558,22 @@ fn poles(p: &[Complex]) -> String {
         .join(", ")
 }
 
+/// Prints a model's pitch and position transfer functions, the position one named `position`.
+fn print_tfs(m: &ModelTfs, position: &str) {
+    let width = position.len();
+    for (name, tf) in [("G_pitch(s)", &m.pitch), (position, &m.position)] {
+        println!(
+            "    {name:<width$} = [{}] / [{}]",
+            poly(&tf.num),
+            poly(&tf.den)
+        );
+    }
+}
+
 fn print(a: &Analysis) {
     let c = &a.cart_params;
     println!(
-        "Paper eq. 1–4 (cart–pendulum): m1 = {} kg (main body), m2 = {} kg (pendulum), l = {} m, I2 = {}, f = {:.4} N·s/m, q = {:.4e}",
+        "Paper eq. 1–4 (cart–pendulum): m1 = {:.4} kg (main body), m2 = {:.4} kg (pendulum), l = {:.4} m, I2 = {}, f = {:.4} N·s/m, q = {:.4e}",
         c.m1, c.m2, c.l, c.i2, c.f, a.q
     );
     for (name, m) in [
@@ -569,16 +581,7 @@ fn print(a: &Analysis) {
         ("as derived, (m1+m2)·m2·g·l", &a.paper_derived),
     ] {
         println!("  {name}:");
-        println!(
-            "    G_pitch(s) = [{}] / [{}]",
-            poly(&m.pitch.num),
-            poly(&m.pitch.den)
-        );
-        println!(
-            "    G_yaw(s)   = [{}] / [{}]",
-            poly(&m.position.num),
-            poly(&m.position.den)
-        );
+        print_tfs(m, "G_yaw(s)  ");
         println!("    poles: {}", poles(&m.poles));
         if let Some(u) = m.unstable_pole {
             println!(
@@ -590,16 +593,7 @@ fn print(a: &Analysis) {
     }
     let w = &a.wheeled;
     println!("Wheeled model (motor torque between body and wheels; input u ∈ [−1, 1]):");
-    println!(
-        "    G_pitch(s)    = [{}] / [{}]",
-        poly(&w.pitch.num),
-        poly(&w.pitch.den)
-    );
-    println!(
-        "    G_position(s) = [{}] / [{}]",
-        poly(&w.position.num),
-        poly(&w.position.den)
-    );
+    print_tfs(w, "G_position(s)");
     println!("    open-loop poles: {}", poles(&a.open_loop_poles));
     if let Some(u) = unstable(&a.open_loop_poles) {
         println!(

@@ -92,7 +92,7 @@ impl SimEnv for CartPole {
 
 impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
     fn step_seconds(&self) -> f32 {
-        self.config().control_dt * self.config().decision_ticks as f32
+        crate::control::decision_dt(self.config())
     }
     fn sample(&self) -> (f32, f32) {
         let t = self.truth();

@@ -110,7 +110,7 @@ pub fn episode_cost(r: &EpisodeResult, max_len: u32) -> f64 {
 #[derive(Debug, Clone, Serialize)]
 pub struct TuneReport {
     /// The gains found.
-    pub pid: PidConfigReport,
+    pub pid: PidConfig,
     /// Mean cost on the tuning episodes.
     pub cost: f64,
     /// Fraction of tuning episodes kept upright.
@@ -119,23 +119,6 @@ pub struct TuneReport {
     pub candidates: u32,
     /// The control file written.
     pub out: String,
-}
-
-/// Gains as printed.
-#[derive(Debug, Clone, Serialize)]
-pub struct PidConfigReport {
-    /// Kp.
-    pub kp: f32,
-    /// Ki.
-    pub ki: f32,
-    /// Kd.
-    pub kd: f32,
-    /// Speed gain.
-    pub speed: f32,
-    /// Position gain.
-    pub position: f32,
-    /// Lean limit, degrees.
-    pub max_lean_deg: f32,
 }
 
 struct Scorer<'a> {
@@ -261,14 +244,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         args.out.display()
     );
     Ok(TuneReport {
-        pid: PidConfigReport {
-            kp: p.kp,
-            ki: p.ki,
-            kd: p.kd,
-            speed: p.speed,
-            position: p.position,
-            max_lean_deg: p.max_lean_deg,
-        },
+        pid: p,
         cost: best_score.0,
         success_rate: best_score.1,
         candidates: evaluated,
