@@ -1,5 +1,7 @@
 //! What both software-in-the-loop tests set up: the reference policy's environment and the
 //! firmware control loop configured for it.
+// Each test crate that includes this module uses a different part of it.
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 

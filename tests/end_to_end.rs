@@ -1,0 +1,58 @@
+//! The whole chain from a fresh start: train on the embedded defaults → export to fixed point →
+//! the firmware's control loop, built for the host, balances the simulated robot.
+
+mod common;
+
+use common::{control_loop, start};
+use epersist_env::TwsbrEnv;
+use epersist_export::quantize::QFormat;
+use epersist_firmware::{Mode, QPolicyRunner, Tick};
+use epersist_trainer::config::{EnvName, TrainConfig};
+use epersist_trainer::export_cmd::export_source;
+use epersist_trainer::train::{RunOptions, train};
+
+#[test]
+fn train_export_and_run_in_the_firmware_loop() {
+    let dir = std::env::temp_dir().join(format!("epersist-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = TrainConfig::defaults_for(EnvName::Twsbr);
+    let summary = train(
+        &cfg,
+        &RunOptions {
+            out: Some(dir.clone()),
+            quiet: true,
+            resume: false,
+        },
+    )
+    .unwrap();
+    assert!(summary.best_eval_return > 0.9 * f64::from(summary.max_return.unwrap()));
+    let (_, q, report) = export_source(&dir.join("best.safetensors"), QFormat::Q15, 5).unwrap();
+    assert!(report.max_abs_error_frac <= 0.01, "{report:?}");
+    q.with_policy(|p| {
+        for i in [0, 5, 10, 14, 19] {
+            let runner = QPolicyRunner::<4, 128>::new(p).unwrap();
+            let mut env = TwsbrEnv::new(cfg.sim.clone()).unwrap();
+            let mut obs = vec![0.0; 4];
+            let (seed, pitch) = start(i);
+            env.reset_with_pitch(Some(seed), pitch, &mut obs).unwrap();
+            let mut ctl = control_loop(&env, runner, Mode::Policy);
+            let mut tick = ctl.tick(&env.held_sample());
+            while tick == Tick::Calibrating {
+                tick = ctl.tick(&env.held_sample());
+            }
+            // 10 s at 200 Hz.
+            for k in 0..2000 {
+                let Tick::Drive { command, .. } = tick else {
+                    panic!("calibrated loop reported calibrating")
+                };
+                let raw = env.tick_command(command);
+                let t = env.truth();
+                assert!(
+                    t.pitch.abs() < 30f32.to_radians() && !t.body_on_ground,
+                    "start {i}: fell after {k} ticks"
+                );
+                tick = ctl.tick(&raw);
+            }
+        }
+    });
+}
