@@ -1,9 +1,17 @@
 //! Epersist on an ESP32-C3 (see the README's wiring table): every 5 ms read the MPU6050, run the
 //! core's `Robot` tick (sensing → PID or the embedded fixed-point policy → safety), drive the
-//! L298N through four LEDC channels, feed the watchdog; the command link is the USB serial port.
+//! L298N through four LEDC channels and feed the watchdog. The command link is the core's line
+//! protocol over BLE (Nordic UART Service, which phone terminal apps speak) and over the USB
+//! serial port. Both run as futures on esp-rtos's executor; the robot is shared through a
+//! `RefCell` that no future holds across an `.await`.
 #![no_std]
 #![no_main]
 
+use core::cell::RefCell;
+
+use embassy_futures::join::join3;
+use embassy_futures::select::{Either, select};
+use embassy_time::{Duration, Instant, Ticker, Timer};
 use esp_backtrace as _;
 use esp_hal::analog::adc::{Adc, AdcConfig, Attenuation};
 use esp_hal::clock::CpuClock;
@@ -13,15 +21,17 @@ use esp_hal::i2c::master::{Config as I2cConfig, I2c};
 use esp_hal::ledc::channel::{self, ChannelIFace};
 use esp_hal::ledc::timer::{self, TimerIFace};
 use esp_hal::ledc::{LSGlobalClkSource, Ledc, LowSpeed};
-use esp_hal::main;
-use esp_hal::time::{Duration, Instant, Rate};
+use esp_hal::time::Rate;
 use esp_hal::timer::timg::{MwdtStage, TimerGroup};
 use esp_hal::usb::usb_serial_jtag::UsbSerialJtag;
+use esp_radio::ble::controller::BleConnector;
+use trouble_host::prelude::*;
 
-use epersist_firmware::app::{Robot, RobotConfig};
+use epersist_firmware::app::{MAX_REPLY, Robot, RobotConfig};
 use epersist_firmware::defaults::{SHIPPED_GAINS, TABLE1_ESTIMATOR};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config};
+use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
 use epersist_firmware::{Actuation, Balance, ControlLoop, DriveMode, Sensing, SensingConfig};
 
 esp_bootloader_esp_idf::esp_app_desc!();
@@ -29,14 +39,51 @@ esp_bootloader_esp_idf::esp_app_desc!();
 /// Battery divider: 100 kΩ over 33 kΩ, so 7.4 V reads 1.84 V (ADC at 11 dB: up to ~2.5 V).
 const DIVIDER: f32 = (100.0 + 33.0) / 33.0;
 
-#[main]
-fn main() -> ! {
+/// The GATT server: one Nordic UART Service.
+#[gatt_server]
+struct Server {
+    nus: NordicUart,
+}
+
+/// Nordic UART Service: the phone writes lines to RX and subscribes to TX for replies and
+/// telemetry.
+#[gatt_service(uuid = "6E400001-B5A3-F393-E0A9-E50E24DCCA9E")]
+struct NordicUart {
+    #[characteristic(
+        uuid = "6E400002-B5A3-F393-E0A9-E50E24DCCA9E",
+        write,
+        write_without_response
+    )]
+    rx: heapless::Vec<u8, MAX_LINE>,
+    #[characteristic(uuid = "6E400003-B5A3-F393-E0A9-E50E24DCCA9E", notify)]
+    tx: heapless::Vec<u8, MAX_REPLY>,
+}
+
+/// Lines waiting to be notified to the BLE client.
+type Outbox = heapless::Deque<heapless::Vec<u8, MAX_REPLY>, 8>;
+
+fn queue(outbox: &RefCell<Outbox>, line: &str) {
+    let mut v = heapless::Vec::new();
+    let _ = v.extend_from_slice(line.as_bytes());
+    // A full outbox drops the oldest line: telemetry must never block the control loop.
+    let mut o = outbox.borrow_mut();
+    if o.is_full() {
+        o.pop_front();
+    }
+    let _ = o.push_back(v);
+}
+
+#[esp_rtos::main]
+async fn main(_spawner: embassy_executor::Spawner) -> ! {
     let peripherals = esp_hal::init(esp_hal::Config::default().with_cpu_clock(CpuClock::max()));
+    esp_alloc::heap_allocator!(size: 72 * 1024);
     let mut delay = Delay::new();
 
     let timg0 = TimerGroup::new(peripherals.TIMG0);
-    let mut wdt = timg0.wdt;
-    wdt.set_timeout(MwdtStage::Stage0, Duration::from_millis(100));
+    esp_rtos::start(timg0.timer0, peripherals.FROM_CPU_INTR0);
+    let timg1 = TimerGroup::new(peripherals.TIMG1);
+    let mut wdt = timg1.wdt;
+    wdt.set_timeout(MwdtStage::Stage0, esp_hal::time::Duration::from_millis(100));
     wdt.enable();
 
     let i2c = I2c::new(
@@ -103,41 +150,142 @@ fn main() -> ! {
         epersist_policy::ACTION_HISTORY,
     )
     .expect("control loop");
-    let mut robot = Robot::new(imu, motors, control, RobotConfig::default());
+    let robot = RefCell::new(Robot::new(imu, motors, control, RobotConfig::default()));
+    let outbox = RefCell::new(Outbox::new());
 
-    let mut link = UsbSerialJtag::new(peripherals.USB_DEVICE);
-    let period = Duration::from_micros((epersist_policy::CONTROL_DT * 1e6) as u64);
-    let start = Instant::now();
-    let mut next = start + period;
-    loop {
-        while Instant::now() < next {}
-        next += period;
-        let now_us = (Instant::now() - start).as_micros() as u32;
-        // 12-bit reading at 11 dB attenuation, ~2.5 V full scale (uncalibrated).
-        // A oneshot conversion reports "not yet" until done; a few polls suffice.
-        let mut battery = None;
-        for _ in 0..64 {
-            if let Ok(raw) = adc.read_oneshot(&mut battery_pin) {
-                battery = Some(f32::from(raw) / 4095.0 * 2.5 * DIVIDER);
-                break;
+    let connector = BleConnector::new(peripherals.BT, Default::default()).expect("BLE controller");
+    let controller: ExternalController<_, 20> = ExternalController::new(connector);
+    let mut resources: HostResources<DefaultPacketPool, 1, 2> = HostResources::new();
+    let stack = trouble_host::new(controller, &mut resources)
+        .set_random_address(Address::random([0xE9, 0x5E, 0x7A, 0x51, 0x57, 0xC3]))
+        .build();
+    let mut ble_runner = stack.runner();
+    let mut peripheral = stack.peripheral();
+    let server = Server::new_with_config(GapConfig::Peripheral(PeripheralConfig {
+        name: "Epersist",
+        appearance: &appearance::UNKNOWN,
+    }))
+    .expect("GATT server");
+
+    let mut usb = UsbSerialJtag::new(peripherals.USB_DEVICE);
+    let period_us = (epersist_policy::CONTROL_DT * 1e6) as u64;
+    let control_task = async {
+        let mut ticker = Ticker::every(Duration::from_micros(period_us));
+        let start = Instant::now();
+        loop {
+            ticker.next().await;
+            let now_us = start.elapsed().as_micros() as u32;
+            // A oneshot conversion reports "not yet" until done; a few polls suffice.
+            let mut battery = None;
+            for _ in 0..64 {
+                if let Ok(raw) = adc.read_oneshot(&mut battery_pin) {
+                    battery = Some(f32::from(raw) / 4095.0 * 2.5 * DIVIDER);
+                    break;
+                }
+            }
+            let mut r = robot.borrow_mut();
+            r.tick(now_us, battery);
+            while let Ok(b) = usb.read_byte() {
+                r.receive(&[b], |reply| {
+                    let _ = usb.write(reply.as_bytes());
+                    let _ = usb.write(b"\n");
+                });
+            }
+            if let Some(t) = r.telemetry_due() {
+                let mut line = Reply::<MAX_REPLY>::default();
+                let _ = t.write(&mut line);
+                let _ = usb.write(line.as_bytes());
+                let _ = usb.write(b"\n");
+                queue(&outbox, line.as_str());
+            }
+            wdt.feed();
+        }
+    };
+
+    let ble_task = async {
+        let mut adv = [0u8; 31];
+        let n = AdStructure::encode_slice(
+            &[
+                AdStructure::Flags(LE_GENERAL_DISCOVERABLE | BR_EDR_NOT_SUPPORTED),
+                // The NUS service UUID, little-endian, so phone apps filter for it.
+                AdStructure::CompleteServiceUuids128(&[[
+                    0x9E, 0xCA, 0xDC, 0x24, 0x0E, 0xE5, 0xA9, 0xE0, 0x93, 0xF3, 0xA3, 0xB5, 0x01,
+                    0x00, 0x40, 0x6E,
+                ]]),
+            ],
+            &mut adv[..],
+        )
+        .unwrap_or(0);
+        let mut scan = [0u8; 31];
+        let m = AdStructure::encode_slice(
+            &[AdStructure::CompleteLocalName(b"Epersist")],
+            &mut scan[..],
+        )
+        .unwrap_or(0);
+        loop {
+            let Ok(advertiser) = peripheral
+                .advertise(
+                    &Default::default(),
+                    Advertisement::ConnectableScannableUndirected {
+                        adv_data: &adv[..n],
+                        scan_data: &scan[..m],
+                    },
+                )
+                .await
+            else {
+                Timer::after(Duration::from_millis(100)).await;
+                continue;
+            };
+            let Ok(conn) = advertiser.accept().await else {
+                continue;
+            };
+            let Ok(conn) = conn.with_attribute_server(&server) else {
+                continue;
+            };
+            outbox.borrow_mut().clear();
+            let mut lines = LineBuffer::<MAX_LINE>::default();
+            loop {
+                match select(conn.next(), Timer::after(Duration::from_millis(20))).await {
+                    Either::First(GattConnectionEvent::Disconnected { .. }) => break,
+                    Either::First(GattConnectionEvent::Gatt {
+                        event: GattEvent::Write(w),
+                    }) => {
+                        if w.handle() == server.nus.rx.handle {
+                            w.with_data(|_, data| {
+                                for &b in data {
+                                    let mut reply = Reply::<MAX_REPLY>::default();
+                                    match lines.push(b) {
+                                        LineEvent::Pending => continue,
+                                        LineEvent::Overflow => {
+                                            let e = protocol::ProtoError::TooLong;
+                                            let _ = core::fmt::Write::write_fmt(
+                                                &mut reply,
+                                                format_args!("ERR {} {e}", e.code()),
+                                            );
+                                        }
+                                        LineEvent::Line(line) => {
+                                            robot.borrow_mut().handle_line(line, &mut reply)
+                                        }
+                                    }
+                                    queue(&outbox, reply.as_str());
+                                }
+                            });
+                        }
+                        let _ = w.accept();
+                    }
+                    Either::First(_) => {}
+                    Either::Second(()) => {}
+                }
+                loop {
+                    let next = outbox.borrow_mut().pop_front();
+                    let Some(line) = next else { break };
+                    let _ = server.nus.tx.notify(&conn, &line, false).await;
+                }
             }
         }
-        robot.tick(now_us, battery);
-        while let Ok(b) = link.read_byte() {
-            robot.receive(&[b], |reply| {
-                let _ = link_write(&mut link, reply);
-            });
-        }
-        if let Some(t) = robot.telemetry_due() {
-            let mut line = epersist_firmware::protocol::Reply::<96>::default();
-            let _ = t.write(&mut line);
-            let _ = link_write(&mut link, line.as_str());
-        }
-        wdt.feed();
-    }
-}
+    };
 
-fn link_write(link: &mut UsbSerialJtag<'_, esp_hal::Blocking>, line: &str) -> Result<(), ()> {
-    link.write(line.as_bytes()).map_err(|_| ())?;
-    link.write(b"\n").map_err(|_| ())
+    let _ = join3(ble_runner.run(), control_task, ble_task).await;
+    // The futures above never end; if the BLE host fails, reset.
+    esp_hal::system::software_reset()
 }
