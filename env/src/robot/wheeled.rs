@@ -51,8 +51,8 @@ impl WheeledConstants {
         }
     }
 
-    /// Accelerations `(θ̈, φ̈)` at state `[θ, θ̇, φ, φ̇]` with total motor torque `tau`.
-    pub fn accelerations(&self, x: [f64; 4], tau: f64) -> (f64, f64) {
+    /// The mass matrix `[[a11, a12], [a12, a22]]` of `(φ, θ)` at pitch `theta`.
+    fn mass_matrix(&self, theta: f64) -> (f64, f64, f64) {
         let (m_w, i_w, m, l, i_b, r) = (
             f64::from(self.wheel_mass),
             f64::from(self.wheel_inertia),
@@ -61,11 +61,23 @@ impl WheeledConstants {
             f64::from(self.body_inertia),
             f64::from(self.radius),
         );
+        (
+            (m_w + m) * r * r + i_w,
+            m * r * l * theta.cos(),
+            m * l * l + i_b,
+        )
+    }
+
+    /// Accelerations `(θ̈, φ̈)` at state `[θ, θ̇, φ, φ̇]` with total motor torque `tau`.
+    pub fn accelerations(&self, x: [f64; 4], tau: f64) -> (f64, f64) {
+        let (m, l, r) = (
+            f64::from(self.body_mass),
+            f64::from(self.com_height),
+            f64::from(self.radius),
+        );
         let g = f64::from(STANDARD_GRAVITY);
-        let (s, c) = x[0].sin_cos();
-        let a11 = (m_w + m) * r * r + i_w;
-        let a12 = m * r * l * c;
-        let a22 = m * l * l + i_b;
+        let s = x[0].sin();
+        let (a11, a12, a22) = self.mass_matrix(x[0]);
         let b1 = tau + m * r * l * s * x[1] * x[1];
         let b2 = -tau + m * g * l * s;
         let det = a11 * a22 - a12 * a12;
@@ -149,18 +161,9 @@ impl Plant for WheeledPlant {
         let Some(k) = self.k else { return };
         // The CoM's forward position is r·φ + l·sinθ, so the impulse J acts on (φ, θ) through
         // the Jacobian (r, l·cosθ): Δq̇ = M⁻¹·(r, l·cosθ)ᵀ·J with M the mass matrix.
-        let (m_w, i_w, m, l, i_b, r) = (
-            f64::from(k.wheel_mass),
-            f64::from(k.wheel_inertia),
-            f64::from(k.body_mass),
-            f64::from(k.com_height),
-            f64::from(k.body_inertia),
-            f64::from(k.radius),
-        );
+        let (l, r) = (f64::from(k.com_height), f64::from(k.radius));
         let c = self.x[0].cos();
-        let a11 = (m_w + m) * r * r + i_w;
-        let a12 = m * r * l * c;
-        let a22 = m * l * l + i_b;
+        let (a11, a12, a22) = k.mass_matrix(self.x[0]);
         let det = a11 * a22 - a12 * a12;
         let (g_phi, g_theta) = (r * f64::from(impulse), l * c * f64::from(impulse));
         self.x[3] += (a22 * g_phi - a12 * g_theta) / det;
