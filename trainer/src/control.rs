@@ -163,12 +163,17 @@ pub enum ControllerSpec {
     PaperPid,
     /// LQR on the estimated state (`lqr`).
     Lqr,
-    /// A trained policy checkpoint.
-    Checkpoint(PathBuf),
+    /// A trained policy checkpoint, loaded once when parsed.
+    Checkpoint {
+        /// The file as given.
+        path: PathBuf,
+        /// Its content.
+        checkpoint: Box<Checkpoint>,
+    },
 }
 
 impl ControllerSpec {
-    /// Parses `pid`, `pid:paper`, `lqr` or a checkpoint path (which must exist).
+    /// Parses `pid`, `pid:paper`, `lqr` or a checkpoint path (which must exist and load).
     pub fn parse(s: &str) -> anyhow::Result<Self> {
         Ok(match s {
             "pid" => Self::Pid,
@@ -181,7 +186,8 @@ impl ControllerSpec {
                         "unknown controller `{other}`: expected pid, pid:paper, lqr or a checkpoint file (no such file)"
                     );
                 }
-                Self::Checkpoint(path)
+                let checkpoint = Box::new(Checkpoint::load(&path).context("loading controller")?);
+                Self::Checkpoint { path, checkpoint }
             }
         })
     }
@@ -192,7 +198,7 @@ impl ControllerSpec {
             Self::Pid => "pid".into(),
             Self::PaperPid => "pid:paper".into(),
             Self::Lqr => "lqr".into(),
-            Self::Checkpoint(p) => p.display().to_string(),
+            Self::Checkpoint { path, .. } => path.display().to_string(),
         }
     }
 }
@@ -330,15 +336,10 @@ pub fn factory(
             let c = LqrController::new(&control.lqr, need_robot("lqr")?)?;
             Box::new(move || Box::new(c.clone()))
         }
-        ControllerSpec::Checkpoint(path) => {
-            let p = load_policy(path)?;
+        ControllerSpec::Checkpoint { path, checkpoint } => {
+            let p = Policy::from_checkpoint(checkpoint)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             Box::new(move || Box::new(PolicyController(p.clone())))
         }
     })
-}
-
-/// Loads a checkpoint's policy, naming the file in any error.
-pub fn load_policy(path: &Path) -> anyhow::Result<Policy> {
-    let ck = Checkpoint::load(path).context("loading controller")?;
-    Policy::from_checkpoint(&ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }

@@ -5,7 +5,6 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use epersist_export::Checkpoint;
 use serde::Serialize;
 
 use crate::config::{EnvName, TrainConfig};
@@ -146,10 +145,13 @@ fn environment(
 ) -> anyhow::Result<(EnvName, TrainConfig)> {
     let mut first: Option<(String, usize, TrainConfig)> = None;
     for spec in specs {
-        let ControllerSpec::Checkpoint(path) = spec else {
+        let ControllerSpec::Checkpoint {
+            path,
+            checkpoint: ck,
+        } = spec
+        else {
             continue;
         };
-        let ck = Checkpoint::load(path).context("loading controller")?;
         let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
             format!("{}: the checkpoint carries no usable training config, so its environment cannot be rebuilt", path.display())
         })?;
