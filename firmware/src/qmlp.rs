@@ -504,41 +504,39 @@ mod tests {
     proptest::proptest! {
         #[test]
         fn the_i32_path_equals_the_i64_path(acc in (i32::MIN + 1)..i32::MAX, frac in 0u8..31, out in 0u8..16, kind in 0u8..3) {
-            static W: [i8; 1] = [0];
-            static B: [i32; 1] = [0];
             let activation = match kind {
                 0 => QActivation::Tanh,
                 1 => QActivation::Relu { out_frac: out },
                 _ => QActivation::Linear { out_frac: out },
             };
             let l = QLayer {
-                d_in: 1,
-                d_out: 1,
-                weights: QWeights::Q7(&W),
-                bias: &B,
                 bias_frac: frac,
                 acc_frac: frac,
                 activation,
+                ..layer(1, QWeights::Q7(&[0]), &[0])
             };
             proptest::prop_assert_eq!(l.finish32(acc), l.finish(i64::from(acc)));
         }
     }
 
-    #[test]
-    fn a_q15_weight_of_minus_32768_is_refused() {
-        static W: [i16; 2] = [i16::MIN, 1];
-        static B: [i32; 1] = [0];
-        static L: [QLayer<'static>; 1] = [QLayer {
-            d_in: 2,
+    /// A one-output layer with zero biases and a linear Q0 output.
+    fn layer<'a>(d_in: usize, weights: QWeights<'a>, bias: &'a [i32]) -> QLayer<'a> {
+        QLayer {
+            d_in,
             d_out: 1,
-            weights: QWeights::Q15(&W),
-            bias: &B,
+            weights,
+            bias,
             bias_frac: 0,
             acc_frac: 0,
             activation: QActivation::Linear { out_frac: 0 },
-        }];
+        }
+    }
+
+    #[test]
+    fn a_q15_weight_of_minus_32768_is_refused() {
+        let l = [layer(2, QWeights::Q15(&[i16::MIN, 1]), &[0])];
         let m = QMlp {
-            layers: &L,
+            layers: &l,
             input_frac: 0,
         };
         assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
@@ -546,19 +544,9 @@ mod tests {
 
     #[test]
     fn mismatched_shapes_are_refused() {
-        static W: [i8; 3] = [1, 2, 3];
-        static B: [i32; 1] = [0];
-        static BAD: [QLayer<'static>; 1] = [QLayer {
-            d_in: 2,
-            d_out: 1,
-            weights: QWeights::Q7(&W),
-            bias: &B,
-            bias_frac: 0,
-            acc_frac: 0,
-            activation: QActivation::Linear { out_frac: 0 },
-        }];
+        let l = [layer(2, QWeights::Q7(&[1, 2, 3]), &[0])];
         let m = QMlp {
-            layers: &BAD,
+            layers: &l,
             input_frac: 0,
         };
         assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
