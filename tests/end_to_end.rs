@@ -36,22 +36,22 @@ fn train_export_and_run_in_the_firmware_loop() {
             let (seed, pitch) = start(i);
             env.reset_with_pitch(Some(seed), pitch, &mut obs).unwrap();
             let mut ctl = control_loop(&env, runner, Mode::Policy);
-            let mut tick = ctl.tick(&env.held_sample());
+            let mut tick = ctl.tick(&env.held_sample(), None);
             while tick == Tick::Calibrating {
-                tick = ctl.tick(&env.held_sample());
+                tick = ctl.tick(&env.held_sample(), None);
             }
             // 10 s at 200 Hz.
             for k in 0..2000 {
-                let Tick::Drive { command, .. } = tick else {
+                let Tick::Drive { left, right, .. } = tick else {
                     panic!("calibrated loop reported calibrating")
                 };
-                let raw = env.tick_command(command);
+                let raw = env.tick_command(left, right);
                 let t = env.truth();
                 assert!(
                     t.pitch.abs() < 30f32.to_radians() && !t.body_on_ground,
                     "start {i}: fell after {k} ticks"
                 );
-                tick = ctl.tick(&raw);
+                tick = ctl.tick(&raw, None);
             }
         }
     });

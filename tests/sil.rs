@@ -37,22 +37,22 @@ fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64) -> f32 {
     let mut ctl = control_loop(&env, policy.clone(), mode);
     // Held still at the start tilt until the firmware has zeroed its gyro.
     let mut raw = env.held_sample();
-    let mut tick = ctl.tick(&raw);
+    let mut tick = ctl.tick(&raw, None);
     while tick == Tick::Calibrating {
         raw = env.held_sample();
-        tick = ctl.tick(&raw);
+        tick = ctl.tick(&raw, None);
     }
     let ticks = (SECONDS / cfg.control_dt).round() as u32;
     for k in 0..ticks {
-        let Tick::Drive { command, .. } = tick else {
+        let Tick::Drive { left, right, .. } = tick else {
             panic!("calibrated loop reported calibrating")
         };
-        raw = env.tick_command(command);
+        raw = env.tick_command(left, right);
         let t = env.truth();
         if t.pitch.abs() > cfg.max_pitch_deg.to_radians() || t.body_on_ground {
             return k as f32 * cfg.control_dt;
         }
-        tick = ctl.tick(&raw);
+        tick = ctl.tick(&raw, None);
     }
     SECONDS
 }
@@ -78,10 +78,9 @@ fn fixed_point_float_and_pid_firmware_loops_keep_the_robot_up_for_30_s_on_20_see
 }
 
 #[test]
-fn the_embedded_policy_is_the_reference_and_runs_at_its_training_rate() {
-    let cfg = sim();
-    assert_eq!(epersist_policy::DECISION_TICKS, cfg.decision_ticks);
-    assert_eq!(epersist_policy::CONTROL_DT, cfg.control_dt);
-    assert_eq!(epersist_policy::ACTION_HISTORY, cfg.action_history);
+fn the_embedded_policy_runs_the_loop_it_was_trained_in() {
+    let env = TwsbrEnv::new(sim()).unwrap();
+    assert_eq!(&epersist_policy::LOOP, env.loop_config());
+    assert_eq!(Some(epersist_policy::LOOP), reference().meta.loop_config);
     assert_eq!(epersist_policy::OBS_DIM, reference().meta.env.obs_dim);
 }

@@ -9,14 +9,14 @@ mod common;
 use std::cell::RefCell;
 use std::rc::Rc;
 
-use common::{control_loop, sim, start};
+use common::{control_loop_with, sim, start};
 use embedded_hal::i2c::{ErrorKind, ErrorType, I2c, Operation};
 use embedded_hal::pwm::SetDutyCycle;
 use epersist_env::TwsbrEnv;
-use epersist_firmware::app::{Robot, RobotConfig, TickReport};
+use epersist_firmware::app::{Robot, TickReport};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config, reg};
-use epersist_firmware::safety::{SafetyConfig, SafetyState, Trip};
+use epersist_firmware::safety::{SafetyState, Trip};
 use epersist_firmware::{Direction, DriveMode, Mode, MotorCommand, RawSample};
 
 /// The simulated chip's registers as the bus sees them.
@@ -102,28 +102,24 @@ impl<P: epersist_firmware::PolicyFn> Rig<P> {
     /// it there and lets go).
     fn new(seed: u64, pitch: f32, policy: P, mode: Mode) -> Self {
         let cfg = sim();
-        assert_eq!(DriveMode::from(cfg.drive_mode), DriveMode::Brake);
+        assert_eq!(cfg.drive_mode, DriveMode::Brake);
         let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
         let mut obs = vec![0.0; 4];
         env.reset_with_pitch(Some(seed), pitch, &mut obs).unwrap();
         let chip = Rc::new(RefCell::new(Chip::default()));
         let mut imu = Mpu6050::new(SimI2c(chip.clone()), mpu6050::ADDRESS);
-        imu.init(&Mpu6050Config::default(), &mut NoDelay).unwrap();
+        imu.init(
+            &Mpu6050Config::for_sensing(&env.loop_config().sensing),
+            &mut NoDelay,
+        )
+        .unwrap();
         let pwm: [SimPwm; 4] = Default::default();
         let motors = L298n {
             left: BrakeBridge::new(pwm[0].clone(), pwm[1].clone()).unwrap(),
             right: BrakeBridge::new(pwm[2].clone(), pwm[3].clone()).unwrap(),
         };
-        let control = control_loop(&env, policy, mode);
-        let config = RobotConfig {
-            safety: SafetyConfig {
-                rearm_deg: 12.0,
-                ..SafetyConfig::default()
-            },
-            nominal_battery_v: cfg.robot.battery_voltage,
-            tick_hz: (1.0 / cfg.control_dt).round() as u32,
-        };
-        let robot = Robot::new(imu, motors, control, config);
+        let control = control_loop_with(&env, policy, mode, |c| c.safety.rearm_deg = 12.0);
+        let robot = Robot::new(imu, motors, control);
         Self {
             env,
             chip,
@@ -174,7 +170,7 @@ impl<P: epersist_firmware::PolicyFn> Rig<P> {
     /// One physical tick after the firmware's last one: the bridge's command moves the robot,
     /// the chip samples, the firmware ticks. Returns None once the robot fell.
     fn step(&mut self) -> Option<TickReport> {
-        let raw = self.env.tick_command(self.command());
+        let raw = self.env.tick_command(self.command(), self.command());
         let t = self.env.truth();
         if t.pitch.abs() > self.max_pitch || t.body_on_ground {
             return None;
@@ -256,7 +252,7 @@ fn a_hard_push_trips_the_tilt_cutoff_and_it_does_not_rearm_lying_down() {
     // The simulator's own 30° limit ends `step`; follow the physics further by hand.
     let mut past_cutoff = 0;
     for _ in 0..400 {
-        let raw = rig.env.tick_command(rig.command());
+        let raw = rig.env.tick_command(rig.command(), rig.command());
         rig.chip.borrow_mut().sample = raw;
         rig.t_us += rig.dt_us;
         let r = rig.robot.tick(rig.t_us, rig.battery());

@@ -127,6 +127,8 @@ impl A2c {
                 critic_hidden: self.config().hidden.clone(),
                 activation: self.config().activation,
             },
+            // The trainer fills in the loop contract of robot environments.
+            loop_config: None,
             obs_norm: norm.map(|n| ObsNormSpec {
                 clip: n.clip(),
                 epsilon: n.epsilon(),

@@ -146,9 +146,8 @@ fn still_chip(
     seed: u64,
     imu: ImuParams,
 ) -> (epersist_firmware::Attitude, [f32; 3], [f32; 3]) {
-    let dt = 0.005;
     let mut sensing = Sensing::new(SensingConfig::default()).unwrap();
-    let mut imu = ImuModel::new(imu, *sensing.scale(), dt);
+    let mut imu = ImuModel::new(imu, sensing.config());
     let mut rng = rng_from_seed(seed);
     imu.draw_unit(&mut rng);
     let (s, c) = pitch.sin_cos();

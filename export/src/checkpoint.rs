@@ -12,8 +12,11 @@ use crate::mlp::{Activation, Dense, Mlp};
 
 /// The safetensors metadata key that holds the [`CheckpointMeta`] JSON.
 pub const META_KEY: &str = "epersist";
-/// The format version this crate writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format version this crate writes: 2 adds the typed loop contract (`loop`).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest version this crate reads: version 1 has no `loop`, but carries the resolved
+/// training configuration it is derived from (`epersist_trainer::checkpoint::load` converts it).
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
 /// What the environment looked like to the policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,7 +115,8 @@ pub struct ObsNormSpec {
 /// Everything in a checkpoint besides its tensors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointMeta {
-    /// Always [`FORMAT_VERSION`] for files this crate writes.
+    /// [`FORMAT_VERSION`] for files this crate writes; [`OLDEST_FORMAT_VERSION`] when read from
+    /// an older file and not yet converted.
     pub format_version: u32,
     /// The environment the policy was trained on.
     pub env: EnvSpec,
@@ -120,6 +124,10 @@ pub struct CheckpointMeta {
     pub network: NetworkSpec,
     /// Observation normaliser, if training used one.
     pub obs_norm: Option<ObsNormSpec>,
+    /// The loop contract the policy was trained in (robot policies; version 2 on): what the
+    /// exporter hands the chip.
+    #[serde(default, rename = "loop", skip_serializing_if = "Option::is_none")]
+    pub loop_config: Option<epersist_firmware::LoopConfig>,
     /// Environment steps taken so far.
     pub steps: u64,
     /// Gradient updates done so far.
@@ -232,11 +240,18 @@ impl Checkpoint {
                 "metadata is not a valid checkpoint description: {e}"
             ))
         })?;
-        if meta.format_version != FORMAT_VERSION {
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&meta.format_version) {
             return Err(invalid(format!(
-                "format version {} is not supported (this build reads version {FORMAT_VERSION})",
+                "format version {} is not supported (this build reads versions {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION})",
                 meta.format_version
             )));
+        }
+        if meta.format_version == 1 && meta.loop_config.is_some() {
+            return Err(invalid("a version 1 checkpoint cannot carry `loop`".into()));
+        }
+        if let Some(l) = &meta.loop_config {
+            l.validate()
+                .map_err(|e| invalid(format!("its loop contract: {e}")))?;
         }
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {

@@ -17,6 +17,7 @@
 
 use std::fmt::Write as _;
 
+use epersist_firmware::LoopConfig;
 use epersist_firmware::qmlp::{QActivation, QLayer, QMlp, QPolicy, QWeights};
 
 use crate::checkpoint::{ActionSpec, Checkpoint};
@@ -516,77 +517,84 @@ pub fn action_errors(q: &Quantized, float: &Policy, states: &[Vec<f32>]) -> (f64
     (max, sum / states.len().max(1) as f64)
 }
 
-/// How the policy is run, from the checkpoint's training configuration.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LoopSpec {
-    /// Control period, s.
-    pub control_dt: f32,
-    /// Control ticks per policy decision.
-    pub decision_ticks: u32,
-    /// Past actions in the observation.
-    pub action_history: usize,
+/// The loop contract a robot checkpoint's policy runs in on the chip: its typed `loop`, checked
+/// against the network (the observation the firmware computes must be what the policy reads).
+/// Refuses CartPole policies, version 1 files not yet converted, and policies that read more than
+/// the firmware computes (simulated wheel encoders).
+pub fn loop_of(ck: &Checkpoint) -> Result<LoopConfig, QuantizeError> {
+    if ck.meta.env.name == "cartpole" {
+        return Err(QuantizeError::Network(
+            "the checkpoint is a CartPole policy, not a robot policy".into(),
+        ));
+    }
+    let Some(l) = ck.meta.loop_config else {
+        return Err(QuantizeError::Network(if ck.meta.format_version < 2 {
+            "a format version 1 checkpoint has no typed loop contract: convert it with `epersist upgrade FILE` (it derives the contract from the training configuration the file carries)".into()
+        } else {
+            "the checkpoint carries no loop contract (`loop`): not a robot policy".into()
+        }));
+    };
+    if l.observation.len() != ck.meta.env.obs_dim {
+        return Err(QuantizeError::Network(format!(
+            "the policy reads {} observations but the firmware loop computes {} ({}): a policy that observes simulated wheel encoders cannot run on a robot without them",
+            ck.meta.env.obs_dim,
+            l.observation.len(),
+            feature_list(&l)
+        )));
+    }
+    l.validate()
+        .map_err(|e| QuantizeError::Network(format!("its loop contract: {e}")))?;
+    Ok(l)
 }
 
-impl LoopSpec {
-    /// Reads `sim.control_dt`, `sim.decision_ticks`, `sim.action_history` and `sim.encoders`
-    /// from the checkpoint's configuration; refuses a policy that needs wheel encoders (the robot
-    /// has none) or whose observation is not `[pitch, rate, history…]`.
-    pub fn of(ck: &Checkpoint) -> Result<Self, QuantizeError> {
-        let c = &ck.meta.config;
-        let get = |key: &str| {
-            c.pointer(&format!("/sim/{key}")).ok_or_else(|| {
-                QuantizeError::Network(format!(
-                    "the checkpoint's configuration lacks `sim.{key}`: not a robot policy"
-                ))
-            })
-        };
-        if c.get("env").and_then(|e| e.as_str()) == Some("cartpole") {
-            return Err(QuantizeError::Network(
-                "the checkpoint is a CartPole policy, not a robot policy".into(),
-            ));
-        }
-        let control_dt = get("control_dt")?.as_f64().unwrap_or(f64::NAN) as f32;
-        let decision_ticks = get("decision_ticks")?.as_u64().unwrap_or(0) as u32;
-        let action_history = get("action_history")?.as_u64().unwrap_or(u64::MAX) as usize;
-        if get("encoders")?.as_bool() != Some(false) {
-            return Err(QuantizeError::Network(
-                "the policy observes wheel encoders, which the robot does not have".into(),
-            ));
-        }
-        if !(control_dt.is_finite() && control_dt > 0.0)
-            || decision_ticks == 0
-            || action_history > epersist_firmware::control::MAX_HISTORY
-            || 2 + action_history != ck.meta.env.obs_dim
-        {
-            return Err(QuantizeError::Network(format!(
-                "unusable loop settings: control_dt {control_dt}, decision_ticks {decision_ticks}, action_history {action_history} for {} observations",
-                ck.meta.env.obs_dim
-            )));
-        }
-        Ok(Self {
-            control_dt,
-            decision_ticks,
-            action_history,
+/// `pitch, pitch_rate, past_action 0, …` for messages and comments.
+fn feature_list(l: &LoopConfig) -> String {
+    l.observation
+        .features()
+        .iter()
+        .map(|f| match f {
+            epersist_firmware::Feature::PastAction(k) => format!("past_action {k}"),
+            other => other.name().to_string(),
         })
-    }
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// The firmware source for `q`, quantised from the checkpoint whose file bytes hash to
-/// `content_hash` ([`fnv1a64`]), with the loop settings it was trained with.
+/// `content_hash` ([`fnv1a64`]), with the loop contract it was trained in as one `LOOP` const
+/// (data: [`LoopConfig::encode`]'s words, decoded by the firmware at compile time; the settings
+/// are spelled out in a comment above them).
 pub fn firmware_source(
     q: &Quantized,
-    spec: &LoopSpec,
+    contract: &LoopConfig,
     content_hash: u64,
     calibration: &str,
 ) -> String {
-    let extra = [
-        "/// Control period the policy was trained at, s.".to_string(),
-        format!("pub const CONTROL_DT: f32 = {:?};", spec.control_dt),
-        "/// Control ticks per policy decision.".to_string(),
-        format!("pub const DECISION_TICKS: u32 = {};", spec.decision_ticks),
-        "/// Past actions in the observation.".to_string(),
-        format!("pub const ACTION_HISTORY: usize = {};", spec.action_history),
+    let mut extra = vec![
+        "/// The loop contract the policy was trained in, as `epersist_firmware::LoopConfig::encode`"
+            .to_string(),
+        "/// writes it. In words:".to_string(),
     ];
+    let json = serde_json::to_string_pretty(contract).unwrap_or_default();
+    extra.extend(json.lines().map(|l| format!("/// {l}")));
+    let words = contract
+        .encode()
+        .iter()
+        .map(|w| format!("{w:#010x}"))
+        .collect::<Vec<_>>();
+    extra.push(format!(
+        "pub const LOOP_WORDS: [u32; {}] = [\n    {},\n];",
+        words.len(),
+        words
+            .chunks(8)
+            .map(|c| c.join(", "))
+            .collect::<Vec<_>>()
+            .join(",\n    ")
+    ));
+    extra.push("/// The loop contract the board builds its control loop from.".to_string());
+    extra.push(
+        "pub const LOOP: epersist_firmware::LoopConfig = match epersist_firmware::LoopConfig::decode(&LOOP_WORDS) {\n    Ok(c) => c,\n    Err(_) => panic!(\"LOOP_WORDS: not a loop contract this firmware reads\"),\n};".to_string(),
+    );
     q.to_rust(
         &format!("checkpoint with FNV-1a-64 {content_hash:016x}; ranges from {calibration}"),
         &extra,

@@ -9,6 +9,8 @@ use crate::error::{ConfigError, check_range};
 
 /// How PWM reaches the L298N, which decides what the motor does in the PWM off-phase.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum DriveMode {
     /// PWM on the enable pin (ENA/ENB), direction on IN1/IN2: in the off-phase the bridge is open
     /// and the motor coasts, so the average torque follows duty minus a back-EMF term only while on.
@@ -64,6 +66,7 @@ impl MotorCommand {
 
 /// The actuation settings: dead zone and drive mode.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Actuation {
     dead_zone: f32,
     drive_mode: DriveMode,
@@ -98,13 +101,21 @@ impl Actuation {
         })
     }
 
+    /// A mapping from trusted parts (decoded words; [`crate::LoopConfig::validate`] checks them).
+    pub(crate) const fn unchecked(dead_zone: f32, drive_mode: DriveMode) -> Self {
+        Self {
+            dead_zone,
+            drive_mode,
+        }
+    }
+
     /// The dead-zone duty this mapping compensates for.
-    pub fn dead_zone(&self) -> f32 {
+    pub const fn dead_zone(&self) -> f32 {
         self.dead_zone
     }
 
     /// The drive mode the bridge is wired for.
-    pub fn drive_mode(&self) -> DriveMode {
+    pub const fn drive_mode(&self) -> DriveMode {
         self.drive_mode
     }
 

@@ -14,7 +14,7 @@ use crate::l298n::{Bridge, L298n};
 use crate::mpu6050::Mpu6050;
 use crate::pid::PidGains;
 use crate::protocol::{self, Command, LineBuffer, LineEvent, MAX_LINE, Reply, Telemetry};
-use crate::safety::{Safety, SafetyConfig, SafetyDecision, SafetyInput, SafetyState, compensate};
+use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState};
 use crate::sensing::Attitude;
 
 /// Replies and telemetry lines are at most this long.
@@ -37,27 +37,6 @@ pub struct TickReport {
     pub motor_error: bool,
 }
 
-/// Settings of the robot beyond its parts.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotConfig {
-    /// Safety rules.
-    pub safety: SafetyConfig,
-    /// Battery voltage the controllers were tuned at (duty is scaled for sag), V.
-    pub nominal_battery_v: f32,
-    /// Control ticks per second.
-    pub tick_hz: u32,
-}
-
-impl Default for RobotConfig {
-    fn default() -> Self {
-        Self {
-            safety: SafetyConfig::default(),
-            nominal_battery_v: 7.4,
-            tick_hz: 200,
-        }
-    }
-}
-
 /// The robot's firmware state.
 #[derive(Debug)]
 pub struct Robot<I, L, R, P: PolicyFn> {
@@ -65,8 +44,6 @@ pub struct Robot<I, L, R, P: PolicyFn> {
     motors: L298n<L, R>,
     control: ControlLoop<P>,
     safety: Safety,
-    config: RobotConfig,
-    turn: f32,
     telemetry_every: u32,
     telemetry_countdown: u32,
     command_seen: bool,
@@ -86,20 +63,16 @@ where
     R: Bridge<Error = L::Error>,
     P: PolicyFn,
 {
-    /// Assembles the robot from an initialised IMU, the bridge and the control loop.
-    pub fn new(
-        imu: Mpu6050<I>,
-        motors: L298n<L, R>,
-        control: ControlLoop<P>,
-        config: RobotConfig,
-    ) -> Self {
+    /// Assembles the robot from an initialised IMU, the bridge and the control loop; the safety
+    /// limits, tick rate and battery compensation come from the loop's [`LoopConfig`].
+    ///
+    /// [`LoopConfig`]: crate::LoopConfig
+    pub fn new(imu: Mpu6050<I>, motors: L298n<L, R>, control: ControlLoop<P>) -> Self {
         Self {
             imu,
             motors,
+            safety: Safety::new(control.config().safety),
             control,
-            safety: Safety::new(config.safety),
-            config,
-            turn: 0.0,
             telemetry_every: 0,
             telemetry_countdown: 0,
             command_seen: false,
@@ -139,7 +112,7 @@ where
             Ok(raw) => {
                 let same = self.last_raw == Some(raw);
                 self.last_raw = Some(raw);
-                let a = match self.control.tick(&raw) {
+                let a = match self.control.tick(&raw, battery_v) {
                     Tick::Drive { attitude, .. } => Some(attitude),
                     Tick::Calibrating => None,
                 };
@@ -158,20 +131,13 @@ where
         });
         if decision.link_timeout {
             self.control.balance_mut().set_speed_setpoint(0.0);
-            self.turn = 0.0;
+            self.control.set_turn(0.0);
         }
         if decision.just_armed {
             self.control.reset_controllers();
         }
         let (left, right) = if decision.motors {
-            let u = self.control.output();
-            let act = *self.control.actuation();
-            let v = self.config.nominal_battery_v;
-            let side = |x: f32| {
-                let d = compensate(x.abs(), v, battery_v);
-                act.command(d.copysign(x))
-            };
-            (side(u + self.turn), side(u - self.turn))
+            self.control.commands(battery_v)
         } else {
             (MotorCommand::OFF, MotorCommand::OFF)
         };
@@ -271,7 +237,7 @@ where
                 write!(reply, "OK SPEED {v}")
             }
             Command::Turn(t) => {
-                self.turn = t;
+                self.control.set_turn(t);
                 write!(reply, "OK TURN {t}")
             }
             Command::Mode(m) => {
@@ -322,7 +288,7 @@ where
                 self.telemetry_every = if hz == 0 {
                     0
                 } else {
-                    (self.config.tick_hz / u32::from(hz)).max(1)
+                    (self.control.config().tick_hz() / u32::from(hz)).max(1)
                 };
                 self.telemetry_countdown = 0;
                 write!(reply, "OK TELEM {hz}")

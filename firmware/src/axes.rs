@@ -4,6 +4,8 @@ use crate::imu::ImuSample;
 
 /// One of the chip's three axes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum Axis {
     /// The chip's X axis.
     X,
@@ -30,6 +32,7 @@ impl Axis {
 /// `atan2(a_y, a_z)`, i.e. X along the axle, Y forward, Z up. A positive pitch then tilts the
 /// top of the robot towards +Y.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct AxisMap {
     /// Axis along the axle; the gyro reads pitch rate on it.
     pub axle: Axis,

@@ -18,6 +18,7 @@ use crate::pid::{Pid, PidGains};
 
 /// The motor model the speed estimate runs on.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SpeedEstimatorConfig {
     /// Wheel speed relative to the body at full command (`u = 1`) with no load, rad/s.
     pub full_speed: f32,
@@ -107,6 +108,7 @@ impl SpeedEstimator {
 
 /// Gains of the shipped balancing controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct BalanceGains {
     /// The pitch loop (eq. 6): output per radian of pitch error, per radian·second, per rad/s.
     pub pitch: PidGains,
@@ -196,6 +198,11 @@ impl Balance {
         }
     }
 
+    /// The position setpoint the speed command has integrated to since the last reset, m.
+    pub fn position_setpoint(&self) -> f32 {
+        self.position_setpoint
+    }
+
     /// The speed setpoint, m/s.
     pub fn speed_setpoint(&self) -> f32 {
         self.speed_setpoint
@@ -262,6 +269,7 @@ impl Balance {
     /// Advances the estimator with an output another controller sent (so a later switch to this
     /// controller starts from a current speed estimate).
     pub fn observe(&mut self, output: f32, pitch_rate: f32) {
+        self.position_setpoint += self.speed_setpoint * self.dt;
         self.estimator.update(output, pitch_rate);
         self.last_output = output;
     }

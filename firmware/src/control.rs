@@ -2,15 +2,17 @@
 //! fixed rate. The same code runs on the chip and, built for the host, in the software-in-the-loop
 //! tests against the simulator.
 //!
-//! The policy decides every `decision_ticks` ticks (as in training) on the observation it was
-//! trained on, `[pitch, pitch rate, a₋₁, …, a₋ₖ]`; the PID cascade runs at the same decision
-//! rate; between decisions the last output holds.
+//! Everything it runs by is one [`LoopConfig`]. The policy decides every `decision_ticks` ticks
+//! (as in training) on the observation it was trained on (the config's feature list); the PID
+//! cascade runs at the same decision rate; between decisions the last output holds.
 
-use crate::actuation::{Actuation, MotorCommand};
+use crate::actuation::MotorCommand;
 use crate::balance::Balance;
 use crate::error::ConfigError;
 use crate::imu::RawSample;
+use crate::loop_config::{Feature, LoopConfig, MAX_OBS};
 use crate::qmlp::{QError, QPolicy};
+use crate::safety::compensate;
 use crate::sensing::{Attitude, Sensing, SensingOutput};
 
 /// Most past actions a policy observation can carry.
@@ -58,7 +60,7 @@ impl<const I: usize, const S: usize> PolicyFn for QPolicyRunner<'_, I, S> {
 pub enum Mode {
     /// The PID cascade.
     Pid,
-    /// The learned policy.
+    /// The learned policy (or, in the simulator, an action given to [`ControlLoop::decide`]).
     Policy,
 }
 
@@ -67,63 +69,75 @@ pub enum Mode {
 pub enum Tick {
     /// Zeroing the gyro: motors off, hold the robot still.
     Calibrating,
-    /// A command for both motors.
+    /// A command for each motor.
     Drive {
-        /// The motor command.
-        command: MotorCommand,
-        /// The controller output it came from, in [−1, 1].
+        /// Left motor: output + turn, through battery compensation and the dead-zone mapping.
+        left: MotorCommand,
+        /// Right motor: output − turn, likewise.
+        right: MotorCommand,
+        /// The controller output they came from, in [−1, 1].
         output: f32,
         /// The attitude it was computed from.
         attitude: Attitude,
     },
 }
 
-/// The loop's state: sensing, both controllers, the action history and the tick counter.
+/// What [`ControlLoop::sense`] found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sensed {
+    /// Still zeroing the gyro.
+    Calibrating,
+    /// Between decisions: the last output holds.
+    Hold(Attitude),
+    /// A decision is due: read [`ControlLoop::observation`], then [`ControlLoop::decide`].
+    Decide(Attitude),
+}
+
+/// The loop's state: sensing, the PID cascade with its speed estimator, the policy, the action
+/// history, turn and the tick counter.
+///
+/// A tick is three steps, which the chip runs as one [`Self::tick`] and the simulator runs one by
+/// one so that the action can come from outside (the policy being trained): [`Self::sense`] the
+/// raw sample; at a decision, [`Self::decide`] an output (the chip's own controller in
+/// `tick`); then [`Self::commands`] for the motors.
 #[derive(Debug, Clone)]
 pub struct ControlLoop<P: PolicyFn> {
+    config: LoopConfig,
     sensing: Sensing,
-    actuation: Actuation,
     balance: Balance,
     policy: P,
     mode: Mode,
-    decision_ticks: u32,
     history: [f32; MAX_HISTORY],
     history_len: usize,
     ticks: u32,
     output: f32,
+    turn: f32,
     attitude: Option<Attitude>,
 }
 
 impl<P: PolicyFn> ControlLoop<P> {
-    /// A loop deciding every `decision_ticks` ticks with `history_len` past actions in the
-    /// policy's observation.
-    pub fn new(
-        sensing: Sensing,
-        actuation: Actuation,
-        balance: Balance,
-        policy: P,
-        decision_ticks: u32,
-        history_len: usize,
-    ) -> Result<Self, ConfigError> {
-        if decision_ticks == 0 {
-            return Err(ConfigError::new("control.decision_ticks", "at least 1"));
-        }
-        if history_len > MAX_HISTORY {
-            return Err(ConfigError::new("control.action_history", "at most 8"));
-        }
+    /// The loop `config` describes, with `policy` for [`Mode::Policy`]; refuses an unusable
+    /// configuration, naming the field. Starts in [`Mode::Pid`], zeroing the gyro.
+    pub fn from_config(config: &LoopConfig, policy: P) -> Result<Self, ConfigError> {
+        config.validate()?;
         Ok(Self {
-            sensing,
-            actuation,
-            balance,
+            config: *config,
+            sensing: Sensing::new(config.sensing)?,
+            balance: Balance::new(config.gains, config.estimator, config.decision_dt())?,
             policy,
             mode: Mode::Pid,
-            decision_ticks,
             history: [0.0; MAX_HISTORY],
-            history_len,
+            history_len: config.observation.history(),
             ticks: 0,
             output: 0.0,
+            turn: 0.0,
             attitude: None,
         })
+    }
+
+    /// The configuration the loop was built from.
+    pub fn config(&self) -> &LoopConfig {
+        &self.config
     }
 
     /// The active controller.
@@ -155,9 +169,9 @@ impl<P: PolicyFn> ControlLoop<P> {
         &self.balance
     }
 
-    /// The actuation mapping (dead zone, drive mode).
-    pub fn actuation(&self) -> &Actuation {
-        &self.actuation
+    /// The policy (e.g. to inspect or swap its state).
+    pub fn policy_mut(&mut self) -> &mut P {
+        &mut self.policy
     }
 
     /// The sensing pipeline.
@@ -165,9 +179,26 @@ impl<P: PolicyFn> ControlLoop<P> {
         &self.sensing
     }
 
+    /// The last attitude, once calibrated.
+    pub fn attitude(&self) -> Option<Attitude> {
+        self.attitude
+    }
+
     /// The last controller output.
     pub fn output(&self) -> f32 {
         self.output
+    }
+
+    /// The differential command added to the left motor and taken from the right one.
+    pub fn turn(&self) -> f32 {
+        self.turn
+    }
+
+    /// Sets the turn command (non-finite values are ignored, the result is clamped to [−1, 1]).
+    pub fn set_turn(&mut self, turn: f32) {
+        if turn.is_finite() {
+            self.turn = turn.clamp(-1.0, 1.0);
+        }
     }
 
     /// Forgets controller state and action history (e.g. after the motors were cut).
@@ -178,41 +209,120 @@ impl<P: PolicyFn> ControlLoop<P> {
         self.output = 0.0;
     }
 
-    /// One tick with the sample just read.
-    pub fn tick(&mut self, raw: &RawSample) -> Tick {
+    /// Starts over: controllers reset and the gyro zeroed again.
+    pub fn recalibrate(&mut self) {
+        self.reset_controllers();
+        self.sensing.recalibrate();
+        self.attitude = None;
+    }
+
+    /// Step 1 of a tick: processes the sample just read and says whether a decision is due.
+    #[inline]
+    pub fn sense(&mut self, raw: &RawSample) -> Sensed {
         let attitude = match self.sensing.update(raw) {
-            SensingOutput::Calibrating => return Tick::Calibrating,
+            SensingOutput::Calibrating => return Sensed::Calibrating,
             SensingOutput::Attitude(a) => a,
         };
         self.attitude = Some(attitude);
-        if self.ticks.is_multiple_of(self.decision_ticks) {
-            let u = match self.mode {
-                Mode::Pid => self.balance.update(attitude.pitch, attitude.pitch_rate),
-                Mode::Policy => {
-                    let mut obs = [0.0f32; 2 + MAX_HISTORY];
-                    obs[0] = attitude.pitch;
-                    obs[1] = attitude.pitch_rate;
-                    obs[2..2 + self.history_len].copy_from_slice(&self.history[..self.history_len]);
-                    let u = self.policy.act(&obs[..2 + self.history_len]).unwrap_or(0.0);
-                    // Keep the cascade's estimator current so a switch back starts from the truth.
-                    self.balance.observe(u, attitude.pitch_rate);
-                    u
-                }
-            };
-            let u = if u.is_finite() {
-                u.clamp(-1.0, 1.0)
-            } else {
-                0.0
-            };
-            if self.history_len > 0 {
-                self.history.copy_within(0..self.history_len - 1, 1);
-                self.history[0] = u;
-            }
-            self.output = u;
-        }
+        let decide = self.ticks.is_multiple_of(self.config.decision_ticks);
         self.ticks = self.ticks.wrapping_add(1);
+        if decide {
+            Sensed::Decide(attitude)
+        } else {
+            Sensed::Hold(attitude)
+        }
+    }
+
+    /// The observation at this decision, in the layout of [`LoopConfig::observation`], into
+    /// `obs` (at least that long); returns how many values it wrote. All zeros before the
+    /// first attitude.
+    pub fn observation(&self, obs: &mut [f32]) -> usize {
+        let a = self.attitude.unwrap_or_default();
+        let est = self.balance.estimator();
+        let features = self.config.observation.features();
+        for (o, f) in obs.iter_mut().zip(features) {
+            *o = match *f {
+                Feature::Pitch => a.pitch,
+                Feature::PitchRate => a.pitch_rate,
+                Feature::PastAction(k) => self.history[usize::from(k)],
+                Feature::EstimatedSpeed => est.speed(),
+                Feature::PositionError => est.position() - self.balance.position_setpoint(),
+                Feature::SpeedCommand => self.balance.speed_setpoint(),
+            };
+        }
+        features.len().min(obs.len())
+    }
+
+    /// Step 2, at a decision: takes `u` as the output (clamped to [−1, 1]; non-finite gives 0),
+    /// keeps the cascade's estimator current so a switch to PID starts from the truth, and
+    /// shifts the action history.
+    pub fn decide(&mut self, u: f32) {
+        let u = if u.is_finite() {
+            u.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        let rate = self.attitude.map_or(0.0, |a| a.pitch_rate);
+        self.balance.observe(u, rate);
+        self.record(u);
+    }
+
+    fn record(&mut self, u: f32) {
+        if self.history_len > 0 {
+            self.history.copy_within(0..self.history_len - 1, 1);
+            self.history[0] = u;
+        }
+        self.output = u;
+    }
+
+    /// Step 2 as the chip does it: the active controller (cascade or policy) decides.
+    pub fn decide_own(&mut self) {
+        let attitude = self.attitude.unwrap_or_default();
+        match self.mode {
+            Mode::Pid => {
+                let u = self.balance.update(attitude.pitch, attitude.pitch_rate);
+                let u = if u.is_finite() {
+                    u.clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
+                self.record(u);
+            }
+            Mode::Policy => {
+                let mut obs = [0.0f32; MAX_OBS];
+                let n = self.observation(&mut obs);
+                let u = self.policy.act(&obs[..n]).unwrap_or(0.0);
+                self.decide(u);
+            }
+        }
+    }
+
+    /// Step 3: the motor commands for the held output, with turn mixing (left `u + turn`, right
+    /// `u − turn`) and battery compensation at `battery_v` (none: no compensation).
+    pub fn commands(&self, battery_v: Option<f32>) -> (MotorCommand, MotorCommand) {
+        let v = self.config.nominal_battery_v;
+        let act = &self.config.actuation;
+        let side = |x: f32| {
+            let d = compensate(x.abs(), v, battery_v);
+            act.command(d.copysign(x))
+        };
+        (side(self.output + self.turn), side(self.output - self.turn))
+    }
+
+    /// One tick with the sample just read and the battery voltage, if one is wired.
+    pub fn tick(&mut self, raw: &RawSample, battery_v: Option<f32>) -> Tick {
+        let attitude = match self.sense(raw) {
+            Sensed::Calibrating => return Tick::Calibrating,
+            Sensed::Hold(a) => a,
+            Sensed::Decide(a) => {
+                self.decide_own();
+                a
+            }
+        };
+        let (left, right) = self.commands(battery_v);
         Tick::Drive {
-            command: self.actuation.command(self.output),
+            left,
+            right,
             output: self.output,
             attitude,
         }
@@ -222,9 +332,7 @@ impl<P: PolicyFn> ControlLoop<P> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::balance::{BalanceGains, SpeedEstimatorConfig};
-    use crate::pid::PidGains;
-    use crate::sensing::SensingConfig;
+    use crate::loop_config::tests::config;
 
     /// A policy that always answers the same.
     struct Constant(f32);
@@ -235,39 +343,7 @@ mod tests {
     }
 
     fn control(policy: f32) -> ControlLoop<Constant> {
-        let sensing = Sensing::new(SensingConfig {
-            zeroing_samples: 10,
-            ..SensingConfig::default()
-        })
-        .unwrap();
-        let balance = Balance::new(
-            BalanceGains {
-                pitch: PidGains {
-                    kp: 4.0,
-                    ki: 1.0,
-                    kd: 0.2,
-                },
-                speed: 0.9,
-                position: 0.0,
-                max_lean: 0.14,
-            },
-            SpeedEstimatorConfig {
-                full_speed: 20.0,
-                wheel_radius: 0.025,
-                time_constant: 0.05,
-            },
-            0.01,
-        )
-        .unwrap();
-        ControlLoop::new(
-            sensing,
-            Actuation::default(),
-            balance,
-            Constant(policy),
-            2,
-            2,
-        )
-        .unwrap()
+        ControlLoop::from_config(&config(2), Constant(policy)).unwrap()
     }
 
     fn still(pitch: f32) -> RawSample {
@@ -288,13 +364,13 @@ mod tests {
         let mut outputs = [0.0f32; 6];
         let mut k = 0;
         while k < 6 {
-            if let Tick::Drive { output, .. } = c.tick(&still(0.05)) {
+            if let Tick::Drive { output, .. } = c.tick(&still(0.05), None) {
                 outputs[k] = output;
                 k += 1;
             }
         }
         assert!(outputs.iter().all(|o| *o == 0.4));
-        assert_eq!(c.tick(&still(0.05)), c.tick(&still(0.05)));
+        assert_eq!(c.tick(&still(0.05), None), c.tick(&still(0.05), None));
     }
 
     #[test]
@@ -302,17 +378,79 @@ mod tests {
         let mut c = control(0.3);
         c.set_mode(Mode::Policy);
         for _ in 0..40 {
-            c.tick(&still(0.02));
+            c.tick(&still(0.02), None);
         }
         assert_eq!(c.output(), 0.3);
         c.set_mode(Mode::Pid);
         let mut first = None;
         while first.is_none() {
-            if let Tick::Drive { output, .. } = c.tick(&still(0.02)) {
+            if let Tick::Drive { output, .. } = c.tick(&still(0.02), None) {
                 first = Some(output);
             }
         }
         let jump = (first.unwrap() - 0.3).abs();
         assert!(jump < 0.02, "output jumped by {jump}");
+    }
+}
+
+#[cfg(test)]
+mod split_tests {
+    use super::*;
+    use crate::loop_config::tests::config;
+
+    struct Constant(f32);
+    impl PolicyFn for Constant {
+        fn act(&mut self, _: &[f32]) -> Option<f32> {
+            Some(self.0)
+        }
+    }
+
+    fn still() -> RawSample {
+        RawSample {
+            accel: [0, 800, 16000],
+            gyro: [3, -2, 1],
+        }
+    }
+
+    #[test]
+    fn sense_decide_commands_is_the_tick_with_the_action_from_outside() {
+        let mut chip = ControlLoop::from_config(&config(2), Constant(0.37)).unwrap();
+        let mut sim = ControlLoop::from_config(&config(2), Constant(0.0)).unwrap();
+        chip.set_mode(Mode::Policy);
+        sim.set_mode(Mode::Policy);
+        let (mut a, mut b) = ([0.0f32; MAX_OBS], [0.0f32; MAX_OBS]);
+        for _ in 0..60 {
+            let t = chip.tick(&still(), Some(7.0));
+            let s = sim.sense(&still());
+            if let Sensed::Decide(_) = s {
+                assert_eq!(sim.observation(&mut b), 4);
+                sim.decide(0.37);
+            }
+            match t {
+                Tick::Calibrating => assert_eq!(s, Sensed::Calibrating),
+                Tick::Drive { left, right, .. } => {
+                    assert_eq!((left, right), sim.commands(Some(7.0)));
+                    chip.observation(&mut a);
+                    sim.observation(&mut b);
+                    assert_eq!(a, b);
+                }
+            }
+        }
+        assert_eq!(b[2], 0.37);
+    }
+
+    #[test]
+    fn turn_is_mixed_differentially_and_the_battery_compensated() {
+        let mut c = ControlLoop::from_config(&config(0), Constant(0.0)).unwrap();
+        c.set_mode(Mode::Policy);
+        while !matches!(c.sense(&still()), Sensed::Decide(_)) {}
+        c.decide(0.5);
+        c.set_turn(0.1);
+        let (l, r) = c.commands(None);
+        assert!(l.signed_duty() > r.signed_duty());
+        let (l2, _) = c.commands(Some(6.0));
+        assert!(l2.duty > l.duty, "a sagging battery gets more duty");
+        c.set_turn(f32::NAN);
+        assert_eq!(c.turn(), 0.1);
     }
 }

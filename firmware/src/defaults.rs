@@ -1,7 +1,8 @@
-//! The shipped settings the chip boots with, kept here once so the board glue and the simulator
-//! agree (a workspace test checks them against `configs/control.toml` and the Table 1 robot).
+//! The shipped PID gains, kept here once: the trainer writes them into every policy's
+//! [`crate::LoopConfig`], so the board runs them from the exported `LOOP` (a workspace test
+//! checks them against `configs/control.toml`).
 
-use crate::balance::{BalanceGains, SpeedEstimatorConfig};
+use crate::balance::BalanceGains;
 use crate::pid::PidGains;
 
 /// The PID cascade `epersist tune-pid --seed 0` found (README, "Classical control").
@@ -15,12 +16,4 @@ pub const SHIPPED_GAINS: BalanceGains = BalanceGains {
     position: 0.000_198_657_06,
     // 8°.
     max_lean: 0.139_626_34,
-};
-
-/// The encoderless speed estimate for the Table 1 robot with the documented motor assumptions
-/// (`epersist_env::robot::motor::speed_estimator_config` of the default parameters).
-pub const TABLE1_ESTIMATOR: SpeedEstimatorConfig = SpeedEstimatorConfig {
-    full_speed: 17.911_703,
-    wheel_radius: 0.025,
-    time_constant: 0.055_380_74,
 };

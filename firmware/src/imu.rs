@@ -9,6 +9,8 @@ use crate::units::{STANDARD_GRAVITY, deg_to_rad};
 
 /// Accelerometer full-scale range (register `ACCEL_CONFIG`, bits `AFS_SEL`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum AccelRange {
     /// ±2 g, 16384 LSB/g (the power-on default).
     #[default]
@@ -45,6 +47,8 @@ impl AccelRange {
 
 /// Gyroscope full-scale range (register `GYRO_CONFIG`, bits `FS_SEL`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum GyroRange {
     /// ±250 °/s, 131 LSB/(°/s) (the power-on default).
     #[default]

@@ -37,6 +37,8 @@ pub mod reg {
 
 /// Digital low-pass filter setting (`CONFIG.DLPF_CFG`), gyro bandwidth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum Dlpf {
     /// 260 Hz accel / 256 Hz gyro (filter off).
     Hz260 = 0,
@@ -54,6 +56,34 @@ pub enum Dlpf {
     Hz5 = 6,
 }
 
+impl Dlpf {
+    /// Accelerometer bandwidth, Hz (register map rev. 4.2, `CONFIG` table).
+    pub const fn accel_hz(self) -> f32 {
+        match self {
+            Self::Hz260 => 260.0,
+            Self::Hz188 => 184.0,
+            Self::Hz98 => 94.0,
+            Self::Hz42 => 44.0,
+            Self::Hz20 => 21.0,
+            Self::Hz10 => 10.0,
+            Self::Hz5 => 5.0,
+        }
+    }
+
+    /// Gyroscope bandwidth, Hz (same table).
+    pub const fn gyro_hz(self) -> f32 {
+        match self {
+            Self::Hz260 => 256.0,
+            Self::Hz188 => 188.0,
+            Self::Hz98 => 98.0,
+            Self::Hz42 => 42.0,
+            Self::Hz20 => 20.0,
+            Self::Hz10 => 10.0,
+            Self::Hz5 => 5.0,
+        }
+    }
+}
+
 /// How the chip is set up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Mpu6050Config {
@@ -67,6 +97,22 @@ pub struct Mpu6050Config {
     pub sample_rate_divider: u8,
     /// Offsets written to the offset registers (default: the paper's Table 2).
     pub offsets: OffsetRegisters,
+}
+
+impl Mpu6050Config {
+    /// The chip set up as `sensing` expects it: its ranges and low-pass filter, one sample per
+    /// control tick (`sensing.dt`, from 1 kHz with the DLPF on), and the Table 2 offsets (this
+    /// chip's calibration, not part of the loop contract).
+    pub fn for_sensing(sensing: &crate::sensing::SensingConfig) -> Self {
+        let per_tick = libm::roundf(sensing.dt * 1000.0).clamp(1.0, 256.0);
+        Self {
+            accel_range: sensing.accel_range,
+            gyro_range: sensing.gyro_range,
+            dlpf: sensing.dlpf,
+            sample_rate_divider: (per_tick - 1.0) as u8,
+            offsets: OffsetRegisters::PAPER,
+        }
+    }
 }
 
 impl Default for Mpu6050Config {

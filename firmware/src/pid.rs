@@ -10,6 +10,7 @@ use crate::error::{ConfigError, check_range};
 
 /// PID gains: output units per radian, per radian·second, per radian/second.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct PidGains {
     /// Proportional gain Kp.
     pub kp: f32,

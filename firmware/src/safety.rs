@@ -13,8 +13,11 @@
 //! - no command on the link for `command_timeout_ticks` stops moving (speed and turn setpoints
 //!   return to zero) but keeps balancing — cutting the motors of a balancing robot drops it.
 
+use crate::error::{ConfigError, check_range};
+
 /// Supervisor settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SafetyConfig {
     /// Tilt cut-off, degrees.
     pub cutoff_deg: f32,
@@ -35,19 +38,71 @@ pub struct SafetyConfig {
 }
 
 impl Default for SafetyConfig {
-    /// 200 Hz loop: 0.5 s upright hold, 100 ms frozen sensor, 2 periods of lateness, 1 s link
-    /// timeout; 2S Li-ion: cut at 6.4 V (3.2 V/cell), re-arm at 6.8 V.
+    /// The limits at the 200 Hz loop ([`Self::at_tick`] of 5 ms).
     fn default() -> Self {
+        Self::at_tick(0.005)
+    }
+}
+
+impl SafetyConfig {
+    /// The limits for a loop ticking every `dt` seconds: 0.5 s upright hold, 100 ms frozen
+    /// sensor, 2 periods of lateness, 1 s link timeout; 2S Li-ion: cut at 6.4 V (3.2 V/cell),
+    /// re-arm at 6.8 V.
+    pub fn at_tick(dt: f32) -> Self {
+        let ticks = |s: f32| (libm::roundf(s / dt) as u32).max(1);
         Self {
             cutoff_deg: 45.0,
             rearm_deg: 5.0,
-            rearm_ticks: 100,
-            stale_ticks: 20,
-            max_tick_gap_us: 10_000,
-            command_timeout_ticks: 200,
+            rearm_ticks: ticks(0.5),
+            stale_ticks: ticks(0.1),
+            max_tick_gap_us: libm::roundf(2.0 * dt * 1e6) as u32,
+            command_timeout_ticks: ticks(1.0),
             undervoltage_v: 6.4,
             rearm_v: 6.8,
         }
+    }
+
+    /// Checks the limits; the error names the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range(
+            self.cutoff_deg,
+            1.0,
+            90.0,
+            "safety.cutoff_deg",
+            "in [1, 90] degrees",
+        )?;
+        check_range(
+            self.rearm_deg,
+            0.1,
+            self.cutoff_deg,
+            "safety.rearm_deg",
+            "in [0.1, cutoff_deg] degrees",
+        )?;
+        for (v, field) in [
+            (self.rearm_ticks, "safety.rearm_ticks"),
+            (self.stale_ticks, "safety.stale_ticks"),
+            (self.max_tick_gap_us, "safety.max_tick_gap_us"),
+            (self.command_timeout_ticks, "safety.command_timeout_ticks"),
+        ] {
+            if v == 0 {
+                return Err(ConfigError::new(field, "at least 1"));
+            }
+        }
+        check_range(
+            self.undervoltage_v,
+            0.0,
+            100.0,
+            "safety.undervoltage_v",
+            "in [0, 100] V",
+        )?;
+        check_range(
+            self.rearm_v,
+            self.undervoltage_v,
+            100.0,
+            "safety.rearm_v",
+            "in [undervoltage_v, 100] V",
+        )?;
+        Ok(())
     }
 }
 

@@ -8,14 +8,19 @@ use crate::error::ConfigError;
 use crate::filter::ComplementaryFilter;
 use crate::gyro_zero::{GyroZeroing, ZeroingStatus};
 use crate::imu::{AccelRange, GyroRange, ImuScale, RawSample};
+use crate::mpu6050::Dlpf;
 
 /// Everything the sensing pipeline is configured by.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SensingConfig {
     /// Accelerometer full-scale range (default ±2 g).
     pub accel_range: AccelRange,
     /// Gyroscope full-scale range (default ±250 °/s).
     pub gyro_range: GyroRange,
+    /// The chip's digital low-pass filter (default `DLPF_CFG` 3: 44 Hz accel, 42 Hz gyro); the
+    /// driver programs it and the simulator's IMU model filters with it.
+    pub dlpf: Dlpf,
     /// How the chip is mounted (default: the paper's eq. 5, X along the axle).
     pub axes: AxisMap,
     /// Complementary filter gyro weight α (default [`ComplementaryFilter::DEFAULT_ALPHA`]).
@@ -33,6 +38,7 @@ impl Default for SensingConfig {
         Self {
             accel_range: AccelRange::default(),
             gyro_range: GyroRange::default(),
+            dlpf: Dlpf::Hz42,
             axes: AxisMap::default(),
             alpha: ComplementaryFilter::DEFAULT_ALPHA,
             dt: 0.005,
@@ -83,6 +89,12 @@ impl Sensing {
         }
         if config.zeroing_samples == 0 {
             return Err(ConfigError::new("sensing.zeroing_samples", "at least 1"));
+        }
+        if !(config.dt.is_finite() && config.dt > 0.0 && config.dt <= 0.1) {
+            return Err(ConfigError::new(
+                "sensing.dt",
+                "a tick period in (0, 0.1] s",
+            ));
         }
         if config.zeroing_max_spread < 0 {
             return Err(ConfigError::new("sensing.zeroing_max_spread", "at least 0"));

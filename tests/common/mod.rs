@@ -5,12 +5,10 @@
 
 use std::path::PathBuf;
 
-use epersist_env::robot::motor::speed_estimator_config;
 use epersist_env::{RobotEnvConfig, TwsbrEnv};
 use epersist_export::Checkpoint;
-use epersist_firmware::{Actuation, Balance, ControlLoop, DriveMode, Mode, PolicyFn, Sensing};
+use epersist_firmware::{ControlLoop, LoopConfig, Mode, PolicyFn};
 use epersist_trainer::config::TrainConfig;
-use epersist_trainer::control::ControlConfig;
 
 /// The committed reference checkpoint.
 pub fn reference() -> Checkpoint {
@@ -29,24 +27,22 @@ pub fn start(i: u64) -> (u64, f32) {
     (9_000 + i, (-10.0 + 20.0 * i as f32 / 19.0).to_radians())
 }
 
-/// The firmware's control loop for `env` with the shipped PID gains and `policy`, in `mode`.
+/// The firmware's control loop for `env`, built from the environment's own loop contract (the
+/// one a policy trained there exports), with `policy`, in `mode`.
 pub fn control_loop<P: PolicyFn>(env: &TwsbrEnv, policy: P, mode: Mode) -> ControlLoop<P> {
-    let cfg = env.config();
-    let balance = Balance::new(
-        ControlConfig::default().pid.gains(),
-        speed_estimator_config(&cfg.robot),
-        cfg.control_dt * cfg.decision_ticks as f32,
-    )
-    .unwrap();
-    let mut ctl = ControlLoop::new(
-        Sensing::new(*env.sensing().config()).unwrap(),
-        Actuation::new(cfg.dead_zone_compensation, DriveMode::from(cfg.drive_mode)).unwrap(),
-        balance,
-        policy,
-        cfg.decision_ticks,
-        cfg.action_history,
-    )
-    .unwrap();
+    control_loop_with(env, policy, mode, |_| {})
+}
+
+/// [`control_loop`] with the contract changed by `edit` first (e.g. a wider arming band).
+pub fn control_loop_with<P: PolicyFn>(
+    env: &TwsbrEnv,
+    policy: P,
+    mode: Mode,
+    edit: impl FnOnce(&mut LoopConfig),
+) -> ControlLoop<P> {
+    let mut contract = *env.loop_config();
+    edit(&mut contract);
+    let mut ctl = ControlLoop::from_config(&contract, policy).unwrap();
     ctl.set_mode(mode);
     ctl
 }

@@ -29,6 +29,12 @@ pub enum Command {
     Eval(crate::evaluate::EvalArgs),
     /// Export a checkpoint as fixed-point Rust source for the firmware.
     Export(crate::export_cmd::ExportArgs),
+    /// Rewrite older checkpoints in the current format (in place, atomically).
+    Upgrade {
+        /// Checkpoint files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
     /// The paper's model analysis (eq. 3–4), our wheeled model, closed-loop poles and responses.
     Analyze(crate::analyze::AnalyzeArgs),
     /// Tune the shipped PID cascade's gains in simulation; writes a control file.
@@ -153,6 +159,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eval(args) => crate::evaluate::eval(&args).map(|_| ()),
+        Command::Upgrade { files } => crate::checkpoint::upgrade_files(&files),
         Command::Export(args) => crate::export_cmd::export(&args).map(|_| ()),
         Command::Analyze(args) => crate::analyze::analyze(&args).map(|_| ()),
         Command::TunePid(args) => crate::tune::tune(&args).map(|_| ()),

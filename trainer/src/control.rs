@@ -1,7 +1,8 @@
 //! Controllers `eval` drives on the same episodes: the shipped PID cascade, the paper's PID gains,
-//! LQR, and trained policies. All of them see only what the firmware sees: the observation's
-//! filtered pitch and zeroed gyro rate (policies also their action history), never the
-//! simulator's truth.
+//! LQR, and trained policies. All of them run through the firmware's own control loop, which the
+//! robot environment steps: the cascades are that loop's [`Balance`] deciding by itself; LQR and
+//! policies give it their action, computed from what the firmware computes (its observation and
+//! its speed estimator), never the simulator's truth.
 
 use std::path::{Path, PathBuf};
 
@@ -10,7 +11,9 @@ use epersist_env::robot::motor::speed_estimator_config;
 use epersist_env::robot::wheeled::linearize;
 use epersist_env::{RobotEnvConfig, RobotParams};
 use epersist_export::{Checkpoint, Policy};
-use epersist_firmware::{Balance, BalanceGains, PidGains, SpeedEstimator};
+#[cfg(doc)]
+use epersist_firmware::SpeedEstimator;
+use epersist_firmware::{Balance, BalanceGains, PidGains};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -20,8 +23,14 @@ use crate::lqr::Lqr;
 pub trait Controller: Send {
     /// Forgets everything from the previous episode.
     fn reset(&mut self);
-    /// The action for `obs`.
-    fn act(&mut self, obs: &[f32], action: &mut [f32]);
+    /// Gains for the firmware loop's own PID cascade, for controllers that are that cascade:
+    /// the environment's loop then decides by itself and [`Self::act`] is not called.
+    fn cascade(&self) -> Option<BalanceGains> {
+        None
+    }
+    /// The action for `obs`, with the firmware loop's `[speed, position]` estimate (robot
+    /// environments).
+    fn act(&mut self, obs: &[f32], estimate: Option<[f32; 2]>, action: &mut [f32]);
 }
 
 /// The shipped PID cascade's gains (`[pid]` in a control file); the output is the controller
@@ -186,7 +195,8 @@ impl ControllerSpec {
                         "unknown controller `{other}`: expected pid, pid:paper, lqr or a checkpoint file (no such file)"
                     );
                 }
-                let checkpoint = Box::new(Checkpoint::load(&path).context("loading controller")?);
+                let checkpoint =
+                    Box::new(crate::checkpoint::load(&path).context("loading controller")?);
                 Self::Checkpoint { path, checkpoint }
             }
         })
@@ -208,36 +218,38 @@ pub fn decision_dt(sim: &RobotEnvConfig) -> f32 {
     sim.control_dt * sim.decision_ticks as f32
 }
 
-/// The shipped PID cascade on the robot observation `[pitch, rate, …]`.
+/// The firmware's PID cascade with `gains`, run by the environment's own loop.
 #[derive(Debug, Clone)]
 pub struct PidController {
-    balance: Balance,
+    gains: BalanceGains,
 }
 
 impl PidController {
-    /// The cascade with `gains` for the nominal robot of `sim`.
+    /// The cascade with `gains` (checked as the firmware checks them, for the nominal robot of
+    /// `sim`).
     pub fn new(gains: BalanceGains, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
-        let est = speed_estimator_config(&sim.robot);
-        let balance =
-            Balance::new(gains, est, decision_dt(sim)).map_err(|e| anyhow::anyhow!("{e}"))?;
-        Ok(Self { balance })
+        Balance::new(gains, speed_estimator_config(&sim.robot), decision_dt(sim))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(Self { gains })
     }
 }
 
 impl Controller for PidController {
-    fn reset(&mut self) {
-        self.balance.reset();
+    fn reset(&mut self) {}
+    fn cascade(&self) -> Option<BalanceGains> {
+        Some(self.gains)
     }
-    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
-        action[0] = self.balance.update(obs[0], obs[1]);
+    fn act(&mut self, _: &[f32], _: Option<[f32; 2]>, action: &mut [f32]) {
+        // Never called: the loop's cascade decides.
+        action[0] = 0.0;
     }
 }
 
-/// LQR state feedback on `[filtered pitch, gyro rate, estimated position, estimated speed]`.
+/// LQR state feedback on `[filtered pitch, gyro rate, estimated position, estimated speed]`,
+/// the estimates being the firmware loop's own (the PID cascade's [`SpeedEstimator`]).
 #[derive(Debug, Clone)]
 pub struct LqrController {
     k: [f32; 4],
-    estimator: SpeedEstimator,
 }
 
 /// The LQR design for the nominal robot of `sim`, at its decision period.
@@ -253,13 +265,9 @@ pub fn design_lqr(params: &RobotParams, dt: f32, weights: &LqrConfig) -> anyhow:
 impl LqrController {
     /// LQR with `weights` for the nominal robot of `sim`.
     pub fn new(weights: &LqrConfig, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
-        let dt = decision_dt(sim);
-        let l = design_lqr(&sim.robot, dt, weights)?;
-        let est = SpeedEstimator::new(speed_estimator_config(&sim.robot), dt)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let l = design_lqr(&sim.robot, decision_dt(sim), weights)?;
         Ok(Self {
             k: std::array::from_fn(|j| l.k[(0, j)] as f32),
-            estimator: est,
         })
     }
 
@@ -270,24 +278,17 @@ impl LqrController {
 }
 
 impl Controller for LqrController {
-    fn reset(&mut self) {
-        self.estimator.reset();
-    }
-    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
-        let x = [
-            obs[0],
-            obs[1],
-            self.estimator.position(),
-            self.estimator.speed(),
-        ];
+    fn reset(&mut self) {}
+    fn act(&mut self, obs: &[f32], estimate: Option<[f32; 2]>, action: &mut [f32]) {
+        let [speed, position] = estimate.unwrap_or_default();
+        let x = [obs[0], obs[1], position, speed];
         let u = -self.k.iter().zip(x).map(|(k, x)| k * x).sum::<f32>();
-        let u = if u.is_finite() {
+        // The loop clamps it too; clamped here so the trace records what was applied.
+        action[0] = if u.is_finite() {
             u.clamp(-1.0, 1.0)
         } else {
             0.0
         };
-        self.estimator.update(u, obs[1]);
-        action[0] = u;
     }
 }
 
@@ -297,7 +298,7 @@ pub struct PolicyController(pub Policy);
 
 impl Controller for PolicyController {
     fn reset(&mut self) {}
-    fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+    fn act(&mut self, obs: &[f32], _: Option<[f32; 2]>, action: &mut [f32]) {
         self.0.act(obs, action);
     }
 }

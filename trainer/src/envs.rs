@@ -2,6 +2,7 @@
 
 use epersist_env::robot::Plant;
 use epersist_env::{CartPole, Env, EnvError, RobotEnv, RobotEnvConfig, TwsbrEnv, WheeledEnv};
+use epersist_firmware::{BalanceGains, LoopConfig, Mode};
 
 use crate::config::EnvName;
 
@@ -58,6 +59,23 @@ pub trait SimEnv: Env + Clone {
     -> Result<(), EnvError>;
     /// The robot configuration, for controllers that need the robot model.
     fn robot(&self) -> Option<&RobotEnvConfig>;
+    /// The loop contract of a robot environment (what a policy trained here runs in on the chip).
+    fn loop_config(&self) -> Option<LoopConfig> {
+        None
+    }
+    /// The firmware loop's encoderless speed (m/s) and position (m) estimates, robot envs only.
+    fn estimate(&self) -> Option<[f32; 2]> {
+        None
+    }
+    /// The controller output the last step applied (robot envs: the firmware loop's).
+    fn applied(&self) -> Option<f32> {
+        None
+    }
+    /// Hands every decision to the firmware loop's own PID cascade with `gains` (the action
+    /// passed to `step` is then ignored); robot envs only.
+    fn use_cascade(&mut self, _gains: BalanceGains) -> anyhow::Result<()> {
+        anyhow::bail!("the PID cascade controls the robot environments (twsbr, wheeled) only")
+    }
 }
 
 impl SimEnv for CartPole {
@@ -136,6 +154,21 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
     }
     fn robot(&self) -> Option<&RobotEnvConfig> {
         Some(self.config())
+    }
+    fn loop_config(&self) -> Option<LoopConfig> {
+        Some(*RobotEnv::loop_config(self))
+    }
+    fn estimate(&self) -> Option<[f32; 2]> {
+        let e = self.control().balance().estimator();
+        Some([e.speed(), e.position()])
+    }
+    fn applied(&self) -> Option<f32> {
+        Some(self.control().output())
+    }
+    fn use_cascade(&mut self, gains: BalanceGains) -> anyhow::Result<()> {
+        self.set_gains(gains)?;
+        self.set_mode(Mode::Pid);
+        Ok(())
     }
 }
 

@@ -100,6 +100,9 @@ where
             let mut env = make();
             let mut ctl = controller();
             ctl.reset();
+            if let Some(gains) = ctl.cascade() {
+                env.use_cascade(gains)?;
+            }
             let mut obs = vec![0.0; env.observation_space().dim()];
             let mut action = vec![0.0; env.action_space().flat_dim()];
             env.begin(seed, spec.scenario, &mut obs)?;
@@ -119,11 +122,12 @@ where
             record(&mut trace, &env, 0, 0.0);
             loop {
                 env.disturb(seed, spec.scenario, len)?;
-                ctl.act(&obs, &mut action);
+                ctl.act(&obs, env.estimate(), &mut action);
                 let s = env.step(&action, &mut obs)?;
                 ret += f64::from(s.reward);
                 len += 1;
-                record(&mut trace, &env, len, f64::from(action[0]));
+                let u = env.applied().unwrap_or(action[0]);
+                record(&mut trace, &env, len, f64::from(u));
                 if s.done() {
                     let drift_m = f64::from(env.position().unwrap_or(0.0).abs());
                     let metrics = EpisodeMetrics::of(&trace, from, s.terminated);

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use epersist_export::quantize::{
-    LoopSpec, QFormat, Quantized, action_errors, firmware_source, fnv1a64, quantize,
+    QFormat, Quantized, action_errors, firmware_source, fnv1a64, loop_of, quantize,
 };
 use epersist_export::{Checkpoint, Policy};
 use rayon::prelude::*;
@@ -55,6 +55,9 @@ pub struct ExportReport {
     pub ram_bytes: usize,
     /// Multiply-accumulates per inference.
     pub macs: usize,
+    /// The loop contract the chip will run (the exported `LOOP`).
+    #[serde(rename = "loop")]
+    pub loop_config: epersist_firmware::LoopConfig,
 }
 
 /// Observations of the float policy's rollouts, one episode per seed.
@@ -124,8 +127,9 @@ pub fn export_source(
     episodes: u32,
 ) -> anyhow::Result<(String, Quantized, ExportReport)> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let ck = Checkpoint::from_bytes(&bytes, path)?;
-    let spec = LoopSpec::of(&ck).with_context(|| format!("{}", path.display()))?;
+    let ck = crate::checkpoint::upgrade(Checkpoint::from_bytes(&bytes, path)?)
+        .with_context(|| format!("{}", path.display()))?;
+    let contract = loop_of(&ck).with_context(|| format!("{}", path.display()))?;
     let calib = rollout_states(&ck, path, EXPORT_SEED_OFFSET, episodes)?;
     let held_out = rollout_states(
         &ck,
@@ -139,7 +143,7 @@ pub fn export_source(
     let (max, mean) = action_errors(&q, &policy, &held_out);
     let source = firmware_source(
         &q,
-        &spec,
+        &contract,
         fnv1a64(&bytes),
         &format!(
             "{} rollout states of {episodes} episodes (seeds from {EXPORT_SEED_OFFSET})",
@@ -155,6 +159,7 @@ pub fn export_source(
         flash_bytes: q.flash_bytes(),
         ram_bytes: q.ram_bytes(),
         macs: q.macs(),
+        loop_config: contract,
     };
     Ok((source, q, report))
 }

@@ -2,6 +2,7 @@
 
 pub mod analyze;
 pub mod bench;
+pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod control;

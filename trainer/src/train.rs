@@ -190,7 +190,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     let max_return = probe.max_episode_return();
     let (mut agent, mut state) = if opts.resume {
         let path = dir.join("latest.safetensors");
-        let ck = Checkpoint::load(&path).context("resuming")?;
+        let ck = crate::checkpoint::load(&path).context("resuming")?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;
         let state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
@@ -228,13 +228,15 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             .progress_chars("=> "),
     );
 
+    let loop_config = probe.loop_config();
     let save = |agent: &A2c, state: &TrainerState, name: &str| -> anyhow::Result<()> {
-        let ck: Checkpoint = agent.to_checkpoint(
+        let mut ck: Checkpoint = agent.to_checkpoint(
             cfg.env.as_str(),
             max_return,
             config_json.clone(),
             serde_json::to_value(state)?,
         );
+        ck.meta.loop_config = loop_config;
         let path = dir.join(format!("{name}.safetensors"));
         ck.save(&path)
             .with_context(|| format!("saving checkpoint {}", path.display()))

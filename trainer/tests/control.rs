@@ -192,17 +192,11 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
 }
 
 #[test]
-fn the_firmware_defaults_are_the_shipped_gains_and_the_table_1_estimator() {
-    use epersist_firmware::defaults::{SHIPPED_GAINS, TABLE1_ESTIMATOR};
+fn the_loop_contract_carries_the_shipped_gains_and_the_table_1_estimator() {
+    use epersist_firmware::defaults::SHIPPED_GAINS;
     assert_eq!(ControlConfig::default().pid.gains(), SHIPPED_GAINS);
-    let e = speed_estimator_config(&epersist_env::RobotParams::default());
-    assert!(
-        (e.full_speed - TABLE1_ESTIMATOR.full_speed).abs() < 1e-4,
-        "{e:?}"
-    );
-    assert_eq!(e.wheel_radius, TABLE1_ESTIMATOR.wheel_radius);
-    assert!(
-        (e.time_constant - TABLE1_ESTIMATOR.time_constant).abs() < 1e-6,
-        "{e:?}"
-    );
+    let sim = epersist_env::RobotEnvConfig::default();
+    let contract = epersist_env::robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
+    assert_eq!(contract.estimator, speed_estimator_config(&sim.robot));
+    assert_eq!(contract.gains, SHIPPED_GAINS);
 }

@@ -128,11 +128,110 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
     assert!(e.contains("q3"), "{e}");
     let e = embed_source(&dir.join("none.safetensors"), None).unwrap_err();
     assert!(e.contains("none.safetensors"), "{e}");
-    // A checkpoint that observes encoders cannot run on the robot.
+    // A policy that reads more than the firmware loop computes (simulated encoders) cannot
+    // run on the robot.
     let mut ck = Checkpoint::load(&reference()).unwrap();
-    ck.meta.config["sim"]["encoders"] = serde_json::Value::Bool(true);
+    let mut contract = ck.meta.loop_config.unwrap();
+    contract.observation = epersist_firmware::Observation::standard(0);
+    ck.meta.loop_config = Some(contract);
     let p = dir.join("enc.safetensors");
     std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
     let e = embed_source(&p, None).unwrap_err();
-    assert!(e.contains("encoders"), "{e}");
+    assert!(
+        e.contains("encoders") && e.contains("enc.safetensors"),
+        "{e}"
+    );
+    // A build script cannot derive a version 1 file's contract: it says how to convert it.
+    let p = dir.join("v1.safetensors");
+    std::fs::write(
+        &p,
+        as_version_1(&Checkpoint::load(&reference()).unwrap())
+            .to_bytes()
+            .unwrap(),
+    )
+    .unwrap();
+    let e = embed_source(&p, None).unwrap_err();
+    assert!(
+        e.contains("epersist upgrade") && e.contains("v1.safetensors"),
+        "{e}"
+    );
+    // An exported file whose loop contract was damaged fails the build, naming it.
+    let text = std::fs::read_to_string(&reference_rs).unwrap();
+    let bad = dir.join("bad.q15.rs");
+    std::fs::write(&bad, text.replacen("0x4c430001", "0x4c430002", 1)).unwrap();
+    let e = embed_source(&bad, None).unwrap_err();
+    assert!(e.contains("bad.q15.rs") && e.contains("LOOP_WORDS"), "{e}");
+}
+
+/// `ck` as format version 1 wrote it: no typed loop, the DLPF as `sim.imu.dlpf_hz`.
+fn as_version_1(ck: &Checkpoint) -> Checkpoint {
+    let mut v1 = ck.clone();
+    v1.meta.format_version = 1;
+    v1.meta.loop_config = None;
+    let sim = v1.meta.config["sim"].as_object_mut().unwrap();
+    assert_eq!(sim.remove("dlpf"), Some(serde_json::json!("hz42")));
+    sim["imu"]["dlpf_hz"] = serde_json::json!(44.0);
+    v1
+}
+
+#[test]
+fn a_version_1_checkpoint_converts_exactly_to_the_committed_version_2_reference() {
+    let v2 = Checkpoint::load(&reference()).unwrap();
+    assert_eq!(v2.meta.format_version, 2);
+    let v1 = as_version_1(&v2);
+    let dir = tmp("upgrade");
+    let p = dir.join("old.safetensors");
+    std::fs::write(&p, v1.to_bytes().unwrap()).unwrap();
+    assert_eq!(Checkpoint::load(&p).unwrap().meta.format_version, 1);
+    // In memory, on every load path.
+    assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v2);
+    // On disk: rewritten in place, then left alone.
+    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    assert_eq!(Checkpoint::load(&p).unwrap(), v2);
+    let once = std::fs::read(&p).unwrap();
+    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    assert_eq!(std::fs::read(&p).unwrap(), once);
+    // A DLPF bandwidth no MPU6050 setting has is refused, naming the key; the file is kept.
+    let mut odd = v1.clone();
+    odd.meta.config["sim"]["imu"]["dlpf_hz"] = serde_json::json!(50.0);
+    let q = dir.join("odd.safetensors");
+    let bytes = odd.to_bytes().unwrap();
+    std::fs::write(&q, &bytes).unwrap();
+    let e = format!(
+        "{:#}",
+        epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&q)).unwrap_err()
+    );
+    assert!(
+        e.contains("sim.imu.dlpf_hz") && e.contains("odd.safetensors"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&q).unwrap(), bytes);
+}
+
+#[test]
+fn the_report_shows_the_loop_the_chip_will_run() {
+    let dir = tmp("loop");
+    let args = ExportArgs {
+        checkpoint: reference(),
+        format: QFormat::Q15,
+        out: Some(dir.join("p.rs")),
+        report: true,
+        episodes: 2,
+    };
+    let r = export(&args).unwrap();
+    let json = serde_json::to_value(&r).unwrap();
+    let l = &json["loop"];
+    assert_eq!(l["decision_ticks"], 2);
+    assert_eq!(l["actuation"]["drive_mode"], "brake");
+    assert_eq!(l["sensing"]["dlpf"], "hz42");
+    assert_eq!(l["observation"][0], "pitch");
+    let source = std::fs::read_to_string(dir.join("p.rs")).unwrap();
+    assert_eq!(
+        epersist_export::embed::loop_from_source(&source).unwrap(),
+        Checkpoint::load(&reference())
+            .unwrap()
+            .meta
+            .loop_config
+            .unwrap()
+    );
 }

@@ -1,31 +1,12 @@
 //! Settings of the robot environments: timing, observation, reward, randomisation.
 
 use epersist_firmware::DriveMode;
+use epersist_firmware::mpu6050::Dlpf;
 use serde::{Deserialize, Serialize};
 
 use super::imu::ImuParams;
 use super::params::RobotParams;
 use super::rapier_plant::PhysicsSettings;
-
-/// Which way the L298N is driven (the firmware's [`DriveMode`], as a config value).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum DriveModeName {
-    /// PWM on the input pins: the motor brakes in the off-phase (linear, strongly damped).
-    #[default]
-    Brake,
-    /// PWM on the enable pin: the motor coasts in the off-phase.
-    Coast,
-}
-
-impl From<DriveModeName> for DriveMode {
-    fn from(m: DriveModeName) -> Self {
-        match m {
-            DriveModeName::Brake => DriveMode::Brake,
-            DriveModeName::Coast => DriveMode::Coast,
-        }
-    }
-}
 
 /// Reward weights. Per decision `r = clamp(1 − w_p·(θ/θ_max)² − w_v·min((v/v_s)², 1) − w_u·u² −
 /// w_Δu·(u − u_prev)², 0, 1)`, with θ the true pitch, v the true forward speed (drift) and u the
@@ -121,14 +102,18 @@ pub struct RobotEnvConfig {
     pub action_history: usize,
     /// Add wheel speed and position (a robot with wheel encoders; the paper's has none).
     pub encoders: bool,
-    /// L298N drive mode, shared with the firmware.
-    pub drive_mode: DriveModeName,
+    /// L298N drive mode, shared with the firmware: `"brake"` (PWM on IN1–IN4) or `"coast"`
+    /// (PWM on ENA/ENB); it is wiring, so the board's build checks it.
+    pub drive_mode: DriveMode,
     /// The firmware's dead-zone compensation duty.
     pub dead_zone_compensation: f32,
     /// Complementary filter α.
     pub filter_alpha: f32,
     /// Gyro zeroing samples at each episode's start (the robot held still).
     pub zeroing_samples: u16,
+    /// The MPU6050's digital low-pass filter (`DLPF_CFG`), as the firmware programs it and the
+    /// IMU model filters: `"hz42"` (44 Hz accel, 42 Hz gyro, ≈ 5 ms delay) by default.
+    pub dlpf: Dlpf,
     /// Reward weights.
     pub reward: RewardConfig,
     /// Domain randomisation.
@@ -149,10 +134,11 @@ impl Default for RobotEnvConfig {
             start_pitch_deg: 10.0,
             action_history: 2,
             encoders: false,
-            drive_mode: DriveModeName::Brake,
+            drive_mode: DriveMode::Brake,
             dead_zone_compensation: epersist_firmware::Actuation::DEFAULT_DEAD_ZONE,
             filter_alpha: epersist_firmware::ComplementaryFilter::DEFAULT_ALPHA,
             zeroing_samples: epersist_firmware::GyroZeroing::DEFAULT_SAMPLES,
+            dlpf: epersist_firmware::SensingConfig::default().dlpf,
             reward: RewardConfig::default(),
             randomize: Randomization::default(),
         }
@@ -228,9 +214,6 @@ impl RobotEnvConfig {
         }
         if self.physics.solver_iterations == 0 || self.physics.solver_iterations > 100 {
             return bad("physics.solver_iterations", "must be in 1..=100");
-        }
-        if !(pos(self.imu.dlpf_hz) && self.imu.dlpf_hz <= 500.0) {
-            return bad("imu.dlpf_hz", "must be in (0, 500]");
         }
         let r = &self.reward;
         if [r.pitch, r.speed, r.effort, r.smoothness]

@@ -1,15 +1,18 @@
-//! The robot as an [`Env`]: plant + motors + MPU6050 model + the firmware's own sensing.
+//! The robot as an [`Env`]: plant + motors + MPU6050 model, stepped by the firmware's own
+//! [`ControlLoop`] with the action supplied from outside.
 
 use std::collections::VecDeque;
 
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad};
 use epersist_firmware::{
-    Actuation, Attitude, DriveMode, MotorCommand, RawSample, Sensing, SensingConfig, SensingOutput,
+    Attitude, BalanceGains, ControlLoop, Feature, LoopConfig, Mode, MotorCommand, PolicyFn,
+    RawSample, Sensed, Sensing,
 };
 use rand::RngExt;
 
 use super::config::{EnvConfigError, RobotEnvConfig};
 use super::imu::ImuModel;
+use super::loop_config::loop_config;
 use super::motor::MotorModel;
 use super::params::RobotParams;
 use super::plant::{Plant, PlantState};
@@ -25,28 +28,49 @@ pub type TwsbrEnv = RobotEnv<RapierPlant>;
 /// The wheeled-pendulum (reduced model) environment.
 pub type WheeledEnv = RobotEnv<WheeledPlant>;
 
+/// What the environment's firmware loop was fed and commanded, tick by tick (for tests that
+/// replay it on another loop, e.g. the chip's).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Recording {
+    /// Every raw sample the loop sensed, gyro zeroing included, in order.
+    pub raw: Vec<RawSample>,
+    /// The (left, right) motor commands of every driving tick, in order, before latency.
+    pub commands: Vec<(MotorCommand, MotorCommand)>,
+}
+
+/// The environment's firmware loop never runs a policy of its own: actions come from outside.
+#[derive(Debug, Clone, Copy)]
+pub struct External;
+
+impl PolicyFn for External {
+    fn act(&mut self, _: &[f32]) -> Option<f32> {
+        None
+    }
+}
+
 /// A self-balancing robot environment over any [`Plant`].
 ///
-/// Observation: `[pitch, pitch_rate, a₋₁, …, a₋ₖ]` (+ `[wheel speed·r, position]` with encoders):
-/// pitch and rate are what the firmware computes from the simulated MPU6050 counts (complementary
-/// filter, zeroed gyro), not simulator truth. Action: one value in [−1, 1], the controller output
-/// both motors receive through the firmware's dead-zone mapping. Reward: see
+/// Every control tick runs the firmware's [`ControlLoop`] (built from [`loop_config`] of the
+/// configuration): the simulated MPU6050's raw counts go through its sensing, the action is its
+/// decision at the decision ticks (with history, clamping and the speed estimator as on the
+/// chip), and its motor commands — turn mixing and the dead-zone mapping included — drive the
+/// motor model. Observation: the loop's, in the layout of [`LoopConfig::observation`] (today
+/// `[pitch, pitch_rate, a₋₁, …, a₋ₖ]`), + `[wheel speed·r, position]` with simulated encoders
+/// (sim only; the exporter refuses such a policy). Action: one value in [−1, 1]. Reward: see
 /// [`super::config::RewardConfig`]; at most 1 per decision.
 #[derive(Clone)]
 pub struct RobotEnv<P: Plant> {
     config: RobotEnvConfig,
     plant: P,
     rng: EnvRng,
-    sensing: Sensing,
-    actuation: Actuation,
-    drive_mode: DriveMode,
+    control: ControlLoop<External>,
+    raw: RawSample,
     motor: MotorModel,
     imu: ImuModel,
     params: RobotParams,
     latency: usize,
-    queue: VecDeque<MotorCommand>,
-    history: Vec<f32>,
-    attitude: Attitude,
+    queue: VecDeque<(MotorCommand, MotorCommand)>,
+    recording: Option<Recording>,
     prev_imu_velocity: [f32; 3],
     truth: PlantState,
     decisions: u32,
@@ -72,46 +96,47 @@ impl RobotEnv<WheeledPlant> {
     }
 }
 
-fn cfg_err(key: &str, e: impl std::fmt::Display) -> EnvConfigError {
-    EnvConfigError {
-        key: key.into(),
-        reason: e.to_string(),
-    }
-}
-
 impl<P: Plant> RobotEnv<P> {
     /// An environment over `plant`, refusing an unusable configuration.
     pub fn with_plant(config: RobotEnvConfig, plant: P) -> Result<Self, EnvConfigError> {
         config.validate()?;
-        let sensing_cfg = SensingConfig {
-            alpha: config.filter_alpha,
-            dt: config.control_dt,
-            zeroing_samples: config.zeroing_samples,
-            ..SensingConfig::default()
-        };
-        let sensing = Sensing::new(sensing_cfg).map_err(|e| cfg_err("sim.filter_alpha", e))?;
-        let drive_mode = DriveMode::from(config.drive_mode);
-        let actuation = Actuation::new(config.dead_zone_compensation, drive_mode)
-            .map_err(|e| cfg_err("sim.dead_zone_compensation", e))?;
+        let contract = loop_config(&config, epersist_firmware::defaults::SHIPPED_GAINS)?;
+        let mut control =
+            ControlLoop::from_config(&contract, External).map_err(|e| EnvConfigError {
+                key: "sim".into(),
+                reason: e.to_string(),
+            })?;
+        control.set_mode(Mode::Policy);
         let max = deg_to_rad(config.max_pitch_deg);
-        let mut low = vec![-max, -20.0];
-        let mut high = vec![max, 20.0];
-        low.extend(std::iter::repeat_n(-1.0, config.action_history));
-        high.extend(std::iter::repeat_n(1.0, config.action_history));
+        let (mut low, mut high) = (Vec::new(), Vec::new());
+        for f in contract.observation.features() {
+            let b = match f {
+                Feature::Pitch => max,
+                Feature::PitchRate => 20.0,
+                Feature::PastAction(_) => 1.0,
+                Feature::EstimatedSpeed => 5.0,
+                Feature::PositionError => f32::INFINITY,
+                Feature::SpeedCommand => 1.0,
+            };
+            low.push(-b);
+            high.push(b);
+        }
         if config.encoders {
             low.extend([-5.0, -f32::INFINITY]);
             high.extend([5.0, f32::INFINITY]);
         }
-        let obs_space =
-            BoxSpace::new(low, high).ok_or_else(|| cfg_err("sim", "observation bounds"))?;
-        let imu = ImuModel::new(config.imu.clone(), *sensing.scale(), config.control_dt);
+        let obs_space = BoxSpace::new(low, high).ok_or_else(|| EnvConfigError {
+            key: "sim".into(),
+            reason: "observation bounds".into(),
+        })?;
+        let imu = ImuModel::new(config.imu.clone(), &contract.sensing);
         Ok(Self {
             motor: MotorModel::new(&config.robot),
             params: config.robot.clone(),
             latency: config.latency_ticks as usize,
             queue: VecDeque::new(),
-            history: vec![0.0; config.action_history],
-            attitude: Attitude::default(),
+            recording: None,
+            raw: RawSample::default(),
             prev_imu_velocity: [0.0; 3],
             truth: PlantState::default(),
             decisions: 0,
@@ -120,9 +145,7 @@ impl<P: Plant> RobotEnv<P> {
             action_space: Space::Box(BoxSpace::uniform(1, -1.0, 1.0)),
             obs_space,
             imu,
-            sensing,
-            actuation,
-            drive_mode,
+            control,
             rng: rng_from_seed(0),
             plant,
             config,
@@ -146,7 +169,51 @@ impl<P: Plant> RobotEnv<P> {
 
     /// What the firmware's sensing computed last.
     pub fn attitude(&self) -> Attitude {
-        self.attitude
+        self.control.attitude().unwrap_or_default()
+    }
+
+    /// Starts recording what the firmware loop senses and commands (replacing any recording).
+    pub fn record(&mut self) {
+        self.recording = Some(Recording::default());
+    }
+
+    /// The recording so far, ending it.
+    pub fn take_recording(&mut self) -> Option<Recording> {
+        self.recording.take()
+    }
+
+    fn sense(&mut self) -> Sensed {
+        if let Some(r) = &mut self.recording {
+            r.raw.push(self.raw);
+        }
+        self.control.sense(&self.raw)
+    }
+
+    /// The loop contract this environment runs (what an exported policy's board runs).
+    pub fn loop_config(&self) -> &LoopConfig {
+        self.control.config()
+    }
+
+    /// The firmware loop the environment steps (its estimator, setpoints, mode).
+    pub fn control(&self) -> &ControlLoop<External> {
+        &self.control
+    }
+
+    /// Who decides at each decision: [`Mode::Policy`] (default) takes `step`'s action,
+    /// [`Mode::Pid`] runs the firmware's own cascade and ignores it.
+    pub fn set_mode(&mut self, mode: Mode) {
+        self.control.set_mode(mode);
+    }
+
+    /// Gains of the firmware's cascade ([`Mode::Pid`]); refuses unusable gains.
+    pub fn set_gains(&mut self, gains: BalanceGains) -> Result<(), EnvConfigError> {
+        self.control
+            .balance_mut()
+            .set_gains(gains)
+            .map_err(|e| EnvConfigError {
+                key: "gains".into(),
+                reason: e.to_string(),
+            })
     }
 
     /// Pushes the robot: a horizontal impulse in N·s at the chassis' centre of mass, positive
@@ -166,7 +233,7 @@ impl<P: Plant> RobotEnv<P> {
 
     /// The firmware's sensing pipeline (for tests that inspect zeroing).
     pub fn sensing(&self) -> &Sensing {
-        &self.sensing
+        self.control.sensing()
     }
 
     /// Draws this episode's robot, motor, sensor and latency (identity without randomisation).
@@ -203,7 +270,7 @@ impl<P: Plant> RobotEnv<P> {
             self.latency += self.rng.random_range(0..=z.latency_ticks) as usize;
         }
         self.motor = MotorModel::new(&p);
-        self.imu = ImuModel::new(imu_params, *self.sensing.scale(), self.config.control_dt);
+        self.imu = ImuModel::new(imu_params, &self.control.config().sensing);
         self.params = p;
     }
 
@@ -222,22 +289,20 @@ impl<P: Plant> RobotEnv<P> {
         self.imu.draw_unit(&mut self.rng);
         self.plant.reset(&self.params, pitch);
         self.truth = self.plant.state();
-        // Start-up: the robot is held still at its start pitch while the firmware zeroes the gyro.
-        self.sensing.recalibrate();
+        // Start-up: the robot is held still at its start pitch while the firmware zeroes the gyro;
+        // the first sample after zeroing is the first decision's.
+        self.control.recalibrate();
         let rest = self.rest_specific_force();
-        while !self.sensing.is_calibrated() {
-            let raw = self.imu.sample(rest, [0.0; 3], &mut self.rng);
-            self.sensing.update(&raw);
+        loop {
+            self.raw = self.imu.sample(rest, [0.0; 3], &mut self.rng);
+            if self.sense() != Sensed::Calibrating {
+                break;
+            }
         }
         self.prev_imu_velocity = self.truth.imu_velocity;
-        let raw = self.imu.sample(rest, [0.0; 3], &mut self.rng);
-        if let SensingOutput::Attitude(a) = self.sensing.update(&raw) {
-            self.attitude = a;
-        }
         self.queue.clear();
-        let off = self.actuation.command(0.0);
+        let off = (MotorCommand::OFF, MotorCommand::OFF);
         self.queue.extend(std::iter::repeat_n(off, self.latency));
-        self.history.fill(0.0);
         self.decisions = 0;
         self.needs_reset = false;
         self.write_obs(obs);
@@ -253,20 +318,11 @@ impl<P: Plant> RobotEnv<P> {
     }
 
     fn write_obs(&self, obs: &mut [f32]) {
-        obs[0] = self.attitude.pitch;
-        obs[1] = self.attitude.pitch_rate;
-        let k = self.history.len();
-        obs[2..2 + k].copy_from_slice(&self.history);
+        let k = self.control.observation(obs);
         if self.config.encoders {
-            obs[2 + k] = self.truth.wheel_speed * self.params.wheel_radius();
-            obs[3 + k] = self.truth.position;
+            obs[k] = self.truth.wheel_speed * self.params.wheel_radius();
+            obs[k + 1] = self.truth.position;
         }
-    }
-
-    /// One control tick: controller output → the firmware's actuation mapping → [`Self::tick_command`].
-    fn tick(&mut self, u: f32) {
-        let cmd = self.actuation.command(u);
-        self.tick_command(cmd);
     }
 
     /// A raw sample of the robot held still where it stands (what the chip reads while it is
@@ -276,15 +332,18 @@ impl<P: Plant> RobotEnv<P> {
         self.imu.sample(rest, [0.0; 3], &mut self.rng)
     }
 
-    /// One control tick driven by a motor command as the chip's PWM and direction pins would
-    /// set it (after the configured latency): motors → physics → MPU6050 model. Returns the raw
-    /// counts the chip's data registers hold afterwards; for software-in-the-loop runs, which
-    /// read termination from [`Self::truth`] themselves.
-    pub fn tick_command(&mut self, cmd: MotorCommand) -> RawSample {
-        self.queue.push_back(cmd);
-        let cmd = self.queue.pop_front().unwrap_or(cmd);
-        let drive = self.motor.drive(cmd, self.drive_mode);
-        self.plant.set_drives(drive, drive);
+    /// One control tick driven by the left and right motor commands as the chip's PWM and
+    /// direction pins would set them (after the configured latency): motors → physics →
+    /// MPU6050 model. Returns the raw counts the chip's data registers hold afterwards; for
+    /// software-in-the-loop runs, which run their own firmware loop on them and read termination
+    /// from [`Self::truth`].
+    pub fn tick_command(&mut self, left: MotorCommand, right: MotorCommand) -> RawSample {
+        self.queue.push_back((left, right));
+        let (left, right) = self.queue.pop_front().unwrap_or((left, right));
+        let mode = self.control.config().actuation.drive_mode();
+        let l = self.motor.drive(left, mode);
+        let r = self.motor.drive(right, mode);
+        self.plant.set_drives(l, r);
         let dt = self.config.control_dt;
         self.plant.step(dt);
         self.truth = self.plant.state();
@@ -299,13 +358,8 @@ impl<P: Plant> RobotEnv<P> {
             .truth
             .world_to_body
             .map(|row| row.iter().zip(f_world).map(|(r, f)| r * f).sum());
-        let raw = self
-            .imu
-            .sample(f_body, self.truth.omega_body, &mut self.rng);
-        if let SensingOutput::Attitude(a) = self.sensing.update(&raw) {
-            self.attitude = a;
-        }
-        raw
+        self.imu
+            .sample(f_body, self.truth.omega_body, &mut self.rng)
     }
 }
 
@@ -344,15 +398,25 @@ impl<P: Plant> Env for RobotEnv<P> {
                 reason: "must be a finite number",
             });
         }
-        let u = a.clamp(-1.0, 1.0);
-        for _ in 0..self.config.decision_ticks {
-            self.tick(u);
+        // The decision for the sample sensed at the end of the previous step (or the reset).
+        let prev = self.control.output();
+        match self.control.mode() {
+            Mode::Policy => self.control.decide(a),
+            Mode::Pid => self.control.decide_own(),
         }
-        let prev = self.history.first().copied().unwrap_or(0.0);
-        if !self.history.is_empty() {
-            self.history.rotate_right(1);
-            self.history[0] = u;
+        let u = self.control.output();
+        for k in 0..self.config.decision_ticks {
+            if k > 0 {
+                self.sense();
+            }
+            let (left, right) = self.control.commands(None);
+            if let Some(r) = &mut self.recording {
+                r.commands.push((left, right));
+            }
+            self.raw = self.tick_command(left, right);
         }
+        // The next decision's sample.
+        self.sense();
         self.decisions += 1;
         let t = self.truth;
         let max = deg_to_rad(self.config.max_pitch_deg);

@@ -1,5 +1,6 @@
 //! The simulated MPU6050: true motion → the raw int16 counts its data registers would hold.
 
+use epersist_firmware::SensingConfig;
 use epersist_firmware::imu::{ImuScale, RawSample};
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad};
 use rand::Rng;
@@ -14,8 +15,6 @@ pub struct ImuParams {
     pub gyro_noise_density: f32,
     /// Accelerometer noise density, g/√Hz (datasheet: 400 µg/√Hz).
     pub accel_noise_density: f32,
-    /// Digital low-pass filter bandwidth, Hz (`DLPF_CFG` = 3: 44 Hz accel, 42 Hz gyro, ≈ 5 ms delay).
-    pub dlpf_hz: f32,
     /// Standard deviation of the gyro bias left after the Table 2 offset registers, °/s per
     /// axis (assumption: 0.3; start-up zeroing removes it).
     pub gyro_residual_std: f32,
@@ -33,7 +32,6 @@ impl Default for ImuParams {
         Self {
             gyro_noise_density: 0.005,
             accel_noise_density: 400e-6,
-            dlpf_hz: 44.0,
             gyro_residual_std: 0.3,
             accel_residual_std: 0.01,
             gyro_bias_walk: 0.01,
@@ -48,6 +46,8 @@ pub struct ImuModel {
     params: ImuParams,
     scale: ImuScale,
     dt: f32,
+    accel_hz: f32,
+    gyro_hz: f32,
     gyro_bias: [f32; 3],
     accel_bias: [f32; 3],
     lp_accel: [f32; 3],
@@ -60,12 +60,15 @@ fn normal(rng: &mut impl Rng) -> f32 {
 }
 
 impl ImuModel {
-    /// A unit sampled every `dt` seconds with the given scale; biases zero until [`ImuModel::draw_unit`].
-    pub fn new(params: ImuParams, scale: ImuScale, dt: f32) -> Self {
+    /// A unit set up as the firmware's `sensing` programs the chip (ranges, low-pass filter,
+    /// one sample per tick); biases zero until [`ImuModel::draw_unit`].
+    pub fn new(params: ImuParams, sensing: &SensingConfig) -> Self {
         Self {
             params,
-            scale,
-            dt,
+            scale: ImuScale::new(sensing.accel_range, sensing.gyro_range),
+            dt: sensing.dt,
+            accel_hz: sensing.dlpf.accel_hz(),
+            gyro_hz: sensing.dlpf.gyro_hz(),
             gyro_bias: [0.0; 3],
             accel_bias: [0.0; 3],
             lp_accel: [0.0; 3],
@@ -113,22 +116,23 @@ impl ImuModel {
         rate: [f32; 3],
         rng: &mut impl Rng,
     ) -> RawSample {
-        let beta = 1.0 - (-std::f32::consts::TAU * self.params.dlpf_hz * self.dt).exp();
+        // The chip's DLPF as a first-order low-pass at its accel and gyro bandwidths.
+        let beta = |hz: f32| 1.0 - (-std::f32::consts::TAU * hz * self.dt).exp();
+        let (beta_a, beta_g) = (beta(self.accel_hz), beta(self.gyro_hz));
         if !self.primed {
             self.lp_accel = specific_force;
             self.lp_gyro = rate;
             self.primed = true;
         }
         for i in 0..3 {
-            self.lp_accel[i] += beta * (specific_force[i] - self.lp_accel[i]);
-            self.lp_gyro[i] += beta * (rate[i] - self.lp_gyro[i]);
+            self.lp_accel[i] += beta_a * (specific_force[i] - self.lp_accel[i]);
+            self.lp_gyro[i] += beta_g * (rate[i] - self.lp_gyro[i]);
         }
         let noise = self.params.noise;
-        let bw = self.params.dlpf_hz.sqrt();
         let (gs, as_) = if noise {
             (
-                deg_to_rad(self.params.gyro_noise_density) * bw,
-                self.params.accel_noise_density * STANDARD_GRAVITY * bw,
+                deg_to_rad(self.params.gyro_noise_density) * self.gyro_hz.sqrt(),
+                self.params.accel_noise_density * STANDARD_GRAVITY * self.accel_hz.sqrt(),
             )
         } else {
             (0.0, 0.0)
@@ -171,8 +175,7 @@ mod tests {
                 noise: false,
                 ..ImuParams::default()
             },
-            ImuScale::default(),
-            0.005,
+            &SensingConfig::default(),
         );
         let mut rng = rng_from_seed(0);
         let raw = imu.sample(

@@ -4,13 +4,15 @@
 pub mod config;
 pub mod env;
 pub mod imu;
+pub mod loop_config;
 pub mod motor;
 pub mod params;
 pub mod plant;
 pub mod rapier_plant;
 pub mod wheeled;
 
-pub use config::{DriveModeName, Randomization, RewardConfig, RobotEnvConfig};
-pub use env::{RobotEnv, TwsbrEnv, WheeledEnv};
+pub use config::{Randomization, RewardConfig, RobotEnvConfig};
+pub use env::{Recording, RobotEnv, TwsbrEnv, WheeledEnv};
+pub use loop_config::loop_config;
 pub use params::RobotParams;
 pub use plant::{Plant, PlantState};

@@ -27,14 +27,21 @@ use esp_hal::usb::usb_serial_jtag::UsbSerialJtag;
 use esp_radio::ble::controller::BleConnector;
 use trouble_host::prelude::*;
 
-use epersist_firmware::app::{MAX_REPLY, Robot, RobotConfig};
-use epersist_firmware::defaults::{SHIPPED_GAINS, TABLE1_ESTIMATOR};
+use epersist_firmware::app::{MAX_REPLY, Robot};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
+use epersist_firmware::loop_config::check_wiring;
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config};
 use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
-use epersist_firmware::{Actuation, Balance, ControlLoop, DriveMode, Sensing, SensingConfig};
+use epersist_firmware::{ControlLoop, DriveMode};
+use epersist_policy::LOOP;
 
 esp_bootloader_esp_idf::esp_app_desc!();
+
+/// How this board's L298N is wired: PWM on IN1–IN4 with ENA/ENB high (the `BrakeBridge`s below).
+/// Drive mode is wiring, so the build fails, naming both, if the embedded policy was trained for
+/// the other one.
+const WIRING: DriveMode = DriveMode::Brake;
+const _: () = check_wiring(WIRING, LOOP.actuation.drive_mode());
 
 /// Battery divider: 100 kΩ over 33 kΩ, so 7.4 V reads 1.84 V (ADC at 11 dB: up to ~2.5 V).
 const DIVIDER: f32 = (100.0 + 33.0) / 33.0;
@@ -95,7 +102,9 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     .with_scl(peripherals.GPIO5);
     let mut imu = Mpu6050::new(i2c, mpu6050::ADDRESS);
     // Without the IMU there is nothing to balance with: keep retrying, motors never enabled.
-    while imu.init(&Mpu6050Config::default(), &mut delay).is_err() {
+    // Ranges, low-pass filter and sample rate as the loop contract says (Table 2 offsets).
+    let imu_config = Mpu6050Config::for_sensing(&LOOP.sensing);
+    while imu.init(&imu_config, &mut delay).is_err() {
         wdt.feed();
         delay.delay_millis(100);
     }
@@ -133,24 +142,12 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     let mut battery_pin = adc_config.enable_pin(peripherals.GPIO0, Attenuation::_11dB);
     let mut adc = Adc::new(peripherals.ADC1, adc_config);
 
-    let sensing = Sensing::new(SensingConfig::default()).expect("sensing config");
-    let balance = Balance::new(
-        SHIPPED_GAINS,
-        TABLE1_ESTIMATOR,
-        epersist_policy::CONTROL_DT * epersist_policy::DECISION_TICKS as f32,
-    )
-    .expect("balance config");
+    // Everything the loop runs by (sensing, cadence, observation, actuation, estimator, gains,
+    // battery compensation, safety limits) is the exported policy's LOOP: the loop it was
+    // trained in.
     let policy = epersist_policy::runner().expect("embedded policy");
-    let control = ControlLoop::new(
-        sensing,
-        Actuation::new(Actuation::DEFAULT_DEAD_ZONE, DriveMode::Brake).expect("actuation"),
-        balance,
-        policy,
-        epersist_policy::DECISION_TICKS,
-        epersist_policy::ACTION_HISTORY,
-    )
-    .expect("control loop");
-    let robot = RefCell::new(Robot::new(imu, motors, control, RobotConfig::default()));
+    let control = ControlLoop::from_config(&LOOP, policy).expect("control loop");
+    let robot = RefCell::new(Robot::new(imu, motors, control));
     let outbox = RefCell::new(Outbox::new());
 
     let connector = BleConnector::new(peripherals.BT, Default::default()).expect("BLE controller");
@@ -168,7 +165,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     .expect("GATT server");
 
     let mut usb = UsbSerialJtag::new(peripherals.USB_DEVICE);
-    let period_us = (epersist_policy::CONTROL_DT * 1e6) as u64;
+    let period_us = (LOOP.tick_dt() * 1e6) as u64;
     let control_task = async {
         let mut ticker = Ticker::every(Duration::from_micros(period_us));
         let start = Instant::now();

@@ -8,9 +8,7 @@ mod generated {
     include!(concat!(env!("OUT_DIR"), "/policy.rs"));
 }
 
-pub use generated::{
-    ACTION_HISTORY, CONTROL_DT, DECISION_TICKS, INPUT_LEN, MACS, OBS_DIM, POLICY, SCRATCH_LEN,
-};
+pub use generated::{INPUT_LEN, LOOP, LOOP_WORDS, MACS, OBS_DIM, POLICY, SCRATCH_LEN};
 
 use epersist_firmware::QPolicyRunner;
 use epersist_firmware::qmlp::QError;
@@ -22,3 +20,10 @@ pub type Runner = QPolicyRunner<'static, INPUT_LEN, SCRATCH_LEN>;
 pub fn runner() -> Result<Runner, QError> {
     QPolicyRunner::new(&POLICY)
 }
+
+// The network reads what the loop computes (the exporter checked it; a hand-edited file fails
+// here).
+const _: () = assert!(
+    LOOP.observation.len() == OBS_DIM,
+    "the embedded policy's observation width differs from its LOOP's"
+);

@@ -1,0 +1,62 @@
+//! The simulator's side of the loop contract: the [`LoopConfig`] a training configuration
+//! means, derived in this one function. The environment builds its firmware loop from it, and
+//! the trainer stores it in every robot checkpoint, so the exporter hands the chip exactly the
+//! loop the policy was trained in.
+
+use epersist_firmware::safety::SafetyConfig;
+use epersist_firmware::{Actuation, BalanceGains, LoopConfig, Observation, SensingConfig};
+
+use super::config::{EnvConfigError, RobotEnvConfig};
+use super::motor::speed_estimator_config;
+
+/// The loop `cfg` trains in, with the PID cascade's `gains`: sensing from `control_dt`,
+/// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation `[pitch, rate, a₋₁ … a₋ₖ]` of
+/// `action_history`; actuation from `dead_zone_compensation` and `drive_mode`; the speed
+/// estimator of the nominal robot `cfg.robot` (the robot a user believes they have, not an
+/// episode's randomised one); battery compensation at its `battery_voltage`; the safety limits
+/// at the tick rate. Refuses a configuration the loop cannot run, naming the `sim.` key.
+pub fn loop_config(
+    cfg: &RobotEnvConfig,
+    gains: BalanceGains,
+) -> Result<LoopConfig, EnvConfigError> {
+    let err = |key: &str, e: epersist_firmware::ConfigError| EnvConfigError {
+        key: format!("sim.{key}"),
+        reason: e.to_string(),
+    };
+    if cfg.action_history > epersist_firmware::control::MAX_HISTORY {
+        return Err(EnvConfigError {
+            key: "sim.action_history".into(),
+            reason: format!(
+                "the firmware loop keeps at most {} past actions",
+                epersist_firmware::control::MAX_HISTORY
+            ),
+        });
+    }
+    let config = LoopConfig {
+        sensing: SensingConfig {
+            alpha: cfg.filter_alpha,
+            dt: cfg.control_dt,
+            zeroing_samples: cfg.zeroing_samples,
+            dlpf: cfg.dlpf,
+            ..SensingConfig::default()
+        },
+        decision_ticks: cfg.decision_ticks,
+        observation: Observation::standard(cfg.action_history),
+        actuation: Actuation::new(cfg.dead_zone_compensation, cfg.drive_mode)
+            .map_err(|e| err("dead_zone_compensation", e))?,
+        estimator: speed_estimator_config(&cfg.robot),
+        gains,
+        nominal_battery_v: cfg.robot.battery_voltage,
+        safety: SafetyConfig::at_tick(cfg.control_dt),
+    };
+    config.validate().map_err(|e| {
+        let key = match e.field.split('.').next() {
+            Some("sensing") => "filter_alpha",
+            Some("estimator") => "robot",
+            Some("balance") | Some("pid") => "gains",
+            _ => "control_dt",
+        };
+        err(key, e)
+    })?;
+    Ok(config)
+}

@@ -1,0 +1,101 @@
+//! Reading checkpoints of every supported format version: version 1 files carry the resolved
+//! training configuration, from which their loop contract is derived exactly as training derives
+//! it today ([`epersist_env::robot::loop_config`]), so they load as version 2 in memory and
+//! `epersist upgrade` rewrites them.
+
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use epersist_export::Checkpoint;
+use epersist_export::checkpoint::FORMAT_VERSION;
+use epersist_firmware::mpu6050::Dlpf;
+use serde_json::Value;
+
+use crate::config::{EnvName, TrainConfig};
+use crate::control::ControlConfig;
+
+/// Reads and checks `path`, converting an older format to the current one in memory.
+pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
+    let ck = Checkpoint::load(path)?;
+    upgrade(ck).with_context(|| {
+        format!(
+            "{}: converting it to format version {FORMAT_VERSION}",
+            path.display()
+        )
+    })
+}
+
+/// `ck` in the current format: unchanged if it is already, otherwise its configuration migrated
+/// and its loop contract derived. Tensors, counters and resume state are kept as they are.
+pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
+    if ck.meta.format_version == FORMAT_VERSION {
+        return Ok(ck);
+    }
+    migrate_v1_config(&mut ck.meta.config)?;
+    if ck.meta.env.name != EnvName::Cartpole.as_str() {
+        let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone())
+            .context("its training configuration does not parse")?;
+        let gains = ControlConfig::default().pid.gains();
+        ck.meta.loop_config = Some(epersist_env::robot::loop_config(&cfg.sim, gains)?);
+    }
+    ck.meta.format_version = FORMAT_VERSION;
+    Ok(ck)
+}
+
+/// Version 1 described the MPU6050's low-pass filter as one bandwidth, `sim.imu.dlpf_hz`
+/// (the accelerometer's); version 2 names the chip's `DLPF_CFG` setting, `sim.dlpf`, whose
+/// accelerometer bandwidth that was.
+fn migrate_v1_config(config: &mut Value) -> anyhow::Result<()> {
+    let Some(imu) = config
+        .pointer_mut("/sim/imu")
+        .and_then(Value::as_object_mut)
+    else {
+        return Ok(());
+    };
+    let Some(hz) = imu.remove("dlpf_hz") else {
+        return Ok(());
+    };
+    let hz = hz.as_f64().unwrap_or(f64::NAN) as f32;
+    let all = [
+        Dlpf::Hz260,
+        Dlpf::Hz188,
+        Dlpf::Hz98,
+        Dlpf::Hz42,
+        Dlpf::Hz20,
+        Dlpf::Hz10,
+        Dlpf::Hz5,
+    ];
+    let Some(dlpf) = all.into_iter().find(|d| d.accel_hz() == hz) else {
+        bail!(
+            "`sim.imu.dlpf_hz` = {hz} is no MPU6050 DLPF setting (accelerometer bandwidths 260, 184, 94, 44, 21, 10, 5 Hz)"
+        );
+    };
+    if let Some(sim) = config.get_mut("sim").and_then(Value::as_object_mut) {
+        sim.insert("dlpf".into(), serde_json::to_value(dlpf)?);
+    }
+    Ok(())
+}
+
+/// `epersist upgrade FILE…`: rewrites each older checkpoint in the current format, in place and
+/// atomically; a file already current is left untouched, a file that cannot be read or
+/// converted is refused and left as it was.
+pub fn upgrade_files(files: &[std::path::PathBuf]) -> anyhow::Result<()> {
+    for path in files {
+        let ck = Checkpoint::load(path)?;
+        let from = ck.meta.format_version;
+        if from == FORMAT_VERSION {
+            println!(
+                "{}: already format version {FORMAT_VERSION}",
+                path.display()
+            );
+            continue;
+        }
+        let ck = upgrade(ck).with_context(|| format!("{}: cannot convert it", path.display()))?;
+        ck.save(path)?;
+        println!(
+            "{}: format version {from} -> {FORMAT_VERSION}",
+            path.display()
+        );
+    }
+    Ok(())
+}
