@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use epersist_checkpoint::{Checkpoint, Policy};
 use epersist_export::quantize::{QFormat, quantize};
-use epersist_export::{Checkpoint, Policy};
 
 fn bench(c: &mut Criterion) {
     let path =

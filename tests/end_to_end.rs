@@ -7,9 +7,9 @@ use common::{control_loop, start};
 use epersist_env::TwsbrEnv;
 use epersist_export::quantize::QFormat;
 use epersist_firmware::{Mode, QPolicyRunner, Tick};
+use epersist_trainer::cmd::export::export_source;
 use epersist_trainer::config::{EnvName, TrainConfig};
-use epersist_trainer::export_cmd::export_source;
-use epersist_trainer::train::{RunOptions, train};
+use epersist_trainer::training::{RunOptions, train};
 
 #[test]
 fn train_export_and_run_in_the_firmware_loop() {

@@ -10,9 +10,9 @@ use epersist_env::{Env, RobotEnvConfig};
 use epersist_export::embed::loop_from_source;
 use epersist_export::quantize::QFormat;
 use epersist_firmware::{ControlLoop, DriveMode, Mode, PolicyFn, QPolicyRunner, Tick};
+use epersist_trainer::cmd::export::export_source;
 use epersist_trainer::config::{self, EnvName};
-use epersist_trainer::export_cmd::export_source;
-use epersist_trainer::train::{RunOptions, train};
+use epersist_trainer::training::{RunOptions, train};
 
 /// A policy that remembers every observation it was asked about.
 struct Recorder<P> {

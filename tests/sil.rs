@@ -6,8 +6,8 @@
 mod common;
 
 use common::{control_loop, reference, sim, start};
+use epersist_checkpoint::Policy;
 use epersist_env::TwsbrEnv;
-use epersist_export::Policy;
 use epersist_firmware::{Mode, PolicyFn, Tick};
 use rayon::prelude::*;
 

@@ -1,4 +1,4 @@
-//! The learner ↔ the frozen checkpoint format of `epersist-export`.
+//! The learner ↔ the checkpoint format of `epersist-checkpoint`.
 //!
 //! Tensors: every parameter under its store name (`actor.<k>.weight` `[d_in, d_out]`,
 //! `actor.<k>.bias`, `critic.<k>.*`, `log_std`), `obs_norm.mean`/`obs_norm.var` (f32, for
@@ -8,9 +8,9 @@
 
 use std::collections::BTreeMap;
 
+use epersist_checkpoint::FORMAT_VERSION;
+use epersist_checkpoint::{Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor};
 use epersist_env::Env;
-use epersist_export::checkpoint::FORMAT_VERSION;
-use epersist_export::{Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::a2c::{A2c, AgentError, AgentRng, Restored};
@@ -184,7 +184,9 @@ impl A2c {
         }
         let mut values = vec![0.0; agent.params().len()];
         for slot in &agent.params().slots {
-            let t = ck.tensor(&slot.name, &slot.shape).map_err(bad)?;
+            let t = ck
+                .tensor(&slot.name, &slot.shape)
+                .map_err(|e| bad(e.to_string()))?;
             values[slot.range()].copy_from_slice(&t.data);
         }
         let n = values.len();

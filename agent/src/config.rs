@@ -1,6 +1,6 @@
 //! A2C hyper-parameters, with Stable-Baselines3's meanings and defaults.
 
-use epersist_export::Activation;
+use epersist_checkpoint::Activation;
 use serde::{Deserialize, Serialize};
 
 use crate::optim::OptimizerConfig;

@@ -2,7 +2,7 @@
 //!
 //! The networks are Burn modules ([`network::ActorCritic`]) and the loss is differentiated by
 //! Burn's autodiff; parameters live in a [`params::ParamStore`] of plain vectors that the
-//! optimizer, the checkpoint and the fast f32 rollout path ([`epersist_export::Mlp`]) share.
+//! optimizer, the checkpoint and the fast f32 rollout path ([`epersist_checkpoint::Mlp`]) share.
 
 pub mod a2c;
 pub mod buffer;
@@ -15,3 +15,5 @@ pub mod network;
 pub mod normalizer;
 pub mod optim;
 pub mod params;
+pub mod rollout;
+pub mod update;

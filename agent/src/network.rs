@@ -3,7 +3,7 @@
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use epersist_export::Activation;
+use epersist_checkpoint::Activation;
 
 /// An MLP: `Linear` layers with one activation between them (none after the last).
 #[derive(Module, Debug)]

@@ -4,8 +4,8 @@ use burn::prelude::*;
 use epersist_agent::a2c::{A2c, AgentError};
 use epersist_agent::config::A2cConfig;
 use epersist_agent::device;
+use epersist_checkpoint::Checkpoint;
 use epersist_env::{CartPole, Env, VecEnv};
-use epersist_export::Checkpoint;
 
 fn cartpole_agent(seed: u64) -> (A2c, VecEnv<CartPole>) {
     let mut envs = VecEnv::from_fn(8, |_| CartPole::new()).unwrap();
@@ -100,7 +100,7 @@ fn checkpoint_round_trip_gives_identical_actions_and_optimizer_state() {
         (b.steps(), b.updates(), b.episodes()),
         (a.steps(), a.updates(), a.episodes())
     );
-    let mut policy = epersist_export::Policy::from_checkpoint(&loaded).unwrap();
+    let mut policy = epersist_checkpoint::Policy::from_checkpoint(&loaded).unwrap();
     for i in 0..50 {
         let obs: Vec<f32> = (0..4)
             .map(|j| ((i * 4 + j) as f32 * 0.37).sin() * 0.1)
@@ -186,7 +186,7 @@ fn a_checkpoint_for_another_environment_is_refused() {
         serde_json::Value::Null,
         serde_json::Value::Null,
     );
-    ck.meta.env.action = epersist_export::ActionSpec::Discrete { n: 3 };
+    ck.meta.env.action = epersist_checkpoint::ActionSpec::Discrete { n: 3 };
     let err = A2c::from_checkpoint(&ck, &CartPole::new(), 8)
         .err()
         .unwrap();

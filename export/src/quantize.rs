@@ -20,9 +20,9 @@ use std::fmt::Write as _;
 use epersist_firmware::LoopConfig;
 use epersist_firmware::qmlp::{QActivation, QLayer, QMlp, QPolicy, QWeights};
 
-use crate::checkpoint::{ActionSpec, Checkpoint};
-use crate::mlp::{Activation, MlpScratch};
-use crate::policy::Policy;
+use epersist_checkpoint::checkpoint::{ActionSpec, Checkpoint};
+use epersist_checkpoint::mlp::{Activation, MlpScratch};
+use epersist_checkpoint::policy::Policy;
 
 /// Weight precision.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -59,12 +59,12 @@ impl QFormat {
 }
 
 impl std::str::FromStr for QFormat {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = QuantizeError;
+    fn from_str(s: &str) -> Result<Self, QuantizeError> {
         match s {
             "q7" => Ok(Self::Q7),
             "q15" => Ok(Self::Q15),
-            other => Err(format!("unknown format `{other}`: expected q7 or q15")),
+            other => Err(QuantizeError::UnknownFormat(other.into())),
         }
     }
 }
@@ -127,8 +127,18 @@ pub enum QuantizeError {
         d_in: usize,
     },
     /// The checkpoint's network cannot be read.
+    #[error(transparent)]
+    Content(#[from] epersist_checkpoint::ContentError),
+    /// The policy cannot run in the firmware's loop (not a robot policy, no contract, an
+    /// observation the firmware does not compute, a contract it refuses).
     #[error("{0}")]
-    Network(String),
+    Contract(String),
+    /// An exported source's `LOOP_WORDS` cannot be read back.
+    #[error("{0}")]
+    Source(String),
+    /// A weight format other than q7 or q15.
+    #[error("unknown format `{0}`: expected q7 or q15")]
+    UnknownFormat(String),
 }
 
 fn exponent_for(max_abs: f64, limit: f64) -> i32 {
@@ -145,7 +155,7 @@ pub fn quantize(
     format: QFormat,
     calibration: Option<&[Vec<f32>]>,
 ) -> Result<Quantized, QuantizeError> {
-    let policy = Policy::from_checkpoint(ck).map_err(QuantizeError::Network)?;
+    let policy = Policy::from_checkpoint(ck)?;
     let (low, high) = match &ck.meta.env.action {
         ActionSpec::Box { low, high } if low.len() == 1 => (low[0], high[0]),
         other => return Err(QuantizeError::Action(format!("{other:?}"))),
@@ -523,19 +533,19 @@ pub fn action_errors(q: &Quantized, float: &Policy, states: &[Vec<f32>]) -> (f64
 /// the firmware computes (simulated wheel encoders).
 pub fn loop_of(ck: &Checkpoint) -> Result<LoopConfig, QuantizeError> {
     if ck.meta.env.name == "cartpole" {
-        return Err(QuantizeError::Network(
+        return Err(QuantizeError::Contract(
             "the checkpoint is a CartPole policy, not a robot policy".into(),
         ));
     }
     let Some(l) = ck.meta.loop_config else {
-        return Err(QuantizeError::Network(if ck.meta.format_version < 2 {
+        return Err(QuantizeError::Contract(if ck.meta.format_version < 2 {
             "a format version 1 checkpoint has no typed loop contract: convert it with `epersist upgrade FILE` (it derives the contract from the training configuration the file carries)".into()
         } else {
             "the checkpoint carries no loop contract (`loop`): not a robot policy".into()
         }));
     };
     if l.observation.len() != ck.meta.env.obs_dim {
-        return Err(QuantizeError::Network(format!(
+        return Err(QuantizeError::Contract(format!(
             "the policy reads {} observations but the firmware loop computes {} ({}): a policy that observes simulated wheel encoders cannot run on a robot without them",
             ck.meta.env.obs_dim,
             l.observation.len(),
@@ -543,7 +553,7 @@ pub fn loop_of(ck: &Checkpoint) -> Result<LoopConfig, QuantizeError> {
         )));
     }
     l.validate()
-        .map_err(|e| QuantizeError::Network(format!("its loop contract: {e}")))?;
+        .map_err(|e| QuantizeError::Contract(format!("its loop contract: {e}")))?;
     Ok(l)
 }
 

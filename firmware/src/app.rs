@@ -192,8 +192,7 @@ where
             match self.lines.push(b) {
                 LineEvent::Pending => continue,
                 LineEvent::Overflow => {
-                    let e = protocol::ProtoError::TooLong;
-                    let _ = write!(reply, "ERR {} {e}", e.code());
+                    let _ = protocol::ProtoError::TooLong.write_reply(&mut reply);
                 }
                 LineEvent::Line(line) => {
                     // Copy out: handling needs `self` mutably.
@@ -213,7 +212,7 @@ where
         let cmd = match protocol::parse(line) {
             Ok(c) => c,
             Err(e) => {
-                let _ = write!(reply, "ERR {} {e}", e.code());
+                let _ = e.write_reply(reply);
                 return;
             }
         };
@@ -271,7 +270,8 @@ where
                         g[0], g[1], g[2], g[3], g[4]
                     ),
                     Err(e) => {
-                        let _ = write!(reply, "ERR 7 {e}");
+                        // The gains parsed but the cascade refuses them: out of range.
+                        let _ = write!(reply, "ERR {} {e}", protocol::code::OUT_OF_RANGE);
                         return;
                     }
                 }

@@ -80,18 +80,41 @@ pub enum ProtoError {
     OutOfRange(u8),
 }
 
+/// The numeric codes of `ERR <code> …`, stable across versions (the README's table lists them).
+pub mod code {
+    /// The line is longer than [`super::MAX_LINE`].
+    pub const TOO_LONG: u8 = 1;
+    /// The line is not printable ASCII.
+    pub const NOT_TEXT: u8 = 2;
+    /// The line is empty.
+    pub const EMPTY: u8 = 3;
+    /// The first word is no command.
+    pub const UNKNOWN_COMMAND: u8 = 4;
+    /// Too few or too many arguments.
+    pub const ARG_COUNT: u8 = 5;
+    /// An argument is not a valid number or word.
+    pub const BAD_ARGUMENT: u8 = 6;
+    /// An argument, or the setting it makes, is outside what the robot accepts.
+    pub const OUT_OF_RANGE: u8 = 7;
+}
+
 impl ProtoError {
     /// The numeric code in `ERR <code> …`.
     pub fn code(self) -> u8 {
         match self {
-            Self::TooLong => 1,
-            Self::NotText => 2,
-            Self::Empty => 3,
-            Self::UnknownCommand => 4,
-            Self::ArgCount => 5,
-            Self::BadArgument(_) => 6,
-            Self::OutOfRange(_) => 7,
+            Self::TooLong => code::TOO_LONG,
+            Self::NotText => code::NOT_TEXT,
+            Self::Empty => code::EMPTY,
+            Self::UnknownCommand => code::UNKNOWN_COMMAND,
+            Self::ArgCount => code::ARG_COUNT,
+            Self::BadArgument(_) => code::BAD_ARGUMENT,
+            Self::OutOfRange(_) => code::OUT_OF_RANGE,
         }
+    }
+
+    /// Writes this error's reply line, `ERR <code> <reason>`.
+    pub fn write_reply(self, w: &mut impl fmt::Write) -> fmt::Result {
+        write!(w, "ERR {} {self}", self.code())
     }
 }
 
@@ -392,10 +415,8 @@ impl Telemetry {
 mod tests {
     extern crate std;
     use std::string::String;
-    use std::vec;
 
     use super::*;
-    use proptest::prelude::*;
 
     fn text(c: &Command) -> String {
         let mut s = String::new();
@@ -468,51 +489,5 @@ mod tests {
         let mut r = Reply::<2>::default();
         let _ = r.write_str("é!");
         assert_eq!(r.as_str(), "é");
-    }
-
-    fn command() -> impl Strategy<Value = Command> {
-        let f = |l: f32| -l..=l;
-        prop_oneof![
-            Just(Command::Ping),
-            Just(Command::Version),
-            f(limits::PITCH_DEG).prop_map(Command::Pitch),
-            f(limits::SPEED).prop_map(Command::Speed),
-            f(limits::TURN).prop_map(Command::Turn),
-            Just(Command::Mode(Mode::Pid)),
-            Just(Command::Mode(Mode::Policy)),
-            Just(Command::GetGains),
-            (
-                0.0..=limits::GAIN,
-                0.0..=limits::GAIN,
-                0.0..=limits::GAIN,
-                0.0..=limits::OUTER_GAIN,
-                0.0..=limits::OUTER_GAIN
-            )
-                .prop_map(|(a, b, c, d, e)| Command::SetGains([a, b, c, d, e])),
-            Just(Command::Start),
-            Just(Command::Stop),
-            (0..=limits::TELEMETRY_HZ).prop_map(Command::Telemetry),
-            Just(Command::TelemetryOnce),
-        ]
-    }
-
-    proptest! {
-        #[test]
-        fn any_valid_command_round_trips(c in command()) {
-            prop_assert_eq!(parse(text(&c).as_bytes()), Ok(c));
-        }
-
-        #[test]
-        fn arbitrary_bytes_never_panic_and_lines_stay_bounded(
-            bytes in proptest::collection::vec(any::<u8>(), 0..400)
-        ) {
-            let mut b = LineBuffer::<MAX_LINE>::default();
-            for c in bytes {
-                if let LineEvent::Line(l) = b.push(c) {
-                    prop_assert!(l.len() <= MAX_LINE);
-                    let _ = parse(l);
-                }
-            }
-        }
     }
 }

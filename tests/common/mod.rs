@@ -5,8 +5,8 @@
 
 use std::path::PathBuf;
 
+use epersist_checkpoint::Checkpoint;
 use epersist_env::{RobotEnvConfig, TwsbrEnv};
-use epersist_export::Checkpoint;
 use epersist_firmware::{ControlLoop, LoopConfig, Mode, PolicyFn};
 use epersist_trainer::config::TrainConfig;
 

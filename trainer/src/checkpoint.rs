@@ -6,8 +6,8 @@
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use epersist_export::Checkpoint;
-use epersist_export::checkpoint::FORMAT_VERSION;
+use epersist_checkpoint::Checkpoint;
+use epersist_checkpoint::FORMAT_VERSION;
 use epersist_firmware::mpu6050::Dlpf;
 use serde_json::Value;
 

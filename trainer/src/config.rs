@@ -54,7 +54,7 @@ impl Default for EvalConfig {
 pub struct TrainConfig {
     /// Environment to train on.
     pub env: EnvName,
-    /// Seed of environments (`seed + i`) and agent; evaluation uses `EVAL_SEED_OFFSET + seed`.
+    /// Seed of environments (`seed + i`) and agent; evaluation uses `EVAL_SEED_OFFSET + seed·10000 + i`.
     pub seed: u64,
     /// Environment-step budget.
     pub steps: u64,
@@ -74,7 +74,7 @@ pub struct TrainConfig {
     pub sim: RobotEnvConfig,
 }
 
-/// Evaluation seeds start here (plus the run seed), disjoint from training seeds `seed + i`.
+/// Evaluation seeds start here (plus `seed·10000 + i`), disjoint from training seeds `seed + i`.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
 
 impl TrainConfig {

@@ -7,10 +7,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use epersist_env::robot::motor::speed_estimator_config;
+use epersist_checkpoint::{Checkpoint, Policy};
+use epersist_env::robot::loop_config::speed_estimator_config;
 use epersist_env::robot::wheeled::linearize;
 use epersist_env::{RobotEnvConfig, RobotParams};
-use epersist_export::{Checkpoint, Policy};
 #[cfg(doc)]
 use epersist_firmware::SpeedEstimator;
 use epersist_firmware::{Balance, BalanceGains, PidGains};

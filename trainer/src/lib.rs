@@ -1,18 +1,15 @@
 //! The `epersist` command line's library half: everything `main` dispatches to.
 
-pub mod analyze;
-pub mod bench;
+pub mod analysis;
 pub mod checkpoint;
 pub mod cli;
+pub mod cmd;
 pub mod config;
 pub mod control;
 pub mod envs;
-pub mod eval;
-pub mod evaluate;
-pub mod export_cmd;
+pub mod episodes;
 pub mod logger;
 pub mod lqr;
 pub mod metrics;
 pub mod plot;
-pub mod train;
-pub mod tune;
+pub mod training;

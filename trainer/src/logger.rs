@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use epersist_export::atomic::ensure_writable_dir;
+use epersist_checkpoint::atomic::ensure_writable_dir;
 use tensorboard_rs::summary_writer::SummaryWriter;
 
 /// Scalars for TensorBoard.

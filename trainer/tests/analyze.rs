@@ -1,7 +1,9 @@
 //! `epersist analyze`: the paper's transfer functions by hand, the unstable open loop, stable
 //! closed loops, the JSON line and the plots.
 
-use epersist_trainer::analyze::{AnalyzeArgs, CartParams, all_stable, analyze};
+use epersist_trainer::analysis::cart::CartParams;
+use epersist_trainer::analysis::linear::all_stable;
+use epersist_trainer::cmd::analyze::{AnalyzeArgs, analyze};
 
 #[test]
 fn eq3_and_eq4_coefficients_match_a_hand_calculation() {

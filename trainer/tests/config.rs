@@ -30,7 +30,7 @@ fn set_overrides_reach_the_config() {
     assert_eq!(c.agent.learning_rate, 3e-4);
     assert_eq!(c.sim.robot.body_mass, 0.2);
     assert_eq!(c.envs, 4);
-    assert_eq!(c.agent.activation, epersist_export::Activation::Relu);
+    assert_eq!(c.agent.activation, epersist_checkpoint::Activation::Relu);
 }
 
 fn err(sets: &[&str]) -> String {

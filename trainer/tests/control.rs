@@ -4,13 +4,13 @@
 use std::path::PathBuf;
 
 use epersist_env::robot::imu::ImuParams;
-use epersist_env::robot::motor::speed_estimator_config;
+use epersist_env::robot::loop_config::speed_estimator_config;
 use epersist_env::{Env, RobotEnvConfig, TwsbrEnv};
 use epersist_firmware::Balance;
+use epersist_trainer::cmd::eval::{EvalArgs, eval};
+use epersist_trainer::cmd::tune_pid::{TuneArgs, tune};
 use epersist_trainer::control::ControlConfig;
 use epersist_trainer::envs::Scenario;
-use epersist_trainer::evaluate::{EvalArgs, eval};
-use epersist_trainer::tune::{TuneArgs, tune};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

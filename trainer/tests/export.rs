@@ -3,10 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
-use epersist_export::Checkpoint;
+use epersist_checkpoint::Checkpoint;
 use epersist_export::embed::embed_source;
 use epersist_export::quantize::QFormat;
-use epersist_trainer::export_cmd::{ExportArgs, export, export_source};
+use epersist_trainer::cmd::export::{ExportArgs, export, export_source};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -119,14 +119,18 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
     assert!(from_ck.contains("QWeights::Q7") && from_ck.contains("worst-case"));
     let fake = dir.join("fake.rs");
     std::fs::write(&fake, "pub static POLICY: u8 = 0;").unwrap();
-    let e = embed_source(&fake, None).unwrap_err();
+    let e = embed_source(&fake, None).unwrap_err().to_string();
     assert!(
         e.contains("fake.rs") && e.contains("epersist export"),
         "{e}"
     );
-    let e = embed_source(&reference(), Some("q3")).unwrap_err();
+    let e = embed_source(&reference(), Some("q3"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("q3"), "{e}");
-    let e = embed_source(&dir.join("none.safetensors"), None).unwrap_err();
+    let e = embed_source(&dir.join("none.safetensors"), None)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("none.safetensors"), "{e}");
     // A policy that reads more than the firmware loop computes (simulated encoders) cannot
     // run on the robot.
@@ -136,7 +140,7 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
     ck.meta.loop_config = Some(contract);
     let p = dir.join("enc.safetensors");
     std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
-    let e = embed_source(&p, None).unwrap_err();
+    let e = embed_source(&p, None).unwrap_err().to_string();
     assert!(
         e.contains("encoders") && e.contains("enc.safetensors"),
         "{e}"
@@ -150,7 +154,7 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
             .unwrap(),
     )
     .unwrap();
-    let e = embed_source(&p, None).unwrap_err();
+    let e = embed_source(&p, None).unwrap_err().to_string();
     assert!(
         e.contains("epersist upgrade") && e.contains("v1.safetensors"),
         "{e}"
@@ -159,7 +163,7 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
     let text = std::fs::read_to_string(&reference_rs).unwrap();
     let bad = dir.join("bad.q15.rs");
     std::fs::write(&bad, text.replacen("0x4c430001", "0x4c430002", 1)).unwrap();
-    let e = embed_source(&bad, None).unwrap_err();
+    let e = embed_source(&bad, None).unwrap_err().to_string();
     assert!(e.contains("bad.q15.rs") && e.contains("LOOP_WORDS"), "{e}");
 }
 

@@ -1,8 +1,8 @@
 //! `train` and `eval` end to end on short runs: files, summary, refusals, JSON shape.
 
+use epersist_trainer::cmd::eval::{EvalArgs, eval};
 use epersist_trainer::config::{EnvName, TrainConfig};
-use epersist_trainer::evaluate::{EvalArgs, eval};
-use epersist_trainer::train::{RunOptions, train};
+use epersist_trainer::training::{RunOptions, train};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-train-test-{}-{name}", std::process::id()));
@@ -226,7 +226,7 @@ fn ctrl_c_stops_cleanly_and_saves_latest() {
     assert!(status.success());
     let status = child.wait().unwrap();
     assert!(status.success(), "exit status {status:?}");
-    let ck = epersist_export::Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
+    let ck = epersist_checkpoint::Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
     assert!(ck.meta.steps > 0);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
@@ -248,8 +248,8 @@ fn a_resumed_run_matches_an_uninterrupted_one() {
     // Resuming continues the step count from the checkpoint and ends where `a` ended.
     let s = train(&whole, &opts(&b, true)).unwrap();
     assert_eq!(s.steps, 12_800);
-    let ca = epersist_export::Checkpoint::load(&a.join("latest.safetensors")).unwrap();
-    let cb = epersist_export::Checkpoint::load(&b.join("latest.safetensors")).unwrap();
+    let ca = epersist_checkpoint::Checkpoint::load(&a.join("latest.safetensors")).unwrap();
+    let cb = epersist_checkpoint::Checkpoint::load(&b.join("latest.safetensors")).unwrap();
     assert_eq!(
         (ca.meta.steps, ca.meta.updates, ca.meta.episodes),
         (cb.meta.steps, cb.meta.updates, cb.meta.episodes)
@@ -345,7 +345,7 @@ fn nan_injection_stops_the_run_and_leaves_best_and_latest_loadable() {
         after: 5_000,
     };
     // Evaluation episodes step the same counter; the fault starts once 5,000 steps were taken.
-    let err = epersist_trainer::train::train_with(&cfg, &opts(&dir, false), || proto.clone())
+    let err = epersist_trainer::training::train_with(&cfg, &opts(&dir, false), || proto.clone())
         .unwrap_err();
     let msg = format!("{err:#}");
     assert!(
@@ -353,7 +353,7 @@ fn nan_injection_stops_the_run_and_leaves_best_and_latest_loadable() {
         "{msg}"
     );
     for name in ["latest.safetensors", "best.safetensors"] {
-        let ck = epersist_export::Checkpoint::load(&dir.join(name)).unwrap();
+        let ck = epersist_checkpoint::Checkpoint::load(&dir.join(name)).unwrap();
         assert!(ck.meta.steps >= 2_000, "{name} at {} steps", ck.meta.steps);
         assert!(
             ck.tensors

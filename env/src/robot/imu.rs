@@ -19,7 +19,7 @@ pub struct ImuParams {
     /// axis (assumption: 0.3; start-up zeroing removes it).
     pub gyro_residual_std: f32,
     /// Standard deviation of the accelerometer bias left after the offset registers, g per axis
-    /// (assumption: 0.02, i.e. 20 mg).
+    /// (assumption: 0.01, i.e. 10 mg).
     pub accel_residual_std: f32,
     /// Gyro bias random walk, °/s/√s (assumption: 0.01; what zeroing cannot remove).
     pub gyro_bias_walk: f32,

@@ -6,8 +6,12 @@
 use epersist_firmware::safety::SafetyConfig;
 use epersist_firmware::{Actuation, BalanceGains, LoopConfig, Observation, SensingConfig};
 
+use epersist_firmware::{DriveMode, MotorCommand, SpeedEstimatorConfig};
+
 use super::config::{EnvConfigError, RobotEnvConfig};
-use super::motor::speed_estimator_config;
+use super::motor::MotorModel;
+use super::params::RobotParams;
+use super::wheeled::WheeledConstants;
 
 /// The loop `cfg` trains in, with the PID cascade's `gains`: sensing from `control_dt`,
 /// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation `[pitch, rate, a₋₁ … a₋ₖ]` of
@@ -59,4 +63,26 @@ pub fn loop_config(
         err(key, e)
     })?;
     Ok(config)
+}
+
+/// The firmware's encoderless speed estimate for robot `p`: the brake-mode no-load speed at full
+/// command (after gear friction) and the loaded time constant `((M+m)·r² + I_w) / Σk` of the
+/// wheels following the command with the whole robot on them.
+pub fn speed_estimator_config(p: &RobotParams) -> SpeedEstimatorConfig {
+    let m = MotorModel::new(p);
+    let k = WheeledConstants::new(p);
+    let full = m.drive(
+        MotorCommand {
+            duty: 1.0,
+            direction: epersist_firmware::Direction::Forward,
+        },
+        DriveMode::Brake,
+    );
+    let r = k.radius;
+    let inertia = (k.wheel_mass + k.body_mass) * r * r + k.wheel_inertia;
+    SpeedEstimatorConfig {
+        full_speed: full.target,
+        wheel_radius: r,
+        time_constant: inertia / (2.0 * full.factor),
+    }
 }

@@ -9,7 +9,7 @@
 //! implicitly (stable for any damping). The dead zone (static friction in the gearbox) is modelled
 //! as the duty below which nothing moves: the effective duty is `(d − d0)/(1 − d0)`.
 
-use epersist_firmware::{DriveMode, MotorCommand, SpeedEstimatorConfig};
+use epersist_firmware::{DriveMode, MotorCommand};
 
 use super::params::RobotParams;
 
@@ -79,28 +79,6 @@ impl MotorModel {
             },
             factor,
         }
-    }
-}
-
-/// The firmware's encoderless speed estimate for robot `p`: the brake-mode no-load speed at full
-/// command (after gear friction) and the loaded time constant `((M+m)·r² + I_w) / Σk` of the
-/// wheels following the command with the whole robot on them.
-pub fn speed_estimator_config(p: &RobotParams) -> SpeedEstimatorConfig {
-    let m = MotorModel::new(p);
-    let k = super::wheeled::WheeledConstants::new(p);
-    let full = m.drive(
-        MotorCommand {
-            duty: 1.0,
-            direction: epersist_firmware::Direction::Forward,
-        },
-        DriveMode::Brake,
-    );
-    let r = k.radius;
-    let inertia = (k.wheel_mass + k.body_mass) * r * r + k.wheel_inertia;
-    SpeedEstimatorConfig {
-        full_speed: full.target,
-        wheel_radius: r,
-        time_constant: inertia / (2.0 * full.factor),
     }
 }
 

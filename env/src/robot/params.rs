@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 ///
 /// The paper's Table 1 gives five of them (marked *Table 1*); everything else is an assumption
 /// for a robot of that build (a 3D-printed plate, NodeMCU ESP32, MPU6050, L298N, two 6 V TT
-/// gear motors), named and overridable from TOML (`[robot]` section).
+/// gear motors), named and overridable from TOML (`[sim.robot]` section).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotParams {

@@ -254,11 +254,8 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                                     match lines.push(b) {
                                         LineEvent::Pending => continue,
                                         LineEvent::Overflow => {
-                                            let e = protocol::ProtoError::TooLong;
-                                            let _ = core::fmt::Write::write_fmt(
-                                                &mut reply,
-                                                format_args!("ERR {} {e}", e.code()),
-                                            );
+                                            let _ = protocol::ProtoError::TooLong
+                                                .write_reply(&mut reply);
                                         }
                                         LineEvent::Line(line) => {
                                             robot.borrow_mut().handle_line(line, &mut reply)

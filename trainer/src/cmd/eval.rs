@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::config::{EnvName, TrainConfig};
 use crate::control::{ControlConfig, ControllerFactory, ControllerSpec, factory};
 use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
-use crate::eval::{EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled};
+use crate::episodes::{EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled};
 use crate::metrics::{EpisodeMetrics, MetricsSummary, SETTLING_BAND_DEG, Trace};
 use crate::plot::{self, Panel, Series};
 
@@ -350,7 +350,7 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create directory {}", dir.display()))?;
     }
-    epersist_export::atomic::write_atomic(path, s.as_bytes())
+    epersist_checkpoint::atomic::write_atomic(path, s.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
 }
 
@@ -401,7 +401,7 @@ fn plot_fig6(
             )?;
         }
     }
-    epersist_export::atomic::write_atomic(&csv, &f)
+    epersist_checkpoint::atomic::write_atomic(&csv, &f)
         .with_context(|| format!("writing {}", csv.display()))?;
     Ok([png, svg, csv]
         .iter()

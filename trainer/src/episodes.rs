@@ -1,6 +1,6 @@
 //! Deterministic evaluation of a controller on seeded episodes, episodes run in parallel.
 
-use epersist_export::Policy;
+use epersist_checkpoint::Policy;
 use rayon::prelude::*;
 
 use crate::control::{Controller, PolicyController};

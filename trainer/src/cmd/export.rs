@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use epersist_checkpoint::{Checkpoint, Policy};
 use epersist_export::quantize::{
     QFormat, Quantized, action_errors, firmware_source, fnv1a64, loop_of, quantize,
 };
-use epersist_export::{Checkpoint, Policy};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -180,7 +180,7 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create directory {}", dir.display()))?;
     }
-    epersist_export::atomic::write_atomic(&out, source.as_bytes())
+    epersist_checkpoint::atomic::write_atomic(&out, source.as_bytes())
         .with_context(|| format!("writing {}", out.display()))?;
     report.out = out.display().to_string();
     println!(

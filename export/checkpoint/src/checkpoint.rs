@@ -1,13 +1,13 @@
 //! The checkpoint file: named f32 tensors plus one JSON metadata document, in safetensors.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
 use crate::atomic::write_atomic;
-use crate::error::CheckpointError;
+use crate::error::{CheckpointError, ContentError};
 use crate::mlp::{Activation, Dense, Mlp};
 
 /// The safetensors metadata key that holds the [`CheckpointMeta`] JSON.
@@ -165,15 +165,16 @@ impl Tensor {
 pub struct Checkpoint {
     /// The metadata document.
     pub meta: CheckpointMeta,
-    /// Tensors by name: `actor.<k>.weight` `[d_in, d_out]`, `actor.<k>.bias`, `actor.log_std`,
+    /// Tensors by name: `actor.<k>.weight` `[d_in, d_out]`, `actor.<k>.bias`, `log_std`,
     /// `critic.<k>.*`, `obs_norm.mean`, `obs_norm.var`, `optim.*`.
     pub tensors: BTreeMap<String, Tensor>,
 }
 
 impl Checkpoint {
     /// Serialises to safetensors bytes.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
-        let meta = serde_json::to_string(&self.meta).map_err(|e| e.to_string())?;
+    pub fn to_bytes(&self) -> Result<Vec<u8>, ContentError> {
+        let ser = |e: &dyn std::fmt::Display| ContentError::Serialise(e.to_string());
+        let meta = serde_json::to_string(&self.meta).map_err(|e| ser(&e))?;
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
             .tensors
             .iter()
@@ -186,16 +187,17 @@ impl Checkpoint {
             .iter()
             .map(|(k, s, b)| Ok((k.as_str(), TensorView::new(Dtype::F32, s.clone(), b)?)))
             .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
-            .map_err(|e| e.to_string())?;
-        let info = HashMap::from([(META_KEY.to_string(), meta)]);
-        safetensors::serialize(views, Some(info)).map_err(|e| e.to_string())
+            .map_err(|e| ser(&e))?;
+        // safetensors' own map type (hashbrown's without its `std` feature).
+        let info = [(META_KEY.to_string(), meta)].into_iter().collect();
+        safetensors::serialize(views, Some(info)).map_err(|e| ser(&e))
     }
 
     /// Writes the checkpoint to `path` atomically (a reader never sees a half-written file).
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
-        let bytes = self.to_bytes().map_err(|reason| CheckpointError::Invalid {
+        let bytes = self.to_bytes().map_err(|e| CheckpointError::Invalid {
             path: path.to_path_buf(),
-            reason,
+            reason: e.to_string(),
         })?;
         write_atomic(path, &bytes).map_err(|source| CheckpointError::Io {
             action: "write",
@@ -280,28 +282,30 @@ impl Checkpoint {
             );
         }
         let ck = Self { meta, tensors };
-        ck.actor().map_err(invalid)?;
-        ck.critic().map_err(invalid)?;
-        ck.obs_norm_stats().map_err(invalid)?;
+        let content = |e: ContentError| invalid(e.to_string());
+        ck.actor().map_err(content)?;
+        ck.critic().map_err(content)?;
+        ck.obs_norm_stats().map_err(content)?;
         Ok(ck)
     }
 
     /// A tensor by name, with its expected shape checked.
-    pub fn tensor(&self, name: &str, shape: &[usize]) -> Result<&Tensor, String> {
+    pub fn tensor(&self, name: &str, shape: &[usize]) -> Result<&Tensor, ContentError> {
         let t = self
             .tensors
             .get(name)
-            .ok_or_else(|| format!("tensor `{name}` is missing"))?;
+            .ok_or_else(|| ContentError::MissingTensor(name.into()))?;
         if t.shape != shape {
-            return Err(format!(
-                "tensor `{name}` has shape {:?}, expected {shape:?}",
-                t.shape
-            ));
+            return Err(ContentError::Shape {
+                name: name.into(),
+                got: t.shape.clone(),
+                expected: shape.to_vec(),
+            });
         }
         Ok(t)
     }
 
-    fn mlp(&self, prefix: &str, hidden: &[usize], d_out: usize) -> Result<Mlp, String> {
+    fn mlp(&self, prefix: &str, hidden: &[usize], d_out: usize) -> Result<Mlp, ContentError> {
         let mut widths = vec![self.meta.env.obs_dim];
         widths.extend_from_slice(hidden);
         widths.push(d_out);
@@ -318,7 +322,7 @@ impl Checkpoint {
                     bias: bias.data.clone(),
                 })
             })
-            .collect::<Result<Vec<_>, String>>()?;
+            .collect::<Result<Vec<_>, ContentError>>()?;
         Ok(Mlp {
             layers,
             activation: self.meta.network.activation,
@@ -326,7 +330,7 @@ impl Checkpoint {
     }
 
     /// The actor network (outputs Gaussian means or logits).
-    pub fn actor(&self) -> Result<Mlp, String> {
+    pub fn actor(&self) -> Result<Mlp, ContentError> {
         let n = &self.meta.network;
         self.mlp(
             "actor",
@@ -336,12 +340,12 @@ impl Checkpoint {
     }
 
     /// The critic network (outputs one value).
-    pub fn critic(&self) -> Result<Mlp, String> {
+    pub fn critic(&self) -> Result<Mlp, ContentError> {
         self.mlp("critic", &self.meta.network.critic_hidden, 1)
     }
 
     /// The normaliser's mean and variance, if the checkpoint has a normaliser.
-    pub fn obs_norm_stats(&self) -> Result<Option<NormStats<'_>>, String> {
+    pub fn obs_norm_stats(&self) -> Result<Option<NormStats<'_>>, ContentError> {
         let Some(spec) = &self.meta.obs_norm else {
             return Ok(None);
         };
@@ -350,13 +354,13 @@ impl Checkpoint {
             && spec.epsilon.is_finite()
             && spec.epsilon >= 0.0)
         {
-            return Err("obs_norm clip must be positive and epsilon non-negative".into());
+            return Err(ContentError::Normaliser);
         }
         let d = self.meta.env.obs_dim;
         let mean = self.tensor("obs_norm.mean", &[d])?;
         let var = self.tensor("obs_norm.var", &[d])?;
         if let Some(i) = var.data.iter().position(|v| *v < 0.0) {
-            return Err(format!("tensor `obs_norm.var` is negative at index {i}"));
+            return Err(ContentError::NegativeVariance(i));
         }
         Ok(Some((&mean.data, &var.data)))
     }

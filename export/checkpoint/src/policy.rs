@@ -1,6 +1,7 @@
 //! A checkpoint's deterministic policy in plain f32: normalise → actor → action.
 
 use crate::checkpoint::{ActionSpec, Checkpoint};
+use crate::error::ContentError;
 use crate::mlp::{Mlp, MlpScratch};
 
 /// The deterministic policy of a checkpoint, ready to act (no Burn, no autodiff).
@@ -17,26 +18,33 @@ pub struct Policy {
 
 impl Policy {
     /// The policy of a checkpoint (already validated by [`Checkpoint::load`]).
-    pub fn from_checkpoint(ck: &Checkpoint) -> Result<Self, String> {
+    pub fn from_checkpoint(ck: &Checkpoint) -> Result<Self, ContentError> {
         let actor = ck.actor()?;
         let norm = match (ck.obs_norm_stats()?, &ck.meta.obs_norm) {
-            (Some((mean, var)), Some(spec)) => Some((
-                mean.to_vec(),
-                var.iter()
-                    .map(|v| 1.0 / (v + spec.epsilon).sqrt())
-                    .collect(),
-                spec.clip,
-            )),
+            (Some((mean, var)), Some(spec)) => Some((mean, var, spec.epsilon, spec.clip)),
             _ => None,
         };
-        Ok(Self {
+        Ok(Self::new(actor, ck.meta.env.action.clone(), norm))
+    }
+
+    /// A policy from its parts, as a checkpoint stores them: the actor, the action space and the
+    /// normaliser as `(mean, var, epsilon, clip)`, if any.
+    pub fn new(actor: Mlp, action: ActionSpec, norm: Option<(&[f32], &[f32], f32, f32)>) -> Self {
+        let norm = norm.map(|(mean, var, epsilon, clip)| {
+            (
+                mean.to_vec(),
+                var.iter().map(|v| 1.0 / (v + epsilon).sqrt()).collect(),
+                clip,
+            )
+        });
+        Self {
             norm,
             x: vec![0.0; actor.d_in()],
             y: vec![0.0; actor.d_out()],
             actor,
-            action: ck.meta.env.action.clone(),
+            action,
             scratch: MlpScratch::default(),
-        })
+        }
     }
 
     /// The actor network.

@@ -32,3 +32,31 @@ pub enum CheckpointError {
         reason: String,
     },
 }
+
+/// What is wrong with a checkpoint's content (the file it came from is named by
+/// [`CheckpointError`] around it).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ContentError {
+    /// A tensor the network or normaliser needs is absent.
+    #[error("tensor `{0}` is missing")]
+    MissingTensor(String),
+    /// A tensor has the wrong shape.
+    #[error("tensor `{name}` has shape {got:?}, expected {expected:?}")]
+    Shape {
+        /// The tensor.
+        name: String,
+        /// Its shape in the file.
+        got: Vec<usize>,
+        /// The shape the metadata implies.
+        expected: Vec<usize>,
+    },
+    /// The normaliser's variance is negative somewhere.
+    #[error("tensor `obs_norm.var` is negative at index {0}")]
+    NegativeVariance(usize),
+    /// The normaliser's settings cannot work.
+    #[error("obs_norm clip must be positive and epsilon non-negative")]
+    Normaliser,
+    /// The checkpoint could not be serialised (metadata or tensor layout).
+    #[error("cannot serialise the checkpoint: {0}")]
+    Serialise(String),
+}

@@ -6,15 +6,15 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use epersist_agent::a2c::A2c;
+use epersist_checkpoint::Checkpoint;
+use epersist_checkpoint::atomic::{ensure_writable_dir, write_atomic};
 use epersist_env::VecEnv;
-use epersist_export::atomic::{ensure_writable_dir, write_atomic};
-use epersist_export::{Checkpoint, Policy};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
 use crate::config::{EVAL_SEED_OFFSET, TrainConfig};
 use crate::envs::{SimEnv, WithEnv, with_env};
-use crate::eval::{EvalSummary, run_episodes};
+use crate::episodes::{EvalSummary, run_episodes};
 use crate::logger::TbLogger;
 
 /// Set by Ctrl-C; the loop stops at the next update and saves `latest`.
@@ -242,14 +242,11 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             .with_context(|| format!("saving checkpoint {}", path.display()))
     };
     let evaluate = |agent: &A2c| -> anyhow::Result<EvalSummary> {
-        let ck = agent.to_checkpoint(
-            cfg.env.as_str(),
-            max_return,
-            serde_json::Value::Null,
-            serde_json::Value::Null,
-        );
-        let policy = Policy::from_checkpoint(&ck).map_err(anyhow::Error::msg)?;
-        Ok(EvalSummary::of(&run_episodes(&make, &policy, &eval_seeds)?))
+        Ok(EvalSummary::of(&run_episodes(
+            &make,
+            &agent.policy(),
+            &eval_seeds,
+        )?))
     };
 
     let t0 = Instant::now();

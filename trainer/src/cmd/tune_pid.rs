@@ -23,7 +23,7 @@ use serde::Serialize;
 use crate::config::{EnvName, TrainConfig};
 use crate::control::{ControlConfig, Controller, PidConfig, PidController};
 use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
-use crate::eval::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
+use crate::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
 
 /// Tuning episodes start here, disjoint from training, `best` selection and `eval` seeds.
 pub const TUNE_SEED_OFFSET: u64 = 3_000_000;
@@ -262,6 +262,6 @@ fn write_control(path: &Path, c: &ControlConfig) -> anyhow::Result<()> {
         path.display(),
         toml::to_string_pretty(c)?
     );
-    epersist_export::atomic::write_atomic(path, text.as_bytes())
+    epersist_checkpoint::atomic::write_atomic(path, text.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
 }

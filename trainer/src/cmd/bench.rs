@@ -3,12 +3,52 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use clap::Subcommand;
 use epersist_env::rng::rng_from_seed;
 use epersist_env::{Env, RobotEnvConfig, Space, VecEnv};
 use rand::RngExt;
 
-use crate::cli::BenchEnvArgs;
+use crate::config::EnvName;
 use crate::envs::{SimEnv, WithEnv, with_env};
+
+/// What `epersist bench` measures.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Environment step throughput of a VecEnv with random actions; last line `steps_per_s=<n>`.
+    Env(BenchEnvArgs),
+}
+
+/// Arguments of `epersist bench env`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchEnvArgs {
+    /// Environment to step.
+    #[arg(long, value_enum, default_value_t = EnvName::Twsbr)]
+    pub env: EnvName,
+    /// Number of environments in the VecEnv.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    pub envs: u32,
+    /// Seconds to measure for (after a short warm-up).
+    #[arg(long, default_value_t = 3.0, value_parser = parse_seconds)]
+    pub seconds: f64,
+    /// Rayon threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Steps per fork-join: 1 measures `VecEnv::step`; more measures `VecEnv::par_chunks`, the
+    /// path rollouts take (each chunk runs this many steps per parallel section).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub steps_per_join: u32,
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if v.is_finite() && v > 0.0 && v <= 3600.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be in (0, 3600] seconds"))
+    }
+}
 
 /// Measures VecEnv step throughput with uniformly random actions and prints `steps_per_s=<n>`.
 pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {

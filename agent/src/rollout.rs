@@ -1,0 +1,215 @@
+//! Rollout collection: every environment of a [`VecEnv`] steps `n_steps` under the fixed
+//! current policy, in one fork-join per rollout, filling the buffer; then GAE.
+
+use epersist_checkpoint::mlp::MlpScratch;
+use epersist_checkpoint::{ActionSpec, Mlp};
+use epersist_env::{Env, VecEnv};
+use rand::RngExt;
+use rand_distr::StandardNormal;
+
+use crate::a2c::{A2c, AgentError, AgentRng, RECENT_EPISODES};
+use crate::distribution;
+use crate::normalizer::ObsNormalizer;
+
+/// One environment's rows of the rollout buffer and its sampling state, for a rollout chunk.
+struct EnvRows<'a> {
+    obs: &'a mut [f32],
+    actions: &'a mut [f32],
+    rewards: &'a mut [f32],
+    dones: &'a mut [bool],
+    values: &'a mut [f32],
+    log_probs: &'a mut [f32],
+    raw: &'a mut [f32],
+    last_raw: &'a mut [f32],
+    rng: &'a mut AgentRng,
+    last_value: &'a mut f32,
+}
+
+/// The fixed policy of one rollout, shared read-only by the rollout chunks.
+struct RolloutPolicy<'a> {
+    actor: &'a Mlp,
+    critic: &'a Mlp,
+    normalizer: Option<&'a ObsNormalizer>,
+    action: &'a ActionSpec,
+    std: Vec<f32>,
+    log_std: &'a [f32],
+}
+
+impl RolloutPolicy<'_> {
+    fn normalize(&self, raw: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(raw);
+        if let Some(n) = self.normalizer {
+            n.normalize(out);
+        }
+    }
+
+    /// Samples an action from the actor's output `out` into `stored` (as the learner keeps it)
+    /// and `env_action` (as the environment gets it); returns its log-probability.
+    fn sample(
+        &self,
+        out: &[f32],
+        rng: &mut AgentRng,
+        stored: &mut [f32],
+        env_action: &mut [f32],
+    ) -> f32 {
+        match self.action {
+            ActionSpec::Box { low, high } => {
+                for j in 0..out.len() {
+                    let z: f32 = rng.sample(StandardNormal);
+                    stored[j] = out[j] + self.std[j] * z;
+                    env_action[j] = stored[j].clamp(low[j], high[j]);
+                }
+                distribution::gaussian_log_prob(stored, out, self.log_std)
+            }
+            ActionSpec::Discrete { .. } => {
+                let mut lp = vec![0.0; out.len()];
+                distribution::log_softmax(out, &mut lp);
+                let u: f32 = rng.random();
+                let mut acc = 0.0;
+                let mut idx = out.len() - 1;
+                for (j, l) in lp.iter().enumerate() {
+                    acc += l.exp();
+                    if u < acc {
+                        idx = j;
+                        break;
+                    }
+                }
+                stored[0] = idx as f32;
+                env_action[0] = idx as f32;
+                lp[idx]
+            }
+        }
+    }
+}
+
+impl A2c {
+    /// Resets the environments with `seed` and takes their first observations.
+    pub fn start<E: Env>(&mut self, envs: &mut VecEnv<E>, seed: u64) -> Result<(), AgentError> {
+        self.check_envs(envs)?;
+        let obs = envs.reset(seed)?.to_vec();
+        if let Some(n) = &mut self.normalizer {
+            n.update(&obs);
+        }
+        self.last_raw = obs;
+        Ok(())
+    }
+
+    fn check_envs<E: Env>(&self, envs: &VecEnv<E>) -> Result<(), AgentError> {
+        if envs.len() != self.n_envs
+            || envs.obs_dim() != self.obs_dim
+            || envs.act_dim() != self.action.flat_dim()
+        {
+            return Err(AgentError::Unsupported(format!(
+                "the agent was built for {} envs with {} observations and {} actions, got {} with {} and {}",
+                self.n_envs,
+                self.obs_dim,
+                self.action.flat_dim(),
+                envs.len(),
+                envs.obs_dim(),
+                envs.act_dim()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Collects one rollout of `n_steps` from `envs` into the buffer and computes GAE.
+    ///
+    /// Each rayon chunk of environments runs its whole rollout (policy, sampling, env steps)
+    /// with one fork-join; every environment samples from its own generator and the policy and
+    /// normaliser are fixed for the rollout, so the result does not depend on the thread count.
+    /// The normaliser then folds in the rollout's observations (SB3 does it step by step).
+    pub fn collect<E: Env>(&mut self, envs: &mut VecEnv<E>) -> Result<(), AgentError> {
+        self.check_envs(envs)?;
+        let (n, od, t_max) = (self.n_envs, self.obs_dim, self.config.n_steps);
+        let ad = self.action.flat_dim();
+        let log_std: Vec<f32> = self.store.get("log_std").unwrap_or_default().to_vec();
+        let gamma = self.config.gamma;
+        let mut raw = vec![0.0f32; n * t_max * od];
+        let mut last_values = vec![0.0f32; n];
+        let policy = RolloutPolicy {
+            actor: &self.actor,
+            critic: &self.critic,
+            normalizer: self.normalizer.as_ref(),
+            action: &self.action,
+            std: log_std.iter().map(|l| l.exp()).collect(),
+            log_std: &log_std,
+        };
+        // Each environment's rows of every buffer, side by side.
+        let b = &mut self.buffer;
+        let mut obs = b.obs.chunks_mut(t_max * od);
+        let mut actions = b.actions.chunks_mut(t_max * ad);
+        let mut rewards = b.rewards.chunks_mut(t_max);
+        let mut dones = b.dones.chunks_mut(t_max);
+        let mut values = b.values.chunks_mut(t_max);
+        let mut log_probs = b.log_probs.chunks_mut(t_max);
+        let mut raw_rows = raw.chunks_mut(t_max * od);
+        let mut last_raw = self.last_raw.chunks_mut(od);
+        let mut rngs = self.env_rngs.iter_mut();
+        let mut last_value = last_values.iter_mut();
+        let mut rows: Vec<EnvRows<'_>> = (0..n)
+            .map_while(|_| {
+                Some(EnvRows {
+                    obs: obs.next()?,
+                    actions: actions.next()?,
+                    rewards: rewards.next()?,
+                    dones: dones.next()?,
+                    values: values.next()?,
+                    log_probs: log_probs.next()?,
+                    raw: raw_rows.next()?,
+                    last_raw: last_raw.next()?,
+                    rng: rngs.next()?,
+                    last_value: last_value.next()?,
+                })
+            })
+            .collect();
+        envs.par_chunks(&mut rows, |chunk, rows| {
+            let mut scratch = MlpScratch::default();
+            let mut x = vec![0.0f32; od];
+            let mut out = vec![0.0f32; policy.action.actor_outputs()];
+            let mut v = [0.0f32];
+            let mut env_action = vec![0.0f32; ad];
+            for (j, r) in rows.iter_mut().enumerate() {
+                for t in 0..t_max {
+                    policy.normalize(r.last_raw, &mut x);
+                    policy.actor.forward(&x, &mut out, &mut scratch);
+                    policy.critic.forward(&x, &mut v, &mut scratch);
+                    r.obs[t * od..(t + 1) * od].copy_from_slice(&x);
+                    r.values[t] = v[0];
+                    let a = &mut r.actions[t * ad..(t + 1) * ad];
+                    r.log_probs[t] = policy.sample(&out, r.rng, a, &mut env_action);
+                    let s = chunk.step(j, &env_action)?;
+                    let mut reward = s.reward;
+                    if s.truncated && !s.terminated {
+                        // Bootstrap on truncation (SB3): the time limit is not a terminal state.
+                        policy.normalize(chunk.final_obs(j), &mut x);
+                        policy.critic.forward(&x, &mut v, &mut scratch);
+                        reward += gamma * v[0];
+                    }
+                    r.rewards[t] = reward;
+                    r.dones[t] = s.done();
+                    r.last_raw.copy_from_slice(chunk.obs(j));
+                    r.raw[t * od..(t + 1) * od].copy_from_slice(chunk.obs(j));
+                }
+                policy.normalize(r.last_raw, &mut x);
+                policy.critic.forward(&x, &mut v, &mut scratch);
+                *r.last_value = v[0];
+            }
+            Ok(())
+        })?;
+        drop(rows);
+        self.steps += (n * t_max) as u64;
+        for ep in envs.finished() {
+            self.episodes += 1;
+            if self.recent.len() == RECENT_EPISODES {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(ep.ret);
+        }
+        if let Some(norm) = &mut self.normalizer {
+            norm.update(&raw);
+        }
+        self.buffer
+            .compute_gae(&last_values, gamma, self.config.gae_lambda);
+        Ok(())
+    }
+}

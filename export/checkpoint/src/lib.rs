@@ -1,0 +1,24 @@
+//! Epersist's checkpoint format and the policy it holds, readable without Burn.
+//!
+//! A checkpoint is one `.safetensors` file: every tensor (actor and critic weights, the
+//! observation normaliser, optimizer state) as a named f32 tensor, and one JSON document in the
+//! file's metadata under the key [`META_KEY`] (format version, step counts, the environment's
+//! observation/action description, network shape, the loop contract, configuration). The
+//! trainer writes it; evaluation, the exporter and the firmware's build script read it; see the
+//! README's "Checkpoint format" section, which this crate is the reference implementation of.
+//! [`Policy`] runs a checkpoint's deterministic policy in plain f32 ([`Mlp`]), as rollouts,
+//! evaluation and the exporter's error measurement do.
+
+pub mod atomic;
+pub mod checkpoint;
+pub mod error;
+pub mod mlp;
+pub mod policy;
+
+pub use checkpoint::{
+    ActionSpec, Checkpoint, CheckpointMeta, EnvSpec, FORMAT_VERSION, META_KEY, NetworkSpec,
+    OLDEST_FORMAT_VERSION, ObsNormSpec, Tensor,
+};
+pub use error::{CheckpointError, ContentError};
+pub use mlp::{Activation, Dense, Mlp};
+pub use policy::Policy;

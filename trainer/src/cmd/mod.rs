@@ -1,0 +1,9 @@
+//! One file per `epersist` command, each with its own arguments.
+
+pub mod analyze;
+pub mod bench;
+pub mod eval;
+pub mod export;
+pub mod train;
+pub mod tune_pid;
+pub mod upgrade;
