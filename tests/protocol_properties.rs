@@ -14,8 +14,17 @@ fn text(c: &Command) -> String {
     s
 }
 
+/// Values the link accepts: 0, or at least the minimum magnitude.
+fn accepted(v: f32) -> f32 {
+    if v.abs() < limits::MIN_MAGNITUDE {
+        0.0
+    } else {
+        v
+    }
+}
+
 fn command() -> impl Strategy<Value = Command> {
-    let f = |l: f32| -l..=l;
+    let f = |l: f32| (-l..=l).prop_map(accepted);
     prop_oneof![
         Just(Command::Ping),
         Just(Command::Version),
@@ -32,7 +41,7 @@ fn command() -> impl Strategy<Value = Command> {
             0.0..=limits::OUTER_GAIN,
             0.0..=limits::OUTER_GAIN
         )
-            .prop_map(|(a, b, c, d, e)| Command::SetGains([a, b, c, d, e])),
+            .prop_map(|(a, b, c, d, e)| Command::SetGains([a, b, c, d, e].map(accepted))),
         Just(Command::Start),
         Just(Command::Stop),
         (0..=limits::TELEMETRY_HZ).prop_map(Command::Telemetry),
@@ -44,6 +53,29 @@ proptest! {
     #[test]
     fn any_valid_command_round_trips(c in command()) {
         prop_assert_eq!(parse(text(&c).as_bytes()), Ok(c));
+    }
+
+    /// Lines a user could type (any number forms, within a line): whatever is accepted has a
+    /// canonical form that fits a line and parses back to it, and the robot's `OK` reply fits
+    /// its reply buffer.
+    #[test]
+    fn every_accepted_line_has_a_canonical_form_that_fits_and_parses_back(
+        head in prop_oneof![
+            Just("PITCH"), Just("SPEED"), Just("TURN"), Just("GAINS"), Just("TELEM")
+        ],
+        args in proptest::collection::vec(
+            "[-+]?([0-9]{1,6}|[0-9]{0,4}[.][0-9]{1,7})([eE][-+]?[0-9]{1,2})?",
+            1..=5
+        )
+    ) {
+        let line = format!("{head} {}", args.join(" "));
+        prop_assume!(line.len() <= MAX_LINE);
+        if let Ok(c) = parse(line.as_bytes()) {
+            let t = text(&c);
+            prop_assert!(t.len() <= MAX_LINE, "{line} -> {t}");
+            prop_assert_eq!(parse(t.as_bytes()), Ok(c), "{} -> {}", line, t);
+            prop_assert!(3 + t.len() <= epersist_firmware::app::MAX_REPLY);
+        }
     }
 
     #[test]

@@ -308,3 +308,16 @@ fn malformed_link_input_gets_an_error_and_changes_nothing() {
     assert_eq!(rig.robot.control().balance().gains(), before);
     assert_eq!(rig.robot.control().balance().speed_setpoint(), 0.0);
 }
+
+#[test]
+fn item_15_a_pitch_trim_beyond_the_lean_limit_is_refused_not_misreported() {
+    let mut rig = Rig::new(5, 0.0, epersist_policy::runner().unwrap(), Mode::Pid);
+    let mut replies = Vec::new();
+    rig.robot
+        .receive(b"PITCH 9\nPITCH -5.5\n", |r| replies.push(r.to_string()));
+    assert!(
+        replies[0].starts_with("ERR 7") && replies[0].contains("8.0 degrees"),
+        "{replies:?}"
+    );
+    assert_eq!(replies[1], "OK PITCH -5.5");
+}

@@ -29,6 +29,15 @@ pub enum EnvError {
         /// What a valid value is.
         reason: &'static str,
     },
+    /// The firmware's start-up gyro zeroing gave up on the robot held still: the simulated IMU
+    /// is too noisy for its motion limit.
+    #[error(
+        "gyro zeroing gave up after {restarts} restarts on a robot held still: the simulated IMU is too noisy for the firmware's motion limit (lower sim.imu.gyro_noise_density or sim.randomize.imu_noise)"
+    )]
+    ZeroingFailed {
+        /// Restarts before it gave up.
+        restarts: u16,
+    },
     /// `step` was called before the first `reset`, or after an episode ended without a reset.
     #[error("step called on an environment that needs reset first")]
     NeedsReset,

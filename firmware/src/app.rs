@@ -14,7 +14,7 @@ use crate::l298n::{Bridge, L298n};
 use crate::mpu6050::Mpu6050;
 use crate::pid::PidGains;
 use crate::protocol::{self, Command, LineBuffer, LineEvent, MAX_LINE, Reply, Telemetry};
-use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState};
+use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState, Trip};
 use crate::sensing::Attitude;
 
 /// Replies and telemetry lines are at most this long.
@@ -108,23 +108,24 @@ where
         self.last_tick_us = Some(now_us);
         self.time_ms = now_us / 1000;
         self.battery_v = battery_v;
-        let (imu_ok, same, attitude) = match self.imu.read_raw() {
+        let (imu_ok, same, attitude, zeroing_failed) = match self.imu.read_raw() {
             Ok(raw) => {
                 let same = self.last_raw == Some(raw);
                 self.last_raw = Some(raw);
-                let a = match self.control.tick(&raw, battery_v) {
-                    Tick::Drive { attitude, .. } => Some(attitude),
-                    Tick::Calibrating => None,
-                };
-                (true, same, a)
+                match self.control.tick(&raw, battery_v) {
+                    Tick::Drive { attitude, .. } => (true, same, Some(attitude), false),
+                    Tick::Calibrating => (true, same, None, false),
+                    Tick::ZeroingFailed => (true, same, None, true),
+                }
             }
-            Err(_) => (false, false, None),
+            Err(_) => (false, false, None, false),
         };
         self.attitude = attitude;
         let decision = self.safety.update(&SafetyInput {
             imu_ok,
             same_sample: same,
             pitch_deg: attitude.map(|a| a.pitch.to_degrees()),
+            zeroing_failed,
             tick_gap_us: gap,
             battery_v,
             command_seen: core::mem::take(&mut self.command_seen),
@@ -226,18 +227,29 @@ where
                 env!("CARGO_PKG_VERSION")
             ),
             Command::Pitch(deg) => {
+                // The cascade leans at most `max_lean`: a trim beyond it would be clamped, so it
+                // is refused rather than misreported.
+                let max = b.max_lean.to_degrees();
+                if deg.abs() > max {
+                    let _ = write!(
+                        reply,
+                        "ERR {} argument 1 is out of range (the cascade leans at most {max:.1} degrees)",
+                        protocol::code::OUT_OF_RANGE
+                    );
+                    return;
+                }
                 self.control
                     .balance_mut()
                     .set_pitch_offset(deg.to_radians());
-                write!(reply, "OK PITCH {deg}")
+                ok(reply, &cmd)
             }
             Command::Speed(v) => {
                 self.control.balance_mut().set_speed_setpoint(v);
-                write!(reply, "OK SPEED {v}")
+                ok(reply, &cmd)
             }
             Command::Turn(t) => {
                 self.control.set_turn(t);
-                write!(reply, "OK TURN {t}")
+                ok(reply, &cmd)
             }
             Command::Mode(m) => {
                 self.control.set_mode(m);
@@ -247,10 +259,9 @@ where
                     if m == Mode::Pid { "PID" } else { "RL" }
                 )
             }
-            Command::GetGains => write!(
+            Command::GetGains => ok(
                 reply,
-                "OK GAINS {} {} {} {} {}",
-                b.pitch.kp, b.pitch.ki, b.pitch.kd, b.speed, b.position
+                &Command::SetGains([b.pitch.kp, b.pitch.ki, b.pitch.kd, b.speed, b.position]),
             ),
             Command::SetGains(g) => {
                 let gains = BalanceGains {
@@ -264,11 +275,7 @@ where
                     max_lean: b.max_lean,
                 };
                 match self.control.balance_mut().set_gains(gains) {
-                    Ok(()) => write!(
-                        reply,
-                        "OK GAINS {} {} {} {} {}",
-                        g[0], g[1], g[2], g[3], g[4]
-                    ),
+                    Ok(()) => ok(reply, &cmd),
                     Err(e) => {
                         // The gains parsed but the cascade refuses them: out of range.
                         let _ = write!(reply, "ERR {} {e}", protocol::code::OUT_OF_RANGE);
@@ -278,6 +285,10 @@ where
             }
             Command::Start => {
                 self.safety.set_stopped(false);
+                // After zeroing gave up, START is the user saying the robot is still now.
+                if self.safety.state() == SafetyState::Off(Trip::ZeroingFailed) {
+                    self.control.recalibrate();
+                }
                 write!(reply, "OK START")
             }
             Command::Stop => {
@@ -298,4 +309,10 @@ where
         let _ = result;
         self.command_seen = true;
     }
+}
+
+/// `OK <canonical command>`: the reply echoes what was applied, in the form that parses back.
+fn ok(reply: &mut impl Write, cmd: &Command) -> core::fmt::Result {
+    reply.write_str("OK ")?;
+    cmd.write(reply)
 }

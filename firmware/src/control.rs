@@ -69,6 +69,8 @@ pub enum Mode {
 pub enum Tick {
     /// Zeroing the gyro: motors off, hold the robot still.
     Calibrating,
+    /// Zeroing gave up (too noisy, or never still): motors off until recalibrated.
+    ZeroingFailed,
     /// A command for each motor.
     Drive {
         /// Left motor: output + turn, through battery compensation and the dead-zone mapping.
@@ -87,6 +89,8 @@ pub enum Tick {
 pub enum Sensed {
     /// Still zeroing the gyro.
     Calibrating,
+    /// Zeroing gave up ([`SensingOutput::ZeroingFailed`]).
+    ZeroingFailed,
     /// Between decisions: the last output holds.
     Hold(Attitude),
     /// A decision is due: read [`ControlLoop::observation`], then [`ControlLoop::decide`].
@@ -221,6 +225,7 @@ impl<P: PolicyFn> ControlLoop<P> {
     pub fn sense(&mut self, raw: &RawSample) -> Sensed {
         let attitude = match self.sensing.update(raw) {
             SensingOutput::Calibrating => return Sensed::Calibrating,
+            SensingOutput::ZeroingFailed => return Sensed::ZeroingFailed,
             SensingOutput::Attitude(a) => a,
         };
         self.attitude = Some(attitude);
@@ -313,6 +318,7 @@ impl<P: PolicyFn> ControlLoop<P> {
     pub fn tick(&mut self, raw: &RawSample, battery_v: Option<f32>) -> Tick {
         let attitude = match self.sense(raw) {
             Sensed::Calibrating => return Tick::Calibrating,
+            Sensed::ZeroingFailed => return Tick::ZeroingFailed,
             Sensed::Hold(a) => a,
             Sensed::Decide(a) => {
                 self.decide_own();
@@ -428,6 +434,7 @@ mod split_tests {
             }
             match t {
                 Tick::Calibrating => assert_eq!(s, Sensed::Calibrating),
+                Tick::ZeroingFailed => assert_eq!(s, Sensed::ZeroingFailed),
                 Tick::Drive { left, right, .. } => {
                     assert_eq!((left, right), sim.commands(Some(7.0)));
                     chip.observation(&mut a);

@@ -19,6 +19,7 @@ pub mod imu;
 pub mod l298n;
 pub mod loop_config;
 pub mod mpu6050;
+pub mod outbox;
 pub mod pid;
 pub mod protocol;
 pub mod qmlp;

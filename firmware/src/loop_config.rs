@@ -292,7 +292,7 @@ impl LoopConfig {
             axis(s.axes.axle) | axis(s.axes.forward) << 2 | axis(s.axes.up) << 4,
             s.axes.sign.to_bits(),
             s.alpha.to_bits(),
-            u32::from(s.zeroing_samples),
+            u32::from(s.zeroing_samples) | u32::from(s.zeroing_max_restarts) << 16,
             s.zeroing_max_spread as u16 as u32,
             self.actuation.dead_zone().to_bits(),
             self.actuation.drive_mode() as u32,
@@ -405,6 +405,7 @@ impl LoopConfig {
                 alpha: f(w[8]),
                 dt: f(w[1]),
                 zeroing_samples: w[9] as u16,
+                zeroing_max_restarts: (w[9] >> 16) as u16,
                 zeroing_max_spread: w[10] as u16 as i16,
             },
             decision_ticks: w[2],
@@ -512,6 +513,7 @@ pub(crate) mod tests {
             sign: -1.0,
         };
         c.sensing.zeroing_max_spread = 77;
+        c.sensing.zeroing_max_restarts = 9;
         c.actuation = Actuation::new(0.13, DriveMode::Coast).unwrap();
         c.observation = Observation::new(&[
             Feature::SpeedCommand,

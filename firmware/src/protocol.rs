@@ -1,17 +1,23 @@
 //! The command link: a versioned, transport-agnostic line protocol for a phone over a BLE UART
 //! service (Nordic UART Service) or a serial port.
 //!
-//! One command per line (`\n`, an optional `\r` before it is dropped), ASCII, words separated by
-//! spaces; every line gets exactly one reply line, `OK …` or `ERR <code> <reason>`. Malformed,
-//! over-long or out-of-range input gets an error reply and changes nothing. The README's
+//! One command per line, ASCII, words separated by spaces. A line ends at `\n`, at `\r`, or at
+//! `\r\n` (one terminator), so LF, CR-only and CRLF terminals all work; the terminator does not
+//! count towards [`MAX_LINE`]; an empty line (two terminators in a row, e.g. `\r\r\n`) is
+//! ignored. Every other line gets exactly one reply line, `OK …` or `ERR <code> <reason>`.
+//! Malformed, over-long or out-of-range input gets an error reply and changes nothing. Numbers
+//! are 0 or at least [`limits::MIN_MAGNITUDE`] in magnitude, and the canonical form writes each in
+//! its shorter exact form (`0.25`, `1e-5`), so a reply never outgrows the line it answers. The README's
 //! "Command link" section is the specification; [`Command::write`] produces the canonical form.
 
 use core::fmt::{self, Write};
 
 use crate::control::Mode;
 
-/// Protocol version, reported by `VER` and in every `OK VER` reply.
-pub const VERSION: u32 = 1;
+/// Protocol version, reported by `VER` and in every `OK VER` reply. Version 2: CR, LF and CRLF
+/// terminators, empty lines ignored, tiny numbers refused, overflowing numbers out of range
+/// (`ERR 7`), `PITCH` refused beyond the cascade's lean limit.
+pub const VERSION: u32 = 2;
 /// Longest accepted line, bytes (without the newline).
 pub const MAX_LINE: usize = 64;
 
@@ -30,6 +36,9 @@ pub mod limits {
     pub const OUTER_GAIN: f32 = 10.0;
     /// Telemetry rate, Hz (0 = off).
     pub const TELEMETRY_HZ: u16 = 50;
+    /// Smallest magnitude of a non-zero number: smaller ones are refused as out of range (they
+    /// do nothing a 0 would not, and their decimal form is long).
+    pub const MIN_MAGNITUDE: f32 = 1e-6;
 }
 
 /// A parsed command.
@@ -135,12 +144,46 @@ impl fmt::Display for ProtoError {
 fn number(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
     let v: f32 = word.parse().map_err(|_| ProtoError::BadArgument(index))?;
     if !v.is_finite() {
-        return Err(ProtoError::BadArgument(index));
+        // `inf` and `NaN` are not numbers here; a finite literal too large for f32 (`1e39`) is
+        // a number out of range.
+        let has = |s: &str| word.to_ascii_lowercase_contains(s);
+        return Err(if has("inf") || has("nan") {
+            ProtoError::BadArgument(index)
+        } else {
+            ProtoError::OutOfRange(index)
+        });
     }
-    if v.abs() > limit {
+    if v.abs() > limit || (v != 0.0 && v.abs() < limits::MIN_MAGNITUDE) {
         return Err(ProtoError::OutOfRange(index));
     }
     Ok(v)
+}
+
+/// `str` helpers the parser needs without allocation.
+trait AsciiContains {
+    /// Whether `needle` occurs in `self`, ignoring ASCII case.
+    fn to_ascii_lowercase_contains(&self, needle: &str) -> bool;
+}
+
+impl AsciiContains for str {
+    fn to_ascii_lowercase_contains(&self, needle: &str) -> bool {
+        let (h, n) = (self.as_bytes(), needle.as_bytes());
+        h.windows(n.len()).any(|w| w.eq_ignore_ascii_case(n))
+    }
+}
+
+/// Writes `v` in the shorter of its two exact forms (`0.00002` or `2e-5`).
+fn write_number(w: &mut impl Write, v: f32) -> fmt::Result {
+    let mut plain = Reply::<48>::default();
+    let mut exp = Reply::<48>::default();
+    let _ = write!(plain, "{v}");
+    let _ = write!(exp, "{v:e}");
+    let shorter = if exp.as_str().len() < plain.as_str().len() {
+        exp
+    } else {
+        plain
+    };
+    w.write_str(shorter.as_str())
 }
 
 fn gain(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
@@ -225,11 +268,15 @@ pub fn parse(line: &[u8]) -> Result<Command, ProtoError> {
         h if upper(h, "TELEM?") => want(0).map(|_| Command::TelemetryOnce)?,
         h if upper(h, "TELEM") => {
             want(1)?;
-            let hz: u16 = args[0].parse().map_err(|_| ProtoError::BadArgument(1))?;
-            if hz > limits::TELEMETRY_HZ {
-                return Err(ProtoError::OutOfRange(1));
+            // Any run of digits is a number; one above the limit (or beyond u64) is out of range.
+            let a = args[0];
+            if a.is_empty() || !a.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(ProtoError::BadArgument(1));
             }
-            Command::Telemetry(hz)
+            match a.parse::<u64>() {
+                Ok(hz) if hz <= u64::from(limits::TELEMETRY_HZ) => Command::Telemetry(hz as u16),
+                _ => return Err(ProtoError::OutOfRange(1)),
+            }
         }
         _ => return Err(ProtoError::UnknownCommand),
     })
@@ -241,13 +288,29 @@ impl Command {
         match self {
             Self::Ping => w.write_str("PING"),
             Self::Version => w.write_str("VER"),
-            Self::Pitch(v) => write!(w, "PITCH {v}"),
-            Self::Speed(v) => write!(w, "SPEED {v}"),
-            Self::Turn(v) => write!(w, "TURN {v}"),
+            Self::Pitch(v) => {
+                w.write_str("PITCH ")?;
+                write_number(w, *v)
+            }
+            Self::Speed(v) => {
+                w.write_str("SPEED ")?;
+                write_number(w, *v)
+            }
+            Self::Turn(v) => {
+                w.write_str("TURN ")?;
+                write_number(w, *v)
+            }
             Self::Mode(Mode::Pid) => w.write_str("MODE PID"),
             Self::Mode(Mode::Policy) => w.write_str("MODE RL"),
             Self::GetGains => w.write_str("GAINS?"),
-            Self::SetGains(g) => write!(w, "GAINS {} {} {} {} {}", g[0], g[1], g[2], g[3], g[4]),
+            Self::SetGains(g) => {
+                w.write_str("GAINS")?;
+                for v in g {
+                    w.write_char(' ')?;
+                    write_number(w, *v)?;
+                }
+                Ok(())
+            }
             Self::Start => w.write_str("START"),
             Self::Stop => w.write_str("STOP"),
             Self::Telemetry(hz) => write!(w, "TELEM {hz}"),
@@ -261,7 +324,7 @@ impl Command {
 pub enum LineEvent<'a> {
     /// Nothing yet.
     Pending,
-    /// A complete line (without `\r\n`).
+    /// A complete, non-empty line (without its terminator).
     Line(&'a [u8]),
     /// A line was too long; it was discarded up to its newline.
     Overflow,
@@ -273,6 +336,7 @@ pub struct LineBuffer<const N: usize> {
     buf: [u8; N],
     len: usize,
     overflow: bool,
+    after_cr: bool,
 }
 
 impl<const N: usize> Default for LineBuffer<N> {
@@ -281,23 +345,28 @@ impl<const N: usize> Default for LineBuffer<N> {
             buf: [0; N],
             len: 0,
             overflow: false,
+            after_cr: false,
         }
     }
 }
 
 impl<const N: usize> LineBuffer<N> {
-    /// Feeds one byte.
+    /// Feeds one byte: `\n`, `\r` and `\r\n` end a line; an empty line is ignored.
     pub fn push(&mut self, byte: u8) -> LineEvent<'_> {
+        let after_cr = core::mem::replace(&mut self.after_cr, byte == b'\r');
         match byte {
-            b'\n' => {
+            // The LF of a CRLF: the CR already ended the line.
+            b'\n' if after_cr => LineEvent::Pending,
+            b'\n' | b'\r' => {
                 let was_overflow = core::mem::take(&mut self.overflow);
                 let len = core::mem::take(&mut self.len);
                 if was_overflow {
                     return LineEvent::Overflow;
                 }
-                let line = &self.buf[..len];
-                let line = line.strip_suffix(b"\r").unwrap_or(line);
-                LineEvent::Line(line)
+                if len == 0 {
+                    return LineEvent::Pending;
+                }
+                LineEvent::Line(&self.buf[..len])
             }
             _ if self.overflow => LineEvent::Pending,
             _ if self.len == N => {
@@ -489,5 +558,64 @@ mod tests {
         let mut r = Reply::<2>::default();
         let _ = r.write_str("é!");
         assert_eq!(r.as_str(), "é");
+    }
+
+    fn lines(bytes: &[u8]) -> std::vec::Vec<String> {
+        let mut b = LineBuffer::<MAX_LINE>::default();
+        let mut out = std::vec::Vec::new();
+        for &c in bytes {
+            match b.push(c) {
+                LineEvent::Line(l) => out.push(String::from(core::str::from_utf8(l).unwrap())),
+                LineEvent::Overflow => out.push(String::from("<overflow>")),
+                LineEvent::Pending => {}
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn item_14_tiny_numbers_are_refused_and_canonical_forms_stay_short() {
+        assert_eq!(
+            parse(b"GAINS 1e-45 1e-45 0 0 0"),
+            Err(ProtoError::OutOfRange(1))
+        );
+        assert_eq!(parse(b"SPEED 1e-7"), Err(ProtoError::OutOfRange(1)));
+        let c = parse(b"GAINS 1e-6 2e-6 3.5e-6 1e-5 0.00002").unwrap();
+        let t = text(&c);
+        assert!(t.len() <= MAX_LINE, "{t}");
+        assert_eq!(parse(t.as_bytes()), Ok(c));
+        assert_eq!(text(&Command::Speed(0.05)), "SPEED 0.05");
+    }
+
+    #[test]
+    fn item_16_cr_lf_and_crlf_each_end_a_line_and_empty_lines_are_ignored() {
+        assert_eq!(lines(b"PING\r\r\n"), ["PING"]);
+        assert_eq!(lines(b"PING\n\rVER\n"), ["PING", "VER"]);
+        assert_eq!(lines(b"STOP\r"), ["STOP"]);
+        assert_eq!(lines(b"A\r\nB\nC\rD\r\n"), ["A", "B", "C", "D"]);
+        let full = [b'A'; MAX_LINE];
+        let mut crlf = full.to_vec();
+        crlf.extend_from_slice(b"\r\n");
+        let mut lf = full.to_vec();
+        lf.push(b'\n');
+        assert_eq!(lines(&crlf), lines(&lf));
+        assert_eq!(lines(&crlf)[0].len(), MAX_LINE);
+        let mut long = [b'A'; MAX_LINE + 1].to_vec();
+        long.extend_from_slice(b"\r\nPING\r\n");
+        assert_eq!(lines(&long), ["<overflow>", "PING"]);
+    }
+
+    #[test]
+    fn item_17_numbers_too_large_for_their_type_are_out_of_range() {
+        assert_eq!(parse(b"SPEED 1e39"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"TELEM 65536"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(
+            parse(b"TELEM 99999999999999999999999"),
+            Err(ProtoError::OutOfRange(1))
+        );
+        assert_eq!(parse(b"SPEED inf"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"SPEED NaN"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"TELEM -1"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"TELEM ten"), Err(ProtoError::BadArgument(1)));
     }
 }

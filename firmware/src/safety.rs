@@ -111,6 +111,9 @@ impl SafetyConfig {
 pub enum Trip {
     /// Still zeroing the gyro.
     Calibrating,
+    /// Gyro zeroing gave up: too noisy for the motion limit, or never held still (`START`
+    /// zeroes again).
+    ZeroingFailed,
     /// Waiting to be held near upright.
     NotUpright,
     /// Tilted past the cut-off.
@@ -132,6 +135,7 @@ impl Trip {
     pub fn name(self) -> &'static str {
         match self {
             Self::Calibrating => "CALIB",
+            Self::ZeroingFailed => "NOZERO",
             Self::NotUpright => "WAIT",
             Self::Tilt => "TILT",
             Self::ImuError => "IMUERR",
@@ -171,6 +175,8 @@ pub struct SafetyInput {
     pub same_sample: bool,
     /// Filtered pitch, degrees (None while calibrating).
     pub pitch_deg: Option<f32>,
+    /// Gyro zeroing gave up.
+    pub zeroing_failed: bool,
     /// Microseconds since the previous tick.
     pub tick_gap_us: u32,
     /// Battery voltage, if measured.
@@ -263,6 +269,9 @@ impl Safety {
         if !i.imu_ok {
             return self.cut(Trip::ImuError);
         }
+        if i.zeroing_failed {
+            return self.cut(Trip::ZeroingFailed);
+        }
         if self.same_ticks >= c.stale_ticks {
             return self.cut(Trip::StaleSample);
         }
@@ -334,6 +343,7 @@ mod tests {
             imu_ok: true,
             same_sample: false,
             pitch_deg: Some(pitch),
+            zeroing_failed: false,
             tick_gap_us: 5_000,
             battery_v: Some(7.4),
             command_seen: true,
@@ -354,6 +364,7 @@ mod tests {
         let mut s = Safety::new(SafetyConfig::default());
         let calibrating = SafetyInput {
             pitch_deg: None,
+            zeroing_failed: false,
             ..ok(0.0)
         };
         assert!(!s.update(&calibrating).motors);
@@ -390,6 +401,7 @@ mod tests {
         let err = SafetyInput {
             imu_ok: false,
             pitch_deg: None,
+            zeroing_failed: false,
             ..ok(0.0)
         };
         assert!(!s.update(&err).motors);

@@ -31,6 +31,8 @@ pub struct SensingConfig {
     pub zeroing_samples: u16,
     /// Motion limit during zeroing in raw counts (default [`GyroZeroing::DEFAULT_MAX_SPREAD`]).
     pub zeroing_max_spread: i16,
+    /// Restarts before zeroing gives up (default [`GyroZeroing::DEFAULT_MAX_RESTARTS`]).
+    pub zeroing_max_restarts: u16,
 }
 
 impl Default for SensingConfig {
@@ -44,6 +46,7 @@ impl Default for SensingConfig {
             dt: 0.005,
             zeroing_samples: GyroZeroing::DEFAULT_SAMPLES,
             zeroing_max_spread: GyroZeroing::DEFAULT_MAX_SPREAD,
+            zeroing_max_restarts: GyroZeroing::DEFAULT_MAX_RESTARTS,
         }
     }
 }
@@ -64,6 +67,9 @@ pub struct Attitude {
 pub enum SensingOutput {
     /// Still zeroing the gyro: hold the robot still, motors off.
     Calibrating,
+    /// Zeroing gave up: the gyro is too noisy for the motion limit, or the robot never held
+    /// still. Motors off until [`Sensing::recalibrate`].
+    ZeroingFailed,
     /// Zeroed and filtering.
     Attitude(Attitude),
 }
@@ -101,7 +107,11 @@ impl Sensing {
         }
         Ok(Self {
             scale: ImuScale::new(config.accel_range, config.gyro_range),
-            zeroing: GyroZeroing::new(config.zeroing_samples, config.zeroing_max_spread),
+            zeroing: GyroZeroing::new(
+                config.zeroing_samples,
+                config.zeroing_max_spread,
+                config.zeroing_max_restarts,
+            ),
             gyro_bias: None,
             filter: ComplementaryFilter::new(config.alpha, config.dt)?,
             config,
@@ -145,10 +155,14 @@ impl Sensing {
     #[inline]
     pub fn update(&mut self, raw: &RawSample) -> SensingOutput {
         let Some(bias) = self.gyro_bias else {
-            if let ZeroingStatus::Done(b) = self.zeroing.push(raw.gyro) {
-                self.gyro_bias = Some(b);
-            }
-            return SensingOutput::Calibrating;
+            return match self.zeroing.push(raw.gyro) {
+                ZeroingStatus::Done(b) => {
+                    self.gyro_bias = Some(b);
+                    SensingOutput::Calibrating
+                }
+                ZeroingStatus::Failed => SensingOutput::ZeroingFailed,
+                ZeroingStatus::InProgress | ZeroingStatus::Restarted => SensingOutput::Calibrating,
+            };
         };
         let mut si = self.scale.to_si(raw);
         for (g, (raw_g, b)) in si.gyro.iter_mut().zip(raw.gyro.iter().zip(bias)) {
@@ -200,7 +214,7 @@ mod tests {
         for _ in 0..600 {
             match s.update(&still_sample(tilt, 40)) {
                 SensingOutput::Attitude(a) => last = a,
-                SensingOutput::Calibrating => panic!("calibrated pipeline reported calibrating"),
+                other => panic!("calibrated pipeline reported {other:?}"),
             }
         }
         assert!(

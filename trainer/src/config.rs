@@ -126,8 +126,14 @@ impl TrainConfig {
         }
     }
 
-    /// Checks every value; the error names the key.
+    /// Checks every value against the validation table ([`crate::ranges`]), then the rules
+    /// that relate values; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        let doc = serde_json::to_value(self).map_err(|e| ConfigError::Parse {
+            origin: "configuration".into(),
+            message: e.to_string(),
+        })?;
+        crate::ranges::check(&doc)?;
         let bad = |key: &str, reason: &str| {
             Err(ConfigError::Invalid {
                 key: key.into(),
@@ -157,6 +163,24 @@ impl TrainConfig {
             key: e.key,
             reason: e.reason,
         })
+    }
+
+    /// The training configuration a checkpoint carries, checked like one given to `train` (a
+    /// checkpoint is a file a user can hand us from anywhere).
+    pub fn of_checkpoint(
+        ck: &epersist_checkpoint::Checkpoint,
+        path: &Path,
+    ) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let cfg: Self = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
+            format!(
+                "{}: the checkpoint carries no usable training config",
+                path.display()
+            )
+        })?;
+        cfg.validate()
+            .with_context(|| format!("{}: its training configuration", path.display()))?;
+        Ok(cfg)
     }
 
     /// The configuration as TOML text.
@@ -195,6 +219,9 @@ pub enum ConfigError {
         /// The full dotted key.
         key: String,
     },
+    /// A value outside the validation table's range.
+    #[error(transparent)]
+    Range(#[from] crate::ranges::RangeError),
     /// A value out of range.
     #[error("invalid `{key}`: {reason}")]
     Invalid {
@@ -261,7 +288,35 @@ pub fn resolve(
         }
         None => (toml::Table::new(), "--set".to_string()),
     };
-    let env = match (env_override, file_table.get("env")) {
+    // `--set env=…` chooses the environment like `--env` (it picks that environment's defaults);
+    // the two must agree.
+    let mut set_env = None;
+    for s in sets {
+        if let Some((k, v)) = s.split_once('=')
+            && k.trim() == "env"
+        {
+            let name = v.trim().trim_matches('"');
+            let e: EnvName =
+                toml::Value::String(name.into())
+                    .try_into()
+                    .map_err(|e: toml::de::Error| ConfigError::Parse {
+                        origin: "--set".into(),
+                        message: format!("`env`: {e}"),
+                    })?;
+            if env_override.is_some_and(|o| o != e) {
+                return Err(ConfigError::Invalid {
+                    key: "env".into(),
+                    reason: format!(
+                        "--set env={} and --env {} disagree",
+                        e.as_str(),
+                        env_override.map_or("", |o| o.as_str())
+                    ),
+                });
+            }
+            set_env = Some(e);
+        }
+    }
+    let env = match (env_override.or(set_env), file_table.get("env")) {
         (Some(e), _) => e,
         (None, Some(v)) => {
             v.clone()
@@ -285,6 +340,9 @@ pub fn resolve(
         let (k, v) = s
             .split_once('=')
             .ok_or_else(|| ConfigError::SetSyntax(s.clone()))?;
+        if k.trim() == "env" {
+            continue;
+        }
         let mut one = toml::Table::new();
         set_dotted(&mut one, k.trim(), v.trim())?;
         check_known(&table, &one, "", "--set")?;

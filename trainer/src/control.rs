@@ -136,8 +136,10 @@ impl ControlConfig {
         Ok(c)
     }
 
-    /// Checks the values; the error names the key.
+    /// Checks the values against the validation table ([`crate::ranges`]); the error names the
+    /// key.
     pub fn validate(&self) -> anyhow::Result<()> {
+        crate::ranges::check(&serde_json::to_value(self)?)?;
         let p = &self.pid;
         for (k, v) in [
             ("pid.kp", p.kp),

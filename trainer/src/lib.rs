@@ -12,4 +12,5 @@ pub mod logger;
 pub mod lqr;
 pub mod metrics;
 pub mod plot;
+pub mod ranges;
 pub mod training;

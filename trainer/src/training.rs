@@ -126,11 +126,21 @@ pub fn prepare_run_dir(
             d
         }
     };
-    if !resume && dir.join("latest.safetensors").exists() {
-        bail!(
-            "{} already holds a run (latest.safetensors); choose another --out so it is not overwritten",
-            dir.display()
-        );
+    if !resume && dir.exists() {
+        // A new run never writes into a directory that holds anything: a previous run's
+        // checkpoints (even with `latest` gone), its summary, or the user's own files.
+        let first = std::fs::read_dir(&dir)
+            .with_context(|| format!("run directory {} cannot be read", dir.display()))?
+            .filter_map(Result::ok)
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .min();
+        if let Some(name) = first {
+            bail!(
+                "{} is not empty (it holds `{name}`): a new run goes to a new or empty directory so nothing there is overwritten; choose another --out, or --resume {} to continue a run",
+                dir.display(),
+                dir.display()
+            );
+        }
     }
     ensure_writable_dir(&dir).with_context(|| {
         format!(
@@ -159,8 +169,6 @@ pub fn train_with<E: SimEnv, F: Fn() -> E + Sync>(
         bail!("resuming needs the run directory");
     }
     let dir = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
-    write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
-        .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
     run(cfg, opts, &dir, make)
 }
 
@@ -182,19 +190,19 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     dir: &Path,
     make: F,
 ) -> anyhow::Result<Summary> {
-    let mut tb = TbLogger::new(&dir.join("tb"))?;
-    install_interrupt_handler();
-    INTERRUPTED.store(false, Ordering::SeqCst);
     let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
     let probe = make();
     let max_return = probe.max_episode_return();
+    // Everything a resume needs is checked before anything in the run directory is written.
     let (mut agent, mut state) = if opts.resume {
         let path = dir.join("latest.safetensors");
         let ck = crate::checkpoint::load(&path).context("resuming")?;
+        check_resume(&ck, cfg, &path)?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;
         let state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
             .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
+        remove_partial_writes(dir)?;
         (agent, state)
     } else {
         let agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
@@ -207,6 +215,11 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             },
         )
     };
+    write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
+        .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
+    let mut tb = TbLogger::new(&dir.join("tb"))?;
+    install_interrupt_handler();
+    INTERRUPTED.store(false, Ordering::SeqCst);
     agent.set_planned_steps(cfg.steps);
     // Environments restart at each segment (after every periodic checkpoint), so a resumed run
     // rebuilds exactly the environment state an uninterrupted one has; the cut episodes end
@@ -383,4 +396,45 @@ pub fn print_summary(s: &Summary) {
         println!("  interrupted (Ctrl-C)          latest.safetensors holds the state at the stop");
     }
     println!("  run directory                 {}", s.run_dir.display());
+}
+
+/// Refuses a resume that cannot continue the run in `ck` as configured: a budget below the steps
+/// already done, or another network (a resumed run keeps its network, so the configuration must
+/// say the same).
+fn check_resume(ck: &Checkpoint, cfg: &TrainConfig, path: &Path) -> anyhow::Result<()> {
+    if cfg.steps < ck.meta.steps {
+        bail!(
+            "{}: --steps {} is below the {} steps this run has already done; give a larger budget to continue it",
+            path.display(),
+            cfg.steps,
+            ck.meta.steps
+        );
+    }
+    let net = &ck.meta.network;
+    if net.actor_hidden != cfg.agent.hidden || net.activation != cfg.agent.activation {
+        bail!(
+            "{}: the run's network is {:?} {:?} but the configuration asks for agent.hidden = {:?}, agent.activation = {:?}; a resumed run keeps its network (start a new run to change it)",
+            path.display(),
+            net.actor_hidden,
+            net.activation,
+            cfg.agent.hidden,
+            cfg.agent.activation
+        );
+    }
+    Ok(())
+}
+
+/// Removes the partial files an interrupted atomic write can leave (`.<name>.tmp…`), so a
+/// resumed run starts from a clean directory.
+fn remove_partial_writes(dir: &Path) -> anyhow::Result<()> {
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let entry = entry?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if epersist_checkpoint::atomic::is_partial_write(&name) {
+            std::fs::remove_file(entry.path()).with_context(|| {
+                format!("removing the partial write {}", entry.path().display())
+            })?;
+        }
+    }
+    Ok(())
 }

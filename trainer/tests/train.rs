@@ -59,7 +59,7 @@ fn a_short_robot_run_writes_checkpoints_config_and_summary() {
     assert_eq!(back, cfg);
     // A second run into the same directory is refused instead of overwriting it.
     let e = train(&cfg, &opts(&dir, false)).unwrap_err().to_string();
-    assert!(e.contains("already holds a run"), "{e}");
+    assert!(e.contains("not empty"), "{e}");
 
     // eval's JSON line has the documented shape.
     let best = dir.join("best.safetensors");

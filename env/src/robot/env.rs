@@ -295,8 +295,15 @@ impl<P: Plant> RobotEnv<P> {
         let rest = self.rest_specific_force();
         loop {
             self.raw = self.imu.sample(rest, [0.0; 3], &mut self.rng);
-            if self.sense() != Sensed::Calibrating {
-                break;
+            match self.sense() {
+                Sensed::Calibrating => {}
+                Sensed::ZeroingFailed => {
+                    self.needs_reset = true;
+                    return Err(EnvError::ZeroingFailed {
+                        restarts: self.control.config().sensing.zeroing_max_restarts,
+                    });
+                }
+                Sensed::Hold(_) | Sensed::Decide(_) => break,
             }
         }
         self.prev_imu_velocity = self.truth.imu_velocity;

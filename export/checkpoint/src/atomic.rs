@@ -29,6 +29,15 @@ pub fn ensure_writable_dir(dir: &Path) -> std::io::Result<()> {
     std::fs::remove_file(&probe)
 }
 
+/// True for the name of a temporary file [`write_atomic`] leaves when its process is killed
+/// mid-write (`.<name>.tmp-<pid>`).
+pub fn is_partial_write(name: &str) -> bool {
+    name.starts_with('.')
+        && name
+            .rsplit_once(".tmp-")
+            .is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+}
+
 /// `dir/.name.tmp-<pid>`: same directory (so the rename is atomic), hidden, unique per process.
 fn temp_sibling(path: &Path) -> PathBuf {
     let name = path

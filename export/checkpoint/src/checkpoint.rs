@@ -80,6 +80,34 @@ impl ActionSpec {
         }
     }
 
+    /// Checks the space itself: at least one action, finite bounds with `low ≤ high` per
+    /// dimension (a reader clamps to them), at least one discrete choice.
+    pub fn validate(&self) -> Result<(), ContentError> {
+        match self {
+            Self::Box { low, high } => {
+                if low.is_empty() || low.len() != high.len() {
+                    return Err(ContentError::ActionSpace(format!(
+                        "a box needs as many upper as lower bounds, at least one: got {} and {}",
+                        low.len(),
+                        high.len()
+                    )));
+                }
+                for (i, (l, h)) in low.iter().zip(high).enumerate() {
+                    if !(l.is_finite() && h.is_finite() && l <= h) {
+                        return Err(ContentError::ActionSpace(format!(
+                            "bounds [{l}, {h}] of action {i} must be finite with low <= high"
+                        )));
+                    }
+                }
+                Ok(())
+            }
+            Self::Discrete { n: 0 } => Err(ContentError::ActionSpace(
+                "a discrete space needs at least one action".into(),
+            )),
+            Self::Discrete { .. } => Ok(()),
+        }
+    }
+
     /// Values one action takes in a flat action buffer.
     pub fn flat_dim(&self) -> usize {
         match self {
@@ -283,6 +311,7 @@ impl Checkpoint {
         }
         let ck = Self { meta, tensors };
         let content = |e: ContentError| invalid(e.to_string());
+        ck.meta.env.action.validate().map_err(content)?;
         ck.actor().map_err(content)?;
         ck.critic().map_err(content)?;
         ck.obs_norm_stats().map_err(content)?;

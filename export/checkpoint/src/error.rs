@@ -53,6 +53,9 @@ pub enum ContentError {
     /// The normaliser's variance is negative somewhere.
     #[error("tensor `obs_norm.var` is negative at index {0}")]
     NegativeVariance(usize),
+    /// The action space cannot be acted in (no actions, bounds non-finite or crossed).
+    #[error("action space: {0}")]
+    ActionSpace(String),
     /// The normaliser's settings cannot work.
     #[error("obs_norm clip must be positive and epsilon non-negative")]
     Normaliser,

@@ -30,6 +30,7 @@ use trouble_host::prelude::*;
 use epersist_firmware::app::{MAX_REPLY, Robot};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::loop_config::check_wiring;
+use epersist_firmware::outbox::{Framed, Outbox};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config};
 use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
 use epersist_firmware::{ControlLoop, DriveMode};
@@ -165,6 +166,10 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     .expect("GATT server");
 
     let mut usb = UsbSerialJtag::new(peripherals.USB_DEVICE);
+    // USB replies and telemetry wait here, whole lines only: `UsbSerialJtag::write` waits for a
+    // host that may not be there (on battery, driven over BLE), so the tick only queues and
+    // drains as far as the FIFO takes bytes without waiting.
+    let mut usb_out = Outbox::<512>::default();
     let period_us = (LOOP.tick_dt() * 1e6) as u64;
     let control_task = async {
         let mut ticker = Ticker::every(Duration::from_micros(period_us));
@@ -184,16 +189,18 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
             r.tick(now_us, battery);
             while let Ok(b) = usb.read_byte() {
                 r.receive(&[b], |reply| {
-                    let _ = usb.write(reply.as_bytes());
-                    let _ = usb.write(b"\n");
+                    usb_out.push_line(reply);
                 });
             }
             if let Some(t) = r.telemetry_due() {
                 let mut line = Reply::<MAX_REPLY>::default();
                 let _ = t.write(&mut line);
-                let _ = usb.write(line.as_bytes());
-                let _ = usb.write(b"\n");
+                usb_out.push_line(line.as_str());
                 queue(&outbox, line.as_str());
+            }
+            drop(r);
+            if usb_out.drain(|b| usb.write_byte_nb(b).is_ok()) > 0 {
+                let _ = usb.flush_tx_nb();
             }
             wdt.feed();
         }
@@ -270,10 +277,21 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                     Either::First(_) => {}
                     Either::Second(()) => {}
                 }
+                // Each line goes with its `\n`, cut to the negotiated ATT MTU's payload (MTU − 3
+                // bytes): a client concatenates notifications and splits at `\n`.
+                let payload = usize::from(conn.raw().att_mtu().saturating_sub(3)).clamp(1, MAX_REPLY);
                 loop {
                     let next = outbox.borrow_mut().pop_front();
                     let Some(line) = next else { break };
-                    let _ = server.nus.tx.notify(&conn, &line, false).await;
+                    let Some(framed) = Framed::new(&line) else {
+                        continue;
+                    };
+                    for piece in framed.chunks(payload) {
+                        let Ok(chunk) = heapless::Vec::<u8, MAX_REPLY>::from_slice(piece) else {
+                            continue;
+                        };
+                        let _ = server.nus.tx.notify(&conn, &chunk, false).await;
+                    }
                 }
             }
         }

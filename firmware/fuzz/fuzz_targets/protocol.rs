@@ -1,6 +1,8 @@
 //! Arbitrary bytes on the command link: the line buffer and parser must never panic, lines stay
 //! bounded, every refused line leaves the parse result an error, and every accepted command's
-//! canonical form parses back to itself.
+//! canonical form fits a line and parses back to itself. `protocol.dict` (the commands, number
+//! forms and terminators) lets libFuzzer reach the number parser: `cargo fuzz run protocol --
+//! -dict=protocol.dict`.
 #![no_main]
 
 use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
@@ -14,6 +16,7 @@ fuzz_target!(|data: &[u8]| {
             if let Ok(cmd) = protocol::parse(line) {
                 let mut text = Reply::<128>::default();
                 cmd.write(&mut text).expect("canonical form fits");
+                assert!(text.as_bytes().len() <= MAX_LINE, "{}", text.as_str());
                 assert_eq!(protocol::parse(text.as_bytes()), Ok(cmd));
             }
         }

@@ -9,6 +9,8 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
+
 use epersist_env::RobotParams;
 use epersist_env::robot::wheeled::linearize;
 use nalgebra::{DMatrix, DVector};
@@ -99,8 +101,10 @@ pub fn analyze(args: &AnalyzeArgs) -> anyhow::Result<Analysis> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
-    let mut sim = TrainConfig::defaults_for(EnvName::Twsbr).sim;
-    sim.robot = params.clone();
+    let mut cfg = TrainConfig::defaults_for(EnvName::Twsbr);
+    cfg.sim.robot = params.clone();
+    cfg.validate().context("--params")?;
+    let sim = cfg.sim;
     let dt = decision_dt(&sim);
 
     let cart = CartParams::from_robot(&params);

@@ -30,9 +30,9 @@ pub struct BenchEnvArgs {
     /// Seconds to measure for (after a short warm-up).
     #[arg(long, default_value_t = 3.0, value_parser = parse_seconds)]
     pub seconds: f64,
-    /// Rayon threads (default: all cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    /// Rayon threads (default: all cores; at most 1024).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub threads: Option<u16>,
     /// Steps per fork-join: 1 measures `VecEnv::step`; more measures `VecEnv::par_chunks`, the
     /// path rollouts take (each chunk runs this many steps per parallel section).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4096))]
@@ -54,7 +54,7 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(t) = args.threads {
-        pool = pool.num_threads(t);
+        pool = pool.num_threads(usize::from(t));
     }
     let pool = pool.build().context("building the rayon thread pool")?;
     let n = args.envs as usize;

@@ -152,9 +152,7 @@ fn environment(
         else {
             continue;
         };
-        let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
-            format!("{}: the checkpoint carries no usable training config, so its environment cannot be rebuilt", path.display())
-        })?;
+        let cfg = TrainConfig::of_checkpoint(ck, path)?;
         let key = (ck.meta.env.name.clone(), ck.meta.env.obs_dim);
         match &first {
             None => first = Some((key.0, key.1, cfg)),

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use epersist_checkpoint::{Checkpoint, Policy};
 use epersist_export::quantize::{
     QFormat, Quantized, action_errors, firmware_source, fnv1a64, loop_of, quantize,
@@ -100,12 +100,7 @@ pub fn rollout_states(
     first: u64,
     n: u32,
 ) -> anyhow::Result<Vec<Vec<f32>>> {
-    let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone()).with_context(|| {
-        format!(
-            "{}: the checkpoint carries no usable training config",
-            path.display()
-        )
-    })?;
+    let cfg = TrainConfig::of_checkpoint(ck, path)?;
     let policy =
         Policy::from_checkpoint(ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let seeds: Vec<u64> = (first..first + u64::from(n)).collect();
@@ -164,7 +159,12 @@ pub fn export_source(
     Ok((source, q, report))
 }
 
-/// Runs `epersist export`.
+/// Largest |fixed − float| action `epersist export` accepts, as a fraction of the action range:
+/// 1 % (the exporter's design target; the reference policy's q15 export is at 0.02 %).
+pub const ERROR_TARGET: f64 = 0.01;
+
+/// Runs `epersist export`; refuses, writing nothing, an export whose error exceeds
+/// [`ERROR_TARGET`].
 pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
     let out = args.out.clone().unwrap_or_else(|| {
         let stem = args
@@ -176,6 +176,22 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
             .with_file_name(format!("{stem}.{}.rs", args.format.name()))
     });
     let (source, _, mut report) = export_source(&args.checkpoint, args.format, args.episodes)?;
+    // NaN counts as above the target.
+    if report.max_abs_error_frac.is_nan() || report.max_abs_error_frac > ERROR_TARGET {
+        bail!(
+            "{}: the {} policy's action differs from the float policy's by up to {:.2} % of the action range on {} rollout states, above the {:.0} % target; nothing written (a weight or normaliser value too large for the format?{})",
+            args.checkpoint.display(),
+            args.format.name(),
+            100.0 * report.max_abs_error_frac,
+            report.states,
+            100.0 * ERROR_TARGET,
+            if args.format == QFormat::Q7 {
+                " try --format q15"
+            } else {
+                ""
+            }
+        );
+    }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create directory {}", dir.display()))?;

@@ -1,0 +1,420 @@
+//! Regression tests of the reliability issue's items, each named after its number, and the
+//! sweep of the validation table over every numeric key of the defaults.
+
+use std::path::{Path, PathBuf};
+
+use clap::Parser;
+use epersist_checkpoint::{ActionSpec, Checkpoint};
+use epersist_env::{Env, EnvError, RobotEnvConfig, TwsbrEnv};
+use epersist_export::quantize::QFormat;
+use epersist_trainer::cmd::eval::{EvalArgs, eval};
+use epersist_trainer::cmd::export::{ExportArgs, export};
+use epersist_trainer::config::{self, EnvName, TrainConfig};
+use epersist_trainer::control::ControlConfig;
+use epersist_trainer::ranges;
+use epersist_trainer::training::{RunOptions, train};
+use serde_json::Value;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("epersist-rel-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn opts(dir: &Path, resume: bool) -> RunOptions {
+    RunOptions {
+        out: Some(dir.to_path_buf()),
+        quiet: true,
+        resume,
+    }
+}
+
+fn resolve(sets: &[&str]) -> Result<TrainConfig, String> {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    config::resolve(None, &sets, None, EnvName::Twsbr).map_err(|e| e.to_string())
+}
+
+fn reference() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors")
+}
+
+/// Every file of `dir` with its bytes.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A finished short CartPole run in `dir` (two periodic checkpoints).
+fn short_run(dir: &Path) -> TrainConfig {
+    let mut c = TrainConfig::defaults_for(EnvName::Cartpole);
+    c.steps = 4_000;
+    c.eval.interval_steps = 2_000;
+    c.eval.episodes = 2;
+    train(&c, &opts(dir, false)).unwrap();
+    c
+}
+
+#[test]
+fn item_01_a_gyro_too_noisy_for_zeroing_is_refused_and_never_hangs() {
+    for v in ["0.3", "-1", "inf", "1e30"] {
+        let e = resolve(&[&format!("sim.imu.gyro_noise_density={v}")]).unwrap_err();
+        assert!(e.contains("gyro_noise_density"), "{v}: {e}");
+    }
+    // Built directly (bypassing the table), the environment's reset gives up instead of
+    // zeroing for ever.
+    let mut sim = RobotEnvConfig::default();
+    sim.imu.gyro_noise_density = 0.3;
+    let mut env = TwsbrEnv::new(sim).unwrap();
+    let mut obs = vec![0.0; 4];
+    assert!(matches!(
+        env.reset(Some(1), &mut obs),
+        Err(EnvError::ZeroingFailed { .. })
+    ));
+}
+
+#[test]
+fn item_02_non_finite_or_negative_imu_settings_are_refused() {
+    for set in [
+        "sim.imu.accel_noise_density=nan",
+        "sim.imu.gyro_residual_std=-0.1",
+        "sim.imu.gyro_bias_walk=inf",
+        "sim.imu.accel_residual_std=nan",
+    ] {
+        let key = set.split('=').next().unwrap();
+        let e = resolve(&[set]).unwrap_err();
+        assert!(e.contains(key), "{set}: {e}");
+    }
+}
+
+#[test]
+fn item_03_absurd_finite_values_are_refused() {
+    let e = resolve(&["sim.robot.body_mass=1e30"]).unwrap_err();
+    assert!(e.contains("sim.robot.body_mass") && e.contains("kg"), "{e}");
+    let mut args = EvalArgs::new(&["pid"]);
+    args.duration = Some(1e30);
+    args.episodes = 1;
+    let e = format!("{:#}", eval(&args).unwrap_err());
+    assert!(e.contains("episode_seconds"), "{e}");
+    let dir = tmp("item03");
+    std::fs::create_dir_all(&dir).unwrap();
+    let params = dir.join("robot.toml");
+    std::fs::write(&params, "body_mass = 1e30\n").unwrap();
+    let a = epersist_trainer::cmd::analyze::AnalyzeArgs {
+        params: Some(params),
+        control: None,
+        json: false,
+        plot: None,
+    };
+    let e = format!(
+        "{:#}",
+        epersist_trainer::cmd::analyze::analyze(&a).unwrap_err()
+    );
+    assert!(e.contains("body_mass"), "{e}");
+}
+
+#[test]
+fn item_04_set_env_chooses_the_environment_or_is_refused() {
+    let e = resolve(&["env=bogus"]).unwrap_err();
+    assert!(e.contains("env") && e.contains("bogus"), "{e}");
+    let c = resolve(&["env=cartpole"]).unwrap();
+    assert_eq!(c.env, EnvName::Cartpole);
+    assert_eq!(c, TrainConfig::defaults_for(EnvName::Cartpole));
+    let sets = vec!["env=cartpole".to_string()];
+    let e = config::resolve(None, &sets, Some(EnvName::Twsbr), EnvName::Twsbr).unwrap_err();
+    assert!(e.to_string().contains("disagree"), "{e}");
+}
+
+#[test]
+fn item_05_negative_pid_gains_in_a_control_file_are_refused() {
+    let dir = tmp("item05");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("control.toml");
+    std::fs::write(&f, "[pid]\nkp = -4.0\n").unwrap();
+    let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
+    assert!(e.contains("pid.kp"), "{e}");
+}
+
+#[test]
+fn item_06_bench_threads_are_bounded() {
+    let r = epersist_trainer::cli::Cli::try_parse_from([
+        "epersist",
+        "bench",
+        "env",
+        "--threads",
+        "100000",
+    ]);
+    let e = r.unwrap_err().to_string();
+    assert!(e.contains("--threads") && e.contains("1024"), "{e}");
+}
+
+#[test]
+fn item_07_a_refused_resume_writes_nothing() {
+    let dir = tmp("item07");
+    let cfg = short_run(&dir);
+    let before = snapshot(&dir);
+    let mut bigger = cfg.clone();
+    bigger.steps = 8_000;
+    bigger.agent.hidden = vec![8];
+    assert!(train(&bigger, &opts(&dir, true)).is_err());
+    assert_eq!(
+        snapshot(&dir),
+        before,
+        "a refused resume changed the run directory"
+    );
+}
+
+#[test]
+fn item_08_a_budget_below_the_steps_done_is_refused() {
+    let dir = tmp("item08");
+    let mut cfg = short_run(&dir);
+    let before = snapshot(&dir);
+    cfg.steps = 1_000;
+    let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
+    assert!(
+        e.contains("--steps 1000") && e.contains("already done"),
+        "{e}"
+    );
+    assert_eq!(snapshot(&dir), before);
+}
+
+#[test]
+fn item_09_a_changed_network_is_refused_on_resume() {
+    let dir = tmp("item09");
+    let mut cfg = short_run(&dir);
+    cfg.steps = 8_000;
+    cfg.agent.hidden = vec![32, 32];
+    let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
+    assert!(e.contains("agent.hidden") && e.contains("[32, 32]"), "{e}");
+    let ck = Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
+    assert_eq!(ck.meta.network.actor_hidden, vec![64, 64]);
+    let written = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(written.contains("hidden = [\n    64,\n    64,\n]") || written.contains("[64, 64]"));
+}
+
+#[test]
+fn item_10_a_used_run_directory_is_never_overwritten() {
+    let dir = tmp("item10");
+    let cfg = short_run(&dir);
+    std::fs::remove_file(dir.join("latest.safetensors")).unwrap();
+    std::fs::write(dir.join("notes.txt"), "mine").unwrap();
+    let before = snapshot(&dir);
+    let e = format!("{:#}", train(&cfg, &opts(&dir, false)).unwrap_err());
+    assert!(e.contains("not empty"), "{e}");
+    assert_eq!(
+        snapshot(&dir),
+        before,
+        "a new run wrote into a used directory"
+    );
+    // An empty directory is fine.
+    let empty = tmp("item10-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let mut c = cfg.clone();
+    c.steps = 500;
+    c.eval.interval_steps = 500;
+    train(&c, &opts(&empty, false)).unwrap();
+}
+
+#[test]
+fn item_11_partial_writes_of_a_killed_run_are_removed_on_resume() {
+    let dir = tmp("item11");
+    let mut cfg = short_run(&dir);
+    let partial = dir.join(".latest.safetensors.tmp-4242");
+    std::fs::write(&partial, b"half a checkpoint").unwrap();
+    cfg.steps = 6_000;
+    train(&cfg, &opts(&dir, true)).unwrap();
+    assert!(!partial.exists());
+}
+
+/// The reference checkpoint with its action bounds replaced.
+fn with_bounds(dir: &Path, name: &str, low: Vec<f32>, high: Vec<f32>) -> PathBuf {
+    let mut ck = Checkpoint::load(&reference()).unwrap();
+    ck.meta.env.action = ActionSpec::Box { low, high };
+    let p = dir.join(name);
+    // Written raw: `save` would refuse nothing, the reader is what is tested.
+    std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
+    p
+}
+
+#[test]
+fn item_12_crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
+    let dir = tmp("item12");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, low, high) in [
+        ("crossed.safetensors", vec![1.0], vec![-1.0]),
+        ("empty.safetensors", vec![], vec![]),
+    ] {
+        let p = with_bounds(&dir, name, low, high);
+        let e = format!("{:#}", Checkpoint::load(&p).unwrap_err());
+        assert!(e.contains(name) && e.contains("action"), "{e}");
+        let mut args = EvalArgs::new(&[p.to_str().unwrap()]);
+        args.episodes = 1;
+        assert!(eval(&args).is_err());
+    }
+}
+
+#[test]
+fn item_13_infinite_bounds_and_exports_above_the_error_target_are_refused() {
+    let dir = tmp("item13");
+    std::fs::create_dir_all(&dir).unwrap();
+    // Bounds of ±1e39 (beyond f32: they read as infinite), written as a careless tool would.
+    let p = with_bounds(
+        &dir,
+        "inf.safetensors",
+        vec![-1_000_000.0],
+        vec![1_000_000.0],
+    );
+    let bytes = std::fs::read(&p).unwrap();
+    let patched = bytes_replace(&bytes, b"-1000000.0", b"-1e39     ");
+    let patched = bytes_replace(&patched, b"1000000.0", b"1e39     ");
+    assert_ne!(patched, bytes, "bounds not found in the header");
+    std::fs::write(&p, patched).unwrap();
+    let e = format!("{:#}", Checkpoint::load(&p).unwrap_err());
+    assert!(e.contains("inf.safetensors") && e.contains("finite"), "{e}");
+    // One huge weight: the export's error is far above the target, nothing is written.
+    let mut ck = Checkpoint::load(&reference()).unwrap();
+    ck.tensors.get_mut("actor.0.weight").unwrap().data[0] = 3e38;
+    let big = dir.join("big.safetensors");
+    std::fs::write(&big, ck.to_bytes().unwrap()).unwrap();
+    let out = dir.join("big.q15.rs");
+    let args = ExportArgs {
+        checkpoint: big,
+        format: QFormat::Q15,
+        out: Some(out.clone()),
+        report: false,
+        episodes: 2,
+    };
+    let e = format!("{:#}", export(&args).unwrap_err());
+    assert!(e.contains("target") && e.contains("nothing written"), "{e}");
+    assert!(!out.exists());
+}
+
+/// `haystack` with every `from` replaced by `to` (same length).
+fn bytes_replace(haystack: &[u8], from: &[u8], to: &[u8]) -> Vec<u8> {
+    assert_eq!(from.len(), to.len());
+    let mut out = haystack.to_vec();
+    let mut i = 0;
+    while i + from.len() <= out.len() {
+        if &out[i..i + from.len()] == from {
+            out[i..i + from.len()].copy_from_slice(to);
+            i += from.len();
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
+
+/// Dotted keys of every number in `v`.
+fn numeric_keys(v: &Value, prefix: &str, out: &mut Vec<String>) {
+    match v {
+        Value::Object(m) => {
+            for (k, c) in m {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                numeric_keys(c, &key, out);
+            }
+        }
+        Value::Array(a) if a.iter().any(Value::is_number) => out.push(prefix.to_string()),
+        Value::Number(_) => out.push(prefix.to_string()),
+        _ => {}
+    }
+}
+
+#[test]
+fn the_validation_table_covers_every_numeric_key_and_refuses_out_of_range_values_by_name() {
+    // Keys come from the serialised defaults, so a key added later is swept too.
+    let mut keys = Vec::new();
+    for env in [EnvName::Twsbr, EnvName::Cartpole] {
+        numeric_keys(
+            &serde_json::to_value(TrainConfig::defaults_for(env)).unwrap(),
+            "",
+            &mut keys,
+        );
+    }
+    numeric_keys(
+        &serde_json::to_value(ControlConfig::default()).unwrap(),
+        "",
+        &mut keys,
+    );
+    keys.sort();
+    keys.dedup();
+    assert!(keys.len() > 70, "only {} keys found", keys.len());
+    let missing: Vec<&String> = keys.iter().filter(|k| ranges::rule(k).is_none()).collect();
+    assert!(missing.is_empty(), "keys without a range: {missing:?}");
+    let mut checked = 0;
+    for key in keys
+        .iter()
+        .filter(|k| !k.starts_with("pid.") && !k.starts_with("lqr."))
+    {
+        let rule = ranges::rule(key).unwrap();
+        let is_array = key == "agent.hidden";
+        for (text, v) in [
+            ("nan", f64::NAN),
+            ("inf", f64::INFINITY),
+            ("-inf", f64::NEG_INFINITY),
+            ("-1", -1.0),
+            ("0", 0.0),
+            ("1e30", 1e30),
+        ] {
+            let value = if is_array {
+                format!("[{text}]")
+            } else {
+                text.to_string()
+            };
+            let r = resolve(&[&format!("{key}={value}")]);
+            let admitted =
+                v.is_finite() && v <= rule.hi && (v > rule.lo || (!rule.open_lo && v == rule.lo));
+            match r {
+                Ok(_) => assert!(admitted, "`{key}={value}` was accepted outside {rule:?}"),
+                Err(e) => {
+                    // In range but refused by a rule relating keys (e.g. start < max pitch) is
+                    // fine; a refusal must name the key (its last part, for a parse error).
+                    let last = key.rsplit('.').next().unwrap();
+                    assert!(
+                        e.contains(last),
+                        "`{key}={value}` refused without naming it: {e}"
+                    );
+                }
+            }
+            checked += 1;
+        }
+    }
+    // The control file's keys, through its loader.
+    let dir = tmp("sweep");
+    std::fs::create_dir_all(&dir).unwrap();
+    for key in keys
+        .iter()
+        .filter(|k| k.starts_with("pid.") || k.starts_with("lqr."))
+    {
+        let (section, name) = key.split_once('.').unwrap();
+        let is_array = key == "lqr.q";
+        for text in ["nan", "inf", "-1", "1e30"] {
+            let value = if is_array {
+                format!("[{text}, 1, 1, 1]")
+            } else {
+                text.to_string()
+            };
+            let f = dir.join("c.toml");
+            std::fs::write(&f, format!("[{section}]\n{name} = {value}\n")).unwrap();
+            let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
+            assert!(e.contains(name), "{key}={value}: {e}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 400);
+}
