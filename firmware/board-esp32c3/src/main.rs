@@ -68,9 +68,9 @@ struct NordicUart {
 }
 
 /// Lines waiting to be notified to the BLE client.
-type Outbox = heapless::Deque<heapless::Vec<u8, MAX_REPLY>, 8>;
+type BleLines = heapless::Deque<heapless::Vec<u8, MAX_REPLY>, 8>;
 
-fn queue(outbox: &RefCell<Outbox>, line: &str) {
+fn queue(outbox: &RefCell<BleLines>, line: &str) {
     let mut v = heapless::Vec::new();
     let _ = v.extend_from_slice(line.as_bytes());
     // A full outbox drops the oldest line: telemetry must never block the control loop.
@@ -149,7 +149,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     let policy = epersist_policy::runner().expect("embedded policy");
     let control = ControlLoop::from_config(&LOOP, policy).expect("control loop");
     let robot = RefCell::new(Robot::new(imu, motors, control));
-    let outbox = RefCell::new(Outbox::new());
+    let outbox = RefCell::new(BleLines::new());
 
     let connector = BleConnector::new(peripherals.BT, Default::default()).expect("BLE controller");
     let controller: ExternalController<_, 20> = ExternalController::new(connector);
