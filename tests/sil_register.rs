@@ -16,6 +16,7 @@ use epersist_env::TwsbrEnv;
 use epersist_firmware::app::{Robot, TickReport};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config, reg};
+use epersist_firmware::protocol::Link;
 use epersist_firmware::safety::{SafetyState, Trip};
 use epersist_firmware::{Direction, DriveMode, Mode, MotorCommand, RawSample};
 
@@ -194,7 +195,7 @@ fn seconds_up<P: epersist_firmware::PolicyFn>(seed: u64, policy: P, mode: Mode) 
     // Keep the link alive with a telemetry request each second, as a phone app would.
     for k in 0..6000u32 {
         if k % 200 == 0 {
-            rig.robot.receive(b"TELEM?\n", |_| {});
+            rig.robot.receive(b"TELEM?\n", Link::Wired, |_| {});
         }
         match rig.step() {
             Some(r) => assert_eq!(r.state, SafetyState::Armed, "tick {k}: {r:?}"),
@@ -274,7 +275,7 @@ fn without_commands_the_speed_setpoint_returns_to_zero_and_it_keeps_balancing() 
     rig.hold_until_armed();
     let mut replies = Vec::new();
     rig.robot
-        .receive(b"SPEED 0.1\n", |r| replies.push(r.to_string()));
+        .receive(b"SPEED 0.1\n", Link::Wired, |r| replies.push(r.to_string()));
     assert_eq!(replies, ["OK SPEED 0.1"]);
     assert_eq!(rig.robot.control().balance().speed_setpoint(), 0.1);
     let timeout = (0..400).position(|_| rig.step().unwrap().decision.link_timeout);
@@ -294,11 +295,13 @@ fn malformed_link_input_gets_an_error_and_changes_nothing() {
     let long = [b'A'; 100];
     rig.robot.receive(
         b"GAINS 1 2 3\nGAINS 1 2 3 4 99\nSPEED fast\n\xff\xfe\n",
+        Link::Wired,
         |r| replies.push(r.to_string()),
     );
-    rig.robot.receive(&long, |r| replies.push(r.to_string()));
     rig.robot
-        .receive(b"\nGAINS?\n", |r| replies.push(r.to_string()));
+        .receive(&long, Link::Wired, |r| replies.push(r.to_string()));
+    rig.robot
+        .receive(b"\nGAINS?\n", Link::Wired, |r| replies.push(r.to_string()));
     assert_eq!(replies.len(), 6, "{replies:?}");
     assert!(
         replies[..5].iter().all(|r| r.starts_with("ERR ")),
@@ -314,10 +317,52 @@ fn item_15_a_pitch_trim_beyond_the_lean_limit_is_refused_not_misreported() {
     let mut rig = Rig::new(5, 0.0, epersist_policy::runner().unwrap(), Mode::Pid);
     let mut replies = Vec::new();
     rig.robot
-        .receive(b"PITCH 9\nPITCH -5.5\n", |r| replies.push(r.to_string()));
+        .receive(b"PITCH 9\nPITCH -5.5\n", Link::Wired, |r| {
+            replies.push(r.to_string())
+        });
     assert!(
         replies[0].starts_with("ERR 7") && replies[0].contains("8.0 degrees"),
         "{replies:?}"
     );
     assert_eq!(replies[1], "OK PITCH -5.5");
+}
+
+#[test]
+fn an_unpaired_radio_link_may_stop_and_read_but_not_move_or_configure() {
+    let mut rig = Rig::new(5, 0.0, epersist_policy::runner().unwrap(), Mode::Pid);
+    let gains = rig.robot.control().balance().gains();
+    let radio = Link::Radio { paired: false };
+    let mut replies = Vec::new();
+    rig.robot.receive(
+        b"START\nSPEED 0.05\nTURN 0.1\nPITCH 2\nMODE RL\nGAINS 1 0 0 0 0\n",
+        radio,
+        |r| replies.push(r.to_string()),
+    );
+    assert_eq!(replies.len(), 6);
+    assert!(
+        replies.iter().all(|r| r.starts_with("ERR 8 ")),
+        "{replies:?}"
+    );
+    assert_eq!(rig.robot.control().balance().gains(), gains);
+    assert_eq!(rig.robot.control().balance().speed_setpoint(), 0.0);
+    assert_eq!(rig.robot.control().turn(), 0.0);
+    assert_eq!(rig.robot.control().mode(), Mode::Pid);
+    replies.clear();
+    rig.robot
+        .receive(b"STOP\nPING\nGAINS?\nTELEM?\n", radio, |r| {
+            replies.push(r.to_string())
+        });
+    assert_eq!(replies[0], "OK STOP");
+    assert!(
+        replies[1..].iter().all(|r| !r.starts_with("ERR")),
+        "{replies:?}"
+    );
+    assert_eq!(rig.robot.safety_state().name(), "STOP");
+    // Paired, the same commands work.
+    replies.clear();
+    rig.robot
+        .receive(b"SPEED 0.05\n", Link::Radio { paired: true }, |r| {
+            replies.push(r.to_string())
+        });
+    assert_eq!(replies, ["OK SPEED 0.05"]);
 }

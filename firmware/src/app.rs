@@ -13,7 +13,9 @@ use crate::imu::RawSample;
 use crate::l298n::{Bridge, L298n};
 use crate::mpu6050::Mpu6050;
 use crate::pid::PidGains;
-use crate::protocol::{self, Command, LineBuffer, LineEvent, MAX_LINE, Reply, Telemetry};
+use crate::protocol::{
+    self, Command, LineBuffer, LineEvent, Link, MAX_LINE, ProtoError, Reply, Telemetry,
+};
 use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState, Trip};
 use crate::sensing::Attitude;
 
@@ -186,8 +188,8 @@ where
         }
     }
 
-    /// Feeds bytes from the link; `send` gets each reply line (without newline).
-    pub fn receive(&mut self, bytes: &[u8], mut send: impl FnMut(&str)) {
+    /// Feeds bytes from a link; `send` gets each reply line (without newline).
+    pub fn receive(&mut self, bytes: &[u8], link: Link, mut send: impl FnMut(&str)) {
         for &b in bytes {
             let mut reply = Reply::<MAX_REPLY>::default();
             match self.lines.push(b) {
@@ -200,17 +202,21 @@ where
                     let mut buf = [0u8; MAX_LINE];
                     let n = line.len().min(MAX_LINE);
                     buf[..n].copy_from_slice(&line[..n]);
-                    self.handle_line(&buf[..n], &mut reply);
+                    self.handle_line(&buf[..n], link, &mut reply);
                 }
             }
             send(reply.as_str());
         }
     }
 
-    /// Handles one line, writing exactly one reply line into `reply`; a refused line changes
-    /// nothing.
-    pub fn handle_line(&mut self, line: &[u8], reply: &mut impl Write) {
+    /// Handles one line from `link`, writing exactly one reply line into `reply`; a refused
+    /// line changes nothing.
+    pub fn handle_line(&mut self, line: &[u8], link: Link, reply: &mut impl Write) {
         let cmd = match protocol::parse(line) {
+            Ok(c) if !link.allows(&c) => {
+                let _ = ProtoError::NotAuthenticated.write_reply(reply);
+                return;
+            }
             Ok(c) => c,
             Err(e) => {
                 let _ = e.write_reply(reply);

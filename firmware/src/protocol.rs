@@ -87,6 +87,9 @@ pub enum ProtoError {
     BadArgument(u8),
     /// Argument `n` (1-based) is outside its range.
     OutOfRange(u8),
+    /// A command that moves the motors or changes gains came over a radio link that is not
+    /// paired with the passkey (LE Secure Connections); nothing changed.
+    NotAuthenticated,
 }
 
 /// The numeric codes of `ERR <code> …`, stable across versions (the README's table lists them).
@@ -105,6 +108,8 @@ pub mod code {
     pub const BAD_ARGUMENT: u8 = 6;
     /// An argument, or the setting it makes, is outside what the robot accepts.
     pub const OUT_OF_RANGE: u8 = 7;
+    /// The command needs an authenticated (paired) link.
+    pub const NOT_AUTHENTICATED: u8 = 8;
 }
 
 impl ProtoError {
@@ -118,6 +123,7 @@ impl ProtoError {
             Self::ArgCount => code::ARG_COUNT,
             Self::BadArgument(_) => code::BAD_ARGUMENT,
             Self::OutOfRange(_) => code::OUT_OF_RANGE,
+            Self::NotAuthenticated => code::NOT_AUTHENTICATED,
         }
     }
 
@@ -137,6 +143,7 @@ impl fmt::Display for ProtoError {
             Self::ArgCount => write!(f, "wrong number of arguments"),
             Self::BadArgument(n) => write!(f, "argument {n} is not valid"),
             Self::OutOfRange(n) => write!(f, "argument {n} is out of range"),
+            Self::NotAuthenticated => write!(f, "pair with the robot's passkey first"),
         }
     }
 }
@@ -282,7 +289,45 @@ pub fn parse(line: &[u8]) -> Result<Command, ProtoError> {
     })
 }
 
+/// Where a line came from, which decides what it may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Link {
+    /// A wired link (USB serial): whoever holds the cable holds the robot; every command.
+    Wired,
+    /// A radio link (BLE): commands that move the motors or change gains need `paired`, an
+    /// LE Secure Connections pairing with the build's passkey; `STOP` and the read-only commands
+    /// always work.
+    Radio {
+        /// The connection is encrypted and authenticated (MITM-protected pairing).
+        paired: bool,
+    },
+}
+
+impl Link {
+    /// Whether `cmd` may run over this link.
+    pub fn allows(self, cmd: &Command) -> bool {
+        match self {
+            Self::Wired | Self::Radio { paired: true } => true,
+            Self::Radio { paired: false } => !cmd.moves_or_configures(),
+        }
+    }
+}
+
 impl Command {
+    /// Commands that can move the motors or change how the robot balances: on a radio link they
+    /// need pairing. `STOP` is not one of them: stopping is always allowed.
+    pub fn moves_or_configures(&self) -> bool {
+        matches!(
+            self,
+            Self::Pitch(_)
+                | Self::Speed(_)
+                | Self::Turn(_)
+                | Self::Mode(_)
+                | Self::SetGains(_)
+                | Self::Start
+        )
+    }
+
     /// The canonical line for this command (no newline); `parse` of it gives it back.
     pub fn write(&self, w: &mut impl Write) -> fmt::Result {
         match self {

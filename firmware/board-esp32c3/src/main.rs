@@ -30,13 +30,15 @@ use trouble_host::prelude::*;
 use epersist_firmware::app::{MAX_REPLY, Robot};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::loop_config::check_wiring;
-use epersist_firmware::outbox::{Framed, Outbox};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config};
-use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
+use epersist_firmware::outbox::{Framed, Outbox};
+use epersist_firmware::protocol::{self, LineBuffer, LineEvent, Link, MAX_LINE, Reply};
 use epersist_firmware::{ControlLoop, DriveMode};
 use epersist_policy::LOOP;
 
 esp_bootloader_esp_idf::esp_app_desc!();
+
+include!(concat!(env!("OUT_DIR"), "/passkey.rs"));
 
 /// How this board's L298N is wired: PWM on IN1–IN4 with ENA/ENB high (the `BrakeBridge`s below).
 /// Drive mode is wiring, so the build fails, naming both, if the embedded policy was trained for
@@ -154,8 +156,12 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     let connector = BleConnector::new(peripherals.BT, Default::default()).expect("BLE controller");
     let controller: ExternalController<_, 20> = ExternalController::new(connector);
     let mut resources: HostResources<DefaultPacketPool, 1, 2> = HostResources::new();
+    // Passkey entry: the robot shows nothing, so the passkey is fixed at build time (build.rs)
+    // and the phone's user types it. Bonds live in RAM only: after a reboot the phone pairs again.
     let stack = trouble_host::new(controller, &mut resources)
         .set_random_address(Address::random([0xE9, 0x5E, 0x7A, 0x51, 0x57, 0xC3]))
+        .set_io_capabilities(IoCapabilities::DisplayOnly)
+        .set_passkey(Some(PASSKEY))
         .build();
     let mut ble_runner = stack.runner();
     let mut peripheral = stack.peripheral();
@@ -188,7 +194,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
             let mut r = robot.borrow_mut();
             r.tick(now_us, battery);
             while let Ok(b) = usb.read_byte() {
-                r.receive(&[b], |reply| {
+                r.receive(&[b], Link::Wired, |reply| {
                     usb_out.push_line(reply);
                 });
             }
@@ -247,6 +253,9 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                 continue;
             };
             outbox.borrow_mut().clear();
+            // Ask the phone to pair; until it has (with the passkey), the link may only STOP
+            // and read.
+            let _ = conn.raw().request_security();
             let mut lines = LineBuffer::<MAX_LINE>::default();
             loop {
                 match select(conn.next(), Timer::after(Duration::from_millis(20))).await {
@@ -255,6 +264,9 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                         event: GattEvent::Write(w),
                     }) => {
                         if w.handle() == server.nus.rx.handle {
+                            let paired =
+                                conn.raw().security_level().is_ok_and(|l| l.authenticated());
+                            let link = Link::Radio { paired };
                             w.with_data(|_, data| {
                                 for &b in data {
                                     let mut reply = Reply::<MAX_REPLY>::default();
@@ -265,7 +277,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                                                 .write_reply(&mut reply);
                                         }
                                         LineEvent::Line(line) => {
-                                            robot.borrow_mut().handle_line(line, &mut reply)
+                                            robot.borrow_mut().handle_line(line, link, &mut reply)
                                         }
                                     }
                                     queue(&outbox, reply.as_str());
@@ -279,7 +291,8 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                 }
                 // Each line goes with its `\n`, cut to the negotiated ATT MTU's payload (MTU − 3
                 // bytes): a client concatenates notifications and splits at `\n`.
-                let payload = usize::from(conn.raw().att_mtu().saturating_sub(3)).clamp(1, MAX_REPLY);
+                let payload =
+                    usize::from(conn.raw().att_mtu().saturating_sub(3)).clamp(1, MAX_REPLY);
                 loop {
                     let next = outbox.borrow_mut().pop_front();
                     let Some(line) = next else { break };
