@@ -434,32 +434,6 @@ impl Quantized {
             }
             let _ = writeln!(s, "];");
         }
-        let _ = writeln!(
-            s,
-            "\nstatic LAYERS: [epersist_firmware::qmlp::QLayer<'static>; {}] = [",
-            self.layers.len()
-        );
-        for (k, l) in self.layers.iter().enumerate() {
-            let act = match l.activation {
-                QActivation::Tanh => "epersist_firmware::qmlp::QActivation::Tanh".to_string(),
-                QActivation::Relu { out_frac } => {
-                    format!("epersist_firmware::qmlp::QActivation::Relu {{ out_frac: {out_frac} }}")
-                }
-                QActivation::Linear { out_frac } => format!(
-                    "epersist_firmware::qmlp::QActivation::Linear {{ out_frac: {out_frac} }}"
-                ),
-            };
-            let variant = match self.format {
-                QFormat::Q7 => "Q7",
-                QFormat::Q15 => "Q15",
-            };
-            let _ = writeln!(
-                s,
-                "    epersist_firmware::qmlp::QLayer {{ d_in: {}, d_out: {}, weights: epersist_firmware::qmlp::QWeights::{variant}(&W{k}), bias: &B{k}, bias_frac: {}, acc_frac: {}, activation: {act} }},",
-                l.d_in, l.d_out, l.bias_frac, l.acc_frac
-            );
-        }
-        let _ = writeln!(s, "];");
         let floats = |v: &[f32]| {
             v.iter()
                 .map(|x| format!("{x:?}"))
@@ -478,22 +452,40 @@ impl Quantized {
             self.obs_inv_std.len(),
             floats(&self.obs_inv_std)
         );
-        let _ = writeln!(s, "\n/// The exported policy.");
+        // Data only: the kernel's types live in the firmware's `q_policy!`.
+        let _ = writeln!(s, "\nepersist_firmware::q_policy! {{");
         let _ = writeln!(
             s,
-            "pub static POLICY: epersist_firmware::qmlp::QPolicy<'static> = epersist_firmware::qmlp::QPolicy {{"
+            "    format: {},",
+            match self.format {
+                QFormat::Q7 => "Q7",
+                QFormat::Q15 => "Q15",
+            }
         );
-        let _ = writeln!(
-            s,
-            "    mlp: epersist_firmware::qmlp::QMlp {{ layers: &LAYERS, input_frac: {} }},",
-            self.input_frac
-        );
-        let _ = writeln!(s, "    obs_mean: &OBS_MEAN,");
-        let _ = writeln!(s, "    obs_inv_std: &OBS_INV_STD,");
+        let _ = writeln!(s, "    input_frac: {},", self.input_frac);
+        let _ = writeln!(s, "    layers: [");
+        for (k, l) in self.layers.iter().enumerate() {
+            let act = match l.activation {
+                QActivation::Tanh => "tanh".to_string(),
+                QActivation::Relu { out_frac } => format!("relu({out_frac})"),
+                QActivation::Linear { out_frac } => format!("linear({out_frac})"),
+            };
+            let _ = writeln!(
+                s,
+                "        ({}, {}, W{k}, B{k}, {}, {}, {act}),",
+                l.d_in, l.d_out, l.bias_frac, l.acc_frac
+            );
+        }
+        let _ = writeln!(s, "    ],");
+        let _ = writeln!(s, "    obs_mean: OBS_MEAN,");
+        let _ = writeln!(s, "    obs_inv_std: OBS_INV_STD,");
         let _ = writeln!(s, "    obs_clip: {:?},", self.obs_clip);
-        let _ = writeln!(s, "    action_low: {:?},", self.action_low);
-        let _ = writeln!(s, "    action_high: {:?},", self.action_high);
-        let _ = writeln!(s, "}};");
+        let _ = writeln!(
+            s,
+            "    action: ({:?}, {:?}),",
+            self.action_low, self.action_high
+        );
+        let _ = writeln!(s, "}}");
         s
     }
 }

@@ -393,21 +393,19 @@ static B2: [i32; 1] = [
     -178947728,
 ];
 
-static LAYERS: [epersist_firmware::qmlp::QLayer<'static>; 3] = [
-    epersist_firmware::qmlp::QLayer { d_in: 4, d_out: 64, weights: epersist_firmware::qmlp::QWeights::Q15(&W0), bias: &B0, bias_frac: 29, acc_frac: 29, activation: epersist_firmware::qmlp::QActivation::Tanh },
-    epersist_firmware::qmlp::QLayer { d_in: 64, d_out: 64, weights: epersist_firmware::qmlp::QWeights::Q15(&W1), bias: &B1, bias_frac: 30, acc_frac: 30, activation: epersist_firmware::qmlp::QActivation::Tanh },
-    epersist_firmware::qmlp::QLayer { d_in: 64, d_out: 1, weights: epersist_firmware::qmlp::QWeights::Q15(&W2), bias: &B2, bias_frac: 33, acc_frac: 33, activation: epersist_firmware::qmlp::QActivation::Linear { out_frac: 14 } },
-];
-
 static OBS_MEAN: [f32; 4] = [-0.016002176, -0.08211008, 0.0072193486, 0.008949909];
 static OBS_INV_STD: [f32; 4] = [10.150565, 0.6376611, 1.3560033, 1.3618263];
 
-/// The exported policy.
-pub static POLICY: epersist_firmware::qmlp::QPolicy<'static> = epersist_firmware::qmlp::QPolicy {
-    mlp: epersist_firmware::qmlp::QMlp { layers: &LAYERS, input_frac: 13 },
-    obs_mean: &OBS_MEAN,
-    obs_inv_std: &OBS_INV_STD,
+epersist_firmware::q_policy! {
+    format: Q15,
+    input_frac: 13,
+    layers: [
+        (4, 64, W0, B0, 29, 29, tanh),
+        (64, 64, W1, B1, 30, 30, tanh),
+        (64, 1, W2, B2, 33, 33, linear(14)),
+    ],
+    obs_mean: OBS_MEAN,
+    obs_inv_std: OBS_INV_STD,
     obs_clip: 10.0,
-    action_low: -1.0,
-    action_high: 1.0,
-};
+    action: (-1.0, 1.0),
+}

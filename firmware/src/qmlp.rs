@@ -425,6 +425,69 @@ impl<'a> QPolicy<'a> {
     }
 }
 
+/// Declares `pub static POLICY` from an exported policy's data, so that files `epersist export`
+/// writes carry numbers and names of arrays only — the kernel's types and fields are spelled out
+/// here, once. The exporter writes the invocation; the arrays `W0`, `B0`, …, `OBS_MEAN` and
+/// `OBS_INV_STD` are its `static`s.
+///
+/// ```
+/// static W0: [i16; 2] = [16384, -16384];
+/// static B0: [i32; 1] = [0];
+/// static OBS_MEAN: [f32; 2] = [0.0, 0.0];
+/// static OBS_INV_STD: [f32; 2] = [1.0, 1.0];
+/// epersist_firmware::q_policy! {
+///     format: Q15,
+///     input_frac: 12,
+///     layers: [(2, 1, W0, B0, 26, 26, linear(12))],
+///     obs_mean: OBS_MEAN,
+///     obs_inv_std: OBS_INV_STD,
+///     obs_clip: 10.0,
+///     action: (-1.0, 1.0),
+/// }
+/// assert_eq!(POLICY.obs_dim(), 2);
+/// ```
+#[macro_export]
+macro_rules! q_policy {
+    (
+        format: $format:ident,
+        input_frac: $input_frac:expr,
+        layers: [$(($d_in:expr, $d_out:expr, $w:ident, $b:ident, $bias_frac:expr, $acc_frac:expr, $act:ident $(($out:expr))?)),+ $(,)?],
+        obs_mean: $mean:ident,
+        obs_inv_std: $inv_std:ident,
+        obs_clip: $clip:expr,
+        action: ($low:expr, $high:expr) $(,)?
+    ) => {
+        static LAYERS: [$crate::qmlp::QLayer<'static>; $crate::q_policy!(@count $($w)+)] = [$(
+            $crate::qmlp::QLayer {
+                d_in: $d_in,
+                d_out: $d_out,
+                weights: $crate::qmlp::QWeights::$format(&$w),
+                bias: &$b,
+                bias_frac: $bias_frac,
+                acc_frac: $acc_frac,
+                activation: $crate::q_policy!(@act $act $($out)?),
+            }
+        ),+];
+        /// The exported policy.
+        pub static POLICY: $crate::qmlp::QPolicy<'static> = $crate::qmlp::QPolicy {
+            mlp: $crate::qmlp::QMlp {
+                layers: &LAYERS,
+                input_frac: $input_frac,
+            },
+            obs_mean: &$mean,
+            obs_inv_std: &$inv_std,
+            obs_clip: $clip,
+            action_low: $low,
+            action_high: $high,
+        };
+    };
+    (@count $($x:ident)+) => { <[()]>::len(&[$($crate::q_policy!(@unit $x)),+]) };
+    (@unit $x:ident) => { () };
+    (@act tanh) => { $crate::qmlp::QActivation::Tanh };
+    (@act relu $out:expr) => { $crate::qmlp::QActivation::Relu { out_frac: $out } };
+    (@act linear $out:expr) => { $crate::qmlp::QActivation::Linear { out_frac: $out } };
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -113,10 +113,12 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
     assert!(
         embed_source(&reference_rs, None)
             .unwrap()
-            .contains("pub static POLICY")
+            .contains("epersist_firmware::q_policy!")
     );
     let from_ck = embed_source(&reference(), Some("q7")).unwrap();
-    assert!(from_ck.contains("QWeights::Q7") && from_ck.contains("worst-case"));
+    assert!(from_ck.contains("format: Q7,") && from_ck.contains("worst-case"));
+    // Data only: no field of the kernel's types is spelled out in an exported file.
+    assert!(!from_ck.contains("qmlp::") && !from_ck.contains("bias_frac:"));
     let fake = dir.join("fake.rs");
     std::fs::write(&fake, "pub static POLICY: u8 = 0;").unwrap();
     let e = embed_source(&fake, None).unwrap_err().to_string();
