@@ -50,3 +50,129 @@ impl TbLogger {
         self.writer.flush();
     }
 }
+
+/// Drops, from every event file in `dir`, the records logged after `step`: what a run killed
+/// after its last checkpoint logged, which its resumption logs again (TensorBoard would show
+/// both). Files are rewritten atomically; records are kept byte for byte; a file that does not
+/// parse as event records is left as it is.
+pub fn truncate_after(dir: &Path, step: u64) -> anyhow::Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for entry in entries {
+        let path = entry?.path();
+        let is_events = path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().contains("tfevents"));
+        if !is_events {
+            continue;
+        }
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let Some(kept) = records_up_to(&bytes, step) else {
+            continue;
+        };
+        if kept.len() != bytes.len() {
+            epersist_checkpoint::atomic::write_atomic(&path, &kept)
+                .with_context(|| format!("rewriting {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The records of a TFRecord event file whose event step is at most `step` (`None` if the bytes
+/// are not well-formed records).
+fn records_up_to(bytes: &[u8], step: u64) -> Option<Vec<u8>> {
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut at = 0;
+    while at < bytes.len() {
+        // u64 length, u32 masked CRC of it, the data, u32 masked CRC of the data.
+        let len = u64::from_le_bytes(bytes.get(at..at + 8)?.try_into().ok()?) as usize;
+        let end = at.checked_add(12)?.checked_add(len)?.checked_add(4)?;
+        let record = bytes.get(at..end)?;
+        let data = &record[12..12 + len];
+        if event_step(data)? <= step {
+            out.extend_from_slice(record);
+        }
+        at = end;
+    }
+    Some(out)
+}
+
+/// The `step` (field 2) of an `Event` protobuf, 0 when absent.
+fn event_step(mut data: &[u8]) -> Option<u64> {
+    fn varint(d: &mut &[u8]) -> Option<u64> {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let (&b, rest) = d.split_first()?;
+            *d = rest;
+            v |= u64::from(b & 0x7f) << shift;
+            if b & 0x80 == 0 {
+                return Some(v);
+            }
+        }
+        None
+    }
+    while !data.is_empty() {
+        let key = varint(&mut data)?;
+        let value = match key & 7 {
+            0 => varint(&mut data)?,
+            1 => {
+                data = data.get(8..)?;
+                0
+            }
+            2 => {
+                let n = varint(&mut data)? as usize;
+                data = data.get(n..)?;
+                0
+            }
+            5 => {
+                data = data.get(4..)?;
+                0
+            }
+            _ => return None,
+        };
+        if key >> 3 == 2 && key & 7 == 0 {
+            return Some(value);
+        }
+    }
+    Some(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn item_11_points_after_the_resumed_checkpoint_are_dropped() {
+        let dir = std::env::temp_dir().join(format!("epersist-tb-trunc-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        {
+            let mut tb = TbLogger::new(&dir).unwrap();
+            for step in 1..=10 {
+                tb.scalar("x", step as f64, step * 100);
+            }
+            tb.flush();
+        }
+        let steps = |dir: &Path| -> Vec<u64> {
+            let mut all = Vec::new();
+            for e in std::fs::read_dir(dir).unwrap() {
+                let b = std::fs::read(e.unwrap().path()).unwrap();
+                let mut at = 0;
+                while at < b.len() {
+                    let len = u64::from_le_bytes(b[at..at + 8].try_into().unwrap()) as usize;
+                    all.push(event_step(&b[at + 12..at + 12 + len]).unwrap());
+                    at += 16 + len;
+                }
+            }
+            all
+        };
+        assert!(steps(&dir).contains(&1000));
+        truncate_after(&dir, 500).unwrap();
+        let left = steps(&dir);
+        assert!(
+            left.contains(&500) && left.iter().all(|s| *s <= 500),
+            "{left:?}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

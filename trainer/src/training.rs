@@ -203,6 +203,8 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         let state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
             .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
         remove_partial_writes(dir)?;
+        // What the interrupted process logged after this checkpoint is logged again now.
+        crate::logger::truncate_after(&dir.join("tb"), ck.meta.steps)?;
         (agent, state)
     } else {
         let agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
@@ -263,6 +265,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     };
 
     let t0 = Instant::now();
+    let mut last_eval: Option<(u64, EvalSummary)> = None;
     let mut target_reached = false;
     let mut interrupted = false;
     let mut eval_s = 0.0;
@@ -309,6 +312,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             let te = Instant::now();
             let e = evaluate(&agent)?;
             eval_s += te.elapsed().as_secs_f64();
+            last_eval = Some((agent.steps(), e));
             tb.scalar("eval/return", e.mean_return, step);
             tb.scalar("eval/success_rate", e.success_rate, step);
             tb.scalar("eval/drift_m", e.mean_drift_m, step);
@@ -330,10 +334,18 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     }
     let wall = t0.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let final_eval = evaluate(&agent)?;
-    tb.scalar("eval/return", final_eval.mean_return, agent.steps());
-    tb.scalar("eval/success_rate", final_eval.success_rate, agent.steps());
-    tb.flush();
+    // A periodic evaluation at the very last step is the final one: not evaluated (or logged)
+    // twice.
+    let final_eval = match last_eval {
+        Some((at, e)) if at == agent.steps() => e,
+        _ => {
+            let e = evaluate(&agent)?;
+            tb.scalar("eval/return", e.mean_return, agent.steps());
+            tb.scalar("eval/success_rate", e.success_rate, agent.steps());
+            tb.flush();
+            e
+        }
+    };
     if final_eval.mean_return > state.best {
         state.best = final_eval.mean_return;
         save(&agent, &state, "best")?;
