@@ -2,14 +2,21 @@
 //! core's `Robot` tick (sensing → PID or the embedded fixed-point policy → safety), drive the
 //! L298N through four LEDC channels and feed the watchdog. The command link is the core's line
 //! protocol over BLE (Nordic UART Service, which phone terminal apps speak) and over the USB
-//! serial port. Both run as futures on esp-rtos's executor; the robot is shared through a
-//! `RefCell` that no future holds across an `.await`.
+//! serial port. The control loop runs on an interrupt-mode executor at a higher priority than
+//! the BLE host (thread mode), so the host's work — the P-256 of an LE Secure Connections
+//! pairing included — never delays a tick; the robot and the BLE line queue are shared through
+//! critical-section mutexes held only for a few statements, never across an `.await`.
 #![no_std]
 #![no_main]
 
 use core::cell::RefCell;
 
-use embassy_futures::join::join3;
+use critical_section::Mutex;
+use esp_hal::interrupt::Priority;
+use esp_rtos::embassy::InterruptExecutor;
+use static_cell::StaticCell;
+
+use embassy_futures::join::join;
 use embassy_futures::select::{Either, select};
 use embassy_time::{Duration, Instant, Ticker, Timer};
 use esp_backtrace as _;
@@ -72,15 +79,100 @@ struct NordicUart {
 /// Lines waiting to be notified to the BLE client.
 type BleLines = heapless::Deque<heapless::Vec<u8, MAX_REPLY>, 8>;
 
-fn queue(outbox: &RefCell<BleLines>, line: &str) {
+/// Shared between the control task (interrupt mode) and the BLE task (thread mode).
+type Shared<T> = Mutex<RefCell<T>>;
+type Pwm = channel::Channel<'static, LowSpeed>;
+type BoardRobot = Robot<
+    I2c<'static, esp_hal::Blocking>,
+    BrakeBridge<Pwm, Pwm>,
+    BrakeBridge<Pwm, Pwm>,
+    epersist_policy::Runner,
+>;
+type BatteryAdc = Adc<'static, esp_hal::peripherals::ADC1<'static>, esp_hal::Blocking>;
+type BatteryPin = esp_hal::analog::adc::AdcPin<
+    esp_hal::peripherals::GPIO0<'static>,
+    esp_hal::peripherals::ADC1<'static>,
+>;
+type Watchdog = esp_hal::timer::timg::Wdt<esp_hal::peripherals::TIMG1<'static>>;
+
+static LEDC: StaticCell<Ledc<'static>> = StaticCell::new();
+static PWM_TIMER: StaticCell<timer::Timer<'static, LowSpeed>> = StaticCell::new();
+static ROBOT: StaticCell<Shared<SendRobot>> = StaticCell::new();
+
+/// The robot, movable to the control task. Its LEDC channels hold `&dyn` timer references and
+/// register blocks, which are not `Sync`; sound here because the ESP32-C3 has one core and every
+/// access to the robot is inside a `critical_section::with` (interrupts off), so no two contexts
+/// ever touch it at once.
+struct SendRobot(BoardRobot);
+
+// SAFETY: see `SendRobot`: one core, every access under a critical section.
+unsafe impl Send for SendRobot {}
+static BLE_LINES: StaticCell<Shared<BleLines>> = StaticCell::new();
+static CONTROL_EXECUTOR: StaticCell<InterruptExecutor<2>> = StaticCell::new();
+
+fn queue(lines: &Shared<BleLines>, line: &str) {
     let mut v = heapless::Vec::new();
     let _ = v.extend_from_slice(line.as_bytes());
-    // A full outbox drops the oldest line: telemetry must never block the control loop.
-    let mut o = outbox.borrow_mut();
-    if o.is_full() {
-        o.pop_front();
+    // A full queue drops the oldest line: telemetry must never block the control loop.
+    critical_section::with(|cs| {
+        let mut o = lines.borrow_ref_mut(cs);
+        if o.is_full() {
+            o.pop_front();
+        }
+        let _ = o.push_back(v);
+    });
+}
+
+/// The control loop: every tick read the battery, run the robot's tick, answer USB and queue
+/// telemetry — on the high-priority executor.
+#[embassy_executor::task]
+async fn control_task(
+    robot: &'static Shared<SendRobot>,
+    ble_lines: &'static Shared<BleLines>,
+    mut usb: UsbSerialJtag<'static, esp_hal::Blocking>,
+    mut adc: BatteryAdc,
+    mut battery_pin: BatteryPin,
+    mut wdt: Watchdog,
+) {
+    // USB replies and telemetry wait here, whole lines only: `UsbSerialJtag::write` waits for a
+    // host that may not be there (on battery, driven over BLE), so the tick only queues and
+    // drains as far as the FIFO takes bytes without waiting.
+    let mut usb_out = Outbox::<512>::default();
+    let period_us = (LOOP.tick_dt() * 1e6) as u64;
+    let mut ticker = Ticker::every(Duration::from_micros(period_us));
+    let start = Instant::now();
+    loop {
+        ticker.next().await;
+        let now_us = start.elapsed().as_micros() as u32;
+        // A oneshot conversion reports "not yet" until done; a few polls suffice.
+        let mut battery = None;
+        for _ in 0..64 {
+            if let Ok(raw) = adc.read_oneshot(&mut battery_pin) {
+                battery = Some(f32::from(raw) / 4095.0 * 2.5 * DIVIDER);
+                break;
+            }
+        }
+        let telemetry = critical_section::with(|cs| {
+            let r = &mut robot.borrow_ref_mut(cs).0;
+            r.tick(now_us, battery);
+            while let Ok(b) = usb.read_byte() {
+                r.receive(&[b], Link::Wired, |reply| {
+                    usb_out.push_line(reply);
+                });
+            }
+            r.telemetry_due()
+        });
+        if let Some(t) = telemetry {
+            let mut line = Reply::<MAX_REPLY>::default();
+            let _ = t.write(&mut line);
+            usb_out.push_line(line.as_str());
+            queue(ble_lines, line.as_str());
+        }
+        if usb_out.drain(|b| usb.write_byte_nb(b).is_ok()) > 0 {
+            let _ = usb.flush_tx_nb();
+        }
+        wdt.feed();
     }
-    let _ = o.push_back(v);
 }
 
 #[esp_rtos::main]
@@ -112,9 +204,9 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
         delay.delay_millis(100);
     }
 
-    let mut ledc = Ledc::new(peripherals.LEDC);
+    let ledc = LEDC.init(Ledc::new(peripherals.LEDC));
     ledc.set_global_slow_clock(LSGlobalClkSource::APBClk);
-    let mut pwm_timer = ledc.timer::<LowSpeed>(timer::Number::Timer0);
+    let pwm_timer = PWM_TIMER.init(ledc.timer::<LowSpeed>(timer::Number::Timer0));
     // 20 kHz, above hearing, with 10-bit resolution from the 80 MHz APB clock.
     pwm_timer
         .configure(timer::config::Config {
@@ -128,7 +220,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     let mut in3 = ledc.channel(channel::Number::Channel2, peripherals.GPIO10);
     let mut in4 = ledc.channel(channel::Number::Channel3, peripherals.GPIO1);
     let pwm_config = channel::config::Config {
-        timer: &pwm_timer,
+        timer: &*pwm_timer,
         duty_pct: 0,
         drive_mode: PinDrive::PushPull,
     };
@@ -142,16 +234,24 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
     };
 
     let mut adc_config = AdcConfig::new();
-    let mut battery_pin = adc_config.enable_pin(peripherals.GPIO0, Attenuation::_11dB);
-    let mut adc = Adc::new(peripherals.ADC1, adc_config);
+    let battery_pin = adc_config.enable_pin(peripherals.GPIO0, Attenuation::_11dB);
+    let adc = Adc::new(peripherals.ADC1, adc_config);
 
     // Everything the loop runs by (sensing, cadence, observation, actuation, estimator, gains,
     // battery compensation, safety limits) is the exported policy's LOOP: the loop it was
     // trained in.
     let policy = epersist_policy::runner().expect("embedded policy");
     let control = ControlLoop::from_config(&LOOP, policy).expect("control loop");
-    let robot = RefCell::new(Robot::new(imu, motors, control));
-    let outbox = RefCell::new(BleLines::new());
+    let robot: &'static Shared<SendRobot> = ROBOT.init(Mutex::new(RefCell::new(SendRobot(
+        Robot::new(imu, motors, control),
+    ))));
+    let outbox: &'static Shared<BleLines> =
+        BLE_LINES.init(Mutex::new(RefCell::new(BleLines::new())));
+    let usb = UsbSerialJtag::new(peripherals.USB_DEVICE);
+    let executor = CONTROL_EXECUTOR.init(InterruptExecutor::new(peripherals.FROM_CPU_INTR2));
+    executor
+        .start(Priority::Priority2)
+        .spawn(control_task(robot, outbox, usb, adc, battery_pin, wdt).expect("control task"));
 
     let connector = BleConnector::new(peripherals.BT, Default::default()).expect("BLE controller");
     let controller: ExternalController<_, 20> = ExternalController::new(connector);
@@ -170,47 +270,6 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
         appearance: &appearance::UNKNOWN,
     }))
     .expect("GATT server");
-
-    let mut usb = UsbSerialJtag::new(peripherals.USB_DEVICE);
-    // USB replies and telemetry wait here, whole lines only: `UsbSerialJtag::write` waits for a
-    // host that may not be there (on battery, driven over BLE), so the tick only queues and
-    // drains as far as the FIFO takes bytes without waiting.
-    let mut usb_out = Outbox::<512>::default();
-    let period_us = (LOOP.tick_dt() * 1e6) as u64;
-    let control_task = async {
-        let mut ticker = Ticker::every(Duration::from_micros(period_us));
-        let start = Instant::now();
-        loop {
-            ticker.next().await;
-            let now_us = start.elapsed().as_micros() as u32;
-            // A oneshot conversion reports "not yet" until done; a few polls suffice.
-            let mut battery = None;
-            for _ in 0..64 {
-                if let Ok(raw) = adc.read_oneshot(&mut battery_pin) {
-                    battery = Some(f32::from(raw) / 4095.0 * 2.5 * DIVIDER);
-                    break;
-                }
-            }
-            let mut r = robot.borrow_mut();
-            r.tick(now_us, battery);
-            while let Ok(b) = usb.read_byte() {
-                r.receive(&[b], Link::Wired, |reply| {
-                    usb_out.push_line(reply);
-                });
-            }
-            if let Some(t) = r.telemetry_due() {
-                let mut line = Reply::<MAX_REPLY>::default();
-                let _ = t.write(&mut line);
-                usb_out.push_line(line.as_str());
-                queue(&outbox, line.as_str());
-            }
-            drop(r);
-            if usb_out.drain(|b| usb.write_byte_nb(b).is_ok()) > 0 {
-                let _ = usb.flush_tx_nb();
-            }
-            wdt.feed();
-        }
-    };
 
     let ble_task = async {
         let mut adv = [0u8; 31];
@@ -252,7 +311,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
             let Ok(conn) = conn.with_attribute_server(&server) else {
                 continue;
             };
-            outbox.borrow_mut().clear();
+            critical_section::with(|cs| outbox.borrow_ref_mut(cs).clear());
             // Ask the phone to pair; until it has (with the passkey), the link may only STOP
             // and read.
             let _ = conn.raw().request_security();
@@ -276,11 +335,14 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                                             let _ = protocol::ProtoError::TooLong
                                                 .write_reply(&mut reply);
                                         }
-                                        LineEvent::Line(line) => {
-                                            robot.borrow_mut().handle_line(line, link, &mut reply)
-                                        }
+                                        LineEvent::Line(line) => critical_section::with(|cs| {
+                                            robot
+                                                .borrow_ref_mut(cs)
+                                                .0
+                                                .handle_line(line, link, &mut reply)
+                                        }),
                                     }
-                                    queue(&outbox, reply.as_str());
+                                    queue(outbox, reply.as_str());
                                 }
                             });
                         }
@@ -294,7 +356,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
                 let payload =
                     usize::from(conn.raw().att_mtu().saturating_sub(3)).clamp(1, MAX_REPLY);
                 loop {
-                    let next = outbox.borrow_mut().pop_front();
+                    let next = critical_section::with(|cs| outbox.borrow_ref_mut(cs).pop_front());
                     let Some(line) = next else { break };
                     let Some(framed) = Framed::new(&line) else {
                         continue;
@@ -310,7 +372,7 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
         }
     };
 
-    let _ = join3(ble_runner.run(), control_task, ble_task).await;
+    let _ = join(ble_runner.run(), ble_task).await;
     // The futures above never end; if the BLE host fails, reset.
     esp_hal::system::software_reset()
 }
