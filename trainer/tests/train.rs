@@ -183,6 +183,14 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
     ] {
         assert!(has(tag), "no `{tag}` record");
     }
+    // Item 11 of the reliability issue: the last periodic evaluation (at 12,800) is the final
+    // one, logged once — two evaluations at 6,400 and 12,800, not three records.
+    let count = |tag: &str| {
+        recs.iter()
+            .filter(|r| r.windows(tag.len()).any(|w| w == tag.as_bytes()))
+            .count()
+    };
+    assert_eq!(count("eval/return"), 2);
 }
 
 #[test]
