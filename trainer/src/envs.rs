@@ -17,16 +17,50 @@ pub enum Scenario {
     /// Start within ±1° of upright, then at 2 s a push of 0.04 N·s at the chassis' centre of
     /// mass, its direction drawn from the seed.
     Push,
+    /// As `push`, with 0.08 N·s.
+    Push08,
+    /// Start within ±1° of upright and follow a speed command: 0 → +0.1 → −0.1 → +0.15 → 0 m/s,
+    /// 4 s each (episodes last at least 20 s); `speed_rms_error_mps` compares the true forward
+    /// speed with it from 1 s after each step.
+    Track,
 }
 
 impl Scenario {
     /// When the disturbance happens, s (metrics count from here).
     pub fn disturbance_time(self) -> f32 {
         match self {
-            Self::Tilt10 | Self::Lean10 => 0.0,
-            Self::Push => 2.0,
+            Self::Tilt10 | Self::Lean10 | Self::Track => 0.0,
+            Self::Push | Self::Push08 => 2.0,
         }
     }
+
+    /// The push impulse, N·s, for the push scenarios.
+    pub fn push_impulse(self) -> Option<f32> {
+        match self {
+            Self::Push => Some(Self::PUSH_IMPULSE),
+            Self::Push08 => Some(2.0 * Self::PUSH_IMPULSE),
+            _ => None,
+        }
+    }
+
+    /// The speed command at time `t` s (0 outside `track`), m/s.
+    pub fn speed_command(self, t: f32) -> f32 {
+        if self != Self::Track {
+            return 0.0;
+        }
+        let step = (t / Self::TRACK_STEP_S).floor();
+        match step as i32 {
+            1 => 0.1,
+            2 => -0.1,
+            3 => 0.15,
+            _ => 0.0,
+        }
+    }
+
+    /// Seconds each command of `track` is held.
+    pub const TRACK_STEP_S: f32 = 4.0;
+    /// Seconds `track` lasts.
+    pub const TRACK_SECONDS: f32 = 20.0;
 
     /// The name as written on the command line.
     pub fn name(self) -> &'static str {
@@ -34,6 +68,8 @@ impl Scenario {
             Self::Tilt10 => "tilt10",
             Self::Lean10 => "lean10",
             Self::Push => "push",
+            Self::Push08 => "push08",
+            Self::Track => "track",
         }
     }
 
@@ -63,7 +99,8 @@ pub trait SimEnv: Env + Clone {
     fn loop_config(&self) -> Option<LoopConfig> {
         None
     }
-    /// The firmware loop's encoderless speed (m/s) and position (m) estimates, robot envs only.
+    /// The firmware loop's encoderless speed (m/s) and position (m) estimates as tracking errors
+    /// (minus the speed command and the setpoint it integrates), robot envs only.
     fn estimate(&self) -> Option<[f32; 2]> {
         None
     }
@@ -71,6 +108,17 @@ pub trait SimEnv: Env + Clone {
     fn applied(&self) -> Option<f32> {
         None
     }
+    /// The left motor's signed duty the last step applied, after dead-zone compensation
+    /// (robot envs).
+    fn applied_duty(&self) -> Option<f32> {
+        None
+    }
+    /// The true forward speed, m/s (robot envs).
+    fn true_speed(&self) -> Option<f32> {
+        None
+    }
+    /// Gives the firmware loop a forward speed command, m/s (robot envs; others ignore it).
+    fn set_speed_command(&mut self, _speed: f32) {}
     /// Hands every decision to the firmware loop's own PID cascade with `gains` (the action
     /// passed to `step` is then ignored); robot envs only.
     fn use_cascade(&mut self, _gains: BalanceGains) -> anyhow::Result<()> {
@@ -129,7 +177,9 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
             None => return Ok(self.reset(Some(seed), obs)?),
             Some(Scenario::Tilt10) => (2.0 * u - 1.0) * 10f32.to_radians(),
             Some(Scenario::Lean10) => 10f32.to_radians(),
-            Some(Scenario::Push) => (2.0 * u - 1.0) * 1f32.to_radians(),
+            Some(Scenario::Push | Scenario::Push08 | Scenario::Track) => {
+                (2.0 * u - 1.0) * 1f32.to_radians()
+            }
         };
         Ok(self.reset_with_pitch(Some(seed), pitch, obs)?)
     }
@@ -139,17 +189,22 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
         scenario: Option<Scenario>,
         step: u32,
     ) -> Result<(), EnvError> {
-        if scenario == Some(Scenario::Push) {
-            let at = (Scenario::Push.disturbance_time() / self.step_seconds()).round() as u32;
+        let Some(s) = scenario else {
+            return Ok(());
+        };
+        if let Some(impulse) = s.push_impulse() {
+            let at = (s.disturbance_time() / self.step_seconds()).round() as u32;
             if step == at {
                 let sign = if unit_from_seed(seed ^ 0x9E37_79B9) < 0.5 {
                     -1.0
                 } else {
                     1.0
                 };
-                self.push(sign * Scenario::PUSH_IMPULSE)?;
+                self.push(sign * impulse)?;
             }
         }
+        let command = s.speed_command(step as f32 * self.step_seconds());
+        self.set_speed_command(command);
         Ok(())
     }
     fn robot(&self) -> Option<&RobotEnvConfig> {
@@ -159,11 +214,26 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
         Some(*RobotEnv::loop_config(self))
     }
     fn estimate(&self) -> Option<[f32; 2]> {
-        let e = self.control().balance().estimator();
-        Some([e.speed(), e.position()])
+        // Tracking errors: against the commanded speed and the setpoint it integrates (both 0
+        // without a command).
+        let b = self.control().balance();
+        let e = b.estimator();
+        Some([
+            e.speed() - b.speed_setpoint(),
+            e.position() - b.position_setpoint(),
+        ])
     }
     fn applied(&self) -> Option<f32> {
         Some(self.control().output())
+    }
+    fn applied_duty(&self) -> Option<f32> {
+        Some(self.control().commands(None).0.signed_duty())
+    }
+    fn true_speed(&self) -> Option<f32> {
+        Some(self.truth().speed)
+    }
+    fn set_speed_command(&mut self, speed: f32) {
+        self.set_speed_setpoint(speed);
     }
     fn use_cascade(&mut self, gains: BalanceGains) -> anyhow::Result<()> {
         self.set_gains(gains)?;

@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use crate::control::{Controller, PolicyController};
 use crate::envs::{Scenario, SimEnv};
-use crate::metrics::{EpisodeMetrics, Trace};
+use crate::metrics::{EpisodeMetrics, Sample, Trace};
 
 /// The outcome of one evaluation episode.
 #[derive(Debug, Clone, PartialEq)]
@@ -112,12 +112,20 @@ where
             let mut trace = Trace::default();
             let record = |trace: &mut Trace, env: &E, len: u32, u: f64| {
                 let (pitch, position) = env.sample();
-                trace.push(
-                    f64::from(len) * dt,
-                    f64::from(pitch).to_degrees(),
-                    f64::from(position) - start_position,
+                // The command the step that led here ran under.
+                let applied_at = f64::from(len.saturating_sub(1)) * dt;
+                trace.push(Sample {
+                    t: f64::from(len) * dt,
+                    pitch_deg: f64::from(pitch).to_degrees(),
+                    position_m: f64::from(position) - start_position,
                     u,
-                );
+                    duty: env.applied_duty().map_or(u, f64::from),
+                    speed_mps: f64::from(env.true_speed().unwrap_or(0.0)),
+                    command_mps: f64::from(
+                        spec.scenario
+                            .map_or(0.0, |s| s.speed_command(applied_at as f32)),
+                    ),
+                });
             };
             record(&mut trace, &env, 0, 0.0);
             loop {

@@ -7,7 +7,12 @@
 //! - oscillations: sign changes of pitch, counted with a ±[`CROSSING_HYSTERESIS_DEG`] band so
 //!   that sensor-noise chatter around zero does not count;
 //! - distance: the path length travelled (∫|ṗ| dt) until settled, or to the end if never;
-//! - effort: mean u²; smoothness: mean |Δu| per step (lower is smoother).
+//! - effort: mean u²; smoothness: mean |Δu| per step (lower is smoother);
+//! - duty smoothness: mean |Δ signed duty| per step after dead-zone compensation (what the motors
+//!   see: chattering around u = 0 jumps the duty by the whole dead zone, which |Δu| hides);
+//! - RMS pitch: after settling, degrees (none if never settled);
+//! - speed RMS error: true forward speed against the command, from 1 s after each change of
+//!   command ([`SPEED_SETTLE_S`]); only where a command was given.
 
 use serde::Serialize;
 
@@ -15,6 +20,8 @@ use serde::Serialize;
 pub const SETTLING_BAND_DEG: f64 = 2.0;
 /// A zero crossing counts once pitch has gone this far past zero, degrees.
 pub const CROSSING_HYSTERESIS_DEG: f64 = 0.25;
+/// Speed tracking is scored from this long after each change of command, s.
+pub const SPEED_SETTLE_S: f64 = 1.0;
 
 /// One episode, one sample per controller decision.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -27,15 +34,52 @@ pub struct Trace {
     pub position_m: Vec<f64>,
     /// Controller output.
     pub u: Vec<f64>,
+    /// Left motor's signed duty after dead-zone compensation (robot envs; else the output).
+    pub duty: Vec<f64>,
+    /// True forward speed, m/s (robot envs; else 0).
+    pub speed_mps: Vec<f64>,
+    /// Commanded forward speed, m/s.
+    pub command_mps: Vec<f64>,
+}
+
+/// One sample of a [`Trace`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Sample {
+    /// Time, s.
+    pub t: f64,
+    /// True pitch, degrees.
+    pub pitch_deg: f64,
+    /// True position, m.
+    pub position_m: f64,
+    /// Controller output.
+    pub u: f64,
+    /// Signed duty after dead-zone compensation.
+    pub duty: f64,
+    /// True forward speed, m/s.
+    pub speed_mps: f64,
+    /// Commanded forward speed, m/s.
+    pub command_mps: f64,
 }
 
 impl Trace {
     /// Appends one sample.
-    pub fn push(&mut self, t: f64, pitch_deg: f64, position_m: f64, u: f64) {
-        self.t.push(t);
-        self.pitch_deg.push(pitch_deg);
-        self.position_m.push(position_m);
-        self.u.push(u);
+    pub fn push(&mut self, s: Sample) {
+        self.t.push(s.t);
+        self.pitch_deg.push(s.pitch_deg);
+        self.position_m.push(s.position_m);
+        self.u.push(s.u);
+        self.duty.push(s.duty);
+        self.speed_mps.push(s.speed_mps);
+        self.command_mps.push(s.command_mps);
+    }
+}
+
+/// Mean |Δx| per step.
+fn mean_abs_step(x: &[f64]) -> f64 {
+    if x.len() > 1 {
+        x.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / (x.len() - 1) as f64
+    } else {
+        0.0
     }
 }
 
@@ -54,6 +98,13 @@ pub struct EpisodeMetrics {
     pub effort: f64,
     /// Mean |Δu| per step.
     pub smoothness: f64,
+    /// Mean |Δ signed duty| per step after dead-zone compensation.
+    pub duty_smoothness: f64,
+    /// RMS pitch after settling, degrees; None if never settled.
+    pub rms_pitch_deg: Option<f64>,
+    /// RMS of true speed minus command from [`SPEED_SETTLE_S`] after each change of command,
+    /// m/s; None without a non-zero command.
+    pub speed_rms_error_mps: Option<f64>,
 }
 
 impl EpisodeMetrics {
@@ -78,6 +129,9 @@ impl EpisodeMetrics {
                 distance_m: 0.0,
                 effort: 0.0,
                 smoothness: 0.0,
+                duty_smoothness: 0.0,
+                rms_pitch_deg: None,
+                speed_rms_error_mps: None,
             };
         }
         // The last sample outside the band; settled from the next one on.
@@ -107,10 +161,31 @@ impl EpisodeMetrics {
         let end = settled_index.unwrap_or(n - 1);
         let distance_m = p[..=end].windows(2).map(|w| (w[1] - w[0]).abs()).sum();
         let effort = u.iter().map(|v| v * v).sum::<f64>() / n as f64;
-        let smoothness = if n > 1 {
-            u.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / (n - 1) as f64
+        let smoothness = mean_abs_step(u);
+        let duty_smoothness = mean_abs_step(&trace.duty[start..]);
+        let rms = |v: &mut dyn Iterator<Item = f64>| {
+            let (sum, k) = v.fold((0.0, 0usize), |(s, k), x| (s + x * x, k + 1));
+            (k > 0).then(|| (sum / k as f64).sqrt())
+        };
+        let rms_pitch_deg = settled_index.and_then(|i| rms(&mut th[i..].iter().copied()));
+        // Speed error from SPEED_SETTLE_S after each change of command.
+        let cmd = &trace.command_mps;
+        let speed_rms_error_mps = if cmd.iter().any(|c| *c != 0.0) {
+            let mut changed_at = trace.t.first().copied().unwrap_or(0.0);
+            let mut errors = Vec::new();
+            for i in 0..trace.t.len() {
+                if i > 0 && cmd[i] != cmd[i - 1] {
+                    changed_at = trace.t[i];
+                }
+                if trace.t[i] >= changed_at + SPEED_SETTLE_S {
+                    errors.push(trace.speed_mps[i] - cmd[i]);
+                }
+            }
+            // A robot that fell before the end is scored on what it tracked, and counted as
+            // fallen by the success rate.
+            rms(&mut errors.into_iter())
         } else {
-            0.0
+            None
         };
         Self {
             settling_time_s,
@@ -119,6 +194,9 @@ impl EpisodeMetrics {
             distance_m,
             effort,
             smoothness,
+            duty_smoothness,
+            rms_pitch_deg,
+            speed_rms_error_mps,
         }
     }
 }
@@ -142,6 +220,12 @@ pub struct MetricsSummary {
     pub effort: f64,
     /// Mean |Δu|.
     pub smoothness: f64,
+    /// Mean |Δ signed duty|.
+    pub duty_smoothness: f64,
+    /// Mean RMS pitch after settling, over the settled episodes, degrees.
+    pub rms_pitch_deg: Option<f64>,
+    /// Mean speed RMS error over the episodes with a command, m/s.
+    pub speed_rms_error_mps: Option<f64>,
 }
 
 impl MetricsSummary {
@@ -166,6 +250,12 @@ impl MetricsSummary {
             distance_m: mean_settled(&|e| e.distance_m),
             effort: m.iter().map(|e| e.effort).sum::<f64>() / n,
             smoothness: m.iter().map(|e| e.smoothness).sum::<f64>() / n,
+            duty_smoothness: m.iter().map(|e| e.duty_smoothness).sum::<f64>() / n,
+            rms_pitch_deg: mean_settled(&|e| e.rms_pitch_deg.unwrap_or(0.0)),
+            speed_rms_error_mps: {
+                let v: Vec<f64> = m.iter().filter_map(|e| e.speed_rms_error_mps).collect();
+                (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+            },
         }
     }
 }
@@ -177,9 +267,50 @@ mod tests {
     fn trace(pitch: &[f64], pos: &[f64], u: &[f64]) -> Trace {
         let mut tr = Trace::default();
         for i in 0..pitch.len() {
-            tr.push(i as f64 * 0.5, pitch[i], pos[i], u[i]);
+            tr.push(Sample {
+                t: i as f64 * 0.5,
+                pitch_deg: pitch[i],
+                position_m: pos[i],
+                u: u[i],
+                duty: u[i],
+                ..Sample::default()
+            });
         }
         tr
+    }
+
+    #[test]
+    fn duty_smoothness_sees_dead_zone_chatter_and_tracking_is_scored_after_each_step() {
+        // Chattering around u = 0 through a 0.2 dead zone: |Δu| is small, the duty jumps.
+        let mut tr = Trace::default();
+        for i in 0..10 {
+            let u = if i % 2 == 0 { 0.01 } else { -0.01 };
+            tr.push(Sample {
+                t: f64::from(i) * 0.5,
+                u,
+                duty: 0.2 * u.signum() + 0.8 * u,
+                // Command 0.1 from 1 s; the robot reaches it at 2.5 s.
+                command_mps: if i >= 2 { 0.1 } else { 0.0 },
+                speed_mps: if i >= 5 { 0.1 } else { 0.0 },
+                ..Sample::default()
+            });
+        }
+        let m = EpisodeMetrics::of(&tr, 0.0, false);
+        assert!((m.smoothness - 0.02).abs() < 1e-12);
+        assert!(
+            (m.duty_smoothness - 0.416).abs() < 1e-9,
+            "{}",
+            m.duty_smoothness
+        );
+        assert_eq!(m.rms_pitch_deg, Some(0.0));
+        // Scored from 2.0 s (index 4, error 0.1) on: errors [0.1, 0, 0, 0, 0, 0] plus the
+        // samples before 1 s after the first step are left out.
+        let e = m.speed_rms_error_mps.unwrap();
+        assert!((e - (0.01f64 / 6.0).sqrt()).abs() < 1e-12, "{e}");
+        assert_eq!(
+            EpisodeMetrics::of(&trace(&[0.0], &[0.0], &[0.0]), 0.0, false).speed_rms_error_mps,
+            None
+        );
     }
 
     #[test]

@@ -57,6 +57,8 @@ fn tuned_pid_and_lqr_hold_all_50_randomised_episodes_and_fig6_comes_out_of_one_c
         "distance_m",
         "effort",
         "smoothness",
+        "duty_smoothness",
+        "rms_pitch_deg",
     ] {
         assert!(v["controllers"][0].get(k).is_some(), "JSON lacks {k}");
     }
@@ -199,4 +201,40 @@ fn the_loop_contract_carries_the_shipped_gains_and_the_table_1_estimator() {
     let contract = epersist_env::robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
     assert_eq!(contract.estimator, speed_estimator_config(&sim.robot));
     assert_eq!(contract.gains, SHIPPED_GAINS);
+}
+
+#[test]
+fn the_track_scenario_commands_speed_through_the_firmware_loop_and_scores_the_tracking() {
+    let args = EvalArgs {
+        scenario: Some(Scenario::Track),
+        episodes: 3,
+        ..EvalArgs::new(&["lqr", &reference_policy()])
+    };
+    let r = eval(&args).unwrap();
+    let lqr = &r.controllers[0];
+    let policy = &r.controllers[1];
+    // The commands reach the loop: LQR (on the loop's tracking errors) follows them, a policy
+    // that sees no command does not.
+    let (e_lqr, e_policy) = (
+        lqr.metrics.speed_rms_error_mps.unwrap(),
+        policy.metrics.speed_rms_error_mps.unwrap(),
+    );
+    assert!(e_lqr < e_policy, "lqr {e_lqr} vs policy {e_policy}");
+    // The default scenario holds the command at zero: no tracking score.
+    let args = EvalArgs {
+        episodes: 2,
+        ..EvalArgs::new(&["pid"])
+    };
+    assert_eq!(
+        eval(&args).unwrap().controllers[0]
+            .metrics
+            .speed_rms_error_mps,
+        None
+    );
+    let args = EvalArgs {
+        scenario: Some(Scenario::Track),
+        duration: Some(10.0),
+        ..EvalArgs::new(&["pid"])
+    };
+    assert!(format!("{:#}", eval(&args).unwrap_err()).contains("at least"));
 }

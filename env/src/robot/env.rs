@@ -205,6 +205,11 @@ impl<P: Plant> RobotEnv<P> {
         self.control.set_mode(mode);
     }
 
+    /// The forward speed command the firmware loop follows (`SPEED` on the chip), m/s.
+    pub fn set_speed_setpoint(&mut self, speed: f32) {
+        self.control.balance_mut().set_speed_setpoint(speed);
+    }
+
     /// Gains of the firmware's cascade ([`Mode::Pid`]); refuses unusable gains.
     pub fn set_gains(&mut self, gains: BalanceGains) -> Result<(), EnvConfigError> {
         self.control

@@ -200,6 +200,15 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     if let Some(d) = args.duration {
         cfg.sim.episode_seconds = d;
     }
+    if args.scenario == Some(Scenario::Track) && cfg.sim.episode_seconds < Scenario::TRACK_SECONDS {
+        if args.duration.is_some() {
+            bail!(
+                "--scenario track lasts {} s: --duration must be at least that",
+                Scenario::TRACK_SECONDS
+            );
+        }
+        cfg.sim.episode_seconds = Scenario::TRACK_SECONDS;
+    }
     cfg.validate().context("--duration")?;
     if args.plot_episode >= args.episodes {
         bail!(
@@ -289,7 +298,7 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 
 fn print_table(r: &EvalReport) {
     println!(
-        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7}",
+        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}",
         "controller",
         "success",
         "settled",
@@ -299,12 +308,15 @@ fn print_table(r: &EvalReport) {
         "dist m",
         "drift m",
         "effort",
-        "|Δu|"
+        "|Δu|",
+        "|Δduty|",
+        "rms °",
+        "v err"
     );
     for c in &r.controllers {
         let m = &c.metrics;
         println!(
-            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4}",
+            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>7} {:>7}",
             c.name,
             100.0 * c.success_rate,
             100.0 * m.settled_rate,
@@ -314,20 +326,23 @@ fn print_table(r: &EvalReport) {
             opt(m.distance_m, 3),
             c.drift_m,
             m.effort,
-            m.smoothness
+            m.smoothness,
+            m.duty_smoothness,
+            opt(m.rms_pitch_deg, 3),
+            opt(m.speed_rms_error_mps, 4)
         );
     }
 }
 
 fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
     let mut s = String::from(
-        "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,mean_return,normalized_score\n",
+        "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for c in &r.controllers {
         let m = &c.metrics;
         s += &format!(
-            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             c.name.replace('"', "\"\""),
             c.success_rate,
             m.settled_rate,
@@ -340,6 +355,9 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
             c.max_drift_m,
             m.effort,
             m.smoothness,
+            m.duty_smoothness,
+            o(m.rms_pitch_deg),
+            o(m.speed_rms_error_mps),
             c.mean_return,
             o(c.normalized_score)
         );
