@@ -411,3 +411,43 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
         }
     }
 }
+
+/// `cfg` with `sets` (`key=value`) applied, each key starting with one of `allowed` (e.g.
+/// `sim.robot.`); unknown or other keys and values outside the validation table are refused,
+/// naming the key.
+pub fn apply_sets(
+    cfg: &TrainConfig,
+    sets: &[String],
+    allowed: &[&str],
+) -> Result<TrainConfig, ConfigError> {
+    let mut table: toml::Table = toml::Table::try_from(cfg).map_err(|e| ConfigError::Parse {
+        origin: "configuration".into(),
+        message: e.to_string(),
+    })?;
+    for s in sets {
+        let (k, v) = s
+            .split_once('=')
+            .ok_or_else(|| ConfigError::SetSyntax(s.clone()))?;
+        let k = k.trim();
+        if !allowed.iter().any(|a| k.starts_with(a)) {
+            return Err(ConfigError::Invalid {
+                key: k.into(),
+                reason: format!("only keys under {} can be set here", allowed.join(", ")),
+            });
+        }
+        let mut one = toml::Table::new();
+        set_dotted(&mut one, k, v.trim())?;
+        check_known(&table, &one, "", "--set")?;
+        set_dotted(&mut table, k, v.trim())?;
+    }
+    let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
+        origin: "--set".into(),
+        message: e.to_string(),
+    })?;
+    let out: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        origin: "--set".into(),
+        message: e.to_string(),
+    })?;
+    out.validate()?;
+    Ok(out)
+}

@@ -265,14 +265,33 @@ pub fn with_env<W: WithEnv>(
     sim: &RobotEnvConfig,
     work: W,
 ) -> anyhow::Result<W::Output> {
-    match env {
-        EnvName::Cartpole => work.run(CartPole::new),
-        EnvName::Twsbr => {
+    with_env_loop(env, sim, None, work)
+}
+
+/// [`with_env`] with robot environments run by the firmware loop `contract` instead of the
+/// one `sim` derives (the simulated robot differs from the one the loop was made for).
+pub fn with_env_loop<W: WithEnv>(
+    env: EnvName,
+    sim: &RobotEnvConfig,
+    contract: Option<LoopConfig>,
+    work: W,
+) -> anyhow::Result<W::Output> {
+    match (env, contract) {
+        (EnvName::Cartpole, _) => work.run(CartPole::new),
+        (EnvName::Twsbr, None) => {
             let proto = TwsbrEnv::new(sim.clone())?;
             work.run(|| proto.clone())
         }
-        EnvName::Wheeled => {
+        (EnvName::Twsbr, Some(c)) => {
+            let proto = TwsbrEnv::with_loop(sim.clone(), c)?;
+            work.run(|| proto.clone())
+        }
+        (EnvName::Wheeled, None) => {
             let proto = WheeledEnv::new_wheeled(sim.clone())?;
+            work.run(|| proto.clone())
+        }
+        (EnvName::Wheeled, Some(c)) => {
+            let proto = WheeledEnv::new_wheeled_with_loop(sim.clone(), c)?;
             work.run(|| proto.clone())
         }
     }

@@ -199,7 +199,11 @@ fn walk(v: &Value, key: &mut String) -> Result<(), RangeError> {
         Value::Number(n) => match rule(key) {
             Some(r) if !r.admits(n.as_f64().unwrap_or(f64::NAN)) => Err(RangeError {
                 key: key.clone(),
-                value: n.to_string(),
+                // Settings are f32: shown as the f32 the user typed, not its f64 widening.
+                value: match n.as_f64() {
+                    Some(v) if n.is_f64() => format!("{}", v as f32),
+                    _ => n.to_string(),
+                },
                 range: r.describe(),
             }),
             _ => Ok(()),

@@ -238,3 +238,31 @@ fn the_track_scenario_commands_speed_through_the_firmware_loop_and_scores_the_tr
     };
     assert!(format!("{:#}", eval(&args).unwrap_err()).contains("at least"));
 }
+
+#[test]
+fn eval_set_simulates_another_robot_with_the_controllers_made_for_the_nominal_one() {
+    let weak = EvalArgs {
+        episodes: 4,
+        sets: vec!["sim.robot.motor_stall_torque=0.004".into()],
+        ..EvalArgs::new(&["pid"])
+    };
+    assert_eq!(eval(&weak).unwrap().controllers[0].success_rate, 0.0);
+    let nominal = EvalArgs {
+        episodes: 4,
+        ..EvalArgs::new(&["pid"])
+    };
+    assert_eq!(eval(&nominal).unwrap().controllers[0].success_rate, 1.0);
+    for (set, key) in [
+        ("agent.gamma=0.5", "agent.gamma"),
+        ("sim.robot.body_mass=1e30", "sim.robot.body_mass"),
+        ("sim.robot.nothing=1", "sim.robot.nothing"),
+    ] {
+        let args = EvalArgs {
+            episodes: 1,
+            sets: vec![set.into()],
+            ..EvalArgs::new(&["pid"])
+        };
+        let e = format!("{:#}", eval(&args).unwrap_err());
+        assert!(e.contains(key), "{set}: {e}");
+    }
+}

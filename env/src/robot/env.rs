@@ -86,6 +86,14 @@ impl RobotEnv<RapierPlant> {
         let plant = RapierPlant::new(config.physics);
         Self::with_plant(config, plant)
     }
+
+    /// The rapier3d robot `config` describes, run by the firmware loop `contract` (e.g. one
+    /// derived for the robot a user believes they have, while `config` is the robot they have).
+    pub fn with_loop(config: RobotEnvConfig, contract: LoopConfig) -> Result<Self, EnvConfigError> {
+        config.validate()?;
+        let plant = RapierPlant::new(config.physics);
+        Self::with_plant_and_loop(config, plant, contract)
+    }
 }
 
 impl RobotEnv<WheeledPlant> {
@@ -94,6 +102,16 @@ impl RobotEnv<WheeledPlant> {
         let plant = WheeledPlant::new(config.physics.substeps.max(4));
         Self::with_plant(config, plant)
     }
+
+    /// The wheeled model `config` describes, run by the firmware loop `contract`.
+    pub fn new_wheeled_with_loop(
+        config: RobotEnvConfig,
+        contract: LoopConfig,
+    ) -> Result<Self, EnvConfigError> {
+        config.validate()?;
+        let plant = WheeledPlant::new(config.physics.substeps.max(4));
+        Self::with_plant_and_loop(config, plant, contract)
+    }
 }
 
 impl<P: Plant> RobotEnv<P> {
@@ -101,6 +119,15 @@ impl<P: Plant> RobotEnv<P> {
     pub fn with_plant(config: RobotEnvConfig, plant: P) -> Result<Self, EnvConfigError> {
         config.validate()?;
         let contract = loop_config(&config, epersist_firmware::defaults::SHIPPED_GAINS)?;
+        Self::with_plant_and_loop(config, plant, contract)
+    }
+
+    /// An environment over `plant` whose firmware loop is `contract` (checked config).
+    fn with_plant_and_loop(
+        config: RobotEnvConfig,
+        plant: P,
+        contract: LoopConfig,
+    ) -> Result<Self, EnvConfigError> {
         let mut control =
             ControlLoop::from_config(&contract, External).map_err(|e| EnvConfigError {
                 key: "sim".into(),

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::config::{EnvName, TrainConfig};
 use crate::control::{ControlConfig, ControllerFactory, ControllerSpec, factory};
-use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
+use crate::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
 use crate::episodes::{EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled};
 use crate::metrics::{EpisodeMetrics, MetricsSummary, SETTLING_BAND_DEG, Trace};
 use crate::plot::{self, Panel, Series};
@@ -44,6 +44,11 @@ pub struct EvalArgs {
     /// Episode length in seconds (robot envs; default: the training config's).
     #[arg(long)]
     pub duration: Option<f32>,
+    /// Simulate another robot than the controllers were made for: `sim.robot.KEY=VALUE`,
+    /// `sim.imu.KEY=VALUE` or `sim.latency_ticks=N` (repeatable). The PID's speed estimator, the
+    /// firmware loop and the LQR design stay those of the nominal robot.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Also write the per-controller metrics as CSV.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
@@ -70,6 +75,7 @@ impl EvalArgs {
             env: None,
             control: None,
             duration: None,
+            sets: Vec::new(),
             csv: None,
             plot: None,
             plot_episode: 0,
@@ -217,7 +223,24 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             args.episodes
         );
     }
-    let robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled).then_some(&cfg.sim);
+    let is_robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled);
+    // The simulated robot may differ from the nominal one the controllers and the loop were
+    // made for.
+    let (actual, contract) = if args.sets.is_empty() {
+        (cfg.sim.clone(), None)
+    } else {
+        if !is_robot {
+            bail!("--set changes the simulated robot: it needs a robot environment");
+        }
+        let changed = crate::config::apply_sets(
+            &cfg,
+            &args.sets,
+            &["sim.robot.", "sim.imu.", "sim.latency_ticks"],
+        )?;
+        let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
+        (changed.sim, Some(nominal))
+    };
+    let robot = is_robot.then_some(&cfg.sim);
     let factories = specs
         .iter()
         .map(|s| factory(s, &control, robot).with_context(|| format!("controller `{}`", s.name())))
@@ -233,9 +256,10 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             None => Keep::None,
         },
     };
-    let (results, max_return) = with_env(
+    let (results, max_return) = with_env_loop(
         env,
-        &cfg.sim,
+        &actual,
+        contract,
         Episodes {
             factories: &factories,
             spec,
