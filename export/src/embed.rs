@@ -50,7 +50,9 @@ pub fn embed_source(path: &Path, format: Option<&str>) -> Result<String, EmbedEr
         path: path.to_path_buf(),
         source,
     };
-    let bytes = std::fs::read(path).map_err(|e| file(format!("cannot read it ({e})")))?;
+    let bytes =
+        epersist_checkpoint::atomic::read_bounded(path, epersist_checkpoint::atomic::MAX_READ)
+            .map_err(|e| file(format!("cannot read it ({e})")))?;
     if path.extension().is_some_and(|e| e == "rs") {
         let text = String::from_utf8(bytes).map_err(|_| file("not UTF-8 text".into()))?;
         if !text.starts_with(MARKER) {

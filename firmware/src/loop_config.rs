@@ -264,6 +264,22 @@ impl LoopConfig {
         }
         self.observation.validate()?;
         Actuation::new(self.actuation.dead_zone(), self.actuation.drive_mode())?;
+        let g = &self.gains;
+        for (v, hi, field) in [
+            (g.pitch.kp, 1e4, "loop.gains.pitch.kp"),
+            (g.pitch.ki, 1e4, "loop.gains.pitch.ki"),
+            (g.pitch.kd, 1e4, "loop.gains.pitch.kd"),
+            (g.speed, 1e3, "loop.gains.speed"),
+            (g.position, 1e3, "loop.gains.position"),
+        ] {
+            check_range(
+                v,
+                0.0,
+                hi,
+                field,
+                "a non-negative gain within the link's limits",
+            )?;
+        }
         Balance::new(self.gains, self.estimator, self.decision_dt())?;
         check_range(
             self.nominal_battery_v,
@@ -574,6 +590,9 @@ pub(crate) mod tests {
         let mut c = config(2);
         c.sensing.alpha = f32::NAN;
         assert!(c.validate().is_err());
+        let mut c = config(2);
+        c.gains.pitch.kp = -1e30;
+        assert_eq!(c.validate().unwrap_err().field, "loop.gains.pitch.kp");
         let mut c = config(2);
         c.nominal_battery_v = 0.0;
         assert_eq!(c.validate().unwrap_err().field, "loop.nominal_battery_v");

@@ -91,7 +91,10 @@ pub fn upgrade_files(files: &[std::path::PathBuf]) -> anyhow::Result<()> {
             continue;
         }
         let ck = upgrade(ck).with_context(|| format!("{}: cannot convert it", path.display()))?;
-        ck.save(path)?;
+        // Through a symbolic link: the file it names is the one converted.
+        let target = std::fs::canonicalize(path)
+            .with_context(|| format!("{}: cannot resolve it", path.display()))?;
+        ck.save(&target)?;
         println!(
             "{}: format version {from} -> {FORMAT_VERSION}",
             path.display()

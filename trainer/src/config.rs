@@ -155,6 +155,25 @@ impl TrainConfig {
         if self.eval.episodes == 0 {
             return bad("eval.episodes", "must be at least 1");
         }
+        let rollout = self.agent.n_steps as u64 * self.envs as u64;
+        if rollout > 1 << 20 {
+            return bad(
+                "agent.n_steps",
+                "times envs must be at most 1,048,576 environment steps per rollout",
+            );
+        }
+        if rollout > self.steps {
+            return Err(ConfigError::Invalid {
+                key: "steps".into(),
+                reason: format!(
+                    "must be at least one rollout (agent.n_steps {} x envs {} = {rollout})",
+                    self.agent.n_steps, self.envs
+                ),
+            });
+        }
+        if self.agent.hidden.is_empty() || self.agent.hidden.len() > 8 {
+            return bad("agent.hidden", "must have 1 to 8 layers");
+        }
         self.agent.validate().map_err(|e| ConfigError::Invalid {
             key: e.key,
             reason: e.reason,
@@ -180,6 +199,14 @@ impl TrainConfig {
         })?;
         cfg.validate()
             .with_context(|| format!("{}: its training configuration", path.display()))?;
+        if ck.meta.env.name != cfg.env.as_str() {
+            anyhow::bail!(
+                "{}: the checkpoint says it was trained on `{}` but its configuration on `{}`",
+                path.display(),
+                ck.meta.env.name,
+                cfg.env.as_str()
+            );
+        }
         Ok(cfg)
     }
 
@@ -235,6 +262,17 @@ pub enum ConfigError {
 /// Sets `key` (dotted path) in a TOML table to `raw`, read as a TOML value when it parses as
 /// one (numbers, booleans, arrays) and as a string otherwise.
 fn set_dotted(table: &mut toml::Table, key: &str, raw: &str) -> Result<(), ConfigError> {
+    if raw.chars().any(char::is_control) {
+        return Err(ConfigError::SetSyntax(format!(
+            "{key}=… (a control character in the value)"
+        )));
+    }
+    // TOML spells the special floats in lower case only; `NaN` or `Inf` mean the same.
+    let lowered = raw.to_ascii_lowercase();
+    let raw = match lowered.trim_start_matches(['+', '-']) {
+        "nan" | "inf" => lowered.as_str(),
+        _ => raw,
+    };
     let value = match format!("v = {raw}").parse::<toml::Table>() {
         Ok(mut t) => t
             .remove("v")
@@ -274,10 +312,11 @@ pub fn resolve(
 ) -> Result<TrainConfig, ConfigError> {
     let (file_table, origin) = match file {
         Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-                path: p.into(),
-                source,
-            })?;
+            let text =
+                epersist_checkpoint::atomic::read_text(p).map_err(|source| ConfigError::Read {
+                    path: p.into(),
+                    source,
+                })?;
             let t: toml::Table = text
                 .parse()
                 .map_err(|e: toml::de::Error| ConfigError::Parse {
@@ -335,6 +374,29 @@ pub fn resolve(
             message: e.to_string(),
         })?;
     check_known(&table, &file_table, "", &origin)?;
+    // A tagged section whose `kind` changes starts from that kind's own defaults, not the
+    // default kind's keys (the Adam optimizer has no `alpha`).
+    let set_kind = sets.iter().rev().find_map(|s| {
+        let (k, v) = s.split_once('=')?;
+        (k.trim() == "agent.optimizer.kind").then(|| v.trim().trim_matches('"').to_string())
+    });
+    let file_kind = file_table
+        .get("agent")
+        .and_then(|a| a.get("optimizer"))
+        .and_then(|o| o.get("kind"))
+        .and_then(|k| k.as_str())
+        .map(String::from);
+    if let Some(kind) = set_kind.or(file_kind)
+        && let Some(opt) = table
+            .get_mut("agent")
+            .and_then(|a| a.as_table_mut())
+            .and_then(|a| a.get_mut("optimizer"))
+            .and_then(|o| o.as_table_mut())
+        && opt.get("kind").and_then(|k| k.as_str()) != Some(kind.as_str())
+    {
+        opt.clear();
+        opt.insert("kind".into(), toml::Value::String(kind));
+    }
     merge(&mut table, file_table);
     for s in sets {
         let (k, v) = s

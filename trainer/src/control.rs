@@ -127,8 +127,23 @@ pub struct ControlConfig {
 impl ControlConfig {
     /// Reads a control file (see `configs/control.toml`); unknown keys are refused.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
+        let text = epersist_checkpoint::atomic::read_text(path)
             .with_context(|| format!("cannot read control file {}", path.display()))?;
+        // `lqr.q` is four weights; TOML arrays of another length would be cut silently.
+        let raw: toml::Table =
+            toml::from_str(&text).with_context(|| format!("control file {}", path.display()))?;
+        if let Some(q) = raw
+            .get("lqr")
+            .and_then(|l| l.get("q"))
+            .and_then(|q| q.as_array())
+            && q.len() != 4
+        {
+            bail!(
+                "control file {}: invalid `lqr.q`: must be four weights [θ, θ̇, p, ṗ], got {}",
+                path.display(),
+                q.len()
+            );
+        }
         let c: Self =
             toml::from_str(&text).with_context(|| format!("control file {}", path.display()))?;
         c.validate()
@@ -154,6 +169,11 @@ impl ControlConfig {
         }
         if !(p.max_lean_deg.is_finite() && (0.0..=45.0).contains(&p.max_lean_deg)) {
             bail!("invalid `pid.max_lean_deg`: must be in [0, 45]");
+        }
+        if self.lqr.q[0] <= 0.0 || self.lqr.q[0].is_nan() {
+            bail!(
+                "invalid `lqr.q`: the pitch weight (first) must be positive, or LQR does not balance"
+            );
         }
         if !self.lqr.q.iter().all(|v| v.is_finite() && *v >= 0.0) {
             bail!("invalid `lqr.q`: must be four non-negative numbers");

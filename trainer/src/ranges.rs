@@ -86,8 +86,10 @@ pub const TABLE: &[Range] = &[
     closed("sim.physics.solver_iterations", 1.0, 100.0, ""),
     closed("sim.physics.pgs_iterations", 1.0, 100.0, ""),
     // The robot (Table 1 and the named assumptions: RobotParams).
-    positive("sim.robot.body_mass", 100.0, "kg"),
-    closed("sim.robot.pendulum_mass", 0.0, 100.0, "kg"),
+    // Lower bounds: 1 g — the linear models degenerate (and the analysis iterates for ever) as
+    // a mass goes to 0.
+    closed("sim.robot.body_mass", 0.001, 100.0, "kg"),
+    closed("sim.robot.pendulum_mass", 0.001, 100.0, "kg"),
     positive("sim.robot.wheel_diameter", 1.0, "m"),
     positive("sim.robot.wheel_spacing", 2.0, "m"),
     positive("sim.robot.friction", 10.0, ""),
@@ -96,7 +98,7 @@ pub const TABLE: &[Range] = &[
     positive("sim.robot.body_width", 2.0, "m"),
     positive("sim.robot.body_depth", 2.0, "m"),
     positive("sim.robot.body_height", 2.0, "m"),
-    positive("sim.robot.wheel_mass", 10.0, "kg"),
+    closed("sim.robot.wheel_mass", 0.001, 10.0, "kg"),
     positive("sim.robot.gear_ratio", 1000.0, ""),
     positive("sim.robot.rotor_inertia", 1e-2, "kg·m²"),
     positive("sim.robot.motor_nominal_voltage", 48.0, "V"),
@@ -201,7 +203,14 @@ fn walk(v: &Value, key: &mut String) -> Result<(), RangeError> {
                 key: key.clone(),
                 // Settings are f32: shown as the f32 the user typed, not its f64 widening.
                 value: match n.as_f64() {
-                    Some(v) if n.is_f64() => format!("{}", v as f32),
+                    Some(v) if n.is_f64() => {
+                        let v = v as f32;
+                        if v != 0.0 && !(1e-4..1e7).contains(&v.abs()) {
+                            format!("{v:e}")
+                        } else {
+                            format!("{v}")
+                        }
+                    }
                     _ => n.to_string(),
                 },
                 range: r.describe(),
@@ -239,7 +248,9 @@ mod tests {
         let doc = serde_json::json!({"sim": {"robot": {"body_mass": 1e30}}});
         let e = check(&doc).unwrap_err().to_string();
         assert!(
-            e.contains("sim.robot.body_mass") && e.contains("(0, 100] kg"),
+            e.contains("sim.robot.body_mass")
+                && e.contains("= 1e30")
+                && e.contains("[0.001, 100] kg"),
             "{e}"
         );
         let doc = serde_json::json!({"agent": {"hidden": [64, 0]}});

@@ -113,6 +113,14 @@ pub fn prepare_run_dir(
     cfg: &TrainConfig,
     resume: bool,
 ) -> anyhow::Result<PathBuf> {
+    if let Some(p) = out
+        && p.to_str().is_none()
+    {
+        bail!(
+            "run directory {}: the path is not valid UTF-8 (TensorBoard cannot write there)",
+            p.display()
+        );
+    }
     let dir = match out {
         Some(p) => p.to_path_buf(),
         None => {
@@ -217,6 +225,28 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             },
         )
     };
+    // Every output must be writable before the first write: the TensorBoard directory, and no
+    // output name taken by something that is not a file.
+    epersist_checkpoint::atomic::ensure_writable_dir(&dir.join("tb")).with_context(|| {
+        format!(
+            "TensorBoard directory {} cannot be created or written",
+            dir.join("tb").display()
+        )
+    })?;
+    for name in [
+        "config.toml",
+        "summary.json",
+        "latest.safetensors",
+        "best.safetensors",
+    ] {
+        let p = dir.join(name);
+        if p.exists() && !p.is_file() {
+            bail!(
+                "{} exists and is not a file: the run cannot write it",
+                p.display()
+            );
+        }
+    }
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
     let mut tb = TbLogger::new(&dir.join("tb"))?;
@@ -371,7 +401,8 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         run_dir: dir.to_path_buf(),
     };
     let json = serde_json::to_string_pretty(&summary)?;
-    write_atomic(&dir.join("summary.json"), json.as_bytes()).context("writing summary.json")?;
+    write_atomic(&dir.join("summary.json"), json.as_bytes())
+        .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
     Ok(summary)
 }
 
@@ -414,12 +445,27 @@ pub fn print_summary(s: &Summary) {
 /// already done, or another network (a resumed run keeps its network, so the configuration must
 /// say the same).
 fn check_resume(ck: &Checkpoint, cfg: &TrainConfig, path: &Path) -> anyhow::Result<()> {
-    if cfg.steps < ck.meta.steps {
+    if cfg.steps <= ck.meta.steps {
         bail!(
-            "{}: --steps {} is below the {} steps this run has already done; give a larger budget to continue it",
+            "{}: the run has done {} steps, at or past the budget asked for (steps = {}); give a larger --steps to continue it",
             path.display(),
-            cfg.steps,
-            ck.meta.steps
+            ck.meta.steps,
+            cfg.steps
+        );
+    }
+    if ck.meta.env.name != cfg.env.as_str() {
+        bail!(
+            "{}: the run trains on `{}`, the configuration asks for `{}`; a resumed run keeps its environment",
+            path.display(),
+            ck.meta.env.name,
+            cfg.env.as_str()
+        );
+    }
+    if ck.meta.obs_norm.is_some() != cfg.agent.normalize_obs {
+        bail!(
+            "{}: the run's policy was trained with agent.normalize_obs = {}; a resumed run keeps it",
+            path.display(),
+            ck.meta.obs_norm.is_some()
         );
     }
     let net = &ck.meta.network;

@@ -183,7 +183,7 @@ fn item_08_a_budget_below_the_steps_done_is_refused() {
     cfg.steps = 1_000;
     let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
     assert!(
-        e.contains("--steps 1000") && e.contains("already done"),
+        e.contains("4000 steps") && e.contains("steps = 1000"),
         "{e}"
     );
     assert_eq!(snapshot(&dir), before);
@@ -417,4 +417,173 @@ fn the_validation_table_covers_every_numeric_key_and_refuses_out_of_range_values
         }
     }
     assert!(checked > 400);
+}
+
+// Regression tests of what a hostile-user probe of this session's build found.
+
+#[test]
+fn probe_a_device_or_directory_is_refused_instead_of_read_for_ever() {
+    let e = format!(
+        "{:#}",
+        Checkpoint::load(Path::new("/dev/zero")).unwrap_err()
+    );
+    assert!(
+        e.contains("/dev/zero") && e.contains("not a regular file"),
+        "{e}"
+    );
+    let args = ExportArgs {
+        checkpoint: PathBuf::from("/dev/zero"),
+        format: QFormat::Q15,
+        out: Some(tmp("probe-dev").join("x.rs")),
+        report: false,
+        episodes: 1,
+    };
+    assert!(export(&args).is_err());
+    let e = config::resolve(Some(Path::new("/dev/zero")), &[], None, EnvName::Twsbr).unwrap_err();
+    assert!(e.to_string().contains("/dev/zero"), "{e}");
+}
+
+#[test]
+fn probe_degenerate_masses_rollouts_and_networks_are_refused() {
+    for (set, key) in [
+        ("sim.robot.pendulum_mass=0", "pendulum_mass"),
+        ("sim.robot.body_mass=1e-9", "body_mass"),
+        ("agent.n_steps=4096", "agent.n_steps"),
+        ("agent.hidden=[8,8,8,8,8,8,8,8,8]", "agent.hidden"),
+        ("sim.robot.body_mass=NaN", "sim.robot.body_mass"),
+    ] {
+        let mut sets = vec![set];
+        if set.starts_with("agent.n_steps") {
+            sets.push("envs=4096");
+        }
+        let e = resolve(&sets).unwrap_err();
+        assert!(e.contains(key), "{set}: {e}");
+    }
+    // A budget smaller than one rollout would train more than asked.
+    let e = resolve(&["agent.n_steps=1000", "envs=64", "steps=2000"]).unwrap_err();
+    assert!(e.contains("steps") && e.contains("rollout"), "{e}");
+    assert!(resolve(&["eval.episodes=2\nsim.robot.body_mass=50"]).is_err());
+}
+
+#[test]
+fn probe_the_adam_optimizer_can_be_chosen_from_a_file_or_a_set() {
+    let c = resolve(&["agent.optimizer.kind=\"adam\""]).unwrap();
+    assert!(matches!(
+        c.agent.optimizer,
+        epersist_agent::optim::OptimizerConfig::Adam { .. }
+    ));
+    let dir = tmp("probe-adam");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("a.toml");
+    std::fs::write(&f, "[agent.optimizer]\nkind = \"adam\"\nbeta1 = 0.8\n").unwrap();
+    let c = config::resolve(Some(&f), &[], None, EnvName::Twsbr).unwrap();
+    assert!(matches!(
+        c.agent.optimizer,
+        epersist_agent::optim::OptimizerConfig::Adam { beta1, .. } if beta1 == 0.8
+    ));
+}
+
+#[test]
+fn probe_outputs_never_overwrite_the_inputs() {
+    let dir = tmp("probe-out");
+    std::fs::create_dir_all(&dir).unwrap();
+    let ck = dir.join("g.safetensors");
+    std::fs::copy(reference(), &ck).unwrap();
+    let before = std::fs::read(&ck).unwrap();
+    let args = ExportArgs {
+        checkpoint: ck.clone(),
+        format: QFormat::Q15,
+        out: Some(ck.clone()),
+        report: false,
+        episodes: 1,
+    };
+    assert!(format!("{:#}", export(&args).unwrap_err()).contains("overwritten"));
+    let mut e = EvalArgs::new(&[ck.to_str().unwrap()]);
+    e.csv = Some(ck.clone());
+    e.episodes = 1;
+    assert!(format!("{:#}", eval(&e).unwrap_err()).contains("overwritten"));
+    assert_eq!(std::fs::read(&ck).unwrap(), before);
+}
+
+#[test]
+fn probe_upgrade_through_a_symbolic_link_converts_the_file_it_names() {
+    let dir = tmp("probe-link");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut v1 = Checkpoint::load(&reference()).unwrap();
+    v1.meta.format_version = 1;
+    v1.meta.loop_config = None;
+    let sim = v1.meta.config["sim"].as_object_mut().unwrap();
+    sim.remove("dlpf");
+    sim["imu"]["dlpf_hz"] = serde_json::json!(44.0);
+    let target = dir.join("old.safetensors");
+    std::fs::write(&target, v1.to_bytes().unwrap()).unwrap();
+    let link = dir.join("link.safetensors");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&link)).unwrap();
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert_eq!(Checkpoint::load(&target).unwrap().meta.format_version, 2);
+}
+
+#[test]
+fn probe_a_resume_that_would_do_nothing_or_change_the_run_is_refused() {
+    let dir = tmp("probe-resume");
+    let cfg = short_run(&dir);
+    let before = snapshot(&dir);
+    // Nothing left to do.
+    let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
+    assert!(e.contains("budget"), "{e}");
+    // Another environment, another normalisation.
+    let mut other = TrainConfig::defaults_for(EnvName::Twsbr);
+    other.steps = 8_000;
+    assert!(train(&other, &opts(&dir, true)).is_err());
+    let mut c = cfg.clone();
+    c.steps = 8_000;
+    c.agent.normalize_obs = !c.agent.normalize_obs;
+    let e = format!("{:#}", train(&c, &opts(&dir, true)).unwrap_err());
+    assert!(e.contains("normalize_obs"), "{e}");
+    assert_eq!(snapshot(&dir), before);
+}
+
+#[test]
+fn probe_lqr_weights_of_the_wrong_length_or_without_a_pitch_weight_are_refused() {
+    let dir = tmp("probe-lqr");
+    std::fs::create_dir_all(&dir).unwrap();
+    for q in ["[1.0, 1.0, 1.0, 1.0, 5.0]", "[0.0, 0.0, 0.0, 0.0]"] {
+        let f = dir.join("c.toml");
+        std::fs::write(&f, format!("[lqr]\nq = {q}\n")).unwrap();
+        let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
+        assert!(e.contains("lqr.q"), "{q}: {e}");
+    }
+}
+
+#[test]
+fn probe_a_flag_and_a_set_of_the_same_key_are_refused() {
+    let args = epersist_trainer::cli::Cli::try_parse_from([
+        "epersist",
+        "train",
+        "--steps",
+        "2000",
+        "--set",
+        "steps=-5",
+        "--quiet",
+        "--out",
+        "/nonexistent-epersist-probe",
+    ])
+    .unwrap();
+    let e = format!("{:#}", epersist_trainer::cli::run(args).unwrap_err());
+    assert!(e.contains("given both"), "{e}");
+    assert!(
+        epersist_trainer::cli::Cli::try_parse_from([
+            "epersist",
+            "train",
+            "--seed",
+            "9223372036854775808"
+        ])
+        .is_err()
+    );
 }

@@ -270,7 +270,18 @@ impl RobotParams {
     /// Parameters from a TOML file, validated.
     pub fn load(path: &std::path::Path) -> Result<Self, ParamsFileError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ParamsFileError::Read {
+        // A regular file of at most 1 MiB: a device such as /dev/zero would never end.
+        let read = || -> std::io::Result<String> {
+            let meta = std::fs::metadata(path)?;
+            if !meta.is_file() || meta.len() > 1 << 20 {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    "not a regular file of at most 1 MiB",
+                ));
+            }
+            std::fs::read_to_string(path)
+        };
+        let text = read().map_err(|source| ParamsFileError::Read {
             path: origin.clone(),
             source,
         })?;

@@ -29,6 +29,49 @@ pub fn ensure_writable_dir(dir: &Path) -> std::io::Result<()> {
     std::fs::remove_file(&probe)
 }
 
+/// Largest checkpoint or exported source read, bytes (1 GiB: a checkpoint of the largest network
+/// the configuration allows is far smaller).
+pub const MAX_READ: u64 = 1 << 30;
+/// Largest configuration, control or parameter file read, bytes.
+pub const MAX_TEXT: u64 = 1 << 20;
+
+/// Reads `path` whole if it is a regular file of at most `max` bytes: a device (`/dev/zero`),
+/// a directory or a huge file is refused before anything is read (an unbounded read of
+/// `/dev/zero` exhausts memory).
+pub fn read_bounded(path: &Path, max: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        ));
+    }
+    if meta.len() > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{} bytes, more than the {max} read", meta.len()),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    std::fs::File::open(path)?
+        .take(max + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("it grew past the {max} bytes read"),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// [`read_bounded`] as UTF-8 text of at most [`MAX_TEXT`] bytes.
+pub fn read_text(path: &Path) -> std::io::Result<String> {
+    String::from_utf8(read_bounded(path, MAX_TEXT)?)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
+}
+
 /// True for the name of a temporary file [`write_atomic`] leaves when its process is killed
 /// mid-write (`.<name>.tmp-<pid>`).
 pub fn is_partial_write(name: &str) -> bool {

@@ -236,11 +236,14 @@ impl Checkpoint {
 
     /// Reads and checks a checkpoint file.
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
-            action: "read",
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes =
+            crate::atomic::read_bounded(path, crate::atomic::MAX_READ).map_err(|source| {
+                CheckpointError::Io {
+                    action: "read",
+                    path: path.to_path_buf(),
+                    source,
+                }
+            })?;
         Self::from_bytes(&bytes, path)
     }
 

@@ -202,6 +202,17 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
+    for spec in &specs {
+        if let ControllerSpec::Checkpoint { path, .. } = spec
+            && let Some(csv) = &args.csv
+            && crate::cmd::export::same_file(csv, path)
+        {
+            bail!(
+                "--csv {} is the checkpoint being evaluated: it would be overwritten",
+                csv.display()
+            );
+        }
+    }
     let (env, mut cfg) = environment(args, &specs)?;
     if let Some(d) = args.duration {
         cfg.sim.episode_seconds = d;

@@ -121,7 +121,9 @@ pub fn export_source(
     format: QFormat,
     episodes: u32,
 ) -> anyhow::Result<(String, Quantized, ExportReport)> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes =
+        epersist_checkpoint::atomic::read_bounded(path, epersist_checkpoint::atomic::MAX_READ)
+            .with_context(|| format!("cannot read {}", path.display()))?;
     let ck = crate::checkpoint::upgrade(Checkpoint::from_bytes(&bytes, path)?)
         .with_context(|| format!("{}", path.display()))?;
     let contract = loop_of(&ck).with_context(|| format!("{}", path.display()))?;
@@ -175,6 +177,12 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         args.checkpoint
             .with_file_name(format!("{stem}.{}.rs", args.format.name()))
     });
+    if same_file(&out, &args.checkpoint) {
+        bail!(
+            "--out {} is the checkpoint being exported: it would be overwritten; choose another --out",
+            out.display()
+        );
+    }
     let (source, _, mut report) = export_source(&args.checkpoint, args.format, args.episodes)?;
     // NaN counts as above the target.
     if report.max_abs_error_frac.is_nan() || report.max_abs_error_frac > ERROR_TARGET {
@@ -219,4 +227,12 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         println!("{}", serde_json::to_string(&report)?);
     }
     Ok(report)
+}
+
+/// Whether `a` and `b` name the same existing file (through links and relative paths).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    }
 }

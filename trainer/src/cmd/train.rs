@@ -18,16 +18,16 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     pub env: Option<EnvName>,
     /// Seed (same seed and config → same run).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub seed: Option<u64>,
     /// Environment-step budget.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000_000))]
     pub steps: Option<u64>,
     /// Environments stepped in parallel.
     #[arg(long)]
     pub envs: Option<usize>,
     /// Stop when the mean return of the last 20 training episodes reaches this.
-    #[arg(long)]
+    #[arg(long, value_parser = finite)]
     pub target_return: Option<f64>,
     /// Run directory (default: a fresh `runs/<env>-seed<seed>`).
     #[arg(long)]
@@ -56,11 +56,22 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             args.target_return.map(|v| format!("{v:?}")),
         ),
     ];
-    sets.extend(
-        flags
-            .into_iter()
-            .filter_map(|(k, v)| v.map(|v| format!("{k}={v}"))),
-    );
+    for (key, value) in flags {
+        let Some(value) = value else { continue };
+        // One setting, one place: a flag and a `--set` of the same key would silently
+        // override each other.
+        if args
+            .sets
+            .iter()
+            .any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+        {
+            anyhow::bail!(
+                "`{key}` is given both as --{} and as --set {key}=…: give it once",
+                key.replace('_', "-")
+            );
+        }
+        sets.push(format!("{key}={value}"));
+    }
     let (file, out) = match &args.resume {
         Some(dir) => (Some(dir.join("config.toml")), Some(dir.clone())),
         None => (args.config.clone(), args.out.clone()),
@@ -74,4 +85,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let summary = training::train(&cfg, &opts)?;
     training::print_summary(&summary);
     Ok(())
+}
+
+fn finite(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("`{s}` is not a finite number")),
+    }
 }
