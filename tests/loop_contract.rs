@@ -94,7 +94,7 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
         }
         // The last sample is the next decision's, after the episode ended.
         duties.pop();
-        let mut seen = std::mem::take(&mut chip_policy(&mut chip).seen);
+        let mut seen = std::mem::take(&mut chip.policy_mut().seen);
         seen.pop();
         assert!(
             env_obs.len() > 10,
@@ -114,8 +114,4 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
         }
     });
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-fn chip_policy<P: PolicyFn>(c: &mut ControlLoop<P>) -> &mut P {
-    c.policy_mut()
 }

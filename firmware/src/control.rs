@@ -397,21 +397,9 @@ mod tests {
         let jump = (first.unwrap() - 0.3).abs();
         assert!(jump < 0.02, "output jumped by {jump}");
     }
-}
 
-#[cfg(test)]
-mod split_tests {
-    use super::*;
-    use crate::loop_config::tests::config;
-
-    struct Constant(f32);
-    impl PolicyFn for Constant {
-        fn act(&mut self, _: &[f32]) -> Option<f32> {
-            Some(self.0)
-        }
-    }
-
-    fn still() -> RawSample {
+    /// A still chip with a gyro bias (zeroing must remove it).
+    fn biased_still() -> RawSample {
         RawSample {
             accel: [0, 800, 16000],
             gyro: [3, -2, 1],
@@ -420,14 +408,14 @@ mod split_tests {
 
     #[test]
     fn sense_decide_commands_is_the_tick_with_the_action_from_outside() {
-        let mut chip = ControlLoop::from_config(&config(2), Constant(0.37)).unwrap();
-        let mut sim = ControlLoop::from_config(&config(2), Constant(0.0)).unwrap();
+        let mut chip = control(0.37);
+        let mut sim = control(0.0);
         chip.set_mode(Mode::Policy);
         sim.set_mode(Mode::Policy);
         let (mut a, mut b) = ([0.0f32; MAX_OBS], [0.0f32; MAX_OBS]);
         for _ in 0..60 {
-            let t = chip.tick(&still(), Some(7.0));
-            let s = sim.sense(&still());
+            let t = chip.tick(&biased_still(), Some(7.0));
+            let s = sim.sense(&biased_still());
             if let Sensed::Decide(_) = s {
                 assert_eq!(sim.observation(&mut b), 4);
                 sim.decide(0.37);
@@ -450,7 +438,7 @@ mod split_tests {
     fn turn_is_mixed_differentially_and_the_battery_compensated() {
         let mut c = ControlLoop::from_config(&config(0), Constant(0.0)).unwrap();
         c.set_mode(Mode::Policy);
-        while !matches!(c.sense(&still()), Sensed::Decide(_)) {}
+        while !matches!(c.sense(&biased_still()), Sensed::Decide(_)) {}
         c.decide(0.5);
         c.set_turn(0.1);
         let (l, r) = c.commands(None);

@@ -375,15 +375,10 @@ impl LoopConfig {
             3 => GyroRange::Dps2000,
             _ => return Err(bad("a known gyro range code")),
         };
-        let dlpf = match w[5] {
-            0 => Dlpf::Hz260,
-            1 => Dlpf::Hz188,
-            2 => Dlpf::Hz98,
-            3 => Dlpf::Hz42,
-            4 => Dlpf::Hz20,
-            5 => Dlpf::Hz10,
-            6 => Dlpf::Hz5,
-            _ => return Err(bad("a known DLPF code")),
+        let dlpf = if (w[5] as usize) < Dlpf::ALL.len() {
+            Dlpf::ALL[w[5] as usize]
+        } else {
+            return Err(bad("a known DLPF code"));
         };
         let (Some(axle), Some(forward), Some(up)) = (axis(w[6]), axis(w[6] >> 2), axis(w[6] >> 4))
         else {

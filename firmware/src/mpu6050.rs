@@ -57,6 +57,17 @@ pub enum Dlpf {
 }
 
 impl Dlpf {
+    /// Every setting, in `DLPF_CFG` order (the index is the register value).
+    pub const ALL: [Self; 7] = [
+        Self::Hz260,
+        Self::Hz188,
+        Self::Hz98,
+        Self::Hz42,
+        Self::Hz20,
+        Self::Hz10,
+        Self::Hz5,
+    ];
+
     /// Accelerometer bandwidth, Hz (register map rev. 4.2, `CONFIG` table).
     pub const fn accel_hz(self) -> f32 {
         match self {

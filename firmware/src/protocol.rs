@@ -153,7 +153,11 @@ fn number(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
     if !v.is_finite() {
         // `inf` and `NaN` are not numbers here; a finite literal too large for f32 (`1e39`) is
         // a number out of range.
-        let has = |s: &str| word.to_ascii_lowercase_contains(s);
+        let has = |needle: &str| {
+            word.as_bytes()
+                .windows(needle.len())
+                .any(|w| w.eq_ignore_ascii_case(needle.as_bytes()))
+        };
         return Err(if has("inf") || has("nan") {
             ProtoError::BadArgument(index)
         } else {
@@ -164,19 +168,6 @@ fn number(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
         return Err(ProtoError::OutOfRange(index));
     }
     Ok(v)
-}
-
-/// `str` helpers the parser needs without allocation.
-trait AsciiContains {
-    /// Whether `needle` occurs in `self`, ignoring ASCII case.
-    fn to_ascii_lowercase_contains(&self, needle: &str) -> bool;
-}
-
-impl AsciiContains for str {
-    fn to_ascii_lowercase_contains(&self, needle: &str) -> bool {
-        let (h, n) = (self.as_bytes(), needle.as_bytes());
-        h.windows(n.len()).any(|w| w.eq_ignore_ascii_case(n))
-    }
 }
 
 /// Writes `v` in the shorter of its two exact forms (`0.00002` or `2e-5`).

@@ -56,16 +56,7 @@ fn migrate_v1_config(config: &mut Value) -> anyhow::Result<()> {
         return Ok(());
     };
     let hz = hz.as_f64().unwrap_or(f64::NAN) as f32;
-    let all = [
-        Dlpf::Hz260,
-        Dlpf::Hz188,
-        Dlpf::Hz98,
-        Dlpf::Hz42,
-        Dlpf::Hz20,
-        Dlpf::Hz10,
-        Dlpf::Hz5,
-    ];
-    let Some(dlpf) = all.into_iter().find(|d| d.accel_hz() == hz) else {
+    let Some(dlpf) = Dlpf::ALL.into_iter().find(|d| d.accel_hz() == hz) else {
         bail!(
             "`sim.imu.dlpf_hz` = {hz} is no MPU6050 DLPF setting (accelerometer bandwidths 260, 184, 94, 44, 21, 10, 5 Hz)"
         );

@@ -144,8 +144,9 @@ impl ControlConfig {
                 q.len()
             );
         }
-        let c: Self =
-            toml::from_str(&text).with_context(|| format!("control file {}", path.display()))?;
+        let c: Self = raw
+            .try_into()
+            .with_context(|| format!("control file {}", path.display()))?;
         c.validate()
             .with_context(|| format!("control file {}", path.display()))?;
         Ok(c)

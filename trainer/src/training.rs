@@ -225,14 +225,8 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             },
         )
     };
-    // Every output must be writable before the first write: the TensorBoard directory, and no
-    // output name taken by something that is not a file.
-    epersist_checkpoint::atomic::ensure_writable_dir(&dir.join("tb")).with_context(|| {
-        format!(
-            "TensorBoard directory {} cannot be created or written",
-            dir.join("tb").display()
-        )
-    })?;
+    // No output name may be taken by something that is not a file; the TensorBoard logger
+    // (which proves its directory writable) comes before the configuration is written.
     for name in [
         "config.toml",
         "summary.json",
@@ -247,9 +241,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             );
         }
     }
+    let mut tb = TbLogger::new(&dir.join("tb"))?;
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
-    let mut tb = TbLogger::new(&dir.join("tb"))?;
     install_interrupt_handler();
     INTERRUPTED.store(false, Ordering::SeqCst);
     agent.set_planned_steps(cfg.steps);

@@ -241,3 +241,21 @@ fn the_report_shows_the_loop_the_chip_will_run() {
             .unwrap()
     );
 }
+
+#[test]
+fn probe_upgrade_through_a_symbolic_link_converts_the_file_it_names() {
+    let dir = tmp("link");
+    let target = dir.join("old.safetensors");
+    let v1 = as_version_1(&Checkpoint::load(&reference()).unwrap());
+    std::fs::write(&target, v1.to_bytes().unwrap()).unwrap();
+    let link = dir.join("link.safetensors");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&link)).unwrap();
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert_eq!(Checkpoint::load(&target).unwrap().meta.format_version, 2);
+}

@@ -506,30 +506,6 @@ fn probe_outputs_never_overwrite_the_inputs() {
 }
 
 #[test]
-fn probe_upgrade_through_a_symbolic_link_converts_the_file_it_names() {
-    let dir = tmp("probe-link");
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut v1 = Checkpoint::load(&reference()).unwrap();
-    v1.meta.format_version = 1;
-    v1.meta.loop_config = None;
-    let sim = v1.meta.config["sim"].as_object_mut().unwrap();
-    sim.remove("dlpf");
-    sim["imu"]["dlpf_hz"] = serde_json::json!(44.0);
-    let target = dir.join("old.safetensors");
-    std::fs::write(&target, v1.to_bytes().unwrap()).unwrap();
-    let link = dir.join("link.safetensors");
-    std::os::unix::fs::symlink(&target, &link).unwrap();
-    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&link)).unwrap();
-    assert!(
-        std::fs::symlink_metadata(&link)
-            .unwrap()
-            .file_type()
-            .is_symlink()
-    );
-    assert_eq!(Checkpoint::load(&target).unwrap().meta.format_version, 2);
-}
-
-#[test]
 fn probe_a_resume_that_would_do_nothing_or_change_the_run_is_refused() {
     let dir = tmp("probe-resume");
     let cfg = short_run(&dir);
