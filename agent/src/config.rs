@@ -52,6 +52,16 @@ pub struct A2cConfig {
     pub log_std_init: f32,
     /// Orthogonal initialisation (true).
     pub ortho_init: bool,
+    /// Temporal action-smoothness weight λ_T (CAPS, Mysore et al. 2021): the actor loss adds
+    /// λ_T × the mean distance between the policy's means at consecutive states of an episode
+    /// (0: off, SB3's A2C has none).
+    pub smooth_temporal: f32,
+    /// Spatial action-smoothness weight λ_S (CAPS): λ_S × the mean distance between the means
+    /// at a state and at a copy perturbed by `smooth_sigma` (0: off).
+    pub smooth_spatial: f32,
+    /// Standard deviation of the spatial perturbation, in the units the policy sees (standard
+    /// deviations with `normalize_obs`).
+    pub smooth_sigma: f32,
 }
 
 impl Default for A2cConfig {
@@ -73,6 +83,9 @@ impl Default for A2cConfig {
             activation: Activation::Tanh,
             log_std_init: 0.0,
             ortho_init: true,
+            smooth_temporal: 0.0,
+            smooth_spatial: 0.0,
+            smooth_sigma: 0.05,
         }
     }
 }
@@ -128,6 +141,15 @@ impl A2cConfig {
         }
         if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
             return bad("hidden", "must list one or more widths in 1..=4096");
+        }
+        if !(nonneg(self.smooth_temporal) && self.smooth_temporal <= 100.0) {
+            return bad("smooth_temporal", "must be in [0, 100]");
+        }
+        if !(nonneg(self.smooth_spatial) && self.smooth_spatial <= 100.0) {
+            return bad("smooth_spatial", "must be in [0, 100]");
+        }
+        if !(nonneg(self.smooth_sigma) && self.smooth_sigma <= 10.0) {
+            return bad("smooth_sigma", "must be in [0, 10]");
         }
         if !(self.log_std_init.is_finite() && self.log_std_init.abs() <= 5.0) {
             return bad("log_std_init", "must be in [-5, 5]");

@@ -2,6 +2,7 @@
 //! autodiff, the learning-rate schedule and the NaN guard.
 
 use burn::prelude::*;
+use rand::RngExt;
 
 use epersist_checkpoint::ActionSpec;
 
@@ -11,7 +12,72 @@ use crate::distribution;
 use crate::optim::clip_global_norm;
 use crate::params::ParamStore;
 
+/// Mean Euclidean distance between the rows of two `[n, k]` tensors (ε keeps the gradient
+/// finite where they coincide).
+fn mean_distance(a: Tensor<2>, b: Tensor<2>) -> Tensor<1> {
+    (a - b).square().sum_dim(1).add_scalar(1e-8).sqrt().mean()
+}
+
 impl A2c {
+    /// CAPS's smoothness terms for continuous actions (Mysore et al. 2021),
+    /// `λ_T·mean‖μ(s_t) − μ(s_{t+1})‖ + λ_S·mean‖μ(s) − μ(s + σ·ε)‖`, over the rollout's
+    /// consecutive pairs that lie in one episode and over every state; None when both are off or
+    /// the actions are discrete.
+    fn smoothness_loss(
+        &mut self,
+        model: &crate::network::ActorCritic,
+        out: &Tensor<2>,
+        obs: &Tensor<2>,
+    ) -> Option<Tensor<1>> {
+        let (lt, ls) = (self.config.smooth_temporal, self.config.smooth_spatial);
+        if !matches!(self.action, ActionSpec::Box { .. }) || (lt == 0.0 && ls == 0.0) {
+            return None;
+        }
+        let dev = self.device.clone();
+        let (steps, envs) = (self.buffer.n_steps, self.buffer.n_envs);
+        let mut total: Option<Tensor<1>> = None;
+        let mut add = |t: Tensor<1>| {
+            total = Some(match total.take() {
+                Some(s) => s + t,
+                None => t,
+            });
+        };
+        if lt > 0.0 {
+            let (mut now, mut next) = (Vec::new(), Vec::new());
+            for e in 0..envs {
+                for t in 0..steps.saturating_sub(1) {
+                    let i = e * steps + t;
+                    if !self.buffer.dones[i] {
+                        now.push(i as i64);
+                        next.push(i as i64 + 1);
+                    }
+                }
+            }
+            if !now.is_empty() {
+                let n = now.len();
+                let index = |v: Vec<i64>| {
+                    Tensor::<1, Int>::from_data(TensorData::new(v, [n]), &dev)
+                };
+                let a = out.clone().select(0, index(now));
+                let b = out.clone().select(0, index(next));
+                add(mean_distance(a, b).mul_scalar(lt));
+            }
+        }
+        if ls > 0.0 {
+            let sigma = self.config.smooth_sigma;
+            let noise: Vec<f32> = (0..self.buffer.len() * self.obs_dim)
+                .map(|_| sigma * self.rng.sample::<f32, _>(rand_distr::StandardNormal))
+                .collect();
+            let noise = Tensor::<2>::from_data(
+                TensorData::new(noise, [self.buffer.len(), self.obs_dim]),
+                &dev,
+            );
+            let perturbed = model.actor.forward(obs.clone() + noise);
+            add(mean_distance(out.clone(), perturbed).mul_scalar(ls));
+        }
+        total
+    }
+
     /// The learning rate of the next update.
     pub fn learning_rate(&self) -> f32 {
         match self.config.lr_schedule {
@@ -45,6 +111,7 @@ impl A2c {
             Tensor::<2>::from_data(TensorData::new(self.buffer.returns.clone(), [b, 1]), &dev);
         // Forward: [b, obs_dim] → actor outputs [b, k] and values [b, 1].
         let out = model.actor.forward(obs.clone());
+        let smoothness = self.smoothness_loss(&model, &out, &obs);
         let values = model.critic.forward(obs);
         let (log_prob, entropy) = match &self.action {
             ActionSpec::Box { .. } => {
@@ -75,9 +142,12 @@ impl A2c {
         let policy_loss = (adv_t * log_prob).mean().neg();
         let value_loss = (ret_t - values).square().mean();
         let entropy_loss = entropy.clone().neg();
-        let loss = policy_loss.clone()
+        let mut loss = policy_loss.clone()
             + value_loss.clone().mul_scalar(self.config.vf_coef)
             + entropy_loss.mul_scalar(self.config.ent_coef);
+        if let Some(s) = smoothness {
+            loss = loss + s;
+        }
         let grads = loss.backward();
         let mut g = ParamStore::grads_of(&model, &grads);
         let scalars = Tensor::cat(

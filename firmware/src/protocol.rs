@@ -16,7 +16,8 @@ use crate::control::Mode;
 
 /// Protocol version, reported by `VER` and in every `OK VER` reply. Version 2: CR, LF and CRLF
 /// terminators, empty lines ignored, tiny numbers refused, overflowing numbers out of range
-/// (`ERR 7`), `PITCH` refused beyond the cascade's lean limit.
+/// (`ERR 7`), `PITCH` refused beyond the cascade's lean limit, `SPEED` up to 0.15 m/s and
+/// followed by the policy too (`MODE RL`).
 pub const VERSION: u32 = 2;
 /// Longest accepted line, bytes (without the newline).
 pub const MAX_LINE: usize = 64;
@@ -25,9 +26,10 @@ pub const MAX_LINE: usize = 64;
 pub mod limits {
     /// Pitch offset, degrees.
     pub const PITCH_DEG: f32 = 10.0;
-    /// Speed setpoint, m/s: the encoderless speed estimate is an open-loop motor model, and in
-    /// simulation 0.2 m/s already drove the motors into saturation and the robot over.
-    pub const SPEED: f32 = 0.1;
+    /// Speed setpoint, m/s, in both modes (the policy observes it; training draws commands
+    /// within it): the encoderless speed estimate is an open-loop motor model, and in simulation
+    /// 0.2 m/s already drove the motors into saturation and the robot over.
+    pub const SPEED: f32 = 0.15;
     /// Turn: differential output added to one wheel and taken from the other.
     pub const TURN: f32 = 0.3;
     /// Pitch-loop gains (kp, ki, kd) at most this.
@@ -564,6 +566,7 @@ mod tests {
         assert_eq!(parse(b"PITCH inf"), Err(ProtoError::BadArgument(1)));
         assert_eq!(parse(b"PITCH 11"), Err(ProtoError::OutOfRange(1)));
         assert_eq!(parse(b"SPEED -0.2"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"SPEED -0.15"), Ok(Command::Speed(-0.15)));
         assert_eq!(parse(b"GAINS 1 2 3 4 -1"), Err(ProtoError::OutOfRange(5)));
         assert_eq!(parse(b"TELEM 51"), Err(ProtoError::OutOfRange(1)));
         assert_eq!(parse(b"TELEM -1"), Err(ProtoError::BadArgument(1)));

@@ -101,6 +101,7 @@ impl TrainConfig {
     fn robot_defaults(env: EnvName) -> Self {
         let mut sim = RobotEnvConfig::default();
         sim.randomize.enabled = true;
+        sim.commands.enabled = true;
         Self {
             env,
             seed: 0,

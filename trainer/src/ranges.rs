@@ -67,6 +67,9 @@ pub const TABLE: &[Range] = &[
     positive("agent.obs_clip", 1e3, "standard deviations"),
     closed("agent.hidden", 1.0, 1024.0, "units per layer"),
     closed("agent.log_std_init", -5.0, 5.0, ""),
+    closed("agent.smooth_temporal", 0.0, 100.0, ""),
+    closed("agent.smooth_spatial", 0.0, 100.0, ""),
+    closed("agent.smooth_sigma", 0.0, 10.0, "standard deviations"),
     closed("agent.optimizer.alpha", 0.0, 0.999_999, ""),
     closed("agent.optimizer.beta1", 0.0, 0.999_999, ""),
     closed("agent.optimizer.beta2", 0.0, 0.999_999, ""),
@@ -118,7 +121,21 @@ pub const TABLE: &[Range] = &[
     closed("sim.imu.gyro_bias_walk", 0.0, 1.0, "°/s/√s"),
     // Reward weights.
     closed("sim.reward.*", 0.0, 100.0, ""),
+    positive("sim.reward.pitch_scale_deg", 90.0, "degrees"),
+    positive("sim.reward.rate_scale", 100.0, "rad/s"),
     positive("sim.reward.speed_scale", 10.0, "m/s"),
+    positive("sim.reward.position_scale", 100.0, "m"),
+    // Commands during training (the speed limit is the link's: RobotEnvConfig checks it).
+    closed(
+        "sim.commands.max_speed",
+        0.0,
+        epersist_firmware::protocol::limits::SPEED as f64,
+        "m/s",
+    ),
+    closed("sim.commands.max_turn", 0.0, 1.0, "duty"),
+    positive("sim.commands.hold_min_s", 3600.0, "s"),
+    positive("sim.commands.hold_max_s", 3600.0, "s"),
+    closed("sim.commands.zero_probability", 0.0, 1.0, ""),
     // Domain randomisation.
     closed("sim.randomize.mass", 0.0, 0.89, "relative"),
     closed("sim.randomize.com_height", 0.0, 0.89, "relative"),

@@ -1,6 +1,6 @@
 //! Settings of the robot environments: timing, observation, reward, randomisation.
 
-use epersist_firmware::DriveMode;
+use epersist_firmware::{DriveMode, Feature};
 use epersist_firmware::mpu6050::Dlpf;
 use serde::{Deserialize, Serialize};
 
@@ -8,18 +8,33 @@ use super::imu::ImuParams;
 use super::params::RobotParams;
 use super::rapier_plant::PhysicsSettings;
 
-/// Reward weights. Per decision `r = clamp(1 − w_p·(θ/θ_max)² − w_v·min((v/v_s)², 1) − w_u·u² −
-/// w_Δu·(u − u_prev)², 0, 1)`, with θ the true pitch, v the true forward speed (drift) and u the
-/// action; so a step earns at most 1 and an episode at most its number of decisions.
+/// Reward weights and scales. Per decision
+/// `r = clamp(1 − Σ_i w_i·(1 − exp(−(e_i/s_i)²)) − w_u·u² − w_Δu·(u − u_prev)², 0, 1)` over the
+/// errors `e_i`: the true pitch, the true pitch rate, the true forward speed minus the speed
+/// command, and the true position along the heading minus the setpoint that integrates the
+/// command. Each kernel costs `w·(e/s)²` near zero, so a 1° lean still costs `w_p·(1/s_p)²`
+/// (0.02 per step at the defaults: above the advantage noise), and saturates at `w` far out, so
+/// recovering from 10° is not a cliff. A step earns at most 1, an episode at most its number of
+/// decisions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Weight of the squared, normalised pitch (w_p).
+    /// Weight of the pitch kernel (w_p).
     pub pitch: f32,
-    /// Weight of the squared, normalised forward speed (w_v).
+    /// Pitch scale s_p, degrees.
+    pub pitch_scale_deg: f32,
+    /// Weight of the pitch-rate kernel.
+    pub rate: f32,
+    /// Pitch-rate scale, rad/s.
+    pub rate_scale: f32,
+    /// Weight of the speed-tracking kernel (true speed − command).
     pub speed: f32,
-    /// Speed scale v_s, m/s.
+    /// Speed-tracking scale, m/s.
     pub speed_scale: f32,
+    /// Weight of the position kernel (true position − integrated command).
+    pub position: f32,
+    /// Position scale, m.
+    pub position_scale: f32,
     /// Weight of the squared action (w_u).
     pub effort: f32,
     /// Weight of the squared action change, the smoothness term (w_Δu).
@@ -29,11 +44,66 @@ pub struct RewardConfig {
 impl Default for RewardConfig {
     fn default() -> Self {
         Self {
-            pitch: 1.0,
-            speed: 0.1,
-            speed_scale: 0.5,
+            pitch: 0.3,
+            pitch_scale_deg: 4.0,
+            rate: 0.1,
+            rate_scale: 1.0,
+            speed: 0.2,
+            speed_scale: 0.1,
+            position: 0.2,
+            position_scale: 0.25,
             effort: 0.05,
             smoothness: 0.2,
+        }
+    }
+}
+
+impl RewardConfig {
+    /// The reward of one decision with pitch `pitch` (rad), rate (rad/s), speed and position
+    /// tracking errors (m/s, m), output `u` and the change from the previous output `du`.
+    pub fn reward(&self, pitch: f32, rate: f32, speed_error: f32, position_error: f32, u: f32, du: f32) -> f32 {
+        let kernel = |w: f32, e: f32, s: f32| w * (1.0 - (-(e / s) * (e / s)).exp());
+        let cost = kernel(self.pitch, pitch.to_degrees(), self.pitch_scale_deg)
+            + kernel(self.rate, rate, self.rate_scale)
+            + kernel(self.speed, speed_error, self.speed_scale)
+            + kernel(self.position, position_error, self.position_scale)
+            + self.effort * u * u
+            + self.smoothness * du * du;
+        (1.0 - cost).clamp(0.0, 1.0)
+    }
+}
+
+/// The commands an episode follows while training: a piecewise-constant forward speed (steps
+/// within ±`max_speed`, each held a uniform `hold_min_s..hold_max_s`, zero with
+/// `zero_probability`) and a turn command drawn the same way within ±`max_turn` (the
+/// differential output the firmware adds outside the policy, `TURN` on the link). Evaluation
+/// episodes take their commands from the scenario only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CommandConfig {
+    /// On/off (off in tests, on in the training defaults).
+    pub enabled: bool,
+    /// Largest speed command, m/s (the link's `SPEED` limit).
+    pub max_speed: f32,
+    /// Largest turn command (differential duty).
+    pub max_turn: f32,
+    /// Shortest hold of a command, s.
+    pub hold_min_s: f32,
+    /// Longest hold of a command, s.
+    pub hold_max_s: f32,
+    /// Probability that a drawn command is zero (standing still is the common case).
+    pub zero_probability: f32,
+}
+
+impl Default for CommandConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            max_speed: epersist_firmware::protocol::limits::SPEED,
+            max_turn: 0.1,
+            hold_min_s: 2.0,
+            hold_max_s: 5.0,
+            zero_probability: 0.3,
         }
     }
 }
@@ -75,6 +145,19 @@ impl Default for Randomization {
     }
 }
 
+/// What the classical controllers see, plus the command: the default observation.
+pub const FULL_OBSERVATION: [Feature; 5] = [
+    Feature::Pitch,
+    Feature::PitchRate,
+    Feature::EstimatedSpeed,
+    Feature::PositionError,
+    Feature::SpeedCommand,
+];
+
+/// The observation policies were trained on before speed and position were observed (what a
+/// configuration without `observation` meant then).
+pub const PITCH_OBSERVATION: [Feature; 2] = [Feature::Pitch, Feature::PitchRate];
+
 /// Everything a robot environment is configured by.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -98,6 +181,10 @@ pub struct RobotEnvConfig {
     pub max_pitch_deg: f32,
     /// Start pitch drawn uniformly in ± this, degrees (10°).
     pub start_pitch_deg: f32,
+    /// The observation's features before the past actions (which `action_history` adds), as
+    /// the firmware loop computes them: `pitch`, `pitch_rate`, `estimated_speed`,
+    /// `position_error`, `speed_command`.
+    pub observation: Vec<Feature>,
     /// Past actions in the observation.
     pub action_history: usize,
     /// Add wheel speed and position (a robot with wheel encoders; the paper's has none).
@@ -116,6 +203,8 @@ pub struct RobotEnvConfig {
     pub dlpf: Dlpf,
     /// Reward weights.
     pub reward: RewardConfig,
+    /// Speed and turn commands during training.
+    pub commands: CommandConfig,
     /// Domain randomisation.
     pub randomize: Randomization,
 }
@@ -132,6 +221,7 @@ impl Default for RobotEnvConfig {
             episode_seconds: 10.0,
             max_pitch_deg: 30.0,
             start_pitch_deg: 10.0,
+            observation: FULL_OBSERVATION.to_vec(),
             action_history: 2,
             encoders: false,
             drive_mode: DriveMode::Brake,
@@ -140,6 +230,7 @@ impl Default for RobotEnvConfig {
             zeroing_samples: epersist_firmware::GyroZeroing::DEFAULT_SAMPLES,
             dlpf: epersist_firmware::SensingConfig::default().dlpf,
             reward: RewardConfig::default(),
+            commands: CommandConfig::default(),
             randomize: Randomization::default(),
         }
     }
@@ -215,16 +306,42 @@ impl RobotEnvConfig {
         if self.physics.solver_iterations == 0 || self.physics.solver_iterations > 100 {
             return bad("physics.solver_iterations", "must be in 1..=100");
         }
+        if self.observation.is_empty() || self.observation.len() + self.action_history > 16 {
+            return bad(
+                "observation",
+                "must list 1 or more features, at most 16 with the past actions",
+            );
+        }
+        for (i, f) in self.observation.iter().enumerate() {
+            if matches!(f, Feature::PastAction(_)) {
+                return bad("observation", "past actions come from `action_history`");
+            }
+            if self.observation[..i].contains(f) {
+                return bad("observation", "each feature at most once");
+            }
+        }
         let r = &self.reward;
-        if [r.pitch, r.speed, r.effort, r.smoothness]
+        if [r.pitch, r.rate, r.speed, r.position, r.effort, r.smoothness]
             .iter()
             .any(|w| !(w.is_finite() && *w >= 0.0))
-            || !pos(r.speed_scale)
+            || ![r.pitch_scale_deg, r.rate_scale, r.speed_scale, r.position_scale]
+                .into_iter()
+                .all(pos)
         {
-            return bad(
-                "reward",
-                "weights must be non-negative and speed_scale positive",
-            );
+            return bad("reward", "weights must be non-negative and scales positive");
+        }
+        let c = &self.commands;
+        if !(c.max_speed.is_finite() && (0.0..=epersist_firmware::protocol::limits::SPEED).contains(&c.max_speed)) {
+            return bad("commands.max_speed", "must be in [0, the link's SPEED limit]");
+        }
+        if !(c.max_turn.is_finite() && (0.0..=1.0).contains(&c.max_turn)) {
+            return bad("commands.max_turn", "must be in [0, 1]");
+        }
+        if !(pos(c.hold_min_s) && c.hold_max_s.is_finite() && c.hold_max_s >= c.hold_min_s) {
+            return bad("commands.hold_min_s", "holds must be positive, hold_min_s ≤ hold_max_s");
+        }
+        if !(c.zero_probability.is_finite() && (0.0..=1.0).contains(&c.zero_probability)) {
+            return bad("commands.zero_probability", "must be in [0, 1]");
         }
         let z = &self.randomize;
         if [z.mass, z.com_height, z.friction, z.motor, z.imu_noise]

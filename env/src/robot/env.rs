@@ -38,6 +38,13 @@ pub struct Recording {
     pub commands: Vec<(MotorCommand, MotorCommand)>,
 }
 
+/// A piecewise-constant command: its value and the decision at which the next one is drawn.
+#[derive(Debug, Clone, Copy, Default)]
+struct Schedule {
+    value: f32,
+    until: u32,
+}
+
 /// The environment's firmware loop never runs a policy of its own: actions come from outside.
 #[derive(Debug, Clone, Copy)]
 pub struct External;
@@ -57,7 +64,9 @@ impl PolicyFn for External {
 /// motor model. Observation: the loop's, in the layout of [`LoopConfig::observation`] (today
 /// `[pitch, pitch_rate, a₋₁, …, a₋ₖ]`), + `[wheel speed·r, position]` with simulated encoders
 /// (sim only; the exporter refuses such a policy). Action: one value in [−1, 1]. Reward: see
-/// [`super::config::RewardConfig`]; at most 1 per decision.
+/// [`super::config::RewardConfig`]; at most 1 per decision. With `sim.commands` enabled each
+/// episode follows drawn speed and turn commands ([`super::config::CommandConfig`]), given to
+/// the loop as the link would (`SPEED`, `TURN`).
 #[derive(Clone)]
 pub struct RobotEnv<P: Plant> {
     config: RobotEnvConfig,
@@ -75,6 +84,9 @@ pub struct RobotEnv<P: Plant> {
     truth: PlantState,
     decisions: u32,
     max_decisions: u32,
+    draw_commands: bool,
+    speed_command: Schedule,
+    turn_command: Schedule,
     needs_reset: bool,
     obs_space: BoxSpace,
     action_space: Space,
@@ -143,7 +155,7 @@ impl<P: Plant> RobotEnv<P> {
                 Feature::PastAction(_) => 1.0,
                 Feature::EstimatedSpeed => 5.0,
                 Feature::PositionError => f32::INFINITY,
-                Feature::SpeedCommand => 1.0,
+                Feature::SpeedCommand => epersist_firmware::protocol::limits::SPEED,
             };
             low.push(-b);
             high.push(b);
@@ -168,6 +180,9 @@ impl<P: Plant> RobotEnv<P> {
             truth: PlantState::default(),
             decisions: 0,
             max_decisions: config.decisions_per_episode(),
+            draw_commands: config.commands.enabled,
+            speed_command: Schedule::default(),
+            turn_command: Schedule::default(),
             needs_reset: true,
             action_space: Space::Box(BoxSpace::uniform(1, -1.0, 1.0)),
             obs_space,
@@ -235,6 +250,48 @@ impl<P: Plant> RobotEnv<P> {
     /// The forward speed command the firmware loop follows (`SPEED` on the chip), m/s.
     pub fn set_speed_setpoint(&mut self, speed: f32) {
         self.control.balance_mut().set_speed_setpoint(speed);
+    }
+
+    /// The turn command the firmware loop mixes in (`TURN` on the chip).
+    pub fn set_turn(&mut self, turn: f32) {
+        self.control.set_turn(turn);
+    }
+
+    /// Whether episodes draw their own speed and turn commands (`sim.commands`, when enabled);
+    /// evaluation turns it off and gives its commands from the scenario. Takes effect at the
+    /// next reset.
+    pub fn set_command_drawing(&mut self, on: bool) {
+        self.draw_commands = on && self.config.commands.enabled;
+    }
+
+    /// Draws the next command of each schedule that is due, at decision `self.decisions`.
+    fn advance_commands(&mut self) {
+        if !self.draw_commands {
+            return;
+        }
+        let c = self.config.commands.clone();
+        let per_s = 1.0 / (self.config.control_dt * self.config.decision_ticks as f32);
+        let now = self.decisions;
+        let rng = &mut self.rng;
+        let mut draw = |s: &mut Schedule, max: f32| {
+            if now < s.until {
+                return None;
+            }
+            let hold = rng.random_range(c.hold_min_s..=c.hold_max_s);
+            s.until = now + ((hold * per_s).round() as u32).max(1);
+            s.value = if max > 0.0 && rng.random::<f32>() >= c.zero_probability {
+                rng.random_range(-max..=max)
+            } else {
+                0.0
+            };
+            Some(s.value)
+        };
+        if let Some(v) = draw(&mut self.speed_command, c.max_speed) {
+            self.control.balance_mut().set_speed_setpoint(v);
+        }
+        if let Some(t) = draw(&mut self.turn_command, c.max_turn) {
+            self.control.set_turn(t);
+        }
     }
 
     /// Gains of the firmware's cascade ([`Mode::Pid`]); refuses unusable gains.
@@ -344,6 +401,11 @@ impl<P: Plant> RobotEnv<P> {
         self.queue.extend(std::iter::repeat_n(off, self.latency));
         self.decisions = 0;
         self.needs_reset = false;
+        self.control.balance_mut().set_speed_setpoint(0.0);
+        self.control.set_turn(0.0);
+        self.speed_command = Schedule::default();
+        self.turn_command = Schedule::default();
+        self.advance_commands();
         self.write_obs(obs);
         Ok(())
     }
@@ -439,6 +501,7 @@ impl<P: Plant> Env for RobotEnv<P> {
         }
         // The decision for the sample sensed at the end of the previous step (or the reset).
         let prev = self.control.output();
+        let speed_command = self.control.balance().speed_setpoint();
         match self.control.mode() {
             Mode::Policy => self.control.decide(a),
             Mode::Pid => self.control.decide_own(),
@@ -465,13 +528,19 @@ impl<P: Plant> Env for RobotEnv<P> {
         let reward = if terminated {
             0.0
         } else {
-            let p = t.pitch / max;
-            let v = (t.speed / w.speed_scale).powi(2).min(1.0);
-            let du = u - prev;
-            (1.0 - w.pitch * p * p - w.speed * v - w.effort * u * u - w.smoothness * du * du)
-                .clamp(0.0, 1.0)
+            let position_error = t.position - self.control.balance().position_setpoint();
+            w.reward(
+                t.pitch,
+                t.pitch_rate,
+                t.speed - speed_command,
+                position_error,
+                u,
+                u - prev,
+            )
         };
         self.needs_reset = terminated || truncated;
+        // The commands of the next decision, which its observation shows.
+        self.advance_commands();
         self.write_obs(obs);
         Ok(Step {
             reward,

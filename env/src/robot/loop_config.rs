@@ -4,7 +4,9 @@
 //! loop the policy was trained in.
 
 use epersist_firmware::safety::SafetyConfig;
-use epersist_firmware::{Actuation, BalanceGains, LoopConfig, Observation, SensingConfig};
+use epersist_firmware::{
+    Actuation, BalanceGains, Feature, LoopConfig, Observation, SensingConfig,
+};
 
 use epersist_firmware::{DriveMode, MotorCommand, SpeedEstimatorConfig};
 
@@ -14,8 +16,8 @@ use super::params::RobotParams;
 use super::wheeled::WheeledConstants;
 
 /// The loop `cfg` trains in, with the PID cascade's `gains`: sensing from `control_dt`,
-/// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation `[pitch, rate, a₋₁ … a₋ₖ]` of
-/// `action_history`; actuation from `dead_zone_compensation` and `drive_mode`; the speed
+/// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation's `observation` features then
+/// `action_history` past actions; actuation from `dead_zone_compensation` and `drive_mode`; the speed
 /// estimator of the nominal robot `cfg.robot` (the robot a user believes they have, not an
 /// episode's randomised one); battery compensation at its `battery_voltage`; the safety limits
 /// at the tick rate. Refuses a configuration the loop cannot run, naming the `sim.` key.
@@ -45,7 +47,7 @@ pub fn loop_config(
             ..SensingConfig::default()
         },
         decision_ticks: cfg.decision_ticks,
-        observation: Observation::standard(cfg.action_history),
+        observation: observation(cfg)?,
         actuation: Actuation::new(cfg.dead_zone_compensation, cfg.drive_mode)
             .map_err(|e| err("dead_zone_compensation", e))?,
         estimator: speed_estimator_config(&cfg.robot),
@@ -63,6 +65,17 @@ pub fn loop_config(
         err(key, e)
     })?;
     Ok(config)
+}
+
+/// The observation `cfg` asks for: its `observation` features, then `action_history` past
+/// actions.
+fn observation(cfg: &RobotEnvConfig) -> Result<Observation, EnvConfigError> {
+    let mut features = cfg.observation.clone();
+    features.extend((0..cfg.action_history).map(|k| Feature::PastAction(k as u8)));
+    Observation::new(&features).map_err(|e| EnvConfigError {
+        key: "sim.observation".into(),
+        reason: e.to_string(),
+    })
 }
 
 /// The firmware's encoderless speed estimate for robot `p`: the brake-mode no-load speed at full

@@ -2,7 +2,10 @@
 //! joints driven by force-based velocity motors.
 //!
 //! World axes: Z up, X along the axle (the chip's X), forward is −Y (the way a positive pitch
-//! leans: a right-handed rotation about +X tips +Z towards −Y). Wheels collide as spheres of the
+//! leans: a right-handed rotation about +X tips +Z towards −Y) at reset. The wheels are driven
+//! separately, so a turn command yaws the robot; the truth is then taken along its heading (the
+//! horizontal direction perpendicular to the axle): pitch in the body frame, forward speed along
+//! the heading, position as the distance travelled along it. Wheels collide as spheres of the
 //! wheel radius (point contact, as a thin tyre gives, and far cheaper than cylinder contact); their
 //! mass properties are set explicitly as discs plus the reflected rotor inertia.
 
@@ -68,7 +71,22 @@ pub struct RapierPlant {
     integration: IntegrationParameters,
     imu_local: Vector,
     com_local: Vector,
-    origin_y: f32,
+    /// Signed distance travelled along the heading since reset, m.
+    travel: f32,
+}
+
+/// The robot's horizontal forward direction for a body axle direction `axle` (world): the axle
+/// flattened and turned a quarter about the vertical, `axle × Z` (−Y at reset).
+fn heading(axle: Vector) -> Vector {
+    let flat = Vector::new(axle.x, axle.y, 0.0).normalize_or_zero();
+    flat.cross(Vector::Z)
+}
+
+/// The axle midpoint's speed along the heading, m/s.
+fn forward_speed(sets: &Sets, h: &Handles) -> f32 {
+    let c = &sets.bodies[h.chassis];
+    let vmid = (sets.bodies[h.wheels[0]].linvel() + sets.bodies[h.wheels[1]].linvel()) * 0.5;
+    vmid.dot(heading(*c.rotation() * Vector::X))
 }
 
 /// The chassis (body + pendulum) mass properties, CoM above the axle.
@@ -122,7 +140,7 @@ impl Clone for RapierPlant {
             integration: self.integration,
             imu_local: self.imu_local,
             com_local: self.com_local,
-            origin_y: self.origin_y,
+            travel: self.travel,
         }
     }
 }
@@ -139,7 +157,7 @@ impl RapierPlant {
             integration: IntegrationParameters::default(),
             imu_local: Vector::ZERO,
             com_local: Vector::ZERO,
-            origin_y: 0.0,
+            travel: 0.0,
         }
     }
 
@@ -280,7 +298,7 @@ impl Plant for RapierPlant {
                 );
             }
         }
-        self.origin_y = 0.0;
+        self.travel = 0.0;
         self.sets = Some((sets, h));
     }
 
@@ -298,9 +316,10 @@ impl Plant for RapierPlant {
     }
 
     fn step(&mut self, dt: f32) {
-        let Some((sets, _)) = &mut self.sets else {
+        let Some((sets, h)) = &mut self.sets else {
             return;
         };
+        let h = *h;
         let n = self.settings.substeps.max(1);
         self.integration.dt = dt / n as f32;
         self.integration.num_solver_iterations = self.settings.solver_iterations.max(1) as usize;
@@ -324,6 +343,7 @@ impl Plant for RapierPlant {
                 &(),
                 &(),
             );
+            self.travel += forward_speed(sets, &h) * self.integration.dt;
         }
     }
 
@@ -358,22 +378,20 @@ impl Plant for RapierPlant {
             .map(|w| (sets.bodies[*w].angvel() - omega).dot(xb))
             .sum::<f32>()
             / 2.0;
-        let mid =
-            (sets.bodies[h.wheels[0]].translation() + sets.bodies[h.wheels[1]].translation()) * 0.5;
-        let vmid = (sets.bodies[h.wheels[0]].linvel() + sets.bodies[h.wheels[1]].linvel()) * 0.5;
+        let forward = heading(xb);
         let on_ground = sets
             .narrow_phase
             .contact_pair(h.chassis_collider, h.ground_collider)
             .is_some_and(|p| p.has_any_active_contact());
         PlantState {
-            pitch: (-zb.y).atan2(zb.z),
+            pitch: zb.dot(forward).atan2(zb.z),
             pitch_rate: omega_body.x,
             omega_body: omega_body.to_array(),
             imu_velocity: v_imu.to_array(),
             world_to_body: rows.map(|r| r.to_array()),
             wheel_speed,
-            position: -(mid.y - self.origin_y),
-            speed: -vmid.y,
+            position: self.travel,
+            speed: forward_speed(sets, h),
             yaw: xb.y.atan2(xb.x),
             body_on_ground: on_ground,
         }
