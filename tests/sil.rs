@@ -1,7 +1,8 @@
 //! Software in the loop: the firmware's control tick, built for the host with the exported
 //! fixed-point policy, drives the rapier robot through the simulated MPU6050's raw counts and
 //! the PWM duty → motor model. 20 fixed seeds, 30 s each, starts spread over ±10°, the robot,
-//! motors and sensor randomised as in training.
+//! motors and sensor randomised as in training; with and without a speed profile given to the
+//! loop as `SPEED` gives it.
 
 mod common;
 
@@ -26,11 +27,32 @@ impl PolicyFn for Float {
     }
 }
 
-/// Runs one 30 s episode; returns the time it stayed up, s.
-fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64) -> f32 {
+/// The speed profile: `eval --scenario track`'s 0 → +0.1 → −0.1 → +0.15 → 0 m/s, 4 s each,
+/// then 0 to the end; `None` holds 0 throughout.
+fn command(profile: Option<f32>, t: f32) -> f32 {
+    let Some(max) = profile else { return 0.0 };
+    match (t / 4.0) as u32 {
+        1 => 0.1,
+        2 => -0.1,
+        3 => max,
+        _ => 0.0,
+    }
+}
+
+/// How one 30 s episode went.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    /// Seconds it stayed up.
+    up: f32,
+    /// RMS of true speed − command from 1 s after each change of command, m/s.
+    speed_error: f32,
+}
+
+/// Runs one 30 s episode under the speed `profile` (its largest step).
+fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64, profile: Option<f32>) -> Run {
     let cfg = sim();
     let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
-    let mut obs = vec![0.0; 4];
+    let mut obs = vec![0.0; env.loop_config().observation.len()];
     let (env_seed, pitch) = start(seed);
     env.reset_with_pitch(Some(env_seed), pitch, &mut obs)
         .unwrap();
@@ -43,26 +65,55 @@ fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64) -> f32 {
         tick = ctl.tick(&raw, None);
     }
     let ticks = (SECONDS / cfg.control_dt).round() as u32;
+    let (mut sum, mut n, mut last, mut changed) = (0.0f32, 0u32, 0.0f32, 0.0f32);
     for k in 0..ticks {
         let Tick::Drive { left, right, .. } = tick else {
             panic!("calibrated loop reported calibrating")
         };
         raw = env.tick_command(left, right);
+        let time = (k + 1) as f32 * cfg.control_dt;
         let t = env.truth();
         if t.pitch.abs() > cfg.max_pitch_deg.to_radians() || t.body_on_ground {
-            return k as f32 * cfg.control_dt;
+            return Run {
+                up: k as f32 * cfg.control_dt,
+                speed_error: f32::INFINITY,
+            };
         }
+        let v = command(profile, time);
+        if v != last {
+            (last, changed) = (v, time);
+        }
+        if time - changed >= 1.0 {
+            sum += (t.speed - v).powi(2);
+            n += 1;
+        }
+        ctl.balance_mut().set_speed_setpoint(v);
         tick = ctl.tick(&raw, None);
     }
-    SECONDS
+    Run {
+        up: SECONDS,
+        speed_error: (sum / n.max(1) as f32).sqrt(),
+    }
+}
+
+/// Episodes upright for the whole 30 s, each run, and the mean speed error of those upright.
+fn runs<P: PolicyFn + Clone + Sync>(
+    policy: &P,
+    mode: Mode,
+    profile: Option<f32>,
+) -> (usize, Vec<Run>, f32) {
+    let runs: Vec<Run> = (0..SEEDS)
+        .into_par_iter()
+        .map(|s| episode(policy, mode, s, profile))
+        .collect();
+    let up: Vec<&Run> = runs.iter().filter(|r| r.up >= SECONDS).collect();
+    let err = up.iter().map(|r| r.speed_error).sum::<f32>() / up.len().max(1) as f32;
+    (up.len(), runs, err)
 }
 
 fn upright_count<P: PolicyFn + Clone + Sync>(policy: &P, mode: Mode) -> (usize, Vec<f32>) {
-    let times: Vec<f32> = (0..SEEDS)
-        .into_par_iter()
-        .map(|s| episode(policy, mode, s))
-        .collect();
-    (times.iter().filter(|t| **t >= SECONDS).count(), times)
+    let (n, runs, _) = runs(policy, mode, None);
+    (n, runs.iter().map(|r| r.up).collect())
 }
 
 #[test]
@@ -75,6 +126,29 @@ fn fixed_point_float_and_pid_firmware_loops_keep_the_robot_up_for_30_s_on_20_see
     assert_eq!(n_fixed, n_float, "fixed {t_fixed:?} vs float {t_float:?}");
     assert_eq!(n_float, SEEDS as usize, "float policy fell: {t_float:?}");
     assert_eq!(n_pid, SEEDS as usize, "PID fell: {t_pid:?}");
+}
+
+#[test]
+fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
+    let float = Float(Policy::from_checkpoint(&reference()).unwrap());
+    let fixed = epersist_policy::runner().unwrap();
+    let (n_float, r_float, e_float) = runs(&float, Mode::Policy, Some(0.15));
+    let (n_fixed, r_fixed, e_fixed) = runs(&fixed, Mode::Policy, Some(0.15));
+    assert_eq!(n_float, SEEDS as usize, "float policy fell: {r_float:?}");
+    assert_eq!(n_fixed, SEEDS as usize, "fixed policy fell: {r_fixed:?}");
+    // Fixed point tracks as float does (the q15 outputs differ by < 0.1 % of the range).
+    assert!(
+        (e_fixed - e_float).abs() < 0.005,
+        "speed error fixed {e_fixed} vs float {e_float}"
+    );
+    // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.09).
+    assert!(e_fixed < 0.05, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
+    // The cascade holds 0.1 m/s steps (its 0.15 m/s step saturates the motors: README).
+    let (n_pid, r_pid, e_pid) = runs(&fixed, Mode::Pid, Some(0.1));
+    assert_eq!(n_pid, SEEDS as usize, "PID fell: {r_pid:?}");
+    println!(
+        "speed RMS error: float {e_float:.4}, fixed {e_fixed:.4}, PID (0.1 m/s steps) {e_pid:.4} m/s"
+    );
 }
 
 #[test]

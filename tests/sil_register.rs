@@ -105,7 +105,7 @@ impl<P: epersist_firmware::PolicyFn> Rig<P> {
         let cfg = sim();
         assert_eq!(cfg.drive_mode, DriveMode::Brake);
         let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
-        let mut obs = vec![0.0; 4];
+        let mut obs = vec![0.0; env.loop_config().observation.len()];
         env.reset_with_pitch(Some(seed), pitch, &mut obs).unwrap();
         let chip = Rc::new(RefCell::new(Chip::default()));
         let mut imu = Mpu6050::new(SimI2c(chip.clone()), mpu6050::ADDRESS);
@@ -284,6 +284,51 @@ fn without_commands_the_speed_setpoint_returns_to_zero_and_it_keeps_balancing() 
     assert_eq!(rig.robot.control().balance().speed_setpoint(), 0.0);
     for _ in 0..400 {
         assert_eq!(rig.step().unwrap().state, SafetyState::Armed);
+    }
+}
+
+/// Drives `0 → +0.1 → −0.1 → 0 m/s` (3 s each) over the link in `mode`, `SPEED` re-sent every
+/// half second as a phone's joystick would; returns the true mean speed over the last 2 s of
+/// each step.
+fn follow_speed_over_the_link(mode: Mode) -> [f32; 4] {
+    let mut rig = Rig::new(6, 0.0, epersist_policy::runner().unwrap(), mode);
+    rig.hold_until_armed();
+    let profile = [0.0f32, 0.1, -0.1, 0.0];
+    let mut means = [0.0f32; 4];
+    for (i, v) in profile.iter().enumerate() {
+        let mut sum = 0.0;
+        for k in 0..600u32 {
+            if k % 100 == 0 {
+                let mut replies = Vec::new();
+                let line = format!("SPEED {v}\n");
+                rig.robot.receive(line.as_bytes(), Link::Wired, |r| {
+                    replies.push(r.to_string())
+                });
+                assert_eq!(replies, [format!("OK SPEED {v}")]);
+            }
+            let r = rig
+                .step()
+                .unwrap_or_else(|| panic!("{mode:?} fell at {v} m/s"));
+            assert_eq!(r.state, SafetyState::Armed, "{mode:?} at {v} m/s: {r:?}");
+            if k >= 200 {
+                sum += rig.env.truth().speed;
+            }
+        }
+        means[i] = sum / 400.0;
+    }
+    means
+}
+
+#[test]
+fn both_modes_follow_a_speed_profile_sent_over_the_link() {
+    for mode in [Mode::Pid, Mode::Policy] {
+        let m = follow_speed_over_the_link(mode);
+        for (got, want) in m.iter().zip([0.0, 0.1, -0.1, 0.0]) {
+            assert!(
+                (got - want).abs() < 0.04,
+                "{mode:?}: mean speeds {m:?} for 0, 0.1, -0.1, 0 m/s"
+            );
+        }
     }
 }
 

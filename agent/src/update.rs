@@ -55,9 +55,8 @@ impl A2c {
             }
             if !now.is_empty() {
                 let n = now.len();
-                let index = |v: Vec<i64>| {
-                    Tensor::<1, Int>::from_data(TensorData::new(v, [n]), &dev)
-                };
+                let index =
+                    |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v, [n]), &dev);
                 let a = out.clone().select(0, index(now));
                 let b = out.clone().select(0, index(next));
                 add(mean_distance(a, b).mul_scalar(lt));
@@ -214,5 +213,70 @@ pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
         f32::NAN
     } else {
         (1.0 - vd / vy) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use epersist_env::{RobotEnvConfig, VecEnv, WheeledEnv};
+
+    use crate::a2c::A2c;
+    use crate::config::A2cConfig;
+
+    /// Mean |μ(s_t) − μ(s_{t+1})| of the actor's means over the buffer's in-episode pairs.
+    fn temporal_distance(agent: &A2c) -> f32 {
+        let (steps, d) = (agent.buffer.n_steps, agent.obs_dim);
+        let mut scratch = agent.scratch.clone();
+        let mut mean = |i: usize| {
+            let mut out = [0.0];
+            agent.actor.forward(
+                &agent.buffer.obs[i * d..(i + 1) * d],
+                &mut out,
+                &mut scratch,
+            );
+            out[0]
+        };
+        let (mut sum, mut n) = (0.0, 0);
+        for e in 0..agent.buffer.n_envs {
+            for t in 0..steps - 1 {
+                let i = e * steps + t;
+                if !agent.buffer.dones[i] {
+                    sum += (mean(i) - mean(i + 1)).abs();
+                    n += 1;
+                }
+            }
+        }
+        sum / n as f32
+    }
+
+    /// The same rollout, updated 30 times with and without the temporal CAPS term: the term
+    /// makes consecutive actions closer.
+    #[test]
+    fn the_temporal_smoothness_term_brings_consecutive_actions_together() {
+        let run = |smooth: f32| {
+            let env = WheeledEnv::new_wheeled(RobotEnvConfig::default()).unwrap();
+            let mut envs = VecEnv::from_fn(4, |_| env.clone()).unwrap();
+            let config = A2cConfig {
+                n_steps: 32,
+                smooth_temporal: smooth,
+                learning_rate: 1e-3,
+                ..A2cConfig::default()
+            };
+            let mut agent = A2c::new(config, &env, 4, 7).unwrap();
+            agent.start(&mut envs, 7).unwrap();
+            agent.collect(&mut envs).unwrap();
+            let before = temporal_distance(&agent);
+            for _ in 0..30 {
+                agent.update().unwrap();
+            }
+            (before, temporal_distance(&agent))
+        };
+        let (b0, plain) = run(0.0);
+        let (b1, smooth) = run(5.0);
+        assert_eq!(b0, b1, "same seed, same rollout");
+        assert!(
+            smooth < 0.5 * plain && smooth < 0.5 * b1,
+            "temporal distance: before {b1}, plain {plain}, with CAPS {smooth}"
+        );
     }
 }

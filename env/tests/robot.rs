@@ -368,3 +368,109 @@ fn resetting_in_place_with_new_masses_equals_a_freshly_built_robot() {
     let mut fresh = RapierPlant::new(PhysicsSettings::default());
     assert_eq!(run(&mut reused), run(&mut fresh));
 }
+
+/// The firmware cascade drives the rapier robot at 0.1 m/s with a turn command: it yaws, and
+/// the truth stays along the heading (pitch in the body frame as the IMU estimates it, speed and
+/// travelled distance along where it points).
+#[test]
+fn a_turning_rapier_robot_keeps_its_truth_along_the_heading() {
+    let mut env = TwsbrEnv::new(quiet()).unwrap();
+    env.set_mode(epersist_firmware::Mode::Pid);
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset_with_pitch(Some(1), 0.0, &mut obs).unwrap();
+    env.set_speed_setpoint(0.1);
+    env.set_turn(0.15);
+    let (mut travelled, mut worst_pitch, mut speeds) = (0.0, 0.0f32, Vec::new());
+    let dt = env.config().control_dt * env.config().decision_ticks as f32;
+    for k in 0..800 {
+        let s = env.step(&[0.0], &mut obs).unwrap();
+        assert!(!s.terminated, "fell at decision {k}");
+        let t = env.truth();
+        travelled += t.speed * dt;
+        if k > 100 {
+            worst_pitch = worst_pitch.max((t.pitch - env.attitude().pitch).abs());
+            speeds.push(t.speed);
+        }
+    }
+    let t = env.truth();
+    assert!(t.yaw.abs() > 1.0, "yawed only {} rad", t.yaw);
+    assert!(
+        rad_to_deg(worst_pitch) < 1.5,
+        "true pitch and the IMU's differ by {}°",
+        rad_to_deg(worst_pitch)
+    );
+    let mean = speeds.iter().sum::<f32>() / speeds.len() as f32;
+    assert!(
+        (0.05..0.15).contains(&mean),
+        "mean forward speed {mean} m/s"
+    );
+    assert!(
+        (t.position - travelled).abs() < 0.02 && t.position > 0.4,
+        "position {} vs integrated forward speed {travelled}",
+        t.position
+    );
+}
+
+/// Training episodes follow drawn commands (piecewise constant within the limits, held 2–5 s,
+/// the same for a seed); evaluation holds them at zero.
+#[test]
+fn training_episodes_draw_commands_and_evaluation_does_not() {
+    let mut cfg = quiet();
+    cfg.commands.enabled = true;
+    cfg.episode_seconds = 30.0;
+    let run = |own: bool| {
+        let mut env = WheeledEnv::new_wheeled(cfg.clone()).unwrap();
+        env.set_own_draws(own);
+        let mut obs = vec![0.0; env.observation_space().dim()];
+        env.reset(Some(3), &mut obs).unwrap();
+        let mut commands = Vec::new();
+        for _ in 0..3000 {
+            commands.push((
+                env.control().balance().speed_setpoint(),
+                env.control().turn(),
+            ));
+            if env.step(&[0.0], &mut obs).unwrap().done() {
+                break;
+            }
+        }
+        commands
+    };
+    let drawn = run(true);
+    assert_eq!(drawn, run(true), "the same seed draws the same commands");
+    assert!(run(false).iter().all(|c| *c == (0.0, 0.0)));
+    let max = cfg.commands.max_speed;
+    assert!(
+        drawn
+            .iter()
+            .all(|(v, t)| v.abs() <= max && t.abs() <= cfg.commands.max_turn)
+    );
+    // Holds between changes of the speed command: 2–5 s = 200–500 decisions (the last one may
+    // be cut by the episode's end, the uncontrolled robot falls early).
+    let mut changes = vec![0];
+    changes.extend((1..drawn.len()).filter(|&i| drawn[i].0 != drawn[i - 1].0));
+    for w in changes.windows(2) {
+        assert!(
+            (200..=500).contains(&(w[1] - w[0])),
+            "held {} decisions",
+            w[1] - w[0]
+        );
+    }
+}
+
+#[test]
+fn the_reward_counts_small_errors_near_upright_and_saturates_far_out() {
+    let r = epersist_env::robot::RewardConfig::default();
+    assert_eq!(r.reward(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 1.0);
+    let one_degree = 1.0 - r.reward(deg_to_rad(1.0), 0.0, 0.0, 0.0, 0.0, 0.0);
+    assert!(one_degree > 0.01, "1° costs {one_degree}");
+    let far = 1.0 - r.reward(deg_to_rad(25.0), 0.0, 0.0, 0.0, 0.0, 0.0);
+    assert!(
+        (far - r.pitch).abs() < 1e-3,
+        "25° costs {far}, the weight is {}",
+        r.pitch
+    );
+    let tracking = 1.0 - r.reward(0.0, 0.0, 0.05, 0.0, 0.0, 0.0);
+    let position = 1.0 - r.reward(0.0, 0.0, 0.0, 0.05, 0.0, 0.0);
+    assert!(tracking > 0.005 && position > 0.04, "{tracking} {position}");
+    assert_eq!(r.reward(0.5, 10.0, 1.0, 5.0, 1.0, 2.0), 0.0, "clamped at 0");
+}

@@ -28,6 +28,9 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
 /// `ck` in the current format: unchanged if it is already, otherwise its configuration migrated
 /// and its loop contract derived. Tensors, counters and resume state are kept as they are.
 pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
+    if ck.meta.env.name != EnvName::Cartpole.as_str() {
+        default_old_observation(&mut ck.meta.config);
+    }
     if ck.meta.format_version == FORMAT_VERSION {
         return Ok(ck);
     }
@@ -40,6 +43,18 @@ pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
     }
     ck.meta.format_version = FORMAT_VERSION;
     Ok(ck)
+}
+
+/// A robot configuration written before `sim.observation` existed trained on
+/// `[pitch, pitch_rate]` and its past actions (what its `loop` records); today's default
+/// observes more, so the key is filled in with what it meant then.
+fn default_old_observation(config: &mut Value) {
+    if let Some(sim) = config.get_mut("sim").and_then(Value::as_object_mut)
+        && !sim.contains_key("observation")
+        && let Ok(old) = serde_json::to_value(epersist_env::robot::PITCH_OBSERVATION)
+    {
+        sim.insert("observation".into(), old);
+    }
 }
 
 /// Version 1 described the MPU6050's low-pass filter as one bandwidth, `sim.imu.dlpf_hz`

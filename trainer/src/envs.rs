@@ -171,7 +171,7 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
         obs: &mut [f32],
     ) -> anyhow::Result<()> {
         // Evaluation commands come from the scenario only (none: held at zero).
-        self.set_command_drawing(false);
+        self.set_own_draws(false);
         // The start tilt comes from its own stream so that every scenario sees the same robot,
         // sensor and latency draws for a seed.
         let u = unit_from_seed(seed);

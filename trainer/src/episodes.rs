@@ -22,6 +22,8 @@ pub struct EpisodeResult {
     pub drift_m: f64,
     /// Settling, overshoot, distance, effort, smoothness.
     pub metrics: EpisodeMetrics,
+    /// Seconds the metrics cover (from the disturbance to the end).
+    pub metrics_seconds: f64,
     /// The whole trace, for the episodes asked for.
     pub trace: Option<Trace>,
 }
@@ -41,16 +43,52 @@ pub struct EvalSummary {
     pub mean_drift_m: f64,
     /// Largest distance from the start at an episode end, m.
     pub max_drift_m: f64,
+    /// How `best` is chosen: see [`EvalSummary::control_score`].
+    pub control_score: f64,
+}
+
+/// Scales of the control score's terms: about the classical controllers' figures (LQR on the
+/// default robot: settling 0.1 s, 1.5 oscillations per s, |Δu| 0.03, |Δduty| 0.14, drift
+/// 0.06 m; README "PID or RL?"), so each term counts about 1 at LQR's quality.
+pub mod score_scale {
+    /// Settling time, s.
+    pub const SETTLING_S: f64 = 0.3;
+    /// Oscillations per second.
+    pub const OSCILLATIONS_PER_S: f64 = 2.0;
+    /// Mean |Δu|.
+    pub const SMOOTHNESS: f64 = 0.03;
+    /// Mean |Δ duty|.
+    pub const DUTY_SMOOTHNESS: f64 = 0.1;
+    /// Drift, m.
+    pub const DRIFT_M: f64 = 0.1;
 }
 
 impl EvalSummary {
-    /// Summarises episode results.
+    /// Summarises episode results. The control score, which picks a robot run's `best`, is
+    /// `1000 × success rate − mean cost`, the cost summing settling time (the whole episode if
+    /// never), oscillations per second, |Δu|, |Δduty| and drift, each over its
+    /// [`score_scale`]: upright first, then the metrics the paper and the README compare
+    /// controllers by, none of which the return alone can trade away.
     pub fn of(results: &[EpisodeResult]) -> Self {
         let n = results.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&EpisodeResult) -> f64| results.iter().map(f).sum::<f64>() / n;
+        let success_rate = results.iter().filter(|r| !r.terminated).count() as f64 / n;
+        let cost = mean(&|r| {
+            use score_scale::*;
+            let m = &r.metrics;
+            let seconds = r.metrics_seconds.max(1e-9);
+            // An episode that never settled counts its whole length.
+            m.settling_time_s.unwrap_or(seconds) / SETTLING_S
+                + f64::from(m.oscillations) / seconds / OSCILLATIONS_PER_S
+                + m.smoothness / SMOOTHNESS
+                + m.duty_smoothness / DUTY_SMOOTHNESS
+                + r.drift_m / DRIFT_M
+        });
         Self {
+            control_score: 1000.0 * success_rate - cost,
             episodes: results.len(),
             mean_return: results.iter().map(|r| r.ret).sum::<f64>() / n,
-            success_rate: results.iter().filter(|r| !r.terminated).count() as f64 / n,
+            success_rate,
             mean_len: results.iter().map(|r| f64::from(r.len)).sum::<f64>() / n,
             mean_drift_m: results.iter().map(|r| r.drift_m).sum::<f64>() / n,
             max_drift_m: results.iter().map(|r| r.drift_m).fold(0.0, f64::max),
@@ -146,6 +184,7 @@ where
                         terminated: s.terminated,
                         drift_m,
                         metrics,
+                        metrics_seconds: (f64::from(len) * dt - from).max(0.0),
                         trace: match spec.keep {
                             Keep::All => Some(trace),
                             Keep::One(k) if k == i => Some(trace),

@@ -144,6 +144,8 @@ pub const TABLE: &[Range] = &[
     closed("sim.randomize.imu_noise", 0.0, 0.89, "relative"),
     closed("sim.randomize.dead_zone", 0.0, 0.49, "duty"),
     closed("sim.randomize.latency_ticks", 0.0, 100.0, "ticks"),
+    closed("sim.randomize.push_rate_hz", 0.0, 100.0, "per s"),
+    closed("sim.randomize.push_impulse", 0.0, 10.0, "N·s"),
     // A control file.
     closed("pid.kp", 0.0, 1e4, "per rad"),
     closed("pid.ki", 0.0, 1e4, "per rad·s"),

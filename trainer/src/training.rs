@@ -50,8 +50,20 @@ struct TrainerState {
     segment: u64,
     /// Step count of the next periodic evaluation.
     next_eval: u64,
-    /// Best evaluation return so far.
+    /// Best selection score so far ([`selection_score`]).
     best: f64,
+    /// The `best` checkpoint's evaluation return.
+    #[serde(default)]
+    best_return: f64,
+}
+
+/// What `best` maximises: the mean return for CartPole (the learner's benchmark), the control
+/// score for the robots ([`EvalSummary::control_score`]: upright, then the comparison metrics).
+fn selection_score(cfg: &TrainConfig, e: &EvalSummary) -> f64 {
+    match cfg.env {
+        crate::config::EnvName::Cartpole => e.mean_return,
+        _ => e.control_score,
+    }
 }
 
 /// Seed of segment `k`'s environment reset (segment 0 is the run seed itself).
@@ -94,7 +106,8 @@ pub struct Summary {
     pub interrupted: bool,
     /// Mean return of the last 20 training episodes.
     pub last20_mean_return: Option<f64>,
-    /// Best deterministic evaluation mean return (the `best` checkpoint).
+    /// The `best` checkpoint's deterministic evaluation mean return (chosen by the control score
+    /// for the robots, by the return for CartPole).
     pub best_eval_return: f64,
     /// Final deterministic evaluation mean return (the `latest` checkpoint).
     pub final_eval_return: f64,
@@ -222,6 +235,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
                 segment: 0,
                 next_eval: cfg.eval.interval_steps,
                 best: f64::NEG_INFINITY,
+                best_return: f64::NEG_INFINITY,
             },
         )
     };
@@ -341,8 +355,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             tb.scalar("eval/success_rate", e.success_rate, step);
             tb.scalar("eval/drift_m", e.mean_drift_m, step);
             tb.flush();
-            if e.mean_return > state.best {
-                state.best = e.mean_return;
+            if selection_score(cfg, &e) > state.best {
+                state.best = selection_score(cfg, &e);
+                state.best_return = e.mean_return;
                 save(&agent, &state, "best")?;
             }
             save(&agent, &state, "latest")?;
@@ -370,8 +385,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             e
         }
     };
-    if final_eval.mean_return > state.best {
-        state.best = final_eval.mean_return;
+    if selection_score(cfg, &final_eval) > state.best {
+        state.best = selection_score(cfg, &final_eval);
+        state.best_return = final_eval.mean_return;
         save(&agent, &state, "best")?;
     }
     save(&agent, &state, "latest")?;
@@ -388,7 +404,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         target_reached,
         interrupted,
         last20_mean_return: agent.recent_mean_return(),
-        best_eval_return: state.best,
+        best_eval_return: state.best_return,
         final_eval_return: final_eval.mean_return,
         final_success_rate: final_eval.success_rate,
         max_return,

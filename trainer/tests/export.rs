@@ -259,3 +259,22 @@ fn probe_upgrade_through_a_symbolic_link_converts_the_file_it_names() {
     );
     assert_eq!(Checkpoint::load(&target).unwrap().meta.format_version, 2);
 }
+
+/// A configuration written before `sim.observation` existed meant `[pitch, pitch_rate]`: that
+/// is what loading fills in (its `loop` says so too), not today's default.
+#[test]
+fn a_checkpoint_from_before_the_observation_key_keeps_its_observation() {
+    let mut ck = Checkpoint::load(&reference()).unwrap();
+    ck.meta.config["sim"]
+        .as_object_mut()
+        .unwrap()
+        .remove("observation");
+    let dir = tmp("old-observation");
+    let p = dir.join("old.safetensors");
+    std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
+    let loaded = epersist_trainer::checkpoint::load(&p).unwrap();
+    assert_eq!(
+        loaded.meta.config["sim"]["observation"],
+        serde_json::json!(["pitch", "pitch_rate"])
+    );
+}

@@ -1,7 +1,7 @@
 //! Settings of the robot environments: timing, observation, reward, randomisation.
 
-use epersist_firmware::{DriveMode, Feature};
 use epersist_firmware::mpu6050::Dlpf;
+use epersist_firmware::{DriveMode, Feature};
 use serde::{Deserialize, Serialize};
 
 use super::imu::ImuParams;
@@ -9,12 +9,14 @@ use super::params::RobotParams;
 use super::rapier_plant::PhysicsSettings;
 
 /// Reward weights and scales. Per decision
-/// `r = clamp(1 − Σ_i w_i·(1 − exp(−(e_i/s_i)²)) − w_u·u² − w_Δu·(u − u_prev)², 0, 1)` over the
-/// errors `e_i`: the true pitch, the true pitch rate, the true forward speed minus the speed
-/// command, and the true position along the heading minus the setpoint that integrates the
-/// command. Each kernel costs `w·(e/s)²` near zero, so a 1° lean still costs `w_p·(1/s_p)²`
-/// (0.02 per step at the defaults: above the advantage noise), and saturates at `w` far out, so
-/// recovering from 10° is not a cliff. A step earns at most 1, an episode at most its number of
+/// `r = clamp(1 − Σ_i w_i·(1 − exp(−(e_i/s_i)²)) − w_x·(1 − exp(−|e_x|/s_x)) − w_u·u² −
+/// w_Δu·(u − u_prev)², 0, 1)` over the errors `e_i`: the true pitch, the true pitch rate and the
+/// true forward speed minus the speed command; `e_x` is the true position along the heading
+/// minus the setpoint that integrates the command. Each squared kernel costs `w·(e/s)²` near
+/// zero, so a 1° lean still costs `w_p·(1/s_p)²` (0.019 per step at the defaults: above the
+/// advantage noise), and saturates at `w` far out, so recovering from 10° is not a cliff. The
+/// position kernel is linear near zero (a squared one left 0.3 m of drift unpunished) and
+/// saturates over metres. A step earns at most 1, an episode at most its number of
 /// decisions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -50,7 +52,7 @@ impl Default for RewardConfig {
             rate_scale: 1.0,
             speed: 0.2,
             speed_scale: 0.1,
-            position: 0.2,
+            position: 0.5,
             position_scale: 0.25,
             effort: 0.05,
             smoothness: 0.2,
@@ -61,12 +63,20 @@ impl Default for RewardConfig {
 impl RewardConfig {
     /// The reward of one decision with pitch `pitch` (rad), rate (rad/s), speed and position
     /// tracking errors (m/s, m), output `u` and the change from the previous output `du`.
-    pub fn reward(&self, pitch: f32, rate: f32, speed_error: f32, position_error: f32, u: f32, du: f32) -> f32 {
+    pub fn reward(
+        &self,
+        pitch: f32,
+        rate: f32,
+        speed_error: f32,
+        position_error: f32,
+        u: f32,
+        du: f32,
+    ) -> f32 {
         let kernel = |w: f32, e: f32, s: f32| w * (1.0 - (-(e / s) * (e / s)).exp());
         let cost = kernel(self.pitch, pitch.to_degrees(), self.pitch_scale_deg)
             + kernel(self.rate, rate, self.rate_scale)
             + kernel(self.speed, speed_error, self.speed_scale)
-            + kernel(self.position, position_error, self.position_scale)
+            + self.position * (1.0 - (-(position_error / self.position_scale).abs()).exp())
             + self.effort * u * u
             + self.smoothness * du * du;
         (1.0 - cost).clamp(0.0, 1.0)
@@ -128,6 +138,11 @@ pub struct Randomization {
     pub imu_noise: f32,
     /// Largest extra latency in control ticks (uniform 0..=n).
     pub latency_ticks: u32,
+    /// Pushes per second during an episode (at random decisions, a Poisson process): the
+    /// disturbances a standing robot meets, so a policy learns to recover from them.
+    pub push_rate_hz: f32,
+    /// Largest push, N·s (uniform in ±this, at the chassis' centre of mass).
+    pub push_impulse: f32,
 }
 
 impl Default for Randomization {
@@ -141,6 +156,8 @@ impl Default for Randomization {
             dead_zone: 0.05,
             imu_noise: 0.5,
             latency_ticks: 1,
+            push_rate_hz: 0.15,
+            push_impulse: 0.15,
         }
     }
 }
@@ -324,21 +341,34 @@ impl RobotEnvConfig {
         if [r.pitch, r.rate, r.speed, r.position, r.effort, r.smoothness]
             .iter()
             .any(|w| !(w.is_finite() && *w >= 0.0))
-            || ![r.pitch_scale_deg, r.rate_scale, r.speed_scale, r.position_scale]
-                .into_iter()
-                .all(pos)
+            || ![
+                r.pitch_scale_deg,
+                r.rate_scale,
+                r.speed_scale,
+                r.position_scale,
+            ]
+            .into_iter()
+            .all(pos)
         {
             return bad("reward", "weights must be non-negative and scales positive");
         }
         let c = &self.commands;
-        if !(c.max_speed.is_finite() && (0.0..=epersist_firmware::protocol::limits::SPEED).contains(&c.max_speed)) {
-            return bad("commands.max_speed", "must be in [0, the link's SPEED limit]");
+        if !(c.max_speed.is_finite()
+            && (0.0..=epersist_firmware::protocol::limits::SPEED).contains(&c.max_speed))
+        {
+            return bad(
+                "commands.max_speed",
+                "must be in [0, the link's SPEED limit]",
+            );
         }
         if !(c.max_turn.is_finite() && (0.0..=1.0).contains(&c.max_turn)) {
             return bad("commands.max_turn", "must be in [0, 1]");
         }
         if !(pos(c.hold_min_s) && c.hold_max_s.is_finite() && c.hold_max_s >= c.hold_min_s) {
-            return bad("commands.hold_min_s", "holds must be positive, hold_min_s ≤ hold_max_s");
+            return bad(
+                "commands.hold_min_s",
+                "holds must be positive, hold_min_s ≤ hold_max_s",
+            );
         }
         if !(c.zero_probability.is_finite() && (0.0..=1.0).contains(&c.zero_probability)) {
             return bad("commands.zero_probability", "must be in [0, 1]");
@@ -349,6 +379,12 @@ impl RobotEnvConfig {
             .any(|v| !(v.is_finite() && (0.0..0.9).contains(v)))
         {
             return bad("randomize", "relative spreads must be in [0, 0.9)");
+        }
+        if !(z.push_rate_hz.is_finite() && (0.0..=100.0).contains(&z.push_rate_hz)) {
+            return bad("randomize.push_rate_hz", "must be in [0, 100] per second");
+        }
+        if !(z.push_impulse.is_finite() && (0.0..=10.0).contains(&z.push_impulse)) {
+            return bad("randomize.push_impulse", "must be in [0, 10] N·s");
         }
         if !(z.dead_zone.is_finite() && (0.0..0.5).contains(&z.dead_zone)) {
             return bad("randomize.dead_zone", "must be in [0, 0.5)");

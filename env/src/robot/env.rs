@@ -84,7 +84,7 @@ pub struct RobotEnv<P: Plant> {
     truth: PlantState,
     decisions: u32,
     max_decisions: u32,
-    draw_commands: bool,
+    own_draws: bool,
     speed_command: Schedule,
     turn_command: Schedule,
     needs_reset: bool,
@@ -180,7 +180,7 @@ impl<P: Plant> RobotEnv<P> {
             truth: PlantState::default(),
             decisions: 0,
             max_decisions: config.decisions_per_episode(),
-            draw_commands: config.commands.enabled,
+            own_draws: config.commands.enabled,
             speed_command: Schedule::default(),
             turn_command: Schedule::default(),
             needs_reset: true,
@@ -260,13 +260,29 @@ impl<P: Plant> RobotEnv<P> {
     /// Whether episodes draw their own speed and turn commands (`sim.commands`, when enabled);
     /// evaluation turns it off and gives its commands from the scenario. Takes effect at the
     /// next reset.
-    pub fn set_command_drawing(&mut self, on: bool) {
-        self.draw_commands = on && self.config.commands.enabled;
+    pub fn set_own_draws(&mut self, on: bool) {
+        self.own_draws = on && self.config.commands.enabled;
+    }
+
+    /// A random push before the next decision, at `randomize.push_rate_hz` (training only:
+    /// evaluation draws no commands and no pushes, its scenario disturbs it).
+    fn maybe_push(&mut self) {
+        let z = &self.config.randomize;
+        if !(z.enabled && self.own_draws && z.push_rate_hz > 0.0 && z.push_impulse > 0.0) {
+            return;
+        }
+        let p = z.push_rate_hz * self.config.control_dt * self.config.decision_ticks as f32;
+        let max = z.push_impulse;
+        if self.rng.random::<f32>() < p {
+            let impulse = self.rng.random_range(-max..=max);
+            self.plant.push(impulse);
+            self.truth = self.plant.state();
+        }
     }
 
     /// Draws the next command of each schedule that is due, at decision `self.decisions`.
     fn advance_commands(&mut self) {
-        if !self.draw_commands {
+        if !self.own_draws {
             return;
         }
         let c = self.config.commands.clone();
@@ -541,6 +557,9 @@ impl<P: Plant> Env for RobotEnv<P> {
         self.needs_reset = terminated || truncated;
         // The commands of the next decision, which its observation shows.
         self.advance_commands();
+        if !self.needs_reset {
+            self.maybe_push();
+        }
         self.write_obs(obs);
         Ok(Step {
             reward,

@@ -4,9 +4,7 @@
 //! loop the policy was trained in.
 
 use epersist_firmware::safety::SafetyConfig;
-use epersist_firmware::{
-    Actuation, BalanceGains, Feature, LoopConfig, Observation, SensingConfig,
-};
+use epersist_firmware::{Actuation, BalanceGains, Feature, LoopConfig, Observation, SensingConfig};
 
 use epersist_firmware::{DriveMode, MotorCommand, SpeedEstimatorConfig};
 

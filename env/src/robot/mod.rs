@@ -11,7 +11,9 @@ pub mod plant;
 pub mod rapier_plant;
 pub mod wheeled;
 
-pub use config::{Randomization, RewardConfig, RobotEnvConfig};
+pub use config::{
+    CommandConfig, FULL_OBSERVATION, PITCH_OBSERVATION, Randomization, RewardConfig, RobotEnvConfig,
+};
 pub use env::{Recording, RobotEnv, TwsbrEnv, WheeledEnv};
 pub use loop_config::loop_config;
 pub use params::RobotParams;
