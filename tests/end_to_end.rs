@@ -4,7 +4,7 @@
 mod common;
 
 use common::{control_loop, start};
-use epersist_env::TwsbrEnv;
+use epersist_env::{Env, TwsbrEnv};
 use epersist_export::quantize::QFormat;
 use epersist_firmware::{Mode, QPolicyRunner, Tick};
 use epersist_trainer::cmd::export::export_source;
@@ -25,14 +25,19 @@ fn train_export_and_run_in_the_firmware_loop() {
         },
     )
     .unwrap();
-    assert!(summary.best_eval_return > 0.9 * f64::from(summary.max_return.unwrap()));
+    // Upright to the end of every evaluation episode; a robot standing still earns about 0.9 of
+    // the reward's 1 per step (sensor noise and the randomised robots cost pitch, rate and
+    // position kernels), one that falls at once about 0.05.
+    assert_eq!(summary.final_success_rate, 1.0, "{summary:?}");
+    assert!(summary.best_eval_return > 0.8 * f64::from(summary.max_return.unwrap()));
     let (_, q, report) = export_source(&dir.join("best.safetensors"), QFormat::Q15, 5).unwrap();
     assert!(report.max_abs_error_frac <= 0.01, "{report:?}");
     q.with_policy(|p| {
         for i in [0, 5, 10, 14, 19] {
-            let runner = QPolicyRunner::<4, 128>::new(p).unwrap();
+            let runner =
+                QPolicyRunner::<{ epersist_firmware::loop_config::MAX_OBS }, 128>::new(p).unwrap();
             let mut env = TwsbrEnv::new(cfg.sim.clone()).unwrap();
-            let mut obs = vec![0.0; 4];
+            let mut obs = vec![0.0; env.observation_space().dim()];
             let (seed, pitch) = start(i);
             env.reset_with_pitch(Some(seed), pitch, &mut obs).unwrap();
             let mut ctl = control_loop(&env, runner, Mode::Policy);

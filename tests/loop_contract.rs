@@ -64,7 +64,8 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
         // The training environment, driven by the q15 policy, recording what its loop sensed.
         let mut env = TwsbrEnv::new(sim.clone()).unwrap();
         assert_eq!(env.loop_config(), &contract);
-        let mut runner = QPolicyRunner::<4, 128>::new(p).unwrap();
+        let mut runner =
+            QPolicyRunner::<{ epersist_firmware::loop_config::MAX_OBS }, 128>::new(p).unwrap();
         let mut obs = vec![0.0; env.observation_space().dim()];
         env.record();
         env.reset(Some(31), &mut obs).unwrap();
@@ -81,7 +82,8 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
 
         // The chip's loop, from the exported LOOP, on the same samples.
         let policy = Recorder {
-            inner: QPolicyRunner::<4, 128>::new(p).unwrap(),
+            inner: QPolicyRunner::<{ epersist_firmware::loop_config::MAX_OBS }, 128>::new(p)
+                .unwrap(),
             seen: Vec::new(),
         };
         let mut chip = ControlLoop::from_config(&contract, policy).unwrap();

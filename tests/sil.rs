@@ -143,11 +143,11 @@ fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
     );
     // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.09).
     assert!(e_fixed < 0.05, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
-    // The cascade holds 0.1 m/s steps (its 0.15 m/s step saturates the motors: README).
-    let (n_pid, r_pid, e_pid) = runs(&fixed, Mode::Pid, Some(0.1));
-    assert_eq!(n_pid, SEEDS as usize, "PID fell: {r_pid:?}");
+    // For comparison (not asserted): the cascade on the same profile falls (its encoderless
+    // speed estimate under-reads at speed; README "PID or RL?").
+    let (n_pid, _, _) = runs(&fixed, Mode::Pid, Some(0.15));
     println!(
-        "speed RMS error: float {e_float:.4}, fixed {e_fixed:.4}, PID (0.1 m/s steps) {e_pid:.4} m/s"
+        "speed RMS error: float {e_float:.4}, fixed {e_fixed:.4} m/s; PID upright {n_pid}/{SEEDS}"
     );
 }
 

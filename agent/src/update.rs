@@ -275,7 +275,7 @@ mod tests {
         let (b1, smooth) = run(5.0);
         assert_eq!(b0, b1, "same seed, same rollout");
         assert!(
-            smooth < 0.5 * plain && smooth < 0.5 * b1,
+            smooth < 0.1 * plain,
             "temporal distance: before {b1}, plain {plain}, with CAPS {smooth}"
         );
     }

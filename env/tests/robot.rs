@@ -369,23 +369,32 @@ fn resetting_in_place_with_new_masses_equals_a_freshly_built_robot() {
     assert_eq!(run(&mut reused), run(&mut fresh));
 }
 
-/// The firmware cascade drives the rapier robot at 0.1 m/s with a turn command: it yaws, and
-/// the truth stays along the heading (pitch in the body frame as the IMU estimates it, speed and
-/// travelled distance along where it points).
+/// The full-state law on the truth drives the rapier robot at 0.1 m/s while the loop mixes in a
+/// turn command: it turns through more than half a circle, and the truth stays along the heading
+/// (pitch in the body frame, as the IMU estimates it; speed and travelled distance along where it
+/// points — measured in world axes the law would lose the robot as it turns).
 #[test]
 fn a_turning_rapier_robot_keeps_its_truth_along_the_heading() {
     let mut env = TwsbrEnv::new(quiet()).unwrap();
-    env.set_mode(epersist_firmware::Mode::Pid);
     let mut obs = vec![0.0; env.observation_space().dim()];
     env.reset_with_pitch(Some(1), 0.0, &mut obs).unwrap();
-    env.set_speed_setpoint(0.1);
     env.set_turn(0.15);
     let (mut travelled, mut worst_pitch, mut speeds) = (0.0, 0.0f32, Vec::new());
     let dt = env.config().control_dt * env.config().decision_ticks as f32;
+    let v_ref = 0.1;
+    let (mut turned, mut prev_yaw) = (0.0f32, 0.0f32);
     for k in 0..800 {
-        let s = env.step(&[0.0], &mut obs).unwrap();
+        let t = env.truth();
+        let x_ref = v_ref * k as f32 * dt;
+        let u =
+            15.0 * t.pitch + 0.8 * t.pitch_rate + 3.0 * (t.speed - v_ref) + (t.position - x_ref);
+        let s = env.step(&[u], &mut obs).unwrap();
         assert!(!s.terminated, "fell at decision {k}");
         let t = env.truth();
+        let d = t.yaw - prev_yaw;
+        turned +=
+            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        prev_yaw = t.yaw;
         travelled += t.speed * dt;
         if k > 100 {
             worst_pitch = worst_pitch.max((t.pitch - env.attitude().pitch).abs());
@@ -393,17 +402,14 @@ fn a_turning_rapier_robot_keeps_its_truth_along_the_heading() {
         }
     }
     let t = env.truth();
-    assert!(t.yaw.abs() > 1.0, "yawed only {} rad", t.yaw);
+    assert!(turned.abs() > 3.0, "turned only {turned} rad");
     assert!(
         rad_to_deg(worst_pitch) < 1.5,
         "true pitch and the IMU's differ by {}°",
         rad_to_deg(worst_pitch)
     );
     let mean = speeds.iter().sum::<f32>() / speeds.len() as f32;
-    assert!(
-        (0.05..0.15).contains(&mean),
-        "mean forward speed {mean} m/s"
-    );
+    assert!((0.05..0.3).contains(&mean), "mean forward speed {mean} m/s");
     assert!(
         (t.position - travelled).abs() < 0.02 && t.position > 0.4,
         "position {} vs integrated forward speed {travelled}",

@@ -213,13 +213,16 @@ fn the_track_scenario_commands_speed_through_the_firmware_loop_and_scores_the_tr
     let r = eval(&args).unwrap();
     let lqr = &r.controllers[0];
     let policy = &r.controllers[1];
-    // The commands reach the loop: LQR (on the loop's tracking errors) follows them, a policy
-    // that sees no command does not.
+    // The commands reach the loop: LQR (on the loop's tracking errors) and the policy (which
+    // observes the command) follow them; the policy more closely (README "PID or RL?").
     let (e_lqr, e_policy) = (
         lqr.metrics.speed_rms_error_mps.unwrap(),
         policy.metrics.speed_rms_error_mps.unwrap(),
     );
-    assert!(e_lqr < e_policy, "lqr {e_lqr} vs policy {e_policy}");
+    assert!(
+        e_policy < e_lqr && e_policy < 0.06,
+        "lqr {e_lqr} vs policy {e_policy}"
+    );
     // The default scenario holds the command at zero: no tracking score.
     let args = EvalArgs {
         episodes: 2,

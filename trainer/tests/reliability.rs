@@ -77,7 +77,7 @@ fn item_01_a_gyro_too_noisy_for_zeroing_is_refused_and_never_hangs() {
     let mut sim = RobotEnvConfig::default();
     sim.imu.gyro_noise_density = 0.3;
     let mut env = TwsbrEnv::new(sim).unwrap();
-    let mut obs = vec![0.0; 4];
+    let mut obs = vec![0.0; env.observation_space().dim()];
     assert!(matches!(
         env.reset(Some(1), &mut obs),
         Err(EnvError::ZeroingFailed { .. })
