@@ -78,7 +78,15 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
                 break;
             }
         }
-        let Recording { raw, commands } = env.take_recording().unwrap();
+        let Recording {
+            raw,
+            commands,
+            setpoints,
+        } = env.take_recording().unwrap();
+        assert!(
+            setpoints.iter().any(|s| *s != (0.0, 0.0)),
+            "the training episode drew no commands"
+        );
 
         // The chip's loop, from the exported LOOP, on the same samples.
         let policy = Recorder {
@@ -89,7 +97,15 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
         let mut chip = ControlLoop::from_config(&contract, policy).unwrap();
         chip.set_mode(Mode::Policy);
         let mut duties = Vec::new();
+        let every = contract.decision_ticks as usize;
         for r in &raw {
+            // The commands the link would have given before each decision.
+            if duties.len() % every == 0
+                && let Some(&(speed, turn)) = setpoints.get(duties.len() / every)
+            {
+                chip.balance_mut().set_speed_setpoint(speed);
+                chip.set_turn(turn);
+            }
             if let Tick::Drive { left, right, .. } = chip.tick(r, None) {
                 duties.push((left, right));
             }

@@ -36,6 +36,9 @@ pub struct Recording {
     pub raw: Vec<RawSample>,
     /// The (left, right) motor commands of every driving tick, in order, before latency.
     pub commands: Vec<(MotorCommand, MotorCommand)>,
+    /// The (speed, turn) commands in effect at each decision, in order (what `SPEED` and `TURN`
+    /// would have set on the chip).
+    pub setpoints: Vec<(f32, f32)>,
 }
 
 /// A piecewise-constant command: its value and the decision at which the next one is drawn.
@@ -518,6 +521,9 @@ impl<P: Plant> Env for RobotEnv<P> {
         // The decision for the sample sensed at the end of the previous step (or the reset).
         let prev = self.control.output();
         let speed_command = self.control.balance().speed_setpoint();
+        if let Some(r) = &mut self.recording {
+            r.setpoints.push((speed_command, self.control.turn()));
+        }
         match self.control.mode() {
             Mode::Policy => self.control.decide(a),
             Mode::Pid => self.control.decide_own(),
