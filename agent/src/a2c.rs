@@ -145,7 +145,13 @@ impl A2c {
         let outputs = action.actor_outputs();
         let model = ActorCritic {
             actor: BurnMlp::new(obs_dim, &config.hidden, outputs, config.activation, &device),
-            critic: BurnMlp::new(obs_dim, &config.hidden, 1, config.activation, &device),
+            critic: BurnMlp::new(
+                obs_dim,
+                config.critic_widths(),
+                1,
+                config.activation,
+                &device,
+            ),
             log_std: matches!(action, ActionSpec::Box { .. }).then(|| {
                 Param::from_tensor(Tensor::<1>::full([outputs], config.log_std_init, &device))
             }),
@@ -294,7 +300,11 @@ impl A2c {
 
     fn f32_net(&self, prefix: &str, d_out: usize) -> Mlp {
         let mut widths = vec![self.obs_dim];
-        widths.extend_from_slice(&self.config.hidden);
+        widths.extend_from_slice(if prefix == "critic" {
+            self.config.critic_widths()
+        } else {
+            &self.config.hidden
+        });
         widths.push(d_out);
         let layers = widths
             .windows(2)

@@ -124,7 +124,7 @@ impl A2c {
             },
             network: NetworkSpec {
                 actor_hidden: self.config().hidden.clone(),
-                critic_hidden: self.config().hidden.clone(),
+                critic_hidden: self.config().critic_widths().to_vec(),
                 activation: self.config().activation,
             },
             // The trainer fills in the loop contract of robot environments.

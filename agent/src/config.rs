@@ -44,8 +44,11 @@ pub struct A2cConfig {
     pub normalize_obs: bool,
     /// Clip for normalised observations (10).
     pub obs_clip: f32,
-    /// Hidden widths of both networks ([64, 64]).
+    /// Hidden widths of both networks ([64, 64]), or of the actor alone with `critic_hidden`.
     pub hidden: Vec<usize>,
+    /// Hidden widths of the critic when they differ from `hidden` (empty: the same). The critic
+    /// never leaves the trainer, so it may be larger than an actor sized for the chip.
+    pub critic_hidden: Vec<usize>,
     /// Activation between hidden layers (tanh).
     pub activation: Activation,
     /// Initial log standard deviation of the Gaussian policy (0.0).
@@ -80,6 +83,7 @@ impl Default for A2cConfig {
             normalize_obs: false,
             obs_clip: 10.0,
             hidden: vec![64, 64],
+            critic_hidden: Vec::new(),
             activation: Activation::Tanh,
             log_std_init: 0.0,
             ortho_init: true,
@@ -101,6 +105,15 @@ pub struct ConfigError {
 }
 
 impl A2cConfig {
+    /// The critic's hidden widths: `critic_hidden`, or `hidden` where it is empty.
+    pub fn critic_widths(&self) -> &[usize] {
+        if self.critic_hidden.is_empty() {
+            &self.hidden
+        } else {
+            &self.critic_hidden
+        }
+    }
+
     /// Checks every value; the error names the first bad key (prefixed `agent.`).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| {
@@ -141,6 +154,9 @@ impl A2cConfig {
         }
         if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
             return bad("hidden", "must list one or more widths in 1..=4096");
+        }
+        if self.critic_hidden.iter().any(|&h| h == 0 || h > 4096) {
+            return bad("critic_hidden", "must list one or more widths in 1..=4096");
         }
         if !(nonneg(self.smooth_temporal) && self.smooth_temporal <= 100.0) {
             return bad("smooth_temporal", "must be in [0, 100]");

@@ -218,3 +218,34 @@ fn a_nan_in_the_parameters_stops_the_update_and_keeps_the_parameters() {
     assert_eq!(a.updates(), 1);
     let _ = CartPole::new().observation_space();
 }
+
+/// A critic wider than the actor (the actor is what ships): both are built, trained and stored
+/// with their own widths, and restored from the checkpoint.
+#[test]
+fn a_critic_wider_than_the_actor_trains_and_round_trips() {
+    let mut envs = VecEnv::from_fn(8, |_| CartPole::new()).unwrap();
+    let config = A2cConfig {
+        hidden: vec![8],
+        critic_hidden: vec![32, 16],
+        ..A2cConfig::default()
+    };
+    let mut a = A2c::new(config, &envs.envs()[0], 8, 5).unwrap();
+    a.start(&mut envs, 5).unwrap();
+    for _ in 0..20 {
+        a.collect(&mut envs).unwrap();
+        a.update().unwrap();
+    }
+    let ck = a.to_checkpoint(
+        "cartpole",
+        Some(500.0),
+        serde_json::json!({}),
+        serde_json::Value::Null,
+    );
+    assert_eq!(ck.meta.network.actor_hidden, vec![8]);
+    assert_eq!(ck.meta.network.critic_hidden, vec![32, 16]);
+    assert!(
+        ck.tensors.contains_key("critic.2.weight") && !ck.tensors.contains_key("actor.2.weight")
+    );
+    let b = A2c::from_checkpoint(&ck, &envs.envs()[0], 8).unwrap();
+    assert_eq!(b.params(), a.params());
+}

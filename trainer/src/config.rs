@@ -175,6 +175,9 @@ impl TrainConfig {
         if self.agent.hidden.is_empty() || self.agent.hidden.len() > 8 {
             return bad("agent.hidden", "must have 1 to 8 layers");
         }
+        if self.agent.critic_widths().is_empty() || self.agent.critic_widths().len() > 8 {
+            return bad("agent.critic_hidden", "must have 1 to 8 layers");
+        }
         self.agent.validate().map_err(|e| ConfigError::Invalid {
             key: e.key,
             reason: e.reason,

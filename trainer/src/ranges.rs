@@ -66,6 +66,7 @@ pub const TABLE: &[Range] = &[
     positive("agent.learning_rate", 1.0, ""),
     positive("agent.obs_clip", 1e3, "standard deviations"),
     closed("agent.hidden", 1.0, 1024.0, "units per layer"),
+    closed("agent.critic_hidden", 1.0, 1024.0, "units per layer"),
     closed("agent.log_std_init", -5.0, 5.0, ""),
     closed("agent.smooth_temporal", 0.0, 100.0, ""),
     closed("agent.smooth_spatial", 0.0, 100.0, ""),

@@ -479,13 +479,18 @@ fn check_resume(ck: &Checkpoint, cfg: &TrainConfig, path: &Path) -> anyhow::Resu
         );
     }
     let net = &ck.meta.network;
-    if net.actor_hidden != cfg.agent.hidden || net.activation != cfg.agent.activation {
+    if net.actor_hidden != cfg.agent.hidden
+        || net.critic_hidden != cfg.agent.critic_widths()
+        || net.activation != cfg.agent.activation
+    {
         bail!(
-            "{}: the run's network is {:?} {:?} but the configuration asks for agent.hidden = {:?}, agent.activation = {:?}; a resumed run keeps its network (start a new run to change it)",
+            "{}: the run's network is actor {:?}, critic {:?}, {:?} but the configuration asks for agent.hidden = {:?}, critic {:?}, agent.activation = {:?}; a resumed run keeps its network (start a new run to change it)",
             path.display(),
             net.actor_hidden,
+            net.critic_hidden,
             net.activation,
             cfg.agent.hidden,
+            cfg.agent.critic_widths(),
             cfg.agent.activation
         );
     }
