@@ -47,17 +47,23 @@ fn instret() -> u32 {
 
 fn run(n: u32) -> (u32, f32) {
     let mut runner = epersist_policy::runner().expect("valid policy");
-    // Observations inside the training range, computed before counting (soft float on RV32).
-    let mut table = [[0.0f32; 4]; 200];
+    // Observations inside the training range, computed before counting (soft float on RV32):
+    // each feature a different multiple of one sweep, whatever the policy's layout.
+    const SCALE: [f32; 8] = [0.3, 2.0, -0.2, 0.1, 0.1, -1.0, 0.5, 0.8];
+    let mut table = [[0.0f32; epersist_policy::OBS_DIM]; 200];
     for (k, o) in table.iter_mut().enumerate() {
         let x = k as f32 / 200.0 - 0.5;
-        *o = [0.3 * x, 2.0 * x, -x, 0.5 * x];
+        for (j, v) in o.iter_mut().enumerate() {
+            *v = SCALE[j % SCALE.len()] * x;
+        }
     }
     let mut outs = [0.0f32; 200];
     let start = instret();
     for k in 0..n as usize {
         let i = k % 200;
-        outs[i] = runner.act(core::hint::black_box(&table[i])).unwrap_or(0.0);
+        outs[i] = runner
+            .act(core::hint::black_box(&table[i]))
+            .expect("an observation of the policy's length");
     }
     let count = instret().wrapping_sub(start);
     (count, core::hint::black_box(outs).iter().sum())
