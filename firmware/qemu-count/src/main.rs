@@ -69,6 +69,40 @@ fn run(n: u32) -> (u32, f32) {
     (count, core::hint::black_box(outs).iter().sum())
 }
 
+/// Instructions for `n` whole decisions of the firmware loop in policy mode — every tick of a
+/// decision period: sensing (conversion, zeroing offsets, the complementary filter's soft-float
+/// `atan2f`), the observation, inference, actuation with turn mixing and battery compensation —
+/// after the gyro has been zeroed (not counted), on slowly varying samples of a robot near
+/// upright; returns the count and a checksum of the duties.
+fn decisions(n: u32) -> (u32, f32) {
+    use epersist_firmware::{ControlLoop, Mode, RawSample, Tick};
+    let runner = epersist_policy::runner().expect("valid policy");
+    let mut ctl = ControlLoop::from_config(&epersist_policy::LOOP, runner).expect("valid LOOP");
+    ctl.set_mode(Mode::Policy);
+    let still = RawSample {
+        accel: [0, 300, 16_000],
+        gyro: [5, -3, 2],
+    };
+    while ctl.tick(&still, Some(7.4)) == Tick::Calibrating {}
+    let ticks = n * epersist_policy::LOOP.decision_ticks;
+    let mut samples = [still; 64];
+    for (k, s) in samples.iter_mut().enumerate() {
+        let w = k as i16 - 32;
+        s.accel[1] = 300 + 20 * w;
+        s.gyro[0] = 3 * w;
+    }
+    let mut sum = 0.0f32;
+    let start = instret();
+    for k in 0..ticks as usize {
+        if let Tick::Drive { left, .. } =
+            ctl.tick(core::hint::black_box(&samples[k % 64]), Some(7.4))
+        {
+            sum += left.signed_duty();
+        }
+    }
+    (instret().wrapping_sub(start), core::hint::black_box(sum))
+}
+
 #[unsafe(no_mangle)]
 extern "C" fn main() -> ! {
     let (one, _) = run(1);
@@ -78,6 +112,14 @@ extern "C" fn main() -> ! {
         Uart,
         "rv32imc: {per} instructions per inference ({} MACs; checksum {sum})",
         epersist_policy::MACS
+    );
+    let (one, _) = decisions(1);
+    let (many, sum) = decisions(1001);
+    let _ = writeln!(
+        Uart,
+        "rv32imc: {} instructions per decision ({} ticks: sensing, inference, actuation; checksum {sum})",
+        (many - one) / 1000,
+        epersist_policy::LOOP.decision_ticks
     );
     // SAFETY: the virt machine's test finisher: 0x5555 powers off with exit status 0.
     unsafe { FINISHER.write_volatile(0x5555) };
