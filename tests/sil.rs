@@ -10,6 +10,7 @@ use common::{control_loop, reference, sim, start};
 use epersist_checkpoint::Policy;
 use epersist_env::TwsbrEnv;
 use epersist_firmware::{Mode, PolicyFn, Tick};
+use epersist_trainer::envs::Scenario;
 use rayon::prelude::*;
 
 const SEEDS: u64 = 20;
@@ -27,15 +28,13 @@ impl PolicyFn for Float {
     }
 }
 
-/// The speed profile: `eval --scenario track`'s 0 → +0.1 → −0.1 → +0.15 → 0 m/s, 4 s each,
-/// then 0 to the end; `None` holds 0 throughout.
-fn command(profile: Option<f32>, t: f32) -> f32 {
-    let Some(max) = profile else { return 0.0 };
-    match (t / 4.0) as u32 {
-        1 => 0.1,
-        2 => -0.1,
-        3 => max,
-        _ => 0.0,
+/// The speed command at `t`: `eval --scenario track`'s profile (0 → +0.1 → −0.1 → +0.15 → 0
+/// m/s, 4 s each, then 0 to the end) with `profile`, else 0 throughout.
+fn command(profile: bool, t: f32) -> f32 {
+    if profile {
+        Scenario::Track.speed_command(t)
+    } else {
+        0.0
     }
 }
 
@@ -48,8 +47,8 @@ struct Run {
     speed_error: f32,
 }
 
-/// Runs one 30 s episode under the speed `profile` (its largest step).
-fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64, profile: Option<f32>) -> Run {
+/// Runs one 30 s episode, with or without the speed profile.
+fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64, profile: bool) -> Run {
     let cfg = sim();
     let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
     let mut obs = vec![0.0; env.loop_config().observation.len()];
@@ -100,7 +99,7 @@ fn episode<P: PolicyFn + Clone>(policy: &P, mode: Mode, seed: u64, profile: Opti
 fn runs<P: PolicyFn + Clone + Sync>(
     policy: &P,
     mode: Mode,
-    profile: Option<f32>,
+    profile: bool,
 ) -> (usize, Vec<Run>, f32) {
     let runs: Vec<Run> = (0..SEEDS)
         .into_par_iter()
@@ -112,7 +111,7 @@ fn runs<P: PolicyFn + Clone + Sync>(
 }
 
 fn upright_count<P: PolicyFn + Clone + Sync>(policy: &P, mode: Mode) -> (usize, Vec<f32>) {
-    let (n, runs, _) = runs(policy, mode, None);
+    let (n, runs, _) = runs(policy, mode, false);
     (n, runs.iter().map(|r| r.up).collect())
 }
 
@@ -132,8 +131,8 @@ fn fixed_point_float_and_pid_firmware_loops_keep_the_robot_up_for_30_s_on_20_see
 fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
     let float = Float(Policy::from_checkpoint(&reference()).unwrap());
     let fixed = epersist_policy::runner().unwrap();
-    let (n_float, r_float, e_float) = runs(&float, Mode::Policy, Some(0.15));
-    let (n_fixed, r_fixed, e_fixed) = runs(&fixed, Mode::Policy, Some(0.15));
+    let (n_float, r_float, e_float) = runs(&float, Mode::Policy, true);
+    let (n_fixed, r_fixed, e_fixed) = runs(&fixed, Mode::Policy, true);
     assert_eq!(n_float, SEEDS as usize, "float policy fell: {r_float:?}");
     assert_eq!(n_fixed, SEEDS as usize, "fixed policy fell: {r_fixed:?}");
     // Fixed point tracks as float does (the q15 outputs differ by < 0.1 % of the range).
@@ -141,11 +140,11 @@ fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
         (e_fixed - e_float).abs() < 0.005,
         "speed error fixed {e_fixed} vs float {e_float}"
     );
-    // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.09).
+    // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.07).
     assert!(e_fixed < 0.05, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
     // For comparison (not asserted): the cascade on the same profile falls (its encoderless
     // speed estimate under-reads at speed; README "PID or RL?").
-    let (n_pid, _, _) = runs(&fixed, Mode::Pid, Some(0.15));
+    let (n_pid, _, _) = runs(&fixed, Mode::Pid, true);
     println!(
         "speed RMS error: float {e_float:.4}, fixed {e_fixed:.4} m/s; PID upright {n_pid}/{SEEDS}"
     );

@@ -57,13 +57,13 @@ pub struct A2cConfig {
     pub ortho_init: bool,
     /// Temporal action-smoothness weight λ_T (CAPS, Mysore et al. 2021): the actor loss adds
     /// λ_T × the mean distance between the policy's means at consecutive states of an episode
-    /// (0: off, SB3's A2C has none).
+    /// (0.0: off; SB3's A2C has none).
     pub smooth_temporal: f32,
     /// Spatial action-smoothness weight λ_S (CAPS): λ_S × the mean distance between the means
-    /// at a state and at a copy perturbed by `smooth_sigma` (0: off).
+    /// at a state and at a copy perturbed by `smooth_sigma` (0.0: off).
     pub smooth_spatial: f32,
     /// Standard deviation of the spatial perturbation, in the units the policy sees (standard
-    /// deviations with `normalize_obs`).
+    /// deviations with `normalize_obs`; 0.05).
     pub smooth_sigma: f32,
 }
 
@@ -156,7 +156,10 @@ impl A2cConfig {
             return bad("hidden", "must list one or more widths in 1..=4096");
         }
         if self.critic_hidden.iter().any(|&h| h == 0 || h > 4096) {
-            return bad("critic_hidden", "must list one or more widths in 1..=4096");
+            return bad(
+                "critic_hidden",
+                "widths must be in 1..=4096 (empty: as `hidden`)",
+            );
         }
         if !(nonneg(self.smooth_temporal) && self.smooth_temporal <= 100.0) {
             return bad("smooth_temporal", "must be in [0, 100]");

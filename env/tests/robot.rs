@@ -424,43 +424,47 @@ fn training_episodes_draw_commands_and_evaluation_does_not() {
     let mut cfg = quiet();
     cfg.commands.enabled = true;
     cfg.episode_seconds = 30.0;
+    // Held up by the full-state law on the truth, so the whole 30 s episode runs.
     let run = |own: bool| {
         let mut env = WheeledEnv::new_wheeled(cfg.clone()).unwrap();
         env.set_own_draws(own);
         let mut obs = vec![0.0; env.observation_space().dim()];
-        env.reset(Some(3), &mut obs).unwrap();
+        env.reset_with_pitch(Some(3), 0.0, &mut obs).unwrap();
         let mut commands = Vec::new();
         for _ in 0..3000 {
             commands.push((
                 env.control().balance().speed_setpoint(),
                 env.control().turn(),
             ));
-            if env.step(&[0.0], &mut obs).unwrap().done() {
+            let u = feedback(&env);
+            if env.step(&[u], &mut obs).unwrap().done() {
                 break;
             }
         }
         commands
     };
     let drawn = run(true);
+    assert_eq!(drawn.len(), 3000, "the episode ended early");
     assert_eq!(drawn, run(true), "the same seed draws the same commands");
     assert!(run(false).iter().all(|c| *c == (0.0, 0.0)));
+    assert!(drawn.iter().any(|c| c.0 != 0.0) && drawn.iter().any(|c| c.1 != 0.0));
     let max = cfg.commands.max_speed;
     assert!(
         drawn
             .iter()
             .all(|(v, t)| v.abs() <= max && t.abs() <= cfg.commands.max_turn)
     );
-    // Holds between changes of the speed command: 2–5 s = 200–500 decisions (the last one may
-    // be cut by the episode's end, the uncontrolled robot falls early).
+    // Holds between changes of the speed command: at least 2 s = 200 decisions; a draw may
+    // repeat the value (zero twice), so a gap can span several 2–5 s holds, but most do not.
     let mut changes = vec![0];
     changes.extend((1..drawn.len()).filter(|&i| drawn[i].0 != drawn[i - 1].0));
-    for w in changes.windows(2) {
-        assert!(
-            (200..=500).contains(&(w[1] - w[0])),
-            "held {} decisions",
-            w[1] - w[0]
-        );
-    }
+    assert!(changes.len() >= 4, "speed changed at {changes:?} only");
+    let gaps: Vec<usize> = changes.windows(2).map(|w| w[1] - w[0]).collect();
+    assert!(gaps.iter().all(|g| *g >= 200), "holds {gaps:?}");
+    assert!(
+        gaps.iter().filter(|g| **g <= 500).count() * 2 > gaps.len(),
+        "holds {gaps:?}"
+    );
 }
 
 #[test]

@@ -47,9 +47,10 @@ pub struct EvalSummary {
     pub control_score: f64,
 }
 
-/// Scales of the control score's terms: about the classical controllers' figures (LQR on the
-/// default robot: settling 0.1 s, 1.5 oscillations per s, |Δu| 0.03, |Δduty| 0.14, drift
-/// 0.06 m; README "PID or RL?"), so each term counts about 1 at LQR's quality.
+/// Scales of the control score's terms, of the order of the classical controllers' figures and
+/// the acceptance limits (LQR on the default robot: settling 0.1 s, 1.5 oscillations per s,
+/// |Δu| 0.03, |Δduty| 0.14, drift 0.06 m; README "PID or RL?"), so each term is between 0.3 and
+/// 1.5 at LQR's quality and none dominates the others.
 pub mod score_scale {
     /// Settling time, s.
     pub const SETTLING_S: f64 = 0.3;

@@ -133,7 +133,12 @@ pub const TABLE: &[Range] = &[
         epersist_firmware::protocol::limits::SPEED as f64,
         "m/s",
     ),
-    closed("sim.commands.max_turn", 0.0, 1.0, "duty"),
+    closed(
+        "sim.commands.max_turn",
+        0.0,
+        epersist_firmware::protocol::limits::TURN as f64,
+        "duty",
+    ),
     positive("sim.commands.hold_min_s", 3600.0, "s"),
     positive("sim.commands.hold_max_s", 3600.0, "s"),
     closed("sim.commands.zero_probability", 0.0, 1.0, ""),

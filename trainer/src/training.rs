@@ -52,9 +52,10 @@ struct TrainerState {
     next_eval: u64,
     /// Best selection score so far ([`selection_score`]).
     best: f64,
-    /// The `best` checkpoint's evaluation return.
+    /// The `best` checkpoint's evaluation return (absent in runs from before the control score,
+    /// whose `best` was a return: such a run starts its selection afresh when resumed).
     #[serde(default)]
-    best_return: f64,
+    best_return: Option<f64>,
 }
 
 /// What `best` maximises: the mean return for CartPole (the learner's benchmark), the control
@@ -221,8 +222,11 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         check_resume(&ck, cfg, &path)?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;
-        let state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
+        let mut state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
             .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
+        if state.best_return.is_none() {
+            state.best = f64::NEG_INFINITY;
+        }
         remove_partial_writes(dir)?;
         // What the interrupted process logged after this checkpoint is logged again now.
         crate::logger::truncate_after(&dir.join("tb"), ck.meta.steps)?;
@@ -235,7 +239,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
                 segment: 0,
                 next_eval: cfg.eval.interval_steps,
                 best: f64::NEG_INFINITY,
-                best_return: f64::NEG_INFINITY,
+                best_return: None,
             },
         )
     };
@@ -357,7 +361,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             tb.flush();
             if selection_score(cfg, &e) > state.best {
                 state.best = selection_score(cfg, &e);
-                state.best_return = e.mean_return;
+                state.best_return = Some(e.mean_return);
                 save(&agent, &state, "best")?;
             }
             save(&agent, &state, "latest")?;
@@ -387,7 +391,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     };
     if selection_score(cfg, &final_eval) > state.best {
         state.best = selection_score(cfg, &final_eval);
-        state.best_return = final_eval.mean_return;
+        state.best_return = Some(final_eval.mean_return);
         save(&agent, &state, "best")?;
     }
     save(&agent, &state, "latest")?;
@@ -404,7 +408,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         target_reached,
         interrupted,
         last20_mean_return: agent.recent_mean_return(),
-        best_eval_return: state.best_return,
+        best_eval_return: state.best_return.unwrap_or(final_eval.mean_return),
         final_eval_return: final_eval.mean_return,
         final_success_rate: final_eval.success_rate,
         max_return,

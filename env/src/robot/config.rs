@@ -52,7 +52,7 @@ impl Default for RewardConfig {
             rate_scale: 1.0,
             speed: 0.2,
             speed_scale: 0.1,
-            position: 0.5,
+            position: 0.6,
             position_scale: 0.25,
             effort: 0.05,
             smoothness: 0.2,
@@ -361,14 +361,16 @@ impl RobotEnvConfig {
                 "must be in [0, the link's SPEED limit]",
             );
         }
-        if !(c.max_turn.is_finite() && (0.0..=1.0).contains(&c.max_turn)) {
-            return bad("commands.max_turn", "must be in [0, 1]");
+        if !(c.max_turn.is_finite()
+            && (0.0..=epersist_firmware::protocol::limits::TURN).contains(&c.max_turn))
+        {
+            return bad("commands.max_turn", "must be in [0, the link's TURN limit]");
         }
-        if !(pos(c.hold_min_s) && c.hold_max_s.is_finite() && c.hold_max_s >= c.hold_min_s) {
-            return bad(
-                "commands.hold_min_s",
-                "holds must be positive, hold_min_s ≤ hold_max_s",
-            );
+        if !pos(c.hold_min_s) {
+            return bad("commands.hold_min_s", "must be positive");
+        }
+        if !(c.hold_max_s.is_finite() && c.hold_max_s >= c.hold_min_s) {
+            return bad("commands.hold_max_s", "must be at least hold_min_s");
         }
         if !(c.zero_probability.is_finite() && (0.0..=1.0).contains(&c.zero_probability)) {
             return bad("commands.zero_probability", "must be in [0, 1]");

@@ -64,8 +64,9 @@ impl PolicyFn for External {
 /// configuration): the simulated MPU6050's raw counts go through its sensing, the action is its
 /// decision at the decision ticks (with history, clamping and the speed estimator as on the
 /// chip), and its motor commands — turn mixing and the dead-zone mapping included — drive the
-/// motor model. Observation: the loop's, in the layout of [`LoopConfig::observation`] (today
-/// `[pitch, pitch_rate, a₋₁, …, a₋ₖ]`), + `[wheel speed·r, position]` with simulated encoders
+/// motor model. Observation: the loop's, in the layout of [`LoopConfig::observation`] (by
+/// default pitch, rate, estimated speed and position error, speed command, then the past
+/// actions), + `[wheel speed·r, position]` with simulated encoders
 /// (sim only; the exporter refuses such a policy). Action: one value in [−1, 1]. Reward: see
 /// [`super::config::RewardConfig`]; at most 1 per decision. With `sim.commands` enabled each
 /// episode follows drawn speed and turn commands ([`super::config::CommandConfig`]), given to
@@ -183,7 +184,7 @@ impl<P: Plant> RobotEnv<P> {
             truth: PlantState::default(),
             decisions: 0,
             max_decisions: config.decisions_per_episode(),
-            own_draws: config.commands.enabled,
+            own_draws: true,
             speed_command: Schedule::default(),
             turn_command: Schedule::default(),
             needs_reset: true,
@@ -260,11 +261,12 @@ impl<P: Plant> RobotEnv<P> {
         self.control.set_turn(turn);
     }
 
-    /// Whether episodes draw their own speed and turn commands (`sim.commands`, when enabled);
-    /// evaluation turns it off and gives its commands from the scenario. Takes effect at the
-    /// next reset.
+    /// Whether episodes draw their own disturbances: speed and turn commands (with
+    /// `sim.commands.enabled`) and random pushes (with randomisation on and a push rate), as in
+    /// training (the default). Evaluation turns it off and disturbs through its scenario. Pushes
+    /// and command draws stop at once; commands already given stay until the next reset.
     pub fn set_own_draws(&mut self, on: bool) {
-        self.own_draws = on && self.config.commands.enabled;
+        self.own_draws = on;
     }
 
     /// A random push before the next decision, at `randomize.push_rate_hz` (training only:
@@ -285,7 +287,7 @@ impl<P: Plant> RobotEnv<P> {
 
     /// Draws the next command of each schedule that is due, at decision `self.decisions`.
     fn advance_commands(&mut self) {
-        if !self.own_draws {
+        if !(self.own_draws && self.config.commands.enabled) {
             return;
         }
         let c = self.config.commands.clone();

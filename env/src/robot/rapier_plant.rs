@@ -355,8 +355,9 @@ impl Plant for RapierPlant {
             return;
         };
         if let Some(c) = sets.bodies.get_mut(h.chassis) {
-            // Forward is world −Y.
-            c.apply_impulse(Vector::new(0.0, -impulse, 0.0), true);
+            // Forward is the heading (world −Y until the robot turns).
+            let forward = heading(*c.rotation() * Vector::X);
+            c.apply_impulse(forward * impulse, true);
         }
     }
 
