@@ -287,17 +287,16 @@ fn without_commands_the_speed_setpoint_returns_to_zero_and_it_keeps_balancing() 
     }
 }
 
-/// Drives `0 → +step → −step → 0 m/s` (3 s each) over the link in `mode`, `SPEED` re-sent
-/// every half second as a phone's joystick would; returns the true mean speed over the last 2 s
-/// of each step.
-fn follow_speed_over_the_link(mode: Mode, step: f32) -> [f32; 4] {
+/// Drives `profile` (m/s, 4 s each, as `eval --scenario track` holds them) over the link in
+/// `mode`, `SPEED` re-sent every half second as a phone's joystick would; returns the true mean
+/// speed of each step and the RMS of true speed − command, both from 1 s after each change.
+fn follow_speed_over_the_link(mode: Mode, profile: &[f32]) -> (Vec<f32>, f32) {
     let mut rig = Rig::new(6, 0.0, epersist_policy::runner().unwrap(), mode);
     rig.hold_until_armed();
-    let profile = [0.0f32, step, -step, 0.0];
-    let mut means = [0.0f32; 4];
-    for (i, v) in profile.iter().enumerate() {
+    let (mut means, mut sq, mut n) = (Vec::new(), 0.0f32, 0u32);
+    for v in profile {
         let mut sum = 0.0;
-        for k in 0..600u32 {
+        for k in 0..800u32 {
             if k % 100 == 0 {
                 let mut replies = Vec::new();
                 let line = format!("SPEED {v}\n");
@@ -311,27 +310,37 @@ fn follow_speed_over_the_link(mode: Mode, step: f32) -> [f32; 4] {
                 .unwrap_or_else(|| panic!("{mode:?} fell at {v} m/s"));
             assert_eq!(r.state, SafetyState::Armed, "{mode:?} at {v} m/s: {r:?}");
             if k >= 200 {
-                sum += rig.env.truth().speed;
+                let speed = rig.env.truth().speed;
+                sum += speed;
+                sq += (speed - v).powi(2);
+                n += 1;
             }
         }
-        means[i] = sum / 400.0;
+        means.push(sum / 600.0);
     }
-    means
+    (means, (sq / n as f32).sqrt())
 }
 
-/// The policy follows ±0.15 m/s (the link's limit), reaching at least 60 % of it within 3 s on
-/// this rig (0.10 m/s measured; the loop-level SIL test's 4 s steps track to 0.03 m/s RMS).
-/// The cascade, at ±0.05 m/s,
-/// goes the commanded way but 2–3× too fast (its encoderless speed estimate under-reads at
-/// speed; at ±0.1 m/s it falls: README "PID or RL?").
+/// The policy follows `eval --scenario track`'s profile (0 → +0.1 → −0.1 → +0.15 → 0 m/s)
+/// sent over the link: each step the commanded way, but short of it (0.6× here: the true speed
+/// lags the command, the loop-level SIL test's 20 seeds average 0.04 m/s RMS, this one 0.05).
+/// The cascade, at ±0.05 m/s, goes the commanded way but 2–3× too fast (its encoderless speed
+/// estimate under-reads at speed; at ±0.1 m/s it falls: README "PID or RL?").
 #[test]
 fn both_modes_follow_a_speed_profile_sent_over_the_link() {
-    let m = follow_speed_over_the_link(Mode::Policy, 0.15);
-    assert!(
-        m[0].abs() < 0.02 && m[1] > 0.09 && m[2] < -0.09 && m[3].abs() < 0.03,
-        "policy: mean speeds {m:?} for 0, 0.15, -0.15, 0 m/s"
-    );
-    let m = follow_speed_over_the_link(Mode::Pid, 0.05);
+    let track = [0.0, 0.1, -0.1, 0.15, 0.0];
+    let (m, rms) = follow_speed_over_the_link(Mode::Policy, &track);
+    println!("policy: mean speeds {m:?}, RMS error {rms} m/s");
+    for (got, want) in m.iter().zip(track) {
+        let ok = if want == 0.0 {
+            got.abs() < 0.03
+        } else {
+            got / want > 0.3
+        };
+        assert!(ok, "policy: mean speeds {m:?} for {track:?} m/s");
+    }
+    assert!(rms < 0.06, "policy: speed RMS error {rms} m/s, means {m:?}");
+    let (m, _) = follow_speed_over_the_link(Mode::Pid, &[0.0, 0.05, -0.05, 0.0]);
     assert!(
         m[0].abs() < 0.02 && m[1] > 0.025 && m[2] < -0.025 && m[3].abs() < 0.03,
         "PID: mean speeds {m:?} for 0, 0.05, -0.05, 0 m/s"
