@@ -121,6 +121,10 @@ impl TrainConfig {
                 lr_schedule: LrSchedule::Linear,
                 normalize_obs: true,
                 log_std_init: -0.5,
+                // An actor that fits the chip's budget (1,280 MACs on 7 inputs) with a critic
+                // that never ships (README "A network for the chip's budget").
+                hidden: vec![32, 32],
+                critic_hidden: vec![64, 64],
                 ..A2cConfig::default()
             },
             sim,

@@ -157,7 +157,7 @@ impl Default for Randomization {
             imu_noise: 0.5,
             latency_ticks: 1,
             push_rate_hz: 0.15,
-            push_impulse: 0.15,
+            push_impulse: 0.2,
         }
     }
 }
