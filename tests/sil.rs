@@ -140,8 +140,9 @@ fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
         (e_fixed - e_float).abs() < 0.005,
         "speed error fixed {e_fixed} vs float {e_float}"
     );
-    // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.07).
-    assert!(e_fixed < 0.05, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
+    // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.07;
+    // measured 0.012).
+    assert!(e_fixed < 0.03, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
     // For comparison (not asserted): the cascade on the same profile falls (its encoderless
     // speed estimate under-reads at speed; README "PID or RL?").
     let (n_pid, _, _) = runs(&fixed, Mode::Pid, true);

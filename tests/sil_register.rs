@@ -322,8 +322,8 @@ fn follow_speed_over_the_link(mode: Mode, profile: &[f32]) -> (Vec<f32>, f32) {
 }
 
 /// The policy follows `eval --scenario track`'s profile (0 → +0.1 → −0.1 → +0.15 → 0 m/s)
-/// sent over the link: each step the commanded way, but short of it (0.6× here: the true speed
-/// lags the command, the loop-level SIL test's 20 seeds average 0.04 m/s RMS, this one 0.05).
+/// sent over the link: each step's mean speed within 30 % of the command, the RMS error under
+/// 0.03 m/s (measured 0.010; the loop-level SIL test's 20 seeds average 0.012).
 /// The cascade, at ±0.05 m/s, goes the commanded way but 2–3× too fast (its encoderless speed
 /// estimate under-reads at speed; at ±0.1 m/s it falls: README "PID or RL?").
 #[test]
@@ -335,11 +335,11 @@ fn both_modes_follow_a_speed_profile_sent_over_the_link() {
         let ok = if want == 0.0 {
             got.abs() < 0.03
         } else {
-            got / want > 0.3
+            (got - want).abs() < 0.3 * want.abs()
         };
         assert!(ok, "policy: mean speeds {m:?} for {track:?} m/s");
     }
-    assert!(rms < 0.06, "policy: speed RMS error {rms} m/s, means {m:?}");
+    assert!(rms < 0.03, "policy: speed RMS error {rms} m/s, means {m:?}");
     let (m, _) = follow_speed_over_the_link(Mode::Pid, &[0.0, 0.05, -0.05, 0.0]);
     assert!(
         m[0].abs() < 0.02 && m[1] > 0.025 && m[2] < -0.025 && m[3].abs() < 0.03,
