@@ -35,13 +35,7 @@ impl A2c {
         }
         let dev = self.device.clone();
         let (steps, envs) = (self.buffer.n_steps, self.buffer.n_envs);
-        let mut total: Option<Tensor<1>> = None;
-        let mut add = |t: Tensor<1>| {
-            total = Some(match total.take() {
-                Some(s) => s + t,
-                None => t,
-            });
-        };
+        let mut terms = Vec::with_capacity(2);
         if lt > 0.0 {
             let (mut now, mut next) = (Vec::new(), Vec::new());
             for e in 0..envs {
@@ -59,7 +53,7 @@ impl A2c {
                     |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v, [n]), &dev);
                 let a = out.clone().select(0, index(now));
                 let b = out.clone().select(0, index(next));
-                add(mean_distance(a, b).mul_scalar(lt));
+                terms.push(mean_distance(a, b).mul_scalar(lt));
             }
         }
         if ls > 0.0 {
@@ -72,9 +66,9 @@ impl A2c {
                 &dev,
             );
             let perturbed = model.actor.forward(obs.clone() + noise);
-            add(mean_distance(out.clone(), perturbed).mul_scalar(ls));
+            terms.push(mean_distance(out.clone(), perturbed).mul_scalar(ls));
         }
-        total
+        terms.into_iter().reduce(|a, b| a + b)
     }
 
     /// The learning rate of the next update.

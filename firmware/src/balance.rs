@@ -243,9 +243,17 @@ impl Balance {
         self.last_output = 0.0;
     }
 
+    /// The estimated speed and position minus the speed command and the setpoint it integrates
+    /// (m/s, m): what the outer loop, the LQR and a policy's `position_error` act on.
+    pub fn tracking_errors(&self) -> [f32; 2] {
+        [
+            self.estimator.speed() - self.speed_setpoint,
+            self.estimator.position() - self.position_setpoint,
+        ]
+    }
+
     fn setpoint(&self) -> f32 {
-        let e_v = self.estimator.speed() - self.speed_setpoint;
-        let e_p = self.estimator.position() - self.position_setpoint;
+        let [e_v, e_p] = self.tracking_errors();
         let lean = -(self.gains.speed * e_v + self.gains.position * e_p);
         self.pitch_offset + lean.clamp(-self.gains.max_lean, self.gains.max_lean)
     }

@@ -251,7 +251,7 @@ impl<P: PolicyFn> ControlLoop<P> {
                 Feature::PitchRate => a.pitch_rate,
                 Feature::PastAction(k) => self.history[usize::from(k)],
                 Feature::EstimatedSpeed => est.speed(),
-                Feature::PositionError => est.position() - self.balance.position_setpoint(),
+                Feature::PositionError => self.balance.tracking_errors()[1],
                 Feature::SpeedCommand => self.balance.speed_setpoint(),
             };
         }

@@ -236,11 +236,6 @@ impl ControllerSpec {
     }
 }
 
-/// The decision period of a robot environment, s.
-pub fn decision_dt(sim: &RobotEnvConfig) -> f32 {
-    sim.control_dt * sim.decision_ticks as f32
-}
-
 /// The firmware's PID cascade with `gains`, run by the environment's own loop.
 #[derive(Debug, Clone)]
 pub struct PidController {
@@ -251,8 +246,12 @@ impl PidController {
     /// The cascade with `gains` (checked as the firmware checks them, for the nominal robot of
     /// `sim`).
     pub fn new(gains: BalanceGains, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
-        Balance::new(gains, speed_estimator_config(&sim.robot), decision_dt(sim))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Balance::new(
+            gains,
+            speed_estimator_config(&sim.robot),
+            sim.decision_seconds(),
+        )
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(Self { gains })
     }
 }
@@ -288,7 +287,7 @@ pub fn design_lqr(params: &RobotParams, dt: f32, weights: &LqrConfig) -> anyhow:
 impl LqrController {
     /// LQR with `weights` for the nominal robot of `sim`.
     pub fn new(weights: &LqrConfig, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
-        let l = design_lqr(&sim.robot, decision_dt(sim), weights)?;
+        let l = design_lqr(&sim.robot, sim.decision_seconds(), weights)?;
         Ok(Self {
             k: std::array::from_fn(|j| l.k[(0, j)] as f32),
         })

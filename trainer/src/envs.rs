@@ -158,7 +158,7 @@ impl SimEnv for CartPole {
 
 impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
     fn step_seconds(&self) -> f32 {
-        crate::control::decision_dt(self.config())
+        self.config().decision_seconds()
     }
     fn sample(&self) -> (f32, f32) {
         let t = self.truth();
@@ -216,14 +216,7 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
         Some(*RobotEnv::loop_config(self))
     }
     fn estimate(&self) -> Option<[f32; 2]> {
-        // Tracking errors: against the commanded speed and the setpoint it integrates (both 0
-        // without a command).
-        let b = self.control().balance();
-        let e = b.estimator();
-        Some([
-            e.speed() - b.speed_setpoint(),
-            e.position() - b.position_setpoint(),
-        ])
+        Some(self.control().balance().tracking_errors())
     }
     fn applied(&self) -> Option<f32> {
         Some(self.control().output())

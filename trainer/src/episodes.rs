@@ -88,10 +88,10 @@ impl EvalSummary {
         Self {
             control_score: 1000.0 * success_rate - cost,
             episodes: results.len(),
-            mean_return: results.iter().map(|r| r.ret).sum::<f64>() / n,
+            mean_return: mean(&|r| r.ret),
             success_rate,
-            mean_len: results.iter().map(|r| f64::from(r.len)).sum::<f64>() / n,
-            mean_drift_m: results.iter().map(|r| r.drift_m).sum::<f64>() / n,
+            mean_len: mean(&|r| f64::from(r.len)),
+            mean_drift_m: mean(&|r| r.drift_m),
             max_drift_m: results.iter().map(|r| r.drift_m).fold(0.0, f64::max),
         }
     }

@@ -359,8 +359,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             tb.scalar("eval/success_rate", e.success_rate, step);
             tb.scalar("eval/drift_m", e.mean_drift_m, step);
             tb.flush();
-            if selection_score(cfg, &e) > state.best {
-                state.best = selection_score(cfg, &e);
+            let score = selection_score(cfg, &e);
+            if score > state.best {
+                state.best = score;
                 state.best_return = Some(e.mean_return);
                 save(&agent, &state, "best")?;
             }
@@ -389,8 +390,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             e
         }
     };
-    if selection_score(cfg, &final_eval) > state.best {
-        state.best = selection_score(cfg, &final_eval);
+    let score = selection_score(cfg, &final_eval);
+    if score > state.best {
+        state.best = score;
         state.best_return = Some(final_eval.mean_return);
         save(&agent, &state, "best")?;
     }

@@ -264,9 +264,14 @@ pub struct EnvConfigError {
 }
 
 impl RobotEnvConfig {
+    /// Seconds per decision (`control_dt` × `decision_ticks`).
+    pub fn decision_seconds(&self) -> f32 {
+        self.control_dt * self.decision_ticks as f32
+    }
+
     /// Decisions per episode (the episode's largest possible return).
     pub fn decisions_per_episode(&self) -> u32 {
-        (self.episode_seconds / (self.control_dt * self.decision_ticks as f32)).round() as u32
+        (self.episode_seconds / self.decision_seconds()).round() as u32
     }
 
     /// Checks every value; the error names the key.

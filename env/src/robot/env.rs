@@ -276,7 +276,7 @@ impl<P: Plant> RobotEnv<P> {
         if !(z.enabled && self.own_draws && z.push_rate_hz > 0.0 && z.push_impulse > 0.0) {
             return;
         }
-        let p = z.push_rate_hz * self.config.control_dt * self.config.decision_ticks as f32;
+        let p = z.push_rate_hz * self.config.decision_seconds();
         let max = z.push_impulse;
         if self.rng.random::<f32>() < p {
             let impulse = self.rng.random_range(-max..=max);
@@ -291,7 +291,7 @@ impl<P: Plant> RobotEnv<P> {
             return;
         }
         let c = self.config.commands.clone();
-        let per_s = 1.0 / (self.config.control_dt * self.config.decision_ticks as f32);
+        let per_s = 1.0 / self.config.decision_seconds();
         let now = self.decisions;
         let rng = &mut self.rng;
         let mut draw = |s: &mut Schedule, max: f32| {

@@ -82,11 +82,15 @@ fn heading(axle: Vector) -> Vector {
     flat.cross(Vector::Z)
 }
 
-/// The axle midpoint's speed along the heading, m/s.
-fn forward_speed(sets: &Sets, h: &Handles) -> f32 {
-    let c = &sets.bodies[h.chassis];
+/// The chassis' heading ([`heading`] of its axle).
+fn chassis_heading(sets: &Sets, h: &Handles) -> Vector {
+    heading(*sets.bodies[h.chassis].rotation() * Vector::X)
+}
+
+/// The axle midpoint's speed along `forward`, m/s.
+fn forward_speed(sets: &Sets, h: &Handles, forward: Vector) -> f32 {
     let vmid = (sets.bodies[h.wheels[0]].linvel() + sets.bodies[h.wheels[1]].linvel()) * 0.5;
-    vmid.dot(heading(*c.rotation() * Vector::X))
+    vmid.dot(forward)
 }
 
 /// The chassis (body + pendulum) mass properties, CoM above the axle.
@@ -346,7 +350,7 @@ impl Plant for RapierPlant {
                 &(),
                 &(),
             );
-            self.travel += forward_speed(sets, &h) * self.integration.dt;
+            self.travel += forward_speed(sets, &h, chassis_heading(sets, &h)) * self.integration.dt;
         }
     }
 
@@ -354,9 +358,9 @@ impl Plant for RapierPlant {
         let Some((sets, h)) = &mut self.sets else {
             return;
         };
+        // Forward is the heading (world −Y until the robot turns).
+        let forward = chassis_heading(sets, h);
         if let Some(c) = sets.bodies.get_mut(h.chassis) {
-            // Forward is the heading (world −Y until the robot turns).
-            let forward = heading(*c.rotation() * Vector::X);
             c.apply_impulse(forward * impulse, true);
         }
     }
@@ -395,7 +399,7 @@ impl Plant for RapierPlant {
             world_to_body: rows.map(|r| r.to_array()),
             wheel_speed,
             position: self.travel,
-            speed: forward_speed(sets, h),
+            speed: forward_speed(sets, h, forward),
             yaw: xb.y.atan2(xb.x),
             body_on_ground: on_ground,
         }

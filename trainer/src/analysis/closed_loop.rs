@@ -64,6 +64,24 @@ pub(crate) fn from_rhs(
     }
 }
 
+/// The firmware speed estimator's constants for `p`: full speed (rad/s), wheel radius (m) and
+/// time constant (s).
+fn estimator_constants(p: &RobotParams) -> (f64, f64, f64) {
+    let est = speed_estimator_config(p);
+    (
+        f64::from(est.full_speed),
+        f64::from(est.wheel_radius),
+        f64::from(est.time_constant),
+    )
+}
+
+/// The plant's `ẋ = A·x + B·u` on the first four states of `x`.
+fn plant_rhs(a: &[[f64; 4]; 4], b: &[f64; 4], x: &[f64], u: f64) -> Vec<f64> {
+    (0..4)
+        .map(|i| (0..4).map(|j| a[i][j] * x[j]).sum::<f64>() + b[i] * u)
+        .collect()
+}
+
 /// The shipped cascade (or a plain pitch PID when the outer gains are 0) around `(a, b)`:
 /// states `[θ, θ̇, p, ṗ, z, ω̂, p̂]`, z the integral of the pitch error, ω̂ and p̂ the estimator.
 pub(crate) fn pid_loop(
@@ -72,12 +90,7 @@ pub(crate) fn pid_loop(
     pid: &PidConfig,
     p: &RobotParams,
 ) -> ClosedLoop {
-    let est = speed_estimator_config(p);
-    let (wf, r, tau) = (
-        f64::from(est.full_speed),
-        f64::from(est.wheel_radius),
-        f64::from(est.time_constant),
-    );
+    let (wf, r, tau) = estimator_constants(p);
     let (kp, ki, kd, kv, kx) = (
         f64::from(pid.kp),
         f64::from(pid.ki),
@@ -90,9 +103,7 @@ pub(crate) fn pid_loop(
         let reference = -(kv * v_hat + kx * x[6]);
         let e = x[0] + bias - reference;
         let u = kp * e + ki * x[4] + kd * x[1];
-        let mut dx: Vec<f64> = (0..4)
-            .map(|i| (0..4).map(|j| a[i][j] * x[j]).sum::<f64>() + b[i] * u)
-            .collect();
+        let mut dx = plant_rhs(a, b, x, u);
         dx.push(e);
         dx.push((u * wf - x[5]) / tau);
         dx.push(v_hat);
@@ -107,18 +118,11 @@ pub(crate) fn lqr_loop(
     k: [f64; 4],
     p: &RobotParams,
 ) -> ClosedLoop {
-    let est = speed_estimator_config(p);
-    let (wf, r, tau) = (
-        f64::from(est.full_speed),
-        f64::from(est.wheel_radius),
-        f64::from(est.time_constant),
-    );
+    let (wf, r, tau) = estimator_constants(p);
     from_rhs(6, vec![0, 1, 3, 4, 5], move |x, bias| {
         let v_hat = r * (x[4] + x[1]);
         let u = -(k[0] * (x[0] + bias) + k[1] * x[1] + k[2] * x[5] + k[3] * v_hat);
-        let mut dx: Vec<f64> = (0..4)
-            .map(|i| (0..4).map(|j| a[i][j] * x[j]).sum::<f64>() + b[i] * u)
-            .collect();
+        let mut dx = plant_rhs(a, b, x, u);
         dx.push((u * wf - x[4]) / tau);
         dx.push(v_hat);
         dx

@@ -24,7 +24,7 @@ use crate::analysis::linear::{
     Complex, TransferFunction, eigenvalues, state_space_tf, tf_impulse, unstable,
 };
 use crate::config::{EnvName, TrainConfig};
-use crate::control::{ControlConfig, PAPER_PID, PidConfig, decision_dt, design_lqr};
+use crate::control::{ControlConfig, PAPER_PID, PidConfig, design_lqr};
 use crate::plot::{self, Panel, Series};
 
 /// Arguments of `epersist analyze`.
@@ -105,7 +105,7 @@ pub fn analyze(args: &AnalyzeArgs) -> anyhow::Result<Analysis> {
     cfg.sim.robot = params.clone();
     cfg.validate().context("--params")?;
     let sim = cfg.sim;
-    let dt = decision_dt(&sim);
+    let dt = sim.decision_seconds();
 
     let cart = CartParams::from_robot(&params);
     let (pp, yp) = cart.transfer_functions(true);
