@@ -6,11 +6,16 @@
 //!   `(obs − mean)·inv_std` is linear, so folding it into W₁ would be exact, but the per-input
 //!   scales differ by 15× or more (pitch in radians against rate in rad/s), and one weight
 //!   exponent for the folded W₁ would leave the small rows with 3–4 fewer bits in q7. Converting
-//!   each observation once (one multiply) keeps every input at one scale and the clip exact.
+//!   each observation once keeps every input at one scale and the clip exact; the conversion is
+//!   integer-only ([`QInput`]: the f32's bits read at a per-input scale, one 32×32-bit multiply),
+//!   since soft-float arithmetic cost more than the whole network on the chip.
 //! - **Input format**: from the largest normalised value seen on the calibration (rollout)
 //!   states with a 25 % margin, or ±clip without calibration; values beyond saturate.
-//! - **Weights**: the largest exponent at which the layer's largest |w| fits `i8`/`i16`.
-//! - **Biases**: `i32` at the accumulator's exponent, lowered only if a bias would not fit.
+//! - **Weights**: the largest exponent at which the layer's largest |w| fits `i8`/`i16` and
+//!   every row's worst case `|b| + 2^15·Σ|w|` fits the kernel's `i32` accumulator (q7 always
+//!   fits up to 512 inputs; q15 gives up bits on wide layers: 1–3 on the 32-wide ones).
+//! - **Biases**: `i32` at the accumulator's exponent.
+//! - **Layout**: rows in blocks of four, interleaved by input (`epersist_firmware::qmlp::weight_index`).
 //! - **tanh layers** output Q15 (|tanh| < 1). **ReLU and the output layer** take their
 //!   exponent from the calibration states' activations with a 25 % margin (without calibration:
 //!   interval bounds from the input range, never saturating).
@@ -18,7 +23,7 @@
 use std::fmt::Write as _;
 
 use epersist_firmware::LoopConfig;
-use epersist_firmware::qmlp::{QActivation, QLayer, QMlp, QPolicy, QWeights};
+use epersist_firmware::qmlp::{QActivation, QInput, QLayer, QMlp, QPolicy, QWeights, weight_index};
 
 use epersist_checkpoint::checkpoint::{ActionSpec, Checkpoint};
 use epersist_checkpoint::mlp::{Activation, MlpScratch};
@@ -28,9 +33,9 @@ use epersist_checkpoint::policy::Policy;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum QFormat {
-    /// 8-bit weights, 32-bit accumulators.
+    /// 8-bit weights.
     Q7,
-    /// 16-bit weights, 64-bit accumulators.
+    /// 16-bit weights.
     Q15,
 }
 
@@ -76,12 +81,10 @@ pub struct QLayerData {
     pub d_in: usize,
     /// Output width.
     pub d_out: usize,
-    /// Weights `[d_out][d_in]`, in the format's range.
+    /// Weights in the kernel's layout (`weight_index`), in the format's range.
     pub weights: Vec<i16>,
-    /// Biases.
+    /// Biases at the accumulator's scale.
     pub bias: Vec<i32>,
-    /// Fractional bits of the biases.
-    pub bias_frac: u8,
     /// Fractional bits of the accumulator.
     pub acc_frac: u8,
     /// Activation and output format.
@@ -103,10 +106,16 @@ pub struct Quantized {
     pub obs_inv_std: Vec<f32>,
     /// Normalised observations are clipped to ±this.
     pub obs_clip: f32,
+    /// The integer conversion of each observation (from the normaliser).
+    pub inputs: Vec<QInput>,
+    /// `obs_clip` at the input scale.
+    pub input_clip: i16,
     /// Action bounds.
     pub action_low: f32,
     /// Action bounds.
     pub action_high: f32,
+    /// The action bounds at the output layer's scale.
+    pub action_q: (i16, i16),
 }
 
 /// Why a checkpoint cannot be quantised.
@@ -118,14 +127,9 @@ pub enum QuantizeError {
     /// A weight or calibration value is not finite.
     #[error("{0} is not finite")]
     NonFinite(String),
-    /// A layer is too wide for the kernel's accumulator bound.
-    #[error("layer {layer} has {d_in} inputs; the q7 kernel's i32 accumulator allows at most 512")]
-    TooWide {
-        /// The layer.
-        layer: usize,
-        /// Its input width.
-        d_in: usize,
-    },
+    /// A layer's weights are too large for any scale the accumulator bound allows.
+    #[error("layer {0}'s weights are too large for the kernel's i32 accumulator at any scale")]
+    TooLarge(usize),
     /// The checkpoint's network cannot be read.
     #[error(transparent)]
     Content(#[from] epersist_checkpoint::ContentError),
@@ -228,12 +232,6 @@ pub fn quantize(
     let mut layers = Vec::with_capacity(n_layers);
     let mut frac_in = input_frac;
     for (k, l) in actor.layers.iter().enumerate() {
-        if format == QFormat::Q7 && l.d_in > 512 {
-            return Err(QuantizeError::TooWide {
-                layer: k,
-                d_in: l.d_in,
-            });
-        }
         if let Some(i) = l.weight.iter().chain(&l.bias).position(|v| !v.is_finite()) {
             return Err(QuantizeError::NonFinite(format!("layer {k} parameter {i}")));
         }
@@ -241,12 +239,6 @@ pub fn quantize(
             .weight
             .iter()
             .fold(0.0f64, |m, v| m.max(f64::from(v.abs())));
-        let w_frac = exponent_for(w_max, format.max_weight()).clamp(-8, 30);
-        let acc_frac = (frac_in + w_frac).clamp(0, 62);
-        let b_max = l.bias.iter().fold(0.0f64, |m, v| m.max(f64::from(v.abs())));
-        let bias_frac = acc_frac
-            .min(exponent_for(b_max, f64::from(i32::MAX) / 2.0))
-            .max(0);
         let last = k + 1 == n_layers;
         let activation = if !last && actor.activation == Activation::Tanh {
             QActivation::Tanh
@@ -258,35 +250,49 @@ pub fn quantize(
                 QActivation::Relu { out_frac }
             }
         };
-        let ws = 2f64.powi(w_frac);
-        let mut weights = Vec::with_capacity(l.d_in * l.d_out);
-        for o in 0..l.d_out {
-            for i in 0..l.d_in {
-                let q = (f64::from(l.weight[i * l.d_out + o]) * ws).round();
-                weights.push(q.clamp(-format.max_weight(), format.max_weight()) as i16);
+        // The finest weight scale whose rows all fit the accumulator bound.
+        let mut w_frac = exponent_for(w_max, format.max_weight()).clamp(-8, 30);
+        let (weights, bias, acc_frac) = loop {
+            let acc_frac = frac_in + w_frac;
+            if acc_frac < 0 {
+                return Err(QuantizeError::TooLarge(k));
+            }
+            let (weights, bias) = quantize_layer(l, w_frac, acc_frac, format);
+            if fits_accumulator(&weights, &bias, l.d_in) {
+                break (weights, bias, acc_frac);
+            }
+            w_frac -= 1;
+        };
+        let mut laid = vec![0i16; weights.len()];
+        for r in 0..l.d_out {
+            for c in 0..l.d_in {
+                laid[weight_index(l.d_in, l.d_out, r, c)] = weights[r * l.d_in + c];
             }
         }
-        let bs = 2f64.powi(bias_frac);
-        let bias = l
-            .bias
-            .iter()
-            .map(|b| {
-                (f64::from(*b) * bs)
-                    .round()
-                    .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
-            })
-            .collect();
         layers.push(QLayerData {
             d_in: l.d_in,
             d_out: l.d_out,
-            weights,
+            weights: laid,
             bias,
-            bias_frac: bias_frac as u8,
             acc_frac: acc_frac as u8,
             activation,
         });
         frac_in = i32::from(activation.out_frac());
     }
+    let inputs = mean
+        .iter()
+        .zip(&inv_std)
+        .map(|(m, s)| input_conversion(f64::from(*m), f64::from(*s), f64::from(clip), input_frac))
+        .collect();
+    let input_clip = (f64::from(clip) * 2f64.powi(input_frac))
+        .round()
+        .min(32767.0) as i16;
+    let out_frac = i32::from(layers[n_layers - 1].activation.out_frac());
+    let at_out = |a: f32| {
+        (f64::from(a) * 2f64.powi(out_frac))
+            .round()
+            .clamp(-32768.0, 32767.0) as i16
+    };
     Ok(Quantized {
         format,
         layers,
@@ -294,9 +300,79 @@ pub fn quantize(
         obs_mean: mean,
         obs_inv_std: inv_std,
         obs_clip: clip,
+        inputs,
+        input_clip,
         action_low: low,
         action_high: high,
+        action_q: (at_out(low), at_out(high)),
     })
+}
+
+/// A layer's weights (row-major, `[d_out][d_in]`) at `w_frac` and biases at `acc_frac`,
+/// rounded and saturated to the format and to `i32`.
+fn quantize_layer(
+    l: &epersist_checkpoint::mlp::Dense,
+    w_frac: i32,
+    acc_frac: i32,
+    format: QFormat,
+) -> (Vec<i16>, Vec<i32>) {
+    let ws = 2f64.powi(w_frac);
+    let mut weights = Vec::with_capacity(l.d_in * l.d_out);
+    for o in 0..l.d_out {
+        for i in 0..l.d_in {
+            let q = (f64::from(l.weight[i * l.d_out + o]) * ws).round();
+            weights.push(q.clamp(-format.max_weight(), format.max_weight()) as i16);
+        }
+    }
+    let bs = 2f64.powi(acc_frac);
+    let bias = l
+        .bias
+        .iter()
+        .map(|b| {
+            (f64::from(*b) * bs)
+                .round()
+                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+        })
+        .collect();
+    (weights, bias)
+}
+
+/// Whether every row's worst case `|b| + 2^15·Σ|w|` fits `i32` (what the kernel's
+/// `validate` checks).
+fn fits_accumulator(weights: &[i16], bias: &[i32], d_in: usize) -> bool {
+    weights.chunks(d_in.max(1)).zip(bias).all(|(row, b)| {
+        let w: i64 = row.iter().map(|w| i64::from(*w).abs()).sum();
+        i64::from(*b).abs() + (1 << 15) * w <= i64::from(i32::MAX)
+    })
+}
+
+/// The integer conversion of one observation with normaliser `mean`, `inv_std` and `clip`
+/// (standard deviations) into an input with `input_frac` bits: the raw value is read at the
+/// finest scale at which twice its unclipped range (`|mean| + clip/inv_std`) fits `i32`, so a
+/// value that saturates there is clipped anyway; `scale` gets 31 bits.
+fn input_conversion(mean: f64, inv_std: f64, clip: f64, input_frac: i32) -> QInput {
+    let range = if inv_std > 0.0 {
+        mean.abs() + clip.min(1e30) / inv_std
+    } else {
+        mean.abs() + 1.0
+    };
+    let frac = exponent_for(2.0 * range, f64::from(i32::MAX)).clamp(-100, 100);
+    let unit = inv_std * 2f64.powi(input_frac - frac);
+    let shift = if unit > 0.0 {
+        exponent_for(unit, f64::from(i32::MAX)).clamp(0, 62)
+    } else {
+        0
+    };
+    let scale = (unit * 2f64.powi(shift))
+        .round()
+        .clamp(0.0, f64::from(i32::MAX)) as i32;
+    let offset = (mean * inv_std * 2f64.powi(shift + input_frac)).round() as i64;
+    QInput {
+        frac: frac as i8,
+        scale,
+        offset,
+        shift: shift as u8,
+    }
 }
 
 /// Owned weight storage in the kernel's types.
@@ -328,7 +404,6 @@ impl Quantized {
                     Store::Q15(w) => QWeights::Q15(w),
                 },
                 bias: &l.bias,
-                bias_frac: l.bias_frac,
                 acc_frac: l.acc_frac,
                 activation: l.activation,
             })
@@ -338,11 +413,9 @@ impl Quantized {
                 layers: &layers,
                 input_frac: self.input_frac,
             },
-            obs_mean: &self.obs_mean,
-            obs_inv_std: &self.obs_inv_std,
-            obs_clip: self.obs_clip,
-            action_low: self.action_low,
-            action_high: self.action_high,
+            inputs: &self.inputs,
+            input_clip: self.input_clip,
+            action: self.action_q,
         };
         f(&p)
     }
@@ -352,12 +425,12 @@ impl Quantized {
         self.layers.iter().map(|l| l.d_in * l.d_out).sum()
     }
 
-    /// Flash bytes of the policy data: weights, biases, normaliser and the tanh table.
+    /// Flash bytes of the policy data: weights, biases, input conversions and the tanh table.
     pub fn flash_bytes(&self) -> usize {
         let w: usize =
             self.layers.iter().map(|l| l.weights.len()).sum::<usize>() * self.format.weight_bytes();
         let b: usize = self.layers.iter().map(|l| l.bias.len() * 4).sum();
-        let norm = self.obs_mean.len() * 8;
+        let norm = self.inputs.len() * core::mem::size_of::<QInput>();
         w + b + norm + 257 * 2
     }
 
@@ -440,20 +513,15 @@ impl Quantized {
                 .collect::<Vec<_>>()
                 .join(", ")
         };
-        let _ = writeln!(
-            s,
-            "\nstatic OBS_MEAN: [f32; {}] = [{}];",
-            self.obs_mean.len(),
-            floats(&self.obs_mean)
-        );
-        let _ = writeln!(
-            s,
-            "static OBS_INV_STD: [f32; {}] = [{}];",
-            self.obs_inv_std.len(),
-            floats(&self.obs_inv_std)
-        );
         // Data only: the kernel's types live in the firmware's `q_policy!`.
-        let _ = writeln!(s, "\nepersist_firmware::q_policy! {{");
+        let _ = writeln!(
+            s,
+            "\n// The training normaliser the inputs encode (clip ±{:?} std):",
+            self.obs_clip
+        );
+        let _ = writeln!(s, "// mean    [{}]", floats(&self.obs_mean));
+        let _ = writeln!(s, "// inv_std [{}]", floats(&self.obs_inv_std));
+        let _ = writeln!(s, "epersist_firmware::q_policy! {{");
         let _ = writeln!(
             s,
             "    format: {},",
@@ -472,19 +540,22 @@ impl Quantized {
             };
             let _ = writeln!(
                 s,
-                "        ({}, {}, W{k}, B{k}, {}, {}, {act}),",
-                l.d_in, l.d_out, l.bias_frac, l.acc_frac
+                "        ({}, {}, W{k}, B{k}, {}, {act}),",
+                l.d_in, l.d_out, l.acc_frac
             );
         }
         let _ = writeln!(s, "    ],");
-        let _ = writeln!(s, "    obs_mean: OBS_MEAN,");
-        let _ = writeln!(s, "    obs_inv_std: OBS_INV_STD,");
-        let _ = writeln!(s, "    obs_clip: {:?},", self.obs_clip);
-        let _ = writeln!(
-            s,
-            "    action: ({:?}, {:?}),",
-            self.action_low, self.action_high
-        );
+        let _ = writeln!(s, "    inputs: [");
+        for c in &self.inputs {
+            let _ = writeln!(
+                s,
+                "        ({}, {}, {}, {}),",
+                c.frac, c.scale, c.offset, c.shift
+            );
+        }
+        let _ = writeln!(s, "    ],");
+        let _ = writeln!(s, "    input_clip: {},", self.input_clip);
+        let _ = writeln!(s, "    action: ({}, {}),", self.action_q.0, self.action_q.1);
         let _ = writeln!(s, "}}");
         s
     }
@@ -601,4 +672,59 @@ pub fn firmware_source(
         &format!("checkpoint with FNV-1a-64 {content_hash:016x}; ranges from {calibration}"),
         &extra,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_integer_input_conversion_is_the_normaliser_to_one_lsb() {
+        // (mean, inv_std, clip): the robot's scales, a large offset, a tiny and a huge spread.
+        let cases = [
+            (-0.0005, 17.27, 10.0),
+            (0.037, 5.30, 10.0),
+            (250.0, 0.01, 5.0),
+            (-3.0, 1e4, 10.0),
+            (0.0, 1e-4, 3.0),
+        ];
+        for (mean, inv_std, clip) in cases {
+            for input_frac in [8, 11, 12] {
+                let c = input_conversion(mean, inv_std, clip, input_frac);
+                let clip_q = (clip * 2f64.powi(input_frac)).round().min(32767.0) as i16;
+                let span = clip / inv_std * 1.5;
+                for k in -400..=400 {
+                    let x = (mean + span * f64::from(k) / 400.0) as f32;
+                    let want = ((f64::from(x) - mean) * inv_std * 2f64.powi(input_frac))
+                        .clamp(-f64::from(clip_q), f64::from(clip_q));
+                    let got = f64::from(c.convert(x, clip_q));
+                    assert!(
+                        (got - want).abs() <= 0.5 + 1e-9,
+                        "{mean} {inv_std} {clip} at {x}: {got} vs {want}"
+                    );
+                }
+                assert_eq!(c.convert(f32::NAN, clip_q), 0);
+                assert_eq!(c.convert(f32::MAX, clip_q), clip_q);
+                assert_eq!(c.convert(f32::MIN, clip_q), -clip_q);
+            }
+        }
+    }
+
+    #[test]
+    fn a_q15_layer_gives_up_bits_until_its_rows_fit_the_accumulator() {
+        // 32 weights near 1.0: at the finest scale (2^15) a row sums to 2^20, 2^35 with inputs.
+        let l = epersist_checkpoint::mlp::Dense {
+            d_in: 32,
+            d_out: 2,
+            weight: (0..64)
+                .map(|k| if k % 3 == 0 { -0.9 } else { 0.95 })
+                .collect(),
+            bias: vec![0.5, -0.25],
+        };
+        let fine = exponent_for(0.95, QFormat::Q15.max_weight());
+        let (w, b) = quantize_layer(&l, fine, 12 + fine, QFormat::Q15);
+        assert!(!fits_accumulator(&w, &b, 32));
+        let (w, b) = quantize_layer(&l, fine - 5, 12 + fine - 5, QFormat::Q15);
+        assert!(fits_accumulator(&w, &b, 32));
+    }
 }

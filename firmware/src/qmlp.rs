@@ -3,8 +3,10 @@
 //!
 //! Number format: every tensor is an integer with a power-of-two scale, `value = q · 2^-frac`
 //! (the CMSIS-NN q7/q15 and ESP-DL approach), so requantising between layers is a rounding
-//! shift. Activations are `i16`; weights `i8` (q7) or `i16` (q15); accumulators `i32` for q7
-//! (|x·w| < 2^22, so 2^9 terms fit) and `i64` for q15. Rounding is round-half-up
+//! shift. Activations are `i16`; weights `i8` (q7) or `i16` (q15); accumulators `i32` in both:
+//! [`QMlp::validate`] refuses a row whose worst case `|b| + 2^15·Σ|w|` does not fit, so the
+//! kernel never needs 64-bit arithmetic (five instructions per add on RV32); the exporter picks
+//! the weight scale that fits (q15 gives up a few of its bits on wide layers). Rounding is round-half-up
 //! (`(acc + 2^(s-1)) >> s`), and every narrowing saturates. tanh is a 257-entry table over
 //! [0, 8] in Q15 with linear interpolation (odd symmetry for negative inputs): its error is below
 //! 1.25e-4 (≈ 4 LSB of Q15: h²/8·max|tanh''| = 9.4e-5 from interpolation plus rounding), see
@@ -70,24 +72,49 @@ pub fn tanh_q(x: i32) -> i16 {
     if neg { -v as i16 } else { v as i16 }
 }
 
-/// Rounding arithmetic shift by `s` (left for negative `s`), saturated to `i16`.
-#[inline]
-pub fn requantize(acc: i64, s: i32) -> i16 {
-    let v = if s > 0 {
-        (acc + (1i64 << (s - 1))) >> s
+/// Output rows the kernel computes together: each input is loaded once per block of four rows,
+/// so a MAC costs a weight load, a multiply and an add (RV32IMC has no SIMD and no
+/// multiply-accumulate). The exporter lays the weights out for it ([`weight_index`]).
+pub const BLOCK: usize = 4;
+
+/// Where weight `(row, col)` of a `d_out × d_in` layer lies in the kernel's layout: the rows in
+/// blocks of [`BLOCK`], each block interleaved by input (`w[r][c], w[r+1][c], …, w[r][c+1]`),
+/// then the last `d_out mod BLOCK` rows one after another.
+pub const fn weight_index(d_in: usize, d_out: usize, row: usize, col: usize) -> usize {
+    let full = d_out / BLOCK * BLOCK;
+    if row < full {
+        (row / BLOCK) * BLOCK * d_in + col * BLOCK + row % BLOCK
     } else {
-        acc << (-s)
-    };
-    v.clamp(i64::from(i16::MIN), i64::from(i16::MAX)) as i16
+        full * d_in + (row - full) * d_in + col
+    }
 }
 
-/// A layer's weights, stored `[d_out][d_in]` (each output's inputs contiguous).
+/// The largest magnitude of an `i16` input: the accumulator bound [`QMlp::validate`] checks.
+const X_MAX: i64 = 1 << 15;
+
+/// A layer's weights in the kernel's layout ([`weight_index`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum QWeights<'a> {
-    /// 8-bit weights, i32 accumulation.
+    /// 8-bit weights.
     Q7(&'a [i8]),
-    /// 16-bit weights, i64 accumulation.
+    /// 16-bit weights.
     Q15(&'a [i16]),
+}
+
+impl QWeights<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Self::Q7(w) => w.len(),
+            Self::Q15(w) => w.len(),
+        }
+    }
+
+    fn abs(&self, k: usize) -> i64 {
+        match self {
+            Self::Q7(w) => i64::from(w[k]).abs(),
+            Self::Q15(w) => i64::from(w[k]).abs(),
+        }
+    }
 }
 
 /// What follows a layer's accumulation.
@@ -124,12 +151,10 @@ pub struct QLayer<'a> {
     pub d_in: usize,
     /// Output width.
     pub d_out: usize,
-    /// Weights, `d_out × d_in`.
+    /// Weights, `d_out × d_in` in the kernel's layout.
     pub weights: QWeights<'a>,
-    /// Biases, one per output, with `bias_frac` fractional bits.
+    /// Biases, one per output, at the accumulator's scale.
     pub bias: &'a [i32],
-    /// Fractional bits of the biases.
-    pub bias_frac: u8,
     /// Fractional bits of the accumulator: the input's plus the weights'.
     pub acc_frac: u8,
     /// The activation and the output format.
@@ -139,9 +164,14 @@ pub struct QLayer<'a> {
 /// Why a fixed-point network cannot run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QError {
-    /// A layer's weight or bias count does not match its shape, layers do not chain, or a q15
-    /// weight is −32768 (the kernel sums pairs of products in i32, which needs |w| ≤ 32767).
+    /// A layer's weight or bias count does not match its shape, a layer is empty, or layers do
+    /// not chain.
     Shape {
+        /// The layer.
+        layer: usize,
+    },
+    /// A row's worst case (`|bias| + 2^15·Σ|w|`) does not fit the `i32` accumulator.
+    Overflow {
         /// The layer.
         layer: usize,
     },
@@ -149,106 +179,155 @@ pub enum QError {
     Buffer,
 }
 
+/// Weight types the kernel multiplies with.
+trait Weight: Copy {
+    fn widen(self) -> i32;
+}
+
+impl Weight for i8 {
+    #[inline(always)]
+    fn widen(self) -> i32 {
+        i32::from(self)
+    }
+}
+
+impl Weight for i16 {
+    #[inline(always)]
+    fn widen(self) -> i32 {
+        i32::from(self)
+    }
+}
+
 impl<'a> QLayer<'a> {
     fn check(&self, layer: usize) -> Result<(), QError> {
-        let n = match self.weights {
-            QWeights::Q7(w) => w.len(),
-            QWeights::Q15(w) => {
-                if w.contains(&i16::MIN) {
-                    return Err(QError::Shape { layer });
-                }
-                w.len()
-            }
-        };
-        if n != self.d_in * self.d_out
+        if self.d_in == 0
+            || self.d_out == 0
+            || self.weights.len() != self.d_in * self.d_out
             || self.bias.len() != self.d_out
-            || self.bias_frac > self.acc_frac + 32
         {
             return Err(QError::Shape { layer });
+        }
+        // Every partial sum is bounded by the row's worst case, so i32 arithmetic is exact.
+        for (row, b) in self.bias.iter().enumerate() {
+            let w: i64 = (0..self.d_in)
+                .map(|c| {
+                    self.weights
+                        .abs(weight_index(self.d_in, self.d_out, row, c))
+                })
+                .sum();
+            if i64::from(*b).abs() + X_MAX * w > i64::from(i32::MAX) {
+                return Err(QError::Overflow { layer });
+            }
         }
         Ok(())
     }
 
-    /// `out = act(W·x + b)` for one input vector.
-    pub fn forward(&self, x: &[i16], out: &mut [i16]) {
-        let n = self.d_out.min(out.len());
-        let out = &mut out[..n];
-        let x = &x[..self.d_in.min(x.len())];
-        let bias_shift = i32::from(self.acc_frac) - i32::from(self.bias_frac);
-        let bias = |b: &i32| {
-            let b = i64::from(*b);
-            if bias_shift >= 0 {
-                b << bias_shift
-            } else {
-                b >> (-bias_shift)
-            }
+    /// `out = act(W·x + b)` for one input vector (`x` of `d_in` values, `out` of `d_out`).
+    pub fn forward(&self, x: &[i16], out: &mut [i16]) -> Result<(), QError> {
+        let (Some(x), Some(out)) = (x.get(..self.d_in), out.get_mut(..self.d_out)) else {
+            return Err(QError::Buffer);
         };
+        let acc = i32::from(self.acc_frac);
+        // The activation is chosen once per layer, not per output.
+        match self.activation {
+            QActivation::Tanh => {
+                let s = acc - TANH_ARG_FRAC as i32;
+                self.rows(x, out, |a| tanh_q(round_shift32(a, s)));
+            }
+            QActivation::Relu { out_frac } => {
+                let s = acc - i32::from(out_frac);
+                self.rows(x, out, |a| saturate16(round_shift32(a.max(0), s)));
+            }
+            QActivation::Linear { out_frac } => {
+                let s = acc - i32::from(out_frac);
+                self.rows(x, out, |a| saturate16(round_shift32(a, s)));
+            }
+        }
+        Ok(())
+    }
+
+    #[inline(always)]
+    fn rows(&self, x: &[i16], out: &mut [i16], finish: impl Fn(i32) -> i16) {
         match self.weights {
-            // All-i32 path: |Σx·w| ≤ 2^22·256 = 2^30 fits, and a bias that would overflow the
-            // sum takes the i64 path; on RV32 this avoids 64-bit shifts and adds per output.
-            QWeights::Q7(w) if bias_shift == 0 && self.d_in <= 256 => {
-                for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
-                    let dot = dot_q7(x, row);
-                    *y = match dot.checked_add(*b) {
-                        Some(acc) => self.finish32(acc),
-                        None => self.finish(i64::from(dot) + i64::from(*b)),
-                    };
-                }
-            }
-            QWeights::Q7(w) => {
-                for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
-                    *y = self.finish(i64::from(dot_q7(x, row)) + bias(b));
-                }
-            }
-            QWeights::Q15(w) => {
-                for ((y, row), b) in out.iter_mut().zip(w.chunks_exact(self.d_in)).zip(self.bias) {
-                    *y = self.finish(dot_q15(x, row) + bias(b));
-                }
-            }
-        }
-    }
-
-    /// [`Self::finish`] for an i32 accumulator, bit for bit (tested), without 64-bit arithmetic.
-    #[inline(always)]
-    fn finish32(&self, acc: i32) -> i16 {
-        let shift_out = i32::from(self.acc_frac) - i32::from(self.activation.out_frac());
-        match self.activation {
-            QActivation::Tanh => {
-                let s = i32::from(self.acc_frac) - TANH_ARG_FRAC as i32;
-                tanh_q(round_shift32(acc, s))
-            }
-            QActivation::Relu { .. } => saturate16(round_shift32(acc.max(0), shift_out)),
-            QActivation::Linear { .. } => saturate16(round_shift32(acc, shift_out)),
-        }
-    }
-
-    /// The activation and requantisation of one accumulator.
-    #[inline(always)]
-    fn finish(&self, acc: i64) -> i16 {
-        let shift_out = i32::from(self.acc_frac) - i32::from(self.activation.out_frac());
-        match self.activation {
-            QActivation::Tanh => {
-                let s = i32::from(self.acc_frac) - TANH_ARG_FRAC as i32;
-                let arg = if s > 0 {
-                    (acc + (1i64 << (s - 1))) >> s
-                } else {
-                    acc << (-s)
-                };
-                tanh_q(arg.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32)
-            }
-            QActivation::Relu { .. } => requantize(acc.max(0), shift_out),
-            QActivation::Linear { .. } => requantize(acc, shift_out),
+            QWeights::Q7(w) => rows(x, w, self.bias, out, finish),
+            QWeights::Q15(w) => rows(x, w, self.bias, out, finish),
         }
     }
 }
 
+/// Every output of one layer: the blocks of [`BLOCK`] rows, then the remaining rows.
+#[inline(always)]
+fn rows<W: Weight>(x: &[i16], w: &[W], bias: &[i32], out: &mut [i16], finish: impl Fn(i32) -> i16) {
+    let d_in = x.len();
+    if d_in == 0 {
+        return;
+    }
+    let full = out.len() / BLOCK * BLOCK;
+    let (wb, wr) = w.split_at((full * d_in).min(w.len()));
+    let (ob, or) = out.split_at_mut(full);
+    let (bb, br) = bias.split_at(full.min(bias.len()));
+    for ((blk, y), b) in wb
+        .chunks_exact(BLOCK * d_in)
+        .zip(ob.as_chunks_mut::<BLOCK>().0)
+        .zip(bb.as_chunks::<BLOCK>().0)
+    {
+        for (y, a) in y.iter_mut().zip(block(x, blk, *b)) {
+            *y = finish(a);
+        }
+    }
+    for ((row, y), b) in wr.chunks_exact(d_in).zip(or).zip(br) {
+        *y = finish(b.wrapping_add(dot(x, row)));
+    }
+}
+
+/// `acc[k] + Σ_c x[c]·w[c·BLOCK + k]` for one block of rows, two inputs per step. The sums
+/// cannot overflow on a validated layer; wrapping keeps an unvalidated one from panicking.
+#[inline(always)]
+fn block<W: Weight>(x: &[i16], w: &[W], mut acc: [i32; BLOCK]) -> [i32; BLOCK] {
+    let (xc, xt) = x.as_chunks::<2>();
+    let (wc, wt) = w.as_chunks::<{ 2 * BLOCK }>();
+    for (xs, ws) in xc.iter().zip(wc) {
+        let (x0, x1) = (i32::from(xs[0]), i32::from(xs[1]));
+        for (k, a) in acc.iter_mut().enumerate() {
+            *a = a
+                .wrapping_add(x0.wrapping_mul(ws[k].widen()))
+                .wrapping_add(x1.wrapping_mul(ws[BLOCK + k].widen()));
+        }
+    }
+    for (xs, ws) in xt.iter().zip(wt.as_chunks::<BLOCK>().0) {
+        let x0 = i32::from(*xs);
+        for (k, a) in acc.iter_mut().enumerate() {
+            *a = a.wrapping_add(x0.wrapping_mul(ws[k].widen()));
+        }
+    }
+    acc
+}
+
+/// `Σ x·w` for one row stored on its own, unrolled by four (LLVM does not unroll it for RV32).
+#[inline(always)]
+fn dot<W: Weight>(x: &[i16], w: &[W]) -> i32 {
+    let (xc, xr) = x.as_chunks::<4>();
+    let (wc, wr) = w.as_chunks::<4>();
+    let mut s = 0i32;
+    for (a, b) in xc.iter().zip(wc) {
+        let p = (0..4).fold(0i32, |p, k| {
+            p.wrapping_add(i32::from(a[k]).wrapping_mul(b[k].widen()))
+        });
+        s = s.wrapping_add(p);
+    }
+    for (a, b) in xr.iter().zip(wr) {
+        s = s.wrapping_add(i32::from(*a).wrapping_mul(b.widen()));
+    }
+    s
+}
+
 /// `round(acc / 2^s)` half up (a saturating left shift for `s ≤ 0`), without overflow:
-/// `((acc >> (s−1)) + 1) >> 1` equals `(acc + 2^(s−1)) >> s` for every `acc`.
+/// `(acc >> s) + bit s−1 of acc` equals `(acc + 2^(s−1)) >> s` for every `acc`.
 #[inline(always)]
 fn round_shift32(acc: i32, s: i32) -> i32 {
     if s > 0 {
         let s = s.min(32) as u32;
-        ((acc >> (s - 1)) + 1) >> 1
+        (acc >> (s - 1) >> 1) + ((acc >> (s - 1)) & 1)
     } else {
         let l = (-s).min(31) as u32;
         let v = i64::from(acc) << l;
@@ -256,48 +335,20 @@ fn round_shift32(acc: i32, s: i32) -> i32 {
     }
 }
 
+/// [`round_shift32`] for `i64`.
+#[inline(always)]
+fn round_shift64(v: i64, s: u32) -> i64 {
+    if s == 0 {
+        v
+    } else {
+        let s = s.min(64);
+        (v >> (s - 1) >> 1) + ((v >> (s - 1)) & 1)
+    }
+}
+
 #[inline(always)]
 fn saturate16(v: i32) -> i16 {
     v.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16
-}
-
-/// `Σ x·w` with i32 accumulation: |x·w| ≤ 2^22 and at most 2^9 terms, so it cannot overflow.
-/// Unrolled by four by hand: RV32 cores (the ESP32-C3) have no SIMD and LLVM does not unroll
-/// this loop for them, so the loop overhead per MAC drops from 3 instructions to under 1.
-#[inline(always)]
-fn dot_q7(x: &[i16], w: &[i8]) -> i32 {
-    let (xc, xr) = x.as_chunks::<4>();
-    let (wc, wr) = w.as_chunks::<4>();
-    let mut s = 0i32;
-    for (a, b) in xc.iter().zip(wc) {
-        s += i32::from(a[0]) * i32::from(b[0])
-            + i32::from(a[1]) * i32::from(b[1])
-            + i32::from(a[2]) * i32::from(b[2])
-            + i32::from(a[3]) * i32::from(b[3]);
-    }
-    for (a, b) in xr.iter().zip(wr) {
-        s += i32::from(*a) * i32::from(*b);
-    }
-    s
-}
-
-/// `Σ x·w` with i64 accumulation. Each i16·i16 product is below 2^30 in magnitude because
-/// [`QMlp::validate`] refuses a q15 weight of −32768, so two products are summed in i32 before
-/// the (on RV32, five-instruction) 64-bit add.
-#[inline(always)]
-fn dot_q15(x: &[i16], w: &[i16]) -> i64 {
-    let (xc, xr) = x.as_chunks::<4>();
-    let (wc, wr) = w.as_chunks::<4>();
-    let mut s = 0i64;
-    for (a, b) in xc.iter().zip(wc) {
-        let p0 = i32::from(a[0]) * i32::from(b[0]) + i32::from(a[1]) * i32::from(b[1]);
-        let p1 = i32::from(a[2]) * i32::from(b[2]) + i32::from(a[3]) * i32::from(b[3]);
-        s += i64::from(p0) + i64::from(p1);
-    }
-    for (a, b) in xr.iter().zip(wr) {
-        s += i64::from(i32::from(*a) * i32::from(*b));
-    }
-    s
 }
 
 /// A fixed-point MLP over borrowed layers.
@@ -310,7 +361,7 @@ pub struct QMlp<'a> {
 }
 
 impl<'a> QMlp<'a> {
-    /// Checks shapes and chaining; run once at start-up.
+    /// Checks shapes, chaining and the accumulator bound; run once at start-up.
     pub fn validate(&self) -> Result<(), QError> {
         for (k, l) in self.layers.iter().enumerate() {
             l.check(k)?;
@@ -358,7 +409,7 @@ impl<'a> QMlp<'a> {
         a[..self.layers[0].d_in].copy_from_slice(&input[..self.layers[0].d_in]);
         let (mut src, mut dst) = (a, &mut b[..w]);
         for l in self.layers {
-            l.forward(&src[..l.d_in], &mut dst[..l.d_out]);
+            l.forward(src, dst)?;
             core::mem::swap(&mut src, &mut dst);
         }
         out[..last.d_out].copy_from_slice(&src[..last.d_out]);
@@ -366,83 +417,148 @@ impl<'a> QMlp<'a> {
     }
 }
 
+/// How one observation becomes a network input, in integers only (no soft-float call on the
+/// chip): `q = round(x·2^frac)` read off the `f32`'s bits, then
+/// `z = round((q·scale − offset) / 2^shift)`, which is `(x − mean)·inv_std` at the network's
+/// input scale; the exporter picks `frac` so the unclipped range fits `i32` with a 2× margin
+/// and `scale` with 31 bits, finer than the `f32` arithmetic it replaces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QInput {
+    /// Fractional bits the raw value is read at (negative for huge ranges).
+    pub frac: i8,
+    /// The normaliser's `inv_std`, scaled by `2^(shift + input_frac − frac)`.
+    pub scale: i32,
+    /// The normaliser's `mean·inv_std`, scaled by `2^(shift + input_frac)`.
+    pub offset: i64,
+    /// The final rounding shift.
+    pub shift: u8,
+}
+
+impl QInput {
+    /// The network input for `x`: the normalised value, clipped to `±clip`; 0 (the mean) for NaN.
+    #[inline]
+    pub fn convert(&self, x: f32, clip: i16) -> i16 {
+        let Some(q) = to_fixed(x, i32::from(self.frac)) else {
+            return 0;
+        };
+        let z = round_shift64(
+            i64::from(q) * i64::from(self.scale) - self.offset,
+            u32::from(self.shift),
+        );
+        let c = i64::from(clip);
+        z.clamp(-c, c) as i16
+    }
+}
+
+/// `round(x·2^frac)` (half away from zero), saturated to `±i32::MAX`, from the bits of `x`;
+/// `None` for NaN.
+#[inline]
+pub fn to_fixed(x: f32, frac: i32) -> Option<i32> {
+    let bits = x.to_bits();
+    let biased = ((bits >> 23) & 0xff) as i32;
+    let m = bits & 0x7f_ffff;
+    if biased == 0xff && m != 0 {
+        return None;
+    }
+    // |x| = mant·2^(e − 150), subnormals without the implicit bit; infinity saturates below.
+    let (mant, e) = if biased == 0 {
+        (m, 1)
+    } else {
+        (m | 0x80_0000, biased)
+    };
+    let sh = e - 150 + frac;
+    let mag = if biased == 0xff {
+        i32::MAX as u32
+    } else if sh >= 0 {
+        if sh >= 31 || mant > (i32::MAX as u32) >> sh {
+            if mant == 0 { 0 } else { i32::MAX as u32 }
+        } else {
+            mant << sh
+        }
+    } else {
+        let r = (-sh) as u32;
+        if r > 31 {
+            0
+        } else {
+            (mant + (1 << (r - 1))) >> r
+        }
+    };
+    let mag = mag as i32;
+    Some(if bits >> 31 == 1 { -mag } else { mag })
+}
+
+/// `v·2^−frac` as `f32`, exactly (an `i16` has 16 significant bits), built from its bits.
+#[inline]
+pub fn from_fixed(v: i16, frac: u8) -> f32 {
+    if v == 0 {
+        return 0.0;
+    }
+    let sign = if v < 0 { 1u32 << 31 } else { 0 };
+    let a = u32::from(v.unsigned_abs());
+    let top = 31 - a.leading_zeros(); // a ∈ [2^top, 2^(top+1))
+    let mant = (a << (23 - top)) & 0x7f_ffff;
+    let e = 127 + top as i32 - i32::from(frac);
+    if e <= 0 {
+        // Below f32's normal range (frac > 126): never produced by the exporter.
+        return 0.0;
+    }
+    f32::from_bits(sign | ((e as u32) << 23) | mant)
+}
+
 /// A policy for the chip: observation (f32, from the sensing pipeline) → normalise and
-/// quantise → fixed-point MLP → action in [−1, 1].
+/// quantise ([`QInput`]) → fixed-point MLP → action within its bounds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QPolicy<'a> {
     /// The network.
     pub mlp: QMlp<'a>,
-    /// Per-observation mean of the training normaliser (0 without one).
-    pub obs_mean: &'a [f32],
-    /// Per-observation `1/sqrt(var + ε)` (1 without a normaliser).
-    pub obs_inv_std: &'a [f32],
-    /// Normalised observations are clipped to ±this, as in training.
-    pub obs_clip: f32,
-    /// Action bounds (the Gaussian mean is clipped to them).
-    pub action_low: f32,
-    /// Upper action bound.
-    pub action_high: f32,
+    /// One conversion per observation.
+    pub inputs: &'a [QInput],
+    /// Normalised inputs are clipped to ±this (the training clip, at the input scale).
+    pub input_clip: i16,
+    /// Action bounds at the output layer's scale (the Gaussian mean is clipped to them).
+    pub action: (i16, i16),
 }
 
 impl<'a> QPolicy<'a> {
     /// Observation width.
     pub fn obs_dim(&self) -> usize {
-        self.obs_mean.len()
+        self.inputs.len()
     }
 
     /// The action for `obs`, using `input` (≥ obs_dim) and `scratch` (≥ 2·max_width) buffers.
-    /// Normalisation happens in the input conversion: one multiply per observation, exact
-    /// including the clip, and every input reaches the network at the same scale.
     pub fn act(&self, obs: &[f32], input: &mut [i16], scratch: &mut [i16]) -> Result<f32, QError> {
         let n = self.obs_dim();
-        if obs.len() < n || input.len() < n || self.obs_inv_std.len() != n {
+        let (Some(obs), Some(input)) = (obs.get(..n), input.get_mut(..n)) else {
             return Err(QError::Buffer);
-        }
-        let scale = (1u32 << self.mlp.input_frac) as f32;
-        for i in 0..n {
-            let z = (obs[i] - self.obs_mean[i]) * self.obs_inv_std[i];
-            // A NaN sample becomes the mean, not a wild action; max/min (not `clamp`) cannot
-            // panic whatever the clip holds.
-            let z = if z.is_nan() {
-                0.0
-            } else {
-                z.max(-self.obs_clip).min(self.obs_clip)
-            };
-            // Round half away from zero with a saturating cast: no libm call (soft float on RV32).
-            let v = z * scale;
-            let q = (if v >= 0.0 { v + 0.5 } else { v - 0.5 }) as i32;
-            input[i] = q.clamp(-32768, 32767) as i16;
+        };
+        for ((z, x), c) in input.iter_mut().zip(obs).zip(self.inputs) {
+            *z = c.convert(*x, self.input_clip);
         }
         let mut out = [0i16; 1];
-        self.mlp.forward(&input[..n], &mut out, scratch)?;
+        self.mlp.forward(input, &mut out, scratch)?;
         let frac = self.mlp.layers[self.mlp.layers.len() - 1]
             .activation
             .out_frac();
-        // 2^−frac built from its bits (exact): a multiply instead of a soft-float division.
-        let unit = f32::from_bits((127 - u32::from(frac)) << 23);
-        let a = f32::from(out[0]) * unit;
-        Ok(a.max(self.action_low).min(self.action_high))
+        let (lo, hi) = self.action;
+        Ok(from_fixed(out[0].max(lo).min(hi), frac))
     }
 }
 
 /// Declares `pub static POLICY` from an exported policy's data, so that files `epersist export`
 /// writes carry numbers and names of arrays only — the kernel's types and fields are spelled out
-/// here, once. The exporter writes the invocation; the arrays `W0`, `B0`, …, `OBS_MEAN` and
-/// `OBS_INV_STD` are its `static`s.
+/// here, once. The exporter writes the invocation; the arrays `W0`, `B0`, … are its `static`s,
+/// and each input is `(frac, scale, offset, shift)` ([`QInput`]).
 ///
 /// ```
 /// static W0: [i16; 2] = [16384, -16384];
 /// static B0: [i32; 1] = [0];
-/// static OBS_MEAN: [f32; 2] = [0.0, 0.0];
-/// static OBS_INV_STD: [f32; 2] = [1.0, 1.0];
 /// epersist_firmware::q_policy! {
 ///     format: Q15,
 ///     input_frac: 12,
-///     layers: [(2, 1, W0, B0, 26, 26, linear(12))],
-///     obs_mean: OBS_MEAN,
-///     obs_inv_std: OBS_INV_STD,
-///     obs_clip: 10.0,
-///     action: (-1.0, 1.0),
+///     layers: [(2, 1, W0, B0, 26, linear(12))],
+///     inputs: [(20, 1 << 30, 0, 38), (20, 1 << 30, 0, 38)],
+///     input_clip: 32767,
+///     action: (-4096, 4096),
 /// }
 /// assert_eq!(POLICY.obs_dim(), 2);
 /// ```
@@ -451,10 +567,9 @@ macro_rules! q_policy {
     (
         format: $format:ident,
         input_frac: $input_frac:expr,
-        layers: [$(($d_in:expr, $d_out:expr, $w:ident, $b:ident, $bias_frac:expr, $acc_frac:expr, $act:ident $(($out:expr))?)),+ $(,)?],
-        obs_mean: $mean:ident,
-        obs_inv_std: $inv_std:ident,
-        obs_clip: $clip:expr,
+        layers: [$(($d_in:expr, $d_out:expr, $w:ident, $b:ident, $acc_frac:expr, $act:ident $(($out:expr))?)),+ $(,)?],
+        inputs: [$(($frac:expr, $scale:expr, $offset:expr, $shift:expr)),+ $(,)?],
+        input_clip: $clip:expr,
         action: ($low:expr, $high:expr) $(,)?
     ) => {
         static LAYERS: [$crate::qmlp::QLayer<'static>; $crate::q_policy!(@count $($w)+)] = [$(
@@ -463,10 +578,12 @@ macro_rules! q_policy {
                 d_out: $d_out,
                 weights: $crate::qmlp::QWeights::$format(&$w),
                 bias: &$b,
-                bias_frac: $bias_frac,
                 acc_frac: $acc_frac,
                 activation: $crate::q_policy!(@act $act $($out)?),
             }
+        ),+];
+        static INPUTS: [$crate::qmlp::QInput; $crate::q_policy!(@count $($frac)+)] = [$(
+            $crate::qmlp::QInput { frac: $frac, scale: $scale, offset: $offset, shift: $shift }
         ),+];
         /// The exported policy.
         pub static POLICY: $crate::qmlp::QPolicy<'static> = $crate::qmlp::QPolicy {
@@ -474,15 +591,13 @@ macro_rules! q_policy {
                 layers: &LAYERS,
                 input_frac: $input_frac,
             },
-            obs_mean: &$mean,
-            obs_inv_std: &$inv_std,
-            obs_clip: $clip,
-            action_low: $low,
-            action_high: $high,
+            inputs: &INPUTS,
+            input_clip: $clip,
+            action: ($low, $high),
         };
     };
-    (@count $($x:ident)+) => { <[()]>::len(&[$($crate::q_policy!(@unit $x)),+]) };
-    (@unit $x:ident) => { () };
+    (@count $($x:tt)+) => { <[()]>::len(&[$($crate::q_policy!(@unit $x)),+]) };
+    (@unit $x:tt) => { () };
     (@act tanh) => { $crate::qmlp::QActivation::Tanh };
     (@act relu $out:expr) => { $crate::qmlp::QActivation::Relu { out_frac: $out } };
     (@act linear $out:expr) => { $crate::qmlp::QActivation::Linear { out_frac: $out } };
@@ -490,7 +605,23 @@ macro_rules! q_policy {
 
 #[cfg(test)]
 mod tests {
+    extern crate std;
     use super::*;
+    use std::{vec, vec::Vec};
+
+    /// xorshift64: a fixed pseudo-random stream for the property tests.
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn below(&mut self, n: u64) -> i64 {
+            (self.next() % n) as i64
+        }
+    }
 
     #[test]
     fn the_tanh_table_is_accurate_to_four_lsb() {
@@ -506,19 +637,24 @@ mod tests {
     }
 
     #[test]
-    fn requantize_rounds_and_saturates() {
-        assert_eq!(requantize(3, 1), 2); // 1.5 → 2
-        assert_eq!(requantize(-3, 1), -1); // −1.5 → −1 (half up)
-        assert_eq!(requantize(1 << 40, 1), i16::MAX);
-        assert_eq!(requantize(-(1 << 40), 1), i16::MIN);
-        assert_eq!(requantize(5, -2), 20);
+    fn rounding_shifts_round_half_up_and_saturate() {
+        assert_eq!(round_shift32(3, 1), 2); // 1.5 → 2
+        assert_eq!(round_shift32(-3, 1), -1); // −1.5 → −1 (half up)
+        assert_eq!(round_shift32(5, -2), 20);
+        assert_eq!(round_shift32(1 << 30, -4), i32::MAX);
+        assert_eq!(round_shift32(i32::MIN, 40), 0);
+        assert_eq!(round_shift64(-5, 1), -2);
+        assert_eq!(round_shift64(i64::MAX, 1), 1 << 62);
+        assert_eq!(round_shift32(i32::MAX, 1), 1 << 30);
+        assert_eq!(round_shift32(i32::MIN, 1), -(1 << 30));
+        assert_eq!(saturate16(70000), i16::MAX);
     }
 
     #[test]
     fn a_hand_built_network_computes_what_it_should() {
         // y = tanh(0.5·x0 − 0.25·x1 + 0.125), then z = 2·y (linear, Q12 out).
         static W0: [i8; 2] = [64, -32]; // Q7: 0.5, −0.25
-        static B0: [i32; 1] = [1 << 12]; // 0.125 at 15 bits
+        static B0: [i32; 1] = [1 << 12]; // 0.125 at the accumulator's 15 bits
         static W1: [i8; 1] = [64]; // 2.0 at 5 fractional bits
         static B1: [i32; 1] = [0];
         static LAYERS: [QLayer<'static>; 2] = [
@@ -527,7 +663,6 @@ mod tests {
                 d_out: 1,
                 weights: QWeights::Q7(&W0),
                 bias: &B0,
-                bias_frac: 15,
                 acc_frac: 8 + 7,
                 activation: QActivation::Tanh,
             },
@@ -536,7 +671,6 @@ mod tests {
                 d_out: 1,
                 weights: QWeights::Q7(&W1),
                 bias: &B1,
-                bias_frac: 20,
                 acc_frac: 15 + 5,
                 activation: QActivation::Linear { out_frac: 12 },
             },
@@ -564,74 +698,227 @@ mod tests {
         );
     }
 
-    #[test]
-    fn the_i32_path_equals_the_i64_path() {
-        // Every activation, output exponent and fraction, at the accumulator's edges and at
-        // 4,000 pseudo-random values (xorshift64, fixed seed).
-        let mut x = 0x9E37_79B9_7F4A_7C15u64;
-        let mut accs = [i32::MIN + 1, -1, 0, 1, i32::MAX - 1].to_vec();
-        for _ in 0..4000 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            accs.push((x as i32).max(i32::MIN + 1));
-        }
-        for kind in 0u8..3 {
-            for out in 0u8..16 {
-                let activation = match kind {
-                    0 => QActivation::Tanh,
-                    1 => QActivation::Relu { out_frac: out },
-                    _ => QActivation::Linear { out_frac: out },
+    /// The layer as arithmetic says it should be: row-major weights, i64 sums,
+    /// `(acc + 2^(s−1)) >> s`, saturation.
+    fn reference(l: &QLayer<'_>, w: &[i64], x: &[i16]) -> Vec<i16> {
+        (0..l.d_out)
+            .map(|r| {
+                let acc = i64::from(l.bias[r])
+                    + (0..l.d_in)
+                        .map(|c| w[r * l.d_in + c] * i64::from(x[c]))
+                        .sum::<i64>();
+                let shift = |s: i64| {
+                    if s > 0 {
+                        (acc + (1 << (s - 1))) >> s
+                    } else {
+                        acc << -s
+                    }
                 };
-                for frac in 0u8..31 {
-                    let l = QLayer {
-                        bias_frac: frac,
-                        acc_frac: frac,
-                        activation,
-                        ..layer(1, QWeights::Q7(&[0]), &[0])
-                    };
-                    for &acc in accs.iter().step_by(if kind == 0 { 1 } else { 7 }) {
-                        assert_eq!(
-                            l.finish32(acc),
-                            l.finish(i64::from(acc)),
-                            "{acc} {frac} {activation:?}"
-                        );
+                let acc_frac = i64::from(l.acc_frac);
+                match l.activation {
+                    QActivation::Tanh => tanh_q(shift(acc_frac - 12) as i32),
+                    QActivation::Relu { out_frac } => {
+                        let v = if acc > 0 {
+                            shift(acc_frac - i64::from(out_frac))
+                        } else {
+                            0
+                        };
+                        v.clamp(-32768, 32767) as i16
+                    }
+                    QActivation::Linear { out_frac } => {
+                        shift(acc_frac - i64::from(out_frac)).clamp(-32768, 32767) as i16
+                    }
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_blocked_kernel_computes_the_reference_layer() {
+        let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+        let widths = [1usize, 2, 3, 4, 5, 7, 8, 9, 32, 33];
+        for q15 in [false, true] {
+            for &d_in in &widths {
+                for &d_out in &widths {
+                    for trial in 0..3 {
+                        // Largest |w| that keeps every row within the accumulator bound.
+                        let cap = ((i64::from(i32::MAX) / 2) / (X_MAX * d_in as i64)).min(if q15 {
+                            32767
+                        } else {
+                            127
+                        });
+                        let rm: Vec<i64> = (0..d_in * d_out)
+                            .map(|_| rng.below(2 * cap as u64 + 1) - cap)
+                            .collect();
+                        let mut w7 = vec![0i8; d_in * d_out];
+                        let mut w15 = vec![0i16; d_in * d_out];
+                        for r in 0..d_out {
+                            for c in 0..d_in {
+                                let k = weight_index(d_in, d_out, r, c);
+                                w7[k] = rm[r * d_in + c] as i8;
+                                w15[k] = rm[r * d_in + c] as i16;
+                            }
+                        }
+                        let bias: Vec<i32> = (0..d_out)
+                            .map(|_| rng.below(1 << 24) as i32 - (1 << 23))
+                            .collect();
+                        let activation = match trial {
+                            0 => QActivation::Tanh,
+                            1 => QActivation::Relu { out_frac: 9 },
+                            _ => QActivation::Linear { out_frac: 13 },
+                        };
+                        let l = QLayer {
+                            d_in,
+                            d_out,
+                            weights: if q15 {
+                                QWeights::Q15(&w15)
+                            } else {
+                                QWeights::Q7(&w7)
+                            },
+                            bias: &bias,
+                            acc_frac: 11 + rng.below(16) as u8,
+                            activation,
+                        };
+                        l.check(0).unwrap();
+                        let x: Vec<i16> = (0..d_in)
+                            .map(|k| match k % 5 {
+                                0 => i16::MIN,
+                                1 => i16::MAX,
+                                _ => rng.next() as i16,
+                            })
+                            .collect();
+                        let mut out = vec![0i16; d_out];
+                        l.forward(&x, &mut out).unwrap();
+                        assert_eq!(out, reference(&l, &rm, &x), "{d_in}→{d_out} q15={q15}");
                     }
                 }
             }
         }
     }
 
-    /// A one-output layer with zero biases and a linear Q0 output.
-    fn layer<'a>(d_in: usize, weights: QWeights<'a>, bias: &'a [i32]) -> QLayer<'a> {
-        QLayer {
+    #[test]
+    fn a_layer_that_could_overflow_the_accumulator_is_refused() {
+        // 2^15·3·32767 > 2^31: the second row could overflow.
+        let w = [1i16, 1, 1, 32767, 32767, 32767];
+        let l = [QLayer {
+            d_in: 3,
+            d_out: 2,
+            weights: QWeights::Q15(&w),
+            bias: &[0, 0],
+            acc_frac: 0,
+            activation: QActivation::Linear { out_frac: 0 },
+        }];
+        let m = QMlp {
+            layers: &l,
+            input_frac: 0,
+        };
+        assert_eq!(m.validate(), Err(QError::Overflow { layer: 0 }));
+        // A bias near the limit with small weights overflows too.
+        let l = [QLayer {
+            bias: &[i32::MAX, 0],
+            weights: QWeights::Q15(&[1, 1, 1, 1, 1, 1]),
+            ..l[0]
+        }];
+        let m = QMlp { layers: &l, ..m };
+        assert_eq!(m.validate(), Err(QError::Overflow { layer: 0 }));
+    }
+
+    #[test]
+    fn mismatched_or_empty_shapes_are_refused() {
+        let one = |weights, bias, d_in| QLayer {
             d_in,
             d_out: 1,
             weights,
             bias,
-            bias_frac: 0,
             acc_frac: 0,
             activation: QActivation::Linear { out_frac: 0 },
+        };
+        for l in [
+            one(QWeights::Q7(&[1, 2, 3]), &[0], 2),
+            one(QWeights::Q7(&[]), &[0], 0),
+            one(QWeights::Q7(&[1, 2]), &[], 2),
+        ] {
+            let l = [l];
+            let m = QMlp {
+                layers: &l,
+                input_frac: 0,
+            };
+            assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
+        }
+        let m = QMlp {
+            layers: &[],
+            input_frac: 0,
+        };
+        assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
+    }
+
+    #[test]
+    fn to_fixed_rounds_the_f32_exactly() {
+        let mut rng = Rng(7);
+        let special = [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -2.5,
+            f32::MIN_POSITIVE,
+            1e-45,
+            -1e-45,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            3.0e9,
+        ];
+        for frac in -40..=70 {
+            for k in 0..600 {
+                let x = if k < special.len() {
+                    special[k]
+                } else {
+                    // Random bits: every exponent and mantissa, NaNs skipped.
+                    let v = f32::from_bits(rng.next() as u32);
+                    if v.is_nan() { continue } else { v }
+                };
+                let want = (f64::from(x) * 2f64.powi(frac))
+                    .round()
+                    .clamp(-f64::from(i32::MAX), f64::from(i32::MAX))
+                    as i32;
+                assert_eq!(to_fixed(x, frac), Some(want), "{x:e} at {frac}");
+            }
+        }
+        assert_eq!(to_fixed(f32::NAN, 10), None);
+        assert_eq!(to_fixed(-f32::NAN, 10), None);
+    }
+
+    #[test]
+    fn from_fixed_is_exact() {
+        for v in i16::MIN..=i16::MAX {
+            for frac in [0u8, 1, 7, 12, 15, 30] {
+                let want = f32::from(v) / 2f32.powi(i32::from(frac));
+                assert_eq!(from_fixed(v, frac).to_bits(), want.to_bits(), "{v} {frac}");
+            }
         }
     }
 
     #[test]
-    fn a_q15_weight_of_minus_32768_is_refused() {
-        let l = [layer(2, QWeights::Q15(&[i16::MIN, 1]), &[0])];
-        let m = QMlp {
-            layers: &l,
-            input_frac: 0,
+    fn an_input_is_normalised_clipped_and_nan_becomes_the_mean() {
+        // mean 0.25, inv_std 4, input Q12: read at frac 20, shift 30.
+        let (frac, shift, input_frac) = (20i32, 30u32, 12i32);
+        let c = QInput {
+            frac: frac as i8,
+            scale: (4.0 * 2f64.powi(shift as i32 + input_frac - frac)) as i32,
+            offset: (0.25 * 4.0 * 2f64.powi(shift as i32 + input_frac)) as i64,
+            shift: shift as u8,
         };
-        assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
-    }
-
-    #[test]
-    fn mismatched_shapes_are_refused() {
-        let l = [layer(2, QWeights::Q7(&[1, 2, 3]), &[0])];
-        let m = QMlp {
-            layers: &l,
-            input_frac: 0,
-        };
-        assert_eq!(m.validate(), Err(QError::Shape { layer: 0 }));
+        let clip = 5 << 12;
+        for x in [0.25f32, 0.5, -0.3, 1.0, 1.4, 2.0, -7.0] {
+            let want = ((f64::from(x) - 0.25) * 4.0).clamp(-5.0, 5.0) * 4096.0;
+            let got = f64::from(c.convert(x, clip));
+            assert!((got - want).abs() <= 0.5, "{x}: {got} vs {want}");
+        }
+        assert_eq!(c.convert(f32::NAN, clip), 0);
+        assert_eq!(c.convert(f32::INFINITY, clip), clip);
+        assert_eq!(c.convert(f32::NEG_INFINITY, clip), -clip);
     }
 }
