@@ -1,6 +1,7 @@
 //! Environment step throughput: one env single-threaded, and VecEnv batches through rayon.
 //! Robot envs are built with one control tick per step, so an element is one 5 ms control
-//! step (physics, motor, IMU model, the firmware's filter).
+//! step (physics, motor, IMU model, the firmware's filter). `twsbr_pid` is the robot held
+//! upright by its own firmware loop's PID cascade, the workload of the PyBullet peer script.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use epersist_env::{CartPole, Env, RobotEnvConfig, TwsbrEnv, VecEnv, WheeledEnv};
@@ -66,6 +67,12 @@ fn bench_vec<E: Env>(c: &mut Criterion, name: &str, make: impl Fn() -> E) {
 fn benches(c: &mut Criterion) {
     bench_single(c, "cartpole", CartPole::new());
     bench_single(c, "twsbr", TwsbrEnv::new(robot_cfg()).unwrap());
+    let mut upright = TwsbrEnv::new(robot_cfg()).unwrap();
+    upright
+        .set_gains(epersist_firmware::defaults::SHIPPED_GAINS)
+        .unwrap();
+    upright.set_mode(epersist_firmware::Mode::Pid);
+    bench_single(c, "twsbr_pid", upright);
     bench_single(c, "wheeled", WheeledEnv::new_wheeled(robot_cfg()).unwrap());
     bench_vec(c, "cartpole", CartPole::new);
     bench_vec(c, "twsbr", || TwsbrEnv::new(robot_cfg()).unwrap());

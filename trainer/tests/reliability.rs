@@ -160,6 +160,22 @@ fn item_06_bench_threads_are_bounded() {
 }
 
 #[test]
+fn bench_env_holds_the_robot_with_the_pid_and_refuses_it_for_cartpole() {
+    use epersist_trainer::cmd::bench::{BenchController, BenchEnvArgs, env};
+    let args = |e| BenchEnvArgs {
+        env: e,
+        envs: 1,
+        seconds: 0.05,
+        threads: Some(1),
+        steps_per_join: 1,
+        controller: BenchController::Pid,
+    };
+    env(&args(EnvName::Twsbr)).unwrap();
+    let e = format!("{:#}", env(&args(EnvName::Cartpole)).unwrap_err());
+    assert!(e.contains("--controller pid") && e.contains("robot"), "{e}");
+}
+
+#[test]
 fn item_07_a_refused_resume_writes_nothing() {
     let dir = tmp("item07");
     let cfg = short_run(&dir);

@@ -14,8 +14,19 @@ use crate::envs::{SimEnv, WithEnv, with_env};
 /// What `epersist bench` measures.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
-    /// Environment step throughput of a VecEnv with random actions; last line `steps_per_s=<n>`.
+    /// Environment step throughput of a VecEnv (random actions, or the robot held upright by the
+    /// firmware's PID cascade); last line `steps_per_s=<n>`.
     Env(BenchEnvArgs),
+}
+
+/// What drives the environments while they are measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchController {
+    /// Uniformly random actions: the robot falls within about a second and resets.
+    Random,
+    /// The robot's own firmware loop runs the shipped PID cascade, so it stays up (the
+    /// workload of the PyBullet peer script, which balances the robot with a feedback law).
+    Pid,
 }
 
 /// Arguments of `epersist bench env`.
@@ -37,6 +48,9 @@ pub struct BenchEnvArgs {
     /// path rollouts take (each chunk runs this many steps per parallel section).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub steps_per_join: u32,
+    /// What drives the environments (`pid`: robot environments only).
+    #[arg(long, value_enum, default_value_t = BenchController::Random)]
+    pub controller: BenchController,
 }
 
 fn parse_seconds(s: &str) -> Result<f64, String> {
@@ -60,10 +74,11 @@ pub fn env(args: &BenchEnvArgs) -> anyhow::Result<()> {
     let n = args.envs as usize;
     let rate = pool.install(|| with_env(args.env, &bench_robot_config(), Throughput { args }))?;
     println!(
-        "env={:?} envs={} threads={}",
+        "env={:?} envs={} threads={} controller={:?}",
         args.env,
         n,
-        pool.current_num_threads()
+        pool.current_num_threads(),
+        args.controller
     );
     println!("steps_per_s={rate:.0}");
     Ok(())
@@ -76,10 +91,15 @@ struct Throughput<'a> {
 impl WithEnv for Throughput<'_> {
     type Output = f64;
     fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<f64> {
-        measure(
-            VecEnv::from_fn(self.args.envs as usize, |_| make())?,
-            self.args,
-        )
+        let mut v = VecEnv::from_fn(self.args.envs as usize, |_| make())?;
+        if self.args.controller == BenchController::Pid {
+            let gains = crate::control::PidConfig::default().gains();
+            for e in v.envs_mut() {
+                e.use_cascade(gains)
+                    .context("--controller pid needs a robot environment")?;
+            }
+        }
+        measure(v, self.args)
     }
 }
 
