@@ -237,29 +237,48 @@ impl<E: Env> VecEnv<E> {
             });
         }
         let (od, chunk) = (self.obs_dim, self.chunk());
-        let finished: Vec<Vec<(u32, EpisodeInfo)>> = self
-            .envs
-            .par_chunks_mut(chunk)
-            .zip(self.obs.par_chunks_mut(chunk * od))
-            .zip(self.final_obs.par_chunks_mut(chunk * od))
-            .zip(self.slots.par_chunks_mut(chunk))
-            .zip(state.par_chunks_mut(chunk))
-            .enumerate()
-            .map(|(c, ((((envs, obs), final_obs), slots), st))| {
-                let mut ch = EnvChunk {
-                    first: c * chunk,
-                    obs_dim: od,
-                    envs,
-                    obs,
-                    final_obs,
-                    slots,
-                    steps: vec![0; st.len()],
-                    finished: Vec::new(),
-                };
-                f(&mut ch, st)?;
-                Ok(ch.finished)
-            })
-            .collect::<Result<_, EnvError>>()?;
+        let run = |c: usize,
+                   envs: &mut [E],
+                   obs: &mut [f32],
+                   final_obs: &mut [f32],
+                   slots: &mut [Slot],
+                   st: &mut [S]| {
+            let mut ch = EnvChunk {
+                first: c * chunk,
+                obs_dim: od,
+                envs,
+                obs,
+                final_obs,
+                slots,
+                steps: vec![0; st.len()],
+                finished: Vec::new(),
+            };
+            f(&mut ch, st)?;
+            Ok(ch.finished)
+        };
+        let finished: Vec<Vec<(u32, EpisodeInfo)>> = if self.envs.len() <= chunk {
+            // One chunk: no fork-join (6 % of a single robot step).
+            vec![run(
+                0,
+                &mut self.envs,
+                &mut self.obs,
+                &mut self.final_obs,
+                &mut self.slots,
+                state,
+            )?]
+        } else {
+            self.envs
+                .par_chunks_mut(chunk)
+                .zip(self.obs.par_chunks_mut(chunk * od))
+                .zip(self.final_obs.par_chunks_mut(chunk * od))
+                .zip(self.slots.par_chunks_mut(chunk))
+                .zip(state.par_chunks_mut(chunk))
+                .enumerate()
+                .map(|(c, ((((envs, obs), final_obs), slots), st))| {
+                    run(c, envs, obs, final_obs, slots, st)
+                })
+                .collect::<Result<_, EnvError>>()?
+        };
         let mut all: Vec<(u32, EpisodeInfo)> = finished.into_iter().flatten().collect();
         all.sort_by_key(|(t, e)| (*t, e.env_index));
         self.finished = all.into_iter().map(|(_, e)| e).collect();
