@@ -13,4 +13,5 @@ pub mod lqr;
 pub mod metrics;
 pub mod plot;
 pub mod ranges;
+pub mod sim_robot;
 pub mod training;
