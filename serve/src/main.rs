@@ -1,0 +1,87 @@
+//! `epersist-serve`: the live simulator and web remote (see the README, "Drive it from a phone").
+
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+/// The firmware's robot on the rapier simulator, driven from a browser.
+#[derive(Debug, Parser)]
+#[command(name = "epersist-serve", version)]
+struct Cli {
+    #[command(subcommand)]
+    what: Option<What>,
+    /// Address to listen on; anything but loopback is reachable from other machines.
+    #[arg(long, default_value_t = IpAddr::V4(Ipv4Addr::LOCALHOST))]
+    bind: IpAddr,
+    /// Port to listen on.
+    #[arg(long, default_value_t = 8080)]
+    port: u16,
+    /// A checkpoint to run (default: the policy embedded in the firmware build).
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// Seed of the simulated robot's episode (its randomised parameters and noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Change the simulated robot, e.g. `--set sim.robot.body_com_height=0.06` (repeatable;
+    /// `sim.robot.`, `sim.imu.` and `sim.latency_ticks` keys). The firmware keeps the loop it
+    /// was made for.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+}
+
+#[derive(Debug, Subcommand)]
+enum What {
+    /// Write the web app as static files, for any HTTPS host (Web Bluetooth needs one).
+    Web {
+        /// Directory to write into (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    if let Some(What::Web { out }) = cli.what {
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        for (name, body) in epersist_serve::web_files() {
+            let p = out.join(name);
+            epersist_checkpoint::atomic::write_atomic(&p, body.as_bytes())
+                .with_context(|| format!("writing {}", p.display()))?;
+        }
+        println!("wrote the web app to {}", out.display());
+        return Ok(());
+    }
+    let setup = epersist_serve::policy::setup(cli.policy.as_deref(), &cli.sets)?;
+    let description = setup.description.clone();
+    let addr = SocketAddr::new(cli.bind, cli.port);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .enable_time()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("listening on {addr}"))?;
+        let running = epersist_serve::start(setup, cli.seed)?;
+        println!("simulating the robot with {description} (seed {})", cli.seed);
+        println!("open http://{addr}/");
+        if !cli.bind.is_loopback() {
+            println!(
+                "note: listening on {} — reachable from other machines on this network, without encryption",
+                cli.bind
+            );
+        }
+        epersist_serve::serve(listener, running.state)
+            .await
+            .context("serving")
+    })
+}

@@ -1,0 +1,235 @@
+//! The web app in a real headless Chromium, driven over the DevTools protocol: it loads from a
+//! running server, connects to the simulator, presses START, pushes the joystick forward, and
+//! the telemetry plot fills while the simulated robot's true speed turns positive. A screenshot
+//! is written under the target directory. Without Chromium (Debian's `chromium`; `CHROMIUM`
+//! names another binary) it prints a skip line.
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use base64::Engine;
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::{MaybeTlsStream, WebSocketStream, connect_async};
+
+type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
+
+fn chromium() -> Option<String> {
+    if let Ok(c) = std::env::var("CHROMIUM") {
+        return Some(c);
+    }
+    ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|c| {
+            Command::new(c)
+                .arg("--version")
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+        .map(str::to_string)
+}
+
+/// Chromium with remote debugging on a free port; its browser-level DevTools WebSocket URL.
+fn launch(binary: &str, profile: &std::path::Path) -> (Child, String) {
+    let mut child = Command::new(binary)
+        .args([
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--window-size=900,1400",
+            "--remote-debugging-port=0",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg("about:blank")
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting chromium");
+    let stderr = child.stderr.take().unwrap();
+    let url = BufReader::new(stderr)
+        .lines()
+        .map_while(Result::ok)
+        .find_map(|l| {
+            l.split_once("DevTools listening on ")
+                .map(|(_, u)| u.trim().to_string())
+        })
+        .expect("chromium printed no DevTools URL");
+    (child, url)
+}
+
+/// A DevTools session on one page.
+struct Cdp {
+    ws: Ws,
+    session: String,
+    next: u64,
+}
+
+impl Cdp {
+    async fn call_in(&mut self, session: Option<&str>, method: &str, params: Value) -> Value {
+        self.next += 1;
+        let id = self.next;
+        let mut msg = json!({ "id": id, "method": method, "params": params });
+        if let Some(s) = session {
+            msg["sessionId"] = json!(s);
+        }
+        self.ws
+            .send(Message::Text(msg.to_string().into()))
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let m = tokio::time::timeout(left, self.ws.next())
+                .await
+                .unwrap_or_else(|_| panic!("{method}: no answer"))
+                .unwrap()
+                .unwrap();
+            if let Message::Text(t) = m {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["id"] == id {
+                    assert!(v.get("error").is_none(), "{method}: {v}");
+                    return v["result"].clone();
+                }
+            }
+        }
+    }
+
+    async fn call(&mut self, method: &str, params: Value) -> Value {
+        let s = self.session.clone();
+        self.call_in(Some(&s), method, params).await
+    }
+
+    /// Evaluates `js` in the page and returns its value.
+    async fn eval(&mut self, js: &str) -> Value {
+        let r = self
+            .call(
+                "Runtime.evaluate",
+                json!({ "expression": js, "returnByValue": true, "awaitPromise": true }),
+            )
+            .await;
+        assert!(r.get("exceptionDetails").is_none(), "{js}: {r}");
+        r["result"]["value"].clone()
+    }
+}
+
+async fn server() -> SocketAddr {
+    let setup = epersist_serve::policy::setup(None, &[]).unwrap();
+    let running = epersist_serve::start(setup, 0).unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(epersist_serve::serve(listener, running.state));
+    addr
+}
+
+/// The simulated robot's true forward speed, from the simulator channel.
+async fn true_speed(addr: SocketAddr) -> f64 {
+    let (mut sim, _) = connect_async(format!("ws://{addr}/sim")).await.unwrap();
+    loop {
+        if let Some(Ok(Message::Text(t))) = sim.next().await {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["t"].as_f64().unwrap_or(0.0) > 0.0 {
+                return v["speed_mps"].as_f64().unwrap();
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_drives_the_simulated_robot_forward() {
+    let Some(binary) = chromium() else {
+        println!("skipped: no Chromium found (apt-get install chromium, or set CHROMIUM)");
+        return;
+    };
+    let addr = server().await;
+    let profile = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("chromium-profile");
+    let _ = std::fs::remove_dir_all(&profile);
+    let (mut child, url) = launch(&binary, &profile);
+    let (ws, _) = connect_async(url.as_str()).await.unwrap();
+    let mut cdp = Cdp {
+        ws,
+        session: String::new(),
+        next: 0,
+    };
+    let target = cdp
+        .call_in(None, "Target.createTarget", json!({ "url": "about:blank" }))
+        .await;
+    let attached = cdp
+        .call_in(
+            None,
+            "Target.attachToTarget",
+            json!({ "targetId": target["targetId"], "flatten": true }),
+        )
+        .await;
+    cdp.session = attached["sessionId"].as_str().unwrap().to_string();
+    cdp.call("Page.enable", json!({})).await;
+    cdp.call(
+        "Page.navigate",
+        json!({ "url": format!("http://{addr}/?connect=sim") }),
+    )
+    .await;
+    // Connected once the status line says so.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while cdp
+        .eval("document.readyState === 'complete' && document.getElementById('link').textContent")
+        .await
+        != json!("connected: simulator")
+    {
+        assert!(Instant::now() < deadline, "the page did not connect");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // Telemetry at 50 Hz; let the firmware zero its gyro and arm while the simulator holds it.
+    cdp.eval("document.getElementById('telem').value = '50'; document.getElementById('telem').dispatchEvent(new Event('change')); true")
+        .await;
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    cdp.eval("document.getElementById('mode-rl').click(); document.getElementById('start').click(); true")
+        .await;
+    let before = cdp.eval("series[0].length").await.as_u64().unwrap();
+    // Press the joystick forward with the mouse, halfway up from its centre, and hold it.
+    let rect = cdp
+        .eval("(() => { const b = document.getElementById('joystick').getBoundingClientRect(); return [b.x + b.width / 2, b.y + b.height / 4]; })()")
+        .await;
+    let (x, y) = (rect[0].as_f64().unwrap(), rect[1].as_f64().unwrap());
+    cdp.call(
+        "Input.dispatchMouseEvent",
+        json!({ "type": "mousePressed", "x": x, "y": y, "button": "left", "clickCount": 1 }),
+    )
+    .await;
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let speed = true_speed(addr).await;
+    let after = cdp.eval("series[0].length").await.as_u64().unwrap();
+    let state = cdp
+        .eval("document.getElementById('status').textContent")
+        .await;
+    let shot = cdp
+        .call("Page.captureScreenshot", json!({ "format": "png" }))
+        .await;
+    let png = base64::engine::general_purpose::STANDARD
+        .decode(shot["data"].as_str().unwrap())
+        .unwrap();
+    let path = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("epersist-remote.png");
+    std::fs::write(&path, &png).unwrap();
+    println!(
+        "plot points {before} → {after}, state {state}, true speed {speed:.3} m/s; screenshot {}",
+        path.display()
+    );
+    cdp.call(
+        "Input.dispatchMouseEvent",
+        json!({ "type": "mouseReleased", "x": x, "y": y, "button": "left", "clickCount": 1 }),
+    )
+    .await;
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(
+        after > before + 100,
+        "the plot did not update: {before} → {after}"
+    );
+    assert_eq!(state, json!("RUN"));
+    assert!(speed > 0.02, "the robot did not drive forward: {speed} m/s");
+}

@@ -1,0 +1,287 @@
+// The Epersist remote: one page for the simulator (WebSocket) and the robot (Web Bluetooth,
+// Nordic UART Service). Both are a transport of protocol lines; everything else is shared.
+"use strict";
+
+const NUS = "6e400001-b5a3-f393-e0a9-e50e24dcca9e";
+const NUS_RX = "6e400002-b5a3-f393-e0a9-e50e24dcca9e"; // we write
+const NUS_TX = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"; // it notifies
+const PLOT_SECONDS = 10;
+
+const $ = (id) => document.getElementById(id);
+// The link's limits, from the firmware's own table (`limits.json`, written by the server).
+let limits = null;
+let transport = null;
+let sim = null;
+const token = Math.random().toString(36).slice(2, 10);
+
+// --- transports: { send(line), close() }, calling onLine(line) and onClose(why) ---
+
+/** Splits a byte stream into lines at LF, CR or CRLF, as the firmware does. */
+function lineSplitter(onLine) {
+  let buf = "";
+  return (chunk) => {
+    buf += chunk;
+    let m;
+    while ((m = buf.match(/\r\n|\r|\n/))) {
+      const line = buf.slice(0, m.index);
+      buf = buf.slice(m.index + m[0].length);
+      if (line.length) onLine(line);
+    }
+  };
+}
+
+function wsUrl(path) {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${proto}//${location.host}${path}`;
+}
+
+function webSocketTransport(onLine, onClose) {
+  const ws = new WebSocket(wsUrl(`/link?token=${token}`));
+  const split = lineSplitter(onLine);
+  ws.onmessage = (e) => split(e.data);
+  ws.onclose = (e) => onClose(e.reason || `closed (${e.code})`);
+  return new Promise((resolve, reject) => {
+    ws.onopen = () => resolve({
+      name: "simulator",
+      send: (line) => ws.send(line + "\n"),
+      close: () => ws.close(),
+    });
+    ws.onerror = () => reject(new Error("cannot reach the simulator"));
+  });
+}
+
+async function bluetoothTransport(onLine, onClose) {
+  if (!navigator.bluetooth) {
+    throw new Error("this browser has no Web Bluetooth (use Chrome on Android or desktop, over HTTPS)");
+  }
+  const device = await navigator.bluetooth.requestDevice({ filters: [{ services: [NUS] }] });
+  device.addEventListener("gattserverdisconnected", () => onClose("Bluetooth disconnected"));
+  const server = await device.gatt.connect();
+  const service = await server.getPrimaryService(NUS);
+  const rx = await service.getCharacteristic(NUS_RX);
+  const tx = await service.getCharacteristic(NUS_TX);
+  const split = lineSplitter(onLine);
+  const decoder = new TextDecoder();
+  tx.addEventListener("characteristicvaluechanged", (e) => split(decoder.decode(e.target.value)));
+  await tx.startNotifications();
+  const encoder = new TextEncoder();
+  let queue = Promise.resolve();
+  return {
+    name: device.name || "robot",
+    // Writes one at a time (GATT allows one outstanding write); the passkey dialog appears
+    // on the first command that needs pairing.
+    send: (line) => { queue = queue.then(() => rx.writeValueWithResponse(encoder.encode(line + "\n"))).catch((e) => log(`write failed: ${e.message}`, true)); },
+    close: () => device.gatt.disconnect(),
+  };
+}
+
+// --- the protocol ---
+
+function send(line) {
+  if (!transport) { log("not connected", true); return; }
+  log(`> ${line}`);
+  transport.send(line);
+}
+
+function onLine(line) {
+  if (line.startsWith("T ")) { telemetry(line); return; }
+  log(line, line.startsWith("ERR"));
+  const g = line.match(/^OK GAINS (\S+) (\S+) (\S+) (\S+) (\S+)/);
+  if (g) ["kp", "ki", "kd", "kspeed", "kpos"].forEach((id, i) => { $(id).value = g[i + 1]; });
+}
+
+/** `T <ms> <pitch°> <rate°/s> <duty L> <duty R> <mode> <state> [battery V]` */
+function telemetry(line) {
+  const f = line.split(/\s+/);
+  if (f.length < 8) return;
+  const t = Number(f[1]) / 1000;
+  push(t, Number(f[2]), Number(f[3]), Number(f[4]), Number(f[5]));
+  $("status").textContent = f[7];
+  $("battery").textContent = f[8] && f[8] !== "-" ? `${Number(f[8]).toFixed(2)} V` : "–";
+  $("mode-pid").classList.toggle("on", f[6] === "PID");
+  $("mode-rl").classList.toggle("on", f[6] === "RL");
+  robotPitch = Number(f[2]);
+  draw();
+}
+
+function log(text, error = false) {
+  const el = document.createElement("div");
+  el.textContent = text;
+  if (error) el.className = "err";
+  const box = $("log");
+  box.appendChild(el);
+  while (box.childNodes.length > 200) box.removeChild(box.firstChild);
+  box.scrollTop = box.scrollHeight;
+}
+
+// --- connection ---
+
+async function connect(kind) {
+  if (transport) transport.close();
+  if (sim) { sim.close(); sim = null; }
+  try {
+    const closed = (why) => { $("link").textContent = `disconnected: ${why}`; transport = null; };
+    transport = kind === "sim" ? await webSocketTransport(onLine, closed) : await bluetoothTransport(onLine, closed);
+    $("link").textContent = `connected: ${transport.name}`;
+    document.querySelectorAll(".sim-only").forEach((e) => { e.hidden = kind !== "sim"; });
+    if (kind === "sim") openSim();
+    send(`TELEM ${$("telem").value}`);
+    send("GAINS?");
+  } catch (e) {
+    log(e.message, true);
+  }
+}
+
+/** The simulator's own channel: pushes, reset, control; the true state for the drawing. */
+function openSim() {
+  sim = new WebSocket(wsUrl("/sim"));
+  sim.onmessage = (e) => {
+    const s = JSON.parse(e.data);
+    if (s.error) { log(`simulator: ${s.error}`, true); return; }
+    truePosition = s.position_m;
+    const driving = s.driver === token ? "you drive" : (s.driver ? "someone else drives" : "watching");
+    $("sim-info").textContent = `${s.t.toFixed(1)} s, ${s.speed_mps.toFixed(2)} m/s, ${s.clients} client(s), ${driving}${s.paused ? ", paused" : ""}${s.stalls ? `, ${s.stalls} stall(s)` : ""}`;
+    $("sim-info").dataset.speed = s.speed_mps;
+    draw();
+  };
+}
+
+function simCommand(cmd) {
+  if (sim && sim.readyState === WebSocket.OPEN) sim.send(JSON.stringify(cmd));
+}
+
+// --- plot: pitch, rate, duties over the last 10 s ---
+
+const series = [[], [], [], [], []];
+let lastPlot = 0;
+const plot = new uPlot({
+  width: Math.min(880, window.innerWidth - 40),
+  height: 220,
+  scales: { x: { time: false }, deg: {}, duty: { range: [-1, 1] } },
+  axes: [{ label: "s" }, { scale: "deg", label: "° / °/s" }, { scale: "duty", side: 1, label: "duty" }],
+  series: [
+    {},
+    { label: "pitch °", stroke: "#d33", scale: "deg" },
+    { label: "rate °/s", stroke: "#36c", scale: "deg" },
+    { label: "duty L", stroke: "#2a6", scale: "duty" },
+    { label: "duty R", stroke: "#a60", scale: "duty" },
+  ],
+}, series, $("plot"));
+
+function push(t, pitch, rate, left, right) {
+  if (series[0].length && t < series[0][series[0].length - 1]) series.forEach((s) => { s.length = 0; });
+  [t, pitch, rate, left, right].forEach((v, i) => series[i].push(v));
+  while (series[0].length && series[0][0] < t - PLOT_SECONDS) series.forEach((s) => s.shift());
+  const now = performance.now();
+  if (now - lastPlot > 50) { plot.setData(series); lastPlot = now; }
+}
+
+// --- side view ---
+
+let robotPitch = 0;
+let truePosition = null;
+
+function draw() {
+  const c = $("side");
+  const g = c.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  const ground = c.height - 20;
+  g.strokeStyle = "#888";
+  g.beginPath(); g.moveTo(0, ground); g.lineTo(c.width, ground); g.stroke();
+  // In the simulator the robot moves along the ground (wrapping every 2 m).
+  const x = truePosition === null ? c.width / 2 : ((truePosition % 2 + 3) % 2) / 2 * c.width;
+  const r = 14, h = 95, a = robotPitch * Math.PI / 180;
+  g.save();
+  g.translate(x, ground - r);
+  g.rotate(a);
+  g.fillStyle = "#36c";
+  g.fillRect(-12, -h, 24, h);
+  g.restore();
+  g.fillStyle = "#333";
+  g.beginPath(); g.arc(x, ground - r, r, 0, 2 * Math.PI); g.fill();
+  g.fillStyle = getComputedStyle(document.body).color;
+  g.fillText(`${robotPitch.toFixed(1)}°`, 8, 16);
+}
+
+// --- joystick (touch, mouse) and arrow keys: SPEED and TURN at 10 Hz while held ---
+
+let stick = { x: 0, y: 0, held: false };
+const keys = new Set();
+
+function stickCommand() {
+  if (!limits) return;
+  const speed = (-stick.y * limits.speed).toFixed(3);
+  const turn = (stick.x * limits.turn).toFixed(3);
+  send(`SPEED ${speed}`);
+  send(`TURN ${turn}`);
+}
+
+function drawStick() {
+  const c = $("joystick"), g = c.getContext("2d"), m = c.width / 2;
+  g.clearRect(0, 0, c.width, c.height);
+  g.fillStyle = "#3a7";
+  g.beginPath(); g.arc(m + stick.x * (m - 30), m + stick.y * (m - 30), 28, 0, 2 * Math.PI); g.fill();
+}
+
+function stickFrom(e) {
+  const c = $("joystick"), b = c.getBoundingClientRect();
+  const p = e.touches ? e.touches[0] : e;
+  let x = ((p.clientX - b.left) / b.width) * 2 - 1, y = ((p.clientY - b.top) / b.height) * 2 - 1;
+  const n = Math.hypot(x, y);
+  if (n > 1) { x /= n; y /= n; }
+  stick = { x, y, held: true };
+  drawStick();
+}
+
+function release() {
+  if (!stick.held) return;
+  stick = { x: 0, y: 0, held: false };
+  drawStick();
+  stickCommand();
+}
+
+const js = $("joystick");
+js.addEventListener("pointerdown", (e) => { js.setPointerCapture(e.pointerId); stickFrom(e); stickCommand(); });
+js.addEventListener("pointermove", (e) => { if (stick.held) stickFrom(e); });
+js.addEventListener("pointerup", release);
+js.addEventListener("pointercancel", release);
+
+window.addEventListener("keydown", (e) => {
+  if (!e.key.startsWith("Arrow") || e.target.tagName === "INPUT") return;
+  e.preventDefault();
+  keys.add(e.key);
+  stick = {
+    x: (keys.has("ArrowRight") ? 1 : 0) - (keys.has("ArrowLeft") ? 1 : 0),
+    y: (keys.has("ArrowDown") ? 1 : 0) - (keys.has("ArrowUp") ? 1 : 0),
+    held: true,
+  };
+  drawStick();
+});
+window.addEventListener("keyup", (e) => {
+  keys.delete(e.key);
+  if (keys.size === 0) release();
+});
+
+setInterval(() => { if (stick.held && transport) stickCommand(); }, 100);
+
+// --- buttons ---
+
+$("connect-sim").onclick = () => connect("sim");
+$("connect-ble").onclick = () => connect("ble");
+$("start").onclick = () => send("START");
+$("stop").onclick = () => { release(); send("STOP"); };
+$("mode-pid").onclick = () => send("MODE PID");
+$("mode-rl").onclick = () => send("MODE RL");
+$("gains-read").onclick = () => send("GAINS?");
+$("gains-set").onclick = () => send(`GAINS ${["kp", "ki", "kd", "kspeed", "kpos"].map((id) => $(id).value).join(" ")}`);
+$("telem").onchange = () => send(`TELEM ${$("telem").value}`);
+$("push-back").onclick = () => simCommand({ cmd: "push", impulse: -0.15 });
+$("push-fwd").onclick = () => simCommand({ cmd: "push", impulse: 0.15 });
+$("reset").onclick = () => simCommand({ cmd: "reset" });
+$("take").onclick = () => simCommand({ cmd: "take", token });
+
+fetch("limits.json").then((r) => r.json()).then((l) => { limits = l; }).catch(() => log("limits.json is missing: the joystick is off", true));
+drawStick();
+draw();
+// Served by epersist-serve, the simulator is there: connect to it straight away.
+if (location.protocol.startsWith("http") && new URLSearchParams(location.search).get("connect") === "sim") connect("sim");
