@@ -65,6 +65,11 @@ async fn ping_gets_pong_byte_for_byte_and_lines_may_span_frames() {
     send(&mut ws, "G\rVER\r\n").await;
     assert_eq!(reply(&mut ws).await, "OK PONG\n");
     assert!(reply(&mut ws).await.starts_with("OK VER "));
+    // 500 lines in one message, every one answered in order.
+    send(&mut ws, &"PING\n".repeat(500)).await;
+    for _ in 0..500 {
+        assert_eq!(reply(&mut ws).await, "OK PONG\n");
+    }
 }
 
 /// Telemetry frames in `window`, with their duties.
