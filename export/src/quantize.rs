@@ -279,11 +279,19 @@ pub fn quantize(
         });
         frac_in = i32::from(activation.out_frac());
     }
-    let inputs = mean
-        .iter()
-        .zip(&inv_std)
-        .map(|(m, s)| input_conversion(f64::from(*m), f64::from(*s), f64::from(clip), input_frac))
-        .collect();
+    let inputs =
+        mean.iter()
+            .zip(&inv_std)
+            .enumerate()
+            .map(|(i, (m, s))| {
+                input_conversion(f64::from(*m), f64::from(*s), f64::from(clip), input_frac)
+                    .ok_or_else(|| {
+                        QuantizeError::NonFinite(format!(
+                            "observation {i}'s normaliser at the input scale"
+                        ))
+                    })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
     let input_clip = (f64::from(clip) * 2f64.powi(input_frac))
         .round()
         .min(32767.0) as i16;
@@ -342,17 +350,21 @@ fn quantize_layer(
 fn fits_accumulator(weights: &[i16], bias: &[i32], d_in: usize) -> bool {
     weights.chunks(d_in.max(1)).zip(bias).all(|(row, b)| {
         let w: i64 = row.iter().map(|w| i64::from(*w).abs()).sum();
-        i64::from(*b).abs() + (1 << 15) * w <= i64::from(i32::MAX)
+        // Strict: a bias saturated at i32::MAX by rounding does not fit either.
+        i64::from(*b).abs() + (1 << 15) * w < i64::from(i32::MAX)
     })
 }
 
 /// The integer conversion of one observation with normaliser `mean`, `inv_std` and `clip`
 /// (standard deviations) into an input with `input_frac` bits: the raw value is read at the
-/// finest scale at which twice its unclipped range (`|mean| + clip/inv_std`) fits `i32`, so a
-/// value that saturates there is clipped anyway; `scale` gets 31 bits.
-fn input_conversion(mean: f64, inv_std: f64, clip: f64, input_frac: i32) -> QInput {
+/// finest scale at which twice its unclipped range fits `i32` (`|mean| + reach/inv_std`, the
+/// reach being the clip or what an `i16` input holds, whichever is less), so a value that
+/// saturates there is clipped anyway; `scale` gets 31 bits. None when the normaliser cannot be
+/// represented (a scale beyond `i32` at shift 0).
+fn input_conversion(mean: f64, inv_std: f64, clip: f64, input_frac: i32) -> Option<QInput> {
+    let reach = clip.min(32768.0 / 2f64.powi(input_frac));
     let range = if inv_std > 0.0 {
-        mean.abs() + clip.min(1e30) / inv_std
+        mean.abs() + reach / inv_std
     } else {
         mean.abs() + 1.0
     };
@@ -363,16 +375,18 @@ fn input_conversion(mean: f64, inv_std: f64, clip: f64, input_frac: i32) -> QInp
     } else {
         0
     };
-    let scale = (unit * 2f64.powi(shift))
-        .round()
-        .clamp(0.0, f64::from(i32::MAX)) as i32;
-    let offset = (mean * inv_std * 2f64.powi(shift + input_frac)).round() as i64;
-    QInput {
-        frac: frac as i8,
-        scale,
-        offset,
-        shift: shift as u8,
+    let scaled = (unit * 2f64.powi(shift)).round();
+    let offset = (mean * inv_std * 2f64.powi(shift + input_frac)).round();
+    // |q·scale| < 2^62 and |offset| < 2^61 keep `QInput::convert`'s i64 arithmetic exact.
+    if !(0.0..=f64::from(i32::MAX)).contains(&scaled) || offset.abs() >= 2f64.powi(61) {
+        return None;
     }
+    Some(QInput {
+        frac: frac as i8,
+        scale: scaled as i32,
+        offset: offset as i64,
+        shift: shift as u8,
+    })
 }
 
 /// Owned weight storage in the kernel's types.
@@ -690,7 +704,7 @@ mod tests {
         ];
         for (mean, inv_std, clip) in cases {
             for input_frac in [8, 11, 12] {
-                let c = input_conversion(mean, inv_std, clip, input_frac);
+                let c = input_conversion(mean, inv_std, clip, input_frac).unwrap();
                 let clip_q = (clip * 2f64.powi(input_frac)).round().min(32767.0) as i16;
                 let span = clip / inv_std * 1.5;
                 for k in -400..=400 {
@@ -708,6 +722,17 @@ mod tests {
                 assert_eq!(c.convert(f32::MIN, clip_q), -clip_q);
             }
         }
+    }
+
+    #[test]
+    fn without_a_normaliser_the_inputs_keep_their_precision() {
+        // No normaliser: mean 0, inv_std 1, an unbounded clip; inputs at 11 bits (±16).
+        let c = input_conversion(0.0, 1.0, f64::from(f32::MAX), 11).unwrap();
+        for x in [0.001f32, -0.3, 1.5, 7.25, -15.9] {
+            let want = (f64::from(x) * 2048.0).round();
+            assert_eq!(f64::from(c.convert(x, i16::MAX)), want, "{x}");
+        }
+        assert_eq!(c.convert(1e30, i16::MAX), i16::MAX);
     }
 
     #[test]

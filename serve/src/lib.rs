@@ -5,12 +5,13 @@
 pub mod policy;
 pub mod server;
 pub mod sim;
+pub mod tls;
 
 use std::thread::JoinHandle;
 
 use tokio::sync::{broadcast, watch};
 
-pub use server::{AppState, router, serve, web_files};
+pub use server::{AppState, router, serve, serve_tls, web_files};
 pub use sim::{SimCommand, SimState, ToSim};
 
 /// Messages the simulation may have queued before the server refuses more (bounded memory).
@@ -32,10 +33,26 @@ pub fn start(setup: policy::Setup, seed: u64) -> anyhow::Result<Running> {
     let (telemetry, _) = broadcast::channel(TELEMETRY_BUFFER);
     let (state_tx, state_rx) = watch::channel(SimState::default());
     let t = telemetry.clone();
-    // The simulated board holds `Rc`s: it is built and lives on this one thread.
+    let (ready_tx, ready) = std::sync::mpsc::channel::<Result<(), String>>();
+    // The simulated board holds `Rc`s: it is built and lives on this one thread, which says
+    // whether it could be built before the server starts.
     let thread = std::thread::Builder::new()
         .name("simulation".into())
-        .spawn(move || sim::run(setup, seed, inbox, t, state_tx))?;
+        .spawn(move || match sim::build(setup, seed) {
+            Ok(rig) => {
+                let _ = ready_tx.send(Ok(()));
+                sim::run(rig, seed, inbox, t, state_tx)
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Err(format!("{e:#}")));
+                Err(e)
+            }
+        })?;
+    match ready.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => anyhow::bail!("{e}"),
+        Err(_) => anyhow::bail!("the simulation thread ended before it started"),
+    }
     Ok(Running {
         state: AppState::new(to_sim, telemetry, state_rx),
         thread,

@@ -29,6 +29,17 @@ struct Cli {
     /// was made for.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
+    /// Serve HTTPS and wss with a self-signed certificate, made on first use and kept in
+    /// `--tls-dir` (a secure context, which Web Bluetooth needs).
+    #[arg(long)]
+    tls: bool,
+    /// Where the certificate is kept (default: ~/.config/epersist/tls).
+    #[arg(long, requires = "tls")]
+    tls_dir: Option<PathBuf>,
+    /// Another name or address the certificate should be valid for, e.g. the laptop's LAN
+    /// address (repeatable; used when the certificate is made).
+    #[arg(long = "tls-name", requires = "tls")]
+    tls_names: Vec<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -71,17 +82,55 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("listening on {addr}"))?;
+        let tls = if cli.tls {
+            let dir = cli
+                .tls_dir
+                .clone()
+                .unwrap_or_else(epersist_serve::tls::default_dir);
+            let mut names = vec!["localhost".to_string(), "127.0.0.1".to_string()];
+            if !cli.bind.is_unspecified() {
+                names.push(cli.bind.to_string());
+            }
+            names.extend(cli.tls_names.iter().cloned());
+            let (config, created) = epersist_serve::tls::load_or_create(&dir, &names)?;
+            println!(
+                "TLS certificate {} {}",
+                dir.join("cert.pem").display(),
+                if created {
+                    "made now (self-signed): the browser asks once to accept it"
+                } else {
+                    "(kept from an earlier run)"
+                }
+            );
+            Some(config)
+        } else {
+            None
+        };
         let running = epersist_serve::start(setup, cli.seed)?;
-        println!("simulating the robot with {description} (seed {})", cli.seed);
-        println!("open http://{addr}/");
+        println!(
+            "simulating the robot with {description} (seed {})",
+            cli.seed
+        );
+        let scheme = if tls.is_some() { "https" } else { "http" };
+        println!("open {scheme}://{addr}/");
         if !cli.bind.is_loopback() {
             println!(
-                "note: listening on {} — reachable from other machines on this network, without encryption",
-                cli.bind
+                "note: listening on {} — reachable from other machines on this network{}",
+                cli.bind,
+                if tls.is_some() {
+                    ""
+                } else {
+                    ", without encryption"
+                }
             );
         }
-        epersist_serve::serve(listener, running.state)
-            .await
-            .context("serving")
+        match tls {
+            Some(config) => {
+                let listener = epersist_serve::tls::TlsListener::new(listener, config)?;
+                epersist_serve::serve_tls(listener, running.state).await
+            }
+            None => epersist_serve::serve(listener, running.state).await,
+        }
+        .context("serving")
     })
 }

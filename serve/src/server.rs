@@ -1,7 +1,6 @@
 //! The HTTP side: the embedded web app, the link WebSocket (the robot's line protocol, byte for
 //! byte) and the simulator WebSocket (push, reset, pause, take control; the true state).
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
@@ -24,6 +23,10 @@ use crate::sim::{SimCommand, SimState, ToSim};
 pub const MAX_MESSAGE: usize = 4096;
 /// Reply lines queued per client before the simulation drops a client that does not read.
 pub const REPLY_QUEUE: usize = 64;
+/// The least time between two simulator commands of one client.
+const SIM_COMMAND_GAP: Duration = Duration::from_millis(10);
+/// Longest client token (`/link?token=`) kept; longer ones are cut.
+const MAX_TOKEN: usize = 64;
 /// Lines one client may have waiting in the simulation's queue.
 pub const LINE_CREDIT: usize = 64;
 /// A send to a client that takes longer than this closes it (it stopped reading).
@@ -97,9 +100,11 @@ const FILES: &[(&str, &str, &str)] = &[
 /// The link's limits as the web app reads them (`limits.json`), from the firmware's table.
 pub fn limits_json() -> String {
     use epersist_firmware::protocol::limits;
+    // The f32's shortest decimal form (0.15, not 0.15000000596046448).
+    let short = |v: f32| v.to_string().parse::<f64>().unwrap_or(f64::from(v));
     serde_json::json!({
-        "speed": limits::SPEED,
-        "turn": limits::TURN,
+        "speed": short(limits::SPEED),
+        "turn": short(limits::TURN),
         "telemetry_hz": limits::TELEMETRY_HZ,
         "max_line": MAX_LINE,
         "protocol": epersist_firmware::protocol::VERSION,
@@ -143,13 +148,25 @@ pub fn router(state: AppState) -> Router {
     r.with_state(state)
 }
 
-/// Serves `router` on `listener` until the process ends.
+/// The kernel's send buffer per connection: a client that stops reading fills it in 64 KiB, so
+/// the server's sends to it block and time out instead of the kernel queueing megabytes.
+pub const SEND_BUFFER: usize = 64 * 1024;
+
+/// Limits `tcp`'s send buffer to [`SEND_BUFFER`] (best effort).
+pub fn limit_send_buffer(tcp: &tokio::net::TcpStream) {
+    let _ = socket2::SockRef::from(tcp).set_send_buffer_size(SEND_BUFFER);
+}
+
+/// Serves the routes on `listener` until the process ends.
 pub async fn serve(listener: tokio::net::TcpListener, state: AppState) -> std::io::Result<()> {
-    axum::serve(
-        listener,
-        router(state).into_make_service_with_connect_info::<SocketAddr>(),
-    )
-    .await
+    use axum::serve::ListenerExt;
+    let listener = listener.tap_io(|tcp| limit_send_buffer(tcp));
+    axum::serve(listener, router(state).into_make_service()).await
+}
+
+/// Serves the routes over TLS on `listener` until the process ends.
+pub async fn serve_tls(listener: crate::tls::TlsListener, state: AppState) -> std::io::Result<()> {
+    axum::serve(listener, router(state).into_make_service()).await
 }
 
 #[derive(Debug, Deserialize)]
@@ -164,7 +181,10 @@ async fn link(
 ) -> Response {
     ws.max_message_size(MAX_MESSAGE)
         .max_frame_size(MAX_MESSAGE)
-        .on_upgrade(move |socket| link_client(socket, q.token, s))
+        .on_upgrade(move |socket| {
+            let token = q.token.map(|t| t.chars().take(MAX_TOKEN).collect());
+            link_client(socket, token, s)
+        })
 }
 
 /// Sends one text frame, closing a client that does not take it in time.
@@ -197,14 +217,15 @@ async fn link_client(socket: WebSocket, token: Option<String>, s: AppState) {
     let mut telemetry = s.telemetry.subscribe();
     let writer = async {
         loop {
-            let line = tokio::select! {
+            let (line, is_reply) = tokio::select! {
+                biased;
                 r = replies.recv() => match r {
-                    Some(line) => line,
+                    Some(line) => (line, true),
                     // The simulation dropped this client (it stopped reading its replies).
                     None => return Some(close(1008, "replies were not read")),
                 },
                 t = telemetry.recv() => match t {
-                    Ok(line) => line,
+                    Ok(line) => (line, false),
                     // A slow reader misses telemetry frames, never replies.
                     Err(broadcast::error::RecvError::Lagged(_)) => continue,
                     Err(broadcast::error::RecvError::Closed) => return None,
@@ -212,6 +233,10 @@ async fn link_client(socket: WebSocket, token: Option<String>, s: AppState) {
             };
             if !send_text(&mut tx, line).await {
                 return None;
+            }
+            if is_reply {
+                // The line it answers may now be followed by another.
+                credit.add_permits(1);
             }
         }
     };
@@ -290,9 +315,13 @@ async fn sim_client(socket: WebSocket, s: AppState) {
                         let j = serde_json::json!({ "error": e }).to_string();
                         if !send_text(&mut tx, j).await { break }
                     }
+                    // At most 100 simulator commands a second per client: pushes and resets
+                    // are for people, and a flood must not crowd out the link.
+                    tokio::time::sleep(SIM_COMMAND_GAP).await;
                 }
                 Some(Ok(Message::Binary(_))) => {
-                    let _ = tx.send(close(1003, "the simulator channel takes JSON text")).await;
+                    let frame = close(1003, "the simulator channel takes JSON text");
+                    let _ = tokio::time::timeout(SEND_TIMEOUT, tx.send(frame)).await;
                     break;
                 }
                 Some(Ok(Message::Ping(_) | Message::Pong(_))) => {}

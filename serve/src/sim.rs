@@ -137,19 +137,44 @@ struct Sim {
 /// Ticks the firmware is held still after a reset, at most (it arms after 0.5 s upright).
 const HOLD_TICKS: u32 = 400;
 
-/// Runs the simulation until [`ToSim::Quit`] or every sender is gone: `setup` on seed `seed`,
-/// telemetry lines to `telemetry`, the state to `state`.
+/// Messages drained before each tick at most, so a flood cannot stop the clock.
+const DRAIN: usize = 1024;
+
+/// The simulated board for `setup` on seed `seed`, refused when the firmware's contract does
+/// not run at the simulation's rate or observes something else (a policy embedded with
+/// `EPERSIST_POLICY` from another training configuration).
+pub fn build(setup: Setup, seed: u64) -> anyhow::Result<SimRobot<ServePolicy>> {
+    let contract = setup.contract;
+    let rig = SimRobot::new(&setup.sim, seed, 0.0, setup.policy, Mode::Pid, |c| {
+        *c = contract
+    })?;
+    let sim = rig.env().loop_config();
+    if sim.sensing.dt != contract.sensing.dt
+        || sim.decision_ticks != contract.decision_ticks
+        || sim.observation != contract.observation
+    {
+        anyhow::bail!(
+            "the policy's loop contract (tick {} s, decisions every {} ticks, {} observations) differs from the simulation's (tick {} s, every {} ticks, {} observations): pass the checkpoint it came from with --policy",
+            contract.sensing.dt,
+            contract.decision_ticks,
+            contract.observation.len(),
+            sim.sensing.dt,
+            sim.decision_ticks,
+            sim.observation.len()
+        );
+    }
+    Ok(rig)
+}
+
+/// Runs the simulation of `rig` until [`ToSim::Quit`] or every sender is gone: telemetry lines
+/// to `telemetry`, the state to `state`.
 pub fn run(
-    setup: Setup,
+    rig: SimRobot<ServePolicy>,
     seed: u64,
     inbox: Receiver<ToSim>,
     telemetry: broadcast::Sender<String>,
     state: watch::Sender<SimState>,
 ) -> anyhow::Result<()> {
-    let contract = setup.contract;
-    let rig = SimRobot::new(&setup.sim, seed, 0.0, setup.policy, Mode::Pid, |c| {
-        *c = contract
-    })?;
     let dt = Duration::from_micros(u64::from(rig.tick_us()));
     let mut sim = Sim {
         rig,
@@ -163,9 +188,11 @@ pub fn run(
         ticks: 0,
     };
     let mut deadline = Instant::now();
+    let mut rounds = 0u64;
     loop {
-        // Every message that arrived, then one tick, then sleep to the next deadline.
-        loop {
+        // The messages that arrived (at most DRAIN), then one tick, then sleep to the next
+        // deadline.
+        for _ in 0..DRAIN {
             match inbox.try_recv() {
                 Ok(ToSim::Quit) => return Ok(()),
                 Ok(m) => sim.handle(m),
@@ -175,6 +202,11 @@ pub fn run(
         }
         if !sim.stats.paused {
             sim.tick();
+        }
+        // The drawing state at about 50 Hz, paused or not.
+        rounds += 1;
+        if rounds.is_multiple_of(4) {
+            sim.publish();
         }
         deadline += dt;
         let now = Instant::now();
@@ -265,7 +297,8 @@ impl Sim {
         let Some(c) = self.clients.get(&id) else {
             return;
         };
-        c.credit.add_permits(1);
+        // The link task returns the line's credit once the reply is sent, so a client within
+        // its credit always finds room here.
         if c.replies.try_send(format!("{line}\n")).is_err() {
             self.drop_client(id);
         }
@@ -319,8 +352,10 @@ impl Sim {
             // Lossy by design: a lagging receiver misses frames, never replies.
             let _ = self.telemetry.send(format!("{}\n", line.as_str()));
         }
-        // The drawing state at about 50 Hz.
-        if self.ticks.is_multiple_of(4) {
+    }
+
+    fn publish(&mut self) {
+        {
             let truth = self.rig.env().truth();
             self.stats.t = self.ticks as f64 * f64::from(self.rig.tick_us()) * 1e-6;
             self.stats.pitch_deg = truth.pitch.to_degrees();

@@ -70,6 +70,10 @@ async fn ping_gets_pong_byte_for_byte_and_lines_may_span_frames() {
     for _ in 0..500 {
         assert_eq!(reply(&mut ws).await, "OK PONG\n");
     }
+    // One-shot telemetry replies count as replies: 200 of them do not use up the credit.
+    send(&mut ws, &"TELEM?\n".repeat(200)).await;
+    send(&mut ws, "PING\n").await;
+    assert_eq!(reply(&mut ws).await, "OK PONG\n");
 }
 
 /// Telemetry frames in `window`, with their duties.
@@ -318,13 +322,17 @@ async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
         .await
         .unwrap();
     // Frames stop coming while paused; the last says so.
-    let mut paused = false;
-    while let Ok(Some(Ok(Message::Text(t)))) =
-        tokio::time::timeout(Duration::from_millis(300), sim.next()).await
-    {
-        paused = t.contains(r#""paused":true"#);
+    // The state goes on arriving while paused, says so, and its clock stands still.
+    let mut paused = Vec::new();
+    let until = Instant::now() + Duration::from_millis(400);
+    while Instant::now() < until {
+        let s = sim_state(&mut sim).await;
+        if s["paused"] == true {
+            paused.push(s["t"].as_f64().unwrap());
+        }
     }
-    let _ = paused;
+    assert!(paused.len() > 5, "no paused state frames: {paused:?}");
+    assert_eq!(paused.first(), paused.last(), "the clock ran while paused");
     sim.send(Message::Text(r#"{"cmd":"push","impulse":0.3}"#.into()))
         .await
         .unwrap();

@@ -241,7 +241,8 @@ impl<P: PolicyFn> SimRobot<P> {
         self.firmware_tick()
     }
 
-    /// Holds the robot still until the firmware arms, at most `max_ticks`; the ticks it took.
+    /// Holds the robot still until the firmware arms, at most `max_ticks`; the index (from 0)
+    /// of the tick it armed in.
     pub fn hold_until_armed(&mut self, max_ticks: u32) -> Option<u32> {
         (0..max_ticks).find(|_| self.hold().decision.just_armed)
     }

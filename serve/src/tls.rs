@@ -1,0 +1,154 @@
+//! `--tls`: HTTPS and `wss` from the laptop itself, with a self-signed certificate made on first
+//! use (rcgen) and kept for the next runs, so a browser asked once to accept it keeps trusting
+//! it. Web Bluetooth needs a secure context; this is one (after the browser's warning).
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::mpsc;
+use tokio_rustls::TlsAcceptor;
+use tokio_rustls::rustls::ServerConfig;
+use tokio_rustls::rustls::pki_types::pem::PemObject;
+use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
+
+/// A TLS handshake slower than this drops that connection only.
+const HANDSHAKE: Duration = Duration::from_secs(10);
+
+/// Where the certificate lives by default: `$XDG_CONFIG_HOME/epersist/tls`, else
+/// `~/.config/epersist/tls`, else `.epersist-tls` here.
+pub fn default_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("XDG_CONFIG_HOME").filter(|d| !d.is_empty()) {
+        return PathBuf::from(d).join("epersist/tls");
+    }
+    match std::env::var_os("HOME").filter(|d| !d.is_empty()) {
+        Some(h) => PathBuf::from(h).join(".config/epersist/tls"),
+        None => PathBuf::from(".epersist-tls"),
+    }
+}
+
+/// The certificate and key in `dir` (`cert.pem`, `key.pem`), made for `names` (host names and
+/// addresses) when neither exists; whether they were made now. A half-present or unreadable
+/// pair is an error naming the file, and nothing is overwritten.
+pub fn load_or_create(dir: &Path, names: &[String]) -> anyhow::Result<(ServerConfig, bool)> {
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    let created = match (cert.exists(), key.exists()) {
+        (true, true) => false,
+        (false, false) => {
+            let made = rcgen::generate_simple_self_signed(names.to_vec())
+                .context("making a self-signed certificate")?;
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            epersist_checkpoint::atomic::write_atomic(
+                &key,
+                made.signing_key.serialize_pem().as_bytes(),
+            )
+            .with_context(|| format!("writing {}", key.display()))?;
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::PermissionsExt;
+                std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600))
+                    .with_context(|| format!("making {} private", key.display()))?;
+            }
+            epersist_checkpoint::atomic::write_atomic(&cert, made.cert.pem().as_bytes())
+                .with_context(|| format!("writing {}", cert.display()))?;
+            true
+        }
+        (true, false) => bail!(
+            "{} exists but {} does not: restore the key, or remove the certificate to make a new pair",
+            cert.display(),
+            key.display()
+        ),
+        (false, true) => bail!(
+            "{} exists but {} does not: restore the certificate, or remove the key to make a new pair",
+            key.display(),
+            cert.display()
+        ),
+    };
+    let certs = CertificateDer::pem_file_iter(&cert)
+        .and_then(|i| i.collect::<Result<Vec<_>, _>>())
+        .map_err(|e| anyhow::anyhow!("{}: not a PEM certificate ({e})", cert.display()))?;
+    if certs.is_empty() {
+        bail!("{}: holds no certificate", cert.display());
+    }
+    let private = PrivateKeyDer::from_pem_file(&key)
+        .map_err(|e| anyhow::anyhow!("{}: not a PEM private key ({e})", key.display()))?;
+    let provider = Arc::new(ring_provider());
+    let config = ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .context("TLS protocol versions")?
+        .with_no_client_auth()
+        .with_single_cert(certs, private)
+        .with_context(|| {
+            format!(
+                "{} and {} do not form a pair",
+                cert.display(),
+                key.display()
+            )
+        })?;
+    Ok((config, created))
+}
+
+/// rustls's ring provider: deprecated for lacking post-quantum key exchange, kept because the
+/// alternative (aws-lc-rs) needs cmake and a C toolchain to build, and this is a self-signed
+/// certificate for a development server on a local network.
+#[allow(deprecated)]
+pub fn ring_provider() -> tokio_rustls::rustls::crypto::CryptoProvider {
+    tokio_rustls::rustls::crypto::ring::default_provider()
+}
+
+/// A listener that hands axum TLS streams: handshakes run in their own tasks, so a slow or
+/// failing one delays no other connection.
+pub struct TlsListener {
+    ready: mpsc::Receiver<(tokio_rustls::server::TlsStream<TcpStream>, SocketAddr)>,
+    local: SocketAddr,
+}
+
+impl TlsListener {
+    /// Serves TLS with `config` on `tcp`.
+    pub fn new(tcp: TcpListener, config: ServerConfig) -> std::io::Result<Self> {
+        let local = tcp.local_addr()?;
+        let acceptor = TlsAcceptor::from(Arc::new(config));
+        let (tx, ready) = mpsc::channel(64);
+        tokio::spawn(async move {
+            loop {
+                let Ok((stream, addr)) = tcp.accept().await else {
+                    // Out of file descriptors and the like: wait, then go on.
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                };
+                crate::server::limit_send_buffer(&stream);
+                let (acceptor, tx) = (acceptor.clone(), tx.clone());
+                tokio::spawn(async move {
+                    if let Ok(Ok(tls)) =
+                        tokio::time::timeout(HANDSHAKE, acceptor.accept(stream)).await
+                    {
+                        let _ = tx.send((tls, addr)).await;
+                    }
+                });
+            }
+        });
+        Ok(Self { ready, local })
+    }
+}
+
+impl axum::serve::Listener for TlsListener {
+    type Io = tokio_rustls::server::TlsStream<TcpStream>;
+    type Addr = SocketAddr;
+
+    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
+        loop {
+            if let Some(c) = self.ready.recv().await {
+                return c;
+            }
+            // The accepting task is gone (it never ends): nothing more will come.
+            std::future::pending::<()>().await;
+        }
+    }
+
+    fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        Ok(self.local)
+    }
+}
