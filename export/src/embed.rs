@@ -117,3 +117,215 @@ pub fn loop_from_source(text: &str) -> Result<LoopConfig, QuantizeError> {
         .map_err(|e| QuantizeError::Contract(format!("its loop contract: {e}")))?;
     Ok(config)
 }
+
+/// The quantised policy an exported source holds (its `static` arrays and its `q_policy!`
+/// invocation), read back so a host program can run exactly what the firmware would embed;
+/// checked by the kernel's `validate`. The normaliser comments are informative only: the
+/// inputs' integer conversions are what runs.
+pub fn quantized_from_source(text: &str) -> Result<crate::quantize::Quantized, QuantizeError> {
+    use crate::quantize::{QFormat, QLayerData, Quantized};
+    use epersist_firmware::qmlp::{QActivation, QInput};
+    let bad = |why: String| QuantizeError::Source(why);
+    let int = |s: &str, what: &str| -> Result<i64, QuantizeError> {
+        s.trim()
+            .parse::<i64>()
+            .map_err(|_| bad(format!("{what}: `{}` is not an integer", s.trim())))
+    };
+    let array = |name: &str| -> Result<Vec<i64>, QuantizeError> {
+        let head = format!("static {name}: [");
+        let start = text
+            .find(&head)
+            .ok_or_else(|| bad(format!("it has no `{name}` array")))?;
+        let body = &text[start..];
+        let open = body
+            .find("= [")
+            .ok_or_else(|| bad(format!("`{name}` is not an array")))?
+            + 3;
+        let close = body[open..]
+            .find("];")
+            .ok_or_else(|| bad(format!("`{name}` is not closed")))?
+            + open;
+        body[open..close]
+            .split(',')
+            .filter(|v| !v.trim().is_empty())
+            .map(|v| int(v, name))
+            .collect()
+    };
+    let start = text
+        .find("epersist_firmware::q_policy! {")
+        .ok_or_else(|| bad("it has no `q_policy!` invocation".into()))?;
+    let inv = &text[start..];
+    let field = |key: &str| -> Result<&str, QuantizeError> {
+        let at = inv
+            .find(&format!("\n    {key}:"))
+            .ok_or_else(|| bad(format!("`q_policy!` has no `{key}`")))?;
+        Ok(inv[at + key.len() + 6..].trim_start())
+    };
+    // `[( … ), ( … ), ]` → the tuples' comma-separated items.
+    let tuples = |key: &str| -> Result<Vec<Vec<String>>, QuantizeError> {
+        let rest = field(key)?;
+        let end = rest
+            .find("\n    ],")
+            .ok_or_else(|| bad(format!("`{key}` is not closed")))?;
+        Ok(rest[..end]
+            .lines()
+            .map(str::trim)
+            .filter(|l| l.starts_with('('))
+            .map(|l| {
+                let inner = l.trim_start_matches('(').trim_end_matches(',');
+                let inner = inner.strip_suffix(')').unwrap_or(inner);
+                // `linear(14)` keeps its parenthesis: split at top-level commas only.
+                inner.split(", ").map(str::to_string).collect()
+            })
+            .collect())
+    };
+    let line = |key: &str| -> Result<String, QuantizeError> {
+        let rest = field(key)?;
+        Ok(rest[..rest.find('\n').unwrap_or(rest.len())]
+            .trim_end_matches(',')
+            .to_string())
+    };
+    let format = match line("format")?.as_str() {
+        "Q7" => QFormat::Q7,
+        "Q15" => QFormat::Q15,
+        f => return Err(bad(format!("unknown format `{f}`"))),
+    };
+    let input_frac = u8::try_from(int(&line("input_frac")?, "input_frac")?)
+        .map_err(|_| bad("input_frac out of range".into()))?;
+    let mut layers = Vec::new();
+    for t in tuples("layers")? {
+        let [d_in, d_out, w, b, acc, act] = t.as_slice() else {
+            return Err(bad(format!("a layer of {} items: {t:?}", t.len())));
+        };
+        let u8_of = |v: i64, what: &str| {
+            u8::try_from(v).map_err(|_| bad(format!("{what} {v} out of range")))
+        };
+        let activation = match act.as_str() {
+            "tanh" => QActivation::Tanh,
+            a if a.starts_with("relu(") => QActivation::Relu {
+                out_frac: u8_of(
+                    int(a.trim_start_matches("relu(").trim_end_matches(')'), "relu")?,
+                    "relu",
+                )?,
+            },
+            a if a.starts_with("linear(") => QActivation::Linear {
+                out_frac: u8_of(
+                    int(
+                        a.trim_start_matches("linear(").trim_end_matches(')'),
+                        "linear",
+                    )?,
+                    "linear",
+                )?,
+            },
+            a => return Err(bad(format!("unknown activation `{a}`"))),
+        };
+        let range = |v: i64| match format {
+            QFormat::Q7 => (-128..=127).contains(&v),
+            QFormat::Q15 => (-32768..=32767).contains(&v),
+        };
+        let weights = array(w)?;
+        if !weights.iter().all(|v| range(*v)) {
+            return Err(bad(format!(
+                "`{w}` holds a weight outside the {format:?} range"
+            )));
+        }
+        let bias = array(b)?
+            .into_iter()
+            .map(|v| i32::try_from(v).map_err(|_| bad(format!("`{b}` holds {v}, beyond i32"))))
+            .collect::<Result<Vec<i32>, _>>()?;
+        layers.push(QLayerData {
+            d_in: usize::try_from(int(d_in, "d_in")?).map_err(|_| bad("d_in".into()))?,
+            d_out: usize::try_from(int(d_out, "d_out")?).map_err(|_| bad("d_out".into()))?,
+            weights: weights.into_iter().map(|v| v as i16).collect(),
+            bias,
+            acc_frac: u8_of(int(acc, "acc_frac")?, "acc_frac")?,
+            activation,
+        });
+    }
+    let mut inputs = Vec::new();
+    for t in tuples("inputs")? {
+        let [frac, scale, offset, shift] = t.as_slice() else {
+            return Err(bad(format!("an input of {} items: {t:?}", t.len())));
+        };
+        inputs.push(QInput {
+            frac: i8::try_from(int(frac, "input frac")?).map_err(|_| bad("input frac".into()))?,
+            scale: i32::try_from(int(scale, "input scale")?)
+                .map_err(|_| bad("input scale".into()))?,
+            offset: int(offset, "input offset")?,
+            shift: u8::try_from(int(shift, "input shift")?)
+                .map_err(|_| bad("input shift".into()))?,
+        });
+    }
+    let input_clip = i16::try_from(int(&line("input_clip")?, "input_clip")?)
+        .map_err(|_| bad("input_clip out of range".into()))?;
+    let action = line("action")?;
+    let (lo, hi) = action
+        .trim_start_matches('(')
+        .trim_end_matches(')')
+        .split_once(',')
+        .ok_or_else(|| bad(format!("`action: {action}` is not a pair")))?;
+    let at = |v: &str| {
+        i16::try_from(int(v, "action").unwrap_or(i64::MAX))
+            .map_err(|_| bad("action out of range".into()))
+    };
+    let action_q = (at(lo)?, at(hi)?);
+    let out_frac = layers
+        .last()
+        .map_or(0, |l| i32::from(l.activation.out_frac()));
+    let real = |v: i16| (f64::from(v) * 2f64.powi(-out_frac)) as f32;
+    let n = inputs.len();
+    let q = Quantized {
+        format,
+        layers,
+        input_frac,
+        obs_mean: vec![0.0; n],
+        obs_inv_std: vec![1.0; n],
+        obs_clip: (f64::from(input_clip) * 2f64.powi(-i32::from(input_frac))) as f32,
+        inputs,
+        input_clip,
+        action_low: real(action_q.0),
+        action_high: real(action_q.1),
+        action_q,
+    };
+    q.with_policy(|p| p.mlp.validate())
+        .map_err(|e| bad(format!("the network: {e:?}")))?;
+    Ok(q)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_reference_reads_back_as_the_network_it_was_exported_from() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let text = std::fs::read_to_string(root.join("firmware/policy/reference.q15.rs")).unwrap();
+        let q = quantized_from_source(&text).unwrap();
+        let ck = Checkpoint::load(&root.join("firmware/policy/reference.safetensors")).unwrap();
+        let contract = loop_of(&ck).unwrap();
+        // Re-exported from what was read back, the source is the same bytes but its header.
+        let again = firmware_source(&q, &contract, 0, "x");
+        let body = |s: &str| {
+            s.lines()
+                .skip(3)
+                .filter(|l| !l.starts_with("// mean") && !l.starts_with("// inv_std"))
+                .collect::<Vec<_>>()
+                .join("\n")
+        };
+        assert_eq!(body(&again), body(&text));
+        // A damaged file is refused, naming the problem.
+        let broken = text.replace("format: Q15", "format: Q31");
+        assert!(
+            quantized_from_source(&broken)
+                .unwrap_err()
+                .to_string()
+                .contains("Q31")
+        );
+        let broken = text.replacen(
+            "static W1: [i16; 1024] = [",
+            "static W1: [i16; 1024] = [ 99999999,",
+            1,
+        );
+        assert!(quantized_from_source(&broken).is_err());
+    }
+}

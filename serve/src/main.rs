@@ -18,7 +18,8 @@ struct Cli {
     /// Port to listen on.
     #[arg(long, default_value_t = 8080)]
     port: u16,
-    /// A checkpoint to run (default: the policy embedded in the firmware build).
+    /// A checkpoint or a source `epersist export` wrote (default: the policy embedded in the
+    /// firmware build).
     #[arg(long)]
     policy: Option<PathBuf>,
     /// Seed of the simulated robot's episode (its randomised parameters and noise).

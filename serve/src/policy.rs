@@ -17,7 +17,8 @@ const REFERENCE: &[u8] = include_bytes!("../../firmware/policy/reference.safeten
 pub enum ServePolicy {
     /// The policy embedded in the firmware build (`epersist-policy`).
     Embedded(epersist_policy::Runner),
-    /// A checkpoint quantised at start-up (q15, worst-case ranges, as the build script does).
+    /// A checkpoint quantised at start-up (q15, worst-case ranges, as the build script does),
+    /// or an exported source read back.
     Checkpoint(Box<OwnedPolicy>),
 }
 
@@ -40,6 +41,16 @@ impl PolicyFn for ServePolicy {
     }
 }
 
+/// `q` with its buffers.
+fn owned(q: Quantized) -> ServePolicy {
+    let width = q.max_width();
+    ServePolicy::Checkpoint(Box::new(OwnedPolicy {
+        input: vec![0; q.inputs.len()],
+        scratch: vec![0; 2 * width],
+        q,
+    }))
+}
+
 /// What `serve` runs: the policy, the simulated robot and the loop contract its chip was made
 /// for (the nominal robot's, also when `--set` changes the simulated one).
 pub struct Setup {
@@ -53,19 +64,41 @@ pub struct Setup {
     pub description: String,
 }
 
-/// The setup for `--policy` (a checkpoint; none: the embedded reference) with `sets`
-/// (`sim.robot.`, `sim.imu.`, `sim.latency_ticks` keys) applied to the simulated robot.
+/// The setup for `--policy` (a checkpoint, or a source `epersist export` wrote; none: the
+/// embedded reference) with `sets` (`sim.robot.`, `sim.imu.`, `sim.latency_ticks` keys) applied
+/// to the simulated robot. An exported source runs in the reference's simulation (it carries
+/// its loop contract, not its training configuration); one whose contract ticks at another
+/// rate or observes something else is refused when the simulation is built.
 pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
+    if let Some(p) = policy.filter(|p| p.extension().is_some_and(|e| e == "rs")) {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("--policy {}", p.display()))?;
+        if !text.starts_with(epersist_export::embed::MARKER) {
+            bail!(
+                "{}: not a file written by `epersist export` (its first line is not the @generated marker)",
+                p.display()
+            );
+        }
+        let contract = epersist_export::embed::loop_from_source(&text)
+            .with_context(|| format!("{}", p.display()))?;
+        let q = epersist_export::embed::quantized_from_source(&text)
+            .with_context(|| format!("{}", p.display()))?;
+        let reference = Checkpoint::from_bytes(REFERENCE, Path::new("reference.safetensors"))
+            .context("the embedded reference checkpoint")?;
+        let cfg = TrainConfig::of_checkpoint(&reference, Path::new("reference.safetensors"))?;
+        let changed = apply_sets(&cfg, sets, &["sim.robot.", "sim.imu.", "sim.latency_ticks"])?;
+        return Ok(Setup {
+            policy: owned(q),
+            sim: changed.sim,
+            contract,
+            description: p.display().to_string(),
+        });
+    }
     let (ck, name) = match policy {
         None => (
             Checkpoint::from_bytes(REFERENCE, Path::new("reference.safetensors"))
                 .context("the embedded reference checkpoint")?,
             "the embedded reference policy".to_string(),
-        ),
-        Some(p) if p.extension().is_some_and(|e| e == "rs") => bail!(
-            "{}: an exported source is compiled into the firmware, not read at run time: build with `EPERSIST_POLICY={} cargo build --release -p epersist-serve` and run without --policy, or pass the checkpoint it came from",
-            p.display(),
-            p.display()
         ),
         Some(p) => (
             Checkpoint::load(p).with_context(|| format!("--policy {}", p.display()))?,
@@ -84,16 +117,10 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
         None => ServePolicy::Embedded(
             epersist_policy::runner().map_err(|e| anyhow::anyhow!("the embedded policy: {e:?}"))?,
         ),
-        Some(_) => {
-            let q = quantize(&ck, QFormat::Q15, None)
-                .with_context(|| format!("quantising {}", path.display()))?;
-            let width = q.max_width();
-            ServePolicy::Checkpoint(Box::new(OwnedPolicy {
-                input: vec![0; q.inputs.len()],
-                scratch: vec![0; 2 * width],
-                q,
-            }))
-        }
+        Some(_) => owned(
+            quantize(&ck, QFormat::Q15, None)
+                .with_context(|| format!("quantising {}", path.display()))?,
+        ),
     };
     Ok(Setup {
         policy,

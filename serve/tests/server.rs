@@ -353,3 +353,19 @@ async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
         .await
         .unwrap();
 }
+
+#[test]
+fn an_exported_source_runs_and_a_foreign_file_is_refused() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let exported = root.join("firmware/policy/reference.q15.rs");
+    let setup = epersist_serve::policy::setup(Some(&exported), &[]).unwrap();
+    assert!(setup.description.ends_with("reference.q15.rs"));
+    epersist_serve::start(setup, 0).unwrap();
+    let e = epersist_serve::policy::setup(Some(&root.join("serve/src/lib.rs")), &[]).err();
+    assert!(
+        format!("{e:?}").contains("not a file written by `epersist export`"),
+        "{e:?}"
+    );
+    let e = epersist_serve::policy::setup(Some(&root.join("no/such.safetensors")), &[]).err();
+    assert!(format!("{e:?}").contains("no/such.safetensors"), "{e:?}");
+}
