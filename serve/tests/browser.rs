@@ -4,12 +4,15 @@
 //! is written under the target directory. Without Chromium (Debian's `chromium`; `CHROMIUM`
 //! names another binary) it prints a skip line.
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use base64::Engine;
+use common::server;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio::net::TcpStream;
@@ -117,15 +120,6 @@ impl Cdp {
         assert!(r.get("exceptionDetails").is_none(), "{js}: {r}");
         r["result"]["value"].clone()
     }
-}
-
-async fn server() -> SocketAddr {
-    let setup = epersist_serve::policy::setup(None, &[]).unwrap();
-    let running = epersist_serve::start(setup, 0).unwrap();
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(epersist_serve::serve(listener, running.state));
-    addr
 }
 
 /// The simulated robot's true forward speed, from the simulator channel.

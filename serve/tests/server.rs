@@ -2,9 +2,12 @@
 //! input is refused without harming the server, one client drives and any may stop, and a
 //! client that does not read cannot hold the server's memory.
 
+mod common;
+
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
+use common::server;
 use futures_util::{SinkExt, StreamExt};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -12,16 +15,6 @@ use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::{MaybeTlsStream, WebSocketStream, connect_async};
 
 type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
-
-/// A server with the embedded policy on a free loopback port.
-async fn server() -> SocketAddr {
-    let setup = epersist_serve::policy::setup(None, &[]).unwrap();
-    let running = epersist_serve::start(setup, 0).unwrap();
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(epersist_serve::serve(listener, running.state));
-    addr
-}
 
 async fn link(addr: SocketAddr, token: &str) -> Ws {
     connect_async(format!("ws://{addr}/link?token={token}"))

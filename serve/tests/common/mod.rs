@@ -1,0 +1,13 @@
+//! What the server tests share: a server on a free loopback port.
+
+use std::net::SocketAddr;
+
+/// A server with the embedded policy on a free loopback port, in this runtime.
+pub async fn server() -> SocketAddr {
+    let setup = epersist_serve::policy::setup(None, &[]).unwrap();
+    let running = epersist_serve::start(setup, 0).unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(epersist_serve::serve(listener, running.state));
+    addr
+}
