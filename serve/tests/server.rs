@@ -48,6 +48,7 @@ async fn ping_works(addr: SocketAddr) {
 
 #[tokio::test]
 async fn ping_gets_pong_byte_for_byte_and_lines_may_span_frames() {
+    let _serial = common::SERIAL.lock().await;
     let addr = server().await;
     let mut ws = link(addr, "a").await;
     send(&mut ws, "PING\n").await;
@@ -88,6 +89,7 @@ async fn telemetry(ws: &mut Ws, window: Duration) -> Vec<(f32, f32)> {
 
 #[tokio::test]
 async fn telemetry_at_50_hz_arrives_and_stop_zeroes_both_duties() {
+    let _serial = common::SERIAL.lock().await;
     let addr = server().await;
     let mut ws = link(addr, "a").await;
     // Let the firmware zero its gyro and arm (held upright by the simulator).
@@ -110,6 +112,7 @@ async fn telemetry_at_50_hz_arrives_and_stop_zeroes_both_duties() {
 
 #[tokio::test]
 async fn bad_frames_are_refused_and_the_server_keeps_serving() {
+    let _serial = common::SERIAL.lock().await;
     let addr = server().await;
     // A line over 64 bytes: the robot's own error, and the link goes on.
     let mut ws = link(addr, "a").await;
@@ -174,6 +177,7 @@ async fn bad_frames_are_refused_and_the_server_keeps_serving() {
 
 #[tokio::test]
 async fn twenty_clients_one_drives_any_may_stop_and_control_is_taken_on_the_sim_channel() {
+    let _serial = common::SERIAL.lock().await;
     let addr = server().await;
     let mut clients = Vec::new();
     for k in 0..20 {
@@ -230,6 +234,7 @@ async fn twenty_clients_one_drives_any_may_stop_and_control_is_taken_on_the_sim_
 
 #[tokio::test]
 async fn a_client_that_never_reads_is_dropped_and_the_others_are_served() {
+    let _serial = common::SERIAL.lock().await;
     let addr = server().await;
     let (mut sim, _) = connect_async(format!("ws://{addr}/sim")).await.unwrap();
     // A client with a small receive buffer that sends 100,000 PINGs and reads nothing: its
@@ -291,6 +296,7 @@ async fn sim_state(sim: &mut Ws) -> serde_json::Value {
 
 #[tokio::test]
 async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
+    let _serial = common::SERIAL.lock().await;
     let addr = server().await;
     let (mut sim, _) = connect_async(format!("ws://{addr}/sim")).await.unwrap();
     // Every state frame of 2 s of wall time.
