@@ -74,3 +74,29 @@ fn a_missing_or_broken_config_file_is_named() {
         .to_string();
     assert!(e.contains("bad.toml"), "{e}");
 }
+
+#[test]
+fn the_shipped_robot_file_writes_out_every_parameter_at_its_default() {
+    let c = resolve(Some(&file("robot.toml")), &[], None, EnvName::Twsbr).unwrap();
+    assert_eq!(c, TrainConfig::defaults_for(EnvName::Twsbr));
+    // Every key of [sim.robot] and [sim.imu] is there (a missing one would default silently).
+    let text = std::fs::read_to_string(file("robot.toml")).unwrap();
+    let t: toml::Table = toml::from_str(&text).unwrap();
+    let keys = |t: &toml::Table| t.keys().cloned().collect::<std::collections::BTreeSet<_>>();
+    let sim = t["sim"].as_table().unwrap();
+    for (section, want) in [
+        ("robot", toml::Table::try_from(&c.sim.robot).unwrap()),
+        ("imu", toml::Table::try_from(&c.sim.imu).unwrap()),
+    ] {
+        assert_eq!(
+            keys(sim[section].as_table().unwrap()),
+            keys(&want),
+            "[sim.{section}]"
+        );
+    }
+    assert_eq!(
+        t.keys().collect::<Vec<_>>(),
+        ["sim"],
+        "only the robot and its IMU"
+    );
+}
