@@ -189,6 +189,7 @@ pub fn run(
     };
     let mut deadline = Instant::now();
     let mut rounds = 0u64;
+    let mut last_report: Option<Instant> = None;
     loop {
         // The messages that arrived (at most DRAIN), then one tick, then sleep to the next
         // deadline.
@@ -217,6 +218,16 @@ pub fn run(
                 sim.stats.stalls += 1;
                 sim.stats.lost_s += late.as_secs_f64();
                 deadline = now;
+                // Said on the server's console too, at most once a second.
+                if last_report.is_none_or(|t: Instant| now - t > Duration::from_secs(1)) {
+                    eprintln!(
+                        "simulation: the host fell {:.0} ms behind; the simulation slowed down instead ({} stalls, {:.2} s lost so far)",
+                        late.as_secs_f64() * 1e3,
+                        sim.stats.stalls,
+                        sim.stats.lost_s
+                    );
+                    last_report = Some(now);
+                }
             }
         } else {
             match inbox.recv_timeout(deadline - now) {
