@@ -41,6 +41,18 @@ impl PolicyFn for ServePolicy {
     }
 }
 
+/// `cfg` with `sets` applied to the simulated robot; refuses a noise-free IMU, which the
+/// firmware would rightly take for a stuck one (20 identical samples) and never arm.
+fn robot_sets(cfg: &TrainConfig, sets: &[String]) -> anyhow::Result<TrainConfig> {
+    let changed = apply_sets(cfg, sets, &["sim.robot.", "sim.imu.", "sim.latency_ticks"])?;
+    if !changed.sim.imu.noise {
+        bail!(
+            "sim.imu.noise=false: a noise-free IMU repeats its sample while the robot is held still, which the firmware takes for a stuck sensor (20 identical samples), so it would never arm"
+        );
+    }
+    Ok(changed)
+}
+
 /// `q` with its buffers.
 fn owned(q: Quantized) -> ServePolicy {
     let width = q.max_width();
@@ -86,7 +98,7 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
         let reference = Checkpoint::from_bytes(REFERENCE, Path::new("reference.safetensors"))
             .context("the embedded reference checkpoint")?;
         let cfg = TrainConfig::of_checkpoint(&reference, Path::new("reference.safetensors"))?;
-        let changed = apply_sets(&cfg, sets, &["sim.robot.", "sim.imu.", "sim.latency_ticks"])?;
+        let changed = robot_sets(&cfg, sets)?;
         return Ok(Setup {
             policy: owned(q),
             sim: changed.sim,
@@ -112,7 +124,7 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
         None => epersist_policy::LOOP,
         Some(_) => loop_of(&ck).with_context(|| format!("{}", path.display()))?,
     };
-    let changed = apply_sets(&cfg, sets, &["sim.robot.", "sim.imu.", "sim.latency_ticks"])?;
+    let changed = robot_sets(&cfg, sets)?;
     let policy = match policy {
         None => ServePolicy::Embedded(
             epersist_policy::runner().map_err(|e| anyhow::anyhow!("the embedded policy: {e:?}"))?,

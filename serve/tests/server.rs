@@ -365,6 +365,8 @@ fn an_exported_source_runs_and_a_foreign_file_is_refused() {
         format!("{e:?}").contains("not a file written by `epersist export`"),
         "{e:?}"
     );
+    let e = epersist_serve::policy::setup(None, &["sim.imu.noise=false".into()]).err();
+    assert!(format!("{e:?}").contains("never arm"), "{e:?}");
     let e = epersist_serve::policy::setup(Some(&root.join("no/such.safetensors")), &[]).err();
     assert!(format!("{e:?}").contains("no/such.safetensors"), "{e:?}");
 }
