@@ -81,23 +81,12 @@ pub fn embed_source(path: &Path, format: Option<&str>) -> Result<String, EmbedEr
 /// The loop contract an exported source carries (its `LOOP_WORDS`, decoded as the firmware
 /// decodes them and checked), so a build or a test reads exactly what the chip will run.
 pub fn loop_from_source(text: &str) -> Result<LoopConfig, QuantizeError> {
-    let bad = |why: &str| QuantizeError::Source(why.into());
-    let start = text.find("pub const LOOP_WORDS").ok_or_else(|| {
-        bad("it has no `LOOP_WORDS` (exported before the loop contract; export it again)")
+    let words = array_items(text, "pub const LOOP_WORDS", "LOOP_WORDS")?.ok_or_else(|| {
+        QuantizeError::Source(
+            "it has no `LOOP_WORDS` (exported before the loop contract; export it again)".into(),
+        )
     })?;
-    let body = &text[start..];
-    let open = body
-        .find("= [")
-        .ok_or_else(|| bad("`LOOP_WORDS` is not an array"))?
-        + 3;
-    let close = body[open..]
-        .find(']')
-        .ok_or_else(|| bad("`LOOP_WORDS` is not closed"))?
-        + open;
-    let words = body[open..close]
-        .split(',')
-        .map(str::trim)
-        .filter(|w| !w.is_empty())
+    let words = words
         .map(|w| {
             u32::from_str_radix(w.trim_start_matches("0x"), 16).map_err(|_| {
                 QuantizeError::Source(format!("`LOOP_WORDS` holds `{w}`, not a hexadecimal word"))
@@ -118,6 +107,28 @@ pub fn loop_from_source(text: &str) -> Result<LoopConfig, QuantizeError> {
     Ok(config)
 }
 
+/// The items of the array that follows `head` in an exported source (`… = [a, b, …]`),
+/// trimmed; None when `head` is not there.
+fn array_items<'a>(
+    text: &'a str,
+    head: &str,
+    name: &str,
+) -> Result<Option<impl Iterator<Item = &'a str>>, QuantizeError> {
+    let Some(start) = text.find(head) else {
+        return Ok(None);
+    };
+    let body = &text[start..];
+    let bad = |why: &str| QuantizeError::Source(format!("`{name}` {why}"));
+    let open = body.find("= [").ok_or_else(|| bad("is not an array"))? + 3;
+    let close = body[open..].find(']').ok_or_else(|| bad("is not closed"))? + open;
+    Ok(Some(
+        body[open..close]
+            .split(',')
+            .map(str::trim)
+            .filter(|v| !v.is_empty()),
+    ))
+}
+
 /// The quantised policy an exported source holds (its `static` arrays and its `q_policy!`
 /// invocation), read back so a host program can run exactly what the firmware would embed;
 /// checked by the kernel's `validate`. The normaliser comments are informative only: the
@@ -132,22 +143,8 @@ pub fn quantized_from_source(text: &str) -> Result<crate::quantize::Quantized, Q
             .map_err(|_| bad(format!("{what}: `{}` is not an integer", s.trim())))
     };
     let array = |name: &str| -> Result<Vec<i64>, QuantizeError> {
-        let head = format!("static {name}: [");
-        let start = text
-            .find(&head)
-            .ok_or_else(|| bad(format!("it has no `{name}` array")))?;
-        let body = &text[start..];
-        let open = body
-            .find("= [")
-            .ok_or_else(|| bad(format!("`{name}` is not an array")))?
-            + 3;
-        let close = body[open..]
-            .find("];")
-            .ok_or_else(|| bad(format!("`{name}` is not closed")))?
-            + open;
-        body[open..close]
-            .split(',')
-            .filter(|v| !v.trim().is_empty())
+        array_items(text, &format!("static {name}: ["), name)?
+            .ok_or_else(|| bad(format!("it has no `{name}` array")))?
             .map(|v| int(v, name))
             .collect()
     };
