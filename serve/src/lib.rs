@@ -23,7 +23,7 @@ pub const TELEMETRY_BUFFER: usize = 64;
 pub struct Running {
     /// What the HTTP handlers share.
     pub state: AppState,
-    /// The simulation thread (ends when every sender is gone or on [`ToSim::Quit`]).
+    /// The simulation thread (ends when every sender to it is gone).
     pub thread: JoinHandle<anyhow::Result<()>>,
 }
 

@@ -76,68 +76,60 @@ pub struct Setup {
     pub description: String,
 }
 
+/// The reference checkpoint and its training configuration.
+fn reference() -> anyhow::Result<(Checkpoint, TrainConfig)> {
+    let path = Path::new("reference.safetensors");
+    let ck =
+        Checkpoint::from_bytes(REFERENCE, path).context("the embedded reference checkpoint")?;
+    let cfg = TrainConfig::of_checkpoint(&ck, path)?;
+    Ok((ck, cfg))
+}
+
 /// The setup for `--policy` (a checkpoint, or a source `epersist export` wrote; none: the
 /// embedded reference) with `sets` (`sim.robot.`, `sim.imu.`, `sim.latency_ticks` keys) applied
 /// to the simulated robot. An exported source runs in the reference's simulation (it carries
 /// its loop contract, not its training configuration); one whose contract ticks at another
 /// rate or observes something else is refused when the simulation is built.
 pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
-    if let Some(p) = policy.filter(|p| p.extension().is_some_and(|e| e == "rs")) {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("--policy {}", p.display()))?;
-        if !text.starts_with(epersist_export::embed::MARKER) {
-            bail!(
-                "{}: not a file written by `epersist export` (its first line is not the @generated marker)",
-                p.display()
-            );
-        }
-        let contract = epersist_export::embed::loop_from_source(&text)
-            .with_context(|| format!("{}", p.display()))?;
-        let q = epersist_export::embed::quantized_from_source(&text)
-            .with_context(|| format!("{}", p.display()))?;
-        let reference = Checkpoint::from_bytes(REFERENCE, Path::new("reference.safetensors"))
-            .context("the embedded reference checkpoint")?;
-        let cfg = TrainConfig::of_checkpoint(&reference, Path::new("reference.safetensors"))?;
-        let changed = robot_sets(&cfg, sets)?;
-        return Ok(Setup {
-            policy: owned(q),
-            sim: changed.sim,
-            contract,
-            description: p.display().to_string(),
-        });
-    }
-    let (ck, name) = match policy {
+    let (policy, cfg, contract, description) = match policy {
+        // The embedded policy runs the contract it was exported with (its `LOOP`).
         None => (
-            Checkpoint::from_bytes(REFERENCE, Path::new("reference.safetensors"))
-                .context("the embedded reference checkpoint")?,
+            ServePolicy::Embedded(
+                epersist_policy::runner()
+                    .map_err(|e| anyhow::anyhow!("the embedded policy: {e:?}"))?,
+            ),
+            reference()?.1,
+            epersist_policy::LOOP,
             "the embedded reference policy".to_string(),
         ),
-        Some(p) => (
-            Checkpoint::load(p).with_context(|| format!("--policy {}", p.display()))?,
-            p.display().to_string(),
-        ),
-    };
-    let path = policy.unwrap_or(Path::new("reference.safetensors"));
-    let cfg = TrainConfig::of_checkpoint(&ck, path)?;
-    // The embedded policy runs the contract it was exported with (its `LOOP`).
-    let contract = match policy {
-        None => epersist_policy::LOOP,
-        Some(_) => loop_of(&ck).with_context(|| format!("{}", path.display()))?,
-    };
-    let changed = robot_sets(&cfg, sets)?;
-    let policy = match policy {
-        None => ServePolicy::Embedded(
-            epersist_policy::runner().map_err(|e| anyhow::anyhow!("the embedded policy: {e:?}"))?,
-        ),
-        Some(_) => owned(
-            quantize(&ck, QFormat::Q15, None)
-                .with_context(|| format!("quantising {}", path.display()))?,
-        ),
+        Some(p) if p.extension().is_some_and(|e| e == "rs") => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("--policy {}", p.display()))?;
+            if !text.starts_with(epersist_export::embed::MARKER) {
+                bail!(
+                    "{}: not a file written by `epersist export` (its first line is not the @generated marker)",
+                    p.display()
+                );
+            }
+            let contract = epersist_export::embed::loop_from_source(&text)
+                .with_context(|| format!("{}", p.display()))?;
+            let q = epersist_export::embed::quantized_from_source(&text)
+                .with_context(|| format!("{}", p.display()))?;
+            (owned(q), reference()?.1, contract, p.display().to_string())
+        }
+        Some(p) => {
+            let ck = Checkpoint::load(p).with_context(|| format!("--policy {}", p.display()))?;
+            let cfg = TrainConfig::of_checkpoint(&ck, p)?;
+            let contract = loop_of(&ck).with_context(|| format!("{}", p.display()))?;
+            let q = quantize(&ck, QFormat::Q15, None)
+                .with_context(|| format!("quantising {}", p.display()))?;
+            (owned(q), cfg, contract, p.display().to_string())
+        }
     };
     Ok(Setup {
         policy,
-        sim: changed.sim,
+        sim: robot_sets(&cfg, sets)?.sim,
         contract,
-        description: name,
+        description,
     })
 }

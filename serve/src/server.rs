@@ -21,8 +21,9 @@ use crate::sim::{SimCommand, SimState, ToSim};
 
 /// Largest WebSocket message a client may send: a few lines' worth (a line is at most 64 bytes).
 pub const MAX_MESSAGE: usize = 4096;
-/// Reply lines queued per client before the simulation drops a client that does not read.
-pub const REPLY_QUEUE: usize = 64;
+/// Reply lines queued per client: as many as it has credit for, so a client within its credit
+/// always finds room, and the queue fills only for one whose replies are not being sent.
+pub const REPLY_QUEUE: usize = LINE_CREDIT;
 /// The least time between two simulator commands of one client.
 const SIM_COMMAND_GAP: Duration = Duration::from_millis(10);
 /// Longest client token (`/link?token=`) kept; longer ones are cut.

@@ -22,8 +22,8 @@ use crate::policy::{ServePolicy, Setup};
 /// Ticks more than this late count as a stall: the clock is re-based instead of catching up.
 const STALL: Duration = Duration::from_millis(50);
 
-/// A link client's identity: the server's number and the token the page chose (to name the
-/// same client on the simulator channel).
+/// A link client's number, given by the server in connection order (the lowest connected the
+/// longest).
 pub type ClientId = u64;
 
 /// Messages to the simulation thread.
@@ -37,8 +37,9 @@ pub enum ToSim {
         token: Option<String>,
         /// Where its replies go (bounded: a client that stops reading is dropped).
         replies: mpsc::Sender<String>,
-        /// One permit per line the client may have waiting here; the simulation returns it
-        /// when it has handled the line, so one client cannot fill the queue.
+        /// One permit per line the client may have waiting or answered but unsent; its link
+        /// task returns it when the reply is sent, and the simulation closes it when it drops
+        /// the client.
         credit: Arc<Semaphore>,
     },
     /// A link client left.
@@ -60,8 +61,6 @@ pub enum ToSim {
     },
     /// A simulator-only command (never reaches the firmware's parser).
     Sim(SimCommand),
-    /// Stop the thread.
-    Quit,
 }
 
 /// Simulator-only commands, from the `/sim` channel.
@@ -166,8 +165,8 @@ pub fn build(setup: Setup, seed: u64) -> anyhow::Result<SimRobot<ServePolicy>> {
     Ok(rig)
 }
 
-/// Runs the simulation of `rig` until [`ToSim::Quit`] or every sender is gone: telemetry lines
-/// to `telemetry`, the state to `state`.
+/// Runs the simulation of `rig` until every sender is gone: telemetry lines to `telemetry`, the
+/// state to `state`.
 pub fn run(
     rig: SimRobot<ServePolicy>,
     seed: u64,
@@ -195,7 +194,6 @@ pub fn run(
         // deadline.
         for _ in 0..DRAIN {
             match inbox.try_recv() {
-                Ok(ToSim::Quit) => return Ok(()),
                 Ok(m) => sim.handle(m),
                 Err(std::sync::mpsc::TryRecvError::Empty) => break,
                 Err(std::sync::mpsc::TryRecvError::Disconnected) => return Ok(()),
@@ -231,7 +229,6 @@ pub fn run(
             }
         } else {
             match inbox.recv_timeout(deadline - now) {
-                Ok(ToSim::Quit) => return Ok(()),
                 Ok(m) => sim.handle(m),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return Ok(()),
@@ -287,7 +284,6 @@ impl Sim {
                 self.reply(id, reply.as_str());
             }
             ToSim::Sim(cmd) => self.sim_command(cmd),
-            ToSim::Quit => {}
         }
     }
 
@@ -323,13 +319,12 @@ impl Sim {
                 }
             }
             SimCommand::Reset => {
-                let pitch = 0.0;
                 self.setup_seed = self.setup_seed.wrapping_add(1);
                 let mut obs = vec![0.0; self.rig.env().loop_config().observation.len()];
                 let _ = self
                     .rig
                     .env_mut()
-                    .reset_with_pitch(Some(self.setup_seed), pitch, &mut obs);
+                    .reset_with_pitch(Some(self.setup_seed), 0.0, &mut obs);
                 self.holding = HOLD_TICKS;
             }
             SimCommand::Pause => self.stats.paused = true,
@@ -366,20 +361,18 @@ impl Sim {
     }
 
     fn publish(&mut self) {
-        {
-            let truth = self.rig.env().truth();
-            self.stats.t = self.ticks as f64 * f64::from(self.rig.tick_us()) * 1e-6;
-            self.stats.pitch_deg = truth.pitch.to_degrees();
-            self.stats.position_m = truth.position;
-            self.stats.speed_mps = truth.speed;
-            self.stats.heading_deg = truth.yaw.to_degrees();
-            self.stats.state = self.rig.robot().safety_state().name().to_string();
-            self.stats.driver = self
-                .driver
-                .and_then(|d| self.clients.get(&d))
-                .and_then(|c| c.token.clone());
-            self.stats.clients = self.clients.len();
-            self.state.send_replace(self.stats.clone());
-        }
+        let truth = self.rig.env().truth();
+        self.stats.t = self.ticks as f64 * f64::from(self.rig.tick_us()) * 1e-6;
+        self.stats.pitch_deg = truth.pitch.to_degrees();
+        self.stats.position_m = truth.position;
+        self.stats.speed_mps = truth.speed;
+        self.stats.heading_deg = truth.yaw.to_degrees();
+        self.stats.state = self.rig.robot().safety_state().name().to_string();
+        self.stats.driver = self
+            .driver
+            .and_then(|d| self.clients.get(&d))
+            .and_then(|c| c.token.clone());
+        self.stats.clients = self.clients.len();
+        self.state.send_replace(self.stats.clone());
     }
 }
