@@ -61,7 +61,8 @@ proptest! {
     #[test]
     fn every_accepted_line_has_a_canonical_form_that_fits_and_parses_back(
         head in prop_oneof![
-            Just("PITCH"), Just("SPEED"), Just("TURN"), Just("GAINS"), Just("TELEM")
+            Just("PITCH"), Just("SPEED"), Just("TURN"), Just("GAINS"), Just("TELEM"),
+            Just("LOG"), Just("EXCITE")
         ],
         args in proptest::collection::vec(
             "[-+]?([0-9]{1,6}|[0-9]{0,4}[.][0-9]{1,7})([eE][-+]?[0-9]{1,2})?",

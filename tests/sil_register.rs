@@ -305,3 +305,86 @@ fn an_unpaired_radio_link_may_stop_and_read_but_not_move_or_configure() {
         });
     assert_eq!(replies, ["OK SPEED 0.05"]);
 }
+
+impl<P: PolicyFn> Rig<P> {
+    /// Sends `line` over `link`; the one reply.
+    fn send(&mut self, line: &str, link: Link) -> String {
+        let mut replies = Vec::new();
+        self.sim
+            .robot_mut()
+            .receive(format!("{line}\n").as_bytes(), link, |r| {
+                replies.push(r.to_string())
+            });
+        assert_eq!(replies.len(), 1, "{line}: {replies:?}");
+        replies.pop().unwrap()
+    }
+}
+
+#[test]
+fn the_log_frames_every_tick_and_the_excitation_runs_only_while_the_safety_rules_allow() {
+    use epersist_firmware::protocol::LogFrame;
+    let mut rig = Rig::new(7, 0.0, epersist_policy::runner().unwrap(), Mode::Pid);
+    // Refused before arming, over radio, and in policy mode.
+    assert!(
+        rig.send("EXCITE 0.2 5 1", Link::Wired)
+            .starts_with("ERR 9 ")
+    );
+    assert!(
+        rig.send("LOG 1", Link::Radio { paired: true })
+            .starts_with("ERR 9 ")
+    );
+    assert_eq!(rig.send("LOG 1", Link::Wired), "OK LOG 1");
+    rig.hold_until_armed();
+    assert_eq!(rig.send("MODE RL", Link::Wired), "OK MODE RL");
+    assert!(
+        rig.send("EXCITE 0.2 5 1", Link::Wired)
+            .starts_with("ERR 9 ")
+    );
+    assert_eq!(rig.send("MODE PID", Link::Wired), "OK MODE PID");
+    assert_eq!(
+        rig.send("EXCITE 0.2 0.5 1", Link::Wired),
+        "OK EXCITE 0.2 0.5 1"
+    );
+    // Every tick one frame, ticks consecutive; the excitation is ±0.2 for 0.5 s (100 ticks),
+    // the robot stays up, and the duties carry it.
+    let mut frames = Vec::new();
+    for _ in 0..300 {
+        assert_eq!(rig.step().unwrap().state, SafetyState::Armed);
+        let f = rig.sim.robot().log_due().unwrap();
+        let mut s = String::new();
+        f.write(&mut s).unwrap();
+        assert_eq!(LogFrame::parse(&s).unwrap().tick, f.tick);
+        frames.push(f);
+    }
+    assert!(frames.windows(2).all(|w| w[1].tick == w[0].tick + 1));
+    let excited = frames.iter().filter(|f| f.excitation != 0.0).count();
+    assert!((98..=102).contains(&excited), "{excited} ticks excited");
+    assert!(frames[..excited].iter().all(|f| f.excitation.abs() == 0.2));
+    assert!(frames.iter().any(|f| f.excitation > 0.0) && frames.iter().any(|f| f.excitation < 0.0));
+    // The raw accelerometer is logged: 1 g up once the excitation ended (±2 g: 16,384 per g).
+    let az = frames[200..]
+        .iter()
+        .map(|f| f32::from(f.raw.accel[2]))
+        .sum::<f32>()
+        / 100.0;
+    assert!((az - 16384.0).abs() < 1000.0, "mean raw accel z {az}");
+    // STOP ends it; so does a silent link (1 s), while balancing goes on.
+    rig.send("EXCITE 0.2 10 2", Link::Wired);
+    rig.step();
+    assert!(rig.sim.robot().control().excitation().is_active());
+    rig.send("STOP", Link::Wired);
+    assert!(!rig.sim.robot().control().excitation().is_active());
+    rig.send("START", Link::Wired);
+    rig.hold_until_armed();
+    rig.send("EXCITE 0.2 10 3", Link::Wired);
+    let ended = (0..400).position(|_| {
+        rig.step();
+        !rig.sim.robot().control().excitation().is_active()
+    });
+    assert_eq!(ended, Some(200), "the excitation outlived a silent link");
+    for _ in 0..200 {
+        assert_eq!(rig.step().unwrap().state, SafetyState::Armed);
+    }
+    assert_eq!(rig.send("LOG 0", Link::Wired), "OK LOG 0");
+    assert!(rig.sim.robot().log_due().is_none());
+}

@@ -9,18 +9,19 @@ use embedded_hal::i2c::I2c;
 use crate::actuation::MotorCommand;
 use crate::balance::BalanceGains;
 use crate::control::{ControlLoop, Mode, PolicyFn, Tick};
+use crate::excitation::Excitation;
 use crate::imu::RawSample;
 use crate::l298n::{Bridge, L298n};
 use crate::mpu6050::Mpu6050;
 use crate::pid::PidGains;
 use crate::protocol::{
-    self, Command, LineBuffer, LineEvent, Link, MAX_LINE, ProtoError, Reply, Telemetry,
+    self, Command, LineBuffer, LineEvent, Link, LogFrame, MAX_LINE, ProtoError, Reply, Telemetry,
 };
 use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState, Trip};
 use crate::sensing::Attitude;
 
-/// Replies and telemetry lines are at most this long.
-pub const MAX_REPLY: usize = 96;
+/// Replies, telemetry and log frames are at most this long.
+pub const MAX_REPLY: usize = 112;
 
 /// What one tick did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,6 +57,8 @@ pub struct Robot<I, L, R, P: PolicyFn> {
     last: (MotorCommand, MotorCommand),
     attitude: Option<Attitude>,
     lines: LineBuffer<MAX_LINE>,
+    log: bool,
+    ticks: u32,
 }
 
 impl<I, L, R, P> Robot<I, L, R, P>
@@ -85,6 +88,8 @@ where
             last: (MotorCommand::OFF, MotorCommand::OFF),
             attitude: None,
             lines: LineBuffer::default(),
+            log: false,
+            ticks: 0,
         }
     }
 
@@ -108,6 +113,7 @@ where
     pub fn tick(&mut self, now_us: u32, battery_v: Option<f32>) -> TickReport {
         let gap = self.last_tick_us.map_or(0, |t| now_us.wrapping_sub(t));
         self.last_tick_us = Some(now_us);
+        self.ticks = self.ticks.wrapping_add(1);
         self.time_ms = now_us / 1000;
         self.battery_v = battery_v;
         let (imu_ok, same, attitude, zeroing_failed) = match self.imu.read_raw() {
@@ -135,6 +141,11 @@ where
         if decision.link_timeout {
             self.control.balance_mut().set_speed_setpoint(0.0);
             self.control.set_turn(0.0);
+        }
+        // An excitation runs only while the motors do, and only while the host that started it
+        // keeps talking: a cut, a trip or a silent link ends it for good.
+        if !decision.motors || decision.link_timeout {
+            self.control.stop_excitation();
         }
         if decision.just_armed {
             self.control.reset_controllers();
@@ -186,6 +197,24 @@ where
             self.telemetry_countdown -= 1;
             None
         }
+    }
+
+    /// This tick's log frame, while `LOG 1` (call once per tick, after [`Self::tick`]).
+    pub fn log_due(&self) -> Option<LogFrame> {
+        if !self.log {
+            return None;
+        }
+        let a = self.attitude.unwrap_or_default();
+        Some(LogFrame {
+            tick: self.ticks,
+            raw: self.last_raw.unwrap_or_default(),
+            pitch_deg: a.pitch.to_degrees(),
+            rate_dps: a.pitch_rate.to_degrees(),
+            duty_left: self.last.0.signed_duty(),
+            duty_right: self.last.1.signed_duty(),
+            excitation: self.control.excitation().value(),
+            battery_v: self.battery_v,
+        })
     }
 
     /// Feeds bytes from a link; `send` gets each reply line (without newline).
@@ -299,6 +328,7 @@ where
             }
             Command::Stop => {
                 self.safety.set_stopped(true);
+                self.control.stop_excitation();
                 write!(reply, "OK STOP")
             }
             Command::Telemetry(hz) => {
@@ -311,6 +341,50 @@ where
                 write!(reply, "OK TELEM {hz}")
             }
             Command::TelemetryOnce => self.telemetry().write(reply),
+            Command::Log(on) => {
+                // A frame every tick is more than a radio link's notifications carry.
+                if on && link != Link::Wired {
+                    let _ = write!(
+                        reply,
+                        "ERR {} the log runs on the wired link (USB serial)",
+                        protocol::code::NOT_READY
+                    );
+                    return;
+                }
+                self.log = on;
+                ok(reply, &cmd)
+            }
+            Command::Excite {
+                amplitude,
+                seconds,
+                seed,
+            } => {
+                if amplitude == 0.0 || seconds == 0.0 {
+                    self.control.stop_excitation();
+                    ok(reply, &cmd)
+                } else if self.safety.state() != SafetyState::Armed {
+                    let _ = write!(
+                        reply,
+                        "ERR {} excitation needs the motors running (START, robot upright)",
+                        protocol::code::NOT_READY
+                    );
+                    return;
+                } else {
+                    let decisions = libm::roundf(seconds / self.control.config().decision_dt());
+                    let e = Excitation::prbs(amplitude, (decisions as u32).max(1), seed);
+                    match self.control.excite(e) {
+                        Ok(()) => ok(reply, &cmd),
+                        Err(_) => {
+                            let _ = write!(
+                                reply,
+                                "ERR {} excitation runs on the PID cascade (MODE PID first)",
+                                protocol::code::NOT_READY
+                            );
+                            return;
+                        }
+                    }
+                }
+            }
         };
         let _ = result;
         self.command_seen = true;

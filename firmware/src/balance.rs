@@ -261,6 +261,12 @@ impl Balance {
     /// One sample from the filtered pitch and the zeroed gyro rate (rad, rad/s); returns the
     /// output in [−1, 1], positive driving forward. Non-finite input returns 0.
     pub fn update(&mut self, pitch: f32, pitch_rate: f32) -> f32 {
+        self.update_with(pitch, pitch_rate, 0.0)
+    }
+
+    /// [`Self::update`] with `extra` added to the output (an excitation signal): the speed
+    /// estimate follows the sum, which is what the motors get.
+    pub fn update_with(&mut self, pitch: f32, pitch_rate: f32, extra: f32) -> f32 {
         if !(pitch.is_finite() && pitch_rate.is_finite()) {
             return 0.0;
         }
@@ -268,7 +274,7 @@ impl Balance {
         let setpoint = self.setpoint();
         // Leaning forward (pitch above setpoint) must drive forward, so the PID's output, which
         // pushes the measurement towards the setpoint, is negated.
-        let u = -self.pitch.update_with_rate(setpoint, pitch, pitch_rate);
+        let u = -self.pitch.update_with_rate(setpoint, pitch, pitch_rate) + extra;
         self.estimator.update(u, pitch_rate);
         self.last_output = u;
         u

@@ -9,6 +9,7 @@
 use crate::actuation::MotorCommand;
 use crate::balance::Balance;
 use crate::error::ConfigError;
+use crate::excitation::Excitation;
 use crate::imu::RawSample;
 use crate::loop_config::{Feature, LoopConfig, MAX_OBS};
 use crate::qmlp::{QError, QPolicy};
@@ -117,6 +118,7 @@ pub struct ControlLoop<P: PolicyFn> {
     output: f32,
     turn: f32,
     attitude: Option<Attitude>,
+    excitation: Excitation,
 }
 
 impl<P: PolicyFn> ControlLoop<P> {
@@ -136,6 +138,7 @@ impl<P: PolicyFn> ControlLoop<P> {
             output: 0.0,
             turn: 0.0,
             attitude: None,
+            excitation: Excitation::off(),
         })
     }
 
@@ -150,11 +153,12 @@ impl<P: PolicyFn> ControlLoop<P> {
     }
 
     /// Switches controller. Switching to PID presets its integral so that its first output
-    /// equals the policy's last one (bumpless).
+    /// equals the policy's last one (bumpless). A running excitation ends.
     pub fn set_mode(&mut self, mode: Mode) {
         if mode == self.mode {
             return;
         }
+        self.excitation.stop();
         if mode == Mode::Pid
             && let Some(a) = self.attitude
         {
@@ -205,8 +209,33 @@ impl<P: PolicyFn> ControlLoop<P> {
         }
     }
 
-    /// Forgets controller state and action history (e.g. after the motors were cut).
+    /// Starts `excitation` on the PID cascade's output (the caller checks the safety rules and
+    /// the protocol's bounds); refused in [`Mode::Policy`], whose observation it would corrupt.
+    pub fn excite(&mut self, excitation: Excitation) -> Result<(), ConfigError> {
+        if self.mode != Mode::Pid {
+            return Err(ConfigError::new(
+                "excitation",
+                "the PID cascade balancing (MODE PID)",
+            ));
+        }
+        self.excitation = excitation;
+        Ok(())
+    }
+
+    /// The excitation (running or not; its last value).
+    pub fn excitation(&self) -> &Excitation {
+        &self.excitation
+    }
+
+    /// Ends a running excitation.
+    pub fn stop_excitation(&mut self) {
+        self.excitation.stop();
+    }
+
+    /// Forgets controller state and action history (e.g. after the motors were cut); a running
+    /// excitation ends.
     pub fn reset_controllers(&mut self) {
+        self.excitation.stop();
         self.balance.reset();
         self.history = [0.0; MAX_HISTORY];
         self.ticks = 0;
@@ -285,7 +314,10 @@ impl<P: PolicyFn> ControlLoop<P> {
         let attitude = self.attitude.unwrap_or_default();
         match self.mode {
             Mode::Pid => {
-                let u = self.balance.update(attitude.pitch, attitude.pitch_rate);
+                let e = self.excitation.next_value();
+                let u = self
+                    .balance
+                    .update_with(attitude.pitch, attitude.pitch_rate, e);
                 let u = if u.is_finite() {
                     u.clamp(-1.0, 1.0)
                 } else {

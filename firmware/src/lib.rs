@@ -13,6 +13,7 @@ pub mod balance;
 pub mod control;
 pub mod defaults;
 pub mod error;
+pub mod excitation;
 pub mod filter;
 pub mod gyro_zero;
 pub mod imu;

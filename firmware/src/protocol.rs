@@ -13,11 +13,13 @@
 use core::fmt::{self, Write};
 
 use crate::control::Mode;
+use crate::imu::RawSample;
 
 /// Protocol version, reported by `VER` and in every `OK VER` reply. Version 2: CR, LF and CRLF
 /// terminators, empty lines ignored, tiny numbers refused, overflowing numbers out of range
 /// (`ERR 7`), `PITCH` refused beyond the cascade's lean limit, `SPEED` up to 0.15 m/s and
-/// followed by the policy too (`MODE RL`).
+/// followed by the policy too (`MODE RL`); `LOG` (a frame every tick for system identification)
+/// and `EXCITE` (a seeded PRBS on the cascade's output), refused in the wrong state with `ERR 9`.
 pub const VERSION: u32 = 2;
 /// Longest accepted line, bytes (without the newline).
 pub const MAX_LINE: usize = 64;
@@ -38,6 +40,11 @@ pub mod limits {
     pub const OUTER_GAIN: f32 = 10.0;
     /// Telemetry rate, Hz (0 = off).
     pub const TELEMETRY_HZ: u16 = 50;
+    /// Largest excitation amplitude, in controller output (duty) units: enough to cross the
+    /// motors' dead zone, small enough that the cascade (which has the rest) keeps the robot up.
+    pub const EXCITE_AMPLITUDE: f32 = 0.3;
+    /// Longest excitation, s.
+    pub const EXCITE_SECONDS: f32 = 300.0;
     /// Smallest magnitude of a non-zero number: smaller ones are refused as out of range (they
     /// do nothing a 0 would not, and their decimal form is long).
     pub const MIN_MAGNITUDE: f32 = 1e-6;
@@ -70,6 +77,18 @@ pub enum Command {
     Telemetry(u16),
     /// `TELEM?`: one telemetry frame now.
     TelemetryOnce,
+    /// `LOG 1` / `LOG 0`: a [`LogFrame`] every control tick on the wired link, or none.
+    Log(bool),
+    /// `EXCITE <amplitude> <seconds> <seed>`: a PRBS of that amplitude added to the PID
+    /// cascade's output for that long (amplitude or seconds 0: end a running one).
+    Excite {
+        /// Amplitude, output units, at most [`limits::EXCITE_AMPLITUDE`].
+        amplitude: f32,
+        /// Duration, s, at most [`limits::EXCITE_SECONDS`].
+        seconds: f32,
+        /// Seed of the sequence.
+        seed: u32,
+    },
 }
 
 /// Why a line was refused; the code is stable across versions.
@@ -92,6 +111,9 @@ pub enum ProtoError {
     /// A command that moves the motors or changes gains came over a radio link that is not
     /// paired with the passkey (LE Secure Connections); nothing changed.
     NotAuthenticated,
+    /// The command is valid but the robot's state does not allow it now (e.g. `EXCITE` with the
+    /// motors off); nothing changed.
+    NotReady,
 }
 
 /// The numeric codes of `ERR <code> …`, stable across versions (the README's table lists them).
@@ -112,6 +134,8 @@ pub mod code {
     pub const OUT_OF_RANGE: u8 = 7;
     /// The command needs an authenticated (paired) link.
     pub const NOT_AUTHENTICATED: u8 = 8;
+    /// The robot's state does not allow the command now.
+    pub const NOT_READY: u8 = 9;
 }
 
 impl ProtoError {
@@ -126,6 +150,7 @@ impl ProtoError {
             Self::BadArgument(_) => code::BAD_ARGUMENT,
             Self::OutOfRange(_) => code::OUT_OF_RANGE,
             Self::NotAuthenticated => code::NOT_AUTHENTICATED,
+            Self::NotReady => code::NOT_READY,
         }
     }
 
@@ -146,6 +171,7 @@ impl fmt::Display for ProtoError {
             Self::BadArgument(n) => write!(f, "argument {n} is not valid"),
             Self::OutOfRange(n) => write!(f, "argument {n} is out of range"),
             Self::NotAuthenticated => write!(f, "pair with the robot's passkey first"),
+            Self::NotReady => write!(f, "not possible in the robot's current state"),
         }
     }
 }
@@ -170,6 +196,17 @@ fn number(word: &str, index: u8, limit: f32) -> Result<f32, ProtoError> {
         return Err(ProtoError::OutOfRange(index));
     }
     Ok(v)
+}
+
+/// A run of decimal digits at most `max`; one above it (or beyond u64) is out of range.
+fn unsigned(word: &str, index: u8, max: u64) -> Result<u64, ProtoError> {
+    if word.is_empty() || !word.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(ProtoError::BadArgument(index));
+    }
+    match word.parse::<u64>() {
+        Ok(v) if v <= max => Ok(v),
+        _ => Err(ProtoError::OutOfRange(index)),
+    }
 }
 
 /// Writes `v` in the shorter of its two exact forms (`0.00002` or `2e-5`).
@@ -268,14 +305,28 @@ pub fn parse(line: &[u8]) -> Result<Command, ProtoError> {
         h if upper(h, "TELEM?") => want(0).map(|_| Command::TelemetryOnce)?,
         h if upper(h, "TELEM") => {
             want(1)?;
-            // Any run of digits is a number; one above the limit (or beyond u64) is out of range.
-            let a = args[0];
-            if a.is_empty() || !a.bytes().all(|b| b.is_ascii_digit()) {
-                return Err(ProtoError::BadArgument(1));
+            let hz = unsigned(args[0], 1, u64::from(limits::TELEMETRY_HZ))?;
+            Command::Telemetry(hz as u16)
+        }
+        h if upper(h, "LOG") => {
+            want(1)?;
+            Command::Log(unsigned(args[0], 1, 1)? == 1)
+        }
+        h if upper(h, "EXCITE") => {
+            want(3)?;
+            let amplitude = number(args[0], 1, limits::EXCITE_AMPLITUDE)?;
+            let seconds = number(args[1], 2, limits::EXCITE_SECONDS)?;
+            if amplitude < 0.0 {
+                return Err(ProtoError::OutOfRange(1));
             }
-            match a.parse::<u64>() {
-                Ok(hz) if hz <= u64::from(limits::TELEMETRY_HZ) => Command::Telemetry(hz as u16),
-                _ => return Err(ProtoError::OutOfRange(1)),
+            if seconds < 0.0 {
+                return Err(ProtoError::OutOfRange(2));
+            }
+            let seed = unsigned(args[2], 3, u64::from(u32::MAX))? as u32;
+            Command::Excite {
+                amplitude,
+                seconds,
+                seed,
             }
         }
         _ => return Err(ProtoError::UnknownCommand),
@@ -318,6 +369,7 @@ impl Command {
                 | Self::Mode(_)
                 | Self::SetGains(_)
                 | Self::Start
+                | Self::Excite { .. }
         )
     }
 
@@ -353,6 +405,18 @@ impl Command {
             Self::Stop => w.write_str("STOP"),
             Self::Telemetry(hz) => write!(w, "TELEM {hz}"),
             Self::TelemetryOnce => w.write_str("TELEM?"),
+            Self::Log(on) => write!(w, "LOG {}", u8::from(*on)),
+            Self::Excite {
+                amplitude,
+                seconds,
+                seed,
+            } => {
+                w.write_str("EXCITE ")?;
+                write_number(w, *amplitude)?;
+                w.write_char(' ')?;
+                write_number(w, *seconds)?;
+                write!(w, " {seed}")
+            }
         }
     }
 }
@@ -518,6 +582,117 @@ impl Telemetry {
     }
 }
 
+/// One log frame, every control tick while `LOG 1`: what a system-identification fit needs.
+/// `L <tick> <ax> <ay> <az> <gx> <gy> <gz> <pitch °> <rate °/s> <left duty> <right duty>
+/// <excitation> <battery V or ->`: the tick counter since boot (gaps are lost frames), the raw
+/// MPU6050 counts, the filtered pitch and zeroed rate, both signed duties as sent to the bridge,
+/// the excitation in them, the battery.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogFrame {
+    /// Control ticks since boot (wraps).
+    pub tick: u32,
+    /// The raw sample this tick read.
+    pub raw: RawSample,
+    /// Filtered pitch, degrees.
+    pub pitch_deg: f32,
+    /// Zeroed pitch rate, degrees/s.
+    pub rate_dps: f32,
+    /// Left duty sent, signed.
+    pub duty_left: f32,
+    /// Right duty sent, signed.
+    pub duty_right: f32,
+    /// The excitation added to the controller output this tick.
+    pub excitation: f32,
+    /// Battery voltage, if measured.
+    pub battery_v: Option<f32>,
+}
+
+/// Why a line is not a [`LogFrame`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogFrameError {
+    /// It does not start with `L `.
+    NotAFrame,
+    /// It has the wrong number of fields.
+    FieldCount(usize),
+    /// Field `n` (1-based, after the `L`) is not a valid value.
+    BadField(u8),
+}
+
+impl fmt::Display for LogFrameError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NotAFrame => write!(f, "not a log frame (no leading `L`)"),
+            Self::FieldCount(n) => write!(f, "{n} fields, a log frame has {}", LogFrame::FIELDS),
+            Self::BadField(n) => write!(f, "field {n} is not valid"),
+        }
+    }
+}
+
+impl LogFrame {
+    /// Fields after the `L`.
+    pub const FIELDS: usize = 13;
+
+    /// Writes the frame (no newline); at most 102 bytes.
+    pub fn write(&self, w: &mut impl Write) -> fmt::Result {
+        let [ax, ay, az] = self.raw.accel;
+        let [gx, gy, gz] = self.raw.gyro;
+        write!(
+            w,
+            "L {} {ax} {ay} {az} {gx} {gy} {gz} {:.3} {:.2} {:.4} {:.4} {:.4}",
+            self.tick,
+            self.pitch_deg,
+            self.rate_dps,
+            self.duty_left,
+            self.duty_right,
+            self.excitation
+        )?;
+        match self.battery_v {
+            Some(v) => write!(w, " {v:.2}"),
+            None => w.write_str(" -"),
+        }
+    }
+
+    /// Parses a frame written by [`Self::write`] (without its newline).
+    pub fn parse(line: &str) -> Result<Self, LogFrameError> {
+        let mut words = line.split_ascii_whitespace();
+        if words.next() != Some("L") {
+            return Err(LogFrameError::NotAFrame);
+        }
+        let mut f = [""; Self::FIELDS];
+        let mut n = 0;
+        for w in words {
+            if n < Self::FIELDS {
+                f[n] = w;
+            }
+            n += 1;
+        }
+        if n != Self::FIELDS {
+            return Err(LogFrameError::FieldCount(n));
+        }
+        let int = |k: usize| {
+            f[k].parse::<i16>()
+                .map_err(|_| LogFrameError::BadField(k as u8 + 1))
+        };
+        let real = |k: usize| match f[k].parse::<f32>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            _ => Err(LogFrameError::BadField(k as u8 + 1)),
+        };
+        Ok(Self {
+            tick: f[0].parse().map_err(|_| LogFrameError::BadField(1))?,
+            raw: RawSample {
+                accel: [int(1)?, int(2)?, int(3)?],
+                gyro: [int(4)?, int(5)?, int(6)?],
+            },
+            pitch_deg: real(7)?,
+            rate_dps: real(8)?,
+            duty_left: real(9)?,
+            duty_right: real(10)?,
+            excitation: real(11)?,
+            battery_v: if f[12] == "-" { None } else { Some(real(12)?) },
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     extern crate std;
@@ -547,6 +722,18 @@ mod tests {
             Command::Stop,
             Command::Telemetry(20),
             Command::TelemetryOnce,
+            Command::Log(true),
+            Command::Log(false),
+            Command::Excite {
+                amplitude: 0.15,
+                seconds: 60.0,
+                seed: 4_000_000_000,
+            },
+            Command::Excite {
+                amplitude: 0.0,
+                seconds: 0.0,
+                seed: 0,
+            },
         ];
         for c in all {
             assert_eq!(parse(text(&c).as_bytes()), Ok(c), "{}", text(&c));
@@ -573,6 +760,56 @@ mod tests {
         assert_eq!(parse(b"MODE LQR"), Err(ProtoError::BadArgument(1)));
         assert_eq!(parse(b"PI\xffNG"), Err(ProtoError::NotText));
         assert_eq!(parse(&[b'A'; 65]), Err(ProtoError::TooLong));
+        assert_eq!(parse(b"LOG 2"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"LOG on"), Err(ProtoError::BadArgument(1)));
+        assert_eq!(parse(b"EXCITE 0.31 10 1"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"EXCITE -0.1 10 1"), Err(ProtoError::OutOfRange(1)));
+        assert_eq!(parse(b"EXCITE 0.1 301 1"), Err(ProtoError::OutOfRange(2)));
+        assert_eq!(parse(b"EXCITE 0.1 -1 1"), Err(ProtoError::OutOfRange(2)));
+        assert_eq!(
+            parse(b"EXCITE 0.1 10 4294967296"),
+            Err(ProtoError::OutOfRange(3))
+        );
+        assert_eq!(parse(b"EXCITE 0.1 10 -1"), Err(ProtoError::BadArgument(3)));
+        assert_eq!(parse(b"EXCITE 0.1 10"), Err(ProtoError::ArgCount));
+        assert_eq!(parse(b"EXCITE 0.1 nan 1"), Err(ProtoError::BadArgument(2)));
+    }
+
+    #[test]
+    fn log_frames_round_trip_fit_a_reply_and_refuse_garbage() {
+        let worst = LogFrame {
+            tick: u32::MAX,
+            raw: RawSample {
+                accel: [i16::MIN; 3],
+                gyro: [i16::MIN; 3],
+            },
+            pitch_deg: -180.0,
+            rate_dps: -2000.0,
+            duty_left: -1.0,
+            duty_right: -1.0,
+            excitation: -0.3,
+            battery_v: Some(12.34),
+        };
+        let mut s = String::new();
+        worst.write(&mut s).unwrap();
+        assert!(s.len() <= 102, "{} bytes: {s}", s.len());
+        assert_eq!(LogFrame::parse(&s), Ok(worst));
+        let none = LogFrame {
+            battery_v: None,
+            ..worst
+        };
+        let mut s = String::new();
+        none.write(&mut s).unwrap();
+        assert_eq!(LogFrame::parse(&s), Ok(none));
+        assert_eq!(LogFrame::parse("T 1 2"), Err(LogFrameError::NotAFrame));
+        assert_eq!(
+            LogFrame::parse("L 1 2 3"),
+            Err(LogFrameError::FieldCount(3))
+        );
+        let bad = s.replacen("-32768", "40000", 1);
+        assert_eq!(LogFrame::parse(&bad), Err(LogFrameError::BadField(2)));
+        let nan = s.replacen("-180.000", "NaN", 1);
+        assert_eq!(LogFrame::parse(&nan), Err(LogFrameError::BadField(8)));
     }
 
     #[test]

@@ -134,45 +134,67 @@ async fn control_task(
     mut battery_pin: BatteryPin,
     mut wdt: Watchdog,
 ) {
-    // USB replies and telemetry wait here, whole lines only: `UsbSerialJtag::write` waits for a
-    // host that may not be there (on battery, driven over BLE), so the tick only queues and
-    // drains as far as the FIFO takes bytes without waiting.
-    let mut usb_out = Outbox::<512>::default();
+    // USB replies, telemetry and log frames wait here, whole lines only:
+    // `UsbSerialJtag::write` waits for a host that may not be there (on battery, driven over
+    // BLE), so the tick only queues and drains as far as the FIFO takes bytes without waiting.
+    // The FIFO holds 64 bytes and a log frame (`LOG 1`) is up to 102 every tick, so the queue is
+    // drained at about 1 kHz, between ticks too.
+    let mut usb_out = Outbox::<2048>::default();
     let period_us = (LOOP.tick_dt() * 1e6) as u64;
-    let mut ticker = Ticker::every(Duration::from_micros(period_us));
+    let slices = drain_slices(period_us);
+    let mut ticker = Ticker::every(Duration::from_micros(period_us / slices));
+    let mut slice = 0;
     let start = Instant::now();
     loop {
         ticker.next().await;
-        let now_us = start.elapsed().as_micros() as u32;
-        // A oneshot conversion reports "not yet" until done; a few polls suffice.
-        let mut battery = None;
-        for _ in 0..64 {
-            if let Ok(raw) = adc.read_oneshot(&mut battery_pin) {
-                battery = Some(f32::from(raw) / 4095.0 * 2.5 * DIVIDER);
-                break;
+        slice = (slice + 1) % slices;
+        if slice == 0 {
+            let now_us = start.elapsed().as_micros() as u32;
+            // A oneshot conversion reports "not yet" until done; a few polls suffice.
+            let mut battery = None;
+            for _ in 0..64 {
+                if let Ok(raw) = adc.read_oneshot(&mut battery_pin) {
+                    battery = Some(f32::from(raw) / 4095.0 * 2.5 * DIVIDER);
+                    break;
+                }
             }
-        }
-        let telemetry = critical_section::with(|cs| {
-            let r = &mut robot.borrow_ref_mut(cs).0;
-            r.tick(now_us, battery);
-            while let Ok(b) = usb.read_byte() {
-                r.receive(&[b], Link::Wired, |reply| {
-                    usb_out.push_line(reply);
-                });
+            let (telemetry, log) = critical_section::with(|cs| {
+                let r = &mut robot.borrow_ref_mut(cs).0;
+                r.tick(now_us, battery);
+                while let Ok(b) = usb.read_byte() {
+                    r.receive(&[b], Link::Wired, |reply| {
+                        usb_out.push_line(reply);
+                    });
+                }
+                (r.telemetry_due(), r.log_due())
+            });
+            if let Some(t) = telemetry {
+                let mut line = Reply::<MAX_REPLY>::default();
+                let _ = t.write(&mut line);
+                usb_out.push_line(line.as_str());
+                queue(ble_lines, line.as_str());
             }
-            r.telemetry_due()
-        });
-        if let Some(t) = telemetry {
-            let mut line = Reply::<MAX_REPLY>::default();
-            let _ = t.write(&mut line);
-            usb_out.push_line(line.as_str());
-            queue(ble_lines, line.as_str());
+            // The log is for the cable only (`LOG 1` is refused on BLE).
+            if let Some(f) = log {
+                let mut line = Reply::<MAX_REPLY>::default();
+                let _ = f.write(&mut line);
+                usb_out.push_line(line.as_str());
+            }
+            wdt.feed();
         }
         if usb_out.drain(|b| usb.write_byte_nb(b).is_ok()) > 0 {
             let _ = usb.flush_tx_nb();
         }
-        wdt.feed();
     }
+}
+
+/// Into how many slices of about 1 ms the control period is cut for draining USB (a divisor of
+/// the period, so the control tick keeps its exact rate).
+fn drain_slices(period_us: u64) -> u64 {
+    (1..=(period_us / 1000).max(1))
+        .rev()
+        .find(|n| period_us % n == 0)
+        .unwrap_or(1)
 }
 
 #[esp_rtos::main]

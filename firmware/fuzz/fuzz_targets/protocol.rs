@@ -1,8 +1,8 @@
 //! Arbitrary bytes on the command link: the line buffer and parser must never panic, lines stay
 //! bounded, every refused line leaves the parse result an error, and every accepted command's
-//! canonical form fits a line and parses back to itself. `protocol.dict` (the commands, number
-//! forms and terminators) lets libFuzzer reach the number parser: `cargo fuzz run protocol --
-//! -dict=protocol.dict`.
+//! canonical form fits a line and parses back to itself; the host's log-frame reader never
+//! panics either. `protocol.dict` (the commands, number forms and terminators) lets libFuzzer
+//! reach the number parser: `cargo fuzz run protocol -- -dict=protocol.dict`.
 #![no_main]
 
 use epersist_firmware::protocol::{self, LineBuffer, LineEvent, MAX_LINE, Reply};
@@ -23,4 +23,8 @@ fuzz_target!(|data: &[u8]| {
     }
     // The parser on the raw input too, whatever its length.
     let _ = protocol::parse(data);
+    // The host's reader of log frames (`LOG 1`) takes whatever the cable delivers.
+    if let Ok(text) = core::str::from_utf8(data) {
+        let _ = protocol::LogFrame::parse(text);
+    }
 });
