@@ -33,6 +33,8 @@ pub enum Command {
     Analyze(cmd::analyze::AnalyzeArgs),
     /// Tune the shipped PID cascade's gains in simulation; writes a control file.
     TunePid(cmd::tune_pid::TuneArgs),
+    /// Fit the simulated robot to a captured log (`capture`); writes a robot file.
+    Sysid(cmd::sysid::SysidArgs),
     /// Measure throughput.
     Bench {
         /// What to measure.
@@ -50,6 +52,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Upgrade(args) => cmd::upgrade::run(&args),
         Command::Analyze(args) => cmd::analyze::analyze(&args).map(|_| ()),
         Command::TunePid(args) => cmd::tune_pid::tune(&args).map(|_| ()),
+        Command::Sysid(args) => cmd::sysid::sysid(&args).map(|_| ()),
         Command::Bench {
             what: cmd::bench::BenchCommand::Env(args),
         } => cmd::bench::env(&args),

@@ -318,20 +318,40 @@ pub fn resolve(
     env_override: Option<EnvName>,
     default_env: EnvName,
 ) -> Result<TrainConfig, ConfigError> {
-    let (file_table, origin) = match file {
+    match file {
         Some(p) => {
             let text =
                 epersist_checkpoint::atomic::read_text(p).map_err(|source| ConfigError::Read {
                     path: p.into(),
                     source,
                 })?;
+            resolve_text(
+                Some((&text, &p.display().to_string())),
+                sets,
+                env_override,
+                default_env,
+            )
+        }
+        None => resolve_text(None, sets, env_override, default_env),
+    }
+}
+
+/// [`resolve`] with the file's text given (and its name, for errors).
+pub fn resolve_text(
+    file: Option<(&str, &str)>,
+    sets: &[String],
+    env_override: Option<EnvName>,
+    default_env: EnvName,
+) -> Result<TrainConfig, ConfigError> {
+    let (file_table, origin) = match file {
+        Some((text, origin)) => {
             let t: toml::Table = text
                 .parse()
                 .map_err(|e: toml::de::Error| ConfigError::Parse {
-                    origin: p.display().to_string(),
+                    origin: origin.to_string(),
                     message: e.to_string(),
                 })?;
-            (t, p.display().to_string())
+            (t, origin.to_string())
         }
         None => (toml::Table::new(), "--set".to_string()),
     };

@@ -14,4 +14,5 @@ pub mod metrics;
 pub mod plot;
 pub mod ranges;
 pub mod sim_robot;
+pub mod sysid;
 pub mod training;

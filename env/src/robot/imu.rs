@@ -116,9 +116,10 @@ impl ImuModel {
         rate: [f32; 3],
         rng: &mut impl Rng,
     ) -> RawSample {
-        // The chip's DLPF as a first-order low-pass at its accel and gyro bandwidths.
-        let beta = |hz: f32| 1.0 - (-std::f32::consts::TAU * hz * self.dt).exp();
-        let (beta_a, beta_g) = (beta(self.accel_hz), beta(self.gyro_hz));
+        let (beta_a, beta_g) = (
+            dlpf_blend(self.accel_hz, self.dt),
+            dlpf_blend(self.gyro_hz, self.dt),
+        );
         if !self.primed {
             self.lp_accel = specific_force;
             self.lp_gyro = rate;
@@ -154,6 +155,12 @@ impl ImuModel {
         }
         raw
     }
+}
+
+/// The chip's DLPF as the model runs it, a first-order low-pass at `hz` sampled every `dt` s:
+/// each sample moves the output this fraction of the way to the input.
+pub fn dlpf_blend(hz: f32, dt: f32) -> f32 {
+    1.0 - (-std::f32::consts::TAU * hz * dt).exp()
 }
 
 /// Rounds to the nearest count and saturates to the int16 register range.

@@ -119,6 +119,12 @@ impl WheeledPlant {
         self.x
     }
 
+    /// Puts the robot in state `[θ, θ̇, φ, φ̇]` (after [`Plant::reset`]), e.g. at the start of
+    /// each shooting segment of a system-identification fit.
+    pub fn set_x(&mut self, x: [f64; 4]) {
+        self.x = x;
+    }
+
     fn deriv(&self, k: &WheeledConstants, x: [f64; 4]) -> [f64; 4] {
         let rel = (x[3] - x[1]) as f32;
         let tau: f32 = self.drives.iter().map(|d| d.torque(rel)).sum();

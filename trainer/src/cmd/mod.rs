@@ -4,6 +4,7 @@ pub mod analyze;
 pub mod bench;
 pub mod eval;
 pub mod export;
+pub mod sysid;
 pub mod train;
 pub mod tune_pid;
 pub mod upgrade;

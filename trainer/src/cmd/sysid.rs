@@ -1,0 +1,192 @@
+//! `epersist sysid`: fit the simulated robot to a captured log and write it as a robot file.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+
+use crate::config::{EnvName, resolve, resolve_text};
+use crate::sysid::fit::{self, Fit, Param};
+use crate::sysid::log::CaptureLog;
+use crate::sysid::model::{HORIZON, Model, Predictor};
+use crate::sysid::{self, NOT_FITTED};
+
+/// Arguments of `epersist sysid`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SysidArgs {
+    /// The log (`epersist capture --out`).
+    pub log: PathBuf,
+    /// What a scale and a ruler gave: a file with a `[sim.robot]` section (masses, wheel
+    /// diameter, spacing, CoM height if you balanced the body on an edge); keys left out keep
+    /// the defaults, which then stand as measured.
+    #[arg(long, value_name = "FILE")]
+    pub measured: Option<PathBuf>,
+    /// What to fit, comma-separated (default: all): com_height, motor_stall_torque,
+    /// motor_no_load_speed, motor_dead_zone, pitch_offset, latency.
+    #[arg(long, value_name = "KEY,…")]
+    pub fit: Option<String>,
+    /// Largest latency tried, control ticks.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(0..=20))]
+    pub max_latency: u32,
+    /// Where to write the fitted robot (`[sim]`, `[sim.robot]`, `[sim.imu]`); an existing file
+    /// is not overwritten.
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+/// What `sysid` found and wrote.
+#[derive(Debug, Clone)]
+pub struct SysidReport {
+    /// The fit.
+    pub fit: Fit,
+    /// The model it started from.
+    pub start: Model,
+}
+
+/// Runs `epersist sysid`.
+pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
+    if args.out.exists() {
+        bail!(
+            "{} exists; sysid does not overwrite a robot file: remove it or pick another --out",
+            args.out.display()
+        );
+    }
+    let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
+    let cfg = resolve(args.measured.as_deref(), &[], Some(EnvName::Twsbr), EnvName::Twsbr)?;
+    let measured_keys: Vec<String> = match &args.measured {
+        Some(p) => {
+            let text = epersist_checkpoint::atomic::read_text(p)
+                .with_context(|| format!("reading {}", p.display()))?;
+            let t: toml::Table = text.parse().with_context(|| format!("parsing {}", p.display()))?;
+            t.get("sim")
+                .and_then(|s| s.get("robot"))
+                .and_then(|r| r.as_table())
+                .map(|r| r.keys().cloned().collect())
+                .unwrap_or_default()
+        }
+        None => Vec::new(),
+    };
+    let origin = args.log.display().to_string();
+    let log = CaptureLog::load(&args.log)?;
+    let contract = epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
+        .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
+    if log.tick_hz != contract.tick_hz() {
+        bail!(
+            "{origin} was captured at {} Hz, the configuration's loop runs at {} Hz",
+            log.tick_hz,
+            contract.tick_hz()
+        );
+    }
+    let log = sysid::usable(&log, &origin)?;
+    let predictor = Predictor::new(
+        &log,
+        &contract.sensing,
+        contract.actuation.drive_mode(),
+        cfg.sim.robot.battery_voltage,
+    );
+    let start = Model {
+        params: cfg.sim.robot.clone(),
+        latency: cfg.sim.latency_ticks,
+        pitch_offset: 0.0,
+    };
+    let latencies = if fit_latency {
+        0..=args.max_latency
+    } else {
+        start.latency..=start.latency
+    };
+    println!(
+        "sysid: {origin}: {:.1} s at {} Hz, {} frames lost, {} segments of {HORIZON} ticks",
+        log.seconds(),
+        log.tick_hz,
+        log.lost_frames(),
+        predictor.segments()
+    );
+    let t0 = std::time::Instant::now();
+    let fit = fit::fit(&predictor, &start, &params, latencies)?;
+    println!(
+        "  {} fitted, {} held out (the log's last 20 %); {} model runs in {:.1} s",
+        fit.segments.0,
+        fit.segments.1,
+        fit.evaluations,
+        t0.elapsed().as_secs_f64()
+    );
+    print_report(&fit, fit_latency);
+    let text = sysid::robot_toml(
+        &fit.model,
+        &cfg.sim.imu,
+        &fit,
+        &origin,
+        args.measured
+            .as_ref()
+            .map(|p| (p.to_str().unwrap_or("--measured"), measured_keys.as_slice())),
+    )?;
+    // The file must load as a configuration, giving exactly the fitted robot, before it is
+    // written.
+    let check = resolve_text(
+        Some((&text, "the fitted robot")),
+        &[],
+        Some(EnvName::Twsbr),
+        EnvName::Twsbr,
+    )?;
+    if check.sim.robot != fit.model.params || check.sim.latency_ticks != fit.model.latency {
+        bail!("the robot file written does not read back as the fitted robot (a bug: please report it)");
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    epersist_checkpoint::atomic::write_atomic(&args.out, text.as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(SysidReport { fit, start })
+}
+
+fn print_report(fit: &Fit, fit_latency: bool) {
+    if fit_latency {
+        let mut costs = fit.latency_costs.clone();
+        costs.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let (best, c0) = costs[0];
+        let next = costs.get(1).map_or(f64::INFINITY, |c| c.1);
+        println!(
+            "  latency: {best} ticks (fit cost {c0:.3e}; the next best, {} ticks, costs {:.1}×)",
+            costs.get(1).map_or(0, |c| c.0),
+            next / c0
+        );
+    } else {
+        println!("  latency: {} ticks (given, not fitted)", fit.model.latency);
+    }
+    for e in fit.estimates.iter().filter(|e| e.identified) {
+        println!(
+            "  {:<20} {:>9.4} {:<5} (start {:.4}) ± {:.4}{}",
+            e.param.key(),
+            e.value,
+            e.param.unit(),
+            e.start,
+            e.sigma,
+            if e.param == Param::PitchOffset {
+                String::new()
+            } else {
+                format!(" ({:.1} %)", 100.0 * e.sigma / e.value.abs())
+            }
+        );
+    }
+    let unidentified: Vec<_> = fit.estimates.iter().filter(|e| !e.identified).collect();
+    if !unidentified.is_empty() {
+        println!("  not identified by this log (left at their start values):");
+        for e in unidentified {
+            println!(
+                "    {:<18} σ {:.3} {} of {:.4}: the log does not determine it",
+                e.param.key(),
+                e.sigma,
+                e.param.unit(),
+                e.value
+            );
+        }
+    }
+    println!("  not fitted:");
+    for (what, why) in NOT_FITTED {
+        println!("    {what}: {why}");
+    }
+    println!(
+        "  held-out rate prediction error (RMS over {} segments): {:.4} rad/s before, {:.4} rad/s after",
+        fit.segments.1, fit.held_out_before, fit.held_out_after
+    );
+}

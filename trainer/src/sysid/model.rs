@@ -1,0 +1,249 @@
+//! The predictor a fit scores: the simulator's reduced-order robot (the wheeled pendulum with the
+//! very motor model of training, `epersist_env::robot::{wheeled, motor}`) driven by the logged
+//! duties over short horizons.
+//!
+//! The robot is open-loop unstable (its pitch doubles in about 60 ms), so replaying a whole log
+//! open loop diverges whatever the parameters. Multiple shooting instead: the log is cut into
+//! segments of [`HORIZON`] ticks; each starts from the measured state (the pitch reconstructed
+//! from the logged raw samples, corrected by the fitted pitch offset, and the logged gyro rate)
+//! and the unmeasured one — the wheel
+//! speed, which no encoder measures — carried over from the end of the previous segment's
+//! prediction, so it is the model's own estimate from every duty it was driven by. The residual is
+//! the predicted gyro rate, through the chip's low-pass filter, minus the logged one, each tick.
+//!
+//! The firmware's own filtered pitch is not a good enough start: its complementary filter trusts
+//! the accelerometer with a 0.25 s time constant, and while the excitation shakes the robot the
+//! accelerometer reads the robot's acceleration as tilt (in the synthetic test that error biased
+//! the fitted CoM height by 40 %). Offline there is no need to be causal: the pitch is the
+//! integrated gyro rate plus the accelerometer pitch's difference from it, smoothed forwards and
+//! backwards over [`PITCH_SMOOTHING_S`], over which the robot's mean acceleration is nil.
+
+use epersist_env::RobotParams;
+use epersist_env::robot::imu::dlpf_blend;
+use epersist_env::robot::motor::MotorModel;
+use epersist_env::robot::plant::Plant;
+use epersist_env::robot::wheeled::WheeledPlant;
+use epersist_firmware::{Direction, DriveMode, ImuScale, MotorCommand, SensingConfig};
+
+use super::log::CaptureLog;
+
+/// Ticks per shooting segment (125 ms at 200 Hz: about two doublings of the unstable mode, long
+/// enough for the motors' effect to show, short enough that a near-right model stays near).
+pub const HORIZON: usize = 25;
+
+/// Time constant of the offline pitch reconstruction's low-pass, s.
+pub const PITCH_SMOOTHING_S: f64 = 2.0;
+
+/// Pitch beyond which a row counts as fallen, degrees (the simulator's episode limit).
+pub const FALLEN_DEG: f32 = 30.0;
+
+/// What a fit varies: the robot's parameters, the command latency and the pitch offset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Model {
+    /// The simulated robot.
+    pub params: RobotParams,
+    /// Control ticks between a command and the motors acting on it (`sim.latency_ticks`).
+    pub latency: u32,
+    /// Logged pitch minus true pitch, rad: the accelerometer's bias along the pitch axis and the
+    /// mounting, indistinguishable from a sloped floor.
+    pub pitch_offset: f32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    pitch: f64,
+    rate: f64,
+    left: MotorCommand,
+    right: MotorCommand,
+    /// The tick before this one is in the log.
+    follows: bool,
+}
+
+fn command(signed: f32) -> MotorCommand {
+    MotorCommand {
+        duty: signed.abs(),
+        direction: if signed < 0.0 {
+            Direction::Reverse
+        } else {
+            Direction::Forward
+        },
+    }
+}
+
+/// The pitch at each row, rad: integrated gyro rate plus the zero-phase low-passed difference of
+/// the accelerometer pitch (the firmware's own conversion of the raw counts) from it.
+fn reconstruct_pitch(log: &CaptureLog, sensing: &SensingConfig) -> Vec<f64> {
+    let scale = ImuScale::new(sensing.accel_range, sensing.gyro_range);
+    let dt = f64::from(sensing.dt);
+    let mut integral = 0.0;
+    let mut prev: Option<(u32, f64)> = None;
+    let mut gyro = Vec::with_capacity(log.rows.len());
+    let mut diff = Vec::with_capacity(log.rows.len());
+    for r in &log.rows {
+        let f = &r.frame;
+        let rate = f64::from(f.rate_dps.to_radians());
+        if let Some((tick, last)) = prev {
+            let ticks = f64::from(f.tick.wrapping_sub(tick));
+            integral += 0.5 * (rate + last) * dt * ticks;
+        }
+        prev = Some((f.tick, rate));
+        let accel = f64::from(sensing.axes.accel_pitch(&scale.to_si(&f.raw)));
+        gyro.push(integral);
+        diff.push(accel - integral);
+    }
+    let a = (-dt / PITCH_SMOOTHING_S).exp();
+    let mut smooth = diff.clone();
+    for pass in 0..2 {
+        let mut y = None;
+        let mut step = |v: &mut f64| {
+            let next = match y {
+                None => *v,
+                Some(prev) => a * prev + (1.0 - a) * *v,
+            };
+            y = Some(next);
+            *v = next;
+        };
+        if pass == 0 {
+            smooth.iter_mut().for_each(&mut step);
+        } else {
+            smooth.iter_mut().rev().for_each(&mut step);
+        }
+    }
+    gyro.iter().zip(smooth).map(|(g, d)| g + d).collect()
+}
+
+/// The logged run, cut into shooting segments, ready to score models on.
+#[derive(Debug, Clone)]
+pub struct Predictor {
+    samples: Vec<Sample>,
+    /// First sample of each segment; a segment covers `start..=start + HORIZON`.
+    starts: Vec<usize>,
+    dt: f32,
+    gyro_blend: f64,
+    drive_mode: DriveMode,
+    battery_v: f32,
+}
+
+impl Predictor {
+    /// Segments of `log` where the robot was up and every tick was received; the tick period,
+    /// the IMU's ranges, mounting and low-pass bandwidth come from the loop contract's `sensing`.
+    /// `battery_v` is used where the log has none.
+    pub fn new(
+        log: &CaptureLog,
+        sensing: &SensingConfig,
+        drive_mode: DriveMode,
+        battery_v: f32,
+    ) -> Self {
+        let dt = sensing.dt;
+        let pitch = reconstruct_pitch(log, sensing);
+        let mut prev_tick = None;
+        let samples: Vec<Sample> = log
+            .rows
+            .iter()
+            .zip(&pitch)
+            .map(|(r, &pitch)| {
+                let f = &r.frame;
+                let follows = prev_tick.is_some_and(|t: u32| f.tick == t.wrapping_add(1));
+                prev_tick = Some(f.tick);
+                Sample {
+                    pitch,
+                    rate: f64::from(f.rate_dps.to_radians()),
+                    left: command(f.duty_left),
+                    right: command(f.duty_right),
+                    follows,
+                }
+            })
+            .collect();
+        let logged: Vec<f32> = log.rows.iter().filter_map(|r| r.frame.battery_v).collect();
+        let battery_v = if logged.is_empty() {
+            battery_v
+        } else {
+            logged.iter().sum::<f32>() / logged.len() as f32
+        };
+        let mut starts = Vec::new();
+        let mut k = 0;
+        let fallen = f64::from(FALLEN_DEG.to_radians());
+        while k + HORIZON < samples.len() {
+            let window = &samples[k..=k + HORIZON];
+            let ok = window[1..].iter().all(|s| s.follows) && window.iter().all(|s| s.pitch.abs() < fallen);
+            if ok {
+                starts.push(k);
+                k += HORIZON;
+            } else {
+                k += 1;
+            }
+        }
+        Self {
+            samples,
+            starts,
+            dt,
+            gyro_blend: f64::from(dlpf_blend(sensing.dlpf.gyro_hz(), dt)),
+            drive_mode,
+            battery_v,
+        }
+    }
+
+    /// Number of segments.
+    pub fn segments(&self) -> usize {
+        self.starts.len()
+    }
+
+    /// Residuals of segments `segs` (each [`HORIZON`] long, in order), rad/s, appended to `out`.
+    /// A model the plant cannot run (invalid parameters) gives `None`.
+    pub fn residuals(
+        &self,
+        model: &Model,
+        segs: std::ops::Range<usize>,
+        out: &mut Vec<f64>,
+    ) -> Option<()> {
+        let mut p = model.params.clone();
+        p.battery_voltage = self.battery_v;
+        p.validate().ok()?;
+        let motor = MotorModel::new(&p);
+        let mut plant = WheeledPlant::new(1);
+        plant.reset(&p, 0.0);
+        let offset = f64::from(model.pitch_offset);
+        let lat = model.latency as usize;
+        let max_wheel = f64::from(motor.full_speed()) * 2.0;
+        let mut carried: Option<(usize, f64)> = None;
+        for &k in &self.starts[segs] {
+            let s0 = &self.samples[k];
+            let wheel = match carried {
+                Some((end, w)) if end == k => w,
+                _ => 0.0,
+            };
+            plant.set_x([s0.pitch - offset, s0.rate, 0.0, wheel]);
+            let mut lp = s0.rate;
+            for j in 0..HORIZON {
+                let cmd = k + j;
+                let (l, r) = if cmd >= lat {
+                    let s = &self.samples[cmd - lat];
+                    (s.left, s.right)
+                } else {
+                    (MotorCommand::OFF, MotorCommand::OFF)
+                };
+                plant.set_drives(
+                    motor.drive(l, self.drive_mode),
+                    motor.drive(r, self.drive_mode),
+                );
+                plant.step(self.dt);
+                let x = plant.x();
+                lp += self.gyro_blend * (x[1] - lp);
+                let e = lp - self.samples[k + j + 1].rate;
+                out.push(if e.is_finite() { e } else { 1e3 });
+            }
+            let w = plant.x()[3];
+            carried = Some((k + HORIZON, if w.is_finite() { w.clamp(-max_wheel, max_wheel) } else { 0.0 }));
+        }
+        Some(())
+    }
+
+    /// Mean squared residual over segments `segs`, (rad/s)²; an unrunnable model costs infinity.
+    pub fn cost(&self, model: &Model, segs: std::ops::Range<usize>) -> f64 {
+        let mut r = Vec::with_capacity(segs.len() * HORIZON);
+        match self.residuals(model, segs, &mut r) {
+            Some(()) if !r.is_empty() => r.iter().map(|e| e * e).sum::<f64>() / r.len() as f64,
+            _ => f64::INFINITY,
+        }
+    }
+}
