@@ -33,6 +33,8 @@ pub enum Command {
     Analyze(cmd::analyze::AnalyzeArgs),
     /// Tune the shipped PID cascade's gains in simulation; writes a control file.
     TunePid(cmd::tune_pid::TuneArgs),
+    /// Record the robot (or `--sim` the simulated one) with excitation, for `sysid`.
+    Capture(cmd::capture::CaptureArgs),
     /// Fit the simulated robot to a captured log (`capture`); writes a robot file.
     Sysid(cmd::sysid::SysidArgs),
     /// Measure throughput.
@@ -52,6 +54,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Upgrade(args) => cmd::upgrade::run(&args),
         Command::Analyze(args) => cmd::analyze::analyze(&args).map(|_| ()),
         Command::TunePid(args) => cmd::tune_pid::tune(&args).map(|_| ()),
+        Command::Capture(args) => cmd::capture::run(&args).map(|_| ()),
         Command::Sysid(args) => cmd::sysid::sysid(&args).map(|_| ()),
         Command::Bench {
             what: cmd::bench::BenchCommand::Env(args),

@@ -1,6 +1,7 @@
 //! The `epersist` command line's library half: everything `main` dispatches to.
 
 pub mod analysis;
+pub mod capture;
 pub mod checkpoint;
 pub mod cli;
 pub mod cmd;

@@ -119,10 +119,16 @@ impl WheeledPlant {
         self.x
     }
 
-    /// Puts the robot in state `[θ, θ̇, φ, φ̇]` (after [`Plant::reset`]), e.g. at the start of
-    /// each shooting segment of a system-identification fit.
-    pub fn set_x(&mut self, x: [f64; 4]) {
-        self.x = x;
+    /// Puts the robot, after [`Plant::reset`], at `pitch` (rad) turning at `pitch_rate` (rad/s)
+    /// with its wheels rolling at `wheel_rate` (rad/s about the axle, ground frame, positive
+    /// forward), travel zero: the start of a system-identification shooting segment.
+    pub fn set_motion(&mut self, pitch: f32, pitch_rate: f32, wheel_rate: f32) {
+        self.x = [
+            f64::from(pitch),
+            f64::from(pitch_rate),
+            0.0,
+            f64::from(wheel_rate),
+        ];
     }
 
     fn deriv(&self, k: &WheeledConstants, x: [f64; 4]) -> [f64; 4] {

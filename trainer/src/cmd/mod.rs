@@ -2,6 +2,7 @@
 
 pub mod analyze;
 pub mod bench;
+pub mod capture;
 pub mod eval;
 pub mod export;
 pub mod sysid;

@@ -51,12 +51,19 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         );
     }
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
-    let cfg = resolve(args.measured.as_deref(), &[], Some(EnvName::Twsbr), EnvName::Twsbr)?;
+    let cfg = resolve(
+        args.measured.as_deref(),
+        &[],
+        Some(EnvName::Twsbr),
+        EnvName::Twsbr,
+    )?;
     let measured_keys: Vec<String> = match &args.measured {
         Some(p) => {
             let text = epersist_checkpoint::atomic::read_text(p)
                 .with_context(|| format!("reading {}", p.display()))?;
-            let t: toml::Table = text.parse().with_context(|| format!("parsing {}", p.display()))?;
+            let t: toml::Table = text
+                .parse()
+                .with_context(|| format!("parsing {}", p.display()))?;
             t.get("sim")
                 .and_then(|s| s.get("robot"))
                 .and_then(|r| r.as_table())
@@ -67,8 +74,9 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     };
     let origin = args.log.display().to_string();
     let log = CaptureLog::load(&args.log)?;
-    let contract = epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
-        .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
+    let contract =
+        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
+            .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
     if log.tick_hz != contract.tick_hz() {
         bail!(
             "{origin} was captured at {} Hz, the configuration's loop runs at {} Hz",
@@ -128,7 +136,9 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         EnvName::Twsbr,
     )?;
     if check.sim.robot != fit.model.params || check.sim.latency_ticks != fit.model.latency {
-        bail!("the robot file written does not read back as the fitted robot (a bug: please report it)");
+        bail!(
+            "the robot file written does not read back as the fitted robot (a bug: please report it)"
+        );
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

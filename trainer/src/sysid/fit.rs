@@ -1,5 +1,5 @@
-//! The fit: Nelder–Mead (argmin) on the shooting residuals, one run per candidate latency,
-//! then the uncertainty of each fitted value from the residuals' sensitivities.
+//! The fit: Nelder–Mead (argmin) on the shooting residuals, one run per candidate latency, the
+//! best refined, then the uncertainty of each fitted value from the residuals' sensitivities.
 //!
 //! Each parameter moves in a normalised coordinate `z` (a relative change for the positive ones,
 //! `e^z` times the starting value; a step of 0.1 in duty for the dead zone; 0.01 rad for the pitch
@@ -82,7 +82,10 @@ impl Param {
 
     /// Whether its coordinate is relative (`value = start·e^z`): then σ_z is the relative σ.
     fn relative(self) -> bool {
-        matches!(self, Self::ComHeight | Self::StallTorque | Self::NoLoadSpeed)
+        matches!(
+            self,
+            Self::ComHeight | Self::StallTorque | Self::NoLoadSpeed
+        )
     }
 
     /// d(value)/dz at `m` (printed units).
@@ -184,7 +187,12 @@ impl CostFunction for Problem<'_> {
     }
 }
 
-fn nelder_mead(problem: Problem<'_>, start: &[f64], step: f64, iters: u64) -> anyhow::Result<(Vec<f64>, f64)> {
+fn nelder_mead(
+    problem: Problem<'_>,
+    start: &[f64],
+    step: f64,
+    iters: u64,
+) -> anyhow::Result<(Vec<f64>, f64)> {
     let n = start.len();
     let mut simplex = vec![start.to_vec()];
     for i in 0..n {
@@ -239,7 +247,8 @@ pub fn fit(
     let mut best: Option<(u32, Vec<f64>, f64)> = None;
     for lat in latencies {
         let (z, c) = if params.is_empty() {
-            (Vec::new(), predictor.cost(&model_at(base, params, &[], lat), train.clone()))
+            let m = model_at(base, params, &[], lat);
+            (Vec::new(), predictor.cost(&m, train.clone()))
         } else {
             nelder_mead(problem(lat), &zero, 0.2, 150)?
         };
@@ -350,9 +359,9 @@ fn sandwich_sigmas(
     // A near-singular A (a parameter the residuals barely see, or two that trade off) shows as
     // huge variances; a relative condition check catches exact trade-offs too.
     let eig = a.clone().symmetric_eigenvalues();
-    let (lo, hi) = eig
-        .iter()
-        .fold((f64::INFINITY, 0.0f64), |(lo, hi), e| (lo.min(*e), hi.max(*e)));
+    let (lo, hi) = eig.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), e| {
+        (lo.min(*e), hi.max(*e))
+    });
     if !(lo > hi * 1e-12) {
         return Ok(vec![f64::INFINITY; k]);
     }

@@ -9,7 +9,8 @@ use epersist_firmware::RawSample;
 use epersist_firmware::protocol::LogFrame;
 
 /// The column names, in order.
-pub const HEADER: &str = "host_s,tick,ax,ay,az,gx,gy,gz,pitch_deg,rate_dps,duty_left,duty_right,excitation,battery_v";
+pub const HEADER: &str =
+    "host_s,tick,ax,ay,az,gx,gy,gz,pitch_deg,rate_dps,duty_left,duty_right,excitation,battery_v";
 
 /// The first line's prefix, before the key=value settings.
 const MAGIC: &str = "# epersist capture";
@@ -59,13 +60,7 @@ impl CaptureLog {
             let _ = write!(
                 s,
                 "{:.6},{},{ax},{ay},{az},{gx},{gy},{gz},{},{},{},{},{},",
-                r.host_s,
-                f.tick,
-                f.pitch_deg,
-                f.rate_dps,
-                f.duty_left,
-                f.duty_right,
-                f.excitation
+                r.host_s, f.tick, f.pitch_deg, f.rate_dps, f.duty_left, f.duty_right, f.excitation
             );
             if let Some(v) = f.battery_v {
                 let _ = write!(s, "{v}");
@@ -107,7 +102,9 @@ impl CaptureLog {
         for (i, line) in lines {
             let n = i + 1;
             if !line.ends_with('\n') {
-                bail!("{origin}:{n}: the last line is cut off (no newline): the capture was interrupted");
+                bail!(
+                    "{origin}:{n}: the last line is cut off (no newline): the capture was interrupted"
+                );
             }
             let row = parse_row(line.trim_end()).with_context(|| format!("{origin}:{n}"))?;
             if let Some(prev) = rows.last()
@@ -236,7 +233,11 @@ mod tests {
         assert!(err("hello\n").contains("t.csv:1: not an epersist capture"));
         assert!(err("").contains("empty"));
         let garbled = text.replacen("16000", "16x00", 2);
-        assert!(err(&garbled).contains("t.csv:3: az `16x00`"), "{}", err(&garbled));
+        assert!(
+            err(&garbled).contains("t.csv:3: az `16x00`"),
+            "{}",
+            err(&garbled)
+        );
         let swapped = text.replacen(",11,", ",9,", 1);
         assert!(err(&swapped).contains("t.csv:4: tick 9 does not follow tick 10"));
         let short = text.replacen(",0.15,", ",", 1);

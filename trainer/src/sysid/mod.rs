@@ -31,7 +31,10 @@ pub const NOT_FITTED: [(&str, &str); 7] = [
         "accelerometer bias vs floor slope",
         "indistinguishable: both are the one pitch offset",
     ),
-    ("gyro residual", "removed by the firmware's start-up zeroing"),
+    (
+        "gyro residual",
+        "removed by the firmware's start-up zeroing",
+    ),
     ("friction", "the wheels do not slip while balancing"),
     (
         "rotor_inertia, body_width, body_depth, body_height",
@@ -86,8 +89,12 @@ pub fn usable(log: &CaptureLog, origin: &str) -> anyhow::Result<CaptureLog> {
             lost * 100.0
         );
     }
-    let excited =
-        out.rows.iter().filter(|r| r.frame.excitation != 0.0).count() as f64 / out.rows.len() as f64;
+    let excited = out
+        .rows
+        .iter()
+        .filter(|r| r.frame.excitation != 0.0)
+        .count() as f64
+        / out.rows.len() as f64;
     if excited < MIN_EXCITED {
         bail!(
             "{origin}: the excitation was on for {:.0} % of the log (at least {:.0} % needed): a robot only balancing keeps its motors near one operating point, so the motor parameters, dead zone and latency cannot be identified from it; capture with excitation (`epersist capture`, which sends EXCITE)",
@@ -125,6 +132,22 @@ pub fn parse_fit_list(list: Option<&str>) -> anyhow::Result<(Vec<Param>, bool)> 
     Ok((params, latency))
 }
 
+/// `v` as written in a robot file: floats in their shortest `f32` form (the parameters are
+/// `f32`; their `f64` widening prints noise digits).
+fn toml_value(v: &toml::Value) -> String {
+    match v {
+        toml::Value::Float(f) => {
+            let s = format!("{}", *f as f32);
+            if s.contains(['.', 'e', 'E', 'i', 'n']) {
+                s
+            } else {
+                format!("{s}.0")
+            }
+        }
+        other => other.to_string(),
+    }
+}
+
 /// The shipped robot file, the template of what `sysid` writes.
 const ROBOT_TEMPLATE: &str = include_str!("../../../configs/robot.toml");
 
@@ -150,7 +173,9 @@ pub fn robot_toml(
     };
     let mut out = format!(
         "# The robot fitted by `epersist sysid` to {log_name}{}.\n# Use it with `epersist train --config`, `eval --config` and `tune-pid --config`.\n",
-        measured.map_or(String::new(), |(m, _)| format!(", measured values from {m}"))
+        measured.map_or(String::new(), |(m, _)| format!(
+            ", measured values from {m}"
+        ))
     );
     let lat_note = if fit.latency_costs.len() > 1 {
         "fitted"
@@ -158,9 +183,19 @@ pub fn robot_toml(
         "given"
     };
     out.push_str(&format!(
-        "\n[sim]\nlatency_ticks = {}         # control ticks from command to motor ({lat_note})\n",
+        "\n[sim]\nlatency_ticks = {}  # control ticks from command to motor ({lat_note})\n",
         model.latency
     ));
+    if let Some(e) = fit
+        .estimates
+        .iter()
+        .find(|e| e.param == Param::PitchOffset && e.identified)
+    {
+        out.push_str(&format!(
+            "# Pitch offset (logged − true): {:.3}° ± {:.3}°, the IMU's bias or mounting (or a sloped\n# floor). Not a simulator value: training draws such a bias per episode\n# (sim.imu.accel_residual_std). On this robot `PITCH {:.2}` makes the cascade hold true upright.\n",
+            e.value, e.sigma, e.value
+        ));
+    }
     let mut section = "";
     for line in ROBOT_TEMPLATE.lines() {
         let t = line.trim();
@@ -169,7 +204,9 @@ pub fn robot_toml(
         }
         if t.starts_with('[') {
             section = t;
-            out.push('\n');
+            if !out.ends_with("\n\n") {
+                out.push('\n');
+            }
             out.push_str(line);
             out.push('\n');
             continue;
@@ -180,7 +217,11 @@ pub fn robot_toml(
             continue;
         };
         let key = key.trim();
-        let table = if section == "[sim.imu]" { &imu_t } else { &robot };
+        let table = if section == "[sim.imu]" {
+            &imu_t
+        } else {
+            &robot
+        };
         let Some(v) = table.get(key) else {
             bail!("the robot template's key `{key}` is not a parameter");
         };
@@ -201,7 +242,7 @@ pub fn robot_toml(
                 _ => comment.to_string(),
             },
         };
-        out.push_str(&format!("{key} = {v}  # {note}\n"));
+        out.push_str(&format!("{key} = {}  # {note}\n", toml_value(v)));
     }
     Ok(out)
 }

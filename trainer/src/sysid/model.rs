@@ -7,9 +7,16 @@
 //! segments of [`HORIZON`] ticks; each starts from the measured state (the pitch reconstructed
 //! from the logged raw samples, corrected by the fitted pitch offset, and the logged gyro rate)
 //! and the unmeasured one — the wheel
-//! speed, which no encoder measures — carried over from the end of the previous segment's
-//! prediction, so it is the model's own estimate from every duty it was driven by. The residual is
-//! the predicted gyro rate, through the chip's low-pass filter, minus the logged one, each tick.
+//! speed, which no encoder measures — a free variable of each segment, eliminated by a
+//! Gauss–Newton step from the previous segment's end (carrying the model's own wheel speed over
+//! instead biased the fitted no-load speed 6–9 % high in the synthetic test: an open-loop speed
+//! drifts). The residual is the predicted gyro rate, through the chip's low-pass filter, minus the
+//! logged one, each tick.
+//!
+//! The model is the wheeled pendulum rather than the rapier robot: restarting rapier at each
+//! segment rebuilds its contacts, and at the true parameters its residual was 4× the wheeled
+//! model's on the same log; the two models agree to within the robot issue's accuracy check, and
+//! the fitted values recover the rapier robot's (the synthetic test).
 //!
 //! The firmware's own filtered pitch is not a good enough start: its complementary filter trusts
 //! the accelerometer with a 0.25 s time constant, and while the excitation shakes the robot the
@@ -27,12 +34,16 @@ use epersist_firmware::{Direction, DriveMode, ImuScale, MotorCommand, SensingCon
 
 use super::log::CaptureLog;
 
-/// Ticks per shooting segment (125 ms at 200 Hz: about two doublings of the unstable mode, long
-/// enough for the motors' effect to show, short enough that a near-right model stays near).
-pub const HORIZON: usize = 25;
+/// Ticks per shooting segment (60 ms at 200 Hz, about one doubling of the unstable mode: long
+/// enough for the motors' effect to show, short enough that a near-right model stays near; in
+/// the synthetic test 50 ticks diverged and 25 biased the fit more than 12).
+pub const HORIZON: usize = 12;
 
 /// Time constant of the offline pitch reconstruction's low-pass, s.
 pub const PITCH_SMOOTHING_S: f64 = 2.0;
+
+/// The nudge of a segment's start wheel speed that measures the residuals' slope in it, rad/s.
+const WHEEL_NUDGE: f64 = 1.0;
 
 /// Pitch beyond which a row counts as fallen, degrees (the simulator's episode limit).
 pub const FALLEN_DEG: f32 = 30.0;
@@ -165,7 +176,8 @@ impl Predictor {
         let fallen = f64::from(FALLEN_DEG.to_radians());
         while k + HORIZON < samples.len() {
             let window = &samples[k..=k + HORIZON];
-            let ok = window[1..].iter().all(|s| s.follows) && window.iter().all(|s| s.pitch.abs() < fallen);
+            let ok = window[1..].iter().all(|s| s.follows)
+                && window.iter().all(|s| s.pitch.abs() < fallen);
             if ok {
                 starts.push(k);
                 k += HORIZON;
@@ -196,46 +208,97 @@ impl Predictor {
         segs: std::ops::Range<usize>,
         out: &mut Vec<f64>,
     ) -> Option<()> {
+        let mut plant = WheeledPlant::new(1);
         let mut p = model.params.clone();
         p.battery_voltage = self.battery_v;
         p.validate().ok()?;
         let motor = MotorModel::new(&p);
-        let mut plant = WheeledPlant::new(1);
         plant.reset(&p, 0.0);
-        let offset = f64::from(model.pitch_offset);
-        let lat = model.latency as usize;
         let max_wheel = f64::from(motor.full_speed()) * 2.0;
         let mut carried: Option<(usize, f64)> = None;
+        let (mut base, mut nudged) = (Vec::with_capacity(HORIZON), Vec::with_capacity(HORIZON));
         for &k in &self.starts[segs] {
-            let s0 = &self.samples[k];
-            let wheel = match carried {
+            let guess = match carried {
                 Some((end, w)) if end == k => w,
                 _ => 0.0,
             };
-            plant.set_x([s0.pitch - offset, s0.rate, 0.0, wheel]);
-            let mut lp = s0.rate;
-            for j in 0..HORIZON {
-                let cmd = k + j;
-                let (l, r) = if cmd >= lat {
-                    let s = &self.samples[cmd - lat];
-                    (s.left, s.right)
-                } else {
-                    (MotorCommand::OFF, MotorCommand::OFF)
-                };
-                plant.set_drives(
-                    motor.drive(l, self.drive_mode),
-                    motor.drive(r, self.drive_mode),
-                );
-                plant.step(self.dt);
-                let x = plant.x();
-                lp += self.gyro_blend * (x[1] - lp);
-                let e = lp - self.samples[k + j + 1].rate;
+            // The start's wheel speed is a free variable of the segment, eliminated by one
+            // Gauss–Newton step: the residuals are close to linear in it over a segment.
+            base.clear();
+            nudged.clear();
+            let end0 = self.shoot(&mut plant, &motor, model, k, guess, &mut base);
+            let end1 = self.shoot(
+                &mut plant,
+                &motor,
+                model,
+                k,
+                guess + WHEEL_NUDGE,
+                &mut nudged,
+            );
+            let (mut num, mut den) = (0.0, 0.0);
+            for (b, n) in base.iter().zip(&nudged) {
+                let d = (n - b) / WHEEL_NUDGE;
+                num += d * b;
+                den += d * d;
+            }
+            let step = if den > 0.0 { -num / den } else { 0.0 };
+            let step = if step.is_finite() {
+                step.clamp(-max_wheel, max_wheel)
+            } else {
+                0.0
+            };
+            for (b, n) in base.iter().zip(&nudged) {
+                let e = b + (n - b) / WHEEL_NUDGE * step;
                 out.push(if e.is_finite() { e } else { 1e3 });
             }
-            let w = plant.x()[3];
-            carried = Some((k + HORIZON, if w.is_finite() { w.clamp(-max_wheel, max_wheel) } else { 0.0 }));
+            let w = end0 + (end1 - end0) / WHEEL_NUDGE * step;
+            carried = Some((
+                k + HORIZON,
+                if w.is_finite() {
+                    w.clamp(-max_wheel, max_wheel)
+                } else {
+                    0.0
+                },
+            ));
         }
         Some(())
+    }
+
+    /// Predicts segment `k` from wheel speed `wheel` (rad/s, ground frame), pushing its
+    /// residuals; returns the wheel speed at its end.
+    fn shoot(
+        &self,
+        plant: &mut WheeledPlant,
+        motor: &MotorModel,
+        model: &Model,
+        k: usize,
+        wheel: f64,
+        out: &mut Vec<f64>,
+    ) -> f64 {
+        let s0 = &self.samples[k];
+        let offset = f64::from(model.pitch_offset);
+        let lat = model.latency as usize;
+        plant.set_motion((s0.pitch - offset) as f32, s0.rate as f32, wheel as f32);
+        let mut lp = s0.rate;
+        for j in 0..HORIZON {
+            let cmd = k + j;
+            let (l, r) = if cmd >= lat {
+                let s = &self.samples[cmd - lat];
+                (s.left, s.right)
+            } else {
+                (MotorCommand::OFF, MotorCommand::OFF)
+            };
+            plant.set_drives(
+                motor.drive(l, self.drive_mode),
+                motor.drive(r, self.drive_mode),
+            );
+            plant.step(self.dt);
+            let st = plant.state();
+            lp += self.gyro_blend * (f64::from(st.pitch_rate) - lp);
+            out.push(lp - self.samples[k + j + 1].rate);
+        }
+        let st = plant.state();
+        f64::from(st.wheel_speed + st.pitch_rate)
     }
 
     /// Mean squared residual over segments `segs`, (rad/s)²; an unrunnable model costs infinity.

@@ -1,0 +1,128 @@
+//! `epersist capture`: record the robot (or the simulated one) for `sysid`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+
+use crate::capture::sim_port::{self, SimPort};
+use crate::capture::{CapturePlan, Captured, capture};
+use crate::config::{EnvName, resolve};
+
+/// Arguments of `epersist capture`.
+#[derive(Debug, Clone, clap::Args)]
+#[command(group = clap::ArgGroup::new("source").required(true).args(["port", "sim"]))]
+pub struct CaptureArgs {
+    /// The robot's USB serial device, e.g. /dev/ttyACM0.
+    #[arg(long, value_name = "DEVICE")]
+    pub port: Option<String>,
+    /// Record the simulated robot instead, through a pseudo-terminal and the same code.
+    #[arg(long)]
+    pub sim: bool,
+    /// The simulated robot's parameters: `sim.robot.KEY=VALUE`, `sim.imu.KEY=VALUE` or
+    /// `sim.latency_ticks=N` (with `--sim`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// A robot file for the simulated robot (with `--sim`), e.g. one `sysid` wrote.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Seed of the simulated robot's IMU unit (its biases; with `--sim`).
+    #[arg(long, default_value_t = 1)]
+    pub sim_seed: u64,
+    /// Seconds to record, excitation on.
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
+    /// Excitation amplitude (controller output, at most 0.3).
+    #[arg(long, default_value_t = 0.15)]
+    pub amplitude: f32,
+    /// Excitation seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u32,
+    /// Serial baud rate (a USB CDC device ignores it).
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Where to write the log (CSV); an existing file is not overwritten.
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+/// Runs `epersist capture`.
+pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
+    if args.out.exists() {
+        bail!(
+            "{} exists; capture does not overwrite a log: remove it or pick another --out",
+            args.out.display()
+        );
+    }
+    if !args.sim && (!args.sets.is_empty() || args.config.is_some()) {
+        bail!("--set and --config describe the simulated robot: use them with --sim");
+    }
+    for s in &args.sets {
+        let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k.trim());
+        if !(key.starts_with("sim.robot.")
+            || key.starts_with("sim.imu.")
+            || key == "sim.latency_ticks")
+        {
+            bail!("--set {s}: capture --sim takes sim.robot.*, sim.imu.* and sim.latency_ticks");
+        }
+    }
+    let mut cfg = resolve(
+        args.config.as_deref(),
+        &args.sets,
+        Some(EnvName::Twsbr),
+        EnvName::Twsbr,
+    )?;
+    // The simulated robot is exactly the configured one: no per-episode draws.
+    cfg.sim.randomize.enabled = false;
+    let contract =
+        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
+            .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
+    let plan = CapturePlan {
+        seconds: args.seconds,
+        amplitude: args.amplitude,
+        seed: args.seed,
+        tick_hz: contract.tick_hz(),
+        arm_timeout_s: 30.0,
+    };
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let sim = if args.sim {
+        Some(SimPort::spawn(&cfg.sim, args.sim_seed)?)
+    } else {
+        None
+    };
+    let path = match (&sim, &args.port) {
+        (Some(s), _) => s.path().to_string(),
+        (None, Some(p)) => p.clone(),
+        (None, None) => bail!("--port or --sim"),
+    };
+    println!(
+        "capture: {} on {path}: {} s, excitation ±{} (seed {})",
+        if args.sim {
+            "the simulated robot"
+        } else {
+            "the robot"
+        },
+        args.seconds,
+        args.amplitude,
+        args.seed
+    );
+    let mut port = sim_port::open(&path, args.baud)?;
+    let captured = capture(port.as_mut(), &plan, |m| println!("  {m}"))?;
+    drop(port);
+    if let Some(s) = sim {
+        s.finish()?;
+    }
+    let log = &captured.log;
+    println!(
+        "  {} frames over {:.1} s of robot time, {} lost (tick gaps), {} garbled lines",
+        log.rows.len(),
+        log.seconds(),
+        log.lost_frames(),
+        captured.garbled
+    );
+    epersist_checkpoint::atomic::write_atomic(&args.out, log.to_csv().as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(captured)
+}
