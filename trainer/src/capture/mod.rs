@@ -138,7 +138,6 @@ impl<'a> Session<'a> {
     fn send(&mut self, line: &str) -> anyhow::Result<()> {
         self.port
             .write_all(format!("{line}\n").as_bytes())
-            .and_then(|_| self.port.flush())
             .with_context(|| format!("sending `{line}` to the robot"))
     }
 
@@ -168,9 +167,12 @@ impl<'a> Session<'a> {
 }
 
 /// Runs a capture on `port`: checks the protocol version, `MODE PID`, `LOG 1`, `START`, waits
-/// for the robot to arm, `EXCITE`, records `plan.seconds` of frames (a `PING` every half second
-/// of robot time keeps the link's dead-man timeout from ending the excitation), then
+/// for the robot to arm, `EXCITE`, records `plan.seconds` of frames (a `PING` keeps the link's
+/// dead-man timeout from ending the excitation), then
 /// `EXCITE 0 0 0` and `LOG 0`. The robot is left balancing. `progress` gets the seconds recorded.
+///
+/// The keep-alive goes every quarter second of robot time (the robot ends the excitation after
+/// one second without a command): four chances.
 pub fn capture(
     port: &mut dyn SerialPort,
     plan: &CapturePlan,
@@ -240,7 +242,7 @@ pub fn capture(
     }
     s.recording = true;
     let want = (plan.seconds * f64::from(plan.tick_hz)).round() as u64;
-    let keepalive = u64::from(plan.tick_hz / 2).max(1);
+    let keepalive = u64::from(plan.tick_hz / 4).max(1);
     let mut next_ping = keepalive;
     let mut next_report = u64::from(plan.tick_hz) * 5;
     let mut fell_at = None;
@@ -274,6 +276,9 @@ pub fn capture(
         }
     }
     s.recording = false;
+    // A read can bring a few frames past the end: the log is exactly `plan.seconds` long.
+    let first_tick = s.rows[0].frame.tick;
+    s.rows.retain(|r| u64::from(r.frame.tick - first_tick) <= want);
     s.expect_ok("EXCITE 0 0 0")?;
     s.expect_ok("LOG 0")?;
     let first = s.rows[0].host_s;

@@ -4,9 +4,11 @@
 //! path like the robot's USB serial device.
 //!
 //! The simulated robot is held still (by hand, as one holds a real one up) until its firmware
-//! arms, then let go. It powers up when the host first writes, and it waits for the host to read
-//! rather than dropping frames: its time is simulated, so it runs as fast as the host takes the
-//! frames.
+//! arms, then let go. It powers up when the host first writes, runs on the wall clock times a
+//! speed-up (1: as a real board), and waits for the host to read rather than dropping frames.
+//! The speed-up is bounded by what the link's dead-man timeout allows: the host's keep-alive
+//! must arrive within one second of robot time, and a pty cannot tell the simulation how far the
+//! host is behind (its buffers fill asynchronously), so only the clock keeps the two together.
 
 use std::io::{ErrorKind, Read, Write};
 use std::sync::Arc;
@@ -22,6 +24,10 @@ use epersist_firmware::{Mode, PolicyFn};
 use serialport::{SerialPort, TTYPort};
 
 use crate::sim_robot::SimRobot;
+
+/// Fastest speed-up of the simulated robot over real time: one second of robot time, the link's
+/// dead-man timeout, is then 50 ms of the host's.
+pub const MAX_SPEED: f64 = 20.0;
 
 /// The simulated board runs no policy (`capture` balances with the PID cascade).
 struct NoPolicy;
@@ -40,8 +46,12 @@ pub struct SimPort {
 }
 
 impl SimPort {
-    /// Starts the robot of `cfg` (episode `seed`: its IMU unit's biases) behind a new pty pair.
-    pub fn spawn(cfg: &RobotEnvConfig, seed: u64) -> anyhow::Result<Self> {
+    /// Starts the robot of `cfg` (episode `seed`: its IMU unit's biases) behind a new pty pair,
+    /// `speed` times faster than real time (at most [`MAX_SPEED`]).
+    pub fn spawn(cfg: &RobotEnvConfig, seed: u64, speed: f64) -> anyhow::Result<Self> {
+        if !(speed > 0.0 && speed <= MAX_SPEED) {
+            bail!("the simulated robot's speed-up {speed} is not in (0, {MAX_SPEED}]");
+        }
         let (mut master, slave) = TTYPort::pair().context("opening a pseudo-terminal pair")?;
         let path = slave
             .name()
@@ -55,8 +65,9 @@ impl SimPort {
         // The robot is built on its thread (the simulated bus is not `Send`); a configuration it
         // refuses comes back here as the caller's error.
         let (built_tx, built_rx) = std::sync::mpsc::channel();
-        // The pair's own slave handle stays open until the host has opened the device path, so
-        // the master never sees the pty hung up in between.
+        // The pair's own slave handle stays open (never read): the master never sees the pty
+        // hung up before the host opens the device path, and it tells how much the host has not
+        // read yet.
         let thread = std::thread::Builder::new()
             .name("sim-robot".into())
             .spawn(move || {
@@ -70,7 +81,7 @@ impl SimPort {
                         return Ok(());
                     }
                 };
-                run(sim, master, slave, &flag)
+                run(sim, master, slave, speed, &flag)
             })
             .context("starting the simulated robot")?;
         match built_rx.recv() {
@@ -113,34 +124,37 @@ impl Drop for SimPort {
 fn run(
     mut sim: SimRobot<NoPolicy>,
     mut port: TTYPort,
-    slave: TTYPort,
+    _slave: TTYPort,
+    speed: f64,
     stop: &AtomicBool,
 ) -> anyhow::Result<()> {
-    let mut slave = Some(slave);
-    let mut buf = [0u8; 512];
+    let mut input: Vec<u8> = Vec::new();
     let mut out: Vec<u8> = Vec::new();
-    let mut powered = false;
     let mut released = false;
+    // Powered up by the host's first bytes.
+    while input.is_empty() {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        read_into(&mut port, &mut input);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let start = Instant::now();
+    let tick_s = f64::from(sim.tick_us()) * 1e-6 / speed;
+    let mut ticks = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        let input = match port.read(&mut buf) {
-            Ok(n) => &buf[..n],
-            Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => &[][..],
-            // EIO: no slave open (the host has not opened the device yet, or closed it).
-            Err(_) => &[][..],
-        };
-        if !input.is_empty() {
-            powered = true;
-            // The host holds its own handle now.
-            slave.take();
+        let due = start + Duration::from_secs_f64(ticks as f64 * tick_s);
+        while Instant::now() < due {
+            read_into(&mut port, &mut input);
+            std::thread::sleep(Duration::from_micros(100));
         }
-        if !powered {
-            std::thread::sleep(Duration::from_millis(1));
-            continue;
-        }
-        sim.robot_mut().receive(input, Link::Wired, |reply| {
+        ticks += 1;
+        read_into(&mut port, &mut input);
+        sim.robot_mut().receive(&input, Link::Wired, |reply| {
             out.extend_from_slice(reply.as_bytes());
             out.push(b'\n');
         });
+        input.clear();
         let report = if released { sim.step() } else { sim.hold() };
         released |= report.decision.just_armed;
         let mut line = Reply::<MAX_REPLY>::default();
@@ -161,6 +175,16 @@ fn run(
         out.clear();
     }
     Ok(())
+}
+
+/// Appends what the host has sent, without waiting.
+fn read_into(port: &mut TTYPort, input: &mut Vec<u8>) {
+    let mut buf = [0u8; 512];
+    // TimedOut: nothing sent; EIO: no slave open (the host has not opened the device yet, or
+    // closed it): nothing to read either way.
+    if let Ok(n) = port.read(&mut buf) {
+        input.extend_from_slice(&buf[..n]);
+    }
 }
 
 /// Writes `bytes`, waiting while the host does not read; `false` if the host went away (no

@@ -25,6 +25,9 @@ pub struct CaptureArgs {
     /// A robot file for the simulated robot (with `--sim`), e.g. one `sysid` wrote.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// How many times faster than real time the simulated robot runs (with `--sim`; at most 20).
+    #[arg(long, default_value_t = 10.0)]
+    pub sim_speed: f64,
     /// Seed of the simulated robot's IMU unit (its biases; with `--sim`).
     #[arg(long, default_value_t = 1)]
     pub sim_seed: u64,
@@ -87,7 +90,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let sim = if args.sim {
-        Some(SimPort::spawn(&cfg.sim, args.sim_seed)?)
+        Some(SimPort::spawn(&cfg.sim, args.sim_seed, args.sim_speed)?)
     } else {
         None
     };

@@ -161,7 +161,11 @@ fn print_report(fit: &Fit, fit_latency: bool) {
             next / c0
         );
     } else {
-        println!("  latency: {} ticks (given, not fitted)", fit.model.latency);
+        println!(
+            "  latency: {} ticks (given, not fitted; fit cost {:.3e})",
+            fit.model.latency,
+            fit.latency_costs.first().map_or(f64::NAN, |c| c.1)
+        );
     }
     for e in fit.estimates.iter().filter(|e| e.identified) {
         println!(

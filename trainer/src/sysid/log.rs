@@ -59,7 +59,7 @@ impl CaptureLog {
             let [gx, gy, gz] = f.raw.gyro;
             let _ = write!(
                 s,
-                "{:.6},{},{ax},{ay},{az},{gx},{gy},{gz},{},{},{},{},{},",
+                "{},{},{ax},{ay},{az},{gx},{gy},{gz},{},{},{},{},{},",
                 r.host_s, f.tick, f.pitch_deg, f.rate_dps, f.duty_left, f.duty_right, f.excitation
             );
             if let Some(v) = f.battery_v {

@@ -1,0 +1,183 @@
+//! System identification end to end: the simulated robot, with parameters away from the defaults
+//! and its IMU's noise and bias, recorded through a pseudo-terminal by the same capture code a
+//! real robot's USB serial port gets, then fitted; and the logs a fit must refuse.
+
+use epersist_trainer::capture::sim_port::{self, SimPort};
+use epersist_trainer::capture::{CapturePlan, Captured, capture};
+use epersist_trainer::config::{EnvName, TrainConfig};
+use epersist_trainer::sysid::fit::{self, Param};
+use epersist_trainer::sysid::log::CaptureLog;
+use epersist_trainer::sysid::model::{Model, Predictor};
+use epersist_trainer::sysid::{self as sysid};
+
+/// The synthetic robot: CoM heights +30 %, stall torque −25 %, dead zone 0.3 (the defaults: 0.2),
+/// one tick of latency more than the defaults' 0.
+fn perturbed() -> epersist_env::RobotEnvConfig {
+    let mut cfg = TrainConfig::defaults_for(EnvName::Twsbr).sim;
+    cfg.randomize.enabled = false;
+    cfg.robot.body_com_height *= 1.3;
+    cfg.robot.pendulum_height *= 1.3;
+    cfg.robot.motor_stall_torque *= 0.75;
+    cfg.robot.motor_dead_zone = 0.3;
+    cfg.latency_ticks += 1;
+    assert!(cfg.imu.noise, "the synthetic robot's IMU has noise");
+    cfg
+}
+
+/// The simulated robot's speed-up over real time.
+const SPEED: f64 = 10.0;
+
+fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, seed: u64) -> Captured {
+    let sim = SimPort::spawn(cfg, seed, SPEED).unwrap();
+    let mut port = sim_port::open(sim.path(), 115_200).unwrap();
+    let plan = CapturePlan {
+        seconds,
+        amplitude: 0.15,
+        seed: seed as u32,
+        tick_hz: 200,
+        arm_timeout_s: 30.0,
+    };
+    let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
+    drop(port);
+    sim.finish().unwrap();
+    c
+}
+
+fn predictor(log: &CaptureLog) -> Predictor {
+    let cfg = TrainConfig::defaults_for(EnvName::Twsbr).sim;
+    let contract =
+        epersist_env::robot::loop_config(&cfg, epersist_firmware::defaults::SHIPPED_GAINS).unwrap();
+    Predictor::new(
+        log,
+        &contract.sensing,
+        contract.actuation.drive_mode(),
+        cfg.robot.battery_voltage,
+    )
+}
+
+#[test]
+fn a_capture_through_a_pty_then_a_fit_recovers_the_perturbed_robot() {
+    let truth = perturbed();
+    let c = record(&truth, 60.0, 3);
+    assert_eq!(c.garbled, 0);
+    assert_eq!(c.log.lost_frames(), 0, "the simulated board waits for the host");
+    assert!((c.log.seconds() - 60.0).abs() < 0.01, "{}", c.log.seconds());
+    assert!(c.fell_at.is_none());
+    assert!(c.log.rows.iter().all(|r| r.frame.excitation.abs() == 0.15));
+    // The CSV the command writes reads back to the same log.
+    let log = CaptureLog::from_csv(&c.log.to_csv(), "synthetic.csv").unwrap();
+    assert!(log == c.log, "the CSV does not read back to the log");
+    let log = sysid::usable(&log, "synthetic.csv").unwrap();
+
+    let defaults = TrainConfig::defaults_for(EnvName::Twsbr).sim;
+    let start = Model {
+        params: defaults.robot.clone(),
+        latency: defaults.latency_ticks,
+        pitch_offset: 0.0,
+    };
+    let p = predictor(&log);
+    let f = fit::fit(&p, &start, &Param::ALL, 0..=4).unwrap();
+    assert_eq!(f.model.latency, truth.latency_ticks, "{:?}", f.latency_costs);
+    let truth_model = Model {
+        params: truth.robot.clone(),
+        latency: truth.latency_ticks,
+        pitch_offset: 0.0,
+    };
+    for e in &f.estimates {
+        println!(
+            "{:<20} start {:.4} fitted {:.4} ± {:.4} truth {:.4}",
+            e.param.key(),
+            e.start,
+            e.value,
+            e.sigma,
+            e.param.value(&truth_model)
+        );
+        assert!(e.identified, "{e:?}");
+        if e.param == Param::PitchOffset {
+            // The IMU unit's accelerometer bias: not a simulator parameter, so no truth to
+            // compare; it must be determined.
+            assert!(e.sigma < fit::MAX_OFFSET_SIGMA_DEG);
+            continue;
+        }
+        let t = e.param.value(&truth_model);
+        assert!(
+            (e.value - t).abs() < 0.10 * t,
+            "{}: fitted {} vs truth {t}",
+            e.param.key(),
+            e.value
+        );
+        assert!(e.sigma < 0.10 * e.value, "{}: σ {}", e.param.key(), e.sigma);
+    }
+    assert!(
+        f.held_out_after < 0.2 * f.held_out_before,
+        "held-out error {} → {}",
+        f.held_out_before,
+        f.held_out_after
+    );
+}
+
+#[test]
+fn a_log_without_excitation_or_of_a_fallen_robot_is_refused_with_the_reason() {
+    let c = record(&perturbed(), 12.0, 4);
+    let mut quiet = c.log.clone();
+    for r in &mut quiet.rows {
+        r.frame.excitation = 0.0;
+    }
+    let e = format!("{:#}", sysid::usable(&quiet, "quiet.csv").unwrap_err());
+    assert!(e.contains("excitation was on for 0 %"), "{e}");
+    assert!(e.contains("cannot be identified"), "{e}");
+    let mut fell = c.log.clone();
+    fell.rows[800].frame.pitch_deg = 47.0;
+    let e = format!("{:#}", sysid::usable(&fell, "fell.csv").unwrap_err());
+    assert!(e.contains("fell.csv:803: the robot fell (pitch 47.0°) after 4.0 s"), "{e}");
+    let short = CaptureLog {
+        rows: c.log.rows[..1000].to_vec(),
+        ..c.log.clone()
+    };
+    let e = format!("{:#}", sysid::usable(&short, "short.csv").unwrap_err());
+    assert!(e.contains("5.0 s of log; a fit needs at least 10 s"), "{e}");
+}
+
+#[test]
+fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
+    // Nothing moves the gear friction's effect apart from the no-load speed's; asked to fit the
+    // no-load speed on a log whose wheels never spin up (the excitation's amplitude too small to
+    // leave the dead zone), the fit must say it cannot, not print a number.
+    let mut cfg = perturbed();
+    cfg.robot.motor_dead_zone = 0.2;
+    let sim = SimPort::spawn(&cfg, 5, SPEED).unwrap();
+    let mut port = sim_port::open(sim.path(), 115_200).unwrap();
+    let plan = CapturePlan {
+        seconds: 20.0,
+        amplitude: 0.001,
+        seed: 5,
+        tick_hz: 200,
+        arm_timeout_s: 30.0,
+    };
+    let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
+    drop(port);
+    sim.finish().unwrap();
+    if let Some(i) = c.log.rows.iter().position(|r| r.frame.excitation == 0.0) {
+        let r = &c.log.rows[i];
+        println!("DEBUG row {i} tick {} host {} first tick {} pitch {}", r.frame.tick, r.host_s, c.log.rows[0].frame.tick, r.frame.pitch_deg);
+        for r in &c.log.rows[i - 3..i + 5] {
+            println!("DEBUG {:?}", r.frame);
+        }
+    }
+    let log = sysid::usable(&c.log, "tiny.csv").unwrap();
+    let defaults = TrainConfig::defaults_for(EnvName::Twsbr).sim;
+    let start = Model {
+        params: defaults.robot.clone(),
+        latency: 1,
+        pitch_offset: 0.0,
+    };
+    let f = fit::fit(&predictor(&log), &start, &[Param::NoLoadSpeed, Param::DeadZone], 1..=1).unwrap();
+    for e in &f.estimates {
+        println!("{:?}", e);
+    }
+    assert!(f.estimates.iter().any(|e| !e.identified), "{:?}", f.estimates);
+    // What is not identified keeps its start value in the fitted model.
+    for e in f.estimates.iter().filter(|e| !e.identified) {
+        assert_eq!(e.param.value(&f.model), e.start);
+    }
+}
