@@ -60,7 +60,11 @@ fn a_capture_through_a_pty_then_a_fit_recovers_the_perturbed_robot() {
     let truth = perturbed();
     let c = record(&truth, 60.0, 3);
     assert_eq!(c.garbled, 0);
-    assert_eq!(c.log.lost_frames(), 0, "the simulated board waits for the host");
+    assert_eq!(
+        c.log.lost_frames(),
+        0,
+        "the simulated board waits for the host"
+    );
     assert!((c.log.seconds() - 60.0).abs() < 0.01, "{}", c.log.seconds());
     assert!(c.fell_at.is_none());
     assert!(c.log.rows.iter().all(|r| r.frame.excitation.abs() == 0.15));
@@ -77,7 +81,11 @@ fn a_capture_through_a_pty_then_a_fit_recovers_the_perturbed_robot() {
     };
     let p = predictor(&log);
     let f = fit::fit(&p, &start, &Param::ALL, 0..=4).unwrap();
-    assert_eq!(f.model.latency, truth.latency_ticks, "{:?}", f.latency_costs);
+    assert_eq!(
+        f.model.latency, truth.latency_ticks,
+        "{:?}",
+        f.latency_costs
+    );
     let truth_model = Model {
         params: truth.robot.clone(),
         latency: truth.latency_ticks,
@@ -129,7 +137,10 @@ fn a_log_without_excitation_or_of_a_fallen_robot_is_refused_with_the_reason() {
     let mut fell = c.log.clone();
     fell.rows[800].frame.pitch_deg = 47.0;
     let e = format!("{:#}", sysid::usable(&fell, "fell.csv").unwrap_err());
-    assert!(e.contains("fell.csv:803: the robot fell (pitch 47.0°) after 4.0 s"), "{e}");
+    assert!(
+        e.contains("fell.csv:803: the robot fell (pitch 47.0°) after 4.0 s"),
+        "{e}"
+    );
     let short = CaptureLog {
         rows: c.log.rows[..1000].to_vec(),
         ..c.log.clone()
@@ -140,9 +151,8 @@ fn a_log_without_excitation_or_of_a_fallen_robot_is_refused_with_the_reason() {
 
 #[test]
 fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
-    // Nothing moves the gear friction's effect apart from the no-load speed's; asked to fit the
-    // no-load speed on a log whose wheels never spin up (the excitation's amplitude too small to
-    // leave the dead zone), the fit must say it cannot, not print a number.
+    // Asked to fit the no-load speed and the dead zone on a log whose excitation is too small to
+    // move the duty (±0.001), the fit must say it cannot, not print a number.
     let mut cfg = perturbed();
     cfg.robot.motor_dead_zone = 0.2;
     let sim = SimPort::spawn(&cfg, 5, SPEED).unwrap();
@@ -157,13 +167,6 @@ fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
     let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
     drop(port);
     sim.finish().unwrap();
-    if let Some(i) = c.log.rows.iter().position(|r| r.frame.excitation == 0.0) {
-        let r = &c.log.rows[i];
-        println!("DEBUG row {i} tick {} host {} first tick {} pitch {}", r.frame.tick, r.host_s, c.log.rows[0].frame.tick, r.frame.pitch_deg);
-        for r in &c.log.rows[i - 3..i + 5] {
-            println!("DEBUG {:?}", r.frame);
-        }
-    }
     let log = sysid::usable(&c.log, "tiny.csv").unwrap();
     let defaults = TrainConfig::defaults_for(EnvName::Twsbr).sim;
     let start = Model {
@@ -171,11 +174,18 @@ fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
         latency: 1,
         pitch_offset: 0.0,
     };
-    let f = fit::fit(&predictor(&log), &start, &[Param::NoLoadSpeed, Param::DeadZone], 1..=1).unwrap();
-    for e in &f.estimates {
-        println!("{:?}", e);
-    }
-    assert!(f.estimates.iter().any(|e| !e.identified), "{:?}", f.estimates);
+    let f = fit::fit(
+        &predictor(&log),
+        &start,
+        &[Param::NoLoadSpeed, Param::DeadZone],
+        1..=1,
+    )
+    .unwrap();
+    assert!(
+        f.estimates.iter().any(|e| !e.identified),
+        "{:?}",
+        f.estimates
+    );
     // What is not identified keeps its start value in the fitted model.
     for e in f.estimates.iter().filter(|e| !e.identified) {
         assert_eq!(e.param.value(&f.model), e.start);

@@ -278,7 +278,8 @@ pub fn capture(
     s.recording = false;
     // A read can bring a few frames past the end: the log is exactly `plan.seconds` long.
     let first_tick = s.rows[0].frame.tick;
-    s.rows.retain(|r| u64::from(r.frame.tick - first_tick) <= want);
+    s.rows
+        .retain(|r| u64::from(r.frame.tick - first_tick) <= want);
     s.expect_ok("EXCITE 0 0 0")?;
     s.expect_ok("LOG 0")?;
     let first = s.rows[0].host_s;

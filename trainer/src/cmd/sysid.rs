@@ -178,7 +178,12 @@ fn print_report(fit: &Fit, fit_latency: bool) {
             if e.param == Param::PitchOffset {
                 String::new()
             } else {
-                format!(" ({:.1} %)", 100.0 * e.sigma / e.value.abs())
+                format!(
+                    " ({:.1} %: {:.1} % statistical, {:.0} % the model's own)",
+                    100.0 * e.sigma / e.value.abs(),
+                    100.0 * e.sigma_stat / e.value.abs(),
+                    100.0 * fit::MODEL_ERROR
+                )
             }
         );
     }

@@ -13,7 +13,7 @@ use argmin::core::{CostFunction, Error as ArgminError, Executor};
 use argmin::solver::neldermead::NelderMead;
 use nalgebra::{DMatrix, DVector};
 
-use super::model::{HORIZON, Model, Predictor};
+use super::model::{HORIZON, Model, PER_TICK, Predictor};
 
 /// A value the fit can move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -135,11 +135,21 @@ pub struct Estimate {
     pub start: f64,
     /// Fitted, printed units.
     pub value: f64,
-    /// Standard deviation, printed units (infinite: the data does not constrain it).
+    /// Standard deviation, printed units (infinite: the data does not constrain it): the
+    /// statistical one and [`MODEL_ERROR`] in quadrature.
     pub sigma: f64,
+    /// The statistical part alone, from the residuals.
+    pub sigma_stat: f64,
     /// The log determines it: σ under 10 % of the value (0.25° for the pitch offset).
     pub identified: bool,
 }
+
+/// The predictor's own error, relative, added in quadrature to each fitted physical value's
+/// statistical σ: the wheeled pendulum is not exactly the rapier robot the values are used on.
+/// Measured by the synthetic test (`trainer/tests/sysid.rs`): over five 60 s logs of a perturbed
+/// rapier robot the fits were within 4.2 % of its true values while their statistical σ was
+/// under 0.5 %.
+pub const MODEL_ERROR: f64 = 0.05;
 
 /// Largest relative σ of a parameter reported as fitted.
 pub const MAX_RELATIVE_SIGMA: f64 = 0.10;
@@ -279,7 +289,12 @@ pub fn fit(
     let mut estimates = Vec::new();
     for (i, p) in params.iter().enumerate() {
         let value = p.value(&fitted);
-        let sigma = sigmas[i] * p.slope(&fitted);
+        let sigma_stat = sigmas[i] * p.slope(&fitted);
+        let sigma = if *p == Param::PitchOffset {
+            sigma_stat
+        } else {
+            sigma_stat.hypot(MODEL_ERROR * value.abs())
+        };
         let identified = sigma.is_finite()
             && if *p == Param::PitchOffset {
                 sigma < MAX_OFFSET_SIGMA_DEG
@@ -295,10 +310,11 @@ pub fn fit(
             start: p.value(base),
             value,
             sigma,
+            sigma_stat,
             identified,
         });
     }
-    let rms = |m: &Model| predictor.cost(m, held.clone()).sqrt();
+    let rms = |m: &Model| predictor.rate_rms(m, held.clone());
     Ok(Fit {
         held_out_before: rms(base),
         held_out_after: rms(&model),
@@ -346,9 +362,10 @@ fn sandwich_sigmas(
     }
     let a = jac.transpose() * &jac;
     let mut b = DMatrix::<f64>::zeros(k, k);
-    for s in 0..n / HORIZON {
-        let rows = s * HORIZON..(s + 1) * HORIZON;
-        let js = jac.rows(rows.start, HORIZON);
+    let per_segment = HORIZON * PER_TICK;
+    for s in 0..n / per_segment {
+        let rows = s * per_segment..(s + 1) * per_segment;
+        let js = jac.rows(rows.start, per_segment);
         let rs = DVector::from_column_slice(&r0[rows]);
         let g = js.transpose() * rs;
         b += &g * g.transpose();
@@ -362,7 +379,7 @@ fn sandwich_sigmas(
     let (lo, hi) = eig.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), e| {
         (lo.min(*e), hi.max(*e))
     });
-    if !(lo > hi * 1e-12) {
+    if lo.is_nan() || lo <= hi * 1e-12 {
         return Ok(vec![f64::INFINITY; k]);
     }
     let cov = &a_inv * b * &a_inv;

@@ -30,7 +30,9 @@ use epersist_env::robot::imu::dlpf_blend;
 use epersist_env::robot::motor::MotorModel;
 use epersist_env::robot::plant::Plant;
 use epersist_env::robot::wheeled::WheeledPlant;
+use epersist_firmware::units::STANDARD_GRAVITY;
 use epersist_firmware::{Direction, DriveMode, ImuScale, MotorCommand, SensingConfig};
+use rayon::prelude::*;
 
 use super::log::CaptureLog;
 
@@ -41,6 +43,18 @@ pub const HORIZON: usize = 12;
 
 /// Time constant of the offline pitch reconstruction's low-pass, s.
 pub const PITCH_SMOOTHING_S: f64 = 2.0;
+
+/// Residuals per tick: the gyro rate and the forward and up accelerometer axes.
+pub const PER_TICK: usize = 3;
+
+/// Weight of an accelerometer residual (m/s²) against a rate residual (rad/s). The rate alone
+/// leaves a ridge: CoM height, stall torque and no-load speed all 19 % high fitted one synthetic
+/// log as well as the truth, since they change the pitch dynamics nearly alike; the
+/// accelerometer sees the wheels' acceleration, which the torque drives directly.
+const ACCEL_WEIGHT: f64 = 0.05;
+
+/// Segments per parallel chunk.
+const CHUNK: usize = 50;
 
 /// The nudge of a segment's start wheel speed that measures the residuals' slope in it, rad/s.
 const WHEEL_NUDGE: f64 = 1.0;
@@ -64,6 +78,8 @@ pub struct Model {
 struct Sample {
     pitch: f64,
     rate: f64,
+    /// Accelerometer, forward and up axes, m/s² (the chip's axes, as the simulator's are).
+    accel: [f64; 2],
     left: MotorCommand,
     right: MotorCommand,
     /// The tick before this one is in the log.
@@ -78,6 +94,14 @@ fn command(signed: f32) -> MotorCommand {
         } else {
             Direction::Forward
         },
+    }
+}
+
+fn axis_index(a: epersist_firmware::Axis) -> usize {
+    match a {
+        epersist_firmware::Axis::X => 0,
+        epersist_firmware::Axis::Y => 1,
+        epersist_firmware::Axis::Z => 2,
     }
 }
 
@@ -131,6 +155,9 @@ pub struct Predictor {
     starts: Vec<usize>,
     dt: f32,
     gyro_blend: f64,
+    accel_blend: f64,
+    forward: usize,
+    up: usize,
     drive_mode: DriveMode,
     battery_v: f32,
 }
@@ -148,6 +175,7 @@ impl Predictor {
         let dt = sensing.dt;
         let pitch = reconstruct_pitch(log, sensing);
         let mut prev_tick = None;
+        let scale = ImuScale::new(sensing.accel_range, sensing.gyro_range);
         let samples: Vec<Sample> = log
             .rows
             .iter()
@@ -156,9 +184,14 @@ impl Predictor {
                 let f = &r.frame;
                 let follows = prev_tick.is_some_and(|t: u32| f.tick == t.wrapping_add(1));
                 prev_tick = Some(f.tick);
+                let si = scale.to_si(&f.raw);
                 Sample {
                     pitch,
                     rate: f64::from(f.rate_dps.to_radians()),
+                    accel: [
+                        f64::from(si.accel[axis_index(sensing.axes.forward)]),
+                        f64::from(si.accel[axis_index(sensing.axes.up)]),
+                    ],
                     left: command(f.duty_left),
                     right: command(f.duty_right),
                     follows,
@@ -190,6 +223,9 @@ impl Predictor {
             starts,
             dt,
             gyro_blend: f64::from(dlpf_blend(sensing.dlpf.gyro_hz(), dt)),
+            accel_blend: f64::from(dlpf_blend(sensing.dlpf.accel_hz(), dt)),
+            forward: axis_index(sensing.axes.forward),
+            up: axis_index(sensing.axes.up),
             drive_mode,
             battery_v,
         }
@@ -208,15 +244,44 @@ impl Predictor {
         segs: std::ops::Range<usize>,
         out: &mut Vec<f64>,
     ) -> Option<()> {
-        let mut plant = WheeledPlant::new(1);
+        // Chunks of segments in parallel: each segment's wheel speed is solved for anyway, so a
+        // chunk needs nothing from the one before it.
+        let chunks: Vec<std::ops::Range<usize>> = segs
+            .clone()
+            .step_by(CHUNK)
+            .map(|a| a..(a + CHUNK).min(segs.end))
+            .collect();
+        let parts: Vec<Option<Vec<f64>>> = chunks
+            .into_par_iter()
+            .map(|c| {
+                let mut r = Vec::with_capacity(c.len() * HORIZON * PER_TICK);
+                self.residuals_on(model, c, &mut r).map(|()| r)
+            })
+            .collect();
+        for p in parts {
+            out.extend(p?);
+        }
+        Some(())
+    }
+
+    fn residuals_on(
+        &self,
+        model: &Model,
+        segs: std::ops::Range<usize>,
+        out: &mut Vec<f64>,
+    ) -> Option<()> {
         let mut p = model.params.clone();
         p.battery_voltage = self.battery_v;
         p.validate().ok()?;
         let motor = MotorModel::new(&p);
+        let mut plant = WheeledPlant::new(1);
         plant.reset(&p, 0.0);
         let max_wheel = f64::from(motor.full_speed()) * 2.0;
         let mut carried: Option<(usize, f64)> = None;
-        let (mut base, mut nudged) = (Vec::with_capacity(HORIZON), Vec::with_capacity(HORIZON));
+        let (mut base, mut nudged) = (
+            Vec::with_capacity(HORIZON * PER_TICK),
+            Vec::with_capacity(HORIZON * PER_TICK),
+        );
         for &k in &self.starts[segs] {
             let guess = match carried {
                 Some((end, w)) if end == k => w,
@@ -226,9 +291,10 @@ impl Predictor {
             // Gauss–Newton step: the residuals are close to linear in it over a segment.
             base.clear();
             nudged.clear();
+            let mut other = plant.clone();
             let end0 = self.shoot(&mut plant, &motor, model, k, guess, &mut base);
             let end1 = self.shoot(
-                &mut plant,
+                &mut other,
                 &motor,
                 model,
                 k,
@@ -280,6 +346,10 @@ impl Predictor {
         let lat = model.latency as usize;
         plant.set_motion((s0.pitch - offset) as f32, s0.rate as f32, wheel as f32);
         let mut lp = s0.rate;
+        let mut lp_acc = s0.accel;
+        let mut v_prev = plant.state().imu_velocity;
+        let dt = f64::from(self.dt);
+        let first = out.len();
         for j in 0..HORIZON {
             let cmd = k + j;
             let (l, r) = if cmd >= lat {
@@ -295,15 +365,56 @@ impl Predictor {
             plant.step(self.dt);
             let st = plant.state();
             lp += self.gyro_blend * (f64::from(st.pitch_rate) - lp);
-            out.push(lp - self.samples[k + j + 1].rate);
+            let logged = &self.samples[k + j + 1];
+            out.push(lp - logged.rate);
+            // Specific force at the IMU (its acceleration minus gravity) in the chip's axes.
+            let v = st.imu_velocity;
+            let f_world: [f64; 3] = std::array::from_fn(|i| {
+                f64::from(v[i] - v_prev[i]) / dt
+                    + if i == 2 {
+                        f64::from(STANDARD_GRAVITY)
+                    } else {
+                        0.0
+                    }
+            });
+            v_prev = v;
+            for (n, axis) in [self.forward, self.up].into_iter().enumerate() {
+                let row = st.world_to_body[axis];
+                let f: f64 = (0..3).map(|i| f64::from(row[i]) * f_world[i]).sum();
+                lp_acc[n] += self.accel_blend * (f - lp_acc[n]);
+                out.push(ACCEL_WEIGHT * (lp_acc[n] - logged.accel[n]));
+            }
+        }
+        // The accelerometer's residual bias (and the floor's slope) are constant over a segment
+        // and not in the model: only the accelerometer's changes count.
+        for n in 1..PER_TICK {
+            let seg = &mut out[first..];
+            let mean = seg.iter().skip(n).step_by(PER_TICK).sum::<f64>() / HORIZON as f64;
+            seg.iter_mut()
+                .skip(n)
+                .step_by(PER_TICK)
+                .for_each(|e| *e -= mean);
         }
         let st = plant.state();
         f64::from(st.wheel_speed + st.pitch_rate)
     }
 
+    /// RMS of the rate residual alone over segments `segs`, rad/s (what the report calls the
+    /// prediction error).
+    pub fn rate_rms(&self, model: &Model, segs: std::ops::Range<usize>) -> f64 {
+        let mut r = Vec::new();
+        match self.residuals(model, segs, &mut r) {
+            Some(()) if !r.is_empty() => {
+                let rate: Vec<f64> = r.iter().step_by(PER_TICK).copied().collect();
+                (rate.iter().map(|e| e * e).sum::<f64>() / rate.len() as f64).sqrt()
+            }
+            _ => f64::INFINITY,
+        }
+    }
+
     /// Mean squared residual over segments `segs`, (rad/s)²; an unrunnable model costs infinity.
     pub fn cost(&self, model: &Model, segs: std::ops::Range<usize>) -> f64 {
-        let mut r = Vec::with_capacity(segs.len() * HORIZON);
+        let mut r = Vec::with_capacity(segs.len() * HORIZON * PER_TICK);
         match self.residuals(model, segs, &mut r) {
             Some(()) if !r.is_empty() => r.iter().map(|e| e * e).sum::<f64>() / r.len() as f64,
             _ => f64::INFINITY,
