@@ -49,7 +49,10 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => cmd::train::run(&args),
-        Command::Eval(args) => cmd::eval::eval(&args).map(|_| ()),
+        Command::Eval(args) => match &args.replay {
+            Some(log) => cmd::eval::replay(&args, log).map(|_| ()),
+            None => cmd::eval::eval(&args).map(|_| ()),
+        },
         Command::Export(args) => cmd::export::export(&args).map(|_| ()),
         Command::Upgrade(args) => cmd::upgrade::run(&args),
         Command::Analyze(args) => cmd::analyze::analyze(&args).map(|_| ()),

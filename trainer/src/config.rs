@@ -502,6 +502,51 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The robot a robot file describes (`[sim]` `latency_ticks`, `[sim.robot]`, `[sim.imu]`, as
+/// `configs/robot.toml` and `sysid` write them) as `--set` items, for commands that simulate
+/// another robot than the one a controller was made for; any other key is refused, naming it.
+pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
+    let origin = path.display().to_string();
+    let text =
+        epersist_checkpoint::atomic::read_text(path).map_err(|source| ConfigError::Read {
+            path: path.into(),
+            source,
+        })?;
+    let t: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: origin.clone(),
+            message: e.to_string(),
+        })?;
+    let not_robot = |key: String| ConfigError::Invalid {
+        key,
+        reason: format!(
+            "{origin} is used as a robot file: only [sim] latency_ticks, [sim.robot] and [sim.imu] belong in it"
+        ),
+    };
+    let mut sets = Vec::new();
+    for (k, v) in &t {
+        let toml::Value::Table(sim) = v else {
+            return Err(not_robot(k.clone()));
+        };
+        if k != "sim" {
+            return Err(not_robot(k.clone()));
+        }
+        for (k, v) in sim {
+            match (k.as_str(), v) {
+                ("robot" | "imu", toml::Value::Table(inner)) => {
+                    for (key, value) in inner {
+                        sets.push(format!("sim.{k}.{key}={value}"));
+                    }
+                }
+                ("latency_ticks", value) => sets.push(format!("sim.latency_ticks={value}")),
+                _ => return Err(not_robot(format!("sim.{k}"))),
+            }
+        }
+    }
+    Ok(sets)
+}
+
 /// `cfg` with `sets` (`key=value`) applied, each key starting with one of `allowed` (e.g.
 /// `sim.robot.`); unknown or other keys and values outside the validation table are refused,
 /// naming the key.

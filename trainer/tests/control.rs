@@ -182,6 +182,8 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             env: epersist_trainer::config::EnvName::Twsbr,
             out: out.clone(),
             control: None,
+            config: None,
+            sets: Vec::new(),
         };
         let r = tune(&args).unwrap();
         (r.cost, ControlConfig::load(&out).unwrap())

@@ -23,7 +23,7 @@ pub const FRESH_SEED_OFFSET: u64 = 2_000_000;
 pub struct EvalArgs {
     /// `pid` (shipped cascade), `pid:paper` (the paper's gains), `lqr`, or a checkpoint file;
     /// repeatable, all run on the same episodes.
-    #[arg(long = "controller", required = true)]
+    #[arg(long = "controller", required_unless_present = "replay")]
     pub controllers: Vec<String>,
     /// Episodes per controller.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=100_000))]
@@ -49,6 +49,16 @@ pub struct EvalArgs {
     /// firmware loop and the LQR design stay those of the nominal robot.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Replay a captured log (`epersist capture`) on the simulated robot (defaults, or
+    /// `--config`/`--set`) instead: each 60 ms segment predicted from its measured start, the
+    /// predicted and logged pitch overlaid in `--plot DIR` (default runs/replay) as
+    /// replay.png/svg.
+    #[arg(long, value_name = "LOG", conflicts_with = "controllers")]
+    pub replay: Option<PathBuf>,
+    /// Simulate the robot of a robot file (`configs/robot.toml`'s shape, e.g. what `sysid`
+    /// wrote): like a `--set` for each of its values; `--set`s after it win.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Also write the per-controller metrics as CSV.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
@@ -76,6 +86,8 @@ impl EvalArgs {
             control: None,
             duration: None,
             sets: Vec::new(),
+            config: None,
+            replay: None,
             csv: None,
             plot: None,
             plot_episode: 0,
@@ -191,6 +203,98 @@ fn environment(
     }
 }
 
+/// What `eval --replay` found.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReplayReport {
+    /// RMS of predicted − logged pitch over every predicted tick, degrees.
+    pub rms_deg: f64,
+    /// Segments replayed.
+    pub segments: usize,
+    /// The plot files.
+    pub files: Vec<PathBuf>,
+}
+
+/// `eval --replay`: the log's pitch against the simulated robot's prediction of it.
+pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<ReplayReport> {
+    let mut sets = match &args.config {
+        Some(p) => crate::config::robot_file_sets(p)?,
+        None => Vec::new(),
+    };
+    sets.extend(args.sets.iter().cloned());
+    let nominal = TrainConfig::defaults_for(EnvName::Twsbr);
+    let cfg = crate::config::apply_sets(
+        &nominal,
+        &sets,
+        &["sim.robot.", "sim.imu.", "sim.latency_ticks"],
+    )?;
+    let contract =
+        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)?;
+    let origin = log_path.display().to_string();
+    let log = crate::sysid::log::CaptureLog::load(log_path)?;
+    if log.tick_hz != contract.tick_hz() {
+        bail!(
+            "{origin} was captured at {} Hz, the simulated robot's loop runs at {} Hz",
+            log.tick_hz,
+            contract.tick_hz()
+        );
+    }
+    let log = crate::sysid::usable(&log, &origin)?;
+    let predictor = crate::sysid::model::Predictor::new(
+        &log,
+        &contract.sensing,
+        contract.actuation.drive_mode(),
+        cfg.sim.robot.battery_voltage,
+    );
+    let model = crate::sysid::model::Model {
+        params: cfg.sim.robot.clone(),
+        latency: cfg.sim.latency_ticks,
+        pitch_offset: 0.0,
+    };
+    let points = predictor
+        .replay(&model)
+        .context("the simulated robot's parameters are not a robot")?;
+    let (mut logged, mut predicted) = (Vec::new(), Vec::new());
+    let (mut sq, mut n) = (0.0, 0usize);
+    for p in points.iter().flatten() {
+        logged.push((p.0, p.1));
+        predicted.push((p.0, p.2));
+        sq += (p.2 - p.1).powi(2);
+        n += 1;
+    }
+    let rms_deg = (sq / n.max(1) as f64).sqrt();
+    let dir = args
+        .plot
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/replay"));
+    let panel = Panel {
+        title: format!("{origin}: logged pitch and the simulated robot's 60 ms predictions"),
+        x_label: "time (s)".into(),
+        y_label: "pitch (°)".into(),
+        series: vec![
+            Series {
+                label: "logged".into(),
+                points: logged,
+            },
+            Series {
+                label: format!("simulated (RMS error {rms_deg:.3}°)"),
+                points: predicted,
+            },
+        ],
+    };
+    let [png, svg] = plot::write(&dir, "replay", &[panel])?;
+    println!(
+        "replay: {} segments of {origin}, predicted − logged pitch RMS {rms_deg:.3}°; wrote {} and {}",
+        predictor.segments(),
+        png.display(),
+        svg.display()
+    );
+    Ok(ReplayReport {
+        rms_deg,
+        segments: predictor.segments(),
+        files: vec![png, svg],
+    })
+}
+
 /// Runs the evaluation and prints the table (and the JSON line with `--json`).
 pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let specs = args
@@ -237,7 +341,12 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let is_robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled);
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
-    let (actual, contract) = if args.sets.is_empty() {
+    let mut sets = match &args.config {
+        Some(p) => crate::config::robot_file_sets(p)?,
+        None => Vec::new(),
+    };
+    sets.extend(args.sets.iter().cloned());
+    let (actual, contract) = if sets.is_empty() {
         (cfg.sim.clone(), None)
     } else {
         if !is_robot {
@@ -245,7 +354,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
         let changed = crate::config::apply_sets(
             &cfg,
-            &args.sets,
+            &sets,
             &["sim.robot.", "sim.imu.", "sim.latency_ticks"],
         )?;
         let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;

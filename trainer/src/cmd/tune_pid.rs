@@ -20,7 +20,7 @@ use anyhow::Context;
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 
-use crate::config::{EnvName, TrainConfig};
+use crate::config::EnvName;
 use crate::control::{ControlConfig, Controller, PidConfig, PidController};
 use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
 use crate::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
@@ -52,6 +52,13 @@ pub struct TuneArgs {
     /// Start the search from this control file's gains (default: the shipped ones).
     #[arg(long, value_name = "FILE")]
     pub control: Option<PathBuf>,
+    /// Tune on this configuration's robot (e.g. the robot file `sysid` wrote) instead of the
+    /// defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Change one setting of the robot tuned on: `sim.robot.KEY=VALUE` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
 }
 
 /// The searched gains in log space, with their ranges for the random phase.
@@ -167,7 +174,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
-    let cfg = TrainConfig::defaults_for(args.env);
+    let cfg = crate::config::resolve(args.config.as_deref(), &args.sets, Some(args.env), args.env)?;
     let seeds: Vec<u64> = (0..u64::from(args.episodes))
         .map(|i| TUNE_SEED_OFFSET + args.seed * 10_000 + i)
         .collect();

@@ -202,7 +202,11 @@ mod tests {
             duty_left: 0.3125,
             duty_right: -0.25,
             excitation: 0.15,
-            battery_v: if tick.is_multiple_of(2) { Some(7.4) } else { None },
+            battery_v: if tick.is_multiple_of(2) {
+                Some(7.4)
+            } else {
+                None
+            },
         };
         CaptureLog {
             tick_hz: 200,

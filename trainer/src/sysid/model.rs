@@ -153,6 +153,8 @@ pub struct Predictor {
     samples: Vec<Sample>,
     /// First sample of each segment; a segment covers `start..=start + HORIZON`.
     starts: Vec<usize>,
+    /// Each sample's tick.
+    ticks: Vec<u32>,
     dt: f32,
     gyro_blend: f64,
     accel_blend: f64,
@@ -219,6 +221,7 @@ impl Predictor {
             }
         }
         Self {
+            ticks: log.rows.iter().map(|r| r.frame.tick).collect(),
             samples,
             starts,
             dt,
@@ -270,68 +273,60 @@ impl Predictor {
         segs: std::ops::Range<usize>,
         out: &mut Vec<f64>,
     ) -> Option<()> {
-        let mut p = model.params.clone();
-        p.battery_voltage = self.battery_v;
-        p.validate().ok()?;
-        let motor = MotorModel::new(&p);
-        let mut plant = WheeledPlant::new(1);
-        plant.reset(&p, 0.0);
-        let max_wheel = f64::from(motor.full_speed()) * 2.0;
-        let mut carried: Option<(usize, f64)> = None;
-        let (mut base, mut nudged) = (
-            Vec::with_capacity(HORIZON * PER_TICK),
-            Vec::with_capacity(HORIZON * PER_TICK),
-        );
+        let mut run = Run::new(self, model)?;
         for &k in &self.starts[segs] {
-            let guess = match carried {
-                Some((end, w)) if end == k => w,
-                _ => 0.0,
-            };
-            // The start's wheel speed is a free variable of the segment, eliminated by one
-            // Gauss–Newton step: the residuals are close to linear in it over a segment.
-            base.clear();
-            nudged.clear();
-            let mut other = plant.clone();
-            let end0 = self.shoot(&mut plant, &motor, model, k, guess, &mut base);
-            let end1 = self.shoot(
-                &mut other,
-                &motor,
-                model,
-                k,
-                guess + WHEEL_NUDGE,
-                &mut nudged,
-            );
-            let (mut num, mut den) = (0.0, 0.0);
-            for (b, n) in base.iter().zip(&nudged) {
-                let d = (n - b) / WHEEL_NUDGE;
-                num += d * b;
-                den += d * d;
-            }
-            let step = if den > 0.0 { -num / den } else { 0.0 };
-            let step = if step.is_finite() {
-                step.clamp(-max_wheel, max_wheel)
-            } else {
-                0.0
-            };
-            for (b, n) in base.iter().zip(&nudged) {
-                let e = b + (n - b) / WHEEL_NUDGE * step;
-                out.push(if e.is_finite() { e } else { 1e3 });
-            }
-            let w = end0 + (end1 - end0) / WHEEL_NUDGE * step;
-            carried = Some((
-                k + HORIZON,
-                if w.is_finite() {
-                    w.clamp(-max_wheel, max_wheel)
-                } else {
-                    0.0
-                },
-            ));
+            let (_, end) = run.segment(k, out);
+            run.carried = Some((k + HORIZON, end));
         }
         Some(())
     }
 
+    /// The log replayed on `model` segment by segment: each segment's prediction from its
+    /// measured start, as `(s since the log's start, logged pitch °, predicted pitch °)` at every
+    /// tick of every segment (`None` between segments), for `eval --replay`.
+    pub fn replay(&self, model: &Model) -> Option<Vec<Option<(f64, f64, f64)>>> {
+        let mut run = Run::new(self, model)?;
+        let mut points = Vec::new();
+        let mut scratch = Vec::new();
+        let offset = f64::from(model.pitch_offset);
+        for &k in &self.starts {
+            scratch.clear();
+            let (wheel, end) = run.segment(k, &mut scratch);
+            run.carried = Some((k + HORIZON, end));
+            let mut pitch = Vec::with_capacity(HORIZON);
+            scratch.clear();
+            self.shoot(
+                &mut run.plant,
+                &run.motor,
+                model,
+                k,
+                wheel,
+                &mut scratch,
+                Some(&mut pitch),
+            );
+            let t = |i: usize| f64::from(self.ticks[i] - self.ticks[0]) * f64::from(self.dt);
+            points.push(None);
+            points.push(Some((
+                t(k),
+                self.samples[k].pitch.to_degrees(),
+                (self.samples[k].pitch).to_degrees(),
+            )));
+            for (j, p) in pitch.iter().enumerate() {
+                let i = k + j + 1;
+                points.push(Some((
+                    t(i),
+                    self.samples[i].pitch.to_degrees(),
+                    (p + offset).to_degrees(),
+                )));
+            }
+        }
+        Some(points)
+    }
+
     /// Predicts segment `k` from wheel speed `wheel` (rad/s, ground frame), pushing its
-    /// residuals; returns the wheel speed at its end.
+    /// residuals (and, if asked, the true pitch after each tick); returns the wheel speed at its
+    /// end.
+    #[allow(clippy::too_many_arguments)]
     fn shoot(
         &self,
         plant: &mut WheeledPlant,
@@ -340,6 +335,7 @@ impl Predictor {
         k: usize,
         wheel: f64,
         out: &mut Vec<f64>,
+        mut pitch: Option<&mut Vec<f64>>,
     ) -> f64 {
         let s0 = &self.samples[k];
         let offset = f64::from(model.pitch_offset);
@@ -364,6 +360,9 @@ impl Predictor {
             );
             plant.step(self.dt);
             let st = plant.state();
+            if let Some(p) = pitch.as_deref_mut() {
+                p.push(f64::from(st.pitch));
+            }
             lp += self.gyro_blend * (f64::from(st.pitch_rate) - lp);
             let logged = &self.samples[k + j + 1];
             out.push(lp - logged.rate);
@@ -419,5 +418,95 @@ impl Predictor {
             Some(()) if !r.is_empty() => r.iter().map(|e| e * e).sum::<f64>() / r.len() as f64,
             _ => f64::INFINITY,
         }
+    }
+}
+
+/// One pass of a model over the log's segments: the plant, its motors, and the wheel speed
+/// carried from one segment to the next as the next one's starting guess.
+struct Run<'a> {
+    predictor: &'a Predictor,
+    model: &'a Model,
+    plant: WheeledPlant,
+    motor: MotorModel,
+    max_wheel: f64,
+    carried: Option<(usize, f64)>,
+    base: Vec<f64>,
+    nudged: Vec<f64>,
+}
+
+impl<'a> Run<'a> {
+    /// A pass of `model`; `None` if its parameters are not a robot.
+    fn new(predictor: &'a Predictor, model: &'a Model) -> Option<Self> {
+        let mut p = model.params.clone();
+        p.battery_voltage = predictor.battery_v;
+        p.validate().ok()?;
+        let motor = MotorModel::new(&p);
+        let mut plant = WheeledPlant::new(1);
+        plant.reset(&p, 0.0);
+        Some(Self {
+            predictor,
+            model,
+            plant,
+            max_wheel: f64::from(motor.full_speed()) * 2.0,
+            motor,
+            carried: None,
+            base: Vec::with_capacity(HORIZON * PER_TICK),
+            nudged: Vec::with_capacity(HORIZON * PER_TICK),
+        })
+    }
+
+    /// Segment `k`'s residuals, appended to `out`, with its start wheel speed eliminated by one
+    /// Gauss–Newton step (the residuals are close to linear in it over a segment); returns that
+    /// wheel speed and the one at the segment's end.
+    fn segment(&mut self, k: usize, out: &mut Vec<f64>) -> (f64, f64) {
+        let pr = self.predictor;
+        let guess = match self.carried {
+            Some((end, w)) if end == k => w,
+            _ => 0.0,
+        };
+        self.base.clear();
+        self.nudged.clear();
+        let mut other = self.plant.clone();
+        let end0 = pr.shoot(
+            &mut self.plant,
+            &self.motor,
+            self.model,
+            k,
+            guess,
+            &mut self.base,
+            None,
+        );
+        let end1 = pr.shoot(
+            &mut other,
+            &self.motor,
+            self.model,
+            k,
+            guess + WHEEL_NUDGE,
+            &mut self.nudged,
+            None,
+        );
+        let (mut num, mut den) = (0.0, 0.0);
+        for (b, n) in self.base.iter().zip(&self.nudged) {
+            let d = (n - b) / WHEEL_NUDGE;
+            num += d * b;
+            den += d * d;
+        }
+        let step = if den > 0.0 { -num / den } else { 0.0 };
+        let step = if step.is_finite() {
+            step.clamp(-self.max_wheel, self.max_wheel)
+        } else {
+            0.0
+        };
+        for (b, n) in self.base.iter().zip(&self.nudged) {
+            let e = b + (n - b) / WHEEL_NUDGE * step;
+            out.push(if e.is_finite() { e } else { 1e3 });
+        }
+        let w = end0 + (end1 - end0) / WHEEL_NUDGE * step;
+        let end = if w.is_finite() {
+            w.clamp(-self.max_wheel, self.max_wheel)
+        } else {
+            0.0
+        };
+        (guess + step, end)
     }
 }
