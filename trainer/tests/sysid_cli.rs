@@ -1,0 +1,173 @@
+//! The system-identification loop as a user runs it, through the `epersist` binary: capture the
+//! simulated robot, fit it, replay the log on the fit; and every mistake a user can make on the
+//! way refused with the reason, nothing saved overwritten.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("epersist-sysid-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn epersist(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_epersist"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = epersist(args);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        o.status.success(),
+        "{args:?}: {out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+fn fails(args: &[&str]) -> String {
+    let o = epersist(args);
+    assert!(!o.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The replay's RMS from its report line.
+fn rms(out: &str) -> f64 {
+    let at = out.find("pitch RMS ").unwrap() + "pitch RMS ".len();
+    out[at..].split('°').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
+    let d = tmp("loop");
+    let (log, robot) = (d.join("log.csv"), d.join("my-robot.toml"));
+    let sets = [
+        "--set",
+        "sim.robot.motor_stall_torque=0.06",
+        "--set",
+        "sim.robot.motor_dead_zone=0.3",
+        "--set",
+        "sim.latency_ticks=1",
+    ];
+    let mut capture = vec!["capture", "--sim", "--seconds", "20", "--out", s(&log)];
+    capture.extend(sets);
+    let out = ok(&capture);
+    assert!(out.contains("0 lost (tick gaps), 0 garbled lines"), "{out}");
+    let out = ok(&["sysid", s(&log), "--out", s(&robot)]);
+    assert!(out.contains("latency: 1 ticks"), "{out}");
+    assert!(
+        out.contains("not fitted:") && out.contains("gear_friction"),
+        "{out}"
+    );
+    let text = std::fs::read_to_string(&robot).unwrap();
+    assert!(text.contains("latency_ticks = 1"), "{text}");
+    assert!(text.contains("motor_dead_zone = 0.3"), "{text}");
+    // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
+    // log is predicted better than on the defaults.
+    let before = rms(&ok(&[
+        "eval",
+        "--replay",
+        s(&log),
+        "--plot",
+        s(&d.join("a")),
+    ]));
+    let after = rms(&ok(&[
+        "eval",
+        "--replay",
+        s(&log),
+        "--config",
+        s(&robot),
+        "--plot",
+        s(&d.join("b")),
+    ]));
+    assert!(after < 0.5 * before, "replay RMS {before}° → {after}°");
+    assert!(d.join("b/replay.png").is_file() && d.join("b/replay.svg").is_file());
+    // Nothing saved is overwritten.
+    let e = fails(&["sysid", s(&log), "--out", s(&robot)]);
+    assert!(e.contains("does not overwrite"), "{e}");
+    assert_eq!(std::fs::read_to_string(&robot).unwrap(), text);
+    let e = fails(&["capture", "--sim", "--seconds", "20", "--out", s(&log)]);
+    assert!(e.contains("does not overwrite"), "{e}");
+}
+
+#[test]
+fn bad_ports_files_and_flags_are_refused_with_the_reason() {
+    let d = tmp("bad");
+    let out = d.join("x.csv");
+    let e = fails(&[
+        "capture",
+        "--port",
+        "/dev/epersist-no-such-port",
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("opening /dev/epersist-no-such-port"), "{e}");
+    let e = fails(&[
+        "capture",
+        "--port",
+        "/dev/null",
+        "--set",
+        "sim.robot.body_mass=0.2",
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("use them with --sim"), "{e}");
+    let e = fails(&["capture", "--sim", "--set", "agent.lr=1", "--out", s(&out)]);
+    assert!(e.contains("capture --sim takes sim.robot.*"), "{e}");
+    let e = fails(&["capture", "--sim", "--seconds", "0", "--out", s(&out)]);
+    assert!(e.contains("--seconds 0 is not in (0, 300]"), "{e}");
+    assert!(!out.exists(), "a failed capture wrote {}", out.display());
+    // A log that is not one, garbled, or cut off.
+    let robot = d.join("r.toml");
+    std::fs::write(&out, "hello\n").unwrap();
+    let e = fails(&["sysid", s(&out), "--out", s(&robot)]);
+    assert!(e.contains("x.csv:1: not an epersist capture"), "{e}");
+    let header = epersist_trainer::sysid::log::HEADER;
+    std::fs::write(
+        &out,
+        format!("# epersist capture tick_hz=200\n{header}\n0,1,2,3,4,5,6,7,8,9,10,11,12,13\n0,2,2"),
+    )
+    .unwrap();
+    let e = fails(&["sysid", s(&out), "--out", s(&robot)]);
+    assert!(
+        e.contains("x.csv:3: duty_left 10 is outside [−1, 1]"),
+        "{e}"
+    );
+    std::fs::write(
+        &out,
+        format!(
+            "# epersist capture tick_hz=200\n{header}\n0,1,2,3,4,5,6,7,1,1,0.1,0.1,0.1,7\n0,2,2"
+        ),
+    )
+    .unwrap();
+    let e = fails(&["sysid", s(&out), "--out", s(&robot)]);
+    assert!(e.contains("x.csv:4: the last line is cut off"), "{e}");
+    let e = fails(&["sysid", "/dev/zero", "--out", s(&robot)]);
+    assert!(e.contains("/dev/zero"), "{e}");
+    let e = fails(&["sysid", s(&out), "--fit", "mass", "--out", s(&robot)]);
+    assert!(e.contains("`mass` is not a fitted parameter"), "{e}");
+    assert!(!robot.exists());
+    // A training configuration is not a robot file.
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/twsbr.toml");
+    let e = fails(&[
+        "eval",
+        "--controller",
+        "pid",
+        "--episodes",
+        "1",
+        "--config",
+        s(&cfg),
+    ]);
+    assert!(e.contains("is used as a robot file"), "{e}");
+}
