@@ -171,3 +171,45 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     ]);
     assert!(e.contains("is used as a robot file"), "{e}");
 }
+
+#[test]
+fn checkpoints_made_for_different_loop_contracts_are_not_evaluated_on_one() {
+    // A policy trained on another robot has that robot's speed estimator in its loop contract;
+    // run on the first checkpoint's contract it would be judged on a loop it never saw.
+    let d = tmp("contracts");
+    let run = d.join("other");
+    ok(&[
+        "train",
+        "--steps",
+        "2048",
+        "--set",
+        "sim.robot.motor_no_load_speed=25",
+        "--set",
+        "eval.episodes=2",
+        "--out",
+        s(&run),
+    ]);
+    let reference =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
+    let other = run.join("best.safetensors");
+    let e = fails(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        s(&reference),
+        "--controller",
+        s(&other),
+    ]);
+    assert!(e.contains("was made for another loop contract"), "{e}");
+    // Each on its own, on the same robot, is fine.
+    ok(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        s(&other),
+        "--set",
+        "sim.robot.motor_dead_zone=0.3",
+    ]);
+}

@@ -156,11 +156,24 @@ impl WithEnv for Episodes<'_> {
 }
 
 /// The environment and configuration the controllers run on: the first checkpoint's, else the
-/// defaults of `--env`.
+/// defaults of `--env`. Every controller of one evaluation runs on that configuration's loop
+/// contract, so checkpoints made for different contracts (e.g. one trained on a fitted robot,
+/// whose speed estimator is that robot's) are refused: each must be evaluated on its own.
 fn environment(
     args: &EvalArgs,
     specs: &[ControllerSpec],
 ) -> anyhow::Result<(EnvName, TrainConfig)> {
+    let contract = |cfg: &TrainConfig| {
+        matches!(cfg.env, EnvName::Twsbr | EnvName::Wheeled)
+            .then(|| {
+                epersist_env::robot::loop_config(
+                    &cfg.sim,
+                    epersist_firmware::defaults::SHIPPED_GAINS,
+                )
+                .ok()
+            })
+            .flatten()
+    };
     let mut first: Option<(String, usize, TrainConfig)> = None;
     for spec in specs {
         let ControllerSpec::Checkpoint {
@@ -179,6 +192,10 @@ fn environment(
                 path.display(),
                 key.0,
                 key.1,
+            ),
+            Some((_, _, first_cfg)) if contract(first_cfg) != contract(&cfg) => bail!(
+                "{} was made for another loop contract than the first checkpoint (another robot's speed estimator, dead-zone compensation or timing): every controller of one evaluation runs on the first's, so evaluate it in a call of its own (with the same --config/--set to compare on one robot)",
+                path.display()
             ),
             Some(_) => {}
         }
