@@ -142,8 +142,10 @@ where
             self.control.balance_mut().set_speed_setpoint(0.0);
             self.control.set_turn(0.0);
         }
-        // An excitation runs only while the motors do, and only while the host that started it
-        // keeps talking: a cut, a trip or a silent link ends it for good.
+        // An excitation runs only while the motors do and the link is not silent (a command on
+        // any link within the command timeout): a cut, a trip or the timeout ends it for good.
+        // The decision already taken this tick keeps its part of the excitation until the next
+        // decision (at most `decision_ticks` ticks; a cut switches the motors off at once).
         if !decision.motors || decision.link_timeout {
             self.control.stop_excitation();
         }

@@ -111,9 +111,6 @@ pub enum ProtoError {
     /// A command that moves the motors or changes gains came over a radio link that is not
     /// paired with the passkey (LE Secure Connections); nothing changed.
     NotAuthenticated,
-    /// The command is valid but the robot's state does not allow it now (e.g. `EXCITE` with the
-    /// motors off); nothing changed.
-    NotReady,
 }
 
 /// The numeric codes of `ERR <code> …`, stable across versions (the README's table lists them).
@@ -134,7 +131,8 @@ pub mod code {
     pub const OUT_OF_RANGE: u8 = 7;
     /// The command needs an authenticated (paired) link.
     pub const NOT_AUTHENTICATED: u8 = 8;
-    /// The robot's state does not allow the command now.
+    /// The command is valid but the robot's state does not allow it now (e.g. `EXCITE` with the
+    /// motors off); the robot writes the reason. Nothing changed.
     pub const NOT_READY: u8 = 9;
 }
 
@@ -150,7 +148,6 @@ impl ProtoError {
             Self::BadArgument(_) => code::BAD_ARGUMENT,
             Self::OutOfRange(_) => code::OUT_OF_RANGE,
             Self::NotAuthenticated => code::NOT_AUTHENTICATED,
-            Self::NotReady => code::NOT_READY,
         }
     }
 
@@ -171,7 +168,6 @@ impl fmt::Display for ProtoError {
             Self::BadArgument(n) => write!(f, "argument {n} is not valid"),
             Self::OutOfRange(n) => write!(f, "argument {n} is out of range"),
             Self::NotAuthenticated => write!(f, "pair with the robot's passkey first"),
-            Self::NotReady => write!(f, "not possible in the robot's current state"),
         }
     }
 }

@@ -36,6 +36,7 @@ fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, seed: u64) -> Captur
         seed: seed as u32,
         tick_hz: 200,
         arm_timeout_s: 30.0,
+        link_timeout_ticks: 200,
     };
     let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
     drop(port);
@@ -163,6 +164,7 @@ fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
         seed: 5,
         tick_hz: 200,
         arm_timeout_s: 30.0,
+        link_timeout_ticks: 200,
     };
     let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
     drop(port);

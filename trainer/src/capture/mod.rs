@@ -31,6 +31,9 @@ pub struct CapturePlan {
     pub tick_hz: u32,
     /// How long to wait for the robot to arm (stood upright, held still), s.
     pub arm_timeout_s: f64,
+    /// The robot's link timeout, ticks (its loop contract's `safety.command_timeout_ticks`): the
+    /// keep-alive goes four times as often.
+    pub link_timeout_ticks: u32,
 }
 
 /// What a capture recorded and how the link behaved.
@@ -44,8 +47,10 @@ pub struct Captured {
     pub fell_at: Option<u32>,
 }
 
-/// Longest line kept from the robot; longer ones are garbled.
-const MAX_LINE: usize = 256;
+/// Longest line kept from the robot (twice the longest it writes); longer ones are garbled.
+const MAX_LINE: usize = 2 * epersist_firmware::app::MAX_REPLY;
+/// The keep-alive also goes this often by the host's clock, whatever the robot's.
+const KEEPALIVE_HOST: Duration = Duration::from_millis(100);
 /// Silence after which the robot counts as gone.
 const SILENCE: Duration = Duration::from_secs(3);
 
@@ -59,6 +64,8 @@ struct Session<'a> {
     start: Instant,
     last_byte: Instant,
     last_tick: Option<u32>,
+    /// A frame's tick went backwards while recording (the robot restarted): (before, after).
+    restarted: Option<(u32, u32)>,
 }
 
 impl<'a> Session<'a> {
@@ -74,6 +81,7 @@ impl<'a> Session<'a> {
             start: now,
             last_byte: now,
             last_tick: None,
+            restarted: None,
         }
     }
 
@@ -121,9 +129,13 @@ impl<'a> Session<'a> {
             match LogFrame::parse(text) {
                 Ok(frame) => {
                     self.last_tick = Some(frame.tick);
-                    if self.recording && self.rows.last().is_none_or(|r| frame.tick > r.frame.tick)
-                    {
-                        self.rows.push(LogRow { host_s, frame });
+                    if self.recording {
+                        match self.rows.last() {
+                            Some(r) if frame.tick <= r.frame.tick => {
+                                self.restarted.get_or_insert((r.frame.tick, frame.tick));
+                            }
+                            _ => self.rows.push(LogRow { host_s, frame }),
+                        }
                     }
                 }
                 Err(_) => self.garbled += 1,
@@ -171,8 +183,9 @@ impl<'a> Session<'a> {
 /// dead-man timeout from ending the excitation), then
 /// `EXCITE 0 0 0` and `LOG 0`. The robot is left balancing. `progress` gets the seconds recorded.
 ///
-/// The keep-alive goes every quarter second of robot time (the robot ends the excitation after
-/// one second without a command): four chances.
+/// The keep-alive goes four times per link timeout of robot time, and every 100 ms of the host's
+/// (the robot ends the excitation when the timeout passes without a command). A log in which the
+/// excitation ended early anyway (the host fell behind), or the robot restarted, is an error.
 pub fn capture(
     port: &mut dyn SerialPort,
     plan: &CapturePlan,
@@ -242,12 +255,22 @@ pub fn capture(
     }
     s.recording = true;
     let want = (plan.seconds * f64::from(plan.tick_hz)).round() as u64;
-    let keepalive = u64::from(plan.tick_hz / 4).max(1);
+    let keepalive = u64::from(plan.link_timeout_ticks / 4).max(1);
     let mut next_ping = keepalive;
+    let mut last_ping = Instant::now();
     let mut next_report = u64::from(plan.tick_hz) * 5;
     let mut fell_at = None;
     loop {
         s.pump()?;
+        if let Some((before, after)) = s.restarted {
+            bail!(
+                "the robot's tick went from {before} to {after}: it restarted during the capture; capture again"
+            );
+        }
+        if last_ping.elapsed() >= KEEPALIVE_HOST {
+            last_ping = Instant::now();
+            s.send("PING")?;
+        }
         let (Some(first), Some(last)) = (s.rows.first(), s.rows.last()) else {
             continue;
         };
@@ -261,6 +284,12 @@ pub fn capture(
         let done = u64::from(last_tick - first_tick);
         if done >= want {
             break;
+        }
+        if fell_at.is_none() && last.frame.excitation == 0.0 {
+            bail!(
+                "the robot ended the excitation at tick {last_tick}, {:.1} s into the capture (it tripped, or the keep-alive came too late: a slow host or link)",
+                done as f64 / f64::from(plan.tick_hz)
+            );
         }
         if done >= next_ping {
             next_ping += keepalive;

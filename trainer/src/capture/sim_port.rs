@@ -65,9 +65,8 @@ impl SimPort {
         // The robot is built on its thread (the simulated bus is not `Send`); a configuration it
         // refuses comes back here as the caller's error.
         let (built_tx, built_rx) = std::sync::mpsc::channel();
-        // The pair's own slave handle stays open (never read): the master never sees the pty
-        // hung up before the host opens the device path, and it tells how much the host has not
-        // read yet.
+        // The pair's own slave handle stays open (never read), so the master never sees the pty
+        // hung up before the host opens the device path.
         let thread = std::thread::Builder::new()
             .name("sim-robot".into())
             .spawn(move || {

@@ -25,7 +25,8 @@ pub struct CaptureArgs {
     /// A robot file for the simulated robot (with `--sim`), e.g. one `sysid` wrote.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// How many times faster than real time the simulated robot runs (with `--sim`; at most 20).
+    /// How many times faster than real time the simulated robot runs (with `--sim`; at most
+    /// `sim_port::MAX_SPEED`).
     #[arg(long, default_value_t = 10.0)]
     pub sim_speed: f64,
     /// Seed of the simulated robot's IMU unit (its biases; with `--sim`).
@@ -85,6 +86,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         seed: args.seed,
         tick_hz: contract.tick_hz(),
         arm_timeout_s: 30.0,
+        link_timeout_ticks: contract.safety.command_timeout_ticks,
     };
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -110,6 +112,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         args.amplitude,
         args.seed
     );
+    let simulated = sim.is_some();
     let mut port = sim_port::open(&path, args.baud)?;
     let captured = capture(port.as_mut(), &plan, |m| println!("  {m}"))?;
     drop(port);
@@ -117,6 +120,19 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         s.finish()?;
     }
     let log = &captured.log;
+    // The tick rate written is the loop contract's; a real robot's frames tell its own.
+    if !simulated
+        && let (Some(a), Some(b)) = (log.rows.first(), log.rows.last())
+        && b.host_s - a.host_s > 1.0
+    {
+        let rate = f64::from(b.frame.tick - a.frame.tick) / (b.host_s - a.host_s);
+        if (rate / f64::from(plan.tick_hz) - 1.0).abs() > 0.1 {
+            bail!(
+                "the robot ticked at {rate:.0} Hz by the host's clock, the loop contract says {} Hz: its firmware was built with another contract (nothing written)",
+                plan.tick_hz
+            );
+        }
+    }
     println!(
         "  {} frames over {:.1} s of robot time, {} lost (tick gaps), {} garbled lines",
         log.rows.len(),

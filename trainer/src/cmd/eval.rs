@@ -223,7 +223,7 @@ fn environment(
 /// What `eval --replay` found.
 #[derive(Debug, Clone, Serialize)]
 pub struct ReplayReport {
-    /// RMS of predicted − logged pitch over every predicted tick, degrees.
+    /// RMS of predicted − reconstructed pitch over every predicted tick, degrees.
     pub rms_deg: f64,
     /// Segments replayed.
     pub segments: usize,
@@ -284,12 +284,15 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs/replay"));
     let panel = Panel {
-        title: format!("{origin}: logged pitch and the simulated robot's 60 ms predictions"),
+        title: format!(
+            "{origin}: pitch and the simulated robot's {:.0} ms predictions",
+            crate::sysid::model::HORIZON as f64 * f64::from(cfg.sim.control_dt) * 1e3
+        ),
         x_label: "time (s)".into(),
         y_label: "pitch (°)".into(),
         series: vec![
             Series {
-                label: "logged".into(),
+                label: "reconstructed from the log".into(),
                 points: logged,
             },
             Series {
@@ -300,7 +303,7 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
     };
     let [png, svg] = plot::write(&dir, "replay", &[panel])?;
     println!(
-        "replay: {} segments of {origin}, predicted − logged pitch RMS {rms_deg:.3}°; wrote {} and {}",
+        "replay: {} segments of {origin}, predicted − reconstructed pitch RMS {rms_deg:.3}°; wrote {} and {}",
         predictor.segments(),
         png.display(),
         svg.display()

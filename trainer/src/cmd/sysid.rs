@@ -25,7 +25,7 @@ pub struct SysidArgs {
     #[arg(long, value_name = "KEY,…")]
     pub fit: Option<String>,
     /// Largest latency tried, control ticks.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(0..=20))]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(0..=crate::sysid::model::MAX_LATENCY as i64))]
     pub max_latency: u32,
     /// Where to write the fitted robot (`[sim]`, `[sim.robot]`, `[sim.imu]`); an existing file
     /// is not overwritten.

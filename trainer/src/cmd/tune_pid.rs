@@ -56,7 +56,8 @@ pub struct TuneArgs {
     /// defaults.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Change one setting of the robot tuned on: `sim.robot.KEY=VALUE` (repeatable).
+    /// Change one setting of the configuration tuned on, e.g. `sim.robot.KEY=VALUE`
+    /// (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
 }

@@ -163,7 +163,7 @@ pub struct Fit {
     pub model: Model,
     /// One per fitted parameter.
     pub estimates: Vec<Estimate>,
-    /// Cost (mean squared rate residual on the fitting segments, (rad/s)²) of the best fit at
+    /// Cost (mean squared residual on the fitting segments, [`Predictor::cost`]) of the best fit at
     /// each candidate latency.
     pub latency_costs: Vec<(u32, f64)>,
     /// RMS rate prediction error on the held-out segments, rad/s, with the starting model.
@@ -237,7 +237,7 @@ pub fn fit(
     if n < 20 {
         bail!(
             "only {n} usable segments of {HORIZON} ticks: a fit needs at least 20 (about {:.0} s of balancing)",
-            20.0 * HORIZON as f64 / 200.0
+            20.0 * HORIZON as f64 * f64::from(predictor.dt())
         );
     }
     let train = 0..n * 4 / 5;

@@ -38,14 +38,23 @@ impl CaptureLog {
     pub fn lost_frames(&self) -> u64 {
         self.rows
             .windows(2)
-            .map(|w| u64::from(w[1].frame.tick - w[0].frame.tick - 1))
+            .map(|w| {
+                u64::from(
+                    w[1].frame
+                        .tick
+                        .saturating_sub(w[0].frame.tick)
+                        .saturating_sub(1),
+                )
+            })
             .sum()
     }
 
     /// Seconds the log covers, by the robot's tick counter.
     pub fn seconds(&self) -> f64 {
         match (self.rows.first(), self.rows.last()) {
-            (Some(a), Some(b)) => f64::from(b.frame.tick - a.frame.tick) / f64::from(self.tick_hz),
+            (Some(a), Some(b)) => {
+                f64::from(b.frame.tick.saturating_sub(a.frame.tick)) / f64::from(self.tick_hz)
+            }
             _ => 0.0,
         }
     }

@@ -42,7 +42,7 @@ pub const NOT_FITTED: [(&str, &str); 7] = [
     ),
     (
         "sim.imu noise densities",
-        "left as given: the fit uses the filtered rate, not the noise",
+        "left as given: the fit predicts the motion the IMU reads, not its noise",
     ),
 ];
 
@@ -56,8 +56,9 @@ fn line_of(i: usize) -> usize {
     i + 3
 }
 
-/// The part of `log` a fit can use: up to the first fallen row; refuses a log too short, without
-/// excitation, or with too many lost frames, naming the line or the reason.
+/// The part of `log` a fit can use: up to the first fallen row (a fall before 10 s of balancing
+/// is refused, naming its line); refuses a log too short, without excitation, or with too many
+/// lost frames, naming the reason.
 pub fn usable(log: &CaptureLog, origin: &str) -> anyhow::Result<CaptureLog> {
     if log.rows.is_empty() {
         bail!("{origin} has no frames");

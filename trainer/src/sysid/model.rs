@@ -1,6 +1,7 @@
 //! The predictor a fit scores: the simulator's reduced-order robot (the wheeled pendulum with the
-//! very motor model of training, `epersist_env::robot::{wheeled, motor}`) driven by the logged
-//! duties over short horizons.
+//! very motor model of training, `epersist_env::robot::{wheeled, motor}`, one RK4 step per
+//! control tick where the wheeled env takes four) driven by the logged duties over short
+//! horizons.
 //!
 //! The robot is open-loop unstable (its pitch doubles in about 60 ms), so replaying a whole log
 //! open loop diverges whatever the parameters. Multiple shooting instead: the log is cut into
@@ -10,8 +11,9 @@
 //! speed, which no encoder measures — a free variable of each segment, eliminated by a
 //! Gauss–Newton step from the previous segment's end (carrying the model's own wheel speed over
 //! instead biased the fitted no-load speed 6–9 % high in the synthetic test: an open-loop speed
-//! drifts). The residual is the predicted gyro rate, through the chip's low-pass filter, minus the
-//! logged one, each tick.
+//! drifts). The residual, each tick: the predicted gyro rate and forward and up accelerometer
+//! axes, through the chip's low-pass filter, minus the logged ones (the accelerometer's weighted
+//! by [`ACCEL_WEIGHT`] and without their segment mean).
 //!
 //! The model is the wheeled pendulum rather than the rapier robot: restarting rapier at each
 //! segment rebuilds its contacts, and at the true parameters its residual was 4× the wheeled
@@ -58,6 +60,9 @@ const CHUNK: usize = 50;
 
 /// The nudge of a segment's start wheel speed that measures the residuals' slope in it, rad/s.
 const WHEEL_NUDGE: f64 = 1.0;
+
+/// Largest command latency a fit tries, ticks (`sysid --max-latency`).
+pub const MAX_LATENCY: u32 = 20;
 
 /// Pitch beyond which a row counts as fallen, degrees (the simulator's episode limit).
 pub const FALLEN_DEG: f32 = 30.0;
@@ -211,7 +216,10 @@ impl Predictor {
         let fallen = f64::from(FALLEN_DEG.to_radians());
         while k + HORIZON < samples.len() {
             let window = &samples[k..=k + HORIZON];
+            // The duties a latency reaches back to must be the right ticks' too.
+            let back = &samples[k.saturating_sub(MAX_LATENCY as usize)..=k];
             let ok = window[1..].iter().all(|s| s.follows)
+                && back[1..].iter().all(|s| s.follows)
                 && window.iter().all(|s| s.pitch.abs() < fallen);
             if ok {
                 starts.push(k);
@@ -247,8 +255,9 @@ impl Predictor {
         segs: std::ops::Range<usize>,
         out: &mut Vec<f64>,
     ) -> Option<()> {
-        // Chunks of segments in parallel: each segment's wheel speed is solved for anyway, so a
-        // chunk needs nothing from the one before it.
+        // Chunks of segments in parallel: each segment's wheel speed is solved for anyway; only
+        // the first segment of a chunk starts its Gauss–Newton step from 0 instead of the
+        // previous segment's end (the chunks are fixed, so every model is scored alike).
         let chunks: Vec<std::ops::Range<usize>> = segs
             .clone()
             .step_by(CHUNK)
@@ -282,8 +291,9 @@ impl Predictor {
     }
 
     /// The log replayed on `model` segment by segment: each segment's prediction from its
-    /// measured start, as `(s since the log's start, logged pitch °, predicted pitch °)` at every
-    /// tick of every segment (`None` between segments), for `eval --replay`.
+    /// measured start, as `(s since the log's start, pitch reconstructed from the log °,
+    /// predicted pitch °)` at every predicted tick of every segment (the start itself, equal by
+    /// construction, left out; `None` between segments), for `eval --replay`.
     pub fn replay(&self, model: &Model) -> Option<Vec<Option<(f64, f64, f64)>>> {
         let mut run = Run::new(self, model)?;
         let mut points = Vec::new();
@@ -306,11 +316,6 @@ impl Predictor {
             );
             let t = |i: usize| f64::from(self.ticks[i] - self.ticks[0]) * f64::from(self.dt);
             points.push(None);
-            points.push(Some((
-                t(k),
-                self.samples[k].pitch.to_degrees(),
-                (self.samples[k].pitch).to_degrees(),
-            )));
             for (j, p) in pitch.iter().enumerate() {
                 let i = k + j + 1;
                 points.push(Some((
@@ -411,7 +416,13 @@ impl Predictor {
         }
     }
 
-    /// Mean squared residual over segments `segs`, (rad/s)²; an unrunnable model costs infinity.
+    /// The control period, s.
+    pub fn dt(&self) -> f32 {
+        self.dt
+    }
+
+    /// Mean squared residual (rate in rad/s, accelerometer weighted) over segments `segs`; an
+    /// unrunnable model costs infinity.
     pub fn cost(&self, model: &Model, segs: std::ops::Range<usize>) -> f64 {
         let mut r = Vec::with_capacity(segs.len() * HORIZON * PER_TICK);
         match self.residuals(model, segs, &mut r) {
