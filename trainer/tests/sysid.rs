@@ -24,7 +24,8 @@ fn perturbed() -> epersist_env::RobotEnvConfig {
     cfg
 }
 
-/// The simulated robot's speed-up over real time.
+/// The simulated robot's speed-up over real time (its clock stops while the host is quiet, so a
+/// loaded machine does not end the excitation).
 const SPEED: f64 = 10.0;
 
 fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, seed: u64) -> Captured {

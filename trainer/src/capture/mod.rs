@@ -49,8 +49,9 @@ pub struct Captured {
 
 /// Longest line kept from the robot (twice the longest it writes); longer ones are garbled.
 const MAX_LINE: usize = 2 * epersist_firmware::app::MAX_REPLY;
-/// The keep-alive also goes this often by the host's clock, whatever the robot's.
-const KEEPALIVE_HOST: Duration = Duration::from_millis(100);
+/// The keep-alive also goes this often by the host's clock, whatever the robot's (a tenth of the
+/// robot's 1 s link timeout at the simulated robot's top speed-up of 20×, a fortieth at 1×).
+const KEEPALIVE_HOST: Duration = Duration::from_millis(25);
 /// Silence after which the robot counts as gone.
 const SILENCE: Duration = Duration::from_secs(3);
 
@@ -183,7 +184,7 @@ impl<'a> Session<'a> {
 /// dead-man timeout from ending the excitation), then
 /// `EXCITE 0 0 0` and `LOG 0`. The robot is left balancing. `progress` gets the seconds recorded.
 ///
-/// The keep-alive goes four times per link timeout of robot time, and every 100 ms of the host's
+/// The keep-alive goes four times per link timeout of robot time, and every 25 ms of the host's
 /// (the robot ends the excitation when the timeout passes without a command). A log in which the
 /// excitation ended early anyway (the host fell behind), or the robot restarted, is an error.
 pub fn capture(

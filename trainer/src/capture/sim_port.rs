@@ -6,9 +6,12 @@
 //! The simulated robot is held still (by hand, as one holds a real one up) until its firmware
 //! arms, then let go. It powers up when the host first writes, runs on the wall clock times a
 //! speed-up (1: as a real board), and waits for the host to read rather than dropping frames.
-//! The speed-up is bounded by what the link's dead-man timeout allows: the host's keep-alive
-//! must arrive within one second of robot time, and a pty cannot tell the simulation how far the
-//! host is behind (its buffers fill asynchronously), so only the clock keeps the two together.
+//! The host's keep-alive must arrive within one second of robot time (the link's dead-man
+//! timeout), and a pty cannot tell the simulation how far the host is behind (it moves written
+//! bytes to the reader's queue asynchronously: an unpaced simulation ran 250 ticks ahead of what
+//! the queue's count showed). So the simulated clock stops when the host has sent nothing for
+//! [`HOST_QUIET_TICKS`], as a loaded machine's descheduled host does; a real board's clock does
+//! not, which is what the dead-man timeout is for (tested on the register-level rig).
 
 use std::io::{ErrorKind, Read, Write};
 use std::sync::Arc;
@@ -24,6 +27,10 @@ use epersist_firmware::{Mode, PolicyFn};
 use serialport::{SerialPort, TTYPort};
 
 use crate::sim_robot::SimRobot;
+
+/// Ticks without a byte from the host after which the simulated clock stops (half the shipped
+/// link timeout of 200 ticks: the capture's keep-alive comes four times per timeout).
+const HOST_QUIET_TICKS: u32 = 100;
 
 /// Fastest speed-up of the simulated robot over real time: one second of robot time, the link's
 /// dead-man timeout, is then 50 ms of the host's.
@@ -138,10 +145,24 @@ fn run(
         read_into(&mut port, &mut input);
         std::thread::sleep(Duration::from_millis(1));
     }
-    let start = Instant::now();
+    let mut start = Instant::now();
     let tick_s = f64::from(sim.tick_us()) * 1e-6 / speed;
     let mut ticks = 0u64;
+    let mut quiet = 0u32;
     while !stop.load(Ordering::Relaxed) {
+        // A host that has gone quiet for half the link timeout (descheduled on a loaded
+        // machine, or done) stops the simulated clock until it sends again; the clock then
+        // starts from now rather than racing to catch up.
+        if quiet >= HOST_QUIET_TICKS {
+            while input.is_empty() {
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+                read_into(&mut port, &mut input);
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            start = Instant::now() - Duration::from_secs_f64(ticks as f64 * tick_s);
+        }
         let due = start + Duration::from_secs_f64(ticks as f64 * tick_s);
         while Instant::now() < due {
             read_into(&mut port, &mut input);
@@ -149,6 +170,7 @@ fn run(
         }
         ticks += 1;
         read_into(&mut port, &mut input);
+        quiet = if input.is_empty() { quiet + 1 } else { 0 };
         sim.robot_mut().receive(&input, Link::Wired, |reply| {
             out.extend_from_slice(reply.as_bytes());
             out.push(b'\n');
