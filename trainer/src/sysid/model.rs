@@ -112,14 +112,14 @@ fn axis_index(a: epersist_firmware::Axis) -> usize {
 
 /// The pitch at each row, rad: integrated gyro rate plus the zero-phase low-passed difference of
 /// the accelerometer pitch (the firmware's own conversion of the raw counts) from it.
-fn reconstruct_pitch(log: &CaptureLog, sensing: &SensingConfig) -> Vec<f64> {
-    let scale = ImuScale::new(sensing.accel_range, sensing.gyro_range);
-    let dt = f64::from(sensing.dt);
+/// `accel_pitch` is each row's accelerometer pitch, rad; `dt` the control period, s.
+fn reconstruct_pitch(log: &CaptureLog, accel_pitch: &[f64], dt: f32) -> Vec<f64> {
+    let dt = f64::from(dt);
     let mut integral = 0.0;
     let mut prev: Option<(u32, f64)> = None;
     let mut gyro = Vec::with_capacity(log.rows.len());
     let mut diff = Vec::with_capacity(log.rows.len());
-    for r in &log.rows {
+    for (r, &accel) in log.rows.iter().zip(accel_pitch) {
         let f = &r.frame;
         let rate = f64::from(f.rate_dps.to_radians());
         if let Some((tick, last)) = prev {
@@ -127,29 +127,24 @@ fn reconstruct_pitch(log: &CaptureLog, sensing: &SensingConfig) -> Vec<f64> {
             integral += 0.5 * (rate + last) * dt * ticks;
         }
         prev = Some((f.tick, rate));
-        let accel = f64::from(sensing.axes.accel_pitch(&scale.to_si(&f.raw)));
         gyro.push(integral);
         diff.push(accel - integral);
     }
     let a = (-dt / PITCH_SMOOTHING_S).exp();
-    let mut smooth = diff.clone();
-    for pass in 0..2 {
-        let mut y = None;
-        let mut step = |v: &mut f64| {
-            let next = match y {
-                None => *v,
-                Some(prev) => a * prev + (1.0 - a) * *v,
-            };
-            y = Some(next);
-            *v = next;
-        };
-        if pass == 0 {
-            smooth.iter_mut().for_each(&mut step);
-        } else {
-            smooth.iter_mut().rev().for_each(&mut step);
-        }
+    lowpass(diff.iter_mut(), a);
+    lowpass(diff.iter_mut().rev(), a);
+    gyro.iter().zip(diff).map(|(g, d)| g + d).collect()
+}
+
+/// A first-order low-pass with pole `a` over `values` in the order given, in place (started at
+/// the first value).
+fn lowpass<'a>(values: impl Iterator<Item = &'a mut f64>, a: f64) {
+    let mut y: Option<f64> = None;
+    for v in values {
+        let next = y.map_or(*v, |prev| a * prev + (1.0 - a) * *v);
+        y = Some(next);
+        *v = next;
     }
-    gyro.iter().zip(smooth).map(|(g, d)| g + d).collect()
 }
 
 /// The logged run, cut into shooting segments, ready to score models on.
@@ -180,20 +175,20 @@ impl Predictor {
         battery_v: f32,
     ) -> Self {
         let dt = sensing.dt;
-        let pitch = reconstruct_pitch(log, sensing);
         let mut prev_tick = None;
         let scale = ImuScale::new(sensing.accel_range, sensing.gyro_range);
-        let samples: Vec<Sample> = log
+        let mut accel_pitch = Vec::with_capacity(log.rows.len());
+        let mut samples: Vec<Sample> = log
             .rows
             .iter()
-            .zip(&pitch)
-            .map(|(r, &pitch)| {
+            .map(|r| {
                 let f = &r.frame;
                 let follows = prev_tick.is_some_and(|t: u32| f.tick == t.wrapping_add(1));
                 prev_tick = Some(f.tick);
                 let si = scale.to_si(&f.raw);
+                accel_pitch.push(f64::from(sensing.axes.accel_pitch(&si)));
                 Sample {
-                    pitch,
+                    pitch: 0.0,
                     rate: f64::from(f.rate_dps.to_radians()),
                     accel: [
                         f64::from(si.accel[axis_index(sensing.axes.forward)]),
@@ -205,6 +200,12 @@ impl Predictor {
                 }
             })
             .collect();
+        for (s, p) in samples
+            .iter_mut()
+            .zip(reconstruct_pitch(log, &accel_pitch, dt))
+        {
+            s.pitch = p;
+        }
         let logged: Vec<f32> = log.rows.iter().filter_map(|r| r.frame.battery_v).collect();
         let battery_v = if logged.is_empty() {
             battery_v
