@@ -502,6 +502,16 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The keys that describe the simulated robot rather than its controller or its training
+/// (`--set` prefixes; `sim.latency_ticks` whole): what a robot file holds and what `eval` and
+/// `capture --sim` let a `--set` change.
+pub const ROBOT_KEYS: [&str; 3] = ["sim.robot.", "sim.imu.", "sim.latency_ticks"];
+
+/// Whether `key` is one of [`ROBOT_KEYS`].
+pub fn is_robot_key(key: &str) -> bool {
+    ROBOT_KEYS.iter().any(|k| key.starts_with(k))
+}
+
 /// The robot a robot file describes (`[sim]` `latency_ticks`, `[sim.robot]`, `[sim.imu]`, as
 /// `configs/robot.toml` and `sysid` write them) as `--set` items, for commands that simulate
 /// another robot than the one a controller was made for; any other key is refused, naming it.

@@ -28,12 +28,14 @@ fn perturbed() -> epersist_env::RobotEnvConfig {
 /// loaded machine does not end the excitation).
 const SPEED: f64 = 10.0;
 
-fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, seed: u64) -> Captured {
+/// `seconds` of `cfg`'s simulated robot (IMU unit `seed`) excited at ±`amplitude`, captured
+/// through the pty.
+fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, amplitude: f32, seed: u64) -> Captured {
     let sim = SimPort::spawn(cfg, seed, SPEED).unwrap();
     let mut port = sim_port::open(sim.path(), 115_200).unwrap();
     let plan = CapturePlan {
         seconds,
-        amplitude: 0.15,
+        amplitude,
         seed: seed as u32,
         tick_hz: 200,
         arm_timeout_s: 30.0,
@@ -49,18 +51,13 @@ fn predictor(log: &CaptureLog) -> Predictor {
     let cfg = TrainConfig::defaults_for(EnvName::Twsbr).sim;
     let contract =
         epersist_env::robot::loop_config(&cfg, epersist_firmware::defaults::SHIPPED_GAINS).unwrap();
-    Predictor::new(
-        log,
-        &contract.sensing,
-        contract.actuation.drive_mode(),
-        cfg.robot.battery_voltage,
-    )
+    Predictor::new(log, &contract, cfg.robot.battery_voltage)
 }
 
 #[test]
 fn a_capture_through_a_pty_then_a_fit_recovers_the_perturbed_robot() {
     let truth = perturbed();
-    let c = record(&truth, 60.0, 3);
+    let c = record(&truth, 60.0, 0.15, 3);
     assert_eq!(c.garbled, 0);
     assert_eq!(
         c.log.lost_frames(),
@@ -128,7 +125,7 @@ fn a_capture_through_a_pty_then_a_fit_recovers_the_perturbed_robot() {
 
 #[test]
 fn a_log_without_excitation_or_of_a_fallen_robot_is_refused_with_the_reason() {
-    let c = record(&perturbed(), 12.0, 4);
+    let c = record(&perturbed(), 12.0, 0.15, 4);
     let mut quiet = c.log.clone();
     for r in &mut quiet.rows {
         r.frame.excitation = 0.0;
@@ -157,19 +154,7 @@ fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
     // move the duty (±0.001), the fit must say it cannot, not print a number.
     let mut cfg = perturbed();
     cfg.robot.motor_dead_zone = 0.2;
-    let sim = SimPort::spawn(&cfg, 5, SPEED).unwrap();
-    let mut port = sim_port::open(sim.path(), 115_200).unwrap();
-    let plan = CapturePlan {
-        seconds: 20.0,
-        amplitude: 0.001,
-        seed: 5,
-        tick_hz: 200,
-        arm_timeout_s: 30.0,
-        link_timeout_ticks: 200,
-    };
-    let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
-    drop(port);
-    sim.finish().unwrap();
+    let c = record(&cfg, 20.0, 0.001, 5);
     let log = sysid::usable(&c.log, "tiny.csv").unwrap();
     let defaults = TrainConfig::defaults_for(EnvName::Twsbr).sim;
     let start = Model {

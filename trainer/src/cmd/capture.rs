@@ -62,10 +62,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     }
     for s in &args.sets {
         let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k.trim());
-        if !(key.starts_with("sim.robot.")
-            || key.starts_with("sim.imu.")
-            || key == "sim.latency_ticks")
-        {
+        if !crate::config::is_robot_key(key) {
             bail!("--set {s}: capture --sim takes sim.robot.*, sim.imu.* and sim.latency_ticks");
         }
     }

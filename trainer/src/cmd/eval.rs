@@ -220,6 +220,16 @@ fn environment(
     }
 }
 
+/// The simulated robot's changes: the `--config` robot file's values, then the `--set`s.
+fn robot_sets(args: &EvalArgs) -> anyhow::Result<Vec<String>> {
+    let mut sets = match &args.config {
+        Some(p) => crate::config::robot_file_sets(p)?,
+        None => Vec::new(),
+    };
+    sets.extend(args.sets.iter().cloned());
+    Ok(sets)
+}
+
 /// What `eval --replay` found.
 #[derive(Debug, Clone, Serialize)]
 pub struct ReplayReport {
@@ -233,35 +243,13 @@ pub struct ReplayReport {
 
 /// `eval --replay`: the log's pitch against the simulated robot's prediction of it.
 pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<ReplayReport> {
-    let mut sets = match &args.config {
-        Some(p) => crate::config::robot_file_sets(p)?,
-        None => Vec::new(),
-    };
-    sets.extend(args.sets.iter().cloned());
-    let nominal = TrainConfig::defaults_for(EnvName::Twsbr);
     let cfg = crate::config::apply_sets(
-        &nominal,
-        &sets,
-        &["sim.robot.", "sim.imu.", "sim.latency_ticks"],
+        &TrainConfig::defaults_for(EnvName::Twsbr),
+        &robot_sets(args)?,
+        &crate::config::ROBOT_KEYS,
     )?;
-    let contract =
-        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)?;
     let origin = log_path.display().to_string();
-    let log = crate::sysid::log::CaptureLog::load(log_path)?;
-    if log.tick_hz != contract.tick_hz() {
-        bail!(
-            "{origin} was captured at {} Hz, the simulated robot's loop runs at {} Hz",
-            log.tick_hz,
-            contract.tick_hz()
-        );
-    }
-    let log = crate::sysid::usable(&log, &origin)?;
-    let predictor = crate::sysid::model::Predictor::new(
-        &log,
-        &contract.sensing,
-        contract.actuation.drive_mode(),
-        cfg.sim.robot.battery_voltage,
-    );
+    let (_, predictor) = crate::sysid::prepare(log_path, &cfg.sim)?;
     let model = crate::sysid::model::Model {
         params: cfg.sim.robot.clone(),
         latency: cfg.sim.latency_ticks,
@@ -361,22 +349,14 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let is_robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled);
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
-    let mut sets = match &args.config {
-        Some(p) => crate::config::robot_file_sets(p)?,
-        None => Vec::new(),
-    };
-    sets.extend(args.sets.iter().cloned());
+    let sets = robot_sets(args)?;
     let (actual, contract) = if sets.is_empty() {
         (cfg.sim.clone(), None)
     } else {
         if !is_robot {
             bail!("--set changes the simulated robot: it needs a robot environment");
         }
-        let changed = crate::config::apply_sets(
-            &cfg,
-            &sets,
-            &["sim.robot.", "sim.imu.", "sim.latency_ticks"],
-        )?;
+        let changed = crate::config::apply_sets(&cfg, &sets, &crate::config::ROBOT_KEYS)?;
         let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };

@@ -4,10 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 
-use crate::config::{EnvName, resolve, resolve_text};
+use crate::config::{EnvName, resolve_text};
 use crate::sysid::fit::{self, Fit, Param};
-use crate::sysid::log::CaptureLog;
-use crate::sysid::model::{HORIZON, Model, Predictor};
+use crate::sysid::model::{HORIZON, Model};
 use crate::sysid::{self, NOT_FITTED};
 
 /// Arguments of `epersist sysid`.
@@ -51,46 +50,37 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         );
     }
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
-    let cfg = resolve(
-        args.measured.as_deref(),
+    // The measured file is read once: its keys are also what the written file marks as measured.
+    let measured = match &args.measured {
+        Some(p) => Some((
+            epersist_checkpoint::atomic::read_text(p)
+                .with_context(|| format!("reading {}", p.display()))?,
+            p.display().to_string(),
+        )),
+        None => None,
+    };
+    let cfg = resolve_text(
+        measured
+            .as_ref()
+            .map(|(text, name)| (text.as_str(), name.as_str())),
         &[],
         Some(EnvName::Twsbr),
         EnvName::Twsbr,
     )?;
-    let measured_keys: Vec<String> = match &args.measured {
-        Some(p) => {
-            let text = epersist_checkpoint::atomic::read_text(p)
-                .with_context(|| format!("reading {}", p.display()))?;
-            let t: toml::Table = text
-                .parse()
-                .with_context(|| format!("parsing {}", p.display()))?;
-            t.get("sim")
-                .and_then(|s| s.get("robot"))
-                .and_then(|r| r.as_table())
-                .map(|r| r.keys().cloned().collect())
-                .unwrap_or_default()
-        }
+    let measured_keys: Vec<String> = match &measured {
+        Some((text, _)) => text
+            .parse::<toml::Table>()
+            .ok()
+            .as_ref()
+            .and_then(|t| t.get("sim"))
+            .and_then(|s| s.get("robot"))
+            .and_then(|r| r.as_table())
+            .map(|r| r.keys().cloned().collect())
+            .unwrap_or_default(),
         None => Vec::new(),
     };
     let origin = args.log.display().to_string();
-    let log = CaptureLog::load(&args.log)?;
-    let contract =
-        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
-            .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
-    if log.tick_hz != contract.tick_hz() {
-        bail!(
-            "{origin} was captured at {} Hz, the configuration's loop runs at {} Hz",
-            log.tick_hz,
-            contract.tick_hz()
-        );
-    }
-    let log = sysid::usable(&log, &origin)?;
-    let predictor = Predictor::new(
-        &log,
-        &contract.sensing,
-        contract.actuation.drive_mode(),
-        cfg.sim.robot.battery_voltage,
-    );
+    let (log, predictor) = sysid::prepare(&args.log, &cfg.sim)?;
     let start = Model {
         params: cfg.sim.robot.clone(),
         latency: cfg.sim.latency_ticks,

@@ -15,7 +15,7 @@ use anyhow::bail;
 
 use self::fit::{Estimate, Fit, Param};
 use self::log::CaptureLog;
-use self::model::{FALLEN_DEG, Model};
+use self::model::{FALLEN_DEG, Model, Predictor};
 
 /// What a log of pitch, rate and duty cannot determine, and why (printed with every fit).
 pub const NOT_FITTED: [(&str, &str); 7] = [
@@ -104,6 +104,30 @@ pub fn usable(log: &CaptureLog, origin: &str) -> anyhow::Result<CaptureLog> {
         );
     }
     Ok(out)
+}
+
+/// The capture at `path`, checked to be of the loop rate of the robot `cfg` describes and cut to
+/// what a fit can use ([`usable`]), and its [`Predictor`] on that robot: what `sysid` and
+/// `eval --replay` start from.
+pub fn prepare(
+    path: &std::path::Path,
+    cfg: &epersist_env::RobotEnvConfig,
+) -> anyhow::Result<(CaptureLog, Predictor)> {
+    let contract =
+        epersist_env::robot::loop_config(cfg, epersist_firmware::defaults::SHIPPED_GAINS)
+            .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
+    let origin = path.display().to_string();
+    let log = CaptureLog::load(path)?;
+    if log.tick_hz != contract.tick_hz() {
+        bail!(
+            "{origin} was captured at {} Hz, the simulated robot's loop runs at {} Hz",
+            log.tick_hz,
+            contract.tick_hz()
+        );
+    }
+    let log = usable(&log, &origin)?;
+    let predictor = Predictor::new(&log, &contract, cfg.robot.battery_voltage);
+    Ok((log, predictor))
 }
 
 /// A `--fit` list: parameter keys and `latency`, comma-separated; `None` = everything.

@@ -33,7 +33,7 @@ use epersist_env::robot::motor::MotorModel;
 use epersist_env::robot::plant::Plant;
 use epersist_env::robot::wheeled::WheeledPlant;
 use epersist_firmware::units::STANDARD_GRAVITY;
-use epersist_firmware::{Direction, DriveMode, ImuScale, MotorCommand, SensingConfig};
+use epersist_firmware::{Direction, DriveMode, ImuScale, LoopConfig, MotorCommand};
 use rayon::prelude::*;
 
 use super::log::CaptureLog;
@@ -166,14 +166,11 @@ pub struct Predictor {
 
 impl Predictor {
     /// Segments of `log` where the robot was up and every tick was received; the tick period,
-    /// the IMU's ranges, mounting and low-pass bandwidth come from the loop contract's `sensing`.
-    /// `battery_v` is used where the log has none.
-    pub fn new(
-        log: &CaptureLog,
-        sensing: &SensingConfig,
-        drive_mode: DriveMode,
-        battery_v: f32,
-    ) -> Self {
+    /// the IMU's ranges, mounting and low-pass bandwidth and the drive mode come from the loop
+    /// `contract`. `battery_v` is used where the log has none.
+    pub fn new(log: &CaptureLog, contract: &LoopConfig, battery_v: f32) -> Self {
+        let sensing = &contract.sensing;
+        let drive_mode = contract.actuation.drive_mode();
         let dt = sensing.dt;
         let mut prev_tick = None;
         let scale = ImuScale::new(sensing.accel_range, sensing.gyro_range);
