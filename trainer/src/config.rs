@@ -320,11 +320,7 @@ pub fn resolve(
 ) -> Result<TrainConfig, ConfigError> {
     match file {
         Some(p) => {
-            let text =
-                epersist_checkpoint::atomic::read_text(p).map_err(|source| ConfigError::Read {
-                    path: p.into(),
-                    source,
-                })?;
+            let text = read_file(p)?;
             resolve_text(
                 Some((&text, &p.display().to_string())),
                 sets,
@@ -336,6 +332,23 @@ pub fn resolve(
     }
 }
 
+/// A configuration file's text (bounded: a device or a huge file is refused).
+fn read_file(path: &Path) -> Result<String, ConfigError> {
+    epersist_checkpoint::atomic::read_text(path).map_err(|source| ConfigError::Read {
+        path: path.into(),
+        source,
+    })
+}
+
+/// `text` (from `origin`, for errors) as a TOML table.
+fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
+    text.parse()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })
+}
+
 /// [`resolve`] with the file's text given (and its name, for errors).
 pub fn resolve_text(
     file: Option<(&str, &str)>,
@@ -344,15 +357,7 @@ pub fn resolve_text(
     default_env: EnvName,
 ) -> Result<TrainConfig, ConfigError> {
     let (file_table, origin) = match file {
-        Some((text, origin)) => {
-            let t: toml::Table = text
-                .parse()
-                .map_err(|e: toml::de::Error| ConfigError::Parse {
-                    origin: origin.to_string(),
-                    message: e.to_string(),
-                })?;
-            (t, origin.to_string())
-        }
+        Some((text, origin)) => (parse_table(text, origin)?, origin.to_string()),
         None => (toml::Table::new(), "--set".to_string()),
     };
     // `--set env=…` chooses the environment like `--env` (it picks that environment's defaults);
@@ -517,17 +522,7 @@ pub fn is_robot_key(key: &str) -> bool {
 /// another robot than the one a controller was made for; any other key is refused, naming it.
 pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
     let origin = path.display().to_string();
-    let text =
-        epersist_checkpoint::atomic::read_text(path).map_err(|source| ConfigError::Read {
-            path: path.into(),
-            source,
-        })?;
-    let t: toml::Table = text
-        .parse()
-        .map_err(|e: toml::de::Error| ConfigError::Parse {
-            origin: origin.clone(),
-            message: e.to_string(),
-        })?;
+    let t = parse_table(&read_file(path)?, &origin)?;
     let not_robot = |key: String| ConfigError::Invalid {
         key,
         reason: format!(
