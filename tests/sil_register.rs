@@ -382,6 +382,30 @@ fn the_log_frames_every_tick_and_the_excitation_runs_only_while_the_safety_rules
         !rig.sim.robot().control().excitation().is_active()
     });
     assert_eq!(ended, Some(200), "the excitation outlived a silent link");
+    // Only the link that started it keeps it alive: an unpaired radio client's PINGs keep the
+    // robot's link awake (balancing goes on) but not the wired client's excitation.
+    rig.send("EXCITE 0.2 10 4", Link::Wired);
+    let ended = (0..400).position(|k| {
+        if k % 20 == 0 {
+            assert_eq!(rig.send("PING", Link::Radio { paired: false }), "OK PONG");
+        }
+        rig.step();
+        !rig.sim.robot().control().excitation().is_active()
+    });
+    assert_eq!(
+        ended,
+        Some(200),
+        "another link's commands kept the excitation alive"
+    );
+    // The wired client's own PINGs do.
+    rig.send("EXCITE 0.2 2 5", Link::Wired);
+    for k in 0..380 {
+        if k % 50 == 0 {
+            rig.send("PING", Link::Wired);
+        }
+        rig.step();
+    }
+    assert!(rig.sim.robot().control().excitation().is_active());
     for _ in 0..200 {
         assert_eq!(rig.step().unwrap().state, SafetyState::Armed);
     }

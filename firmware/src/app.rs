@@ -59,6 +59,12 @@ pub struct Robot<I, L, R, P: PolicyFn> {
     lines: LineBuffer<MAX_LINE>,
     log: bool,
     ticks: u32,
+    /// The link that started the running excitation: only its commands keep it alive.
+    excitation_link: Option<Link>,
+    /// Ticks without a command from that link (counted as the supervisor counts its link's).
+    excitation_quiet: u32,
+    /// That link sent a command since the last tick.
+    excitation_heard: bool,
 }
 
 impl<I, L, R, P> Robot<I, L, R, P>
@@ -90,6 +96,9 @@ where
             lines: LineBuffer::default(),
             log: false,
             ticks: 0,
+            excitation_link: None,
+            excitation_quiet: 0,
+            excitation_heard: false,
         }
     }
 
@@ -142,12 +151,23 @@ where
             self.control.balance_mut().set_speed_setpoint(0.0);
             self.control.set_turn(0.0);
         }
-        // An excitation runs only while the motors do and the link is not silent (a command on
-        // any link within the command timeout): a cut, a trip or the timeout ends it for good.
-        // The decision already taken this tick keeps its part of the excitation until the next
+        // An excitation runs only while the motors do and the link that started it is not
+        // silent (a command from that link within the command timeout: another client's
+        // commands do not keep it alive): a cut, a trip or the timeout ends it for good. The
+        // decision already taken this tick keeps its part of the excitation until the next
         // decision (at most `decision_ticks` ticks; a cut switches the motors off at once).
-        if !decision.motors || decision.link_timeout {
+        self.excitation_quiet = if core::mem::take(&mut self.excitation_heard) {
+            0
+        } else {
+            self.excitation_quiet.saturating_add(1)
+        };
+        let owner_silent =
+            self.excitation_quiet >= self.control.config().safety.command_timeout_ticks;
+        if !decision.motors || decision.link_timeout || owner_silent {
             self.control.stop_excitation();
+        }
+        if !self.control.excitation().is_active() {
+            self.excitation_link = None;
         }
         if decision.just_armed {
             self.control.reset_controllers();
@@ -375,7 +395,10 @@ where
                     let decisions = libm::roundf(seconds / self.control.config().decision_dt());
                     let e = Excitation::prbs(amplitude, (decisions as u32).max(1), seed);
                     match self.control.excite(e) {
-                        Ok(()) => ok(reply, &cmd),
+                        Ok(()) => {
+                            self.excitation_link = Some(link);
+                            ok(reply, &cmd)
+                        }
                         Err(_) => {
                             let _ = write!(
                                 reply,
@@ -390,6 +413,9 @@ where
         };
         let _ = result;
         self.command_seen = true;
+        if self.excitation_link == Some(link) {
+            self.excitation_heard = true;
+        }
     }
 }
 
