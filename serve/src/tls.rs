@@ -41,18 +41,14 @@ pub fn load_or_create(dir: &Path, names: &[String]) -> anyhow::Result<(ServerCon
             let made = rcgen::generate_simple_self_signed(names.to_vec())
                 .context("making a self-signed certificate")?;
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-            epersist_checkpoint::atomic::write_atomic(
+            // Written as new files (the key owner-only from its creation): a pair another
+            // server made meanwhile is refused, never replaced.
+            epersist_checkpoint::atomic::write_new_private(
                 &key,
                 made.signing_key.serialize_pem().as_bytes(),
             )
             .with_context(|| format!("writing {}", key.display()))?;
-            #[cfg(unix)]
-            {
-                use std::os::unix::fs::PermissionsExt;
-                std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600))
-                    .with_context(|| format!("making {} private", key.display()))?;
-            }
-            epersist_checkpoint::atomic::write_atomic(&cert, made.cert.pem().as_bytes())
+            epersist_checkpoint::atomic::write_new_atomic(&cert, made.cert.pem().as_bytes())
                 .with_context(|| format!("writing {}", cert.display()))?;
             true
         }

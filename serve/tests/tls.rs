@@ -30,6 +30,19 @@ fn the_certificate_is_made_once_and_a_broken_pair_is_refused_untouched() {
         load_or_create(&d, &names()).unwrap().1,
         "not made on first use"
     );
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(d.join("key.pem"))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(
+            mode & 0o777,
+            0o600,
+            "the private key is readable by others: {mode:o}"
+        );
+    }
     let cert = std::fs::read(d.join("cert.pem")).unwrap();
     assert!(!load_or_create(&d, &names()).unwrap().1, "made again");
     assert_eq!(std::fs::read(d.join("cert.pem")).unwrap(), cert);

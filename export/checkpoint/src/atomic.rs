@@ -20,6 +20,42 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// Writes `bytes` to a new file at `path`, atomically as [`write_atomic`] does, but never over
+/// an existing file: the finished temporary is hard-linked into place, which fails with
+/// [`std::io::ErrorKind::AlreadyExists`] if `path` exists, even if it appeared while the caller
+/// worked (a check before the work and a rename after would replace it).
+pub fn write_new_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    write_new(path, bytes, false)
+}
+
+/// [`write_new_atomic`] for a secret (a private key): on Unix the file is readable by its owner
+/// only from the moment it is created, never briefly by everyone.
+pub fn write_new_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    write_new(path, bytes, true)
+}
+
+fn write_new(path: &Path, bytes: &[u8], private: bool) -> std::io::Result<()> {
+    let tmp = temp_sibling(path);
+    let result = (|| {
+        let mut options = std::fs::OpenOptions::new();
+        options.write(true).create_new(true);
+        #[cfg(unix)]
+        if private {
+            use std::os::unix::fs::OpenOptionsExt;
+            options.mode(0o600);
+        }
+        #[cfg(not(unix))]
+        let _ = private;
+        let mut f = options.open(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::hard_link(&tmp, path)
+    })();
+    // The temporary is ours either way: linked into place, or useless after a failure.
+    let _ = std::fs::remove_file(&tmp);
+    result
+}
+
 /// Creates `dir` if needed and proves it writable by writing and removing a probe file, so a
 /// caller can refuse an unusable directory before any real work starts.
 pub fn ensure_writable_dir(dir: &Path) -> std::io::Result<()> {
@@ -107,6 +143,31 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1, "{names:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_new_file_is_never_written_over_an_existing_one() {
+        let dir = std::env::temp_dir().join(format!("epersist-new-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("x.csv");
+        write_new_atomic(&p, b"first").unwrap();
+        let e = write_new_atomic(&p, b"second").unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::AlreadyExists);
+        assert_eq!(std::fs::read(&p).unwrap(), b"first");
+        let key = dir.join("key.pem");
+        write_new_private(&key, b"secret").unwrap();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&key).unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o600, "{mode:o}");
+        }
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 2, "a temporary was left: {names:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

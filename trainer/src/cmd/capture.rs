@@ -52,10 +52,7 @@ pub struct CaptureArgs {
 /// Runs `epersist capture`.
 pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     if args.out.exists() {
-        bail!(
-            "{} exists; capture does not overwrite a log: remove it or pick another --out",
-            args.out.display()
-        );
+        return Err(super::exists_error(&args.out, "capture", "log"));
     }
     if !args.sim && (!args.sets.is_empty() || args.config.is_some()) {
         bail!("--set and --config describe the simulated robot: use them with --sim");
@@ -137,8 +134,8 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         log.lost_frames(),
         captured.garbled
     );
-    epersist_checkpoint::atomic::write_atomic(&args.out, log.to_csv().as_bytes())
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    epersist_checkpoint::atomic::write_new_atomic(&args.out, log.to_csv().as_bytes())
+        .map_err(|e| super::no_clobber_error(&args.out, e, "capture", "log"))?;
     println!("wrote {}", args.out.display());
     Ok(captured)
 }

@@ -9,3 +9,27 @@ pub mod sysid;
 pub mod train;
 pub mod tune_pid;
 pub mod upgrade;
+
+/// The refusal of a command that never overwrites its output (`capture`'s log, `sysid`'s robot
+/// file): `command` would not write its `what` over the existing `out`.
+pub fn exists_error(out: &std::path::Path, command: &str, what: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{} exists; {command} does not overwrite a {what}: remove it or pick another --out",
+        out.display()
+    )
+}
+
+/// The error of writing such an output: [`exists_error`] if the file appeared while the command
+/// worked (checked before the work too, so this is a race), else the write's own error.
+pub fn no_clobber_error(
+    out: &std::path::Path,
+    e: std::io::Error,
+    command: &str,
+    what: &str,
+) -> anyhow::Error {
+    if e.kind() == std::io::ErrorKind::AlreadyExists {
+        exists_error(out, command, what)
+    } else {
+        anyhow::Error::new(e).context(format!("writing {}", out.display()))
+    }
+}

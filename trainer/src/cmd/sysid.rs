@@ -44,10 +44,7 @@ pub struct SysidReport {
 /// Runs `epersist sysid`.
 pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     if args.out.exists() {
-        bail!(
-            "{} exists; sysid does not overwrite a robot file: remove it or pick another --out",
-            args.out.display()
-        );
+        return Err(super::exists_error(&args.out, "sysid", "robot file"));
     }
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
     // The measured file is read once: its keys are also what the written file marks as measured.
@@ -133,8 +130,8 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    epersist_checkpoint::atomic::write_atomic(&args.out, text.as_bytes())
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    epersist_checkpoint::atomic::write_new_atomic(&args.out, text.as_bytes())
+        .map_err(|e| super::no_clobber_error(&args.out, e, "sysid", "robot file"))?;
     println!("wrote {}", args.out.display());
     Ok(SysidReport { fit, start })
 }
