@@ -2,7 +2,7 @@
 //! and its IMU's noise and bias, recorded through a pseudo-terminal by the same capture code a
 //! real robot's USB serial port gets, then fitted; and the logs a fit must refuse.
 
-use epersist_trainer::capture::sim_port::{self, SimPort};
+use epersist_trainer::capture::sim_port::{self, SimFaults, SimPort};
 use epersist_trainer::capture::{CapturePlan, Captured, capture};
 use epersist_trainer::config::{EnvName, TrainConfig};
 use epersist_trainer::sysid::fit::{self, Param};
@@ -31,7 +31,18 @@ const SPEED: f64 = 10.0;
 /// `seconds` of `cfg`'s simulated robot (IMU unit `seed`) excited at ±`amplitude`, captured
 /// through the pty.
 fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, amplitude: f32, seed: u64) -> Captured {
-    let sim = SimPort::spawn(cfg, seed, SPEED).unwrap();
+    record_with(cfg, seconds, amplitude, seed, SimFaults::default()).unwrap()
+}
+
+/// [`record`] from a simulated robot showing `faults`: the capture's result.
+fn record_with(
+    cfg: &epersist_env::RobotEnvConfig,
+    seconds: f64,
+    amplitude: f32,
+    seed: u64,
+    faults: SimFaults,
+) -> anyhow::Result<Captured> {
+    let sim = SimPort::spawn_with_faults(cfg, seed, SPEED, faults).unwrap();
     let mut port = sim_port::open(sim.path(), 115_200).unwrap();
     let plan = CapturePlan {
         seconds,
@@ -41,7 +52,7 @@ fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, amplitude: f32, seed
         arm_timeout_s: 30.0,
         link_timeout_ticks: 200,
     };
-    let c = capture(port.as_mut(), &plan, |_| {}).unwrap();
+    let c = capture(port.as_mut(), &plan, |_| {});
     drop(port);
     sim.finish().unwrap();
     c
@@ -178,4 +189,31 @@ fn a_parameter_the_log_does_not_carry_is_named_not_fitted() {
     for e in f.estimates.iter().filter(|e| !e.identified) {
         assert_eq!(e.param.value(&f.model), e.start);
     }
+}
+
+#[test]
+fn a_capture_whose_excitation_ended_early_or_whose_robot_restarted_is_refused() {
+    let cfg = perturbed();
+    // The link drops the host's bytes after 5 s: the robot's dead-man timeout ends the
+    // excitation a second later, and the log is refused rather than kept with a gap in it.
+    let deaf = SimFaults {
+        deaf_after_ticks: Some(1_000),
+        ..SimFaults::default()
+    };
+    let e = format!("{:#}", record_with(&cfg, 20.0, 0.15, 1, deaf).unwrap_err());
+    assert!(e.contains("ended the excitation"), "{e}");
+    // The robot restarts with the link up: it answers the keep-alive but sends no frames, and
+    // the capture says so instead of waiting for ever.
+    let restart = SimFaults {
+        restart_after_ticks: Some(1_000),
+        ..SimFaults::default()
+    };
+    let e = format!(
+        "{:#}",
+        record_with(&cfg, 20.0, 0.15, 1, restart).unwrap_err()
+    );
+    assert!(
+        e.contains("sent no log frame") && e.contains("restarted"),
+        "{e}"
+    );
 }

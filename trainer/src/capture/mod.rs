@@ -65,6 +65,8 @@ struct Session<'a> {
     start: Instant,
     last_byte: Instant,
     last_tick: Option<u32>,
+    /// When the last log frame came (or the recording started).
+    last_frame: Instant,
     /// A frame's tick went backwards while recording (the robot restarted): (before, after).
     restarted: Option<(u32, u32)>,
 }
@@ -82,6 +84,7 @@ impl<'a> Session<'a> {
             start: now,
             last_byte: now,
             last_tick: None,
+            last_frame: now,
             restarted: None,
         }
     }
@@ -130,6 +133,7 @@ impl<'a> Session<'a> {
             match LogFrame::parse(text) {
                 Ok(frame) => {
                     self.last_tick = Some(frame.tick);
+                    self.last_frame = Instant::now();
                     if self.recording {
                         match self.rows.last() {
                             Some(r) if frame.tick <= r.frame.tick => {
@@ -255,6 +259,7 @@ pub fn capture(
         }
     }
     s.recording = true;
+    s.last_frame = Instant::now();
     let want = (plan.seconds * f64::from(plan.tick_hz)).round() as u64;
     let keepalive = u64::from(plan.link_timeout_ticks / 4).max(1);
     let mut next_ping = keepalive;
@@ -266,6 +271,16 @@ pub fn capture(
         if let Some((before, after)) = s.restarted {
             bail!(
                 "the robot's tick went from {before} to {after}: it restarted during the capture; capture again"
+            );
+        }
+        // A robot that still answers but sends no frames (restarted with the link up, or its
+        // log turned off by another client) would otherwise be waited for forever.
+        if s.last_frame.elapsed() > SILENCE {
+            bail!(
+                "the robot sent no log frame for {} s{} although it answers: it restarted, or its log was turned off; capture again",
+                SILENCE.as_secs(),
+                s.last_tick
+                    .map_or(String::new(), |t| format!(" (last frame: tick {t})"))
             );
         }
         if last_ping.elapsed() >= KEEPALIVE_HOST {

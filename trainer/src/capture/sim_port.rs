@@ -45,6 +45,18 @@ impl PolicyFn for NoPolicy {
     }
 }
 
+/// Failures the simulated robot can be made to show, so that what a capture does when a real
+/// robot or link shows them is tested (none by default).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SimFaults {
+    /// After this many ticks the link drops every byte the host sends (the robot keeps talking,
+    /// and its dead-man timeout ends the excitation one second later).
+    pub deaf_after_ticks: Option<u64>,
+    /// After this many ticks the robot restarts (a watchdog or brown-out reset with the USB link
+    /// kept up): a fresh firmware, its log off, disarmed, answering commands.
+    pub restart_after_ticks: Option<u64>,
+}
+
 /// A running simulated robot behind a pty; dropping it stops the robot.
 pub struct SimPort {
     path: String,
@@ -56,6 +68,16 @@ impl SimPort {
     /// Starts the robot of `cfg` (episode `seed`: its IMU unit's biases) behind a new pty pair,
     /// `speed` times faster than real time (at most [`MAX_SPEED`]).
     pub fn spawn(cfg: &RobotEnvConfig, seed: u64, speed: f64) -> anyhow::Result<Self> {
+        Self::spawn_with_faults(cfg, seed, speed, SimFaults::default())
+    }
+
+    /// [`SimPort::spawn`] with `faults`.
+    pub fn spawn_with_faults(
+        cfg: &RobotEnvConfig,
+        seed: u64,
+        speed: f64,
+        faults: SimFaults,
+    ) -> anyhow::Result<Self> {
         if !(speed > 0.0 && speed <= MAX_SPEED) {
             bail!("the simulated robot's speed-up {speed} is not in (0, {MAX_SPEED}]");
         }
@@ -77,7 +99,7 @@ impl SimPort {
         let thread = std::thread::Builder::new()
             .name("sim-robot".into())
             .spawn(move || {
-                let sim = match SimRobot::new(&cfg, seed, 0.0, NoPolicy, Mode::Pid, |_| {}) {
+                let sim = match build(&cfg, seed) {
                     Ok(s) => {
                         let _ = built_tx.send(Ok(()));
                         s
@@ -87,7 +109,9 @@ impl SimPort {
                         return Ok(());
                     }
                 };
-                run(sim, master, slave, speed, &flag)
+                run(sim, master, slave, speed, &flag, faults, || {
+                    build(&cfg, seed)
+                })
             })
             .context("starting the simulated robot")?;
         match built_rx.recv() {
@@ -127,12 +151,19 @@ impl Drop for SimPort {
     }
 }
 
+/// The simulated board of `cfg` with IMU unit `seed`.
+fn build(cfg: &RobotEnvConfig, seed: u64) -> anyhow::Result<SimRobot<NoPolicy>> {
+    SimRobot::new(cfg, seed, 0.0, NoPolicy, Mode::Pid, |_| {})
+}
+
 fn run(
     mut sim: SimRobot<NoPolicy>,
     mut port: TTYPort,
     _slave: TTYPort,
     speed: f64,
     stop: &AtomicBool,
+    faults: SimFaults,
+    rebuild: impl Fn() -> anyhow::Result<SimRobot<NoPolicy>>,
 ) -> anyhow::Result<()> {
     let mut input: Vec<u8> = Vec::new();
     let mut out: Vec<u8> = Vec::new();
@@ -171,6 +202,13 @@ fn run(
         ticks += 1;
         read_into(&mut port, &mut input);
         quiet = if input.is_empty() { quiet + 1 } else { 0 };
+        if faults.deaf_after_ticks.is_some_and(|t| ticks > t) {
+            input.clear();
+        }
+        if faults.restart_after_ticks == Some(ticks) {
+            sim = rebuild()?;
+            released = false;
+        }
         sim.robot_mut().receive(&input, Link::Wired, |reply| {
             out.extend_from_slice(reply.as_bytes());
             out.push(b'\n');
