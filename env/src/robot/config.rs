@@ -162,6 +162,10 @@ impl Default for Randomization {
     }
 }
 
+/// Pitch beyond which an episode ends as a fall by default, degrees (also what a capture log
+/// counts as fallen).
+pub const DEFAULT_MAX_PITCH_DEG: f32 = 30.0;
+
 /// What the classical controllers see, plus the command: the default observation.
 pub const FULL_OBSERVATION: [Feature; 5] = [
     Feature::Pitch,
@@ -236,7 +240,7 @@ impl Default for RobotEnvConfig {
             decision_ticks: 2,
             latency_ticks: 0,
             episode_seconds: 10.0,
-            max_pitch_deg: 30.0,
+            max_pitch_deg: DEFAULT_MAX_PITCH_DEG,
             start_pitch_deg: 10.0,
             observation: FULL_OBSERVATION.to_vec(),
             action_history: 2,

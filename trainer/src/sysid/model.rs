@@ -64,8 +64,8 @@ const WHEEL_NUDGE: f64 = 1.0;
 /// Largest command latency a fit tries, ticks (`sysid --max-latency`).
 pub const MAX_LATENCY: u32 = 20;
 
-/// Pitch beyond which a row counts as fallen, degrees (the simulator's episode limit).
-pub const FALLEN_DEG: f32 = 30.0;
+/// Pitch beyond which a row counts as fallen, degrees (the simulator's default episode limit).
+pub const FALLEN_DEG: f32 = epersist_env::robot::config::DEFAULT_MAX_PITCH_DEG;
 
 /// What a fit varies: the robot's parameters, the command latency and the pitch offset.
 #[derive(Debug, Clone, PartialEq)]
