@@ -27,12 +27,13 @@ pub enum EmbedError {
         reason: String,
     },
     /// The policy cannot be quantised or does not run in the firmware's loop.
-    #[error("{}: {source}", path.display())]
+    // In the message, not `source()`, so a printed chain says it once.
+    #[error("{}: {error}", path.display())]
     Quantize {
         /// The policy file.
         path: PathBuf,
         /// Why.
-        source: QuantizeError,
+        error: QuantizeError,
     },
 }
 
@@ -46,9 +47,9 @@ pub fn embed_source(path: &Path, format: Option<&str>) -> Result<String, EmbedEr
         path: path.to_path_buf(),
         reason,
     };
-    let quant = |source: QuantizeError| EmbedError::Quantize {
+    let quant = |error: QuantizeError| EmbedError::Quantize {
         path: path.to_path_buf(),
-        source,
+        error,
     };
     let bytes =
         epersist_checkpoint::atomic::read_bounded(path, epersist_checkpoint::atomic::MAX_READ)

@@ -460,6 +460,22 @@ fn probe_a_device_or_directory_is_refused_instead_of_read_for_ever() {
 }
 
 #[test]
+fn probe_a_missing_checkpoint_is_named_with_its_reason_once() {
+    // The CLI prints the whole chain (`{:#}`): the I/O reason must appear once, not twice.
+    let e = format!(
+        "{:#}",
+        anyhow::Error::from(
+            Checkpoint::load(Path::new("/nonexistent-epersist.safetensors")).unwrap_err()
+        )
+    );
+    assert!(
+        e.contains("cannot read /nonexistent-epersist.safetensors"),
+        "{e}"
+    );
+    assert_eq!(e.matches("No such file").count(), 1, "{e}");
+}
+
+#[test]
 fn probe_degenerate_masses_rollouts_and_networks_are_refused() {
     for (set, key) in [
         ("sim.robot.pendulum_mass=0", "pendulum_mass"),

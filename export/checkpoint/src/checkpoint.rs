@@ -227,21 +227,21 @@ impl Checkpoint {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
-        write_atomic(path, &bytes).map_err(|source| CheckpointError::Io {
+        write_atomic(path, &bytes).map_err(|error| CheckpointError::Io {
             action: "write",
             path: path.to_path_buf(),
-            source,
+            error,
         })
     }
 
     /// Reads and checks a checkpoint file.
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
         let bytes =
-            crate::atomic::read_bounded(path, crate::atomic::MAX_READ).map_err(|source| {
+            crate::atomic::read_bounded(path, crate::atomic::MAX_READ).map_err(|error| {
                 CheckpointError::Io {
                     action: "read",
                     path: path.to_path_buf(),
-                    source,
+                    error,
                 }
             })?;
         Self::from_bytes(&bytes, path)

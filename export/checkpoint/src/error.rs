@@ -6,14 +6,16 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// The file could not be read or written.
-    #[error("cannot {action} {}: {source}", path.display())]
+    // The I/O error is in the message and deliberately not the error's `source()`: a caller
+    // printing the chain (`{:#}`) would say it twice.
+    #[error("cannot {action} {}: {error}", path.display())]
     Io {
         /// `"read"` or `"write"`.
         action: &'static str,
         /// The checkpoint file.
         path: PathBuf,
         /// The I/O error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The bytes are not a valid safetensors file (truncated, corrupt header, …).
     #[error("{}: not a valid checkpoint file ({reason})", path.display())]
