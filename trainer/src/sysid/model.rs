@@ -1,7 +1,8 @@
 //! The predictor a fit scores: the simulator's reduced-order robot (the wheeled pendulum with the
 //! very motor model of training, `epersist_env::robot::{wheeled, motor}`, one RK4 step per
-//! control tick where the wheeled env takes four) driven by the logged duties over short
-//! horizons.
+//! control tick where the wheeled env takes four: with four, three logs of the synthetic robot
+//! fitted the same values to four digits in three times the time) driven by the logged duties
+//! over short horizons.
 //!
 //! The robot is open-loop unstable (its pitch doubles in about 60 ms), so replaying a whole log
 //! open loop diverges whatever the parameters. Multiple shooting instead: the log is cut into
