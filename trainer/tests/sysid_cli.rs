@@ -93,6 +93,38 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     ]));
     assert!(after < 0.5 * before, "replay RMS {before}° → {after}°");
     assert!(d.join("b/replay.png").is_file() && d.join("b/replay.svg").is_file());
+    // A window of the log is plotted on its own, the whole log's RMS still printed beside it.
+    let out = ok(&[
+        "eval",
+        "--replay",
+        s(&log),
+        "--config",
+        s(&robot),
+        "--from",
+        "5",
+        "--to",
+        "7.5",
+        "--plot",
+        s(&d.join("c")),
+    ]);
+    assert_eq!(rms(&out), after, "{out}");
+    assert!(out.contains("from 5 s to 7.5 s, plotted"), "{out}");
+    let svg = std::fs::read_to_string(d.join("c/replay.svg")).unwrap();
+    let whole = std::fs::read_to_string(d.join("b/replay.svg")).unwrap();
+    assert!(
+        svg.len() < whole.len() / 2,
+        "the window's plot is not smaller than the whole log's"
+    );
+    for (from, to) in [("7", "5"), ("-1", "5"), ("25", "30"), ("NaN", "5")] {
+        let (from_arg, to_arg) = (format!("--from={from}"), format!("--to={to}"));
+        let e = fails(&["eval", "--replay", s(&log), &from_arg, &to_arg]);
+        assert!(
+            e.contains("is not a window of the log"),
+            "{from}..{to}: {e}"
+        );
+    }
+    let e = fails(&["eval", "--controller", "pid", "--from", "1"]);
+    assert!(e.contains("--replay"), "{e}");
     // Nothing saved is overwritten.
     let e = fails(&["sysid", s(&log), "--out", s(&robot)]);
     assert!(e.contains("does not overwrite"), "{e}");

@@ -55,6 +55,12 @@ pub struct EvalArgs {
     /// replay.png/svg.
     #[arg(long, value_name = "LOG", conflicts_with = "controllers")]
     pub replay: Option<PathBuf>,
+    /// Plot the replay from this second of the log on (the whole log is 60 s of dense segments).
+    #[arg(long, value_name = "SECONDS")]
+    pub from: Option<f64>,
+    /// Plot the replay up to this second of the log.
+    #[arg(long, value_name = "SECONDS")]
+    pub to: Option<f64>,
     /// Simulate the robot of a robot file (`configs/robot.toml`'s shape, e.g. what `sysid`
     /// wrote): like a `--set` for each of its values; `--set`s after it win.
     #[arg(long, value_name = "FILE")]
@@ -88,6 +94,8 @@ impl EvalArgs {
             sets: Vec::new(),
             config: None,
             replay: None,
+            from: None,
+            to: None,
             csv: None,
             plot: None,
             plot_episode: 0,
@@ -235,6 +243,8 @@ fn robot_sets(args: &EvalArgs) -> anyhow::Result<Vec<String>> {
 pub struct ReplayReport {
     /// RMS of predicted − reconstructed pitch over every predicted tick, degrees.
     pub rms_deg: f64,
+    /// The same over the plotted window (`--from`/`--to`), degrees.
+    pub window_rms_deg: f64,
     /// Segments replayed.
     pub segments: usize,
     /// The plot files.
@@ -258,15 +268,28 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
     let points = predictor
         .replay(&model)
         .context("the simulated robot's parameters are not a robot")?;
+    let end = points.iter().flatten().map(|p| p.0).fold(0.0, f64::max);
+    let (from, to) = (args.from.unwrap_or(0.0), args.to.unwrap_or(end));
+    if !(from.is_finite() && to.is_finite() && from >= 0.0 && from < to && from < end) {
+        bail!(
+            "--from {from} --to {to} is not a window of the log's {end:.1} s (0 ≤ from < to, from before the end)"
+        );
+    }
     let (mut logged, mut predicted) = (Vec::new(), Vec::new());
-    let (mut sq, mut n) = (0.0, 0usize);
+    let (mut sq, mut n, mut window_sq, mut window_n) = (0.0, 0usize, 0.0, 0usize);
     for p in points.iter().flatten() {
-        logged.push((p.0, p.1));
-        predicted.push((p.0, p.2));
-        sq += (p.2 - p.1).powi(2);
+        let e2 = (p.2 - p.1).powi(2);
+        sq += e2;
         n += 1;
+        if (from..=to).contains(&p.0) {
+            logged.push((p.0, p.1));
+            predicted.push((p.0, p.2));
+            window_sq += e2;
+            window_n += 1;
+        }
     }
     let rms_deg = (sq / n.max(1) as f64).sqrt();
+    let window_rms_deg = (window_sq / window_n.max(1) as f64).sqrt();
     let dir = args
         .plot
         .clone()
@@ -284,20 +307,26 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
                 points: logged,
             },
             Series {
-                label: format!("simulated (RMS error {rms_deg:.3}°)"),
+                label: format!("simulated (RMS error {window_rms_deg:.3}°)"),
                 points: predicted,
             },
         ],
     };
     let [png, svg] = plot::write(&dir, "replay", &[panel])?;
+    let window = if args.from.is_some() || args.to.is_some() {
+        format!(" ({window_rms_deg:.3}° from {from} s to {to} s, plotted)")
+    } else {
+        String::new()
+    };
     println!(
-        "replay: {} segments of {origin}, predicted − reconstructed pitch RMS {rms_deg:.3}°; wrote {} and {}",
+        "replay: {} segments of {origin}, predicted − reconstructed pitch RMS {rms_deg:.3}°{window}; wrote {} and {}",
         predictor.segments(),
         png.display(),
         svg.display()
     );
     Ok(ReplayReport {
         rms_deg,
+        window_rms_deg,
         segments: predictor.segments(),
         files: vec![png, svg],
     })
@@ -305,6 +334,11 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
 
 /// Runs the evaluation and prints the table (and the JSON line with `--json`).
 pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
+    if args.from.is_some() || args.to.is_some() {
+        bail!(
+            "--from and --to window the plot of a --replay; evaluating controllers has no window"
+        );
+    }
     let specs = args
         .controllers
         .iter()
