@@ -14,6 +14,7 @@ pub mod lqr;
 pub mod metrics;
 pub mod plot;
 pub mod ranges;
+pub mod run_lock;
 pub mod sim_robot;
 pub mod sysid;
 pub mod training;

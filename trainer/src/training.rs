@@ -16,6 +16,7 @@ use crate::config::{EVAL_SEED_OFFSET, TrainConfig};
 use crate::envs::{SimEnv, WithEnv, with_env};
 use crate::episodes::{EvalSummary, run_episodes};
 use crate::logger::TbLogger;
+use crate::run_lock::{LOCK_NAME, RunLock};
 
 /// Set by Ctrl-C; the loop stops at the next update and saves `latest`.
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -120,13 +121,14 @@ pub struct Summary {
     pub run_dir: PathBuf,
 }
 
-/// Picks and prepares the run directory, refusing one that holds a previous run's checkpoints
-/// or cannot be written, before any training starts.
+/// Picks and prepares the run directory and takes its lock, refusing one that holds a previous
+/// run's checkpoints, cannot be written or is being trained in by another process, before any
+/// training starts.
 pub fn prepare_run_dir(
     out: Option<&Path>,
     cfg: &TrainConfig,
     resume: bool,
-) -> anyhow::Result<PathBuf> {
+) -> anyhow::Result<(PathBuf, RunLock)> {
     if let Some(p) = out
         && p.to_str().is_none()
     {
@@ -148,21 +150,10 @@ pub fn prepare_run_dir(
             d
         }
     };
-    if !resume && dir.exists() {
-        // A new run never writes into a directory that holds anything: a previous run's
-        // checkpoints (even with `latest` gone), its summary, or the user's own files.
-        let first = std::fs::read_dir(&dir)
-            .with_context(|| format!("run directory {} cannot be read", dir.display()))?
-            .filter_map(Result::ok)
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .min();
-        if let Some(name) = first {
-            bail!(
-                "{} is not empty (it holds `{name}`): a new run goes to a new or empty directory so nothing there is overwritten; choose another --out, or --resume {} to continue a run",
-                dir.display(),
-                dir.display()
-            );
-        }
+    // Checked before anything is created (a refused run writes nothing), and again under the
+    // lock (another run may have started in the directory meanwhile).
+    if !resume {
+        refuse_used_dir(&dir)?;
     }
     ensure_writable_dir(&dir).with_context(|| {
         format!(
@@ -170,7 +161,33 @@ pub fn prepare_run_dir(
             dir.display()
         )
     })?;
-    Ok(dir)
+    let lock = RunLock::acquire(&dir)?;
+    if !resume {
+        refuse_used_dir(&dir)?;
+    }
+    Ok((dir, lock))
+}
+
+/// A new run never writes into a directory that holds anything but a run lock: a previous run's
+/// checkpoints (even with `latest` gone), its summary, or the user's own files.
+fn refuse_used_dir(dir: &Path) -> anyhow::Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    let first = std::fs::read_dir(dir)
+        .with_context(|| format!("run directory {} cannot be read", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name != LOCK_NAME)
+        .min();
+    if let Some(name) = first {
+        bail!(
+            "{} is not empty (it holds `{name}`): a new run goes to a new or empty directory so nothing there is overwritten; choose another --out, or --resume {} to continue a run",
+            dir.display(),
+            dir.display()
+        );
+    }
+    Ok(())
 }
 
 /// Trains with `cfg`, writing into the run directory; returns the summary.
@@ -190,7 +207,7 @@ pub fn train_with<E: SimEnv, F: Fn() -> E + Sync>(
     if opts.resume && opts.out.is_none() {
         bail!("resuming needs the run directory");
     }
-    let dir = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
+    let (dir, _lock) = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
     run(cfg, opts, &dir, make)
 }
 

@@ -191,6 +191,22 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     let (cost_a, a) = run("a.toml");
     let (cost_b, b) = run("b.toml");
     assert_eq!((cost_a, &a), (cost_b, &b));
+    // A control file is never overwritten, and the refusal comes before the search.
+    let kept = std::fs::read(dir.join("a.toml")).unwrap();
+    let args = TuneArgs {
+        seed: 6,
+        episodes: 4,
+        random: 3,
+        local: 2,
+        env: epersist_trainer::config::EnvName::Twsbr,
+        out: dir.join("a.toml"),
+        control: None,
+        config: None,
+        sets: Vec::new(),
+    };
+    let e = format!("{:#}", tune(&args).unwrap_err());
+    assert!(e.contains("does not overwrite a control file"), "{e}");
+    assert_eq!(std::fs::read(dir.join("a.toml")).unwrap(), kept);
     // The shipped gains are candidate 0, so the result is never worse than them on this set.
     assert!(cost_a.is_finite());
 }

@@ -243,6 +243,34 @@ fn item_10_a_used_run_directory_is_never_overwritten() {
 }
 
 #[test]
+fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
+    let dir = tmp("item10b");
+    let mut cfg = short_run(&dir);
+    let before = snapshot(&dir);
+    // Another process's lock (the lock is per open file, so a second one in this process
+    // conflicts the same way).
+    let held = epersist_trainer::run_lock::RunLock::acquire(&dir).unwrap();
+    cfg.steps = 6_000;
+    let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
+    assert!(e.contains("another epersist process is training"), "{e}");
+    assert_eq!(snapshot(&dir), before, "a refused resume changed the run");
+    // A new run into an empty directory that is locked is refused too.
+    let empty = tmp("item10b-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let other = epersist_trainer::run_lock::RunLock::acquire(&empty).unwrap();
+    let e = format!("{:#}", train(&cfg, &opts(&empty, false)).unwrap_err());
+    assert!(e.contains("another epersist process is training"), "{e}");
+    // Once let go (a finished or killed process), the resume goes ahead; the lock file left
+    // behind does not make a directory count as used.
+    drop((held, other));
+    train(&cfg, &opts(&dir, true)).unwrap();
+    let mut c = cfg.clone();
+    c.steps = 500;
+    c.eval.interval_steps = 500;
+    train(&c, &opts(&empty, false)).unwrap();
+}
+
+#[test]
 fn item_11_partial_writes_of_a_killed_run_are_removed_on_resume() {
     let dir = tmp("item11");
     let mut cfg = short_run(&dir);

@@ -46,7 +46,8 @@ pub struct TuneArgs {
     /// Environment to tune on.
     #[arg(long, value_enum, default_value_t = EnvName::Twsbr)]
     pub env: EnvName,
-    /// Where to write the control file with the tuned gains.
+    /// Where to write the control file with the tuned gains (an existing file is not
+    /// overwritten).
     #[arg(long, value_name = "FILE", default_value = "runs/tuned-pid.toml")]
     pub out: PathBuf,
     /// Start the search from this control file's gains (default: the shipped ones).
@@ -171,6 +172,9 @@ impl WithEnv for Scorer<'_> {
 
 /// Runs the search, prints the gains and writes the control file.
 pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
+    if args.out.exists() {
+        return Err(super::exists_error(&args.out, "tune-pid", "control file"));
+    }
     let mut control = match &args.control {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
@@ -270,6 +274,6 @@ fn write_control(path: &Path, c: &ControlConfig) -> anyhow::Result<()> {
         path.display(),
         toml::to_string_pretty(c)?
     );
-    epersist_checkpoint::atomic::write_atomic(path, text.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    epersist_checkpoint::atomic::write_new_atomic(path, text.as_bytes())
+        .map_err(|e| super::no_clobber_error(path, e, "tune-pid", "control file"))
 }
