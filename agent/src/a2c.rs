@@ -26,9 +26,10 @@ pub enum AgentError {
     /// A bad setting.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// The environment refused a call.
+    /// The environment refused a call (its error in the message, not `source()`, so a printed
+    /// chain says it once).
     #[error("environment: {0}")]
-    Env(#[from] EnvError),
+    Env(EnvError),
     /// A loss, gradient or parameter became NaN or infinite; parameters were left as before it.
     #[error(
         "non-finite {what} in update {update}: training stopped, parameters kept from update {last_good}"
@@ -44,6 +45,12 @@ pub enum AgentError {
     /// Spaces the agent does not support or that disagree with the agent.
     #[error("{0}")]
     Unsupported(String),
+}
+
+impl From<EnvError> for AgentError {
+    fn from(e: EnvError) -> Self {
+        Self::Env(e)
+    }
 }
 
 /// What one update measured (SB3's `train/*` metrics).

@@ -152,8 +152,8 @@ where
             self.control.set_turn(0.0);
         }
         // An excitation runs only while the motors do and the link that started it is not
-        // silent (a command from that link within the command timeout: another client's
-        // commands do not keep it alive): a cut, a trip or the timeout ends it for good. The
+        // silent (a command from that link — USB or BLE — within the command timeout: the other
+        // link's commands do not keep it alive): a cut, a trip or the timeout ends it. The
         // decision already taken this tick keeps its part of the excitation until the next
         // decision (at most `decision_ticks` ticks; a cut switches the motors off at once).
         self.excitation_quiet = if core::mem::take(&mut self.excitation_heard) {

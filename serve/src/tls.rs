@@ -43,13 +43,23 @@ pub fn load_or_create(dir: &Path, names: &[String]) -> anyhow::Result<(ServerCon
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             // Written as new files (the key owner-only from its creation): a pair another
             // server made meanwhile is refused, never replaced.
+            let raced = |path: &Path, e: std::io::Error| {
+                if e.kind() == std::io::ErrorKind::AlreadyExists {
+                    anyhow::anyhow!(
+                        "{} appeared while this server made its own (another epersist-serve starting at the same time?): start again to use that pair",
+                        path.display()
+                    )
+                } else {
+                    anyhow::Error::new(e).context(format!("writing {}", path.display()))
+                }
+            };
             epersist_checkpoint::atomic::write_new_private(
                 &key,
                 made.signing_key.serialize_pem().as_bytes(),
             )
-            .with_context(|| format!("writing {}", key.display()))?;
+            .map_err(|e| raced(&key, e))?;
             epersist_checkpoint::atomic::write_new_atomic(&cert, made.cert.pem().as_bytes())
-                .with_context(|| format!("writing {}", cert.display()))?;
+                .map_err(|e| raced(&cert, e))?;
             true
         }
         (true, false) => bail!(

@@ -27,11 +27,17 @@ impl RunLock {
             .truncate(false)
             .write(true)
             .open(&path)
-            .with_context(|| format!("creating the run's lock {}", path.display()))?;
+            .with_context(|| {
+                format!(
+                    "run directory {} cannot be written (creating its lock {})",
+                    dir.display(),
+                    path.display()
+                )
+            })?;
         match file.try_lock() {
             Ok(()) => Ok(Self { _file: file }),
             Err(TryLockError::WouldBlock) => bail!(
-                "another epersist process is training in {} (it holds {}): wait for it to finish, or choose another --out",
+                "another epersist process is training in {} (it holds {}): wait for it to finish, or train into another directory",
                 dir.display(),
                 path.display()
             ),

@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use epersist_agent::a2c::A2c;
 use epersist_checkpoint::Checkpoint;
-use epersist_checkpoint::atomic::{ensure_writable_dir, write_atomic};
+use epersist_checkpoint::atomic::write_atomic;
 use epersist_env::VecEnv;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
@@ -140,14 +140,26 @@ pub fn prepare_run_dir(
     let dir = match out {
         Some(p) => p.to_path_buf(),
         None => {
+            // Claimed by creating it, so two runs started together take two directories.
             let base = PathBuf::from("runs").join(format!("{}-seed{}", cfg.env.as_str(), cfg.seed));
+            std::fs::create_dir_all("runs")
+                .context("run directory runs/ cannot be created or written")?;
             let mut d = base.clone();
             let mut k = 2;
-            while d.exists() {
-                d = PathBuf::from(format!("{}-{k}", base.display()));
-                k += 1;
+            loop {
+                match std::fs::create_dir(&d) {
+                    Ok(()) => break d,
+                    Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                        d = PathBuf::from(format!("{}-{k}", base.display()));
+                        k += 1;
+                    }
+                    Err(e) => {
+                        return Err(e).with_context(|| {
+                            format!("run directory {} cannot be created", d.display())
+                        });
+                    }
+                }
             }
-            d
         }
     };
     // Checked before anything is created (a refused run writes nothing), and again under the
@@ -155,12 +167,9 @@ pub fn prepare_run_dir(
     if !resume {
         refuse_used_dir(&dir)?;
     }
-    ensure_writable_dir(&dir).with_context(|| {
-        format!(
-            "run directory {} cannot be created or written",
-            dir.display()
-        )
-    })?;
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("run directory {} cannot be created", dir.display()))?;
+    // Creating the lock file also proves the directory writable.
     let lock = RunLock::acquire(&dir)?;
     if !resume {
         refuse_used_dir(&dir)?;

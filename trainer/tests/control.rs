@@ -191,7 +191,8 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     let (cost_a, a) = run("a.toml");
     let (cost_b, b) = run("b.toml");
     assert_eq!((cost_a, &a), (cost_b, &b));
-    // A control file is never overwritten, and the refusal comes before the search.
+    // A control file is never overwritten, and the refusal comes before anything else (even
+    // before the start file is read: this one does not exist).
     let kept = std::fs::read(dir.join("a.toml")).unwrap();
     let args = TuneArgs {
         seed: 6,
@@ -200,7 +201,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         local: 2,
         env: epersist_trainer::config::EnvName::Twsbr,
         out: dir.join("a.toml"),
-        control: None,
+        control: Some(dir.join("no-such-start.toml")),
         config: None,
         sets: Vec::new(),
     };

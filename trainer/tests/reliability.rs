@@ -242,6 +242,8 @@ fn item_10_a_used_run_directory_is_never_overwritten() {
     train(&c, &opts(&empty, false)).unwrap();
 }
 
+use epersist_trainer::run_lock::RunLock as RunLockProbe;
+
 #[test]
 fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
     let dir = tmp("item10b");
@@ -264,6 +266,23 @@ fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
     // behind does not make a directory count as used.
     drop((held, other));
     train(&cfg, &opts(&dir, true)).unwrap();
+    // The lock is held for the whole run: taken while a run is under way, it is refused.
+    let busy = tmp("item10b-busy");
+    let mut long = cfg.clone();
+    long.steps = 100_000;
+    long.target_return = None;
+    let run = {
+        let (long, busy) = (long.clone(), busy.clone());
+        std::thread::spawn(move || train(&long, &opts(&busy, false)))
+    };
+    let started = std::time::Instant::now();
+    while !busy.join("config.toml").exists() {
+        assert!(started.elapsed().as_secs() < 60, "the run never started");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let e = format!("{:#}", RunLockProbe::acquire(&busy).unwrap_err());
+    assert!(e.contains("another epersist process is training"), "{e}");
+    run.join().unwrap().unwrap();
     let mut c = cfg.clone();
     c.steps = 500;
     c.eval.interval_steps = 500;

@@ -115,6 +115,16 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
         svg.len() < whole.len() / 2,
         "the window's plot is not smaller than the whole log's"
     );
+    let e = fails(&[
+        "eval",
+        "--replay",
+        s(&log),
+        "--from",
+        "5.0001",
+        "--to",
+        "5.0002",
+    ]);
+    assert!(e.contains("holds no predicted tick"), "{e}");
     for (from, to) in [("7", "5"), ("-1", "5"), ("25", "30"), ("NaN", "5")] {
         let (from_arg, to_arg) = (format!("--from={from}"), format!("--to={to}"));
         let e = fails(&["eval", "--replay", s(&log), &from_arg, &to_arg]);
@@ -159,6 +169,9 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     assert!(e.contains("capture --sim takes sim.robot.*"), "{e}");
     let e = fails(&["capture", "--sim", "--seconds", "0", "--out", s(&out)]);
     assert!(e.contains("--seconds 0 is not in (0, 300]"), "{e}");
+    // A directory the log cannot be written to is found before the robot moves.
+    let e = fails(&["capture", "--sim", "--out", "/proc/epersist-no-log.csv"]);
+    assert!(e.contains("/proc cannot be written"), "{e}");
     assert!(!out.exists(), "a failed capture wrote {}", out.display());
     // A log that is not one, garbled, or cut off.
     let robot = d.join("r.toml");

@@ -1,4 +1,5 @@
-//! Atomic file writes: a temporary sibling, flushed, then renamed over the target.
+//! Atomic file writes: a temporary sibling, flushed, then renamed over the target
+//! ([`write_atomic`]) or linked into place where no file may be replaced ([`write_new_atomic`]).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -35,8 +36,7 @@ pub fn write_new_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 }
 
 fn write_new(path: &Path, bytes: &[u8], private: bool) -> std::io::Result<()> {
-    let tmp = temp_sibling(path);
-    let result = (|| {
+    let options = || {
         let mut options = std::fs::OpenOptions::new();
         options.write(true).create_new(true);
         #[cfg(unix)]
@@ -46,12 +46,39 @@ fn write_new(path: &Path, bytes: &[u8], private: bool) -> std::io::Result<()> {
         }
         #[cfg(not(unix))]
         let _ = private;
-        let mut f = options.open(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::hard_link(&tmp, path)
-    })();
-    // The temporary is ours either way: linked into place, or useless after a failure.
+        options
+    };
+    let tmp = temp_sibling(path);
+    // A temporary of this name already there is a killed process's (its pid reused): stale.
+    let _ = std::fs::remove_file(&tmp);
+    let mut f = options().open(&tmp).map_err(|e| {
+        std::io::Error::new(
+            // Not `AlreadyExists`: that kind means the target exists.
+            if e.kind() == std::io::ErrorKind::AlreadyExists {
+                std::io::ErrorKind::Other
+            } else {
+                e.kind()
+            },
+            format!("creating the temporary {}: {e}", tmp.display()),
+        )
+    })?;
+    let written = f.write_all(bytes).and_then(|()| f.sync_all());
+    drop(f);
+    let result = written.and_then(|()| match std::fs::hard_link(&tmp, path) {
+        Err(e) if e.kind() != std::io::ErrorKind::AlreadyExists => {
+            // A filesystem without hard links (FAT, some network or FUSE mounts): the file is
+            // created new in place instead; still never over an existing one, though a crash
+            // mid-write could leave it half written.
+            let mut out = options().open(path)?;
+            let done = out.write_all(bytes).and_then(|()| out.sync_all());
+            if done.is_err() {
+                let _ = std::fs::remove_file(path);
+            }
+            done
+        }
+        other => other,
+    });
+    // The temporary is ours: linked into place, or useless after a failure.
     let _ = std::fs::remove_file(&tmp);
     result
 }
@@ -108,8 +135,8 @@ pub fn read_text(path: &Path) -> std::io::Result<String> {
         .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
 }
 
-/// True for the name of a temporary file [`write_atomic`] leaves when its process is killed
-/// mid-write (`.<name>.tmp-<pid>`).
+/// True for the name of a temporary file [`write_atomic`] or [`write_new_atomic`] leaves when
+/// its process is killed mid-write (`.<name>.tmp-<pid>`).
 pub fn is_partial_write(name: &str) -> bool {
     name.starts_with('.')
         && name
@@ -149,12 +176,19 @@ mod tests {
     #[test]
     fn a_new_file_is_never_written_over_an_existing_one() {
         let dir = std::env::temp_dir().join(format!("epersist-new-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("x.csv");
         write_new_atomic(&p, b"first").unwrap();
         let e = write_new_atomic(&p, b"second").unwrap_err();
         assert_eq!(e.kind(), std::io::ErrorKind::AlreadyExists);
         assert_eq!(std::fs::read(&p).unwrap(), b"first");
+        // A killed writer's temporary (same name: its pid reused) neither blocks a write nor
+        // reads as the target existing.
+        let q = dir.join("y.csv");
+        std::fs::write(temp_sibling(&q), b"stale").unwrap();
+        write_new_atomic(&q, b"fresh").unwrap();
+        assert_eq!(std::fs::read(&q).unwrap(), b"fresh");
         let key = dir.join("key.pem");
         write_new_private(&key, b"secret").unwrap();
         #[cfg(unix)]
@@ -167,7 +201,7 @@ mod tests {
             .unwrap()
             .map(|e| e.unwrap().file_name())
             .collect();
-        assert_eq!(names.len(), 2, "a temporary was left: {names:?}");
+        assert_eq!(names.len(), 3, "a temporary was left: {names:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -52,8 +52,16 @@ pub struct CaptureArgs {
 /// Runs `epersist capture`.
 pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     if args.out.exists() {
-        return Err(super::exists_error(&args.out, "capture", "log"));
+        return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
+    // A recording cannot be repeated for free: a directory it cannot be written to is found
+    // before the robot moves.
+    let dir = match args.out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    epersist_checkpoint::atomic::ensure_writable_dir(dir)
+        .with_context(|| format!("--out: {} cannot be written", dir.display()))?;
     if !args.sim && (!args.sets.is_empty() || args.config.is_some()) {
         bail!("--set and --config describe the simulated robot: use them with --sim");
     }
@@ -134,8 +142,29 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         log.lost_frames(),
         captured.garbled
     );
-    epersist_checkpoint::atomic::write_new_atomic(&args.out, log.to_csv().as_bytes())
-        .map_err(|e| super::no_clobber_error(&args.out, e, "capture", "log"))?;
+    let csv = log.to_csv();
+    match epersist_checkpoint::atomic::write_new_atomic(&args.out, csv.as_bytes()) {
+        Ok(()) => {}
+        // A file appeared at --out while recording: the recording is kept beside it.
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let kept = (1..100)
+                .map(|k| std::path::PathBuf::from(format!("{}.{k}", args.out.display())))
+                .find(|p| epersist_checkpoint::atomic::write_new_atomic(p, csv.as_bytes()).is_ok());
+            return Err(match kept {
+                Some(p) => anyhow::anyhow!(
+                    "{} appeared while capturing and is left as it is; the log was written to {} instead",
+                    args.out.display(),
+                    p.display()
+                ),
+                None => super::exists_error(&args.out, COMMAND, WHAT),
+            });
+        }
+        Err(e) => return Err(super::no_clobber_error(&args.out, e, COMMAND, WHAT)),
+    }
     println!("wrote {}", args.out.display());
     Ok(captured)
 }
+
+/// How the no-overwrite refusal names this command and its output.
+const COMMAND: &str = "capture";
+const WHAT: &str = "log";

@@ -55,7 +55,7 @@ pub struct EvalArgs {
     /// replay.png/svg.
     #[arg(long, value_name = "LOG", conflicts_with = "controllers")]
     pub replay: Option<PathBuf>,
-    /// Plot the replay from this second of the log on (the whole log is 60 s of dense segments).
+    /// Plot the replay from this second of the log on (a long log's segments are dense).
     #[arg(long, value_name = "SECONDS")]
     pub from: Option<f64>,
     /// Plot the replay up to this second of the log.
@@ -287,6 +287,9 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
             window_sq += e2;
             window_n += 1;
         }
+    }
+    if window_n == 0 {
+        bail!("--from {from} --to {to} holds no predicted tick of the log: widen the window");
     }
     let rms_deg = (sq / n.max(1) as f64).sqrt();
     let window_rms_deg = (window_sq / window_n.max(1) as f64).sqrt();

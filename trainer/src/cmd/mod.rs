@@ -11,7 +11,8 @@ pub mod tune_pid;
 pub mod upgrade;
 
 /// The refusal of a command that never overwrites its output (`capture`'s log, `sysid`'s robot
-/// file): `command` would not write its `what` over the existing `out`.
+/// file, `tune-pid`'s control file): `command` would not write its `what` over the existing
+/// `out`.
 pub fn exists_error(out: &std::path::Path, command: &str, what: &str) -> anyhow::Error {
     anyhow::anyhow!(
         "{} exists; {command} does not overwrite a {what}: remove it or pick another --out",

@@ -44,7 +44,7 @@ pub struct SysidReport {
 /// Runs `epersist sysid`.
 pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     if args.out.exists() {
-        return Err(super::exists_error(&args.out, "sysid", "robot file"));
+        return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
     // The measured file is read once: its keys are also what the written file marks as measured.
@@ -131,7 +131,7 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     epersist_checkpoint::atomic::write_new_atomic(&args.out, text.as_bytes())
-        .map_err(|e| super::no_clobber_error(&args.out, e, "sysid", "robot file"))?;
+        .map_err(|e| super::no_clobber_error(&args.out, e, COMMAND, WHAT))?;
     println!("wrote {}", args.out.display());
     Ok(SysidReport { fit, start })
 }
@@ -196,3 +196,7 @@ fn print_report(fit: &Fit, fit_latency: bool) {
         fit.segments.1, fit.held_out_before, fit.held_out_after
     );
 }
+
+/// How the no-overwrite refusal names this command and its output.
+const COMMAND: &str = "sysid";
+const WHAT: &str = "robot file";

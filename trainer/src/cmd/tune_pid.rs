@@ -173,7 +173,7 @@ impl WithEnv for Scorer<'_> {
 /// Runs the search, prints the gains and writes the control file.
 pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     if args.out.exists() {
-        return Err(super::exists_error(&args.out, "tune-pid", "control file"));
+        return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
     let mut control = match &args.control {
         Some(p) => ControlConfig::load(p)?,
@@ -275,5 +275,9 @@ fn write_control(path: &Path, c: &ControlConfig) -> anyhow::Result<()> {
         toml::to_string_pretty(c)?
     );
     epersist_checkpoint::atomic::write_new_atomic(path, text.as_bytes())
-        .map_err(|e| super::no_clobber_error(path, e, "tune-pid", "control file"))
+        .map_err(|e| super::no_clobber_error(path, e, COMMAND, WHAT))
 }
+
+/// How the no-overwrite refusal names this command and its output.
+const COMMAND: &str = "tune-pid";
+const WHAT: &str = "control file";
