@@ -65,7 +65,8 @@ struct Session<'a> {
     start: Instant,
     last_byte: Instant,
     last_tick: Option<u32>,
-    /// When the last log frame came (or the recording started).
+    /// When the last log frame came, or the recording started (checked by `pump` while
+    /// recording).
     last_frame: Instant,
     /// A frame's tick went backwards while recording (the robot restarted): (before, after).
     restarted: Option<(u32, u32)>,
@@ -110,12 +111,24 @@ impl<'a> Session<'a> {
             Err(e) if e.kind() == ErrorKind::Interrupted => {}
             Err(e) => return Err(e).context("reading from the robot"),
         }
+        let last = || {
+            self.last_tick
+                .map_or(String::new(), |t| format!(" (last frame: tick {t})"))
+        };
         if self.last_byte.elapsed() > SILENCE {
             bail!(
                 "the robot sent nothing for {} s{}",
                 SILENCE.as_secs(),
-                self.last_tick
-                    .map_or(String::new(), |t| format!(" (last frame: tick {t})"))
+                last()
+            );
+        }
+        // A robot that still answers but sends no frames while recording (restarted with the
+        // link up, or its log turned off by another client) would otherwise be waited for ever.
+        if self.recording && self.last_frame.elapsed() > SILENCE {
+            bail!(
+                "the robot sent no log frame for {} s{} although it answers: it restarted, or its log was turned off; capture again",
+                SILENCE.as_secs(),
+                last()
             );
         }
         Ok(())
@@ -271,16 +284,6 @@ pub fn capture(
         if let Some((before, after)) = s.restarted {
             bail!(
                 "the robot's tick went from {before} to {after}: it restarted during the capture; capture again"
-            );
-        }
-        // A robot that still answers but sends no frames (restarted with the link up, or its
-        // log turned off by another client) would otherwise be waited for forever.
-        if s.last_frame.elapsed() > SILENCE {
-            bail!(
-                "the robot sent no log frame for {} s{} although it answers: it restarted, or its log was turned off; capture again",
-                SILENCE.as_secs(),
-                s.last_tick
-                    .map_or(String::new(), |t| format!(" (last frame: tick {t})"))
             );
         }
         if last_ping.elapsed() >= KEEPALIVE_HOST {
