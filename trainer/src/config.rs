@@ -519,14 +519,15 @@ pub fn is_robot_key(key: &str) -> bool {
 
 /// The robot a robot file describes (`[sim]` `latency_ticks`, `[sim.robot]`, `[sim.imu]`, as
 /// `configs/robot.toml` and `sysid` write them) as `--set` items, for commands that simulate
-/// another robot than the one a controller was made for; any other key is refused, naming it.
+/// another robot than the one a controller was made for; `[sim] dead_zone_compensation` (the
+/// loop `sysid` writes for the robot) is passed over, any other key is refused, naming it.
 pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
     let origin = path.display().to_string();
     let t = parse_table(&read_file(path)?, &origin)?;
     let not_robot = |key: String| ConfigError::Invalid {
         key,
         reason: format!(
-            "{origin} is used as a robot file: only [sim] latency_ticks, [sim.robot] and [sim.imu] belong in it"
+            "{origin} is used as a robot file: only [sim] latency_ticks and dead_zone_compensation, [sim.robot] and [sim.imu] belong in it"
         ),
     };
     let mut sets = Vec::new();
@@ -545,6 +546,9 @@ pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
                     }
                 }
                 ("latency_ticks", value) => sets.push(format!("sim.latency_ticks={value}")),
+                // The loop made for the robot (what `sysid` writes beside it), not the robot:
+                // the controllers evaluated bring their own.
+                ("dead_zone_compensation", _) => {}
                 _ => return Err(not_robot(format!("sim.{k}"))),
             }
         }

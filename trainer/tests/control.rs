@@ -172,7 +172,7 @@ fn the_encoderless_speed_estimate_tracks_the_true_speed() {
 #[test]
 fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     let dir = tmp("tune");
-    let run = |name: &str| {
+    let run = |name: &str, scenarios: &[Scenario]| {
         let out = dir.join(name);
         let args = TuneArgs {
             seed: 5,
@@ -184,13 +184,22 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             control: None,
             config: None,
             sets: Vec::new(),
+            scenarios: scenarios.to_vec(),
         };
         let r = tune(&args).unwrap();
         (r.cost, ControlConfig::load(&out).unwrap())
     };
-    let (cost_a, a) = run("a.toml");
-    let (cost_b, b) = run("b.toml");
+    let (cost_a, a) = run("a.toml", &[]);
+    let (cost_b, b) = run("b.toml", &[]);
     assert_eq!((cost_a, &a), (cost_b, &b));
+    // The default scenario is the tilt the shipped gains were tuned on; a speed track added is
+    // scored too (its own 20 s episodes), and changes the search.
+    assert_eq!(run("c.toml", &[Scenario::Tilt10]), (cost_a, a));
+    let (cost_d, _) = run("d.toml", &[Scenario::Tilt10, Scenario::Track]);
+    assert!(
+        cost_d.is_finite() && cost_d != cost_a,
+        "{cost_d} vs {cost_a}"
+    );
     // A control file is never overwritten, and the refusal comes before anything else (even
     // before the start file is read: this one does not exist).
     let kept = std::fs::read(dir.join("a.toml")).unwrap();
@@ -204,6 +213,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         control: Some(dir.join("no-such-start.toml")),
         config: None,
         sets: Vec::new(),
+        scenarios: Vec::new(),
     };
     let e = format!("{:#}", tune(&args).unwrap_err());
     assert!(e.contains("does not overwrite a control file"), "{e}");

@@ -73,6 +73,11 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     let text = std::fs::read_to_string(&robot).unwrap();
     assert!(text.contains("latency_ticks = 1"), "{text}");
     assert!(text.contains("motor_dead_zone = 0.3"), "{text}");
+    // The loop `train` and `tune-pid` build on the file compensates the dead zone fitted, not
+    // the defaults' 0.2 (`eval --config` below reads past it: the loop is the controllers').
+    let t: toml::Table = text.parse().unwrap();
+    let dz = t["sim"]["robot"]["motor_dead_zone"].as_float().unwrap();
+    assert_eq!(t["sim"]["dead_zone_compensation"].as_float(), Some(dz));
     // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
     // log is predicted better than on the defaults.
     let before = rms(&ok(&[

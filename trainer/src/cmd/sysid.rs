@@ -122,7 +122,10 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         Some(EnvName::Twsbr),
         EnvName::Twsbr,
     )?;
-    if check.sim.robot != fit.model.params || check.sim.latency_ticks != fit.model.latency {
+    if check.sim.robot != fit.model.params
+        || check.sim.latency_ticks != fit.model.latency
+        || check.sim.dead_zone_compensation != fit.model.params.motor_dead_zone
+    {
         bail!(
             "the robot file written does not read back as the fitted robot (a bug: please report it)"
         );

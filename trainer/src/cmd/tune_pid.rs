@@ -2,7 +2,8 @@
 //! paper's trial and error.
 //!
 //! The cost of a gain set is its mean over randomised episodes (common to every candidate, so
-//! candidates are compared on the same robots, sensors and starts) of
+//! candidates are compared on the same robots, sensors and starts; with several `--scenario`s,
+//! the mean of each scenario's mean) of
 //!
 //! ```text
 //! ITAE/(T²/2)/0.02 rad + |drift|/0.5 m + effort/0.25 + smoothness/0.05 + 10·(unfinished fraction)
@@ -61,6 +62,11 @@ pub struct TuneArgs {
     /// (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Score every candidate on each of these `eval` scenarios, the cost averaged over them
+    /// (repeatable; default `tilt10`, what the shipped gains were tuned on): e.g. `--scenario
+    /// tilt10 --scenario track` for gains that must also follow speed commands.
+    #[arg(long = "scenario", value_enum, value_name = "SCENARIO")]
+    pub scenarios: Vec<Scenario>,
 }
 
 /// The searched gains in log space, with their ranges for the random phase.
@@ -133,6 +139,7 @@ pub struct TuneReport {
 struct Scorer<'a> {
     candidates: &'a [PidConfig],
     seeds: &'a [u64],
+    scenario: Scenario,
 }
 
 impl WithEnv for Scorer<'_> {
@@ -154,7 +161,7 @@ impl WithEnv for Scorer<'_> {
                 || Box::new(ctl.clone()) as Box<dyn Controller>,
                 EpisodeSpec {
                     seeds: self.seeds,
-                    scenario: Some(Scenario::Tilt10),
+                    scenario: Some(self.scenario),
                     keep: Keep::All,
                 },
             )?;
@@ -184,16 +191,41 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         .map(|i| TUNE_SEED_OFFSET + args.seed * 10_000 + i)
         .collect();
     let lean = control.pid.max_lean_deg;
+    let scenarios = if args.scenarios.is_empty() {
+        vec![Scenario::Tilt10]
+    } else {
+        args.scenarios.clone()
+    };
+    // Each scenario on its own episode length: the speed track needs its whole command.
+    let sims: Vec<(Scenario, epersist_env::robot::RobotEnvConfig)> = scenarios
+        .iter()
+        .map(|&sc| {
+            let mut sim = cfg.sim.clone();
+            if sc == Scenario::Track {
+                sim.episode_seconds = sim.episode_seconds.max(Scenario::TRACK_SECONDS);
+            }
+            (sc, sim)
+        })
+        .collect();
     let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<(f64, f64)>> {
         let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
-        with_env(
-            args.env,
-            &cfg.sim,
-            Scorer {
-                candidates: &candidates,
-                seeds: &seeds,
-            },
-        )
+        let mut total = vec![(0.0, 0.0); xs.len()];
+        for (scenario, sim) in &sims {
+            let scored = with_env(
+                args.env,
+                sim,
+                Scorer {
+                    candidates: &candidates,
+                    seeds: &seeds,
+                    scenario: *scenario,
+                },
+            )?;
+            for (t, s) in total.iter_mut().zip(scored) {
+                t.0 += s.0 / sims.len() as f64;
+                t.1 += s.1 / sims.len() as f64;
+            }
+        }
+        Ok(total)
     };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(args.seed);
     let mut pool: Vec<[f32; 5]> = vec![from_pid(&control.pid)];

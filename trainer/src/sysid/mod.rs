@@ -177,7 +177,8 @@ fn toml_value(v: &toml::Value) -> String {
 const ROBOT_TEMPLATE: &str = include_str!("../../../configs/robot.toml");
 
 /// The `[sim]` / `[sim.robot]` / `[sim.imu]` file for `model` and `imu` (in the shipped file's
-/// shape, each value's comment saying where it came from).
+/// shape, each value's comment saying where it came from), with the loop's dead-zone
+/// compensation set to the robot's dead zone.
 pub fn robot_toml(
     model: &Model,
     imu: &epersist_env::robot::imu::ImuParams,
@@ -210,6 +211,13 @@ pub fn robot_toml(
     out.push_str(&format!(
         "\n[sim]\nlatency_ticks = {}  # control ticks from command to motor ({lat_note})\n",
         model.latency
+    ));
+    // The firmware lifts every non-zero command over the dead zone it was built for; built for
+    // the defaults' 0.2 on a robot whose motors need 0.3, its small commands do not turn the
+    // wheels and the command-driven speed estimator runs away from them.
+    out.push_str(&format!(
+        "# The firmware's dead-zone compensation, a loop value: `train` and `tune-pid` build the loop\n# with it; `eval --config` simulates the robot and leaves the loop to the controllers.\ndead_zone_compensation = {}  # duty, motor_dead_zone below\n",
+        toml_value(&toml::Value::Float(f64::from(model.params.motor_dead_zone)))
     ));
     if let Some(e) = fit
         .estimates
