@@ -126,8 +126,7 @@ fn rapier_and_the_wheeled_model_agree_in_the_linear_range() {
 #[test]
 fn default_physics_settings_are_within_half_a_degree_of_a_fine_reference() {
     let mut fine = quiet();
-    fine.physics.substeps = 5; // 1 ms
-    fine.physics.solver_iterations = 8;
+    fine.physics = epersist_env::robot::rapier_plant::PhysicsSettings::REFERENCE;
     let reference = controlled(&mut TwsbrEnv::new(fine).unwrap(), deg_to_rad(10.0), 500);
     let ours = controlled(&mut TwsbrEnv::new(quiet()).unwrap(), deg_to_rad(10.0), 500);
     assert_eq!((reference.len(), ours.len()), (500, 500));

@@ -67,8 +67,23 @@ fn predictor(log: &CaptureLog) -> Predictor {
 
 #[test]
 fn a_capture_through_a_pty_then_a_fit_recovers_the_perturbed_robot() {
-    let truth = perturbed();
-    let c = record(&truth, 60.0, 0.15, 3);
+    assert_the_fit_recovers(&perturbed(), 3);
+}
+
+#[test]
+fn a_fit_recovers_a_dead_zone_below_the_firmwares_compensation() {
+    // Dead zone −30 % (0.14) under the firmware's 0.2: every non-zero command turns the wheels,
+    // and the wheels' speed-dependent torque, not a dead band, carries the no-load speed.
+    let mut truth = perturbed();
+    truth.robot.motor_dead_zone = 0.14;
+    assert_the_fit_recovers(&truth, 6);
+}
+
+/// 60 s of `truth` (IMU unit `seed`) through the pty, fitted from the defaults: every parameter
+/// identified, within 10 % of the truth (latency exact), σ under 10 %, the held-out error cut
+/// five-fold.
+fn assert_the_fit_recovers(truth: &epersist_env::RobotEnvConfig, seed: u64) {
+    let c = record(truth, 60.0, 0.15, seed);
     assert_eq!(c.garbled, 0);
     assert_eq!(
         c.log.lost_frames(),

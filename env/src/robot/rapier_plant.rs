@@ -28,6 +28,17 @@ pub struct PhysicsSettings {
     pub pgs_iterations: u32,
 }
 
+impl PhysicsSettings {
+    /// The 1 ms physics (5 sub-steps, 8 solver iterations) the defaults are checked against
+    /// (within 0.5° RMS of pitch): the simulator's closest stand-in for a real robot, which is
+    /// what `capture --sim` records.
+    pub const REFERENCE: Self = Self {
+        substeps: 5,
+        solver_iterations: 8,
+        pgs_iterations: 1,
+    };
+}
+
 impl Default for PhysicsSettings {
     fn default() -> Self {
         Self {

@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use epersist_env::RobotEnvConfig;
+use epersist_env::robot::rapier_plant::PhysicsSettings;
 use epersist_firmware::app::MAX_REPLY;
 use epersist_firmware::protocol::{Link, Reply};
 use epersist_firmware::{Mode, PolicyFn};
@@ -152,8 +153,16 @@ impl Drop for SimPort {
 }
 
 /// The simulated board of `cfg` with IMU unit `seed`.
+/// The robot behind the pty stands in for a real one, so it runs the simulator's reference
+/// physics, not the 5 ms step training uses: a fit of logs from the 5 ms physics learns its
+/// discretisation too (on a robot whose firmware compensates its dead zone, the no-load speed
+/// came out 11 % high from it, 5.7 % from the reference).
 fn build(cfg: &RobotEnvConfig, seed: u64) -> anyhow::Result<SimRobot<NoPolicy>> {
-    SimRobot::new(cfg, seed, 0.0, NoPolicy, Mode::Pid, |_| {})
+    let cfg = RobotEnvConfig {
+        physics: PhysicsSettings::REFERENCE,
+        ..cfg.clone()
+    };
+    SimRobot::new(&cfg, seed, 0.0, NoPolicy, Mode::Pid, |_| {})
 }
 
 fn run(
