@@ -146,9 +146,10 @@ pub struct Estimate {
 
 /// The predictor's own error, relative, added in quadrature to each fitted physical value's
 /// statistical σ: the wheeled pendulum is not exactly the rapier robot the values are used on.
-/// Measured by the synthetic test (`trainer/tests/sysid.rs`): over five 60 s logs of a perturbed
-/// rapier robot the fits were within 4.2 % of its true values while their statistical σ was
-/// under 0.5 %.
+/// Measured by the synthetic tests (`trainer/tests/sysid.rs`, the rapier robot at its reference
+/// physics): over five 60 s logs of a perturbed robot the fits were within 2.5 % of its true
+/// values, and within 4.7 % on one whose dead zone the firmware over-compensates, while their
+/// statistical σ was under 0.7 %.
 pub const MODEL_ERROR: f64 = 0.05;
 
 /// Largest relative σ of a parameter reported as fitted.
