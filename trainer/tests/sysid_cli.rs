@@ -78,6 +78,17 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     let t: toml::Table = text.parse().unwrap();
     let dz = t["sim"]["robot"]["motor_dead_zone"].as_float().unwrap();
     assert_eq!(t["sim"]["dead_zone_compensation"].as_float(), Some(dz));
+    let cfg = epersist_trainer::config::resolve(
+        Some(&robot),
+        &[],
+        None,
+        epersist_trainer::config::EnvName::Twsbr,
+    )
+    .unwrap();
+    let contract =
+        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
+            .unwrap();
+    assert_eq!(contract.actuation.dead_zone(), dz as f32);
     // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
     // log is predicted better than on the defaults.
     let before = rms(&ok(&[
