@@ -431,6 +431,9 @@ pub fn resolve_text(
         opt.insert("kind".into(), toml::Value::String(kind));
     }
     merge(&mut table, file_table);
+    // A wrong type from the file is reported below, from the merged document; one from a
+    // `--set` by its key.
+    let file_typed = type_error(&table).is_none();
     for s in sets {
         let (k, v) = s
             .split_once('=')
@@ -442,6 +445,9 @@ pub fn resolve_text(
         set_dotted(&mut one, k.trim(), v.trim())?;
         check_known(&table, &one, "", "--set")?;
         set_dotted(&mut table, k.trim(), v.trim())?;
+        if file_typed {
+            set_type_check(&table, k.trim())?;
+        }
     }
     table.insert("env".into(), toml::Value::String(env.as_str().into()));
     // Round-trip through text so the parser's messages name the offending key.
@@ -547,13 +553,44 @@ pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
                 }
                 ("latency_ticks", value) => sets.push(format!("sim.latency_ticks={value}")),
                 // The loop made for the robot (what `sysid` writes beside it), not the robot:
-                // the controllers evaluated bring their own.
-                ("dead_zone_compensation", _) => {}
+                // the controllers evaluated bring their own. Still checked, so a typo in it is
+                // named rather than passed over.
+                ("dead_zone_compensation", value) => {
+                    let key = "sim.dead_zone_compensation";
+                    apply_sets(
+                        &TrainConfig::defaults_for(EnvName::Twsbr),
+                        &[format!("{key}={value}")],
+                        &[key],
+                    )?;
+                }
                 _ => return Err(not_robot(format!("sim.{k}"))),
             }
         }
     }
     Ok(sets)
+}
+
+/// Why `table` does not deserialise as a configuration (a value of the wrong type), if it does
+/// not.
+fn type_error(table: &toml::Table) -> Option<String> {
+    match toml::to_string(table) {
+        Ok(text) => toml::from_str::<TrainConfig>(&text)
+            .err()
+            .map(|e| e.message().to_string()),
+        Err(e) => Some(e.to_string()),
+    }
+}
+
+/// Refuses `table` if the `--set` of `key` just applied to it gave a value of the wrong type,
+/// naming the key rather than a line of the merged document the user never wrote.
+fn set_type_check(table: &toml::Table, key: &str) -> Result<(), ConfigError> {
+    match type_error(table) {
+        Some(reason) => Err(ConfigError::Invalid {
+            key: key.into(),
+            reason,
+        }),
+        None => Ok(()),
+    }
 }
 
 /// `cfg` with `sets` (`key=value`) applied, each key starting with one of `allowed` (e.g.
@@ -583,6 +620,7 @@ pub fn apply_sets(
         set_dotted(&mut one, k, v.trim())?;
         check_known(&table, &one, "", "--set")?;
         set_dotted(&mut table, k, v.trim())?;
+        set_type_check(&table, k)?;
     }
     let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
         origin: "--set".into(),

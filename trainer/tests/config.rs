@@ -46,8 +46,20 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
     assert!(e.contains("`agent.learnig_rate`"), "{e}");
     let e = err(&["sim.robot.wheel_diamter=0.05"]);
     assert!(e.contains("`sim.robot.wheel_diamter`"), "{e}");
+    // A wrong type is named by its full key, not by a line of the merged document.
     let e = err(&["agent.n_steps=\"five\""]);
-    assert!(e.contains("n_steps"), "{e}");
+    assert!(e.contains("`agent.n_steps`") && !e.contains("line"), "{e}");
+    let robot = epersist_trainer::config::apply_sets(
+        &epersist_trainer::config::TrainConfig::defaults_for(EnvName::Twsbr),
+        &["sim.robot.body_mass=\"x\"".to_string()],
+        &["sim.robot."],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        robot.contains("`sim.robot.body_mass`") && !robot.contains("line"),
+        "{robot}"
+    );
     let e = err(&["agent.gamma=1.5"]);
     assert!(e.contains("agent.gamma"), "{e}");
     let e = err(&["sim.robot.wheel_diameter=-1"]);

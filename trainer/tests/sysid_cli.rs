@@ -231,6 +231,19 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
         s(&cfg),
     ]);
     assert!(e.contains("is used as a robot file"), "{e}");
+    // The loop's compensation in a robot file is passed over by eval, but not unchecked.
+    let bad = d.join("bad-compensation.toml");
+    std::fs::write(&bad, "[sim]\ndead_zone_compensation = 1.5\n").unwrap();
+    let e = fails(&[
+        "eval",
+        "--controller",
+        "pid",
+        "--episodes",
+        "1",
+        "--config",
+        s(&bad),
+    ]);
+    assert!(e.contains("sim.dead_zone_compensation"), "{e}");
 }
 
 #[test]
