@@ -514,7 +514,7 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 }
 
 /// The keys that describe the simulated robot rather than its controller or its training
-/// (`--set` prefixes; `sim.latency_ticks` whole): what a robot file holds and what `eval` and
+/// (`--set` prefixes; `sim.latency_ticks` whole): the robot a robot file holds and what `eval` and
 /// `capture --sim` let a `--set` change.
 pub const ROBOT_KEYS: [&str; 3] = ["sim.robot.", "sim.imu.", "sim.latency_ticks"];
 
@@ -523,11 +523,21 @@ pub fn is_robot_key(key: &str) -> bool {
     ROBOT_KEYS.iter().any(|k| key.starts_with(k))
 }
 
-/// The robot a robot file describes (`[sim]` `latency_ticks`, `[sim.robot]`, `[sim.imu]`, as
-/// `configs/robot.toml` and `sysid` write them) as `--set` items, for commands that simulate
-/// another robot than the one a controller was made for; `[sim] dead_zone_compensation` (the
-/// loop `sysid` writes for the robot) is passed over, any other key is refused, naming it.
-pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
+/// What a robot file holds: its robot as `--set` items, and the loop made for it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotFile {
+    /// `[sim] latency_ticks`, `[sim.robot]` and `[sim.imu]` as `key=value` items.
+    pub sets: Vec<String>,
+    /// `[sim] dead_zone_compensation`, the firmware's compensation `sysid` writes beside the
+    /// robot: a loop value, not the robot's.
+    pub dead_zone_compensation: Option<f32>,
+}
+
+/// The robot file at `path` (`[sim]` `latency_ticks`, `[sim.robot]`, `[sim.imu]`, as
+/// `configs/robot.toml` and `sysid` write them, and `sysid`'s `[sim] dead_zone_compensation`),
+/// for commands that simulate another robot than the one a controller was made for; any other
+/// key is refused, naming it, and every value is checked.
+pub fn robot_file(path: &Path) -> Result<RobotFile, ConfigError> {
     let origin = path.display().to_string();
     let t = parse_table(&read_file(path)?, &origin)?;
     let not_robot = |key: String| ConfigError::Invalid {
@@ -536,7 +546,10 @@ pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
             "{origin} is used as a robot file: only [sim] latency_ticks and dead_zone_compensation, [sim.robot] and [sim.imu] belong in it"
         ),
     };
-    let mut sets = Vec::new();
+    let mut file = RobotFile {
+        sets: Vec::new(),
+        dead_zone_compensation: None,
+    };
     for (k, v) in &t {
         let toml::Value::Table(sim) = v else {
             return Err(not_robot(k.clone()));
@@ -548,26 +561,24 @@ pub fn robot_file_sets(path: &Path) -> Result<Vec<String>, ConfigError> {
             match (k.as_str(), v) {
                 ("robot" | "imu", toml::Value::Table(inner)) => {
                     for (key, value) in inner {
-                        sets.push(format!("sim.{k}.{key}={value}"));
+                        file.sets.push(format!("sim.{k}.{key}={value}"));
                     }
                 }
-                ("latency_ticks", value) => sets.push(format!("sim.latency_ticks={value}")),
-                // The loop made for the robot (what `sysid` writes beside it), not the robot:
-                // the controllers evaluated bring their own. Still checked, so a typo in it is
-                // named rather than passed over.
+                ("latency_ticks", value) => file.sets.push(format!("sim.latency_ticks={value}")),
                 ("dead_zone_compensation", value) => {
                     let key = "sim.dead_zone_compensation";
-                    apply_sets(
+                    let checked = apply_sets(
                         &TrainConfig::defaults_for(EnvName::Twsbr),
                         &[format!("{key}={value}")],
                         &[key],
                     )?;
+                    file.dead_zone_compensation = Some(checked.sim.dead_zone_compensation);
                 }
                 _ => return Err(not_robot(format!("sim.{k}"))),
             }
         }
     }
-    Ok(sets)
+    Ok(file)
 }
 
 /// Why `table` does not deserialise as a configuration (a value of the wrong type), if it does

@@ -18,7 +18,8 @@ pub struct EpisodeResult {
     pub len: u32,
     /// Ended in a terminal state (fell) rather than by the time limit.
     pub terminated: bool,
-    /// Horizontal distance from the start at the end, m (the encoderless robot's drift).
+    /// Horizontal distance at the end from where the speed command put the robot (its start,
+    /// but on the speed track), m: the encoderless robot's drift.
     pub drift_m: f64,
     /// Settling, overshoot, distance, effort, smoothness.
     pub metrics: EpisodeMetrics,
@@ -148,6 +149,9 @@ where
             let dt = f64::from(env.step_seconds());
             let start_position = f64::from(env.sample().1);
             let (mut ret, mut len) = (0.0, 0u32);
+            // Where the speed command puts the robot: the track's command moves it 0.6 m, and a
+            // robot that follows it has not drifted.
+            let mut commanded_m = 0.0;
             let mut trace = Trace::default();
             let record = |trace: &mut Trace, env: &E, len: u32, u: f64| {
                 let (pitch, position) = env.sample();
@@ -172,11 +176,15 @@ where
                 ctl.act(&obs, env.estimate(), &mut action);
                 let s = env.step(&action, &mut obs)?;
                 ret += f64::from(s.reward);
+                commanded_m += f64::from(
+                    spec.scenario
+                        .map_or(0.0, |sc| sc.speed_command((f64::from(len) * dt) as f32)),
+                ) * dt;
                 len += 1;
                 let u = env.applied().unwrap_or(action[0]);
                 record(&mut trace, &env, len, f64::from(u));
                 if s.done() {
-                    let drift_m = f64::from(env.position().unwrap_or(0.0).abs());
+                    let drift_m = (f64::from(env.position().unwrap_or(0.0)) - commanded_m).abs();
                     let metrics = EpisodeMetrics::of(&trace, from, s.terminated);
                     return Ok(EpisodeResult {
                         seed,

@@ -60,6 +60,24 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
         robot.contains("`sim.robot.body_mass`") && !robot.contains("line"),
         "{robot}"
     );
+    // A wrong type that came from the file is the file's, not the `--set` beside it.
+    let dir = std::env::temp_dir().join(format!("epersist-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("typo.toml");
+    std::fs::write(&file, "[agent]\nn_steps = \"five\"\n").unwrap();
+    let e = resolve(
+        Some(&file),
+        &["agent.gamma=0.9".to_string()],
+        Some(EnvName::Twsbr),
+        EnvName::Twsbr,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("typo.toml") && e.contains("n_steps") && !e.contains("agent.gamma"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
     let e = err(&["agent.gamma=1.5"]);
     assert!(e.contains("agent.gamma"), "{e}");
     let e = err(&["sim.robot.wheel_diameter=-1"]);

@@ -252,6 +252,13 @@ fn the_track_scenario_commands_speed_through_the_firmware_loop_and_scores_the_tr
         e_policy < e_lqr && e_policy < 0.06,
         "lqr {e_lqr} vs policy {e_policy}"
     );
+    // The track takes the robot 0.6 m forward: a policy that follows it has not drifted, so
+    // drift is measured from where the command put it (about 0.08 m), not from the start.
+    assert!(
+        policy.drift_m < 0.3,
+        "drift {} from the commanded path",
+        policy.drift_m
+    );
     // The default scenario holds the command at zero: no tracking score.
     let args = EvalArgs {
         episodes: 2,

@@ -89,6 +89,21 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
         epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
             .unwrap();
     assert_eq!(contract.actuation.dead_zone(), dz as f32);
+    // Evaluated on the fitted robot without a checkpoint made on it, the PID runs on the
+    // defaults' loop, and eval says so.
+    let out = ok(&[
+        "eval",
+        "--config",
+        s(&robot),
+        "--controller",
+        "pid",
+        "--episodes",
+        "1",
+    ]);
+    assert!(
+        out.contains("compensates a dead zone of 0.3") && out.contains("which compensates 0.2"),
+        "{out}"
+    );
     // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
     // log is predicted better than on the defaults.
     let before = rms(&ok(&[
@@ -244,6 +259,20 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
         s(&bad),
     ]);
     assert!(e.contains("sim.dead_zone_compensation"), "{e}");
+    std::fs::write(&bad, "[sim]\ndead_zone_compensation = \"0.3\"\n").unwrap();
+    let e = fails(&[
+        "eval",
+        "--controller",
+        "pid",
+        "--episodes",
+        "1",
+        "--config",
+        s(&bad),
+    ]);
+    assert!(
+        e.contains("`sim.dead_zone_compensation`") && e.contains("expected f32"),
+        "{e}"
+    );
 }
 
 #[test]

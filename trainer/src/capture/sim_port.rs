@@ -153,10 +153,12 @@ impl Drop for SimPort {
 }
 
 /// The simulated board of `cfg` with IMU unit `seed`.
-/// The robot behind the pty stands in for a real one, so it runs the simulator's reference
-/// physics, not the 5 ms step training uses: a fit of logs from the 5 ms physics learns its
-/// discretisation too (on a robot whose firmware compensates its dead zone, the no-load speed
-/// came out 11 % high from it, 5.7 % from the reference).
+/// The simulated robot of `cfg` on the simulator's reference physics.
+///
+/// The robot behind the pty stands in for a real one, so it runs the reference physics whatever
+/// `cfg.physics` says, not the 5 ms step training uses: a fit of logs from the 5 ms physics
+/// learns its discretisation too (on a robot whose dead zone the firmware over-compensates,
+/// 0.14 under 0.2, the no-load speed came out 11 % high from it, 4.7 % from the reference).
 fn build(cfg: &RobotEnvConfig, seed: u64) -> anyhow::Result<SimRobot<NoPolicy>> {
     let cfg = RobotEnvConfig {
         physics: PhysicsSettings::REFERENCE,

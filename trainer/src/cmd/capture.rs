@@ -15,7 +15,8 @@ pub struct CaptureArgs {
     /// The robot's USB serial device, e.g. /dev/ttyACM0.
     #[arg(long, value_name = "DEVICE")]
     pub port: Option<String>,
-    /// Record the simulated robot instead, through a pseudo-terminal and the same code.
+    /// Record the simulated robot instead, through a pseudo-terminal and the same code (on the
+    /// simulator's 1 ms reference physics, whatever a configuration's `sim.physics` says).
     #[arg(long)]
     pub sim: bool,
     /// The simulated robot's parameters: `sim.robot.KEY=VALUE`, `sim.imu.KEY=VALUE` or

@@ -62,7 +62,8 @@ pub struct EvalArgs {
     #[arg(long, value_name = "SECONDS")]
     pub to: Option<f64>,
     /// Simulate the robot of a robot file (`configs/robot.toml`'s shape, e.g. what `sysid`
-    /// wrote): like a `--set` for each of its values; `--set`s after it win.
+    /// wrote): like a `--set` for each of its robot's values (its loop's dead-zone compensation
+    /// is the controllers' business: noted if theirs differs); `--set`s after it win.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Also write the per-controller metrics as CSV.
@@ -231,11 +232,31 @@ fn environment(
 /// The simulated robot's changes: the `--config` robot file's values, then the `--set`s.
 fn robot_sets(args: &EvalArgs) -> anyhow::Result<Vec<String>> {
     let mut sets = match &args.config {
-        Some(p) => crate::config::robot_file_sets(p)?,
+        Some(p) => crate::config::robot_file(p)?.sets,
         None => Vec::new(),
     };
     sets.extend(args.sets.iter().cloned());
     Ok(sets)
+}
+
+/// A note when `--config`'s robot file names a loop (the dead-zone compensation `sysid` writes
+/// for it) other than the one the controllers run on: a PID tuned on that loop and evaluated
+/// without a checkpoint made on it runs on another.
+fn loop_note(args: &EvalArgs, cfg: &TrainConfig) -> anyhow::Result<Option<String>> {
+    let Some(path) = &args.config else {
+        return Ok(None);
+    };
+    let file = crate::config::robot_file(path)?;
+    Ok(file
+        .dead_zone_compensation
+        .filter(|&c| c != cfg.sim.dead_zone_compensation)
+        .map(|c| {
+            format!(
+                "note: the loop made for {}'s robot compensates a dead zone of {c}; these controllers run on their own, which compensates {} (listed first, a checkpoint trained on that file brings its loop)",
+                path.display(),
+                cfg.sim.dead_zone_compensation
+            )
+        }))
 }
 
 /// What `eval --replay` found.
@@ -387,6 +408,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
     let sets = robot_sets(args)?;
+    if is_robot && let Some(note) = loop_note(args, &cfg)? {
+        println!("{note}");
+    }
     let (actual, contract) = if sets.is_empty() {
         (cfg.sim.clone(), None)
     } else {

@@ -216,7 +216,7 @@ pub fn robot_toml(
     // the defaults' 0.2 on a robot whose motors need 0.3, its small commands do not turn the
     // wheels and the command-driven speed estimator runs away from them.
     out.push_str(&format!(
-        "# The firmware's dead-zone compensation, a loop value: `train` and `tune-pid` build the loop\n# with it; `eval --config` simulates the robot and leaves the loop to the controllers.\ndead_zone_compensation = {}  # duty, motor_dead_zone below\n",
+        "# The firmware's dead-zone compensation, a loop value: `train`, `tune-pid` and `capture --sim`\n# build the loop with it; `eval --config` simulates the robot and leaves the loop to the\n# controllers.\ndead_zone_compensation = {}  # duty, motor_dead_zone below\n",
         toml_value(&toml::Value::Float(f64::from(model.params.motor_dead_zone)))
     ));
     if let Some(e) = fit
