@@ -430,10 +430,18 @@ pub fn resolve_text(
         opt.clear();
         opt.insert("kind".into(), toml::Value::String(kind));
     }
+    let base = table.clone();
+    let file_copy = file_table.clone();
     merge(&mut table, file_table);
-    // A wrong type from the file is reported below, from the merged document; one from a
-    // `--set` by its key.
-    let file_typed = type_error(&table).is_none();
+    // A value of the wrong type is named by its key: the file's here, a `--set`'s below.
+    if type_error(&table).is_some()
+        && let Some((key, reason)) = leaf_type_error(&base, &file_copy, "")
+    {
+        return Err(ConfigError::Parse {
+            origin: origin.clone(),
+            message: format!("invalid `{key}`: {reason}"),
+        });
+    }
     for s in sets {
         let (k, v) = s
             .split_once('=')
@@ -445,9 +453,7 @@ pub fn resolve_text(
         set_dotted(&mut one, k.trim(), v.trim())?;
         check_known(&table, &one, "", "--set")?;
         set_dotted(&mut table, k.trim(), v.trim())?;
-        if file_typed {
-            set_type_check(&table, k.trim())?;
-        }
+        set_type_check(&table, k.trim())?;
     }
     table.insert("env".into(), toml::Value::String(env.as_str().into()));
     // Round-trip through text so the parser's messages name the offending key.
@@ -578,6 +584,13 @@ pub fn robot_file(path: &Path) -> Result<RobotFile, ConfigError> {
             }
         }
     }
+    // Its keys and values are checked here, so an error names this file.
+    apply_sets_from(
+        &TrainConfig::defaults_for(EnvName::Twsbr),
+        &file.sets,
+        &ROBOT_KEYS,
+        &origin,
+    )?;
     Ok(file)
 }
 
@@ -590,6 +603,44 @@ fn type_error(table: &toml::Table) -> Option<String> {
             .map(|e| e.message().to_string()),
         Err(e) => Some(e.to_string()),
     }
+}
+
+/// The first leaf of `over` (under `prefix`) that, put alone into `base`, makes it fail to
+/// deserialise: its dotted key and why.
+fn leaf_type_error(
+    base: &toml::Table,
+    over: &toml::Table,
+    prefix: &str,
+) -> Option<(String, String)> {
+    for (k, v) in over {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        if let toml::Value::Table(inner) = v {
+            if let Some(found) = leaf_type_error(base, inner, &key) {
+                return Some(found);
+            }
+            continue;
+        }
+        let mut one = toml::Table::new();
+        let mut at = &mut one;
+        let parts: Vec<&str> = key.split('.').collect();
+        for p in &parts[..parts.len() - 1] {
+            at = at
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()?;
+        }
+        at.insert(parts[parts.len() - 1].to_string(), v.clone());
+        let mut trial = base.clone();
+        merge(&mut trial, one);
+        if let Some(reason) = type_error(&trial) {
+            return Some((key, reason));
+        }
+    }
+    None
 }
 
 /// Refuses `table` if the `--set` of `key` just applied to it gave a value of the wrong type,
@@ -612,6 +663,16 @@ pub fn apply_sets(
     sets: &[String],
     allowed: &[&str],
 ) -> Result<TrainConfig, ConfigError> {
+    apply_sets_from(cfg, sets, allowed, "--set")
+}
+
+/// [`apply_sets`] with the items' origin (`--set`, or the file they came from) for errors.
+fn apply_sets_from(
+    cfg: &TrainConfig,
+    sets: &[String],
+    allowed: &[&str],
+    origin: &str,
+) -> Result<TrainConfig, ConfigError> {
     let mut table: toml::Table = toml::Table::try_from(cfg).map_err(|e| ConfigError::Parse {
         origin: "configuration".into(),
         message: e.to_string(),
@@ -629,9 +690,15 @@ pub fn apply_sets(
         }
         let mut one = toml::Table::new();
         set_dotted(&mut one, k, v.trim())?;
-        check_known(&table, &one, "", "--set")?;
+        check_known(&table, &one, "", origin)?;
         set_dotted(&mut table, k, v.trim())?;
-        set_type_check(&table, k)?;
+        set_type_check(&table, k).map_err(|e| match origin {
+            "--set" => e,
+            _ => ConfigError::Parse {
+                origin: origin.into(),
+                message: e.to_string(),
+            },
+        })?;
     }
     let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
         origin: "--set".into(),

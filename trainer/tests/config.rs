@@ -74,7 +74,10 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
     .unwrap_err()
     .to_string();
     assert!(
-        e.contains("typo.toml") && e.contains("n_steps") && !e.contains("agent.gamma"),
+        e.contains("typo.toml")
+            && e.contains("`agent.n_steps`")
+            && !e.contains("agent.gamma")
+            && !e.contains("line"),
         "{e}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -101,7 +101,7 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
         "1",
     ]);
     assert!(
-        out.contains("compensates a dead zone of 0.3") && out.contains("which compensates 0.2"),
+        out.contains("compensating a dead zone of 0.3") && out.contains("which compensates 0.2"),
         "{out}"
     );
     // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
@@ -203,6 +203,37 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     // A directory the log cannot be written to is found before the robot moves.
     let e = fails(&["capture", "--sim", "--out", "/proc/epersist-no-log.csv"]);
     assert!(e.contains("/proc cannot be written"), "{e}");
+    // So are sysid's and tune-pid's, before the fit or the search (which would be lost).
+    let e = fails(&[
+        "sysid",
+        "no-such-log.csv",
+        "--out",
+        "/proc/epersist-no.toml",
+    ]);
+    assert!(e.contains("--out: /proc cannot be written"), "{e}");
+    let e = fails(&["tune-pid", "--out", "/proc/epersist-no.toml"]);
+    assert!(e.contains("--out: /proc cannot be written"), "{e}");
+    // What evaluates controllers is refused by a replay rather than ignored.
+    for flag in [
+        &["--json"][..],
+        &["--csv", "x.csv"],
+        &["--scenario", "push"],
+    ] {
+        let mut a = vec!["eval", "--replay", "log.csv"];
+        a.extend_from_slice(flag);
+        let e = fails(&a);
+        assert!(e.contains("--replay replays a log"), "{a:?}: {e}");
+    }
+    // tune-pid tunes the environment its configuration names, and refuses one without a robot.
+    let cartpole = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/cartpole.toml");
+    let e = fails(&[
+        "tune-pid",
+        "--config",
+        s(&cartpole),
+        "--out",
+        s(&d.join("tp.toml")),
+    ]);
+    assert!(e.contains("tune-pid needs a robot environment"), "{e}");
     assert!(!out.exists(), "a failed capture wrote {}", out.display());
     // A log that is not one, garbled, or cut off.
     let robot = d.join("r.toml");

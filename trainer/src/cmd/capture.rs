@@ -57,12 +57,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     }
     // A recording cannot be repeated for free: a directory it cannot be written to is found
     // before the robot moves.
-    let dir = match args.out.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => std::path::Path::new("."),
-    };
-    epersist_checkpoint::atomic::ensure_writable_dir(dir)
-        .with_context(|| format!("--out: {} cannot be written", dir.display()))?;
+    super::ensure_out_dir(&args.out)?;
     if !args.sim && (!args.sets.is_empty() || args.config.is_some()) {
         bail!("--set and --config describe the simulated robot: use them with --sim");
     }

@@ -252,7 +252,7 @@ fn loop_note(args: &EvalArgs, cfg: &TrainConfig) -> anyhow::Result<Option<String
         .filter(|&c| c != cfg.sim.dead_zone_compensation)
         .map(|c| {
             format!(
-                "note: the loop made for {}'s robot compensates a dead zone of {c}; these controllers run on their own, which compensates {} (listed first, a checkpoint trained on that file brings its loop)",
+                "note: {} names a loop compensating a dead zone of {c} (what sysid writes for its robot); the controllers evaluated run on their own loop, which compensates {}. A checkpoint trained on that file, listed first, brings its loop.",
                 path.display(),
                 cfg.sim.dead_zone_compensation
             )
@@ -274,6 +274,21 @@ pub struct ReplayReport {
 
 /// `eval --replay`: the log's pitch against the simulated robot's prediction of it.
 pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<ReplayReport> {
+    // What evaluates controllers means nothing to a replay: refused rather than ignored.
+    for (given, flag) in [
+        (!args.controllers.is_empty(), "--controller"),
+        (args.control.is_some(), "--control"),
+        (args.scenario.is_some(), "--scenario"),
+        (args.duration.is_some(), "--duration"),
+        (args.csv.is_some(), "--csv"),
+        (args.json, "--json"),
+    ] {
+        if given {
+            bail!(
+                "{flag} evaluates controllers; --replay replays a log on the simulated robot and takes --config, --set, --plot, --from and --to"
+            );
+        }
+    }
     let cfg = crate::config::apply_sets(
         &TrainConfig::defaults_for(EnvName::Twsbr),
         &robot_sets(args)?,
@@ -408,9 +423,6 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
     let sets = robot_sets(args)?;
-    if is_robot && let Some(note) = loop_note(args, &cfg)? {
-        println!("{note}");
-    }
     let (actual, contract) = if sets.is_empty() {
         (cfg.sim.clone(), None)
     } else {
@@ -421,6 +433,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };
+    if is_robot && let Some(note) = loop_note(args, &cfg)? {
+        println!("{note}");
+    }
     let robot = is_robot.then_some(&cfg.sim);
     let factories = specs
         .iter()

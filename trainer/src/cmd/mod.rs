@@ -20,6 +20,18 @@ pub fn exists_error(out: &std::path::Path, command: &str, what: &str) -> anyhow:
     )
 }
 
+/// Proves the directory `out` goes into writable (creating it if needed) before a command's
+/// work, so a bad `--out` is refused first rather than after the work is done.
+pub fn ensure_out_dir(out: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let dir = match out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    epersist_checkpoint::atomic::ensure_writable_dir(dir)
+        .with_context(|| format!("--out: {} cannot be written", dir.display()))
+}
+
 /// The error of writing such an output: [`exists_error`] if the file appeared while the command
 /// worked (checked before the work too, so this is a race), else the write's own error.
 pub fn no_clobber_error(

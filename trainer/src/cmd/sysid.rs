@@ -46,6 +46,7 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     if args.out.exists() {
         return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
+    super::ensure_out_dir(&args.out)?;
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
     // The measured file is read once: its keys are also what the written file marks as measured.
     let measured = match &args.measured {
@@ -76,6 +77,17 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
             .unwrap_or_default(),
         None => Vec::new(),
     };
+    if let Some((text, name)) = &measured
+        && text
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|t| t.get("sim")?.get("dead_zone_compensation").cloned())
+            .is_some()
+    {
+        println!(
+            "note: {name}'s dead_zone_compensation is not carried over: the file written compensates the dead zone it writes"
+        );
+    }
     let origin = args.log.display().to_string();
     let (log, predictor) = sysid::prepare(&args.log, &cfg.sim)?;
     let start = Model {

@@ -44,9 +44,9 @@ pub struct TuneArgs {
     /// Local-search candidates after the random ones.
     #[arg(long, default_value_t = 150, value_parser = clap::value_parser!(u32).range(0..=100_000))]
     pub local: u32,
-    /// Environment to tune on.
-    #[arg(long, value_enum, default_value_t = EnvName::Twsbr)]
-    pub env: EnvName,
+    /// Environment to tune on (default: the configuration's, else twsbr).
+    #[arg(long, value_enum)]
+    pub env: Option<EnvName>,
     /// Where to write the control file with the tuned gains (an existing file is not
     /// overwritten).
     #[arg(long, value_name = "FILE", default_value = "runs/tuned-pid.toml")]
@@ -182,11 +182,13 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     if args.out.exists() {
         return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
+    super::ensure_out_dir(&args.out)?;
     let mut control = match &args.control {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
-    let cfg = crate::config::resolve(args.config.as_deref(), &args.sets, Some(args.env), args.env)?;
+    let cfg = crate::config::resolve(args.config.as_deref(), &args.sets, args.env, EnvName::Twsbr)?;
+    let env = cfg.env;
     let seeds: Vec<u64> = (0..u64::from(args.episodes))
         .map(|i| TUNE_SEED_OFFSET + args.seed * 10_000 + i)
         .collect();
@@ -212,7 +214,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         let mut total = vec![(0.0, 0.0); xs.len()];
         for (scenario, sim) in &sims {
             let scored = with_env(
-                args.env,
+                env,
                 sim,
                 Scorer {
                     candidates: &candidates,
@@ -271,8 +273,8 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         sigma = sigma.clamp(0.02, 2.0);
     }
     control.pid = to_pid(&best, lean);
-    write_control(&args.out, &control)?;
     let p = control.pid;
+    // Printed before the file is written, so a write that fails does not lose them.
     println!(
         "tuned on {} episodes ({} candidates): kp={:.4} ki={:.4} kd={:.4} speed={:.4} position={:.5} max_lean_deg={}",
         args.episodes, evaluated, p.kp, p.ki, p.kd, p.speed, p.position, p.max_lean_deg
@@ -282,6 +284,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         best_score.0,
         100.0 * best_score.1
     );
+    write_control(&args.out, &control)?;
     println!(
         "control file: {} (use with `epersist eval --control {}`)",
         args.out.display(),
