@@ -246,6 +246,14 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         let path = dir.join("latest.safetensors");
         let ck = crate::checkpoint::load(&path).context("resuming")?;
         check_resume(&ck, cfg, &path)?;
+        if let (Some(was), Some(now)) = (ck.meta.loop_config.as_ref(), probe.loop_config())
+            && *was != now
+        {
+            bail!(
+                "{}: the run's firmware loop (its speed estimator, dead-zone compensation, timing or gains) differs from the one the configuration builds; a resumed run keeps its loop (start a new run to change it)",
+                path.display()
+            );
+        }
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;
         let mut state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())

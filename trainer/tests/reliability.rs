@@ -605,6 +605,28 @@ fn probe_a_resume_that_would_do_nothing_or_change_the_run_is_refused() {
 }
 
 #[test]
+fn probe_a_resume_that_would_change_the_firmware_loop_is_refused() {
+    // A checkpoint carries the loop it was trained in; half a run on one loop and half on
+    // another (e.g. `--set sim.dead_zone_compensation=…` on a resume) is neither.
+    let dir = tmp("probe-resume-loop");
+    let mut c = TrainConfig::defaults_for(EnvName::Twsbr);
+    c.steps = 2_000;
+    c.eval.interval_steps = 1_000;
+    c.eval.episodes = 1;
+    train(&c, &opts(&dir, false)).unwrap();
+    let before = snapshot(&dir);
+    let mut other = c.clone();
+    other.steps = 4_000;
+    other.sim.dead_zone_compensation = 0.1;
+    let e = format!("{:#}", train(&other, &opts(&dir, true)).unwrap_err());
+    assert!(e.contains("keeps its loop"), "{e}");
+    assert_eq!(snapshot(&dir), before);
+    let mut same = c.clone();
+    same.steps = 4_000;
+    train(&same, &opts(&dir, true)).unwrap();
+}
+
+#[test]
 fn probe_lqr_weights_of_the_wrong_length_or_without_a_pitch_weight_are_refused() {
     let dir = tmp("probe-lqr");
     std::fs::create_dir_all(&dir).unwrap();

@@ -234,6 +234,27 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
         s(&d.join("tp.toml")),
     ]);
     assert!(e.contains("tune-pid needs a robot environment"), "{e}");
+    // A push after the episode's end is refused, not scored as if it came.
+    let e = fails(&[
+        "eval",
+        "--controller",
+        "pid",
+        "--scenario",
+        "push",
+        "--duration",
+        "1",
+    ]);
+    assert!(e.contains("the push comes 2 s into the episode"), "{e}");
+    let e = fails(&[
+        "tune-pid",
+        "--scenario",
+        "push",
+        "--set",
+        "sim.episode_seconds=1",
+        "--out",
+        s(&d.join("tp.toml")),
+    ]);
+    assert!(e.contains("the push comes 2 s into the episode"), "{e}");
     assert!(!out.exists(), "a failed capture wrote {}", out.display());
     // A log that is not one, garbled, or cut off.
     let robot = d.join("r.toml");

@@ -411,6 +411,16 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
         cfg.sim.episode_seconds = Scenario::TRACK_SECONDS;
     }
+    if let Some(sc) = args.scenario
+        && sc.disturbance_time() > 0.0
+        && cfg.sim.episode_seconds <= sc.disturbance_time()
+    {
+        bail!(
+            "the push comes {} s into the episode, which lasts {} s: give a longer --duration",
+            sc.disturbance_time(),
+            cfg.sim.episode_seconds
+        );
+    }
     cfg.validate().context("--duration")?;
     if args.plot_episode >= args.episodes {
         bail!(

@@ -199,16 +199,21 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         args.scenarios.clone()
     };
     // Each scenario on its own episode length: the speed track needs its whole command.
-    let sims: Vec<(Scenario, epersist_env::robot::RobotEnvConfig)> = scenarios
-        .iter()
-        .map(|&sc| {
-            let mut sim = cfg.sim.clone();
-            if sc == Scenario::Track {
-                sim.episode_seconds = sim.episode_seconds.max(Scenario::TRACK_SECONDS);
-            }
-            (sc, sim)
-        })
-        .collect();
+    let mut sims: Vec<(Scenario, epersist_env::robot::RobotEnvConfig)> = Vec::new();
+    for &sc in &scenarios {
+        let mut sim = cfg.sim.clone();
+        if sc == Scenario::Track {
+            sim.episode_seconds = sim.episode_seconds.max(Scenario::TRACK_SECONDS);
+        }
+        if sc.disturbance_time() > 0.0 && sim.episode_seconds <= sc.disturbance_time() {
+            anyhow::bail!(
+                "the push comes {} s into the episode, which lasts {} s (sim.episode_seconds): nothing to tune on",
+                sc.disturbance_time(),
+                sim.episode_seconds
+            );
+        }
+        sims.push((sc, sim));
+    }
     let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<(f64, f64)>> {
         let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
         let mut total = vec![(0.0, 0.0); xs.len()];
