@@ -300,31 +300,25 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     assert!(e.contains("is used as a robot file"), "{e}");
     // The loop's compensation in a robot file is passed over by eval, but not unchecked.
     let bad = d.join("bad-compensation.toml");
-    std::fs::write(&bad, "[sim]\ndead_zone_compensation = 1.5\n").unwrap();
-    let e = fails(&[
-        "eval",
-        "--controller",
-        "pid",
-        "--episodes",
-        "1",
-        "--config",
-        s(&bad),
-    ]);
-    assert!(e.contains("sim.dead_zone_compensation"), "{e}");
-    std::fs::write(&bad, "[sim]\ndead_zone_compensation = \"0.3\"\n").unwrap();
-    let e = fails(&[
-        "eval",
-        "--controller",
-        "pid",
-        "--episodes",
-        "1",
-        "--config",
-        s(&bad),
-    ]);
-    assert!(
-        e.contains("`sim.dead_zone_compensation`") && e.contains("expected f32"),
-        "{e}"
-    );
+    for (value, expected) in [
+        ("1.5", "sim.dead_zone_compensation"),
+        ("\"0.3\"", "expected f32"),
+    ] {
+        std::fs::write(&bad, format!("[sim]\ndead_zone_compensation = {value}\n")).unwrap();
+        let e = fails(&[
+            "eval",
+            "--controller",
+            "pid",
+            "--episodes",
+            "1",
+            "--config",
+            s(&bad),
+        ]);
+        assert!(
+            e.contains("sim.dead_zone_compensation") && e.contains(expected),
+            "{value}: {e}"
+        );
+    }
 }
 
 #[test]
