@@ -122,6 +122,31 @@ pub struct ControlConfig {
     pub pid: PidConfig,
     /// The LQR design.
     pub lqr: LqrConfig,
+    /// The firmware loop `tune-pid` tuned the gains on (none: the shipped gains, made for the
+    /// defaults' loop).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tuned_on: Option<TunedLoop>,
+}
+
+/// What of the firmware loop a PID's gains depend on beyond the robot: the dead-zone
+/// compensation and the speed estimator's motor model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TunedLoop {
+    /// The firmware's dead-zone compensation, duty.
+    pub dead_zone_compensation: f32,
+    /// The speed estimator's motor model.
+    pub estimator: epersist_firmware::SpeedEstimatorConfig,
+}
+
+impl TunedLoop {
+    /// The loop the robot configuration `sim` builds.
+    pub fn of(sim: &RobotEnvConfig) -> Self {
+        Self {
+            dead_zone_compensation: sim.dead_zone_compensation,
+            estimator: speed_estimator_config(&sim.robot),
+        }
+    }
 }
 
 impl ControlConfig {
@@ -181,6 +206,12 @@ impl ControlConfig {
         }
         if !(self.lqr.r.is_finite() && self.lqr.r > 0.0) {
             bail!("invalid `lqr.r`: must be a positive number");
+        }
+        if let Some(t) = &self.tuned_on {
+            epersist_firmware::Actuation::new(t.dead_zone_compensation, Default::default())
+                .map_err(|e| anyhow::anyhow!("invalid `tuned_on.dead_zone_compensation`: {e}"))?;
+            epersist_firmware::SpeedEstimator::new(t.estimator, 0.005)
+                .map_err(|e| anyhow::anyhow!("invalid `tuned_on.estimator`: {e}"))?;
         }
         Ok(())
     }

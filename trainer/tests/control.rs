@@ -192,6 +192,13 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     let (cost_a, a) = run("a.toml", &[]);
     let (cost_b, b) = run("b.toml", &[]);
     assert_eq!((cost_a, &a), (cost_b, &b));
+    // The file records the loop the gains were tuned on.
+    assert_eq!(
+        a.tuned_on,
+        Some(epersist_trainer::control::TunedLoop::of(
+            &RobotEnvConfig::default()
+        ))
+    );
     // The default scenario is the tilt the shipped gains were tuned on; a speed track added is
     // scored too (its own 20 s episodes), and changes the search.
     assert_eq!(run("c.toml", &[Scenario::Tilt10]), (cost_a, a));

@@ -104,6 +104,34 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
         out.contains("compensating a dead zone of 0.3") && out.contains("which compensates 0.2"),
         "{out}"
     );
+    // Gains tuned on the fit record its loop, and eval says when they run on another.
+    let pid = d.join("pid.toml");
+    ok(&[
+        "tune-pid",
+        "--config",
+        s(&robot),
+        "--episodes",
+        "1",
+        "--random",
+        "1",
+        "--local",
+        "0",
+        "--out",
+        s(&pid),
+    ]);
+    let out = ok(&[
+        "eval",
+        "--controller",
+        "pid",
+        "--control",
+        s(&pid),
+        "--episodes",
+        "1",
+    ]);
+    assert!(
+        out.contains("PID gains were tuned on a loop compensating a dead zone of 0.3"),
+        "{out}"
+    );
     // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
     // log is predicted better than on the defaults.
     let before = rms(&ok(&[

@@ -446,6 +446,21 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     if is_robot && let Some(note) = loop_note(args, &cfg)? {
         println!("{note}");
     }
+    if is_robot
+        && let (Some(path), Some(tuned)) = (&args.control, control.tuned_on)
+        && tuned != crate::control::TunedLoop::of(&cfg.sim)
+        && specs.iter().any(|s| matches!(s, ControllerSpec::Pid))
+    {
+        let here = crate::control::TunedLoop::of(&cfg.sim);
+        println!(
+            "note: {}'s PID gains were tuned on a loop compensating a dead zone of {} with an estimator of {} rad/s full speed; they run here on one compensating {} with {} rad/s (listed first, a checkpoint trained on the same robot brings its loop)",
+            path.display(),
+            tuned.dead_zone_compensation,
+            tuned.estimator.full_speed,
+            here.dead_zone_compensation,
+            here.estimator.full_speed
+        );
+    }
     let robot = is_robot.then_some(&cfg.sim);
     let factories = specs
         .iter()

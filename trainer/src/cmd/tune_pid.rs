@@ -278,6 +278,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         sigma = sigma.clamp(0.02, 2.0);
     }
     control.pid = to_pid(&best, lean);
+    control.tuned_on = Some(crate::control::TunedLoop::of(&cfg.sim));
     let p = control.pid;
     // Printed before the file is written, so a write that fails does not lose them.
     println!(
