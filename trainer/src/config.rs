@@ -430,16 +430,24 @@ pub fn resolve_text(
         opt.clear();
         opt.insert("kind".into(), toml::Value::String(kind));
     }
+    // The defaults with the kind asked for: only that kind can make them fail to load.
+    if let Some(reason) = type_error(&table) {
+        return Err(ConfigError::Invalid {
+            key: "agent.optimizer.kind".into(),
+            reason,
+        });
+    }
     let base = table.clone();
     let file_copy = file_table.clone();
     merge(&mut table, file_table);
     // A value of the wrong type is named by its key: the file's here, a `--set`'s below.
-    if type_error(&table).is_some()
-        && let Some((key, reason)) = leaf_type_error(&base, &file_copy, "")
-    {
+    if let Some(reason) = type_error(&table) {
         return Err(ConfigError::Parse {
             origin: origin.clone(),
-            message: format!("invalid `{key}`: {reason}"),
+            message: match leaf_type_error(&base, &file_copy, "") {
+                Some((key, why)) => format!("invalid `{key}`: {why}"),
+                None => reason,
+            },
         });
     }
     for s in sets {
@@ -573,19 +581,28 @@ pub fn robot_file(path: &Path) -> Result<RobotFile, ConfigError> {
                 ("latency_ticks", value) => file.sets.push(format!("sim.latency_ticks={value}")),
                 ("dead_zone_compensation", value) => {
                     let key = "sim.dead_zone_compensation";
-                    let checked = apply_sets(
+                    let checked = apply_sets_from(
                         &TrainConfig::defaults_for(EnvName::Twsbr),
                         &[format!("{key}={value}")],
                         &[key],
-                    )?;
+                        &origin,
+                    )
+                    .map_err(|e| match e {
+                        ConfigError::Parse { .. } => e,
+                        other => ConfigError::Parse {
+                            origin: origin.clone(),
+                            message: other.to_string(),
+                        },
+                    })?;
                     file.dead_zone_compensation = Some(checked.sim.dead_zone_compensation);
                 }
                 _ => return Err(not_robot(format!("sim.{k}"))),
             }
         }
     }
-    // Its keys and values are checked here, so an error names this file.
-    apply_sets_from(
+    // Its keys and types are checked here, so an error names this file; how its values go
+    // together is checked on the robot they are put onto.
+    checked_sets(
         &TrainConfig::defaults_for(EnvName::Twsbr),
         &file.sets,
         &ROBOT_KEYS,
@@ -618,7 +635,9 @@ fn leaf_type_error(
         } else {
             format!("{prefix}.{k}")
         };
-        if let toml::Value::Table(inner) = v {
+        if let toml::Value::Table(inner) = v
+            && !inner.is_empty()
+        {
             if let Some(found) = leaf_type_error(base, inner, &key) {
                 return Some(found);
             }
@@ -673,6 +692,27 @@ fn apply_sets_from(
     allowed: &[&str],
     origin: &str,
 ) -> Result<TrainConfig, ConfigError> {
+    let table = checked_sets(cfg, sets, allowed, origin)?;
+    let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
+        origin: "--set".into(),
+        message: e.to_string(),
+    })?;
+    let out: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        origin: "--set".into(),
+        message: e.to_string(),
+    })?;
+    out.validate()?;
+    Ok(out)
+}
+
+/// `cfg` as a table with `sets` applied, each item's key and type checked (errors naming
+/// `origin`), the whole not yet validated: what holds for any configuration they go onto.
+fn checked_sets(
+    cfg: &TrainConfig,
+    sets: &[String],
+    allowed: &[&str],
+    origin: &str,
+) -> Result<toml::Table, ConfigError> {
     let mut table: toml::Table = toml::Table::try_from(cfg).map_err(|e| ConfigError::Parse {
         origin: "configuration".into(),
         message: e.to_string(),
@@ -700,14 +740,5 @@ fn apply_sets_from(
             },
         })?;
     }
-    let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
-        origin: "--set".into(),
-        message: e.to_string(),
-    })?;
-    let out: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-        origin: "--set".into(),
-        message: e.to_string(),
-    })?;
-    out.validate()?;
-    Ok(out)
+    Ok(table)
 }

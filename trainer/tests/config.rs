@@ -80,6 +80,33 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
             && !e.contains("line"),
         "{e}"
     );
+    // A bad optimizer kind is named, not the first key beside it.
+    let e = resolve(
+        Some(&file),
+        &["agent.optimizer.kind=sgd".to_string()],
+        Some(EnvName::Twsbr),
+        EnvName::Twsbr,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("`agent.optimizer.kind`") && e.contains("sgd"),
+        "{e}"
+    );
+    // A table where a number belongs is named by its key and file, not blamed on a --set.
+    std::fs::write(&file, "[sim]\nepisode_seconds = {}\n").unwrap();
+    let e = resolve(
+        Some(&file),
+        &["agent.gamma=0.9".to_string()],
+        Some(EnvName::Twsbr),
+        EnvName::Twsbr,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("typo.toml") && e.contains("`sim.episode_seconds`") && !e.contains("gamma"),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
     let e = err(&["agent.gamma=1.5"]);
     assert!(e.contains("agent.gamma"), "{e}");

@@ -64,6 +64,9 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     capture.extend(sets);
     let out = ok(&capture);
     assert!(out.contains("0 lost (tick gaps), 0 garbled lines"), "{out}");
+    // A directory the fit cannot be written to is found before the fit.
+    let e = fails(&["sysid", s(&log), "--out", "/proc/epersist-no.toml"]);
+    assert!(e.contains("--out: /proc cannot be written"), "{e}");
     let out = ok(&["sysid", s(&log), "--out", s(&robot)]);
     assert!(out.contains("latency: 1 ticks"), "{out}");
     assert!(
@@ -231,14 +234,7 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     // A directory the log cannot be written to is found before the robot moves.
     let e = fails(&["capture", "--sim", "--out", "/proc/epersist-no-log.csv"]);
     assert!(e.contains("/proc cannot be written"), "{e}");
-    // So are sysid's and tune-pid's, before the fit or the search (which would be lost).
-    let e = fails(&[
-        "sysid",
-        "no-such-log.csv",
-        "--out",
-        "/proc/epersist-no.toml",
-    ]);
-    assert!(e.contains("--out: /proc cannot be written"), "{e}");
+    // So is tune-pid's, before the search (which would be lost).
     let e = fails(&["tune-pid", "--out", "/proc/epersist-no.toml"]);
     assert!(e.contains("--out: /proc cannot be written"), "{e}");
     // What evaluates controllers is refused by a replay rather than ignored.

@@ -46,7 +46,6 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     if args.out.exists() {
         return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
-    super::ensure_out_dir(&args.out)?;
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
     // The measured file is read once: its keys are also what the written file marks as measured.
     let measured = match &args.measured {
@@ -90,6 +89,7 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     }
     let origin = args.log.display().to_string();
     let (log, predictor) = sysid::prepare(&args.log, &cfg.sim)?;
+    super::ensure_out_dir(&args.out)?;
     let start = Model {
         params: cfg.sim.robot.clone(),
         latency: cfg.sim.latency_ticks,

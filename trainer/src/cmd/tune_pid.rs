@@ -182,13 +182,15 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     if args.out.exists() {
         return Err(super::exists_error(&args.out, COMMAND, WHAT));
     }
-    super::ensure_out_dir(&args.out)?;
     let mut control = match &args.control {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
     let cfg = crate::config::resolve(args.config.as_deref(), &args.sets, args.env, EnvName::Twsbr)?;
     let env = cfg.env;
+    if !matches!(env, EnvName::Twsbr | EnvName::Wheeled) {
+        anyhow::bail!("tune-pid needs a robot environment (twsbr, wheeled)");
+    }
     let seeds: Vec<u64> = (0..u64::from(args.episodes))
         .map(|i| TUNE_SEED_OFFSET + args.seed * 10_000 + i)
         .collect();
@@ -214,6 +216,9 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         }
         sims.push((sc, sim));
     }
+    // The search's result must not be lost to an unwritable --out: checked before it, once
+    // everything else has been.
+    super::ensure_out_dir(&args.out)?;
     let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<(f64, f64)>> {
         let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
         let mut total = vec![(0.0, 0.0); xs.len()];
