@@ -258,6 +258,23 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
         s(&d.join("tp.toml")),
     ]);
     assert!(e.contains("tune-pid needs a robot environment"), "{e}");
+    // Gains that keep the robot up nowhere are not saved as a control file.
+    let tp = d.join("weak.toml");
+    let e = fails(&[
+        "tune-pid",
+        "--set",
+        "sim.robot.motor_stall_torque=0.004",
+        "--episodes",
+        "2",
+        "--random",
+        "1",
+        "--local",
+        "0",
+        "--out",
+        s(&tp),
+    ]);
+    assert!(e.contains("no candidate kept the robot up"), "{e}");
+    assert!(!tp.exists());
     // A push after the episode's end is refused, not scored as if it came.
     let e = fails(&[
         "eval",

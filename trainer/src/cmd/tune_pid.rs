@@ -295,6 +295,11 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         best_score.0,
         100.0 * best_score.1
     );
+    if best_score.1 == 0.0 {
+        anyhow::bail!(
+            "no candidate kept the robot up in any tuning episode, so no control file was written: widen the search (--random, --local), or check that the cascade can balance this robot (--config, --set)"
+        );
+    }
     write_control(&args.out, &control)?;
     println!(
         "control file: {} (use with `epersist eval --control {}`)",
