@@ -287,10 +287,19 @@ fn set_dotted(table: &mut toml::Table, key: &str, raw: &str) -> Result<(), Confi
             .unwrap_or_else(|| toml::Value::String(raw.into())),
         Err(_) => toml::Value::String(raw.into()),
     };
-    let parts: Vec<&str> = key.split('.').collect();
-    if parts.iter().any(|p| p.is_empty()) {
+    if key.split('.').any(str::is_empty) {
         return Err(ConfigError::SetSyntax(format!("{key}={raw}")));
     }
+    insert_dotted(table, key, value)
+}
+
+/// Puts `value` at the dotted `key` of `table`, creating the sections on the way.
+fn insert_dotted(
+    table: &mut toml::Table,
+    key: &str,
+    value: toml::Value,
+) -> Result<(), ConfigError> {
+    let parts: Vec<&str> = key.split('.').collect();
     let mut t = table;
     for p in &parts[..parts.len() - 1] {
         let entry = t
@@ -457,11 +466,7 @@ pub fn resolve_text(
         if k.trim() == "env" {
             continue;
         }
-        let mut one = toml::Table::new();
-        set_dotted(&mut one, k.trim(), v.trim())?;
-        check_known(&table, &one, "", "--set")?;
-        set_dotted(&mut table, k.trim(), v.trim())?;
-        set_type_check(&table, k.trim())?;
+        apply_set(&mut table, k.trim(), v.trim(), "--set")?;
     }
     table.insert("env".into(), toml::Value::String(env.as_str().into()));
     // Round-trip through text so the parser's messages name the offending key.
@@ -644,15 +649,7 @@ fn leaf_type_error(
             continue;
         }
         let mut one = toml::Table::new();
-        let mut at = &mut one;
-        let parts: Vec<&str> = key.split('.').collect();
-        for p in &parts[..parts.len() - 1] {
-            at = at
-                .entry(p.to_string())
-                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
-                .as_table_mut()?;
-        }
-        at.insert(parts[parts.len() - 1].to_string(), v.clone());
+        insert_dotted(&mut one, &key, v.clone()).ok()?;
         let mut trial = base.clone();
         merge(&mut trial, one);
         if let Some(reason) = type_error(&trial) {
@@ -728,17 +725,28 @@ fn checked_sets(
                 reason: format!("only keys under {} can be set here", allowed.join(", ")),
             });
         }
-        let mut one = toml::Table::new();
-        set_dotted(&mut one, k, v.trim())?;
-        check_known(&table, &one, "", origin)?;
-        set_dotted(&mut table, k, v.trim())?;
-        set_type_check(&table, k).map_err(|e| match origin {
-            "--set" => e,
-            _ => ConfigError::Parse {
-                origin: origin.into(),
-                message: e.to_string(),
-            },
-        })?;
+        apply_set(&mut table, k, v.trim(), origin)?;
     }
     Ok(table)
+}
+
+/// Puts `key = raw` (from `origin`: `--set`, or a file) into `table`: a key the configuration
+/// does not have, or a value of the wrong type, is refused naming the key.
+fn apply_set(
+    table: &mut toml::Table,
+    key: &str,
+    raw: &str,
+    origin: &str,
+) -> Result<(), ConfigError> {
+    let mut one = toml::Table::new();
+    set_dotted(&mut one, key, raw)?;
+    check_known(table, &one, "", origin)?;
+    set_dotted(table, key, raw)?;
+    set_type_check(table, key).map_err(|e| match origin {
+        "--set" => e,
+        _ => ConfigError::Parse {
+            origin: origin.into(),
+            message: e.to_string(),
+        },
+    })
 }

@@ -55,8 +55,9 @@ pub struct PidConfig {
 impl Default for PidConfig {
     /// The gains `epersist tune-pid --seed 0` found on the simulator of issue 6 (24 randomised
     /// ±10° episodes, 211 candidates, started from kp 6, ki 2, kd 0.25, speed 0.15, position
-    /// 0.05; README, "Classical control"). The position gain went to almost nothing: the position estimate
-    /// integrates the speed estimate's model error, so holding it costs more than it saves.
+    /// 0.05; README, "Classical control"). The position gain went to almost nothing: the
+    /// position estimate integrates the speed estimate's model error, so holding it costs more
+    /// than it saves.
     fn default() -> Self {
         let g = epersist_firmware::defaults::SHIPPED_GAINS;
         Self {
@@ -210,8 +211,11 @@ impl ControlConfig {
         if let Some(t) = &self.tuned_on {
             epersist_firmware::Actuation::new(t.dead_zone_compensation, Default::default())
                 .map_err(|e| anyhow::anyhow!("invalid `tuned_on.dead_zone_compensation`: {e}"))?;
-            epersist_firmware::SpeedEstimator::new(t.estimator, 0.005)
-                .map_err(|e| anyhow::anyhow!("invalid `tuned_on.estimator`: {e}"))?;
+            epersist_firmware::SpeedEstimator::new(
+                t.estimator,
+                RobotEnvConfig::default().control_dt,
+            )
+            .map_err(|e| anyhow::anyhow!("invalid `tuned_on.estimator`: {e}"))?;
         }
         Ok(())
     }

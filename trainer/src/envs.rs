@@ -34,6 +34,13 @@ impl Scenario {
         }
     }
 
+    /// Why an episode of `seconds` cannot show this scenario, if it ends before the disturbance.
+    pub fn ends_too_soon(self, seconds: f32) -> Option<String> {
+        let at = self.disturbance_time();
+        (at > 0.0 && seconds <= at)
+            .then(|| format!("the push comes {at} s into the episode, which lasts {seconds} s"))
+    }
+
     /// The push impulse, N·s, for the push scenarios.
     pub fn push_impulse(self) -> Option<f32> {
         match self {

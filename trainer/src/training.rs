@@ -245,15 +245,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     let (mut agent, mut state) = if opts.resume {
         let path = dir.join("latest.safetensors");
         let ck = crate::checkpoint::load(&path).context("resuming")?;
-        check_resume(&ck, cfg, &path)?;
-        if let (Some(was), Some(now)) = (ck.meta.loop_config.as_ref(), probe.loop_config())
-            && *was != now
-        {
-            bail!(
-                "{}: the run's firmware loop (its speed estimator, dead-zone compensation, timing or gains) differs from the one the configuration builds; a resumed run keeps its loop (start a new run to change it)",
-                path.display()
-            );
-        }
+        check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;
         let mut state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
@@ -492,9 +484,14 @@ pub fn print_summary(s: &Summary) {
 }
 
 /// Refuses a resume that cannot continue the run in `ck` as configured: a budget below the steps
-/// already done, or another network (a resumed run keeps its network, so the configuration must
-/// say the same).
-fn check_resume(ck: &Checkpoint, cfg: &TrainConfig, path: &Path) -> anyhow::Result<()> {
+/// already done, or another environment, network or firmware loop (`loop_now`, the one the
+/// configuration builds; a resumed run keeps them, so the configuration must say the same).
+fn check_resume(
+    ck: &Checkpoint,
+    cfg: &TrainConfig,
+    loop_now: Option<&epersist_firmware::LoopConfig>,
+    path: &Path,
+) -> anyhow::Result<()> {
     if cfg.steps <= ck.meta.steps {
         bail!(
             "{}: the run has done {} steps, at or past the budget asked for (steps = {}); give a larger --steps to continue it",
@@ -532,6 +529,14 @@ fn check_resume(ck: &Checkpoint, cfg: &TrainConfig, path: &Path) -> anyhow::Resu
             cfg.agent.hidden,
             cfg.agent.critic_widths(),
             cfg.agent.activation
+        );
+    }
+    if let (Some(was), Some(now)) = (ck.meta.loop_config.as_ref(), loop_now)
+        && was != now
+    {
+        bail!(
+            "{}: the run's firmware loop (its speed estimator, dead-zone compensation, timing or gains) differs from the one the configuration builds; a resumed run keeps its loop (start a new run to change it)",
+            path.display()
         );
     }
     Ok(())

@@ -34,8 +34,13 @@ fn set_overrides_reach_the_config() {
 }
 
 fn err(sets: &[&str]) -> String {
+    err_in(None, sets)
+}
+
+/// The error of resolving `file` (if any) with `sets` on the robot.
+fn err_in(file: Option<&std::path::Path>, sets: &[&str]) -> String {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    resolve(None, &sets, Some(EnvName::Twsbr), EnvName::Twsbr)
+    resolve(file, &sets, Some(EnvName::Twsbr), EnvName::Twsbr)
         .unwrap_err()
         .to_string()
 }
@@ -65,14 +70,7 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("typo.toml");
     std::fs::write(&file, "[agent]\nn_steps = \"five\"\n").unwrap();
-    let e = resolve(
-        Some(&file),
-        &["agent.gamma=0.9".to_string()],
-        Some(EnvName::Twsbr),
-        EnvName::Twsbr,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = err_in(Some(&file), &["agent.gamma=0.9"]);
     assert!(
         e.contains("typo.toml")
             && e.contains("`agent.n_steps`")
@@ -81,28 +79,14 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
         "{e}"
     );
     // A bad optimizer kind is named, not the first key beside it.
-    let e = resolve(
-        Some(&file),
-        &["agent.optimizer.kind=sgd".to_string()],
-        Some(EnvName::Twsbr),
-        EnvName::Twsbr,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = err_in(Some(&file), &["agent.optimizer.kind=sgd"]);
     assert!(
         e.contains("`agent.optimizer.kind`") && e.contains("sgd"),
         "{e}"
     );
     // A table where a number belongs is named by its key and file, not blamed on a --set.
     std::fs::write(&file, "[sim]\nepisode_seconds = {}\n").unwrap();
-    let e = resolve(
-        Some(&file),
-        &["agent.gamma=0.9".to_string()],
-        Some(EnvName::Twsbr),
-        EnvName::Twsbr,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = err_in(Some(&file), &["agent.gamma=0.9"]);
     assert!(
         e.contains("typo.toml") && e.contains("`sim.episode_seconds`") && !e.contains("gamma"),
         "{e}"

@@ -30,6 +30,19 @@ fn ok(args: &[&str]) -> String {
     out
 }
 
+/// `eval`'s error for one episode of the PID on the robot file `robot`.
+fn eval_config_fails(robot: &Path) -> String {
+    fails(&[
+        "eval",
+        "--controller",
+        "pid",
+        "--episodes",
+        "1",
+        "--config",
+        s(robot),
+    ])
+}
+
 fn fails(args: &[&str]) -> String {
     let o = epersist(args);
     assert!(!o.status.success(), "{args:?} succeeded");
@@ -329,15 +342,7 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     assert!(!robot.exists());
     // A training configuration is not a robot file.
     let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/twsbr.toml");
-    let e = fails(&[
-        "eval",
-        "--controller",
-        "pid",
-        "--episodes",
-        "1",
-        "--config",
-        s(&cfg),
-    ]);
+    let e = eval_config_fails(&cfg);
     assert!(e.contains("is used as a robot file"), "{e}");
     // The loop's compensation in a robot file is passed over by eval, but not unchecked.
     let bad = d.join("bad-compensation.toml");
@@ -346,15 +351,7 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
         ("\"0.3\"", "expected f32"),
     ] {
         std::fs::write(&bad, format!("[sim]\ndead_zone_compensation = {value}\n")).unwrap();
-        let e = fails(&[
-            "eval",
-            "--controller",
-            "pid",
-            "--episodes",
-            "1",
-            "--config",
-            s(&bad),
-        ]);
+        let e = eval_config_fails(&bad);
         assert!(
             e.contains("sim.dead_zone_compensation") && e.contains(expected),
             "{value}: {e}"

@@ -152,8 +152,7 @@ impl Drop for SimPort {
     }
 }
 
-/// The simulated board of `cfg` with IMU unit `seed`.
-/// The simulated robot of `cfg` on the simulator's reference physics.
+/// The simulated robot of `cfg` (IMU unit `seed`) on the simulator's reference physics.
 ///
 /// The robot behind the pty stands in for a real one, so it runs the reference physics whatever
 /// `cfg.physics` says, not the 5 ms step training uses: a fit of logs from the 5 ms physics

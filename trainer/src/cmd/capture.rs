@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 
 use crate::capture::sim_port::{self, SimPort};
 use crate::capture::{CapturePlan, Captured, capture};
@@ -86,9 +86,6 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
         arm_timeout_s: 30.0,
         link_timeout_ticks: contract.safety.command_timeout_ticks,
     };
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
     let sim = if args.sim {
         Some(SimPort::spawn(&cfg.sim, args.sim_seed, args.sim_speed)?)
     } else {

@@ -229,26 +229,26 @@ fn environment(
     }
 }
 
-/// The simulated robot's changes: the `--config` robot file's values, then the `--set`s.
-fn robot_sets(args: &EvalArgs) -> anyhow::Result<Vec<String>> {
-    let mut sets = match &args.config {
-        Some(p) => crate::config::robot_file(p)?.sets,
-        None => Vec::new(),
+/// The simulated robot's changes (the `--config` robot file's values, then the `--set`s), with
+/// the loop compensation the file names; the file is read once.
+fn robot_changes(args: &EvalArgs) -> anyhow::Result<crate::config::RobotFile> {
+    let mut changes = match &args.config {
+        Some(p) => crate::config::robot_file(p)?,
+        None => crate::config::RobotFile {
+            sets: Vec::new(),
+            dead_zone_compensation: None,
+        },
     };
-    sets.extend(args.sets.iter().cloned());
-    Ok(sets)
+    changes.sets.extend(args.sets.iter().cloned());
+    Ok(changes)
 }
 
 /// A note when `--config`'s robot file names a loop (the dead-zone compensation `sysid` writes
-/// for it) other than the one the controllers run on: a PID tuned on that loop and evaluated
-/// without a checkpoint made on it runs on another.
-fn loop_note(args: &EvalArgs, cfg: &TrainConfig) -> anyhow::Result<Option<String>> {
-    let Some(path) = &args.config else {
-        return Ok(None);
-    };
-    let file = crate::config::robot_file(path)?;
-    Ok(file
-        .dead_zone_compensation
+/// for it) other than the one the controllers run on, `cfg`'s: a PID tuned on that loop and
+/// evaluated without a checkpoint made on it runs on another.
+fn loop_note(args: &EvalArgs, named: Option<f32>, cfg: &TrainConfig) -> Option<String> {
+    let path = args.config.as_ref()?;
+    named
         .filter(|&c| c != cfg.sim.dead_zone_compensation)
         .map(|c| {
             format!(
@@ -256,7 +256,7 @@ fn loop_note(args: &EvalArgs, cfg: &TrainConfig) -> anyhow::Result<Option<String
                 path.display(),
                 cfg.sim.dead_zone_compensation
             )
-        }))
+        })
 }
 
 /// What `eval --replay` found.
@@ -291,7 +291,7 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
     }
     let cfg = crate::config::apply_sets(
         &TrainConfig::defaults_for(EnvName::Twsbr),
-        &robot_sets(args)?,
+        &robot_changes(args)?.sets,
         &crate::config::ROBOT_KEYS,
     )?;
     let origin = log_path.display().to_string();
@@ -411,15 +411,11 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
         cfg.sim.episode_seconds = Scenario::TRACK_SECONDS;
     }
-    if let Some(sc) = args.scenario
-        && sc.disturbance_time() > 0.0
-        && cfg.sim.episode_seconds <= sc.disturbance_time()
+    if let Some(why) = args
+        .scenario
+        .and_then(|sc| sc.ends_too_soon(cfg.sim.episode_seconds))
     {
-        bail!(
-            "the push comes {} s into the episode, which lasts {} s: give a longer --duration",
-            sc.disturbance_time(),
-            cfg.sim.episode_seconds
-        );
+        bail!("{why}: give a longer --duration");
     }
     cfg.validate().context("--duration")?;
     if args.plot_episode >= args.episodes {
@@ -432,26 +428,27 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let is_robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled);
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
-    let sets = robot_sets(args)?;
+    let changes = robot_changes(args)?;
+    let sets = &changes.sets;
     let (actual, contract) = if sets.is_empty() {
         (cfg.sim.clone(), None)
     } else {
         if !is_robot {
             bail!("--set changes the simulated robot: it needs a robot environment");
         }
-        let changed = crate::config::apply_sets(&cfg, &sets, &crate::config::ROBOT_KEYS)?;
+        let changed = crate::config::apply_sets(&cfg, sets, &crate::config::ROBOT_KEYS)?;
         let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };
-    if is_robot && let Some(note) = loop_note(args, &cfg)? {
+    if is_robot && let Some(note) = loop_note(args, changes.dead_zone_compensation, &cfg) {
         println!("{note}");
     }
+    let here = crate::control::TunedLoop::of(&cfg.sim);
     if is_robot
         && let (Some(path), Some(tuned)) = (&args.control, control.tuned_on)
-        && tuned != crate::control::TunedLoop::of(&cfg.sim)
+        && tuned != here
         && specs.iter().any(|s| matches!(s, ControllerSpec::Pid))
     {
-        let here = crate::control::TunedLoop::of(&cfg.sim);
         println!(
             "note: {}'s PID gains were tuned on a loop compensating a dead zone of {} with an estimator of {} rad/s full speed; they run here on one compensating {} with {} rad/s (listed first, a checkpoint trained on the same robot brings its loop)",
             path.display(),

@@ -64,24 +64,21 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         Some(EnvName::Twsbr),
         EnvName::Twsbr,
     )?;
-    let measured_keys: Vec<String> = match &measured {
-        Some((text, _)) => text
-            .parse::<toml::Table>()
-            .ok()
+    // It resolved, so it parses.
+    let measured_sim = measured
+        .as_ref()
+        .and_then(|(text, _)| text.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("sim").cloned());
+    let measured_keys: Vec<String> = measured_sim
+        .as_ref()
+        .and_then(|s| s.get("robot"))
+        .and_then(|r| r.as_table())
+        .map(|r| r.keys().cloned().collect())
+        .unwrap_or_default();
+    if let Some((_, name)) = &measured
+        && measured_sim
             .as_ref()
-            .and_then(|t| t.get("sim"))
-            .and_then(|s| s.get("robot"))
-            .and_then(|r| r.as_table())
-            .map(|r| r.keys().cloned().collect())
-            .unwrap_or_default(),
-        None => Vec::new(),
-    };
-    if let Some((text, name)) = &measured
-        && text
-            .parse::<toml::Table>()
-            .ok()
-            .and_then(|t| t.get("sim")?.get("dead_zone_compensation").cloned())
-            .is_some()
+            .is_some_and(|s| s.get("dead_zone_compensation").is_some())
     {
         println!(
             "note: {name}'s dead_zone_compensation is not carried over: the file written compensates the dead zone it writes"
@@ -142,9 +139,7 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
             "the robot file written does not read back as the fitted robot (a bug: please report it)"
         );
     }
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
+    // `ensure_out_dir` made its directory before the fit.
     epersist_checkpoint::atomic::write_new_atomic(&args.out, text.as_bytes())
         .map_err(|e| super::no_clobber_error(&args.out, e, COMMAND, WHAT))?;
     println!("wrote {}", args.out.display());

@@ -207,12 +207,8 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         if sc == Scenario::Track {
             sim.episode_seconds = sim.episode_seconds.max(Scenario::TRACK_SECONDS);
         }
-        if sc.disturbance_time() > 0.0 && sim.episode_seconds <= sc.disturbance_time() {
-            anyhow::bail!(
-                "the push comes {} s into the episode, which lasts {} s (sim.episode_seconds): nothing to tune on",
-                sc.disturbance_time(),
-                sim.episode_seconds
-            );
+        if let Some(why) = sc.ends_too_soon(sim.episode_seconds) {
+            anyhow::bail!("{why} (sim.episode_seconds): nothing to tune on");
         }
         sims.push((sc, sim));
     }
@@ -315,11 +311,8 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     })
 }
 
+/// Writes the control file into the directory `ensure_out_dir` made before the search.
 fn write_control(path: &Path, c: &ControlConfig) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create directory {}", dir.display()))?;
-    }
     let text = format!(
         "# Written by `epersist tune-pid`; load with `--control {}`.\n{}",
         path.display(),
