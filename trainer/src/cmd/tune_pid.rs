@@ -6,13 +6,17 @@
 //! the mean of each scenario's mean) of
 //!
 //! ```text
-//! ITAE/(T²/2)/0.02 rad + |drift|/0.5 m + effort/0.25 + smoothness/0.05 + 10·(unfinished fraction)
+//! ITAE/(T²/2)/0.02 rad + overshoot/2° + |drift|/0.2 m + effort/0.25 + smoothness/0.05
+//!     + 10·(unfinished fraction)
 //! ```
 //!
-//! ITAE = ∫ t·|θ| dt penalises slow settling and lingering tilt; each term is scaled by what is
-//! "acceptable" (0.02 rad mean tilt, 0.5 m drift, a quarter of full effort, 5 % output change per
-//! step), and a fall costs 10 times the fraction of the episode it cut off, so any candidate that
-//! stays up beats one that falls. The search works in log-gain space: a seeded random search over
+//! ITAE = ∫ t·|θ| dt penalises slow settling and lingering tilt, but hardly a swing past upright
+//! early in the episode: the overshoot term (the `eval` metric) does. Each term is scaled by what
+//! is "acceptable" (0.02 rad mean tilt, 2° overshoot, 0.2 m drift — the shipped gains drift 0.18 m
+//! on their own robot —, a quarter of full effort, 5 % output change per step), and a fall costs
+//! 10 times the fraction of the episode it cut off, so any candidate that stays up beats one that
+//! falls. Without the overshoot term and with 0.5 m drift, gains tuned on a small-dead-zone
+//! robot swung 1.9° past upright from a tilt (README "Fit the simulator to your robot"). The search works in log-gain space: a seeded random search over
 //! wide ranges, then a (1+1) evolution strategy with the 1/5th success rule around the best.
 
 use std::path::{Path, PathBuf};
@@ -115,7 +119,8 @@ pub fn episode_cost(r: &EpisodeResult, max_len: u32) -> f64 {
         0.0
     };
     itae / (horizon * horizon / 2.0).max(1e-9) / 0.02
-        + r.drift_m / 0.5
+        + r.metrics.overshoot_deg / 2.0
+        + r.drift_m / 0.2
         + r.metrics.effort / 0.25
         + r.metrics.smoothness / 0.05
         + 10.0 * unfinished
@@ -325,3 +330,46 @@ fn write_control(path: &Path, c: &ControlConfig) -> anyhow::Result<()> {
 /// How the no-overwrite refusal names this command and its output.
 const COMMAND: &str = "tune-pid";
 const WHAT: &str = "control file";
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::EpisodeMetrics;
+
+    fn result(overshoot_deg: f64, drift_m: f64, len: u32, terminated: bool) -> EpisodeResult {
+        EpisodeResult {
+            seed: 0,
+            ret: 0.0,
+            len,
+            terminated,
+            drift_m,
+            metrics: EpisodeMetrics {
+                settling_time_s: Some(0.1),
+                overshoot_deg,
+                oscillations: 0,
+                distance_m: 0.0,
+                effort: 0.0,
+                smoothness: 0.0,
+                duty_smoothness: 0.0,
+                rms_pitch_deg: Some(0.0),
+                speed_rms_error_mps: None,
+            },
+            metrics_seconds: 10.0,
+            trace: None,
+        }
+    }
+
+    #[test]
+    fn a_swing_past_upright_drift_and_a_fall_each_cost_their_scale() {
+        let calm = episode_cost(&result(0.0, 0.0, 1000, false), 1000);
+        assert_eq!(calm, 0.0);
+        // 2° past upright and 0.2 m of drift are each one "acceptable" unit.
+        let swung = episode_cost(&result(2.0, 0.0, 1000, false), 1000);
+        assert!((swung - 1.0).abs() < 1e-12, "{swung}");
+        let drifted = episode_cost(&result(0.0, 0.2, 1000, false), 1000);
+        assert!((drifted - 1.0).abs() < 1e-12, "{drifted}");
+        // A fall halfway through costs five units.
+        let fell = episode_cost(&result(0.0, 0.0, 500, true), 1000);
+        assert!((fell - 5.0).abs() < 1e-12, "{fell}");
+    }
+}
