@@ -148,6 +148,23 @@ impl TunedLoop {
             estimator: speed_estimator_config(&sim.robot),
         }
     }
+
+    /// The firmware loop of `sim` with `gains`, compensating this dead zone and estimating
+    /// speed with this motor model instead of `sim`'s: the loop the gains were tuned on.
+    pub fn loop_config(
+        &self,
+        sim: &RobotEnvConfig,
+        gains: BalanceGains,
+    ) -> anyhow::Result<epersist_firmware::LoopConfig> {
+        let mut c = epersist_env::robot::loop_config(sim, gains)?;
+        c.actuation =
+            epersist_firmware::Actuation::new(self.dead_zone_compensation, sim.drive_mode)
+                .map_err(|e| anyhow::anyhow!("tuned_on.dead_zone_compensation: {e}"))?;
+        c.estimator = self.estimator;
+        c.validate()
+            .map_err(|e| anyhow::anyhow!("the loop of tuned_on: {e}"))?;
+        Ok(c)
+    }
 }
 
 impl ControlConfig {

@@ -198,7 +198,12 @@ impl Range {
     }
 
     fn admits(&self, v: f64) -> bool {
-        v.is_finite() && v <= self.hi && (v > self.lo || (!self.open_lo && v == self.lo))
+        // Most settings are f32: a bound given as such reads back a hair past the f64 bound
+        // (0.1 as f32 is 0.10000000149), and is still the bound.
+        let at = |b: f64| v == b || v as f32 == b as f32;
+        v.is_finite()
+            && (v <= self.hi || at(self.hi))
+            && (v > self.lo || (!self.open_lo && (v >= self.lo || at(self.lo))))
     }
 }
 
@@ -266,6 +271,17 @@ mod tests {
             "sim.reward.speed_scale"
         );
         assert!(rule("sim.nothing").is_none());
+    }
+
+    #[test]
+    fn a_bound_given_as_an_f32_setting_is_admitted() {
+        // `--set sim.imu.gyro_noise_density=0.1` is stored as f32 and read back as 0.1000000015.
+        let at = |v: f64| serde_json::json!({"sim": {"imu": {"gyro_noise_density": v}}});
+        assert!(check(&at(f64::from(0.1f32))).is_ok());
+        assert!(check(&at(f64::from(0.1001f32))).is_err());
+        let lo = |v: f64| serde_json::json!({"sim": {"robot": {"body_mass": v}}});
+        assert!(check(&lo(f64::from(0.001f32))).is_ok());
+        assert!(check(&lo(f64::from(0.000_999f32))).is_err());
     }
 
     #[test]

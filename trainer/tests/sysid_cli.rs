@@ -135,8 +135,12 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
         "--out",
         s(&pid),
     ]);
+    let reference =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
     let out = ok(&[
         "eval",
+        "--controller",
+        s(&reference),
         "--controller",
         "pid",
         "--control",
@@ -147,6 +151,42 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     assert!(
         out.contains("PID gains were tuned on a loop compensating a dead zone of 0.3"),
         "{out}"
+    );
+    // Without a checkpoint they run on the loop they were tuned on: the loop a policy trained
+    // on the same file brings (the same episodes give the same PID row), and no note.
+    let run = d.join("fitted-run");
+    ok(&[
+        "train",
+        "--config",
+        s(&robot),
+        "--steps",
+        "2048",
+        "--set",
+        "eval.episodes=2",
+        "--out",
+        s(&run),
+    ]);
+    let pid_row = |out: &str| {
+        out.lines()
+            .find(|l| l.starts_with("pid "))
+            .unwrap_or_else(|| panic!("no pid row: {out}"))
+            .to_string()
+    };
+    let eval_pid = |first: Option<&Path>| {
+        let mut a = vec!["eval", "--config", s(&robot), "--episodes", "2"];
+        if let Some(c) = first {
+            a.extend(["--controller", s(c)]);
+        }
+        a.extend(["--controller", "pid", "--control", s(&pid)]);
+        ok(&a)
+    };
+    let alone = eval_pid(None);
+    assert!(!alone.contains("note:"), "{alone}");
+    let with_policy = eval_pid(Some(&run.join("best.safetensors")));
+    assert_eq!(
+        pid_row(&alone),
+        pid_row(&with_policy),
+        "{alone}\n{with_policy}"
     );
     // The robot file is what `eval --config` and `tune-pid --config` take; replayed on it, the
     // log is predicted better than on the defaults.
@@ -357,6 +397,56 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
             "{value}: {e}"
         );
     }
+}
+
+#[test]
+fn a_robot_file_is_one_robot_whichever_checkpoint_comes_first() {
+    // A partial robot file leaves its other keys at the defaults, as `train --config` reads it,
+    // not at the values of the robot the first checkpoint was trained on: a policy trained on a
+    // robot with twenty times the gyro noise (its loop the defaults') does not bring that
+    // noise into the evaluation beside it.
+    let d = tmp("robot-file");
+    let run = d.join("noisy");
+    ok(&[
+        "train",
+        "--steps",
+        "2048",
+        "--set",
+        "sim.imu.gyro_noise_density=0.1",
+        "--set",
+        "eval.episodes=2",
+        "--out",
+        s(&run),
+    ]);
+    let robot = d.join("robot.toml");
+    std::fs::write(&robot, "[sim.robot]\nmotor_dead_zone = 0.25\n").unwrap();
+    let pid_row = |out: &str| {
+        out.lines()
+            .find(|l| l.starts_with("pid "))
+            .unwrap_or_else(|| panic!("no pid row: {out}"))
+            .to_string()
+    };
+    let noisy = run.join("best.safetensors");
+    let eval = |extra: &[&str]| {
+        let mut a = vec!["eval", "--episodes", "3", "--controller", s(&noisy)];
+        a.extend(extra);
+        a.extend(["--controller", "pid"]);
+        pid_row(&ok(&a))
+    };
+    let on_file = eval(&["--config", s(&robot)]);
+    let alone = pid_row(&ok(&[
+        "eval",
+        "--episodes",
+        "3",
+        "--config",
+        s(&robot),
+        "--controller",
+        "pid",
+    ]));
+    assert_eq!(on_file, alone);
+    // A `--set` alone changes the robot the checkpoint was made for, noise included.
+    let set = eval(&["--set", "sim.robot.motor_dead_zone=0.25"]);
+    assert_ne!(set, alone);
 }
 
 #[test]

@@ -38,7 +38,9 @@ pub struct EvalArgs {
     /// Environment when no checkpoint names one (default twsbr).
     #[arg(long, value_enum)]
     pub env: Option<EnvName>,
-    /// Control file with PID gains and LQR weights (default: the shipped ones).
+    /// Control file with PID gains and LQR weights (default: the shipped ones). Without a
+    /// checkpoint among the controllers, one written by `tune-pid` runs them on the loop it
+    /// records (`[tuned_on]`: the dead-zone compensation and speed estimator tuned on).
     #[arg(long, value_name = "FILE")]
     pub control: Option<PathBuf>,
     /// Episode length in seconds (robot envs; default: the training config's).
@@ -62,7 +64,8 @@ pub struct EvalArgs {
     #[arg(long, value_name = "SECONDS")]
     pub to: Option<f64>,
     /// Simulate the robot of a robot file (`configs/robot.toml`'s shape, e.g. what `sysid`
-    /// wrote): like a `--set` for each of its robot's values (its loop's dead-zone compensation
+    /// wrote): the robot its values make, the keys it leaves out at their defaults (as `train
+    /// --config` reads it), whichever controllers run on it (its loop's dead-zone compensation
     /// is the controllers' business: noted if theirs differs); `--set`s after it win.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -244,19 +247,16 @@ fn robot_changes(args: &EvalArgs) -> anyhow::Result<crate::config::RobotFile> {
 }
 
 /// A note when `--config`'s robot file names a loop (the dead-zone compensation `sysid` writes
-/// for it) other than the one the controllers run on, `cfg`'s: a PID tuned on that loop and
-/// evaluated without a checkpoint made on it runs on another.
-fn loop_note(args: &EvalArgs, named: Option<f32>, cfg: &TrainConfig) -> Option<String> {
+/// for it) other than the one the controllers run on, which compensates `running`: the
+/// controllers bring their loop (a checkpoint's, a tuned control file's, else the defaults').
+fn loop_note(args: &EvalArgs, named: Option<f32>, running: f32) -> Option<String> {
     let path = args.config.as_ref()?;
-    named
-        .filter(|&c| c != cfg.sim.dead_zone_compensation)
-        .map(|c| {
-            format!(
-                "note: {} names a loop compensating a dead zone of {c} (what sysid writes for its robot); the controllers evaluated run on their own loop, which compensates {}. A checkpoint trained on that file, listed first, brings its loop.",
-                path.display(),
-                cfg.sim.dead_zone_compensation
-            )
-        })
+    named.filter(|&c| c != running).map(|c| {
+        format!(
+            "note: {} names a loop compensating a dead zone of {c} (what sysid writes for its robot); the controllers evaluated run on their own loop, which compensates {running}. A checkpoint trained on that file, listed first, or a control file tuned on it (tune-pid --config) brings its loop.",
+            path.display(),
+        )
+    })
 }
 
 /// What `eval --replay` found.
@@ -430,20 +430,54 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     // made for.
     let changes = robot_changes(args)?;
     let sets = &changes.sets;
-    let (actual, contract) = if sets.is_empty() {
+    let (actual, contract) = if sets.is_empty() && args.config.is_none() {
         (cfg.sim.clone(), None)
     } else {
         if !is_robot {
             bail!("--set changes the simulated robot: it needs a robot environment");
         }
-        let changed = crate::config::apply_sets(&cfg, sets, &crate::config::ROBOT_KEYS)?;
+        // A robot file means one robot whichever controllers run on it: the keys it leaves
+        // out keep their defaults, as `train --config` reads it, not the values of the robot
+        // the first checkpoint was trained on (a fit's, say); `--set`s alone change that one.
+        let mut base = cfg.clone();
+        if args.config.is_some() {
+            let defaults = TrainConfig::defaults_for(env).sim;
+            base.sim.robot = defaults.robot;
+            base.sim.imu = defaults.imu;
+            base.sim.latency_ticks = defaults.latency_ticks;
+        }
+        let changed = crate::config::apply_sets(&base, sets, &crate::config::ROBOT_KEYS)?;
         let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };
-    if is_robot && let Some(note) = loop_note(args, changes.dead_zone_compensation, &cfg) {
+    // Without a checkpoint to bring its loop, a control file's PID runs on the loop its gains
+    // were tuned on: what `tune-pid --config` made them for.
+    let tuned_loop = control.tuned_on.filter(|_| {
+        is_robot
+            && !specs
+                .iter()
+                .any(|s| matches!(s, ControllerSpec::Checkpoint { .. }))
+    });
+    let contract = match tuned_loop {
+        Some(t) => Some(
+            t.loop_config(&cfg.sim, control.pid.gains())
+                .with_context(|| {
+                    let file = args.control.as_deref().unwrap_or(std::path::Path::new(""));
+                    format!("control file {}", file.display())
+                })?,
+        ),
+        None => contract,
+    };
+    let here = tuned_loop.unwrap_or_else(|| crate::control::TunedLoop::of(&cfg.sim));
+    if is_robot
+        && let Some(note) = loop_note(
+            args,
+            changes.dead_zone_compensation,
+            here.dead_zone_compensation,
+        )
+    {
         println!("{note}");
     }
-    let here = crate::control::TunedLoop::of(&cfg.sim);
     if is_robot
         && let (Some(path), Some(tuned)) = (&args.control, control.tuned_on)
         && tuned != here
