@@ -200,7 +200,8 @@ impl Range {
     fn admits(&self, v: f64) -> bool {
         // Most settings are f32: a bound given as such reads back a hair past the f64 bound
         // (0.1 as f32 is 0.10000000149), and is still the bound.
-        let at = |b: f64| v == b || v as f32 == b as f32;
+        let f32_value = f64::from(v as f32) == v;
+        let at = |b: f64| v == b || (f32_value && v as f32 == b as f32);
         v.is_finite()
             && (v <= self.hi || at(self.hi))
             && (v > self.lo || (!self.open_lo && (v >= self.lo || at(self.lo))))
@@ -282,6 +283,11 @@ mod tests {
         let lo = |v: f64| serde_json::json!({"sim": {"robot": {"body_mass": v}}});
         assert!(check(&lo(f64::from(0.001f32))).is_ok());
         assert!(check(&lo(f64::from(0.000_999f32))).is_err());
+        // Values no f32 holds keep the exact bound: a step count past it, a hair under zero.
+        let steps = |v: f64| serde_json::json!({ "steps": v });
+        assert!(check(&steps(1e10)).is_ok());
+        assert!(check(&steps(1e10 + 512.0)).is_err());
+        assert!(check(&lo(-1e-50)).is_err());
     }
 
     #[test]

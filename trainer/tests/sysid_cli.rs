@@ -182,6 +182,21 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     };
     let alone = eval_pid(None);
     assert!(!alone.contains("note:"), "{alone}");
+    // An LQR beside that PID shares its loop, and is told so.
+    let out = ok(&[
+        "eval",
+        "--config",
+        s(&robot),
+        "--episodes",
+        "1",
+        "--controller",
+        "pid",
+        "--controller",
+        "lqr",
+        "--control",
+        s(&pid),
+    ]);
+    assert!(out.contains("note: `lqr` runs on the loop"), "{out}");
     let with_policy = eval_pid(Some(&run.join("best.safetensors")));
     assert_eq!(
         pid_row(&alone),
@@ -403,8 +418,8 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
 fn a_robot_file_is_one_robot_whichever_checkpoint_comes_first() {
     // A partial robot file leaves its other keys at the defaults, as `train --config` reads it,
     // not at the values of the robot the first checkpoint was trained on: a policy trained on a
-    // robot with twenty times the gyro noise (its loop the defaults') does not bring that
-    // noise into the evaluation beside it.
+    // robot with twenty times the gyro noise and a tick more latency (its loop the defaults')
+    // does not bring them into the evaluation beside it.
     let d = tmp("robot-file");
     let run = d.join("noisy");
     ok(&[
@@ -413,6 +428,8 @@ fn a_robot_file_is_one_robot_whichever_checkpoint_comes_first() {
         "2048",
         "--set",
         "sim.imu.gyro_noise_density=0.1",
+        "--set",
+        "sim.latency_ticks=1",
         "--set",
         "eval.episodes=2",
         "--out",

@@ -47,8 +47,10 @@ pub struct EvalArgs {
     #[arg(long)]
     pub duration: Option<f32>,
     /// Simulate another robot than the controllers were made for: `sim.robot.KEY=VALUE`,
-    /// `sim.imu.KEY=VALUE` or `sim.latency_ticks=N` (repeatable). The PID's speed estimator, the
-    /// firmware loop and the LQR design stay those of the nominal robot.
+    /// `sim.imu.KEY=VALUE` or `sim.latency_ticks=N` (repeatable), over the first checkpoint's
+    /// robot (or `--config`'s). The firmware loop (the PID's speed estimator included) stays
+    /// the controllers' (the first checkpoint's, a tuned `--control` file's, else the defaults'),
+    /// the LQR design that of the nominal robot.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
     /// Replay a captured log (`epersist capture`) on the simulated robot (defaults, or
@@ -66,7 +68,8 @@ pub struct EvalArgs {
     /// Simulate the robot of a robot file (`configs/robot.toml`'s shape, e.g. what `sysid`
     /// wrote): the robot its values make, the keys it leaves out at their defaults (as `train
     /// --config` reads it), whichever controllers run on it (its loop's dead-zone compensation
-    /// is the controllers' business: noted if theirs differs); `--set`s after it win.
+    /// is the controllers' business: noted if theirs differs; the episodes' randomisation
+    /// around it stays the first checkpoint's training setting); `--set`s after it win.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Also write the per-controller metrics as CSV.
@@ -169,8 +172,9 @@ impl WithEnv for Episodes<'_> {
 
 /// The environment and configuration the controllers run on: the first checkpoint's, else the
 /// defaults of `--env`. Every controller of one evaluation runs on that configuration's loop
-/// contract, so checkpoints made for different contracts (e.g. one trained on a fitted robot,
-/// whose speed estimator is that robot's) are refused: each must be evaluated on its own.
+/// contract (without a checkpoint, a PID's tuned control file may bring its own), so
+/// checkpoints made for different contracts (e.g. one trained on a fitted robot, whose speed
+/// estimator is that robot's) are refused: each must be evaluated on its own.
 fn environment(
     args: &EvalArgs,
     specs: &[ControllerSpec],
@@ -206,7 +210,7 @@ fn environment(
                 key.1,
             ),
             Some((_, _, first_cfg)) if contract(first_cfg) != contract(&cfg) => bail!(
-                "{} was made for another loop contract than the first checkpoint (another robot's speed estimator, dead-zone compensation or timing): every controller of one evaluation runs on the first's, so evaluate it in a call of its own (with the same --config/--set to compare on one robot)",
+                "{} was made for another loop contract than the first checkpoint (another robot's speed estimator, dead-zone compensation or timing): every controller of one evaluation runs on the first's, so evaluate it in a call of its own (with the same --config to compare on one robot)",
                 path.display()
             ),
             Some(_) => {}
@@ -253,7 +257,7 @@ fn loop_note(args: &EvalArgs, named: Option<f32>, running: f32) -> Option<String
     let path = args.config.as_ref()?;
     named.filter(|&c| c != running).map(|c| {
         format!(
-            "note: {} names a loop compensating a dead zone of {c} (what sysid writes for its robot); the controllers evaluated run on their own loop, which compensates {running}. A checkpoint trained on that file, listed first, or a control file tuned on it (tune-pid --config) brings its loop.",
+            "note: {} names a loop compensating a dead zone of {c} (what sysid writes for its robot); the controllers evaluated run on their own loop, which compensates {running}. A checkpoint trained on that file, listed first, or (without a checkpoint) a PID's control file tuned on it (tune-pid --config) brings its loop.",
             path.display(),
         )
     })
@@ -434,11 +438,13 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         (cfg.sim.clone(), None)
     } else {
         if !is_robot {
-            bail!("--set changes the simulated robot: it needs a robot environment");
+            bail!("--config and --set change the simulated robot: they need a robot environment");
         }
         // A robot file means one robot whichever controllers run on it: the keys it leaves
         // out keep their defaults, as `train --config` reads it, not the values of the robot
         // the first checkpoint was trained on (a fit's, say); `--set`s alone change that one.
+        // How episodes draw around it (randomisation, physics, start and fall limits) stays
+        // the first checkpoint's training setting, as without a robot file.
         let mut base = cfg.clone();
         if args.config.is_some() {
             let defaults = TrainConfig::defaults_for(env).sim;
@@ -454,10 +460,20 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     // were tuned on: what `tune-pid --config` made them for.
     let tuned_loop = control.tuned_on.filter(|_| {
         is_robot
+            && specs.iter().any(|s| matches!(s, ControllerSpec::Pid))
             && !specs
                 .iter()
                 .any(|s| matches!(s, ControllerSpec::Checkpoint { .. }))
     });
+    if let (Some(_), Some(path)) = (tuned_loop, &args.control) {
+        for other in specs.iter().filter(|s| !matches!(s, ControllerSpec::Pid)) {
+            println!(
+                "note: `{}` runs on the loop {}'s PID gains were tuned on (its [tuned_on]), every controller of one evaluation on one loop",
+                other.name(),
+                path.display()
+            );
+        }
+    }
     let contract = match tuned_loop {
         Some(t) => Some(
             t.loop_config(&cfg.sim, control.pid.gains())
