@@ -19,6 +19,7 @@ use crate::pid::{Pid, PidGains};
 /// The motor model the speed estimate runs on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct SpeedEstimatorConfig {
     /// Wheel speed relative to the body at full command (`u = 1`) with no load, rad/s.
     pub full_speed: f32,
@@ -48,23 +49,23 @@ impl SpeedEstimator {
             1e-3,
             1e6,
             "estimator.full_speed",
-            "a positive speed in rad/s",
+            "a speed in [0.001, 1e6] rad/s",
         )?;
         check_range(
             config.wheel_radius,
             1e-4,
             10.0,
             "estimator.wheel_radius",
-            "a positive radius in m",
+            "a radius in [0.0001, 10] m",
         )?;
         check_range(
             config.time_constant,
             1e-4,
             100.0,
             "estimator.time_constant",
-            "a positive time in s",
+            "a time in [0.0001, 100] s",
         )?;
-        check_range(dt, 1e-6, 1.0, "estimator.dt", "a positive time in s")?;
+        check_range(dt, 1e-6, 1.0, "estimator.dt", "a time in [1e-6, 1] s")?;
         Ok(Self {
             config,
             blend: 1.0 - expf(-dt / config.time_constant),

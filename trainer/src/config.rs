@@ -267,6 +267,17 @@ pub enum ConfigError {
     },
 }
 
+impl ConfigError {
+    /// The key a value error is about (out of range or invalid), if it is one.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Self::Range(r) => Some(&r.key),
+            Self::Invalid { key, .. } => Some(key),
+            _ => None,
+        }
+    }
+}
+
 /// Sets `key` (dotted path) in a TOML table to `raw`, read as a TOML value when it parses as
 /// one (numbers, booleans, arrays) and as a string otherwise.
 fn set_dotted(table: &mut toml::Table, key: &str, raw: &str) -> Result<(), ConfigError> {

@@ -232,7 +232,15 @@ impl ControlConfig {
                 t.estimator,
                 RobotEnvConfig::default().control_dt,
             )
-            .map_err(|e| anyhow::anyhow!("invalid `tuned_on.estimator`: {e}"))?;
+            .map_err(|e| {
+                let c = t.estimator;
+                anyhow::anyhow!(
+                    "invalid `tuned_on.estimator` (full_speed {:?}, wheel_radius {:?}, time_constant {:?}): {e}",
+                    c.full_speed,
+                    c.wheel_radius,
+                    c.time_constant
+                )
+            })?;
         }
         Ok(())
     }

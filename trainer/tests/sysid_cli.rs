@@ -507,3 +507,110 @@ fn checkpoints_made_for_different_loop_contracts_are_not_evaluated_on_one() {
         "sim.robot.motor_dead_zone=0.3",
     ]);
 }
+
+#[test]
+fn outputs_robot_files_and_tuned_loops_are_refused_by_name_before_the_work() {
+    let d = tmp("refusals");
+    // An --out naming a directory, or a dangling link, is refused before the search (the
+    // final write would refuse it only after the whole search).
+    let tune = |out: &str| {
+        fails(&[
+            "tune-pid",
+            "--episodes",
+            "1",
+            "--random",
+            "1",
+            "--local",
+            "0",
+            "--out",
+            out,
+        ])
+    };
+    let dir_out = format!("{}/new/", s(&d));
+    let e = tune(&dir_out);
+    assert!(e.contains("names a directory"), "{e}");
+    assert!(!d.join("new").exists(), "nothing made for a refused --out");
+    let link = d.join("dangling.toml");
+    std::os::unix::fs::symlink(d.join("nowhere"), &link).unwrap();
+    let e = tune(s(&link));
+    assert!(e.contains("exists"), "{e}");
+    assert!(!d.join("nowhere").exists());
+    // A robot file's out-of-range value is named with the file; the same value from --set is
+    // not blamed on it.
+    let robot = d.join("neg.toml");
+    std::fs::write(&robot, "[sim.robot]\nbody_mass = -1\n").unwrap();
+    let e = fails(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        "pid",
+        "--config",
+        s(&robot),
+    ]);
+    assert!(
+        e.contains("neg.toml") && e.contains("sim.robot.body_mass"),
+        "{e}"
+    );
+    let fine = d.join("fine.toml");
+    std::fs::write(&fine, "[sim.robot]\nmotor_dead_zone = 0.25\n").unwrap();
+    let e = fails(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        "pid",
+        "--config",
+        s(&fine),
+        "--set",
+        "sim.robot.body_mass=-1",
+    ]);
+    assert!(
+        e.contains("sim.robot.body_mass") && !e.contains("fine.toml"),
+        "{e}"
+    );
+    // A tuned loop's estimator with a key no estimator has is refused, not ignored.
+    let control = d.join("control.toml");
+    let shipped = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/control.toml"),
+    )
+    .unwrap();
+    std::fs::write(
+        &control,
+        format!(
+            "{shipped}\n[tuned_on]\ndead_zone_compensation = 0.2\n\n[tuned_on.estimator]\nfull_speed = 17.9\nwheel_radius = 0.025\ntime_constant = 0.06\nbar = 2\n"
+        ),
+    )
+    .unwrap();
+    let e = fails(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        "pid",
+        "--control",
+        s(&control),
+    ]);
+    assert!(e.contains("bar"), "{e}");
+    // One out of range names its value and the range.
+    std::fs::write(
+        &control,
+        format!(
+            "{shipped}\n[tuned_on]\ndead_zone_compensation = 0.2\n\n[tuned_on.estimator]\nfull_speed = 1e30\nwheel_radius = 0.025\ntime_constant = 0.06\n"
+        ),
+    )
+    .unwrap();
+    let e = fails(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        "pid",
+        "--control",
+        s(&control),
+    ]);
+    assert!(
+        e.contains("full_speed 1e30") && e.contains("[0.001, 1e6] rad/s"),
+        "{e}"
+    );
+}

@@ -52,9 +52,7 @@ pub struct CaptureArgs {
 
 /// Runs `epersist capture`.
 pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
-    if args.out.exists() {
-        return Err(super::exists_error(&args.out, COMMAND, WHAT));
-    }
+    super::check_new_file(&args.out, COMMAND, WHAT)?;
     // A recording cannot be repeated for free: a directory it cannot be written to is found
     // before the robot moves.
     super::ensure_out_dir(&args.out)?;

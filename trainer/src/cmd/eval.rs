@@ -250,6 +250,26 @@ fn robot_changes(args: &EvalArgs) -> anyhow::Result<crate::config::RobotFile> {
     Ok(changes)
 }
 
+/// A value error about a key that `--config`'s file set (and no `--set` after it), named with
+/// the file: the key alone does not say which of the two to mend.
+fn blame_robot_file(
+    e: crate::config::ConfigError,
+    args: &EvalArgs,
+    sets: &[String],
+) -> anyhow::Error {
+    let key_of = |s: &String| s.split('=').next().unwrap_or_default().trim().to_string();
+    let from_file = &sets[..sets.len().saturating_sub(args.sets.len())];
+    match (&args.config, e.key()) {
+        (Some(path), Some(k))
+            if from_file.iter().any(|s| key_of(s) == k)
+                && !args.sets.iter().any(|s| key_of(s) == k) =>
+        {
+            anyhow::anyhow!("{}: {e}", path.display())
+        }
+        _ => e.into(),
+    }
+}
+
 /// A note when `--config`'s robot file names a loop (the dead-zone compensation `sysid` writes
 /// for it) other than the one the controllers run on, which compensates `running`: the
 /// controllers bring their loop (a checkpoint's, a tuned control file's, else the defaults').
@@ -452,7 +472,8 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             base.sim.imu = defaults.imu;
             base.sim.latency_ticks = defaults.latency_ticks;
         }
-        let changed = crate::config::apply_sets(&base, sets, &crate::config::ROBOT_KEYS)?;
+        let changed = crate::config::apply_sets(&base, sets, &crate::config::ROBOT_KEYS)
+            .map_err(|e| blame_robot_file(e, args, sets))?;
         let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };
@@ -500,12 +521,14 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         && specs.iter().any(|s| matches!(s, ControllerSpec::Pid))
     {
         println!(
-            "note: {}'s PID gains were tuned on a loop compensating a dead zone of {} with an estimator of {} rad/s full speed; they run here on one compensating {} with {} rad/s (listed first, a checkpoint trained on the same robot brings its loop)",
+            "note: {}'s PID gains were tuned on a loop compensating a dead zone of {} with an estimator of {} rad/s full speed and a {} s time constant; they run here on one compensating {} with {} rad/s and {} s (listed first, a checkpoint trained on the same robot brings its loop)",
             path.display(),
             tuned.dead_zone_compensation,
             tuned.estimator.full_speed,
+            tuned.estimator.time_constant,
             here.dead_zone_compensation,
-            here.estimator.full_speed
+            here.estimator.full_speed,
+            here.estimator.time_constant
         );
     }
     let robot = is_robot.then_some(&cfg.sim);

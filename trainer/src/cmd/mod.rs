@@ -20,6 +20,23 @@ pub fn exists_error(out: &std::path::Path, command: &str, what: &str) -> anyhow:
     )
 }
 
+/// Refuses an `--out` that cannot become a new file, before a command's work: anything already
+/// there (a dangling link too: writing would follow it) or a path naming a directory
+/// (`runs/new/`), each of which the final write would refuse only after the work.
+pub fn check_new_file(out: &std::path::Path, command: &str, what: &str) -> anyhow::Result<()> {
+    if out.symlink_metadata().is_ok() {
+        return Err(exists_error(out, command, what));
+    }
+    let text = out.as_os_str().to_string_lossy();
+    if text.ends_with(std::path::MAIN_SEPARATOR) || text.ends_with('/') {
+        anyhow::bail!(
+            "--out {} names a directory; {command} writes a {what}: give its file name",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
 /// Proves the directory `out` goes into writable (creating it if needed) before a command's
 /// work, so a bad `--out` is refused first rather than after the work is done.
 pub fn ensure_out_dir(out: &std::path::Path) -> anyhow::Result<()> {

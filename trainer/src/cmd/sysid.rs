@@ -43,9 +43,7 @@ pub struct SysidReport {
 
 /// Runs `epersist sysid`.
 pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
-    if args.out.exists() {
-        return Err(super::exists_error(&args.out, COMMAND, WHAT));
-    }
+    super::check_new_file(&args.out, COMMAND, WHAT)?;
     let (params, fit_latency) = sysid::parse_fit_list(args.fit.as_deref())?;
     // The measured file is read once: its keys are also what the written file marks as measured.
     let measured = match &args.measured {

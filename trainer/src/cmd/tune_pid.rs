@@ -185,9 +185,7 @@ impl WithEnv for Scorer<'_> {
 
 /// Runs the search, prints the gains and writes the control file.
 pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
-    if args.out.exists() {
-        return Err(super::exists_error(&args.out, COMMAND, WHAT));
-    }
+    super::check_new_file(&args.out, COMMAND, WHAT)?;
     let mut control = match &args.control {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
