@@ -86,12 +86,17 @@ impl Actuation {
     /// (an assumption; the paper does not measure its motors).
     pub const DEFAULT_DEAD_ZONE: f32 = 0.2;
 
-    /// A mapping with dead zone `dead_zone` (duty fraction in [0, 1)) and the given drive mode.
+    /// Largest dead zone the mapping compensates (a duty fraction; f64 so the host's setting
+    /// table states it exactly): above it nearly the whole command range is the jump.
+    pub const MAX_DEAD_ZONE: f64 = 0.95;
+
+    /// A mapping with dead zone `dead_zone` (duty fraction in [0, [`Self::MAX_DEAD_ZONE`]])
+    /// and the given drive mode.
     pub fn new(dead_zone: f32, drive_mode: DriveMode) -> Result<Self, ConfigError> {
         check_range(
             dead_zone,
             0.0,
-            0.95,
+            Self::MAX_DEAD_ZONE as f32,
             "actuation.dead_zone",
             "a duty fraction in [0, 0.95]",
         )?;

@@ -83,7 +83,12 @@ pub const TABLE: &[Range] = &[
     positive("sim.max_pitch_deg", 89.0, "degrees"),
     closed("sim.start_pitch_deg", 0.0, 89.0, "degrees"),
     closed("sim.action_history", 0.0, 8.0, "actions"),
-    closed("sim.dead_zone_compensation", 0.0, 0.94, "duty"),
+    closed(
+        "sim.dead_zone_compensation",
+        0.0,
+        epersist_firmware::Actuation::MAX_DEAD_ZONE,
+        "duty",
+    ),
     closed("sim.filter_alpha", 0.0, 1.0, ""),
     closed("sim.zeroing_samples", 1.0, 65_535.0, "samples"),
     closed("sim.physics.substeps", 1.0, 100.0, ""),

@@ -569,6 +569,25 @@ fn outputs_robot_files_and_tuned_loops_are_refused_by_name_before_the_work() {
         e.contains("sim.robot.body_mass") && !e.contains("fine.toml"),
         "{e}"
     );
+    // The loop's compensation has one limit, the firmware's: 0.95 runs, above it is refused.
+    for (value, accepted) in [("0.95", true), ("0.951", false)] {
+        let f = d.join(format!("dz{value}.toml"));
+        std::fs::write(&f, format!("[sim]\ndead_zone_compensation = {value}\n")).unwrap();
+        let a = [
+            "eval",
+            "--episodes",
+            "1",
+            "--controller",
+            "pid",
+            "--config",
+            s(&f),
+        ];
+        if accepted {
+            ok(&a);
+        } else {
+            assert!(fails(&a).contains("[0, 0.95]"));
+        }
+    }
     // A tuned loop's estimator with a key no estimator has is refused, not ignored.
     let control = d.join("control.toml");
     let shipped = std::fs::read_to_string(

@@ -315,10 +315,12 @@ impl RobotEnvConfig {
         if self.action_history > 16 {
             return bad("action_history", "must be at most 16");
         }
+        // The firmware's own limit: the loop is built with `Actuation::new`.
+        let max = epersist_firmware::Actuation::MAX_DEAD_ZONE as f32;
         if !(self.dead_zone_compensation.is_finite()
-            && (0.0..0.95).contains(&self.dead_zone_compensation))
+            && (0.0..=max).contains(&self.dead_zone_compensation))
         {
-            return bad("dead_zone_compensation", "must be a duty in [0, 0.95)");
+            return bad("dead_zone_compensation", "must be a duty in [0, 0.95]");
         }
         if !(self.filter_alpha.is_finite() && (0.0..=1.0).contains(&self.filter_alpha)) {
             return bad("filter_alpha", "must be in [0, 1]");
