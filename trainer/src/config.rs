@@ -244,7 +244,7 @@ pub enum ConfigError {
         message: String,
     },
     /// A `--set` argument that is not `key=value`.
-    #[error("--set `{0}`: expected key=value, e.g. --set agent.learning_rate=3e-4")]
+    #[error("--set `{0}`: expected key=value, e.g. --set sim.robot.body_mass=0.15")]
     SetSyntax(String),
     /// A key that no setting has (a typo, or a setting of another version).
     #[error("{origin}: unknown key `{key}`")]

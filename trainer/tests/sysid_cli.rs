@@ -122,7 +122,7 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     );
     // Gains tuned on the fit record its loop, and eval says when they run on another.
     let pid = d.join("pid.toml");
-    ok(&[
+    let tuned = ok(&[
         "tune-pid",
         "--config",
         s(&robot),
@@ -135,6 +135,7 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
         "--out",
         s(&pid),
     ]);
+    assert!(tuned.contains("of each of tilt10 ("), "{tuned}");
     let reference =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
     let out = ok(&[

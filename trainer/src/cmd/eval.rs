@@ -277,7 +277,7 @@ fn loop_note(args: &EvalArgs, named: Option<f32>, running: f32) -> Option<String
     let path = args.config.as_ref()?;
     named.filter(|&c| c != running).map(|c| {
         format!(
-            "note: {} names a loop compensating a dead zone of {c} (what sysid writes for its robot); the controllers evaluated run on their own loop, which compensates {running}. A checkpoint trained on that file, listed first, or (without a checkpoint) a PID's control file tuned on it (tune-pid --config) brings its loop.",
+            "note: {} names a loop compensating a dead zone of {c} (`sysid` writes the dead zone it fits there); the controllers evaluated run on their own loop, which compensates {running}. A checkpoint trained on that file, listed first, or (without a checkpoint) a PID's control file tuned on it (tune-pid --config) brings its loop.",
             path.display(),
         )
     })

@@ -286,9 +286,25 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     control.tuned_on = Some(crate::control::TunedLoop::of(&cfg.sim));
     let p = control.pid;
     // Printed before the file is written, so a write that fails does not lose them.
+    let scored: Vec<String> = scenarios
+        .iter()
+        .map(|sc| {
+            use clap::ValueEnum;
+            sc.to_possible_value()
+                .map_or_else(|| format!("{sc:?}"), |v| v.get_name().to_string())
+        })
+        .collect();
     println!(
-        "tuned on {} episodes ({} candidates): kp={:.4} ki={:.4} kd={:.4} speed={:.4} position={:.5} max_lean_deg={}",
-        args.episodes, evaluated, p.kp, p.ki, p.kd, p.speed, p.position, p.max_lean_deg
+        "tuned on {} episodes of each of {} ({} candidates): kp={:.4} ki={:.4} kd={:.4} speed={:.4} position={:.5} max_lean_deg={}",
+        args.episodes,
+        scored.join(", "),
+        evaluated,
+        p.kp,
+        p.ki,
+        p.kd,
+        p.speed,
+        p.position,
+        p.max_lean_deg
     );
     println!(
         "cost {:.4}, upright in {:.1}% of the tuning episodes",
