@@ -298,6 +298,23 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     assert!(e.contains("use them with --sim"), "{e}");
     let e = fails(&["capture", "--sim", "--set", "agent.lr=1", "--out", s(&out)]);
     assert!(e.contains("capture --sim takes sim.robot.*"), "{e}");
+    // A noise-free IMU is refused at once: held still it repeats one sample, which the
+    // firmware takes for a frozen sensor, so the robot would never arm (a 30 s wait).
+    let started = std::time::Instant::now();
+    let e = fails(&[
+        "capture",
+        "--sim",
+        "--set",
+        "sim.imu.noise=false",
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("sim.imu.noise = true"), "{e}");
+    assert!(
+        started.elapsed().as_secs() < 10,
+        "refused before waiting to arm"
+    );
+    assert!(!out.exists());
     let e = fails(&["capture", "--sim", "--seconds", "0", "--out", s(&out)]);
     assert!(e.contains("--seconds 0 is not in (0, 300]"), "{e}");
     // A directory the log cannot be written to is found before the robot moves.

@@ -159,6 +159,13 @@ impl Drop for SimPort {
 /// learns its discretisation too (on a robot whose dead zone the firmware over-compensates,
 /// 0.14 under 0.2, the no-load speed came out 11 % high from it, 4.7 % from the reference).
 fn build(cfg: &RobotEnvConfig, seed: u64) -> anyhow::Result<SimRobot<NoPolicy>> {
+    // Held still, a noise-free IMU reads the very same sample every tick, which the firmware
+    // takes for a frozen sensor (its stale-sample trip): the robot would never arm.
+    if !cfg.imu.noise {
+        bail!(
+            "capture --sim needs sim.imu.noise = true: held still, a noise-free IMU repeats one sample, which the firmware's stale-sample check takes for a frozen sensor, so the robot never arms"
+        );
+    }
     let cfg = RobotEnvConfig {
         physics: PhysicsSettings::REFERENCE,
         ..cfg.clone()
