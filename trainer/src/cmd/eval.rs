@@ -54,7 +54,7 @@ pub struct EvalArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
     /// Replay a captured log (`epersist capture`) on the simulated robot (defaults, or
-    /// `--config`/`--set`) instead: each 60 ms segment predicted from its measured start, the
+    /// `--config`/`--set`) instead: each 120 ms segment predicted from its measured start, the
     /// predicted and logged pitch overlaid in `--plot DIR` (default runs/replay) as
     /// replay.png/svg.
     #[arg(long, value_name = "LOG", conflicts_with = "controllers")]

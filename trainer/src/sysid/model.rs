@@ -39,10 +39,13 @@ use rayon::prelude::*;
 
 use super::log::CaptureLog;
 
-/// Ticks per shooting segment (60 ms at 200 Hz, about one doubling of the unstable mode: long
-/// enough for the motors' effect to show, short enough that a near-right model stays near; in
-/// the synthetic test 50 ticks diverged and 25 biased the fit more than 12).
-pub const HORIZON: usize = 12;
+/// Ticks per shooting segment (120 ms at 200 Hz, about two doublings of the unstable mode: long
+/// enough for the motors' effect to show through the wheels' lag — the reflected rotor gives
+/// them a ≈ 25 ms time constant, and over 60 ms segments each segment's unmeasured start speed
+/// absorbed enough of it to fit the no-load speed 3.9 % high on the defaults' own robot (0.6 %
+/// at 120 ms; 7.1 % / 2.6 % on a dead-zone-0.05 robot) —, short enough that a near-right model
+/// stays near: 50 ticks diverged.
+pub const HORIZON: usize = 24;
 
 /// Time constant of the offline pitch reconstruction's low-pass, s.
 pub const PITCH_SMOOTHING_S: f64 = 2.0;
