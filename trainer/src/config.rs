@@ -612,6 +612,19 @@ pub fn robot_file(path: &Path) -> Result<RobotFile, ConfigError> {
                     })?;
                     file.dead_zone_compensation = Some(checked.sim.dead_zone_compensation);
                 }
+                ("robot" | "imu", other) => {
+                    return Err(ConfigError::Invalid {
+                        key: format!("sim.{k}"),
+                        reason: format!(
+                            "{origin}: must be one table, [sim.{k}]; the file gives {}",
+                            if other.is_array() {
+                                format!("an array ([[sim.{k}]] or sim.{k} = [...])")
+                            } else {
+                                format!("the {} {other}", other.type_str())
+                            }
+                        ),
+                    });
+                }
                 _ => return Err(not_robot(format!("sim.{k}"))),
             }
         }

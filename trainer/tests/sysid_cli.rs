@@ -587,6 +587,22 @@ fn outputs_robot_files_and_tuned_loops_are_refused_by_name_before_the_work() {
         e.contains("sim.robot.body_mass") && !e.contains("fine.toml"),
         "{e}"
     );
+    // `[[sim.robot]]` (an array of tables) is named for what it is.
+    let arr = d.join("arr.toml");
+    std::fs::write(&arr, "[[sim.robot]]\nbody_mass = 0.2\n").unwrap();
+    let e = fails(&[
+        "eval",
+        "--episodes",
+        "1",
+        "--controller",
+        "pid",
+        "--config",
+        s(&arr),
+    ]);
+    assert!(
+        e.contains("must be one table, [sim.robot]") && e.contains("an array"),
+        "{e}"
+    );
     // The loop's compensation has one limit, the firmware's: 0.95 runs, above it is refused.
     for (value, accepted) in [("0.95", true), ("0.951", false)] {
         let f = d.join(format!("dz{value}.toml"));
