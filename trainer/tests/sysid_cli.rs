@@ -555,113 +555,91 @@ fn outputs_robot_files_and_tuned_loops_are_refused_by_name_before_the_work() {
     assert!(!d.join("nowhere").exists());
     // A robot file's out-of-range value is named with the file; the same value from --set is
     // not blamed on it.
-    let robot = d.join("neg.toml");
-    std::fs::write(&robot, "[sim.robot]\nbody_mass = -1\n").unwrap();
-    let e = fails(&[
-        "eval",
-        "--episodes",
-        "1",
-        "--controller",
-        "pid",
-        "--config",
-        s(&robot),
-    ]);
-    assert!(
-        e.contains("neg.toml") && e.contains("sim.robot.body_mass"),
-        "{e}"
-    );
-    let fine = d.join("fine.toml");
-    std::fs::write(&fine, "[sim.robot]\nmotor_dead_zone = 0.25\n").unwrap();
-    let e = fails(&[
-        "eval",
-        "--episodes",
-        "1",
-        "--controller",
-        "pid",
-        "--config",
-        s(&fine),
-        "--set",
-        "sim.robot.body_mass=-1",
-    ]);
-    assert!(
-        e.contains("sim.robot.body_mass") && !e.contains("fine.toml"),
-        "{e}"
-    );
-    // `[[sim.robot]]` (an array of tables) is named for what it is.
-    let arr = d.join("arr.toml");
-    std::fs::write(&arr, "[[sim.robot]]\nbody_mass = 0.2\n").unwrap();
-    let e = fails(&[
-        "eval",
-        "--episodes",
-        "1",
-        "--controller",
-        "pid",
-        "--config",
-        s(&arr),
-    ]);
-    assert!(
-        e.contains("must be one table, [sim.robot]") && e.contains("an array"),
-        "{e}"
-    );
-    // The loop's compensation has one limit, the firmware's: 0.95 runs, above it is refused.
-    for (value, accepted) in [("0.95", true), ("0.951", false)] {
-        let f = d.join(format!("dz{value}.toml"));
-        std::fs::write(&f, format!("[sim]\ndead_zone_compensation = {value}\n")).unwrap();
-        let a = [
+    let robot_file = |name: &str, text: &str| {
+        let f = d.join(name);
+        std::fs::write(&f, text).unwrap();
+        f
+    };
+    let eval_on = |file: &Path, extra: &[&str]| {
+        let mut a = vec![
             "eval",
             "--episodes",
             "1",
             "--controller",
             "pid",
             "--config",
-            s(&f),
+            s(file),
         ];
-        if accepted {
-            ok(&a);
-        } else {
-            assert!(fails(&a).contains("[0, 0.95]"));
-        }
-    }
-    // A tuned loop's estimator with a key no estimator has is refused, not ignored.
+        a.extend(extra);
+        epersist(&a)
+    };
+    let err = |o: Output| {
+        assert!(!o.status.success());
+        let e = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(!e.contains("panicked"), "{e}");
+        e
+    };
+    let e = err(eval_on(
+        &robot_file("neg.toml", "[sim.robot]\nbody_mass = -1\n"),
+        &[],
+    ));
+    assert!(
+        e.contains("neg.toml") && e.contains("sim.robot.body_mass"),
+        "{e}"
+    );
+    let fine = robot_file("fine.toml", "[sim.robot]\nmotor_dead_zone = 0.25\n");
+    let e = err(eval_on(&fine, &["--set", "sim.robot.body_mass=-1"]));
+    assert!(
+        e.contains("sim.robot.body_mass") && !e.contains("fine.toml"),
+        "{e}"
+    );
+    // `[[sim.robot]]` (an array of tables) is named for what it is.
+    let e = err(eval_on(
+        &robot_file("arr.toml", "[[sim.robot]]\nbody_mass = 0.2\n"),
+        &[],
+    ));
+    assert!(
+        e.contains("must be one table, [sim.robot]") && e.contains("an array"),
+        "{e}"
+    );
+    // The loop's compensation has one limit, the firmware's: 0.95 runs, above it is refused.
+    let dz = |v: &str| {
+        robot_file(
+            &format!("dz{v}.toml"),
+            &format!("[sim]\ndead_zone_compensation = {v}\n"),
+        )
+    };
+    assert!(eval_on(&dz("0.95"), &[]).status.success());
+    assert!(err(eval_on(&dz("0.951"), &[])).contains("[0, 0.95]"));
+    // A tuned loop's estimator with a key no estimator has is refused, not ignored; one out of
+    // range names its value and the range.
     let control = d.join("control.toml");
     let shipped = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/control.toml"),
     )
     .unwrap();
-    std::fs::write(
-        &control,
-        format!(
-            "{shipped}\n[tuned_on]\ndead_zone_compensation = 0.2\n\n[tuned_on.estimator]\nfull_speed = 17.9\nwheel_radius = 0.025\ntime_constant = 0.06\nbar = 2\n"
-        ),
-    )
-    .unwrap();
-    let e = fails(&[
-        "eval",
-        "--episodes",
-        "1",
-        "--controller",
-        "pid",
-        "--control",
-        s(&control),
-    ]);
+    let eval_estimator = |estimator: &str| {
+        std::fs::write(
+            &control,
+            format!(
+                "{shipped}\n[tuned_on]\ndead_zone_compensation = 0.2\n\n[tuned_on.estimator]\n{estimator}"
+            ),
+        )
+        .unwrap();
+        fails(&[
+            "eval",
+            "--episodes",
+            "1",
+            "--controller",
+            "pid",
+            "--control",
+            s(&control),
+        ])
+    };
+    let e =
+        eval_estimator("full_speed = 17.9\nwheel_radius = 0.025\ntime_constant = 0.06\nbar = 2\n");
     assert!(e.contains("bar"), "{e}");
-    // One out of range names its value and the range.
-    std::fs::write(
-        &control,
-        format!(
-            "{shipped}\n[tuned_on]\ndead_zone_compensation = 0.2\n\n[tuned_on.estimator]\nfull_speed = 1e30\nwheel_radius = 0.025\ntime_constant = 0.06\n"
-        ),
-    )
-    .unwrap();
-    let e = fails(&[
-        "eval",
-        "--episodes",
-        "1",
-        "--controller",
-        "pid",
-        "--control",
-        s(&control),
-    ]);
+    let e = eval_estimator("full_speed = 1e30\nwheel_radius = 0.025\ntime_constant = 0.06\n");
     assert!(
         e.contains("full_speed 1e30") && e.contains("[0.001, 1e6] rad/s"),
         "{e}"
