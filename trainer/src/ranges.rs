@@ -209,7 +209,7 @@ impl Range {
         let at = |b: f64| v == b || (f32_value && v as f32 == b as f32);
         v.is_finite()
             && (v <= self.hi || at(self.hi))
-            && (v > self.lo || (!self.open_lo && (v >= self.lo || at(self.lo))))
+            && (v > self.lo || (!self.open_lo && at(self.lo)))
     }
 }
 

@@ -55,6 +55,30 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// A 2048-step training run into `out` with `extra` arguments: a checkpoint made for a given
+/// robot and loop, not a policy that balances.
+fn quick_train(out: &Path, extra: &[&str]) {
+    let mut a = vec![
+        "train",
+        "--steps",
+        "2048",
+        "--set",
+        "eval.episodes=2",
+        "--out",
+        s(out),
+    ];
+    a.extend(extra);
+    ok(&a);
+}
+
+/// The `pid` row of an `eval` table.
+fn pid_row(out: &str) -> String {
+    out.lines()
+        .find(|l| l.starts_with("pid "))
+        .unwrap_or_else(|| panic!("no pid row: {out}"))
+        .to_string()
+}
+
 /// The replay's RMS from its report line.
 fn rms(out: &str) -> f64 {
     let at = out.find("pitch RMS ").unwrap() + "pitch RMS ".len();
@@ -156,23 +180,7 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     // Without a checkpoint they run on the loop they were tuned on: the loop a policy trained
     // on the same file brings (the same episodes give the same PID row), and no note.
     let run = d.join("fitted-run");
-    ok(&[
-        "train",
-        "--config",
-        s(&robot),
-        "--steps",
-        "2048",
-        "--set",
-        "eval.episodes=2",
-        "--out",
-        s(&run),
-    ]);
-    let pid_row = |out: &str| {
-        out.lines()
-            .find(|l| l.starts_with("pid "))
-            .unwrap_or_else(|| panic!("no pid row: {out}"))
-            .to_string()
-    };
+    quick_train(&run, &["--config", s(&robot)]);
     let eval_pid = |first: Option<&Path>| {
         let mut a = vec!["eval", "--config", s(&robot), "--episodes", "2"];
         if let Some(c) = first {
@@ -440,27 +448,17 @@ fn a_robot_file_is_one_robot_whichever_checkpoint_comes_first() {
     // does not bring them into the evaluation beside it.
     let d = tmp("robot-file");
     let run = d.join("noisy");
-    ok(&[
-        "train",
-        "--steps",
-        "2048",
-        "--set",
-        "sim.imu.gyro_noise_density=0.1",
-        "--set",
-        "sim.latency_ticks=1",
-        "--set",
-        "eval.episodes=2",
-        "--out",
-        s(&run),
-    ]);
+    quick_train(
+        &run,
+        &[
+            "--set",
+            "sim.imu.gyro_noise_density=0.1",
+            "--set",
+            "sim.latency_ticks=1",
+        ],
+    );
     let robot = d.join("robot.toml");
     std::fs::write(&robot, "[sim.robot]\nmotor_dead_zone = 0.25\n").unwrap();
-    let pid_row = |out: &str| {
-        out.lines()
-            .find(|l| l.starts_with("pid "))
-            .unwrap_or_else(|| panic!("no pid row: {out}"))
-            .to_string()
-    };
     let noisy = run.join("best.safetensors");
     let eval = |extra: &[&str]| {
         let mut a = vec!["eval", "--episodes", "3", "--controller", s(&noisy)];
@@ -490,17 +488,7 @@ fn checkpoints_made_for_different_loop_contracts_are_not_evaluated_on_one() {
     // run on the first checkpoint's contract it would be judged on a loop it never saw.
     let d = tmp("contracts");
     let run = d.join("other");
-    ok(&[
-        "train",
-        "--steps",
-        "2048",
-        "--set",
-        "sim.robot.motor_no_load_speed=25",
-        "--set",
-        "eval.episodes=2",
-        "--out",
-        s(&run),
-    ]);
+    quick_train(&run, &["--set", "sim.robot.motor_no_load_speed=25"]);
     let reference =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
     let other = run.join("best.safetensors");

@@ -157,7 +157,8 @@ impl Drop for SimPort {
 /// The robot behind the pty stands in for a real one, so it runs the reference physics whatever
 /// `cfg.physics` says, not the 5 ms step training uses: a fit of logs from the 5 ms physics
 /// learns its discretisation too (on a robot whose dead zone the firmware over-compensates,
-/// 0.14 under 0.2, the no-load speed came out 11 % high from it, 4.7 % from the reference).
+/// 0.14 under 0.2, the no-load speed came out 11 % high from it, 4.7 % from the reference, both
+/// fitted with 60 ms segments).
 fn build(cfg: &RobotEnvConfig, seed: u64) -> anyhow::Result<SimRobot<NoPolicy>> {
     // Held still, a noise-free IMU reads the very same sample every tick, which the firmware
     // takes for a frozen sensor (its stale-sample trip): the robot would never arm.

@@ -479,31 +479,29 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     };
     // Without a checkpoint to bring its loop, a control file's PID runs on the loop its gains
     // were tuned on: what `tune-pid --config` made them for.
+    let has_pid = specs.iter().any(|s| matches!(s, ControllerSpec::Pid));
     let tuned_loop = control.tuned_on.filter(|_| {
         is_robot
-            && specs.iter().any(|s| matches!(s, ControllerSpec::Pid))
+            && has_pid
             && !specs
                 .iter()
                 .any(|s| matches!(s, ControllerSpec::Checkpoint { .. }))
     });
-    if let (Some(_), Some(path)) = (tuned_loop, &args.control) {
-        for other in specs.iter().filter(|s| !matches!(s, ControllerSpec::Pid)) {
-            println!(
-                "note: `{}` runs on the loop {}'s PID gains were tuned on (its [tuned_on]), every controller of one evaluation on one loop",
-                other.name(),
-                path.display()
-            );
+    let contract = match (tuned_loop, &args.control) {
+        (Some(t), Some(path)) => {
+            for other in specs.iter().filter(|s| !matches!(s, ControllerSpec::Pid)) {
+                println!(
+                    "note: `{}` runs on the loop {}'s PID gains were tuned on (its [tuned_on]), every controller of one evaluation on one loop",
+                    other.name(),
+                    path.display()
+                );
+            }
+            Some(
+                t.loop_config(&cfg.sim, control.pid.gains())
+                    .with_context(|| format!("control file {}", path.display()))?,
+            )
         }
-    }
-    let contract = match tuned_loop {
-        Some(t) => Some(
-            t.loop_config(&cfg.sim, control.pid.gains())
-                .with_context(|| {
-                    let file = args.control.as_deref().unwrap_or(std::path::Path::new(""));
-                    format!("control file {}", file.display())
-                })?,
-        ),
-        None => contract,
+        _ => contract,
     };
     let here = tuned_loop.unwrap_or_else(|| crate::control::TunedLoop::of(&cfg.sim));
     if is_robot
@@ -518,7 +516,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     if is_robot
         && let (Some(path), Some(tuned)) = (&args.control, control.tuned_on)
         && tuned != here
-        && specs.iter().any(|s| matches!(s, ControllerSpec::Pid))
+        && has_pid
     {
         println!(
             "note: {}'s PID gains were tuned on a loop compensating a dead zone of {} with an estimator of {} rad/s full speed and a {} s time constant; they run here on one compensating {} with {} rad/s and {} s (listed first, a checkpoint trained on the same robot brings its loop)",

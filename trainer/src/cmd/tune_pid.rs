@@ -17,8 +17,9 @@
 //! 10 times the fraction of the episode it cut off, so any candidate that stays up beats one that
 //! falls. Without the overshoot term and with 0.5 m drift, gains tuned on a small-dead-zone
 //! robot swung 2.05° past upright from a tilt against the shipped gains' 0.97° (README "Fit
-//! the simulator to your robot", "A robot whose motors start sooner"). The search works in log-gain space: a seeded random search over
-//! wide ranges, then a (1+1) evolution strategy with the 1/5th success rule around the best.
+//! the simulator to your robot", "A robot whose motors start sooner"). The search works in
+//! log-gain space: a seeded random search over wide ranges, then a (1+1) evolution strategy
+//! with the 1/5th success rule around the best.
 
 use std::path::{Path, PathBuf};
 
@@ -286,14 +287,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     control.tuned_on = Some(crate::control::TunedLoop::of(&cfg.sim));
     let p = control.pid;
     // Printed before the file is written, so a write that fails does not lose them.
-    let scored: Vec<String> = scenarios
-        .iter()
-        .map(|sc| {
-            use clap::ValueEnum;
-            sc.to_possible_value()
-                .map_or_else(|| format!("{sc:?}"), |v| v.get_name().to_string())
-        })
-        .collect();
+    let scored: Vec<&str> = scenarios.iter().map(|sc| sc.name()).collect();
     println!(
         "tuned on {} episodes of each of {} ({} candidates): kp={:.4} ki={:.4} kd={:.4} speed={:.4} position={:.5} max_lean_deg={}",
         args.episodes,

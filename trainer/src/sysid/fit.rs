@@ -147,9 +147,10 @@ pub struct Estimate {
 /// The predictor's own error, relative, added in quadrature to each fitted physical value's
 /// statistical σ: the wheeled pendulum is not exactly the rapier robot the values are used on.
 /// Measured by the synthetic tests (`trainer/tests/sysid.rs`, the rapier robot at its reference
-/// physics): over five 60 s logs of a perturbed robot the fits were within 2.5 % of its true
-/// values, and within 4.7 % on one whose dead zone the firmware over-compensates, while their
-/// statistical σ was under 0.7 %.
+/// physics): over five 60 s logs of a perturbed robot the fits were within 0.7 % of its true
+/// values, and within 1.1 % on one whose dead zone the firmware over-compensates, while their
+/// statistical σ was under 0.4 % (with 60 ms segments: 2.5 %, 4.7 %; a real robot is further
+/// from the model than the simulator is, so the 5 % stays).
 pub const MODEL_ERROR: f64 = 0.05;
 
 /// Largest relative σ of a parameter reported as fitted.
