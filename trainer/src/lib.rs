@@ -15,6 +15,7 @@ pub mod metrics;
 pub mod plot;
 pub mod ranges;
 pub mod run_lock;
+pub mod shortfall;
 pub mod sim_robot;
 pub mod sysid;
 pub mod training;

@@ -185,6 +185,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             config: None,
             sets: Vec::new(),
             scenarios: scenarios.to_vec(),
+            no_regression: false,
         };
         let r = tune(&args).unwrap();
         (r.cost, ControlConfig::load(&out).unwrap())
@@ -221,12 +222,43 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         config: None,
         sets: Vec::new(),
         scenarios: Vec::new(),
+        no_regression: false,
     };
     let e = format!("{:#}", tune(&args).unwrap_err());
     assert!(e.contains("does not overwrite a control file"), "{e}");
     assert_eq!(std::fs::read(dir.join("a.toml")).unwrap(), kept);
     // The shipped gains are candidate 0, so the result is never worse than them on this set.
     assert!(cost_a.is_finite());
+}
+
+#[test]
+fn tune_pid_no_regression_keeps_to_gains_at_least_as_good_as_the_start_on_every_measure() {
+    let dir = tmp("tune-no-regression");
+    let run = |name: &str, no_regression: bool| {
+        tune(&TuneArgs {
+            seed: 2,
+            episodes: 4,
+            random: 6,
+            local: 0,
+            env: Some(epersist_trainer::config::EnvName::Twsbr),
+            out: dir.join(name),
+            control: None,
+            config: None,
+            sets: Vec::new(),
+            scenarios: vec![Scenario::Tilt10, Scenario::Push],
+            no_regression,
+        })
+        .unwrap()
+    };
+    // On the defaults the shipped gains run on their own loop: candidate 0 falls short of
+    // itself by nothing, so a result is always found and no measure is reported worse.
+    let kept = run("kept.toml", true);
+    assert!(kept.regressions.is_empty(), "{:?}", kept.regressions);
+    // On one candidate pool (no local phase), the plain search takes the lowest cost and the
+    // constrained one the lowest among those that hold every measure: never lower.
+    let plain = run("plain.toml", false);
+    assert!(plain.regressions.is_empty());
+    assert!(kept.cost >= plain.cost, "{} vs {}", kept.cost, plain.cost);
 }
 
 #[test]

@@ -20,6 +20,12 @@
 //! the simulator to your robot", "A robot whose motors start sooner"). The search works in
 //! log-gain space: a seeded random search over wide ranges, then a (1+1) evolution strategy
 //! with the 1/5th success rule around the best.
+//!
+//! The cost weighs the measures against each other, so the gains it finds may trade one of
+//! them for the rest. `--no-regression` ranks candidates first by how far they fall short of
+//! the starting gains (run on the loop those were tuned on, on this robot, on the same
+//! episodes) on their worst `eval` measure ([`crate::shortfall`]), then by cost: what a user
+//! who retunes a robot that works wants, no measure worse than before.
 
 use std::path::{Path, PathBuf};
 
@@ -27,10 +33,13 @@ use anyhow::Context;
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 
-use crate::config::EnvName;
-use crate::control::{ControlConfig, Controller, PidConfig, PidController};
-use crate::envs::{Scenario, SimEnv, WithEnv, with_env};
+use crate::config::{EnvName, TrainConfig};
+use crate::control::{ControlConfig, Controller, PidConfig, PidController, TunedLoop};
+use crate::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
 use crate::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
+use crate::shortfall::Measures;
+use epersist_env::RobotEnvConfig;
+use epersist_firmware::LoopConfig;
 
 /// Tuning episodes start here, disjoint from training, `best` selection and `eval` seeds.
 pub const TUNE_SEED_OFFSET: u64 = 3_000_000;
@@ -73,6 +82,12 @@ pub struct TuneArgs {
     /// tilt10 --scenario track` for gains that must also follow speed commands.
     #[arg(long = "scenario", value_enum, value_name = "SCENARIO")]
     pub scenarios: Vec<Scenario>,
+    /// Keep to gains at least as good as the starting ones (`--control`, else the shipped
+    /// gains, run on the loop they were tuned on) on every `eval` measure of every scored
+    /// scenario's tuning episodes; the lowest cost among those. Without any, the gains that
+    /// fall least short, and the measures they lose are printed.
+    #[arg(long)]
+    pub no_regression: bool,
 }
 
 /// The searched gains in log space, with their ranges for the random phase.
@@ -141,6 +156,40 @@ pub struct TuneReport {
     pub candidates: u32,
     /// The control file written.
     pub out: String,
+    /// With `--no-regression`: each measure on which the gains found are worse than the
+    /// starting ones on the tuning episodes (empty: none).
+    pub regressions: Vec<String>,
+}
+
+/// A candidate's score over the scored scenarios.
+#[derive(Debug, Clone, Default)]
+struct Score {
+    /// Mean cost (see the module docs).
+    cost: f64,
+    /// Fraction of the tuning episodes kept upright.
+    upright: f64,
+    /// With `--no-regression`: the worst shortfall against the starting gains, else 0.
+    shortfall: f64,
+    /// The `eval` measures on each scenario, in the order scored.
+    measures: Vec<Measures>,
+}
+
+impl Score {
+    /// The worst shortfall on any scenario against `base`'s measures.
+    fn shortfall_against(&self, base: &Self) -> f64 {
+        self.measures
+            .iter()
+            .zip(&base.measures)
+            .map(|(m, b)| m.shortfall(b))
+            .fold(0.0, f64::max)
+    }
+
+    /// Orders candidates: the smaller shortfall first, then the lower cost.
+    fn rank(&self, other: &Self) -> std::cmp::Ordering {
+        self.shortfall
+            .total_cmp(&other.shortfall)
+            .then(self.cost.total_cmp(&other.cost))
+    }
 }
 
 struct Scorer<'a> {
@@ -149,8 +198,11 @@ struct Scorer<'a> {
     scenario: Scenario,
 }
 
+/// What one candidate scored on one scenario: cost, fraction upright, the `eval` measures.
+type Scored = (f64, f64, Measures);
+
 impl WithEnv for Scorer<'_> {
-    type Output = Vec<(f64, f64)>;
+    type Output = Vec<Scored>;
     fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
         let proto = make();
         let sim = proto
@@ -177,8 +229,8 @@ impl WithEnv for Scorer<'_> {
                 .map(|r| episode_cost(r, max_len))
                 .sum::<f64>()
                 / n as f64;
-            let ok = results.iter().filter(|r| !r.terminated).count() as f64 / n as f64;
-            out.push((cost, ok));
+            let measures = Measures::of(&results);
+            out.push((cost, measures.upright, measures));
         }
         Ok(out)
     }
@@ -206,7 +258,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         args.scenarios.clone()
     };
     // Each scenario on its own episode length: the speed track needs its whole command.
-    let mut sims: Vec<(Scenario, epersist_env::robot::RobotEnvConfig)> = Vec::new();
+    let mut sims: Vec<(Scenario, RobotEnvConfig)> = Vec::new();
     for &sc in &scenarios {
         let mut sim = cfg.sim.clone();
         if sc == Scenario::Track {
@@ -220,25 +272,53 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     // The search's result must not be lost to an unwritable --out: checked before it, once
     // everything else has been.
     super::ensure_out_dir(&args.out)?;
-    let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<(f64, f64)>> {
-        let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
-        let mut total = vec![(0.0, 0.0); xs.len()];
+    let score_on = |candidates: &[PidConfig],
+                    contract: &dyn Fn(&RobotEnvConfig) -> anyhow::Result<Option<LoopConfig>>|
+     -> anyhow::Result<Vec<Score>> {
+        let mut total: Vec<Score> = vec![Score::default(); candidates.len()];
         for (scenario, sim) in &sims {
-            let scored = with_env(
+            let scored = with_env_loop(
                 env,
                 sim,
+                contract(sim)?,
                 Scorer {
-                    candidates: &candidates,
+                    candidates,
                     seeds: &seeds,
                     scenario: *scenario,
                 },
             )?;
             for (t, s) in total.iter_mut().zip(scored) {
-                t.0 += s.0 / sims.len() as f64;
-                t.1 += s.1 / sims.len() as f64;
+                t.cost += s.0 / sims.len() as f64;
+                t.upright += s.1 / sims.len() as f64;
+                t.measures.push(s.2);
             }
         }
         Ok(total)
+    };
+    // The starting gains on the loop they were tuned on (the defaults', for the shipped ones):
+    // what `--no-regression` holds every candidate to, on this robot and these episodes.
+    let baseline = if args.no_regression {
+        let start = control
+            .tuned_on
+            .unwrap_or_else(|| TunedLoop::of(&TrainConfig::defaults_for(env).sim));
+        // The start as the search holds it (log gains, exact to an ulp): candidate 0 is then
+        // the same controller, which falls short of itself by exactly nothing on one loop.
+        let pid = to_pid(&from_pid(&control.pid), lean);
+        let gains = pid.gains();
+        let run = score_on(&[pid], &|sim| start.loop_config(sim, gains).map(Some))?;
+        run.into_iter().next()
+    } else {
+        None
+    };
+    let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<Score>> {
+        let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
+        let mut scores = score_on(&candidates, &|_| Ok(None))?;
+        if let Some(base) = &baseline {
+            for s in &mut scores {
+                s.shortfall = s.shortfall_against(base);
+            }
+        }
+        Ok(scores)
     };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(args.seed);
     let mut pool: Vec<[f32; 5]> = vec![from_pid(&control.pid)];
@@ -249,12 +329,12 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         }));
     }
     let scores = score(&pool)?;
-    let (mut best, mut best_score) = pool
+    let (best, mut best_score) = pool
         .iter()
-        .zip(&scores)
-        .min_by(|a, b| a.1.0.total_cmp(&b.1.0))
-        .map(|(x, s)| (*x, *s))
+        .zip(scores)
+        .min_by(|a, b| a.1.rank(&b.1))
         .context("no candidates")?;
+    let mut best = *best;
     let mut sigma = 0.5f32;
     let mut evaluated = pool.len() as u32;
     // (1+1)-ES in batches of two (one per core) with the 1/5th success rule.
@@ -274,7 +354,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         left -= batch;
         let mut improved = false;
         for (x, sc) in xs.iter().zip(s) {
-            if sc.0 < best_score.0 {
+            if sc.rank(&best_score).is_lt() {
                 best = *x;
                 best_score = sc;
                 improved = true;
@@ -302,10 +382,42 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     );
     println!(
         "cost {:.4}, upright in {:.1}% of the tuning episodes",
-        best_score.0,
-        100.0 * best_score.1
+        best_score.cost,
+        100.0 * best_score.upright
     );
-    if best_score.1 == 0.0 {
+    let mut regressions = Vec::new();
+    if let Some(base) = &baseline {
+        for ((scenario, _), (m, b)) in sims
+            .iter()
+            .zip(best_score.measures.iter().zip(&base.measures))
+        {
+            for s in m.shortfalls(b) {
+                regressions.push(format!(
+                    "{} {} {:.4} against {:.4} ({})",
+                    scenario.name(),
+                    s.measure,
+                    s.value,
+                    s.other,
+                    if s.measure.ends_with("_rate") {
+                        format!("{:.1} points", 100.0 * s.by)
+                    } else {
+                        format!("+{:.1} %", 100.0 * s.by)
+                    }
+                ));
+            }
+        }
+        if regressions.is_empty() {
+            println!(
+                "no regression: at least as good as the starting gains (on the loop they were tuned on) on every measure of every scenario's tuning episodes"
+            );
+        } else {
+            println!(
+                "no gains found at least as good as the starting ones on every measure; the closest fall short on: {}",
+                regressions.join("; ")
+            );
+        }
+    }
+    if best_score.upright == 0.0 {
         anyhow::bail!(
             "no candidate kept the robot up in any tuning episode, so no control file was written: widen the search (--random, --local), or check that the cascade can balance this robot (--config, --set)"
         );
@@ -318,9 +430,10 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     );
     Ok(TuneReport {
         pid: p,
-        cost: best_score.0,
-        success_rate: best_score.1,
+        cost: best_score.cost,
+        success_rate: best_score.upright,
         candidates: evaluated,
+        regressions,
         out: args.out.display().to_string(),
     })
 }
@@ -366,6 +479,21 @@ mod tests {
             metrics_seconds: 10.0,
             trace: None,
         }
+    }
+
+    #[test]
+    fn a_smaller_shortfall_outranks_a_lower_cost() {
+        let score = |shortfall: f64, cost: f64| Score {
+            cost,
+            upright: 1.0,
+            shortfall,
+            measures: Vec::new(),
+        };
+        use std::cmp::Ordering::*;
+        assert_eq!(score(0.0, 5.0).rank(&score(0.1, 1.0)), Less);
+        assert_eq!(score(0.0, 1.0).rank(&score(0.0, 2.0)), Less);
+        // Without --no-regression every shortfall is 0: the cost alone ranks, as before.
+        assert_eq!(score(0.0, 2.0).rank(&score(0.0, 1.0)), Greater);
     }
 
     #[test]

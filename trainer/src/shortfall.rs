@@ -1,0 +1,177 @@
+//! How far one controller falls short of another on the measures `eval` reports, over one set
+//! of episodes: what `tune-pid --no-regression` holds its candidates to.
+//!
+//! "At least as good on every measure" is each mean `eval` prints (upright and settled rates,
+//! settling time, overshoot, oscillations, distance, drift, effort, |Δu|, |Δduty|, RMS pitch,
+//! speed error) no worse than the other's. A shortfall is the worst of them: a rate's lost
+//! fraction, a measure's excess relative to the other's value (so 0.5 is 50 % worse). Relative
+//! excesses are taken over a floor per measure, the smallest value that still means something
+//! (a 1 ms settling time is not ten times better than 10 ms), so a near-zero measure does not
+//! turn a negligible difference into a large one.
+
+use crate::episodes::EpisodeResult;
+use crate::metrics::{EpisodeMetrics, MetricsSummary};
+
+/// The `eval` measures of one set of episodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measures {
+    /// Fraction of episodes that stayed up.
+    pub upright: f64,
+    /// Mean drift at the end, m.
+    pub drift_m: f64,
+    /// The per-episode metrics' means, as `eval` averages them.
+    pub summary: MetricsSummary,
+}
+
+/// One measure on which a set of episodes is worse than another's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shortfall {
+    /// The measure, as `eval`'s CSV names it.
+    pub measure: &'static str,
+    /// This set's value.
+    pub value: f64,
+    /// The other set's value.
+    pub other: f64,
+    /// How much worse: a rate's lost fraction, else the excess relative to the other's value.
+    pub by: f64,
+}
+
+/// The measures lower values of which are better, each with its floor (see the module docs).
+const LOWER_IS_BETTER: [(&str, f64); 10] = [
+    ("settling_time_s", 0.01),
+    ("overshoot_deg", 0.01),
+    ("oscillations", 0.1),
+    ("distance_m", 1e-3),
+    ("drift_m", 1e-3),
+    ("effort", 1e-5),
+    ("smoothness", 1e-5),
+    ("duty_smoothness", 1e-5),
+    ("rms_pitch_deg", 0.01),
+    ("speed_rms_error_mps", 1e-3),
+];
+
+impl Measures {
+    /// The measures of `results`.
+    pub fn of(results: &[EpisodeResult]) -> Self {
+        let n = results.len().max(1) as f64;
+        let metrics: Vec<EpisodeMetrics> = results.iter().map(|r| r.metrics).collect();
+        Self {
+            upright: results.iter().filter(|r| !r.terminated).count() as f64 / n,
+            drift_m: results.iter().map(|r| r.drift_m).sum::<f64>() / n,
+            summary: MetricsSummary::of(&metrics),
+        }
+    }
+
+    fn lower_is_better(&self, measure: &str) -> Option<f64> {
+        let s = &self.summary;
+        match measure {
+            "settling_time_s" => s.settling_time_s,
+            "overshoot_deg" => Some(s.overshoot_deg),
+            "oscillations" => Some(s.oscillations),
+            "distance_m" => s.distance_m,
+            "drift_m" => Some(self.drift_m),
+            "effort" => Some(s.effort),
+            "smoothness" => Some(s.smoothness),
+            "duty_smoothness" => Some(s.duty_smoothness),
+            "rms_pitch_deg" => s.rms_pitch_deg,
+            "speed_rms_error_mps" => s.speed_rms_error_mps,
+            _ => None,
+        }
+    }
+
+    /// Every measure on which these are worse than `other`'s, worst first.
+    pub fn shortfalls(&self, other: &Self) -> Vec<Shortfall> {
+        let mut out = Vec::new();
+        for (measure, value, base) in [
+            ("success_rate", self.upright, other.upright),
+            (
+                "settled_rate",
+                self.summary.settled_rate,
+                other.summary.settled_rate,
+            ),
+        ] {
+            if value < base {
+                out.push(Shortfall {
+                    measure,
+                    value,
+                    other: base,
+                    by: base - value,
+                });
+            }
+        }
+        for (measure, floor) in LOWER_IS_BETTER {
+            // A measure the other set has not got (none settled, no command) holds nothing to;
+            // one it has and this set lacks is a settling lost, which the rate above counts.
+            let (Some(value), Some(base)) = (
+                self.lower_is_better(measure),
+                other.lower_is_better(measure),
+            ) else {
+                continue;
+            };
+            if value > base {
+                out.push(Shortfall {
+                    measure,
+                    value,
+                    other: base,
+                    by: (value - base) / base.abs().max(floor),
+                });
+            }
+        }
+        out.sort_by(|a, b| b.by.total_cmp(&a.by));
+        out
+    }
+
+    /// The worst shortfall against `other`: 0 when at least as good on every measure.
+    pub fn shortfall(&self, other: &Self) -> f64 {
+        self.shortfalls(other).first().map_or(0.0, |s| s.by)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn measures(upright: f64, settling: Option<f64>, overshoot: f64, drift: f64) -> Measures {
+        Measures {
+            upright,
+            drift_m: drift,
+            summary: MetricsSummary {
+                settled_rate: upright,
+                settling_time_s: settling,
+                max_settling_time_s: settling,
+                overshoot_deg: overshoot,
+                oscillations: 4.0,
+                distance_m: settling.map(|_| 0.01),
+                effort: 0.01,
+                smoothness: 0.01,
+                duty_smoothness: 0.02,
+                rms_pitch_deg: settling.map(|_| 0.3),
+                speed_rms_error_mps: None,
+            },
+        }
+    }
+
+    #[test]
+    fn every_measure_counts_relative_to_the_other_and_a_lost_rate_absolutely() {
+        let base = measures(1.0, Some(0.5), 2.0, 0.10);
+        assert_eq!(base.shortfall(&base), 0.0);
+        // Better on one, worse on none: no shortfall, whichever is better elsewhere.
+        assert_eq!(measures(1.0, Some(0.4), 2.0, 0.10).shortfall(&base), 0.0);
+        // 25 % more overshoot and 10 % more drift: the worst is named first.
+        let worse = measures(1.0, Some(0.4), 2.5, 0.11);
+        let s = worse.shortfalls(&base);
+        assert_eq!(
+            s.iter().map(|s| s.measure).collect::<Vec<_>>(),
+            ["overshoot_deg", "drift_m"]
+        );
+        assert!((s[0].by - 0.25).abs() < 1e-12 && (s[1].by - 0.1).abs() < 1e-9);
+        // 4 % of the episodes lost is a shortfall of 0.04 (here beside the settled rate's).
+        assert!((measures(0.96, Some(0.5), 2.0, 0.10).shortfall(&base) - 0.04).abs() < 1e-12);
+        // Never settling where the other settles is counted by the rate, not skipped.
+        assert_eq!(measures(0.0, None, 2.0, 0.1).shortfall(&base), 1.0);
+        // A near-zero measure is compared over its floor: 0.0001° against 0 is not infinite.
+        let zero = measures(1.0, Some(0.5), 0.0, 0.10);
+        let tiny = measures(1.0, Some(0.5), 0.0001, 0.10);
+        assert!((tiny.shortfall(&zero) - 0.01).abs() < 1e-12);
+    }
+}
