@@ -85,7 +85,9 @@ pub struct TuneArgs {
     /// Keep to gains at least as good as the starting ones (`--control`, else the shipped
     /// gains, run on the loop they were tuned on) on every `eval` measure of every scored
     /// scenario's tuning episodes; the lowest cost among those. Without any, the gains that
-    /// fall least short, and the measures they lose are printed.
+    /// fall least short, and the measures they lose are printed. The measures of episodes that
+    /// fell end with the fall, as in `eval`: on a scenario the start falls on (the shipped gains
+    /// on `track`), staying up longer counts more oscillations and drift, so leave it out.
     #[arg(long)]
     pub no_regression: bool,
 }
