@@ -567,10 +567,20 @@ fn outputs_robot_files_and_tuned_loops_are_refused_by_name_before_the_work() {
         assert!(!e.contains("panicked"), "{e}");
         e
     };
-    let e = err(eval_on(
-        &robot_file("neg.toml", "[sim.robot]\nbody_mass = -1\n"),
-        &[],
-    ));
+    let neg = robot_file("neg.toml", "[sim.robot]\nbody_mass = -1\n");
+    let e = err(eval_on(&neg, &[]));
+    assert!(
+        e.contains("neg.toml") && e.contains("sim.robot.body_mass"),
+        "{e}"
+    );
+    // So does a replay on it (refused before the log is read).
+    let e = err(epersist(&[
+        "eval",
+        "--replay",
+        "no-log.csv",
+        "--config",
+        s(&neg),
+    ]));
     assert!(
         e.contains("neg.toml") && e.contains("sim.robot.body_mass"),
         "{e}"

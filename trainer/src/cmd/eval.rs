@@ -313,11 +313,13 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
             );
         }
     }
+    let sets = robot_changes(args)?.sets;
     let cfg = crate::config::apply_sets(
         &TrainConfig::defaults_for(EnvName::Twsbr),
-        &robot_changes(args)?.sets,
+        &sets,
         &crate::config::ROBOT_KEYS,
-    )?;
+    )
+    .map_err(|e| blame_robot_file(e, args, &sets))?;
     let origin = log_path.display().to_string();
     let (_, predictor) = crate::sysid::prepare(log_path, &cfg.sim)?;
     let model = crate::sysid::model::Model {
