@@ -200,8 +200,8 @@ struct Scorer<'a> {
     scenario: Scenario,
 }
 
-/// What one candidate scored on one scenario: cost, fraction upright, the `eval` measures.
-type Scored = (f64, f64, Measures);
+/// What one candidate scored on one scenario: its cost and the `eval` measures.
+type Scored = (f64, Measures);
 
 impl WithEnv for Scorer<'_> {
     type Output = Vec<Scored>;
@@ -231,8 +231,7 @@ impl WithEnv for Scorer<'_> {
                 .map(|r| episode_cost(r, max_len))
                 .sum::<f64>()
                 / n as f64;
-            let measures = Measures::of(&results);
-            out.push((cost, measures.upright, measures));
+            out.push((cost, Measures::of(&results)));
         }
         Ok(out)
     }
@@ -291,8 +290,8 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
             )?;
             for (t, s) in total.iter_mut().zip(scored) {
                 t.cost += s.0 / sims.len() as f64;
-                t.upright += s.1 / sims.len() as f64;
-                t.measures.push(s.2);
+                t.upright += s.1.upright / sims.len() as f64;
+                t.measures.push(s.1);
             }
         }
         Ok(total)
