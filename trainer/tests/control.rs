@@ -7,7 +7,7 @@ use epersist_env::robot::imu::ImuParams;
 use epersist_env::robot::loop_config::speed_estimator_config;
 use epersist_env::{Env, RobotEnvConfig, TwsbrEnv};
 use epersist_firmware::Balance;
-use epersist_trainer::cmd::eval::{EvalArgs, eval};
+use epersist_trainer::cmd::eval::{EvalArgs, eval, fall_note};
 use epersist_trainer::cmd::tune_pid::{TuneArgs, tune};
 use epersist_trainer::control::ControlConfig;
 use epersist_trainer::envs::Scenario;
@@ -324,12 +324,21 @@ fn eval_set_simulates_another_robot_with_the_controllers_made_for_the_nominal_on
         sets: vec!["sim.robot.motor_stall_torque=0.004".into()],
         ..EvalArgs::new(&["pid"])
     };
-    assert_eq!(eval(&weak).unwrap().controllers[0].success_rate, 0.0);
+    let fell = eval(&weak).unwrap();
+    assert_eq!(fell.controllers[0].success_rate, 0.0);
+    // Its means end with its falls, and eval says so.
+    let note = fall_note(&fell).unwrap();
+    assert!(
+        note.contains("pid in 100 %") && note.contains("end with its fall"),
+        "{note}"
+    );
     let nominal = EvalArgs {
         episodes: 4,
         ..EvalArgs::new(&["pid"])
     };
-    assert_eq!(eval(&nominal).unwrap().controllers[0].success_rate, 1.0);
+    let upright = eval(&nominal).unwrap();
+    assert_eq!(upright.controllers[0].success_rate, 1.0);
+    assert_eq!(fall_note(&upright), None);
     for (set, key) in [
         ("agent.gamma=0.5", "agent.gamma"),
         ("sim.robot.body_mass=1e30", "sim.robot.body_mass"),

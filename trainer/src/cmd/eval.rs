@@ -584,6 +584,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         controllers: reports,
     };
     print_table(&report);
+    if let Some(note) = fall_note(&report) {
+        println!("{note}");
+    }
     if let Some(path) = &args.csv {
         write_csv(path, &report)?;
         println!("metrics CSV: {}", path.display());
@@ -609,6 +612,22 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
 
 fn opt(v: Option<f64>, prec: usize) -> String {
     v.map_or("-".into(), |v| format!("{v:.prec$}"))
+}
+
+/// A note when a controller fell in some episodes: what its per-episode means then cover.
+pub fn fall_note(r: &EvalReport) -> Option<String> {
+    let fell: Vec<String> = r
+        .controllers
+        .iter()
+        .filter(|c| c.success_rate < 1.0)
+        .map(|c| format!("{} in {:.0} %", c.name, 100.0 * (1.0 - c.success_rate)))
+        .collect();
+    (!fell.is_empty()).then(|| {
+        format!(
+            "note: fell {}: an episode's overshoot, oscillations, drift, effort, |Δu|, |Δduty| and speed error end with its fall, and settling, distance and RMS are over the settled episodes, so these compare a controller that falls with one that stays up over different spans",
+            fell.join(", ")
+        )
+    })
 }
 
 fn print_table(r: &EvalReport) {
