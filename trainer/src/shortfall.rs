@@ -3,20 +3,22 @@
 //!
 //! "At least as good on every measure" is each mean `eval` prints (upright and settled rates,
 //! settling time, overshoot, oscillations, distance, drift, effort, |Δu|, |Δduty|, RMS pitch,
-//! speed error) no worse than the other's. A shortfall is the worst of them: a rate's lost
-//! fraction, a measure's excess relative to the other's value (so 0.5 is 50 % worse). Relative
-//! excesses are taken over a floor per measure, the smallest value that still means something
-//! (a 1 ms settling time is not ten times better than 10 ms), so a near-zero measure does not
-//! turn a negligible difference into a large one.
+//! speed error) no worse than the other's. A shortfall is the worst of them: ten times a rate's
+//! drop in points (base − value: one fall in 24 episodes is 0.42, as the tuning cost makes a
+//! fall outweigh any measure), else a measure's excess relative to the other's value (0.5 is
+//! 50 % worse). Relative excesses are taken over a floor per measure, the smallest value that
+//! still means something (a 1 ms settling time is not ten times better than 10 ms), so a
+//! near-zero measure does not turn a negligible difference into a large one. Settling time,
+//! distance and RMS pitch are means over the settled episodes, as `eval` reports them.
 
-use crate::episodes::EpisodeResult;
+use crate::episodes::{EpisodeResult, EvalSummary};
 use crate::metrics::{EpisodeMetrics, MetricsSummary};
 
 /// The `eval` measures of one set of episodes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measures {
-    /// Fraction of episodes that stayed up.
-    pub upright: f64,
+    /// Fraction of episodes that stayed up (`eval`'s `success_rate`).
+    pub success_rate: f64,
     /// Mean drift at the end, m.
     pub drift_m: f64,
     /// The per-episode metrics' means, as `eval` averages them.
@@ -32,50 +34,42 @@ pub struct Shortfall {
     pub value: f64,
     /// The other set's value.
     pub other: f64,
-    /// How much worse: a rate's lost fraction, else the excess relative to the other's value.
+    /// How much worse: ten times a rate's drop in points, else the excess relative to the
+    /// other's value.
     pub by: f64,
 }
 
-/// The measures lower values of which are better, each with its floor (see the module docs).
-const LOWER_IS_BETTER: [(&str, f64); 10] = [
-    ("settling_time_s", 0.01),
-    ("overshoot_deg", 0.01),
-    ("oscillations", 0.1),
-    ("distance_m", 1e-3),
-    ("drift_m", 1e-3),
-    ("effort", 1e-5),
-    ("smoothness", 1e-5),
-    ("duty_smoothness", 1e-5),
-    ("rms_pitch_deg", 0.01),
-    ("speed_rms_error_mps", 1e-3),
+/// A rate's drop in points counts this many times over (see the module docs).
+const RATE_WEIGHT: f64 = 10.0;
+
+/// A measure lower values of which are better: its CSV name, its floor (see the module docs)
+/// and where it is read.
+type LowerIsBetter = (&'static str, f64, fn(&Measures) -> Option<f64>);
+
+const LOWER_IS_BETTER: [LowerIsBetter; 10] = [
+    ("settling_time_s", 0.01, |m| m.summary.settling_time_s),
+    ("overshoot_deg", 0.01, |m| Some(m.summary.overshoot_deg)),
+    ("oscillations", 0.1, |m| Some(m.summary.oscillations)),
+    ("distance_m", 1e-3, |m| m.summary.distance_m),
+    ("drift_m", 1e-3, |m| Some(m.drift_m)),
+    ("effort", 1e-5, |m| Some(m.summary.effort)),
+    ("smoothness", 1e-5, |m| Some(m.summary.smoothness)),
+    ("duty_smoothness", 1e-5, |m| Some(m.summary.duty_smoothness)),
+    ("rms_pitch_deg", 0.01, |m| m.summary.rms_pitch_deg),
+    ("speed_rms_error_mps", 1e-3, |m| {
+        m.summary.speed_rms_error_mps
+    }),
 ];
 
 impl Measures {
-    /// The measures of `results`.
+    /// The measures of `results`, as `eval` reports them.
     pub fn of(results: &[EpisodeResult]) -> Self {
-        let n = results.len().max(1) as f64;
+        let summary = EvalSummary::of(results);
         let metrics: Vec<EpisodeMetrics> = results.iter().map(|r| r.metrics).collect();
         Self {
-            upright: results.iter().filter(|r| !r.terminated).count() as f64 / n,
-            drift_m: results.iter().map(|r| r.drift_m).sum::<f64>() / n,
+            success_rate: summary.success_rate,
+            drift_m: summary.mean_drift_m,
             summary: MetricsSummary::of(&metrics),
-        }
-    }
-
-    fn lower_is_better(&self, measure: &str) -> Option<f64> {
-        let s = &self.summary;
-        match measure {
-            "settling_time_s" => s.settling_time_s,
-            "overshoot_deg" => Some(s.overshoot_deg),
-            "oscillations" => Some(s.oscillations),
-            "distance_m" => s.distance_m,
-            "drift_m" => Some(self.drift_m),
-            "effort" => Some(s.effort),
-            "smoothness" => Some(s.smoothness),
-            "duty_smoothness" => Some(s.duty_smoothness),
-            "rms_pitch_deg" => s.rms_pitch_deg,
-            "speed_rms_error_mps" => s.speed_rms_error_mps,
-            _ => None,
         }
     }
 
@@ -83,7 +77,7 @@ impl Measures {
     pub fn shortfalls(&self, other: &Self) -> Vec<Shortfall> {
         let mut out = Vec::new();
         for (measure, value, base) in [
-            ("success_rate", self.upright, other.upright),
+            ("success_rate", self.success_rate, other.success_rate),
             (
                 "settled_rate",
                 self.summary.settled_rate,
@@ -95,17 +89,14 @@ impl Measures {
                     measure,
                     value,
                     other: base,
-                    by: base - value,
+                    by: RATE_WEIGHT * (base - value),
                 });
             }
         }
-        for (measure, floor) in LOWER_IS_BETTER {
+        for (measure, floor, read) in LOWER_IS_BETTER {
             // A measure the other set has not got (none settled, no command) holds nothing to;
             // one it has and this set lacks is a settling lost, which the rate above counts.
-            let (Some(value), Some(base)) = (
-                self.lower_is_better(measure),
-                other.lower_is_better(measure),
-            ) else {
+            let (Some(value), Some(base)) = (read(self), read(other)) else {
                 continue;
             };
             if value > base {
@@ -133,7 +124,7 @@ mod tests {
 
     fn measures(upright: f64, settling: Option<f64>, overshoot: f64, drift: f64) -> Measures {
         Measures {
-            upright,
+            success_rate: upright,
             drift_m: drift,
             summary: MetricsSummary {
                 settled_rate: upright,
@@ -165,10 +156,10 @@ mod tests {
             ["overshoot_deg", "drift_m"]
         );
         assert!((s[0].by - 0.25).abs() < 1e-12 && (s[1].by - 0.1).abs() < 1e-9);
-        // 4 % of the episodes lost is a shortfall of 0.04 (here beside the settled rate's).
-        assert!((measures(0.96, Some(0.5), 2.0, 0.10).shortfall(&base) - 0.04).abs() < 1e-12);
+        // 4 points of the episodes lost weigh 0.4, more than the 25 % overshoot above.
+        assert!((measures(0.96, Some(0.5), 2.0, 0.10).shortfall(&base) - 0.4).abs() < 1e-12);
         // Never settling where the other settles is counted by the rate, not skipped.
-        assert_eq!(measures(0.0, None, 2.0, 0.1).shortfall(&base), 1.0);
+        assert_eq!(measures(0.0, None, 2.0, 0.1).shortfall(&base), 10.0);
         // A near-zero measure is compared over its floor: 0.0001° against 0 is not infinite.
         let zero = measures(1.0, Some(0.5), 0.0, 0.10);
         let tiny = measures(1.0, Some(0.5), 0.0001, 0.10);

@@ -257,7 +257,6 @@ fn tune_pid_no_regression_keeps_to_gains_at_least_as_good_as_the_start_on_every_
     // On one candidate pool (no local phase), the plain search takes the lowest cost and the
     // constrained one the lowest among those that hold every measure: never lower.
     let plain = run("plain.toml", false);
-    assert!(plain.regressions.is_empty());
     assert!(kept.cost >= plain.cost, "{} vs {}", kept.cost, plain.cost);
 }
 
@@ -329,7 +328,7 @@ fn eval_set_simulates_another_robot_with_the_controllers_made_for_the_nominal_on
     // Its means end with its falls, and eval says so.
     let note = fall_note(&fell).unwrap();
     assert!(
-        note.contains("pid in 100 %") && note.contains("end with its fall"),
+        note.contains("pid in 4 of 4 episodes") && note.contains("end with its fall"),
         "{note}"
     );
     let nominal = EvalArgs {

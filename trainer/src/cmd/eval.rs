@@ -620,12 +620,15 @@ pub fn fall_note(r: &EvalReport) -> Option<String> {
         .controllers
         .iter()
         .filter(|c| c.success_rate < 1.0)
-        .map(|c| format!("{} in {:.0} %", c.name, 100.0 * (1.0 - c.success_rate)))
+        .map(|c| {
+            let fell = (f64::from(r.episodes) * (1.0 - c.success_rate)).round();
+            format!("{} in {fell} of {} episodes", c.name, r.episodes)
+        })
         .collect();
     (!fell.is_empty()).then(|| {
         format!(
-            "note: fell {}: an episode's overshoot, oscillations, drift, effort, |Δu|, |Δduty| and speed error end with its fall, and settling, distance and RMS are over the settled episodes, so these compare a controller that falls with one that stays up over different spans",
-            fell.join(", ")
+            "note: fell: {}. An episode's overshoot, oscillations, drift, effort, |Δu|, |Δduty| and speed error end with its fall, and settling, distance and RMS are over the settled episodes: those means cover shorter spans for a controller that falls than for one that stays up",
+            fell.join("; ")
         )
     })
 }

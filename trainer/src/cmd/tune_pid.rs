@@ -290,7 +290,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
             )?;
             for (t, s) in total.iter_mut().zip(scored) {
                 t.cost += s.0 / sims.len() as f64;
-                t.upright += s.1.upright / sims.len() as f64;
+                t.upright += s.1.success_rate / sims.len() as f64;
                 t.measures.push(s.1);
             }
         }
@@ -306,7 +306,16 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         // the same controller, which falls short of itself by exactly nothing on one loop.
         let pid = to_pid(&from_pid(&control.pid), lean);
         let gains = pid.gains();
-        let run = score_on(&[pid], &|sim| start.loop_config(sim, gains).map(Some))?;
+        let origin = args.control.as_ref().map_or_else(
+            || "the shipped gains on the defaults' loop".to_string(),
+            |p| format!("control file {}", p.display()),
+        );
+        let run = score_on(&[pid], &|sim| {
+            start
+                .loop_config(sim, gains)
+                .map(Some)
+                .with_context(|| format!("the start of --no-regression ({origin})"))
+        })?;
         run.into_iter().next()
     } else {
         None
@@ -400,7 +409,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
                     s.value,
                     s.other,
                     if s.measure.ends_with("_rate") {
-                        format!("{:.1} points", 100.0 * s.by)
+                        format!("{:.1} points", 100.0 * (s.other - s.value))
                     } else {
                         format!("+{:.1} %", 100.0 * s.by)
                     }
