@@ -493,8 +493,10 @@ pub fn resolve_text(
     Ok(cfg)
 }
 
-/// Keys that are valid although the defaults leave them out.
-const OPTIONAL_KEYS: [&str; 1] = ["target_return"];
+/// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
+/// setting not written at its default value (so configurations and checkpoints from before it
+/// existed are the same bytes).
+const OPTIONAL_KEYS: [&str; 2] = ["target_return", "sim.estimator_time_constant_scale"];
 /// Sections whose keys depend on a `kind` tag; serde checks them.
 const TAGGED_SECTIONS: [&str; 1] = ["agent.optimizer"];
 
@@ -513,7 +515,7 @@ fn check_known(
         };
         match (defaults.get(k), v) {
             (None, _)
-                if prefix.is_empty() && (OPTIONAL_KEYS.contains(&k.as_str()) || k == "env") => {}
+                if OPTIONAL_KEYS.contains(&key.as_str()) || (prefix.is_empty() && k == "env") => {}
             (None, _) => {
                 return Err(ConfigError::UnknownKey {
                     origin: origin.into(),

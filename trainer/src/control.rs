@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use epersist_checkpoint::{Checkpoint, Policy};
-use epersist_env::robot::loop_config::speed_estimator_config;
+use epersist_env::robot::loop_config::estimator_config;
 use epersist_env::robot::wheeled::linearize;
 use epersist_env::{RobotEnvConfig, RobotParams};
 #[cfg(doc)]
@@ -145,7 +145,7 @@ impl TunedLoop {
     pub fn of(sim: &RobotEnvConfig) -> Self {
         Self {
             dead_zone_compensation: sim.dead_zone_compensation,
-            estimator: speed_estimator_config(&sim.robot),
+            estimator: estimator_config(sim),
         }
     }
 
@@ -306,12 +306,8 @@ impl PidController {
     /// The cascade with `gains` (checked as the firmware checks them, for the nominal robot of
     /// `sim`).
     pub fn new(gains: BalanceGains, sim: &RobotEnvConfig) -> anyhow::Result<Self> {
-        Balance::new(
-            gains,
-            speed_estimator_config(&sim.robot),
-            sim.decision_seconds(),
-        )
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Balance::new(gains, estimator_config(sim), sim.decision_seconds())
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(Self { gains })
     }
 }

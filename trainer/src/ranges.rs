@@ -89,6 +89,12 @@ pub const TABLE: &[Range] = &[
         epersist_firmware::Actuation::MAX_DEAD_ZONE,
         "duty",
     ),
+    closed(
+        "sim.estimator_time_constant_scale",
+        0.05,
+        20.0,
+        "× the model's",
+    ),
     closed("sim.filter_alpha", 0.0, 1.0, ""),
     closed("sim.zeroing_samples", 1.0, 65_535.0, "samples"),
     closed("sim.physics.substeps", 1.0, 100.0, ""),

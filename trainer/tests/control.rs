@@ -271,6 +271,53 @@ fn the_loop_contract_carries_the_shipped_gains_and_the_table_1_estimator() {
 }
 
 #[test]
+fn the_estimator_time_constant_scale_shortens_the_loops_estimate_and_is_carried() {
+    use epersist_firmware::defaults::SHIPPED_GAINS;
+    let model = speed_estimator_config(&RobotEnvConfig::default().robot);
+    let sim = RobotEnvConfig {
+        estimator_time_constant_scale: 0.5,
+        ..RobotEnvConfig::default()
+    };
+    // The contract (what a checkpoint stores and the exporter hands the chip) and a tuned
+    // PID's loop both run the scaled estimate; the no-load speed stays the model's.
+    let contract = epersist_env::robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
+    assert_eq!(contract.estimator.time_constant, 0.5 * model.time_constant);
+    assert_eq!(contract.estimator.full_speed, model.full_speed);
+    let tuned = epersist_trainer::control::TunedLoop::of(&sim);
+    assert_eq!(tuned.estimator, contract.estimator);
+    // At its default the setting is not written, so configurations (and the checkpoints that
+    // store them) are the bytes they were before it existed; set, it is.
+    let written = |c: &RobotEnvConfig| serde_json::to_string(c).unwrap();
+    assert!(!written(&RobotEnvConfig::default()).contains("estimator_time_constant_scale"));
+    assert!(written(&sim).contains("\"estimator_time_constant_scale\":0.5"));
+    let back: RobotEnvConfig = serde_json::from_str(&written(&sim)).unwrap();
+    assert_eq!(back, sim);
+    // A scale that cannot be a time constant is refused by its key.
+    for bad in ["0", "-1", "nan", "21"] {
+        let e = epersist_trainer::config::resolve(
+            None,
+            &[format!("sim.estimator_time_constant_scale={bad}")],
+            None,
+            epersist_trainer::config::EnvName::Twsbr,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("sim.estimator_time_constant_scale"),
+            "{bad}: {e}"
+        );
+    }
+    let ok = epersist_trainer::config::resolve(
+        None,
+        &["sim.estimator_time_constant_scale=0.613".into()],
+        None,
+        epersist_trainer::config::EnvName::Twsbr,
+    )
+    .unwrap();
+    assert_eq!(ok.sim.estimator_time_constant_scale, 0.613);
+}
+
+#[test]
 fn the_track_scenario_commands_speed_through_the_firmware_loop_and_scores_the_tracking() {
     let args = EvalArgs {
         scenario: Some(Scenario::Track),

@@ -215,6 +215,12 @@ pub struct RobotEnvConfig {
     pub drive_mode: DriveMode,
     /// The firmware's dead-zone compensation duty.
     pub dead_zone_compensation: f32,
+    /// The speed estimator's time constant as a multiple of the motor model's (1: the model's).
+    /// Below 1 the estimate leads the wheels, a phase lead for the controllers that act on it:
+    /// the shipped PID gains rely on the lead the defaults' estimator has on weaker motors
+    /// (README "Fit the simulator to your robot"). A loop design value, not a robot fact.
+    #[serde(skip_serializing_if = "is_model_time_constant")]
+    pub estimator_time_constant_scale: f32,
     /// Complementary filter α.
     pub filter_alpha: f32,
     /// Gyro zeroing samples at each episode's start (the robot held still).
@@ -247,6 +253,7 @@ impl Default for RobotEnvConfig {
             encoders: false,
             drive_mode: DriveMode::Brake,
             dead_zone_compensation: epersist_firmware::Actuation::DEFAULT_DEAD_ZONE,
+            estimator_time_constant_scale: 1.0,
             filter_alpha: epersist_firmware::ComplementaryFilter::DEFAULT_ALPHA,
             zeroing_samples: epersist_firmware::GyroZeroing::DEFAULT_SAMPLES,
             dlpf: epersist_firmware::SensingConfig::default().dlpf,
@@ -255,6 +262,12 @@ impl Default for RobotEnvConfig {
             randomize: Randomization::default(),
         }
     }
+}
+
+/// The default scale is left out of what a configuration writes, so checkpoints and files
+/// written before it existed and after stay byte for byte the same.
+fn is_model_time_constant(scale: &f32) -> bool {
+    *scale == 1.0
 }
 
 /// A setting that cannot work, named by its key.
@@ -321,6 +334,14 @@ impl RobotEnvConfig {
             && (0.0..=max).contains(&self.dead_zone_compensation))
         {
             return bad("dead_zone_compensation", "must be a duty in [0, 0.95]");
+        }
+        if !(self.estimator_time_constant_scale.is_finite()
+            && (0.05..=20.0).contains(&self.estimator_time_constant_scale))
+        {
+            return bad(
+                "estimator_time_constant_scale",
+                "must be a factor in [0.05, 20] on the motor model's time constant",
+            );
         }
         if !(self.filter_alpha.is_finite() && (0.0..=1.0).contains(&self.filter_alpha)) {
             return bad("filter_alpha", "must be in [0, 1]");

@@ -17,7 +17,7 @@ use super::wheeled::WheeledConstants;
 /// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation's `observation` features then
 /// `action_history` past actions; actuation from `dead_zone_compensation` and `drive_mode`; the speed
 /// estimator of the nominal robot `cfg.robot` (the robot a user believes they have, not an
-/// episode's randomised one); battery compensation at its `battery_voltage`; the safety limits
+/// episode's randomised one; [`estimator_config`]); battery compensation at its `battery_voltage`; the safety limits
 /// at the tick rate. Refuses a configuration the loop cannot run, naming the `sim.` key.
 pub fn loop_config(
     cfg: &RobotEnvConfig,
@@ -48,7 +48,7 @@ pub fn loop_config(
         observation: observation(cfg)?,
         actuation: Actuation::new(cfg.dead_zone_compensation, cfg.drive_mode)
             .map_err(|e| err("dead_zone_compensation", e))?,
-        estimator: speed_estimator_config(&cfg.robot),
+        estimator: estimator_config(cfg),
         gains,
         nominal_battery_v: cfg.robot.battery_voltage,
         safety: SafetyConfig::at_tick(cfg.control_dt),
@@ -74,6 +74,14 @@ fn observation(cfg: &RobotEnvConfig) -> Result<Observation, EnvConfigError> {
         key: "sim.observation".into(),
         reason: e.to_string(),
     })
+}
+
+/// The speed estimator the loop of `cfg` runs: the motor model's of its nominal robot, the
+/// time constant scaled by `estimator_time_constant_scale`.
+pub fn estimator_config(cfg: &RobotEnvConfig) -> SpeedEstimatorConfig {
+    let mut e = speed_estimator_config(&cfg.robot);
+    e.time_constant *= cfg.estimator_time_constant_scale;
+    e
 }
 
 /// The firmware's encoderless speed estimate for robot `p`: the brake-mode no-load speed at full
