@@ -281,6 +281,9 @@ pub struct EnvConfigError {
 }
 
 impl RobotEnvConfig {
+    /// The range of `estimator_time_constant_scale`: a twentieth to twenty times the model's.
+    pub const ESTIMATOR_TIME_CONSTANT_SCALE: (f32, f32) = (0.05, 20.0);
+
     /// Seconds per decision (`control_dt` × `decision_ticks`).
     pub fn decision_seconds(&self) -> f32 {
         self.control_dt * self.decision_ticks as f32
@@ -335,12 +338,13 @@ impl RobotEnvConfig {
         {
             return bad("dead_zone_compensation", "must be a duty in [0, 0.95]");
         }
+        let (lo, hi) = Self::ESTIMATOR_TIME_CONSTANT_SCALE;
         if !(self.estimator_time_constant_scale.is_finite()
-            && (0.05..=20.0).contains(&self.estimator_time_constant_scale))
+            && (lo..=hi).contains(&self.estimator_time_constant_scale))
         {
             return bad(
                 "estimator_time_constant_scale",
-                "must be a factor in [0.05, 20] on the motor model's time constant",
+                &format!("must be a factor in [{lo}, {hi}] on the motor model's time constant"),
             );
         }
         if !(self.filter_alpha.is_finite() && (0.0..=1.0).contains(&self.filter_alpha)) {

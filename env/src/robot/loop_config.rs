@@ -15,10 +15,11 @@ use super::wheeled::WheeledConstants;
 
 /// The loop `cfg` trains in, with the PID cascade's `gains`: sensing from `control_dt`,
 /// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation's `observation` features then
-/// `action_history` past actions; actuation from `dead_zone_compensation` and `drive_mode`; the speed
-/// estimator of the nominal robot `cfg.robot` (the robot a user believes they have, not an
-/// episode's randomised one; [`estimator_config`]); battery compensation at its `battery_voltage`; the safety limits
-/// at the tick rate. Refuses a configuration the loop cannot run, naming the `sim.` key.
+/// `action_history` past actions; actuation from `dead_zone_compensation` and `drive_mode`; the
+/// speed estimator of the nominal robot `cfg.robot` (the robot a user believes they have, not an
+/// episode's randomised one; [`estimator_config`]); battery compensation at its
+/// `battery_voltage`; the safety limits at the tick rate. Refuses a configuration the loop
+/// cannot run, naming the `sim.` key.
 pub fn loop_config(
     cfg: &RobotEnvConfig,
     gains: BalanceGains,
