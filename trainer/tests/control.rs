@@ -186,6 +186,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             sets: Vec::new(),
             scenarios: scenarios.to_vec(),
             no_regression: false,
+            search_estimator: false,
         };
         let r = tune(&args).unwrap();
         (r.cost, ControlConfig::load(&out).unwrap())
@@ -223,6 +224,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         sets: Vec::new(),
         scenarios: Vec::new(),
         no_regression: false,
+        search_estimator: false,
     };
     let e = format!("{:#}", tune(&args).unwrap_err());
     assert!(e.contains("does not overwrite a control file"), "{e}");
@@ -247,6 +249,7 @@ fn tune_pid_no_regression_keeps_to_gains_at_least_as_good_as_the_start_on_every_
             sets: Vec::new(),
             scenarios: vec![Scenario::Tilt10, Scenario::Push],
             no_regression,
+            search_estimator: false,
         })
         .unwrap()
     };
@@ -258,6 +261,60 @@ fn tune_pid_no_regression_keeps_to_gains_at_least_as_good_as_the_start_on_every_
     // constrained one the lowest among those that hold every measure: never lower.
     let plain = run("plain.toml", false);
     assert!(kept.cost >= plain.cost, "{} vs {}", kept.cost, plain.cost);
+}
+
+#[test]
+fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
+    let dir = tmp("tune-estimator");
+    // A start that cannot balance (a tenth of the shipped pitch gains), so a random candidate,
+    // with its random estimator scale, wins.
+    let mut weak = ControlConfig::default();
+    weak.pid.kp *= 0.1;
+    weak.pid.kd *= 0.1;
+    std::fs::create_dir_all(&dir).unwrap();
+    let start = dir.join("weak.toml");
+    std::fs::write(&start, toml::to_string(&weak).unwrap()).unwrap();
+    let run = |name: &str, search_estimator: bool| {
+        let out = dir.join(name);
+        let r = tune(&TuneArgs {
+            seed: 3,
+            episodes: 3,
+            random: 6,
+            local: 2,
+            env: Some(epersist_trainer::config::EnvName::Twsbr),
+            out: out.clone(),
+            control: Some(start.clone()),
+            config: None,
+            sets: Vec::new(),
+            scenarios: Vec::new(),
+            no_regression: false,
+            search_estimator,
+        })
+        .unwrap();
+        (r, ControlConfig::load(&out).unwrap())
+    };
+    let model = speed_estimator_config(&RobotEnvConfig::default().robot);
+    // Off, the loop is the configuration's.
+    let (plain, file) = run("plain.toml", false);
+    assert_eq!(plain.estimator_time_constant_scale, 1.0);
+    assert_eq!(file.tuned_on.unwrap().estimator, model);
+    // On, the scale is searched (log-uniform over 0.3–3 at random) and the control file's loop
+    // runs the estimator it was scored with; a policy trained with the same scale shares it.
+    let (searched, file) = run("searched.toml", true);
+    let scale = searched.estimator_time_constant_scale;
+    assert!(scale != 1.0 && (0.05..=20.0).contains(&scale), "{scale}");
+    let sim = RobotEnvConfig {
+        estimator_time_constant_scale: scale,
+        ..RobotEnvConfig::default()
+    };
+    assert_eq!(
+        file.tuned_on.unwrap(),
+        epersist_trainer::control::TunedLoop::of(&sim)
+    );
+    assert_eq!(
+        file.tuned_on.unwrap().estimator.time_constant,
+        model.time_constant * scale
+    );
 }
 
 #[test]

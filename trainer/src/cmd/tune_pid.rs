@@ -90,6 +90,12 @@ pub struct TuneArgs {
     /// on `track`), staying up longer counts more oscillations and drift, so leave it out.
     #[arg(long)]
     pub no_regression: bool,
+    /// Search the loop's estimator time constant (`sim.estimator_time_constant_scale`, over
+    /// 0.3–3 × the model's at random, then locally) beside the gains. The control file's
+    /// `[tuned_on]` records it; train the policy with the `--set` printed, so both controllers
+    /// run one loop.
+    #[arg(long)]
+    pub search_estimator: bool,
 }
 
 /// The searched gains in log space, with their ranges for the random phase.
@@ -100,6 +106,18 @@ const RANGES: [(f32, f32); 5] = [
     (0.005, 2.0),  // speed, rad per m/s
     (0.0005, 1.0), // position, rad per m
 ];
+
+/// A search point: the log gains and the log of the estimator's time-constant scale.
+type Candidate = ([f32; 5], f32);
+
+/// The estimator scales `--search-estimator` draws from at random (log-uniform).
+const ESTIMATOR_SCALE_RANGE: (f32, f32) = (0.3, 3.0);
+
+/// A searched log scale as a valid `sim.estimator_time_constant_scale`.
+fn estimator_scale(ln_scale: f32) -> f32 {
+    let (lo, hi) = RobotEnvConfig::ESTIMATOR_TIME_CONSTANT_SCALE;
+    ln_scale.exp().clamp(lo, hi)
+}
 
 fn to_pid(x: &[f32; 5], max_lean_deg: f32) -> PidConfig {
     let g = x.map(f32::exp);
@@ -161,6 +179,9 @@ pub struct TuneReport {
     /// With `--no-regression`: each measure on which the gains found are worse than the
     /// starting ones on the tuning episodes (empty: none).
     pub regressions: Vec<String>,
+    /// The loop's estimator time-constant scale the gains were tuned with (searched with
+    /// `--search-estimator`, else the configuration's).
+    pub estimator_time_constant_scale: f32,
 }
 
 /// A candidate's score over the scored scenarios.
@@ -274,14 +295,19 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     // everything else has been.
     super::ensure_out_dir(&args.out)?;
     let score_on = |candidates: &[PidConfig],
+                    scale: Option<f32>,
                     contract: &dyn Fn(&RobotEnvConfig) -> anyhow::Result<Option<LoopConfig>>|
      -> anyhow::Result<Vec<Score>> {
         let mut total: Vec<Score> = vec![Score::default(); candidates.len()];
         for (scenario, sim) in &sims {
+            let mut sim = sim.clone();
+            if let Some(scale) = scale {
+                sim.estimator_time_constant_scale = scale;
+            }
             let scored = with_env_loop(
                 env,
-                sim,
-                contract(sim)?,
+                &sim,
+                contract(&sim)?,
                 Scorer {
                     candidates,
                     seeds: &seeds,
@@ -310,7 +336,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
             || "the shipped gains on the defaults' loop".to_string(),
             |p| format!("control file {}", p.display()),
         );
-        let run = score_on(&[pid], &|sim| {
+        let run = score_on(&[pid], None, &|sim| {
             start
                 .loop_config(sim, gains)
                 .map(Some)
@@ -320,9 +346,20 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     } else {
         None
     };
-    let score = |xs: &[[f32; 5]]| -> anyhow::Result<Vec<Score>> {
-        let candidates: Vec<PidConfig> = xs.iter().map(|x| to_pid(x, lean)).collect();
-        let mut scores = score_on(&candidates, &|_| Ok(None))?;
+    // A candidate: log gains, and (with --search-estimator) the log of its estimator scale.
+    let score = |xs: &[Candidate]| -> anyhow::Result<Vec<Score>> {
+        let mut scores = if args.search_estimator {
+            // Each candidate on its own loop.
+            let mut v = Vec::with_capacity(xs.len());
+            for (x, ln_scale) in xs {
+                let scale = Some(estimator_scale(*ln_scale));
+                v.extend(score_on(&[to_pid(x, lean)], scale, &|_| Ok(None))?);
+            }
+            v
+        } else {
+            let candidates: Vec<PidConfig> = xs.iter().map(|(x, _)| to_pid(x, lean)).collect();
+            score_on(&candidates, None, &|_| Ok(None))?
+        };
         if let Some(base) = &baseline {
             for s in &mut scores {
                 s.shortfall = s.shortfall_against(base);
@@ -331,12 +368,21 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         Ok(scores)
     };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(args.seed);
-    let mut pool: Vec<[f32; 5]> = vec![from_pid(&control.pid)];
+    let start_scale = cfg.sim.estimator_time_constant_scale.ln();
+    let mut pool: Vec<Candidate> = vec![(from_pid(&control.pid), start_scale)];
     for _ in 0..args.random {
-        pool.push(std::array::from_fn(|j| {
+        let x = std::array::from_fn(|j| {
             let (lo, hi) = RANGES[j];
             rng.random_range(lo.ln()..=hi.ln())
-        }));
+        });
+        // Drawn only when searched, so the plain search's stream is what it was.
+        let ln_scale = if args.search_estimator {
+            let (lo, hi) = ESTIMATOR_SCALE_RANGE;
+            rng.random_range(lo.ln()..=hi.ln())
+        } else {
+            start_scale
+        };
+        pool.push((x, ln_scale));
     }
     let scores = score(&pool)?;
     let (best, mut best_score) = pool
@@ -351,12 +397,19 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     let mut left = args.local;
     while left > 0 {
         let batch = left.min(2);
-        let xs: Vec<[f32; 5]> = (0..batch)
+        let xs: Vec<Candidate> = (0..batch)
             .map(|_| {
-                std::array::from_fn(|j| {
+                let x = std::array::from_fn(|j| {
                     let z: f32 = rng.sample(rand_distr::StandardNormal);
-                    best[j] + sigma * z
-                })
+                    best.0[j] + sigma * z
+                });
+                let ln_scale = if args.search_estimator {
+                    let z: f32 = rng.sample(rand_distr::StandardNormal);
+                    best.1 + sigma * z
+                } else {
+                    best.1
+                };
+                (x, ln_scale)
             })
             .collect();
         let s = score(&xs)?;
@@ -373,8 +426,12 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         sigma *= if improved { 1.5 } else { 0.9 };
         sigma = sigma.clamp(0.02, 2.0);
     }
-    control.pid = to_pid(&best, lean);
-    control.tuned_on = Some(crate::control::TunedLoop::of(&cfg.sim));
+    control.pid = to_pid(&best.0, lean);
+    let mut tuned_sim = cfg.sim.clone();
+    if args.search_estimator {
+        tuned_sim.estimator_time_constant_scale = estimator_scale(best.1);
+    }
+    control.tuned_on = Some(TunedLoop::of(&tuned_sim));
     let p = control.pid;
     // Printed before the file is written, so a write that fails does not lose them.
     let scored: Vec<&str> = scenarios.iter().map(|sc| sc.name()).collect();
@@ -395,6 +452,14 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         best_score.cost,
         100.0 * best_score.upright
     );
+    if args.search_estimator {
+        println!(
+            "estimator time constant: {:.4} × the model's ({:.4} s); train the policy with --set sim.estimator_time_constant_scale={:.4} so both run this loop",
+            tuned_sim.estimator_time_constant_scale,
+            control.tuned_on.map_or(0.0, |t| t.estimator.time_constant),
+            tuned_sim.estimator_time_constant_scale
+        );
+    }
     let mut regressions = Vec::new();
     if let Some(base) = &baseline {
         for ((scenario, _), (m, b)) in sims
@@ -444,6 +509,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         success_rate: best_score.upright,
         candidates: evaluated,
         regressions,
+        estimator_time_constant_scale: tuned_sim.estimator_time_constant_scale,
         out: args.out.display().to_string(),
     })
 }
