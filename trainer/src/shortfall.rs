@@ -39,6 +39,22 @@ pub struct Shortfall {
     pub by: f64,
 }
 
+impl std::fmt::Display for Shortfall {
+    /// `measure value against other (by)`: a rate's drop in points, else the relative excess.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} {:.4} against {:.4} ",
+            self.measure, self.value, self.other
+        )?;
+        if self.measure.ends_with("_rate") {
+            write!(f, "({:.1} points)", 100.0 * (self.other - self.value))
+        } else {
+            write!(f, "(+{:.1} %)", 100.0 * self.by)
+        }
+    }
+}
+
 /// A rate's drop in points counts this many times over (see the module docs).
 const RATE_WEIGHT: f64 = 10.0;
 

@@ -189,8 +189,6 @@ pub struct TuneReport {
 struct Score {
     /// Mean cost (see the module docs).
     cost: f64,
-    /// Fraction of the tuning episodes kept upright.
-    upright: f64,
     /// With `--no-regression`: the worst shortfall against the starting gains, else 0.
     shortfall: f64,
     /// The `eval` measures on each scenario, in the order scored.
@@ -198,6 +196,12 @@ struct Score {
 }
 
 impl Score {
+    /// Fraction of the tuning episodes kept upright (the scenarios' mean).
+    fn upright(&self) -> f64 {
+        let n = self.measures.len() as f64;
+        self.measures.iter().map(|m| m.success_rate / n).sum()
+    }
+
     /// The worst shortfall on any scenario against `base`'s measures.
     fn shortfall_against(&self, base: &Self) -> f64 {
         self.measures
@@ -316,7 +320,6 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
             )?;
             for (t, s) in total.iter_mut().zip(scored) {
                 t.cost += s.0 / sims.len() as f64;
-                t.upright += s.1.success_rate / sims.len() as f64;
                 t.measures.push(s.1);
             }
         }
@@ -450,7 +453,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     println!(
         "cost {:.4}, upright in {:.1}% of the tuning episodes",
         best_score.cost,
-        100.0 * best_score.upright
+        100.0 * best_score.upright()
     );
     if args.search_estimator {
         println!(
@@ -467,18 +470,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
             .zip(best_score.measures.iter().zip(&base.measures))
         {
             for s in m.shortfalls(b) {
-                regressions.push(format!(
-                    "{} {} {:.4} against {:.4} ({})",
-                    scenario.name(),
-                    s.measure,
-                    s.value,
-                    s.other,
-                    if s.measure.ends_with("_rate") {
-                        format!("{:.1} points", 100.0 * (s.other - s.value))
-                    } else {
-                        format!("+{:.1} %", 100.0 * s.by)
-                    }
-                ));
+                regressions.push(format!("{} {s}", scenario.name()));
             }
         }
         if regressions.is_empty() {
@@ -492,7 +484,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
             );
         }
     }
-    if best_score.upright == 0.0 {
+    if best_score.upright() == 0.0 {
         anyhow::bail!(
             "no candidate kept the robot up in any tuning episode, so no control file was written: widen the search (--random, --local), or check that the cascade can balance this robot (--config, --set)"
         );
@@ -506,7 +498,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     Ok(TuneReport {
         pid: p,
         cost: best_score.cost,
-        success_rate: best_score.upright,
+        success_rate: best_score.upright(),
         candidates: evaluated,
         regressions,
         estimator_time_constant_scale: tuned_sim.estimator_time_constant_scale,
@@ -561,7 +553,6 @@ mod tests {
     fn a_smaller_shortfall_outranks_a_lower_cost() {
         let score = |shortfall: f64, cost: f64| Score {
             cost,
-            upright: 1.0,
             shortfall,
             measures: Vec::new(),
         };
