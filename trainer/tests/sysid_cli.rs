@@ -71,6 +71,9 @@ fn quick_train(out: &Path, extra: &[&str]) {
     ok(&a);
 }
 
+/// The smallest `tune-pid` search: one episode, one random candidate beside the start.
+const QUICK_TUNE: [&str; 6] = ["--episodes", "1", "--random", "1", "--local", "0"];
+
 /// The `pid` row of an `eval` table.
 fn pid_row(out: &str) -> String {
     out.lines()
@@ -147,18 +150,11 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     // Gains tuned on the fit record its loop, and eval says when they run on another.
     let pid = d.join("pid.toml");
     let tuned = ok(&[
-        "tune-pid",
-        "--config",
-        s(&robot),
-        "--episodes",
-        "1",
-        "--random",
-        "1",
-        "--local",
-        "0",
-        "--out",
-        s(&pid),
-    ]);
+        &["tune-pid", "--config", s(&robot)],
+        &QUICK_TUNE[..],
+        &["--out", s(&pid)],
+    ]
+    .concat());
     assert!(tuned.contains("of each of tilt10 ("), "{tuned}");
     let reference =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
@@ -519,19 +515,7 @@ fn outputs_robot_files_and_tuned_loops_are_refused_by_name_before_the_work() {
     let d = tmp("refusals");
     // An --out naming a directory, or a dangling link, is refused before the search (the
     // final write would refuse it only after the whole search).
-    let tune = |out: &str| {
-        fails(&[
-            "tune-pid",
-            "--episodes",
-            "1",
-            "--random",
-            "1",
-            "--local",
-            "0",
-            "--out",
-            out,
-        ])
-    };
+    let tune = |out: &str| fails(&[&["tune-pid"], &QUICK_TUNE[..], &["--out", out]].concat());
     let dir_out = format!("{}/new/", s(&d));
     let e = tune(&dir_out);
     assert!(e.contains("names a directory"), "{e}");
