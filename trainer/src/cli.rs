@@ -25,6 +25,8 @@ pub enum Command {
     Train(cmd::train::TrainArgs),
     /// Evaluate controllers on the same fresh, seeded episodes.
     Eval(cmd::eval::EvalArgs),
+    /// Whether one evaluation's controllers are better or worse than another's, beyond chance.
+    Compare(cmd::compare::CompareArgs),
     /// Export a checkpoint as fixed-point Rust source for the firmware.
     Export(cmd::export::ExportArgs),
     /// Rewrite older checkpoints in the current format (in place, atomically).
@@ -53,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Some(log) => cmd::eval::replay(&args, log).map(|_| ()),
             None => cmd::eval::eval(&args).map(|_| ()),
         },
+        Command::Compare(args) => cmd::compare::compare(&args).map(|_| ()),
         Command::Export(args) => cmd::export::export(&args).map(|_| ()),
         Command::Upgrade(args) => cmd::upgrade::run(&args),
         Command::Analyze(args) => cmd::analyze::analyze(&args).map(|_| ()),

@@ -89,6 +89,21 @@ impl Measures {
         }
     }
 
+    /// Every measure `eval` reports, in its table's order: its CSV name, whether higher values
+    /// are better, and its value (None where it has none: nothing settled, no command).
+    pub fn values(&self) -> Vec<(&'static str, bool, Option<f64>)> {
+        let mut out = vec![
+            ("success_rate", true, Some(self.success_rate)),
+            ("settled_rate", true, Some(self.summary.settled_rate)),
+        ];
+        out.extend(
+            LOWER_IS_BETTER
+                .iter()
+                .map(|(name, _, read)| (*name, false, read(self))),
+        );
+        out
+    }
+
     /// Every measure on which these are worse than `other`'s, worst first.
     pub fn shortfalls(&self, other: &Self) -> Vec<Shortfall> {
         let mut out = Vec::new();

@@ -75,6 +75,10 @@ pub struct EvalArgs {
     /// Also write the per-controller metrics as CSV.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
+    /// Also write every episode's measures as CSV, one row per controller and episode: what
+    /// `epersist compare` tests differences on.
+    #[arg(long, value_name = "FILE")]
+    pub episodes_csv: Option<PathBuf>,
     /// Write the paper's Fig. 6 (pitch and position over time, controllers overlaid) as PNG and
     /// SVG into DIR, with the traces as CSV.
     #[arg(long, value_name = "DIR")]
@@ -104,6 +108,7 @@ impl EvalArgs {
             from: None,
             to: None,
             csv: None,
+            episodes_csv: None,
             plot: None,
             plot_episode: 0,
             json: false,
@@ -413,16 +418,27 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
+    let outputs = [("--csv", &args.csv), ("--episodes-csv", &args.episodes_csv)];
     for spec in &specs {
-        if let ControllerSpec::Checkpoint { path, .. } = spec
-            && let Some(csv) = &args.csv
-            && crate::cmd::export::same_file(csv, path)
-        {
-            bail!(
-                "--csv {} is the checkpoint being evaluated: it would be overwritten",
-                csv.display()
-            );
+        for (flag, out) in outputs {
+            if let ControllerSpec::Checkpoint { path, .. } = spec
+                && let Some(out) = out
+                && crate::cmd::export::same_file(out, path)
+            {
+                bail!(
+                    "{flag} {} is the checkpoint being evaluated: it would be overwritten",
+                    out.display()
+                );
+            }
         }
+    }
+    if let (Some(a), Some(b)) = (&args.csv, &args.episodes_csv)
+        && (a == b || crate::cmd::export::same_file(a, b))
+    {
+        bail!(
+            "--csv and --episodes-csv are both {}: one would overwrite the other",
+            a.display()
+        );
     }
     let (env, mut cfg) = environment(args, &specs)?;
     if let Some(d) = args.duration {
@@ -590,6 +606,27 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     if let Some(path) = &args.csv {
         write_csv(path, &report)?;
         println!("metrics CSV: {}", path.display());
+    }
+    if let Some(path) = &args.episodes_csv {
+        let table = crate::episode_table::EpisodeTable {
+            scenario: crate::episode_table::scenario_name(args.scenario),
+            controllers: specs
+                .iter()
+                .zip(&results)
+                .map(|(spec, r)| crate::episode_table::ControllerEpisodes {
+                    name: spec.name(),
+                    episodes: r
+                        .iter()
+                        .map(|e| crate::episodes::EpisodeResult {
+                            trace: None,
+                            ..e.clone()
+                        })
+                        .collect(),
+                })
+                .collect(),
+        };
+        crate::episode_table::write(path, &table)?;
+        println!("episodes CSV: {}", path.display());
     }
     if let Some(dir) = &args.plot {
         let traces: Vec<(String, Trace)> = specs

@@ -1,0 +1,117 @@
+//! `eval --episodes-csv` and `compare`: a real difference between controllers is found, the
+//! same controller against itself is alike everywhere, and tables of other episodes, other
+//! scenarios or broken files are refused.
+
+use std::path::{Path, PathBuf};
+
+use epersist_trainer::cmd::compare::{CompareArgs, Unit, Verdict, compare};
+use epersist_trainer::cmd::eval::{EvalArgs, eval};
+use epersist_trainer::envs::Scenario;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("epersist-compare-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn args(a: &Path, b: &Path) -> CompareArgs {
+    CompareArgs {
+        a: a.to_path_buf(),
+        b: b.to_path_buf(),
+        alpha: 0.05,
+        rounds: 2000,
+        seed: 0,
+        json: false,
+    }
+}
+
+/// The shipped PID on `episodes` episodes of the nominal robot, or with `sets` applied.
+fn table(path: &Path, episodes: u32, sets: &[&str], scenario: Option<Scenario>) -> f64 {
+    let report = eval(&EvalArgs {
+        episodes,
+        scenario,
+        sets: sets.iter().map(|s| s.to_string()).collect(),
+        episodes_csv: Some(path.to_path_buf()),
+        ..EvalArgs::new(&["pid"])
+    })
+    .unwrap();
+    report.controllers[0].metrics.oscillations
+}
+
+#[test]
+fn a_slower_loop_is_found_worse_and_a_controller_is_alike_to_itself() {
+    let d = tmp("latency");
+    let (nominal, slow) = (d.join("nominal.csv"), d.join("slow.csv"));
+    // Four ticks of latency put the shipped gains in a limit cycle (README "Fit the simulator
+    // to your robot").
+    let osc_nominal = table(&nominal, 10, &[], None);
+    let osc_slow = table(&slow, 10, &["sim.latency_ticks=4"], None);
+    assert!(osc_slow > 5.0 * osc_nominal, "{osc_slow} vs {osc_nominal}");
+    let r = compare(&args(&nominal, &slow)).unwrap();
+    assert_eq!(r.unit, Unit::Episode);
+    let osc = r
+        .measures
+        .iter()
+        .find(|m| m.measure == "oscillations")
+        .unwrap();
+    // The table's means are eval's.
+    assert!((osc.a - osc_nominal).abs() < 1e-9 && (osc.b - osc_slow).abs() < 1e-9);
+    // Ten paired episodes: all 1,024 sign assignments counted.
+    assert!(osc.exact && osc.p_better < 0.01, "{osc:?}");
+    assert_eq!(osc.verdict, Verdict::Better);
+    let back = compare(&args(&slow, &nominal)).unwrap();
+    assert!(back.with(Verdict::Worse).contains(&"oscillations"));
+    let same = compare(&args(&nominal, &nominal)).unwrap();
+    assert!(
+        same.measures.iter().all(|m| m.verdict == Verdict::Alike),
+        "{same:?}"
+    );
+}
+
+#[test]
+fn tables_of_other_episodes_or_scenarios_and_broken_files_are_refused() {
+    let d = tmp("refusals");
+    let (four, five, push) = (d.join("4.csv"), d.join("5.csv"), d.join("push.csv"));
+    table(&four, 4, &[], None);
+    table(&five, 5, &[], None);
+    table(&push, 4, &[], Some(Scenario::Push));
+    let err = |a: &Path, b: &Path| format!("{:#}", compare(&args(a, b)).unwrap_err());
+    let e = err(&four, &five);
+    assert!(e.contains("other episodes") && e.contains("5.csv"), "{e}");
+    let e = err(&four, &push);
+    assert!(
+        e.contains("scenario `reset`") && e.contains("`push`"),
+        "{e}"
+    );
+    let cut = d.join("cut.csv");
+    let text = std::fs::read_to_string(&four).unwrap();
+    std::fs::write(&cut, &text[..text.len() - 30]).unwrap();
+    let e = err(&four, &cut);
+    assert!(e.contains("cut.csv") && e.contains("line 5"), "{e}");
+    let e = err(&four, &d.join("missing.csv"));
+    assert!(e.contains("missing.csv"), "{e}");
+    let e = format!(
+        "{:#}",
+        compare(&CompareArgs {
+            alpha: 0.7,
+            ..args(&four, &four)
+        })
+        .unwrap_err()
+    );
+    assert!(e.contains("--alpha"), "{e}");
+    // eval will not write both tables into one file.
+    let one = d.join("one.csv");
+    let e = format!(
+        "{:#}",
+        eval(&EvalArgs {
+            episodes: 1,
+            csv: Some(one.clone()),
+            episodes_csv: Some(one.clone()),
+            ..EvalArgs::new(&["pid"])
+        })
+        .unwrap_err()
+    );
+    assert!(e.contains("--csv and --episodes-csv"), "{e}");
+    assert!(!one.exists());
+}
