@@ -94,8 +94,7 @@ fn fields(line: &str) -> Option<Vec<String>> {
             }
         }
         out.push(name);
-        let rest = &quoted[end?..];
-        rest.strip_prefix(',')?
+        quoted[end?..].strip_prefix(',')?
     } else {
         let (name, rest) = line.split_once(',')?;
         out.push(name.to_string());
@@ -124,8 +123,11 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
         if line.trim().is_empty() {
             continue;
         }
-        let f = fields(line.trim_end())
-            .with_context(|| format!("line {n}: the controller's quoted name does not end"))?;
+        let f = fields(line.trim_end()).with_context(|| {
+            format!(
+                "line {n}: the controller's quoted name does not end, or no comma follows its closing quote"
+            )
+        })?;
         if f.len() != columns.len() {
             bail!(
                 "line {n}: {} fields, expected {} ({HEADER})",
@@ -191,6 +193,11 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
             trace: None,
         };
         match controllers.iter_mut().find(|c| c.name == f[0]) {
+            Some(c) if c.episodes.iter().any(|e| e.seed == episode.seed) => bail!(
+                "line {n}: `{}` has episode seed {} twice: one table holds each controller's episode once",
+                f[0],
+                episode.seed
+            ),
             Some(c) => c.episodes.push(episode),
             None => controllers.push(ControllerEpisodes {
                 name: f[0].clone(),
@@ -207,8 +214,27 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
     })
 }
 
+/// Refuses controller names a table cannot hold: one repeated (its episodes would merge) or
+/// one with a line break in it (it would break its rows).
+pub fn check_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    for name in names {
+        if name.contains(['\n', '\r']) {
+            bail!(
+                "controller `{}` has a line break in its name",
+                name.escape_debug()
+            );
+        }
+        if !seen.insert(name) {
+            bail!("controller `{name}` is listed twice: a table names each controller once");
+        }
+    }
+    Ok(())
+}
+
 /// Writes the table to `path` atomically (creating its directory).
 pub fn write(path: &Path, table: &EpisodeTable) -> anyhow::Result<()> {
+    check_names(table.controllers.iter().map(|c| c.name.as_str()))?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create directory {}", dir.display()))?;
@@ -282,5 +308,12 @@ mod tests {
         let other = row.replacen(",push,", ",track,", 1);
         assert!(err(&format!("{HEADER}\n{row}\n{other}\n")).contains("line 3: scenario `track`"));
         assert!(err(&format!("{HEADER}\n\"open,push\n")).contains("line 2"));
+        let twice = format!("{HEADER}\n{row}\n{row}\n");
+        assert!(err(&twice).contains("line 3") && err(&twice).contains("seed 7 twice"));
+        let crlf = text.replace('\n', "\r\n");
+        assert_eq!(from_csv(&crlf).unwrap(), table);
+        assert!(check_names(["pid", "a", "pid"]).is_err());
+        assert!(check_names(["a\nb"]).is_err());
+        assert!(check_names(["pid", "lqr"]).is_ok());
     }
 }

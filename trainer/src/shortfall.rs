@@ -58,6 +58,29 @@ impl std::fmt::Display for Shortfall {
 /// A rate's drop in points counts this many times over (see the module docs).
 const RATE_WEIGHT: f64 = 10.0;
 
+/// One measure of a set of episodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeasureValue {
+    /// The measure, as `eval`'s CSV names it.
+    pub measure: &'static str,
+    /// Higher is better (the rates); else lower is.
+    pub higher_is_better: bool,
+    /// The smallest value that still means something, for relative differences (see the
+    /// module docs; 0 for the rates, whose differences are absolute).
+    pub floor: f64,
+    /// Its value; None where it has none (nothing settled, no command).
+    pub value: Option<f64>,
+}
+
+/// Whether `value` is worse than `other` on a measure oriented so.
+pub fn is_worse(higher_is_better: bool, value: f64, other: f64) -> bool {
+    if higher_is_better {
+        value < other
+    } else {
+        value > other
+    }
+}
+
 /// A measure lower values of which are better: its CSV name, its floor (see the module docs)
 /// and where it is read.
 type LowerIsBetter = (&'static str, f64, fn(&Measures) -> Option<f64>);
@@ -89,17 +112,28 @@ impl Measures {
         }
     }
 
-    /// Every measure `eval` reports, in its table's order: its CSV name, whether higher values
-    /// are better, and its value (None where it has none: nothing settled, no command).
-    pub fn values(&self) -> Vec<(&'static str, bool, Option<f64>)> {
+    /// Every measure `eval` reports, in its table's order, with its value (None where it has
+    /// none: nothing settled, no command).
+    pub fn values(&self) -> Vec<MeasureValue> {
+        let rate = |measure, value| MeasureValue {
+            measure,
+            higher_is_better: true,
+            floor: 0.0,
+            value: Some(value),
+        };
         let mut out = vec![
-            ("success_rate", true, Some(self.success_rate)),
-            ("settled_rate", true, Some(self.summary.settled_rate)),
+            rate("success_rate", self.success_rate),
+            rate("settled_rate", self.summary.settled_rate),
         ];
         out.extend(
             LOWER_IS_BETTER
                 .iter()
-                .map(|(name, _, read)| (*name, false, read(self))),
+                .map(|&(measure, floor, read)| MeasureValue {
+                    measure,
+                    higher_is_better: false,
+                    floor,
+                    value: read(self),
+                }),
         );
         out
     }
@@ -107,37 +141,25 @@ impl Measures {
     /// Every measure on which these are worse than `other`'s, worst first.
     pub fn shortfalls(&self, other: &Self) -> Vec<Shortfall> {
         let mut out = Vec::new();
-        for (measure, value, base) in [
-            ("success_rate", self.success_rate, other.success_rate),
-            (
-                "settled_rate",
-                self.summary.settled_rate,
-                other.summary.settled_rate,
-            ),
-        ] {
-            if value < base {
-                out.push(Shortfall {
-                    measure,
-                    value,
-                    other: base,
-                    by: RATE_WEIGHT * (base - value),
-                });
-            }
-        }
-        for (measure, floor, read) in LOWER_IS_BETTER {
+        for (mine, theirs) in self.values().into_iter().zip(other.values()) {
             // A measure the other set has not got (none settled, no command) holds nothing to;
-            // one it has and this set lacks is a settling lost, which the rate above counts.
-            let (Some(value), Some(base)) = (read(self), read(other)) else {
+            // one it has and this set lacks is a settling lost, which the rate counts.
+            let (Some(value), Some(base)) = (mine.value, theirs.value) else {
                 continue;
             };
-            if value > base {
-                out.push(Shortfall {
-                    measure,
-                    value,
-                    other: base,
-                    by: (value - base) / base.abs().max(floor),
-                });
+            if !is_worse(mine.higher_is_better, value, base) {
+                continue;
             }
+            out.push(Shortfall {
+                measure: mine.measure,
+                value,
+                other: base,
+                by: if mine.higher_is_better {
+                    RATE_WEIGHT * (base - value)
+                } else {
+                    (value - base) / base.abs().max(mine.floor)
+                },
+            });
         }
         out.sort_by(|a, b| b.by.total_cmp(&a.by));
         out

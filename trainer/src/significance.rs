@@ -19,6 +19,9 @@ pub struct Test {
     pub p_less: f64,
     /// Whether every permutation was counted (else a random sample of them).
     pub exact: bool,
+    /// The smallest p-value these sample sizes allow (one permutation of all of them, or one
+    /// more than the random ones): a level at or under it can never be reached.
+    pub smallest_p: f64,
 }
 
 /// Binomial coefficient, saturating.
@@ -82,13 +85,15 @@ impl Tally {
             p_greater: g as f64 / t as f64,
             p_less: l as f64 / t as f64,
             exact,
+            smallest_p: 1.0 / t as f64,
         }
     }
 }
 
 /// Two independent samples (e.g. each controller's mean, one per training seed): the
 /// difference of their means against every way of dealing the pooled values into groups of
-/// their sizes (or `rounds` random ones, seeded by `seed`). None with an empty sample.
+/// their sizes (or `rounds` random ones, seeded by `seed`). None with an empty sample or a
+/// difference too large to represent.
 pub fn two_sample(a: &[f64], b: &[f64], rounds: u32, seed: u64) -> Option<Test> {
     if a.is_empty() || b.is_empty() {
         return None;
@@ -98,6 +103,9 @@ pub fn two_sample(a: &[f64], b: &[f64], rounds: u32, seed: u64) -> Option<Test> 
     let total: f64 = pooled.iter().sum();
     let diff = |sum_a: f64| sum_a / k as f64 - (total - sum_a) / (n - k) as f64;
     let observed = diff(a.iter().sum());
+    if !observed.is_finite() {
+        return None;
+    }
     let mut tally = Tally::new(observed, tolerance(pooled.iter().copied()));
     let exact = choose(n as u64, k as u64) <= EXACT_LIMIT;
     if exact {
@@ -129,7 +137,8 @@ pub fn two_sample(a: &[f64], b: &[f64], rounds: u32, seed: u64) -> Option<Test> 
 }
 
 /// Paired differences (the same episode under two controllers): their mean against every
-/// assignment of signs (or `rounds` random ones, seeded by `seed`). None without a pair.
+/// assignment of signs (or `rounds` random ones, seeded by `seed`). None without a pair or with
+/// a mean too large to represent.
 pub fn paired(differences: &[f64], rounds: u32, seed: u64) -> Option<Test> {
     let n = differences.len();
     if n == 0 {
@@ -137,6 +146,9 @@ pub fn paired(differences: &[f64], rounds: u32, seed: u64) -> Option<Test> {
     }
     let mean = |sum: f64| sum / n as f64;
     let observed = mean(differences.iter().sum());
+    if !observed.is_finite() {
+        return None;
+    }
     let mut tally = Tally::new(observed, tolerance(differences.iter().copied()));
     let exact = n < 64 && (1u64 << n) <= EXACT_LIMIT;
     if exact {
@@ -182,6 +194,11 @@ mod tests {
         let t = two_sample(&[1.0, 1.2, 1.4], &[1.1, 1.3, 1.5], 1000, 0).unwrap();
         assert!(t.p_greater > 0.2 && t.p_less > 0.2, "{t:?}");
         assert_eq!(two_sample(&[], &lo, 10, 0), None);
+        // Three against three can never reach 5 %: the smallest p is 1/20.
+        let t = two_sample(&[1.0, 1.1, 1.2], &[2.0, 2.1, 2.2], 1000, 0).unwrap();
+        assert!((t.p_less - 0.05).abs() < 1e-12 && (t.smallest_p - 0.05).abs() < 1e-12);
+        // Sums past f64's range are not tested rather than tested wrong.
+        assert_eq!(two_sample(&[1e308, 1e308], &[1e308, 1e308], 100, 0), None);
     }
 
     #[test]
@@ -213,5 +230,6 @@ mod tests {
         let t = paired(&[0.05; 50], 4000, 1).unwrap();
         assert!(!t.exact && t.p_greater < 1e-3 && t.p_less > 0.999, "{t:?}");
         assert_eq!(paired(&[], 10, 0), None);
+        assert_eq!(paired(&[1e308, 1e308], 10, 0), None);
     }
 }

@@ -114,4 +114,27 @@ fn tables_of_other_episodes_or_scenarios_and_broken_files_are_refused() {
     );
     assert!(e.contains("--csv and --episodes-csv"), "{e}");
     assert!(!one.exists());
+    // Nor when the two spell one file differently.
+    let e = format!(
+        "{:#}",
+        eval(&EvalArgs {
+            episodes: 1,
+            csv: Some(d.join(".").join("one.csv")),
+            episodes_csv: Some(one.clone()),
+            ..EvalArgs::new(&["pid"])
+        })
+        .unwrap_err()
+    );
+    assert!(e.contains("--csv and --episodes-csv"), "{e}");
+    // A controller twice would merge its episodes in the table.
+    let e = format!(
+        "{:#}",
+        eval(&EvalArgs {
+            episodes: 1,
+            episodes_csv: Some(d.join("twice.csv")),
+            ..EvalArgs::new(&["pid", "pid"])
+        })
+        .unwrap_err()
+    );
+    assert!(e.contains("`pid` is listed twice"), "{e}");
 }

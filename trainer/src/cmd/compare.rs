@@ -26,7 +26,7 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::episode_table::{self, ControllerEpisodes, EpisodeTable};
-use crate::shortfall::Measures;
+use crate::shortfall::{MeasureValue, Measures, is_worse};
 use crate::significance::{self, Test};
 
 /// Arguments of `epersist compare`.
@@ -79,9 +79,10 @@ pub struct MeasureComparison {
     pub measure: &'static str,
     /// Whether higher values are better (the rates).
     pub higher_is_better: bool,
-    /// A's mean (of its controllers' means, or of its episodes as `eval` averages them).
+    /// The mean of A's values compared: of its controllers' means, or of the paired episodes
+    /// (for settling, distance and RMS those both settled, so it may differ from `eval`'s).
     pub a: f64,
-    /// B's mean.
+    /// The same of B's.
     pub b: f64,
     /// Values compared per side (controllers, or paired episodes).
     pub n: (usize, usize),
@@ -91,6 +92,9 @@ pub struct MeasureComparison {
     pub p_better: f64,
     /// Every permutation counted (else a random sample).
     pub exact: bool,
+    /// The smallest p-value these sizes allow: at or above `alpha`, no verdict but alike is
+    /// possible.
+    pub smallest_p: f64,
     /// The verdict at `alpha`.
     pub verdict: Verdict,
 }
@@ -108,6 +112,9 @@ pub struct CompareReport {
     pub controllers: (usize, usize),
     /// Every measure both sides have.
     pub measures: Vec<MeasureComparison>,
+    /// The measures a side has no value of (nothing settled, no command, or paired episodes
+    /// of which none has it on both sides).
+    pub not_compared: Vec<&'static str>,
 }
 
 impl CompareReport {
@@ -165,6 +172,15 @@ fn oriented(t: Test, higher_is_better: bool) -> (f64, f64) {
     }
 }
 
+/// Each episode's measures, episode by episode (a one-episode [`Measures`] holds exactly the
+/// values `eval` averages, None where the episode has none).
+fn per_episode(c: &ControllerEpisodes) -> Vec<Vec<MeasureValue>> {
+    c.episodes
+        .iter()
+        .map(|e| Measures::of(std::slice::from_ref(e)).values())
+        .collect()
+}
+
 /// Compares two tables (see the module docs).
 pub fn compare_tables(
     a: &EpisodeTable,
@@ -174,53 +190,65 @@ pub fn compare_tables(
     if !(args.alpha > 0.0 && args.alpha < 0.5) {
         bail!("--alpha {} must be in (0, 0.5)", args.alpha);
     }
+    for (path, t) in [(&args.a, a), (&args.b, b)] {
+        if t.controllers.is_empty() {
+            bail!("{}: no controllers to compare", path.display());
+        }
+    }
     check_same_episodes(a, b, args)?;
-    let measures = |t: &EpisodeTable| -> Vec<Vec<(&'static str, bool, Option<f64>)>> {
-        t.controllers
-            .iter()
-            .map(|c| Measures::of(&c.episodes).values())
-            .collect()
-    };
-    let (ma, mb) = (measures(a), measures(b));
     let unit = if a.controllers.len() == 1 && b.controllers.len() == 1 {
         Unit::Episode
     } else {
         Unit::Controller
     };
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let mut out = Vec::new();
-    for (k, &(measure, higher, _)) in ma[0].iter().enumerate() {
-        let column = |m: &[Vec<(&'static str, bool, Option<f64>)>]| -> Vec<f64> {
-            m.iter().filter_map(|v| v[k].2).collect()
-        };
-        let (va, vb) = (column(&ma), column(&mb));
-        if va.is_empty() || vb.is_empty() {
-            continue;
+    // Per value compared: a controller's measures, or an episode's.
+    let rows = |t: &EpisodeTable| -> Vec<Vec<MeasureValue>> {
+        match unit {
+            Unit::Controller => t
+                .controllers
+                .iter()
+                .map(|c| Measures::of(&c.episodes).values())
+                .collect(),
+            Unit::Episode => per_episode(&t.controllers[0]),
         }
-        let seed = args.seed.wrapping_add(k as u64);
-        let (test, n) = match unit {
+    };
+    let (ra, rb) = (rows(a), rows(b));
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (mut measures, mut not_compared) = (Vec::new(), Vec::new());
+    for (k, template) in ra[0].iter().enumerate() {
+        let column = |r: &[Vec<MeasureValue>]| -> Vec<Option<f64>> {
+            r.iter().map(|v| v[k].value).collect()
+        };
+        let (ca, cb) = (column(&ra), column(&rb));
+        // Episodes pair where both have the value; controllers are values each on their own.
+        let (va, vb): (Vec<f64>, Vec<f64>) = match unit {
+            Unit::Episode => ca
+                .iter()
+                .zip(&cb)
+                .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+                .unzip(),
             Unit::Controller => (
-                significance::two_sample(&va, &vb, args.rounds, seed),
-                (va.len(), vb.len()),
+                ca.iter().flatten().copied().collect(),
+                cb.iter().flatten().copied().collect(),
             ),
-            Unit::Episode => {
-                let per_episode = |c: &ControllerEpisodes| -> Vec<Option<f64>> {
-                    c.episodes
-                        .iter()
-                        .map(|e| Measures::of(std::slice::from_ref(e)).values()[k].2)
-                        .collect()
-                };
-                let d: Vec<f64> = per_episode(&a.controllers[0])
-                    .into_iter()
-                    .zip(per_episode(&b.controllers[0]))
-                    .filter_map(|(x, y)| Some(x? - y?))
-                    .collect();
-                let n = d.len();
-                (significance::paired(&d, args.rounds, seed), (n, n))
+        };
+        let seed = args.seed.wrapping_add(k as u64);
+        let test = if va.is_empty() || vb.is_empty() {
+            None
+        } else {
+            match unit {
+                Unit::Controller => significance::two_sample(&va, &vb, args.rounds, seed),
+                Unit::Episode => {
+                    let d: Vec<f64> = va.iter().zip(&vb).map(|(x, y)| x - y).collect();
+                    significance::paired(&d, args.rounds, seed)
+                }
             }
         };
-        let Some(test) = test else { continue };
-        let (p_worse, p_better) = oriented(test, higher);
+        let Some(test) = test else {
+            not_compared.push(template.measure);
+            continue;
+        };
+        let (p_worse, p_better) = oriented(test, template.higher_is_better);
         let verdict = if p_worse < args.alpha {
             Verdict::Worse
         } else if p_better < args.alpha {
@@ -228,15 +256,16 @@ pub fn compare_tables(
         } else {
             Verdict::Alike
         };
-        out.push(MeasureComparison {
-            measure,
-            higher_is_better: higher,
+        measures.push(MeasureComparison {
+            measure: template.measure,
+            higher_is_better: template.higher_is_better,
             a: mean(&va),
             b: mean(&vb),
-            n,
+            n: (va.len(), vb.len()),
             p_worse,
             p_better,
             exact: test.exact,
+            smallest_p: test.smallest_p,
             verdict,
         });
     }
@@ -245,7 +274,8 @@ pub fn compare_tables(
         unit,
         alpha: args.alpha,
         controllers: (a.controllers.len(), b.controllers.len()),
-        measures: out,
+        measures,
+        not_compared,
     })
 }
 
@@ -258,13 +288,14 @@ pub fn compare(args: &CompareArgs) -> anyhow::Result<CompareReport> {
         Unit::Controller => "each controller's mean is one value (its seed)",
         Unit::Episode => "each episode's difference is one value (the same episodes, paired)",
     };
+    let count = |n: usize| format!("{n} controller{}", if n == 1 { "" } else { "s" });
     println!(
-        "scenario {}: A = {} ({} controllers) against B = {} ({}); {unit}; one-sided permutation tests at {}",
+        "scenario {}: A = {} ({}) against B = {} ({}); {unit}; one-sided permutation tests at {}",
         report.scenario,
         args.a.display(),
-        report.controllers.0,
+        count(report.controllers.0),
         args.b.display(),
-        report.controllers.1,
+        count(report.controllers.1),
         report.alpha
     );
     println!(
@@ -287,18 +318,31 @@ pub fn compare(args: &CompareArgs) -> anyhow::Result<CompareReport> {
             }
         );
     }
+    if !report.not_compared.is_empty() {
+        println!(
+            "not compared (a side has no value): {}",
+            report.not_compared.join(", ")
+        );
+    }
+    let powerless: Vec<&str> = report
+        .measures
+        .iter()
+        .filter(|m| m.smallest_p >= report.alpha)
+        .map(|m| m.measure)
+        .collect();
+    if !powerless.is_empty() {
+        println!(
+            "warning: too few values for any p under {} on {}: those can only be alike (more controllers or episodes a side)",
+            report.alpha,
+            powerless.join(", ")
+        );
+    }
     let worse = report.with(Verdict::Worse);
     let better = report.with(Verdict::Better);
     let lost_means: Vec<&str> = report
         .measures
         .iter()
-        .filter(|m| {
-            if m.higher_is_better {
-                m.a < m.b
-            } else {
-                m.a > m.b
-            }
-        })
+        .filter(|m| is_worse(m.higher_is_better, m.a, m.b))
         .map(|m| m.measure)
         .collect();
     if worse.is_empty() {
@@ -417,6 +461,9 @@ mod tests {
                 .iter()
                 .all(|m| m.measure != "speed_rms_error_mps")
         );
+        assert_eq!(r.not_compared, vec!["speed_rms_error_mps"]);
+        // Four a side: 1/70 is reachable at 5 %.
+        assert!(osc.smallest_p < args.alpha);
         assert_eq!(r.with(Verdict::Worse), Vec::<&str>::new());
         let back = compare_tables(&b, &a, &args).unwrap();
         assert_eq!(back.with(Verdict::Worse), vec!["oscillations"]);

@@ -433,12 +433,17 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
     }
     if let (Some(a), Some(b)) = (&args.csv, &args.episodes_csv)
-        && (a == b || crate::cmd::export::same_file(a, b))
+        && same_target(a, b)
     {
         bail!(
             "--csv and --episodes-csv are both {}: one would overwrite the other",
             a.display()
         );
+    }
+    if args.episodes_csv.is_some() {
+        let names: Vec<String> = specs.iter().map(|s| s.name()).collect();
+        crate::episode_table::check_names(names.iter().map(String::as_str))
+            .context("--episodes-csv")?;
     }
     let (env, mut cfg) = environment(args, &specs)?;
     if let Some(d) = args.duration {
@@ -742,6 +747,22 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
     }
     epersist_checkpoint::atomic::write_atomic(path, s.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Whether two output paths name one file, existing or not: the same file, or the same name in
+/// the same (canonical) directory.
+fn same_target(a: &std::path::Path, b: &std::path::Path) -> bool {
+    if crate::cmd::export::same_file(a, b) {
+        return true;
+    }
+    let place = |p: &std::path::Path| {
+        let dir = match p.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => std::path::Path::new("."),
+        };
+        Some((std::fs::canonicalize(dir).ok()?, p.file_name()?.to_owned()))
+    };
+    a == b || matches!((place(a), place(b)), (Some(x), Some(y)) if x == y)
 }
 
 /// Writes `fig6.png`, `fig6.svg` and `fig6.csv` into `dir`.
