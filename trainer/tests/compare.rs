@@ -138,3 +138,82 @@ fn tables_of_other_episodes_or_scenarios_and_broken_files_are_refused() {
     );
     assert!(e.contains("`pid` is listed twice"), "{e}");
 }
+
+#[test]
+fn the_command_line_reports_verdicts_what_it_left_out_and_where_no_verdict_is_possible() {
+    let d = tmp("cli");
+    let (nominal, slow) = (d.join("nominal.csv"), d.join("slow.csv"));
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_epersist"))
+            .args(args)
+            .output()
+            .unwrap();
+        let text =
+            String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+        (o.status.success(), text)
+    };
+    for (path, latency) in [(&nominal, "0"), (&slow, "4")] {
+        let (ok, out) = run(&[
+            "eval",
+            "--controller",
+            "pid",
+            "--episodes",
+            "10",
+            "--set",
+            &format!("sim.latency_ticks={latency}"),
+            "--episodes-csv",
+            path.to_str().unwrap(),
+        ]);
+        assert!(ok, "{out}");
+        assert!(out.contains("episodes CSV:"), "{out}");
+    }
+    let (a, b) = (nominal.to_str().unwrap(), slow.to_str().unwrap());
+    let (ok, out) = run(&["compare", a, b]);
+    assert!(ok, "{out}");
+    assert!(
+        out.contains("(1 controller)") && out.contains("paired"),
+        "{out}"
+    );
+    assert!(
+        out.contains("not compared (a side has no value): speed_rms_error_mps"),
+        "{out}"
+    );
+    assert!(
+        out.contains("A is worse on no measure") && out.contains("oscillations"),
+        "{out}"
+    );
+    let (ok, out) = run(&["compare", b, a, "--json"]);
+    assert!(ok, "{out}");
+    assert!(
+        out.contains("A is worse on") && out.contains("A WORSE"),
+        "{out}"
+    );
+    assert!(
+        out.lines()
+            .last()
+            .unwrap()
+            .starts_with("{\"scenario\":\"reset\""),
+        "{out}"
+    );
+    // Four paired episodes allow no p under 5 % (1/16 at best): said, not hidden.
+    let (few_a, few_b) = (d.join("few-a.csv"), d.join("few-b.csv"));
+    for (path, latency) in [(&few_a, "0"), (&few_b, "4")] {
+        let (ok, out) = run(&[
+            "eval",
+            "--controller",
+            "pid",
+            "--episodes",
+            "4",
+            "--set",
+            &format!("sim.latency_ticks={latency}"),
+            "--episodes-csv",
+            path.to_str().unwrap(),
+        ]);
+        assert!(ok, "{out}");
+    }
+    let (ok, out) = run(&["compare", few_a.to_str().unwrap(), few_b.to_str().unwrap()]);
+    assert!(ok, "{out}");
+    assert!(out.contains("warning: too few values"), "{out}");
+    let (ok, out) = run(&["compare", a, d.join("nothing.csv").to_str().unwrap()]);
+    assert!(!ok && out.contains("nothing.csv"), "{out}");
+}
