@@ -717,11 +717,11 @@ fn apply_sets_from(
 ) -> Result<TrainConfig, ConfigError> {
     let table = checked_sets(cfg, sets, allowed, origin)?;
     let text = toml::to_string(&table).map_err(|e| ConfigError::Parse {
-        origin: "--set".into(),
+        origin: origin.into(),
         message: e.to_string(),
     })?;
     let out: TrainConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-        origin: "--set".into(),
+        origin: origin.into(),
         message: e.to_string(),
     })?;
     out.validate()?;
