@@ -9,7 +9,10 @@
 //! 50 % worse). Relative excesses are taken over a floor per measure, the smallest value that
 //! still means something (a 1 ms settling time is not ten times better than 10 ms), so a
 //! near-zero measure does not turn a negligible difference into a large one. Settling time,
-//! distance and RMS pitch are means over the settled episodes, as `eval` reports them.
+//! distance and RMS pitch are means over the settled episodes, as `eval` reports them. A set
+//! that fell in every episode holds another to its rates alone: its other measures end with its
+//! falls, so one that stays up longer would "lose" oscillations, drift and effort to them (the
+//! shipped gains fall on every speed track).
 
 use crate::episodes::{EpisodeResult, EvalSummary};
 use crate::metrics::{EpisodeMetrics, MetricsSummary};
@@ -141,7 +144,11 @@ impl Measures {
     /// Every measure on which these are worse than `other`'s, worst first.
     pub fn shortfalls(&self, other: &Self) -> Vec<Shortfall> {
         let mut out = Vec::new();
+        let only_rates = other.success_rate == 0.0;
         for (mine, theirs) in self.values().into_iter().zip(other.values()) {
+            if only_rates && !mine.higher_is_better {
+                continue;
+            }
             // A measure the other set has not got (none settled, no command) holds nothing to;
             // one it has and this set lacks is a settling lost, which the rate counts.
             let (Some(value), Some(base)) = (mine.value, theirs.value) else {
@@ -217,5 +224,14 @@ mod tests {
         let zero = measures(1.0, Some(0.5), 0.0, 0.10);
         let tiny = measures(1.0, Some(0.5), 0.0001, 0.10);
         assert!((tiny.shortfall(&zero) - 0.01).abs() < 1e-12);
+        // Against a set that fell every time only the rates count: staying up longer, with
+        // more drift and overshoot than its falls had, is no shortfall; falling as often and
+        // settling less is.
+        let fell = measures(0.0, None, 2.0, 0.10);
+        assert_eq!(measures(0.5, Some(0.5), 9.0, 0.9).shortfall(&fell), 0.0);
+        assert_eq!(measures(0.0, None, 9.0, 0.9).shortfall(&fell), 0.0);
+        let mut settled_less = fell;
+        settled_less.summary.settled_rate = 0.2;
+        assert!((measures(0.0, None, 2.0, 0.1).shortfall(&settled_less) - 2.0).abs() < 1e-12);
     }
 }

@@ -86,8 +86,9 @@ pub struct TuneArgs {
     /// gains, run on the loop they were tuned on) on every `eval` measure of every scored
     /// scenario's tuning episodes; the lowest cost among those. Without any, the gains that
     /// fall least short, and the measures they lose are printed. The measures of episodes that
-    /// fell end with the fall, as in `eval`: on a scenario the start falls on (the shipped gains
-    /// on `track`), staying up longer counts more oscillations and drift, so leave it out.
+    /// fell end with the fall, as in `eval`: on a scenario the start falls on in every tuning
+    /// episode (the shipped gains on `track`) only the upright and settled rates are held, as
+    /// staying up longer would count more oscillations and drift than the falls had.
     #[arg(long)]
     pub no_regression: bool,
     /// Search the loop's estimator time constant (`sim.estimator_time_constant_scale`, over
