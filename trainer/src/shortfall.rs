@@ -141,16 +141,28 @@ impl Measures {
         out
     }
 
+    /// [`Measures::values`] as far as another set can be held to them: a set that fell in every
+    /// episode has only its rates, its other measures ending with its falls.
+    pub fn held_values(&self) -> Vec<MeasureValue> {
+        let fell = self.success_rate == 0.0;
+        self.values()
+            .into_iter()
+            .map(|mut v| {
+                if fell && !v.higher_is_better {
+                    v.value = None;
+                }
+                v
+            })
+            .collect()
+    }
+
     /// Every measure on which these are worse than `other`'s, worst first.
     pub fn shortfalls(&self, other: &Self) -> Vec<Shortfall> {
         let mut out = Vec::new();
-        let only_rates = other.success_rate == 0.0;
-        for (mine, theirs) in self.values().into_iter().zip(other.values()) {
-            if only_rates && !mine.higher_is_better {
-                continue;
-            }
-            // A measure the other set has not got (none settled, no command) holds nothing to;
-            // one it has and this set lacks is a settling lost, which the rate counts.
+        for (mine, theirs) in self.values().into_iter().zip(other.held_values()) {
+            // A measure the other set has not got (none settled, no command, only falls) holds
+            // nothing to; one it has and this set lacks is a settling lost, which the rate
+            // counts.
             let (Some(value), Some(base)) = (mine.value, theirs.value) else {
                 continue;
             };

@@ -13,7 +13,12 @@
 //! - with one controller on each side, the unit is the episode: the two controllers ran the
 //!   same seeded episodes (the same robot draws, starts and pushes), so each episode's
 //!   difference is one value, tested against every assignment of their signs. The measures
-//!   `eval` averages over the settled episodes pair the episodes both settled.
+//!   `eval` averages over the settled episodes pair the episodes both settled, and those that
+//!   end with a fall (all but the rates) the episodes both stayed up in.
+//!
+//! A controller that fell in every episode has no value of the measures that end with its
+//! falls (as [`crate::shortfall`] holds `tune-pid --no-regression` candidates only to such a
+//! start's rates): a run that stays up 20 s is not compared with a fall on drift or effort.
 //!
 //! A measure is worse (better) when the one-sided p-value of a difference that large in that
 //! direction is under `--alpha`, each measure tested on its own (no correction for testing
@@ -80,7 +85,8 @@ pub struct MeasureComparison {
     /// Whether higher values are better (the rates).
     pub higher_is_better: bool,
     /// The mean of A's values compared: of its controllers' means, or of the paired episodes
-    /// (for settling, distance and RMS those both settled, so it may differ from `eval`'s).
+    /// (those both settled for settling, distance and RMS, those both stayed up in for the
+    /// measures that end with a fall; so it may differ from `eval`'s).
     pub a: f64,
     /// The same of B's.
     pub b: f64,
@@ -173,11 +179,12 @@ fn oriented(t: Test, higher_is_better: bool) -> (f64, f64) {
 }
 
 /// Each episode's measures, episode by episode (a one-episode [`Measures`] holds exactly the
-/// values `eval` averages, None where the episode has none).
+/// values `eval` averages), None where the episode has none: not settled, no command, or fallen
+/// (the measures that end with the fall).
 fn per_episode(c: &ControllerEpisodes) -> Vec<Vec<MeasureValue>> {
     c.episodes
         .iter()
-        .map(|e| Measures::of(std::slice::from_ref(e)).values())
+        .map(|e| Measures::of(std::slice::from_ref(e)).held_values())
         .collect()
 }
 
@@ -207,7 +214,7 @@ pub fn compare_tables(
             Unit::Controller => t
                 .controllers
                 .iter()
-                .map(|c| Measures::of(&c.episodes).values())
+                .map(|c| Measures::of(&c.episodes).held_values())
                 .collect(),
             Unit::Episode => per_episode(&t.controllers[0]),
         }
@@ -320,7 +327,7 @@ pub fn compare(args: &CompareArgs) -> anyhow::Result<CompareReport> {
     }
     if !report.not_compared.is_empty() {
         println!(
-            "not compared (a side has no value): {}",
+            "not compared (a side has no value: nothing settled, no command, or only falls): {}",
             report.not_compared.join(", ")
         );
     }
@@ -467,5 +474,40 @@ mod tests {
         assert_eq!(r.with(Verdict::Worse), Vec::<&str>::new());
         let back = compare_tables(&b, &a, &args).unwrap();
         assert_eq!(back.with(Verdict::Worse), vec!["oscillations"]);
+    }
+
+    #[test]
+    fn falls_are_compared_by_the_rates_and_not_as_drift_or_effort() {
+        let args = CompareArgs {
+            a: "a.csv".into(),
+            b: "b.csv".into(),
+            alpha: 0.05,
+            rounds: 1000,
+            seed: 0,
+            json: false,
+        };
+        let up = controller("up", 5, 0.5);
+        let mut fell = controller("fell", 2, 0.1);
+        for e in &mut fell.episodes {
+            e.terminated = true;
+            e.metrics.settling_time_s = None;
+            e.metrics.rms_pitch_deg = None;
+        }
+        // One a side, every episode of B a fall: only the rates pair, and A's drift (0.5 m
+        // against its falls' 0.1) is not held against it.
+        let r = compare_tables(&table(vec![up.clone()]), &table(vec![fell.clone()]), &args)
+            .unwrap();
+        let compared: Vec<&str> = r.measures.iter().map(|m| m.measure).collect();
+        assert_eq!(compared, ["success_rate", "settled_rate"]);
+        assert!(r.not_compared.contains(&"drift_m") && r.not_compared.contains(&"effort"));
+        // B falls in two episodes of four: its other two pair with A's on drift.
+        let mut half = controller("half", 5, 0.1);
+        for e in &mut half.episodes[..2] {
+            e.terminated = true;
+        }
+        let r = compare_tables(&table(vec![up]), &table(vec![half]), &args).unwrap();
+        let drift = r.measures.iter().find(|m| m.measure == "drift_m").unwrap();
+        assert_eq!(drift.n, (2, 2));
+        assert!((drift.b - (0.1 + 0.025)).abs() < 1e-12, "{drift:?}");
     }
 }
