@@ -495,8 +495,8 @@ mod tests {
         }
         // One a side, every episode of B a fall: only the rates pair, and A's drift (0.5 m
         // against its falls' 0.1) is not held against it.
-        let r = compare_tables(&table(vec![up.clone()]), &table(vec![fell.clone()]), &args)
-            .unwrap();
+        let r =
+            compare_tables(&table(vec![up.clone()]), &table(vec![fell.clone()]), &args).unwrap();
         let compared: Vec<&str> = r.measures.iter().map(|m| m.measure).collect();
         assert_eq!(compared, ["success_rate", "settled_rate"]);
         assert!(r.not_compared.contains(&"drift_m") && r.not_compared.contains(&"effort"));
