@@ -174,10 +174,7 @@ fn the_command_line_reports_verdicts_what_it_left_out_and_where_no_verdict_is_po
         out.contains("(1 controller)") && out.contains("paired"),
         "{out}"
     );
-    assert!(
-        out.contains("not compared (a side has no value): speed_rms_error_mps"),
-        "{out}"
-    );
+    assert!(out.contains("or only falls): speed_rms_error_mps"), "{out}");
     assert!(
         out.contains("A is worse on no measure") && out.contains("oscillations"),
         "{out}"
