@@ -152,21 +152,23 @@ fn the_command_line_reports_verdicts_what_it_left_out_and_where_no_verdict_is_po
             String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
         (o.status.success(), text)
     };
-    for (path, latency) in [(&nominal, "0"), (&slow, "4")] {
+    // The shipped PID on `episodes` episodes with this latency, its episodes into `path`.
+    let table_of = |path: &Path, episodes: &str, latency: &str| {
         let (ok, out) = run(&[
             "eval",
             "--controller",
             "pid",
             "--episodes",
-            "10",
+            episodes,
             "--set",
             &format!("sim.latency_ticks={latency}"),
             "--episodes-csv",
             path.to_str().unwrap(),
         ]);
-        assert!(ok, "{out}");
-        assert!(out.contains("episodes CSV:"), "{out}");
-    }
+        assert!(ok && out.contains("episodes CSV:"), "{out}");
+    };
+    table_of(&nominal, "10", "0");
+    table_of(&slow, "10", "4");
     let (a, b) = (nominal.to_str().unwrap(), slow.to_str().unwrap());
     let (ok, out) = run(&["compare", a, b]);
     assert!(ok, "{out}");
@@ -194,20 +196,8 @@ fn the_command_line_reports_verdicts_what_it_left_out_and_where_no_verdict_is_po
     );
     // Four paired episodes allow no p under 5 % (1/16 at best): said, not hidden.
     let (few_a, few_b) = (d.join("few-a.csv"), d.join("few-b.csv"));
-    for (path, latency) in [(&few_a, "0"), (&few_b, "4")] {
-        let (ok, out) = run(&[
-            "eval",
-            "--controller",
-            "pid",
-            "--episodes",
-            "4",
-            "--set",
-            &format!("sim.latency_ticks={latency}"),
-            "--episodes-csv",
-            path.to_str().unwrap(),
-        ]);
-        assert!(ok, "{out}");
-    }
+    table_of(&few_a, "4", "0");
+    table_of(&few_b, "4", "4");
     let (ok, out) = run(&["compare", few_a.to_str().unwrap(), few_b.to_str().unwrap()]);
     assert!(ok, "{out}");
     assert!(out.contains("warning: too few values"), "{out}");

@@ -418,6 +418,18 @@ mod tests {
         }
     }
 
+    /// The command's settings at 5 %.
+    fn args() -> CompareArgs {
+        CompareArgs {
+            a: "a.csv".into(),
+            b: "b.csv".into(),
+            alpha: 0.05,
+            rounds: 1000,
+            seed: 0,
+            json: false,
+        }
+    }
+
     fn table(controllers: Vec<ControllerEpisodes>) -> EpisodeTable {
         EpisodeTable {
             scenario: "reset".into(),
@@ -427,14 +439,7 @@ mod tests {
 
     #[test]
     fn sets_of_controllers_compare_by_their_means_one_per_seed() {
-        let args = CompareArgs {
-            a: "a.csv".into(),
-            b: "b.csv".into(),
-            alpha: 0.05,
-            rounds: 1000,
-            seed: 0,
-            json: false,
-        };
+        let args = args();
         // Four seeds a side: A oscillates less with every seed, and drifts alike (its seeds
         // straddle B's).
         let a = table(
@@ -478,14 +483,7 @@ mod tests {
 
     #[test]
     fn falls_are_compared_by_the_rates_and_not_as_drift_or_effort() {
-        let args = CompareArgs {
-            a: "a.csv".into(),
-            b: "b.csv".into(),
-            alpha: 0.05,
-            rounds: 1000,
-            seed: 0,
-            json: false,
-        };
+        let args = args();
         let up = controller("up", 5, 0.5);
         let mut fell = controller("fell", 2, 0.1);
         for e in &mut fell.episodes {
