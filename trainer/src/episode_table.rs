@@ -106,6 +106,8 @@ fn fields(line: &str) -> Option<Vec<String>> {
 
 /// Reads a table from CSV text; errors name the line (1-based) and the column.
 pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
+    // A spreadsheet that saved the table may have put a byte-order mark before it.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate();
     match lines.next() {
         Some((_, h)) if h.trim_end() == HEADER => {}
@@ -312,6 +314,7 @@ mod tests {
         assert!(err(&twice).contains("line 3") && err(&twice).contains("seed 7 twice"));
         let crlf = text.replace('\n', "\r\n");
         assert_eq!(from_csv(&crlf).unwrap(), table);
+        assert_eq!(from_csv(&format!("\u{feff}{text}")).unwrap(), table);
         assert!(check_names(["pid", "a", "pid"]).is_err());
         assert!(check_names(["a\nb"]).is_err());
         assert!(check_names(["pid", "lqr"]).is_ok());
