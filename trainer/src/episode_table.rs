@@ -35,10 +35,7 @@ pub struct EpisodeTable {
 
 /// How a scenario is written in the table (`reset` for the environment's own resets).
 pub fn scenario_name(scenario: Option<Scenario>) -> String {
-    use clap::ValueEnum;
-    scenario
-        .and_then(|s| s.to_possible_value())
-        .map_or_else(|| "reset".to_string(), |v| v.get_name().to_string())
+    scenario.map_or("reset", Scenario::name).to_string()
 }
 
 /// The table as CSV text.
@@ -237,18 +234,19 @@ pub fn check_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Resu
 /// Writes the table to `path` atomically (creating its directory).
 pub fn write(path: &Path, table: &EpisodeTable) -> anyhow::Result<()> {
     check_names(table.controllers.iter().map(|c| c.name.as_str()))?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create directory {}", dir.display()))?;
-    }
-    epersist_checkpoint::atomic::write_atomic(path, to_csv(table).as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    crate::cmd::write_output(path, to_csv(table).as_bytes())
 }
 
-/// Reads the table at `path`; errors name the file.
+/// Reads the table at `path` (a regular file, as large as a checkpoint may be); errors name
+/// the file.
 pub fn read(path: &Path) -> anyhow::Result<EpisodeTable> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    use epersist_checkpoint::atomic::{MAX_READ, read_bounded};
+    let text = read_bounded(path, MAX_READ)
+        .and_then(|b| {
+            String::from_utf8(b)
+                .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
+        })
+        .with_context(|| format!("cannot read {}", path.display()))?;
     from_csv(&text).with_context(|| format!("{}", path.display()))
 }
 

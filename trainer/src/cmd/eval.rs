@@ -741,12 +741,7 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
             o(c.normalized_score)
         );
     }
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create directory {}", dir.display()))?;
-    }
-    epersist_checkpoint::atomic::write_atomic(path, s.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    crate::cmd::write_output(path, s.as_bytes())
 }
 
 /// Whether two output paths name one file, existing or not: the same file, or the same name in

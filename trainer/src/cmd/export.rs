@@ -200,12 +200,7 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
             }
         );
     }
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create directory {}", dir.display()))?;
-    }
-    epersist_checkpoint::atomic::write_atomic(&out, source.as_bytes())
-        .with_context(|| format!("writing {}", out.display()))?;
+    crate::cmd::write_output(&out, source.as_bytes())?;
     report.out = out.display().to_string();
     println!(
         "exported {} as {}: {}",

@@ -38,6 +38,17 @@ pub fn check_new_file(out: &std::path::Path, command: &str, what: &str) -> anyho
     Ok(())
 }
 
+/// Writes an output file atomically, creating its directory first; errors name the path.
+pub fn write_output(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    use anyhow::Context;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create directory {}", dir.display()))?;
+    }
+    epersist_checkpoint::atomic::write_atomic(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 /// Proves the directory `out` goes into writable (creating it if needed) before a command's
 /// work, so a bad `--out` is refused first rather than after the work is done.
 pub fn ensure_out_dir(out: &std::path::Path) -> anyhow::Result<()> {
