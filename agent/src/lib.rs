@@ -5,6 +5,7 @@
 //! optimizer, the checkpoint and the fast f32 rollout path ([`epersist_checkpoint::Mlp`]) share.
 
 pub mod a2c;
+pub mod backprop;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;

@@ -1,5 +1,6 @@
-//! The A2C update: one gradient step of actor and critic on the collected rollout, with Burn's
-//! autodiff, the learning-rate schedule and the NaN guard.
+//! The A2C update: one gradient step of actor and critic on the collected rollout (the loss
+//! differentiated by Burn's autodiff, the networks by [`crate::backprop`]), the learning-rate
+//! schedule and the NaN guard.
 
 use burn::prelude::*;
 use rand::RngExt;
@@ -10,7 +11,7 @@ use crate::a2c::{A2c, AgentError, UpdateStats};
 use crate::config::LrSchedule;
 use crate::distribution;
 use crate::optim::clip_global_norm;
-use crate::params::ParamStore;
+use crate::{backprop, device};
 
 /// Mean Euclidean distance between the rows of two `[n, k]` tensors (ε keeps the gradient
 /// finite where they coincide).
@@ -18,22 +19,30 @@ fn mean_distance(a: Tensor<2>, b: Tensor<2>) -> Tensor<1> {
     (a - b).square().sum_dim(1).add_scalar(1e-8).sqrt().mean()
 }
 
+/// The loss and its parts, on the autodiff device.
+pub(crate) struct Losses {
+    /// What is differentiated.
+    pub(crate) total: Tensor<1>,
+    /// `−mean(A·log π(a|s))`.
+    pub(crate) policy: Tensor<1>,
+    /// `mean((R − V)²)`.
+    pub(crate) value: Tensor<1>,
+    /// The policy's mean entropy.
+    pub(crate) entropy: Tensor<1>,
+}
+
 impl A2c {
     /// CAPS's smoothness terms for continuous actions (Mysore et al. 2021),
     /// `λ_T·mean‖μ(s_t) − μ(s_{t+1})‖ + λ_S·mean‖μ(s) − μ(s + σ·ε)‖`, over the rollout's
-    /// consecutive pairs that lie in one episode and over every state; None when both are off or
-    /// the actions are discrete.
-    fn smoothness_loss(
-        &mut self,
-        model: &crate::network::ActorCritic,
-        out: &Tensor<2>,
-        obs: &Tensor<2>,
-    ) -> Option<Tensor<1>> {
+    /// consecutive pairs that lie in one episode and over every state (`perturbed`: the means at
+    /// the perturbed states, see [`A2c::spatial_noise`]); None when both are off or the actions
+    /// are discrete.
+    fn smoothness_loss(&self, out: &Tensor<2>, perturbed: Option<Tensor<2>>) -> Option<Tensor<1>> {
         let (lt, ls) = (self.config.smooth_temporal, self.config.smooth_spatial);
         if !matches!(self.action, ActionSpec::Box { .. }) || (lt == 0.0 && ls == 0.0) {
             return None;
         }
-        let dev = self.device.clone();
+        let dev = out.device();
         let (steps, envs) = (self.buffer.n_steps, self.buffer.n_envs);
         let mut terms = Vec::with_capacity(2);
         if lt > 0.0 {
@@ -56,63 +65,63 @@ impl A2c {
                 terms.push(mean_distance(a, b).mul_scalar(lt));
             }
         }
-        if ls > 0.0 {
-            let sigma = self.config.smooth_sigma;
-            let noise: Vec<f32> = (0..self.buffer.len() * self.obs_dim)
-                .map(|_| sigma * self.rng.sample::<f32, _>(rand_distr::StandardNormal))
-                .collect();
-            let noise = Tensor::<2>::from_data(
-                TensorData::new(noise, [self.buffer.len(), self.obs_dim]),
-                &dev,
-            );
-            let perturbed = model.actor.forward(obs.clone() + noise);
+        if let Some(perturbed) = perturbed {
             terms.push(mean_distance(out.clone(), perturbed).mul_scalar(ls));
         }
         terms.into_iter().reduce(|a, b| a + b)
     }
 
-    /// The learning rate of the next update.
-    pub fn learning_rate(&self) -> f32 {
-        match self.config.lr_schedule {
-            LrSchedule::Constant => self.config.learning_rate,
-            LrSchedule::Linear if self.planned_steps > 0 => {
-                let progress = (self.steps as f64 / self.planned_steps as f64).min(1.0);
-                self.config.learning_rate * (1.0 - progress) as f32
-            }
-            LrSchedule::Linear => self.config.learning_rate,
+    /// The spatial CAPS term's perturbation `σ·ε` of every observation, `[b·obs_dim]`, when the
+    /// term is on (continuous actions, λ_S > 0).
+    pub(crate) fn spatial_noise(&mut self) -> Option<Vec<f32>> {
+        if !matches!(self.action, ActionSpec::Box { .. }) || self.config.smooth_spatial == 0.0 {
+            return None;
         }
+        let sigma = self.config.smooth_sigma;
+        Some(
+            (0..self.buffer.len() * self.obs_dim)
+                .map(|_| sigma * self.rng.sample::<f32, _>(rand_distr::StandardNormal))
+                .collect(),
+        )
     }
 
-    /// One gradient update on the collected rollout.
-    pub fn update(&mut self) -> Result<UpdateStats, AgentError> {
+    /// The advantages the loss weighs the log-probabilities by (normalised if configured).
+    pub(crate) fn advantages(&self) -> Vec<f32> {
         let b = self.buffer.len();
-        let dev = self.device.clone();
-        let k = self.action.actor_outputs();
         let mut adv = self.buffer.advantages.clone();
         if self.config.normalize_advantage && b > 1 {
             let m = adv.iter().sum::<f32>() / b as f32;
             let s = (adv.iter().map(|a| (a - m) * (a - m)).sum::<f32>() / (b - 1) as f32).sqrt();
             adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
         }
-        let model = self.store.load_into(self.model.clone(), &dev);
-        let obs = Tensor::<2>::from_data(
-            TensorData::new(self.buffer.obs.clone(), [b, self.obs_dim]),
-            &dev,
-        );
-        let adv_t = Tensor::<2>::from_data(TensorData::new(adv, [b, 1]), &dev);
+        adv
+    }
+
+    /// The loss as SB3 writes it (policy gradient, value MSE × vf_coef, −entropy × ent_coef),
+    /// plus CAPS, from the actor's outputs `out` `[b, k]`, the values `[b, 1]`, the means at the
+    /// perturbed states and the Gaussian's log-std, all on `out`'s (autodiff) device.
+    pub(crate) fn loss(
+        &self,
+        out: Tensor<2>,
+        values: Tensor<2>,
+        perturbed: Option<Tensor<2>>,
+        log_std: Option<Tensor<1>>,
+        advantages: Vec<f32>,
+    ) -> Result<Losses, AgentError> {
+        let b = self.buffer.len();
+        let k = self.action.actor_outputs();
+        let dev = out.device();
+        let adv_t = Tensor::<2>::from_data(TensorData::new(advantages, [b, 1]), &dev);
         let ret_t =
             Tensor::<2>::from_data(TensorData::new(self.buffer.returns.clone(), [b, 1]), &dev);
-        // Forward: [b, obs_dim] → actor outputs [b, k] and values [b, 1].
-        let out = model.actor.forward(obs.clone());
-        let smoothness = self.smoothness_loss(&model, &out, &obs);
-        let values = model.critic.forward(obs);
+        let smoothness = self.smoothness_loss(&out, perturbed);
         let (log_prob, entropy) = match &self.action {
             ActionSpec::Box { .. } => {
                 let acts = Tensor::<2>::from_data(
                     TensorData::new(self.buffer.actions.clone(), [b, k]),
                     &dev,
                 );
-                let log_std = model.log_std.as_ref().map(|p| p.val()).ok_or_else(|| {
+                let log_std = log_std.ok_or_else(|| {
                     AgentError::Unsupported("continuous policy without log_std".into())
                 })?;
                 (
@@ -131,30 +140,135 @@ impl A2c {
                 )
             }
         };
-        // The loss as SB3 writes it: policy gradient, value MSE × vf_coef, −entropy × ent_coef.
-        let policy_loss = (adv_t * log_prob).mean().neg();
-        let value_loss = (ret_t - values).square().mean();
+        let policy = (adv_t * log_prob).mean().neg();
+        let value = (ret_t - values).square().mean();
         let entropy_loss = entropy.clone().neg();
-        let mut loss = policy_loss.clone()
-            + value_loss.clone().mul_scalar(self.config.vf_coef)
+        let mut total = policy.clone()
+            + value.clone().mul_scalar(self.config.vf_coef)
             + entropy_loss.mul_scalar(self.config.ent_coef);
         if let Some(s) = smoothness {
-            loss = loss + s;
+            total = total + s;
         }
-        let grads = loss.backward();
-        let mut g = ParamStore::grads_of(&model, &grads);
-        let scalars = Tensor::cat(
-            vec![
-                policy_loss.detach(),
-                value_loss.detach(),
-                entropy.detach(),
-                loss.detach(),
-            ],
-            0,
-        )
-        .into_data()
-        .try_into_vec::<f32>()
-        .map_err(|e| AgentError::Unsupported(format!("reading the loss: {e:?}")))?;
+        Ok(Losses {
+            total,
+            policy,
+            value,
+            entropy,
+        })
+    }
+
+    /// The learning rate of the next update.
+    pub fn learning_rate(&self) -> f32 {
+        match self.config.lr_schedule {
+            LrSchedule::Constant => self.config.learning_rate,
+            LrSchedule::Linear if self.planned_steps > 0 => {
+                let progress = (self.steps as f64 / self.planned_steps as f64).min(1.0);
+                self.config.learning_rate * (1.0 - progress) as f32
+            }
+            LrSchedule::Linear => self.config.learning_rate,
+        }
+    }
+
+    /// The loss's gradient, flat in store order: the networks run forward and backward on the
+    /// plain device ([`backprop`]), the loss is differentiated by autodiff from their outputs
+    /// as leaves; bit for bit what autodiff through the whole module gives (tested). Also the
+    /// loss's parts (policy, value, entropy, total).
+    fn gradient(&mut self) -> Result<(Vec<f32>, Vec<f32>), AgentError> {
+        let b = self.buffer.len();
+        let (plain, dev) = (device::cpu(), self.device.clone());
+        let activation = self.config.activation;
+        let advantages = self.advantages();
+        let obs = Tensor::<2>::from_data(
+            TensorData::new(self.buffer.obs.clone(), [b, self.obs_dim]),
+            &plain,
+        );
+        let actor = backprop::layers(&self.store, "actor", &plain);
+        let critic = backprop::layers(&self.store, "critic", &plain);
+        let (out, actor_trace) = backprop::forward(&actor, activation, obs.clone());
+        let perturbed = self.spatial_noise().map(|noise| {
+            let noise = Tensor::<2>::from_data(TensorData::new(noise, [b, self.obs_dim]), &plain);
+            backprop::forward(&actor, activation, obs.clone() + noise)
+        });
+        let (values, critic_trace) = backprop::forward(&critic, activation, obs);
+        let leaf = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), &dev).require_grad();
+        let (out, values) = (leaf(out), leaf(values));
+        let (perturbed, perturbed_trace) = match perturbed {
+            Some((p, trace)) => (Some(leaf(p)), Some(trace)),
+            None => (None, None),
+        };
+        let log_std = self.store.slot("log_std").map(|slot| {
+            let data = TensorData::new(self.store.values[slot.range()].to_vec(), [slot.len()]);
+            Tensor::<1>::from_data(data, &dev).require_grad()
+        });
+        let losses = self.loss(
+            out.clone(),
+            values.clone(),
+            perturbed.clone(),
+            log_std.clone(),
+            advantages,
+        )?;
+        let grads = losses.total.backward();
+        let grad_of = |t: &Tensor<2>| {
+            t.grad(&grads)
+                .unwrap_or_else(|| Tensor::zeros(t.dims(), &plain))
+        };
+        let mut actor_grads = backprop::backward(&actor, actor_trace, grad_of(&out));
+        if let (Some(p), Some(trace)) = (perturbed, perturbed_trace) {
+            // The actor's parameters feed two forward passes: autodiff adds the two gradients.
+            let extra = backprop::backward(&actor, trace, grad_of(&p));
+            for (g, e) in actor_grads.iter_mut().zip(extra) {
+                g.weight = e.weight + g.weight.clone();
+                g.bias = e.bias + g.bias.clone();
+            }
+        }
+        let critic_grads = backprop::backward(&critic, critic_trace, grad_of(&values));
+        let log_std_grad = log_std.as_ref().and_then(|t| t.grad(&grads));
+        let mut parts = Vec::with_capacity(self.store.slots.len());
+        for slot in &self.store.slots {
+            let named = |grads: &[backprop::Layer], rest: &str| {
+                let (k, what) = rest.split_once('.')?;
+                let layer = grads.get(k.parse::<usize>().ok()?)?;
+                match what {
+                    "weight" => Some(layer.weight.clone().reshape([slot.len()])),
+                    "bias" => Some(layer.bias.clone()),
+                    _ => None,
+                }
+            };
+            let g = if let Some(rest) = slot.name.strip_prefix("actor.") {
+                named(&actor_grads, rest)
+            } else if let Some(rest) = slot.name.strip_prefix("critic.") {
+                named(&critic_grads, rest)
+            } else if slot.name == "log_std" {
+                log_std_grad.clone()
+            } else {
+                None
+            };
+            parts.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
+        }
+        let read = |t: Tensor<1>, what: &str| {
+            t.into_data()
+                .try_into_vec::<f32>()
+                .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
+        };
+        let g = read(Tensor::cat(parts, 0), "gradient")?;
+        let scalars = read(
+            Tensor::cat(
+                vec![
+                    losses.policy.detach(),
+                    losses.value.detach(),
+                    losses.entropy.detach(),
+                    losses.total.detach(),
+                ],
+                0,
+            ),
+            "loss",
+        )?;
+        Ok((g, scalars))
+    }
+
+    /// One gradient update on the collected rollout.
+    pub fn update(&mut self) -> Result<UpdateStats, AgentError> {
+        let (mut g, scalars) = self.gradient()?;
         let update = self.updates + 1;
         let non_finite = |what| AgentError::NonFinite {
             what,
@@ -212,10 +326,102 @@ pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
 
 #[cfg(test)]
 mod tests {
-    use epersist_env::{RobotEnvConfig, VecEnv, WheeledEnv};
+    use burn::prelude::*;
+    use epersist_checkpoint::Activation;
+    use epersist_env::{CartPole, Env, RobotEnvConfig, VecEnv, WheeledEnv};
 
     use crate::a2c::A2c;
     use crate::config::A2cConfig;
+    use crate::params::ParamStore;
+
+    /// The gradient as autodiff gives it through the whole Burn module (the update's
+    /// definition before [`crate::backprop`]).
+    fn autodiff_gradient(agent: &mut A2c) -> Vec<f32> {
+        let dev = agent.device.clone();
+        let (b, d) = (agent.buffer.len(), agent.obs_dim);
+        let model = agent.store.load_into(agent.model.clone(), &dev);
+        let obs = Tensor::<2>::from_data(TensorData::new(agent.buffer.obs.clone(), [b, d]), &dev);
+        let out = model.actor.forward(obs.clone());
+        let perturbed = agent.spatial_noise().map(|noise| {
+            let noise = Tensor::<2>::from_data(TensorData::new(noise, [b, d]), &dev);
+            model.actor.forward(obs.clone() + noise)
+        });
+        let values = model.critic.forward(obs);
+        let log_std = model.log_std.as_ref().map(|p| p.val());
+        let advantages = agent.advantages();
+        let losses = agent
+            .loss(out, values, perturbed, log_std, advantages)
+            .unwrap();
+        ParamStore::grads_of(&model, &losses.total.backward())
+    }
+
+    /// Trains `agent` on `envs` for a few updates, checking before each that the update's
+    /// gradient equals autodiff's through the whole module bit for bit.
+    fn check_gradients<E: Env>(mut agent: A2c, mut envs: VecEnv<E>) {
+        agent.start(&mut envs, 3).unwrap();
+        for update in 0..5 {
+            agent.collect(&mut envs).unwrap();
+            let rng = agent.rng.clone();
+            let want = autodiff_gradient(&mut agent);
+            agent.rng = rng;
+            let (got, _) = agent.gradient().unwrap();
+            assert_eq!(got.len(), want.len());
+            let differ = got
+                .iter()
+                .zip(&want)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(
+                differ,
+                0,
+                "update {update}: {differ} of {} differ",
+                got.len()
+            );
+            assert!(
+                got.iter().any(|g| *g != 0.0),
+                "a gradient that is not all zeros"
+            );
+            agent.update().unwrap();
+        }
+    }
+
+    #[test]
+    fn the_gradient_is_autodiffs_bit_for_bit_on_cartpole() {
+        for (activation, ent_coef) in [
+            (Activation::Tanh, 0.0),
+            (Activation::Tanh, 0.01),
+            (Activation::Relu, 0.01),
+        ] {
+            let config = A2cConfig {
+                activation,
+                ent_coef,
+                ..A2cConfig::default()
+            };
+            let envs = VecEnv::from_fn(8, |_| CartPole::new()).unwrap();
+            let agent = A2c::new(config, &envs.envs()[0], 8, 5).unwrap();
+            check_gradients(agent, envs);
+        }
+    }
+
+    #[test]
+    fn the_gradient_is_autodiffs_bit_for_bit_on_the_robot_with_caps() {
+        let env = WheeledEnv::new_wheeled(RobotEnvConfig::default()).unwrap();
+        for (smooth_temporal, smooth_spatial) in [(0.0, 0.0), (0.5, 0.2)] {
+            let config = A2cConfig {
+                n_steps: 8,
+                normalize_obs: true,
+                hidden: vec![32, 32],
+                critic_hidden: vec![64, 64],
+                ent_coef: 0.01,
+                smooth_temporal,
+                smooth_spatial,
+                ..A2cConfig::default()
+            };
+            let envs = VecEnv::from_fn(4, |_| env.clone()).unwrap();
+            let agent = A2c::new(config, &env, 4, 9).unwrap();
+            check_gradients(agent, envs);
+        }
+    }
 
     /// Mean |μ(s_t) − μ(s_{t+1})| of the actor's means over the buffer's in-episode pairs.
     fn temporal_distance(agent: &A2c) -> f32 {
