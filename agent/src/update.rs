@@ -184,12 +184,20 @@ impl A2c {
         );
         let actor = backprop::layers(&self.store, "actor", &plain);
         let critic = backprop::layers(&self.store, "critic", &plain);
-        let (out, actor_trace) = backprop::forward(&actor, activation, obs.clone());
-        let perturbed = self.spatial_noise().map(|noise| {
-            let noise = Tensor::<2>::from_data(TensorData::new(noise, [b, self.obs_dim]), &plain);
-            backprop::forward(&actor, activation, obs.clone() + noise)
-        });
-        let (values, critic_trace) = backprop::forward(&critic, activation, obs);
+        let noise = self.spatial_noise();
+        // The actor and the critic share nothing: each runs on its own thread.
+        let ((out, actor_trace, perturbed), (values, critic_trace)) = rayon::join(
+            || {
+                let (out, trace) = backprop::forward(&actor, activation, obs.clone());
+                let perturbed = noise.map(|noise| {
+                    let noise =
+                        Tensor::<2>::from_data(TensorData::new(noise, [b, self.obs_dim]), &plain);
+                    backprop::forward(&actor, activation, obs.clone() + noise)
+                });
+                (out, trace, perturbed)
+            },
+            || backprop::forward(&critic, activation, obs.clone()),
+        );
         let leaf = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), &dev).require_grad();
         let (out, values) = (leaf(out), leaf(values));
         let (perturbed, perturbed_trace) = match perturbed {
@@ -212,16 +220,23 @@ impl A2c {
             t.grad(&grads)
                 .unwrap_or_else(|| Tensor::zeros(t.dims(), &plain))
         };
-        let mut actor_grads = backprop::backward(&actor, actor_trace, grad_of(&out));
-        if let (Some(p), Some(trace)) = (perturbed, perturbed_trace) {
-            // The actor's parameters feed two forward passes: autodiff adds the two gradients.
-            let extra = backprop::backward(&actor, trace, grad_of(&p));
-            for (g, e) in actor_grads.iter_mut().zip(extra) {
-                g.weight = e.weight + g.weight.clone();
-                g.bias = e.bias + g.bias.clone();
-            }
-        }
-        let critic_grads = backprop::backward(&critic, critic_trace, grad_of(&values));
+        let (g_out, g_values) = (grad_of(&out), grad_of(&values));
+        let g_perturbed = perturbed.as_ref().map(grad_of);
+        let (actor_grads, critic_grads) = rayon::join(
+            || {
+                let mut grads = backprop::backward(&actor, actor_trace, g_out);
+                if let (Some(g_p), Some(trace)) = (g_perturbed, perturbed_trace) {
+                    // The actor's parameters feed two forward passes: autodiff adds the two.
+                    let extra = backprop::backward(&actor, trace, g_p);
+                    for (g, e) in grads.iter_mut().zip(extra) {
+                        g.weight = e.weight + g.weight.clone();
+                        g.bias = e.bias + g.bias.clone();
+                    }
+                }
+                grads
+            },
+            || backprop::backward(&critic, critic_trace, g_values),
+        );
         let log_std_grad = log_std.as_ref().and_then(|t| t.grad(&grads));
         let mut parts = Vec::with_capacity(self.store.slots.len());
         for slot in &self.store.slots {

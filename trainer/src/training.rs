@@ -217,7 +217,10 @@ pub fn train_with<E: SimEnv, F: Fn() -> E + Sync>(
         bail!("resuming needs the run directory");
     }
     let (dir, _lock) = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
-    run(cfg, opts, &dir, make)
+    // The loop runs on one of rayon's workers: the rollout's fork-join and the update's
+    // actor/critic join then hand work to the other worker directly, where from this thread
+    // each would wake the pool (README "Where the CartPole time goes": 370 → 270 µs an update).
+    rayon::scope(|_| run(cfg, opts, &dir, &make))
 }
 
 struct Training<'a> {

@@ -42,15 +42,39 @@ pub struct Dense {
 }
 
 impl Dense {
-    /// `out = x·W + b` for one input row.
+    /// `out = x·W + b` for one input row: each output is `b + x₀w₀ + x₁w₁ + …`, summed in
+    /// that order (so every blocking below gives the same bits).
     #[inline]
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
-        out.copy_from_slice(&self.bias);
+        let mut start = 0;
+        // Blocks of outputs accumulated in registers across the whole input (32 outputs are
+        // eight 4-lane accumulators, enough to hide the adds' latency), then the rest.
+        while start + 32 <= self.d_out {
+            self.block::<32>(x, out, start);
+            start += 32;
+        }
+        while start + 8 <= self.d_out {
+            self.block::<8>(x, out, start);
+            start += 8;
+        }
+        while start < self.d_out {
+            self.block::<1>(x, out, start);
+            start += 1;
+        }
+    }
+
+    /// Outputs `start..start + N` of [`Dense::forward`].
+    #[inline(always)]
+    fn block<const N: usize>(&self, x: &[f32], out: &mut [f32], start: usize) {
+        let mut acc = [0.0f32; N];
+        acc.copy_from_slice(&self.bias[start..start + N]);
         for (xi, row) in x.iter().zip(self.weight.chunks_exact(self.d_out)) {
-            for (o, w) in out.iter_mut().zip(row) {
-                *o += xi * w;
+            let w: &[f32; N] = row[start..start + N].try_into().expect("N weights");
+            for (a, w) in acc.iter_mut().zip(w) {
+                *a += xi * w;
             }
         }
+        out[start..start + N].copy_from_slice(&acc);
     }
 }
 
@@ -153,6 +177,33 @@ pub struct MlpScratch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every width through the 32-, 8- and 1-output blocks gives each output's plain sum
+    /// `b + x₀w₀ + x₁w₁ + …` bit for bit (the rollout's actions and the reference training
+    /// depend on these bits).
+    #[test]
+    fn a_dense_layer_sums_each_output_in_input_order() {
+        let value = |i: usize| ((i * 7919 % 1000) as f32 - 500.0) * 1.37e-3;
+        for d_out in [1, 2, 7, 8, 9, 31, 32, 33, 41, 64, 65, 96, 100] {
+            let d_in = 5 + d_out % 3;
+            let layer = Dense {
+                d_in,
+                d_out,
+                weight: (0..d_in * d_out).map(|i| value(i + 3)).collect(),
+                bias: (0..d_out).map(|i| value(i * 13 + 1)).collect(),
+            };
+            let x: Vec<f32> = (0..d_in).map(|i| value(i * 31 + 2) * 40.0).collect();
+            let mut out = vec![f32::NAN; d_out];
+            layer.forward(&x, &mut out);
+            for (o, got) in out.iter().enumerate() {
+                let mut want = layer.bias[o];
+                for (i, xi) in x.iter().enumerate() {
+                    want += xi * layer.weight[i * d_out + o];
+                }
+                assert_eq!(got.to_bits(), want.to_bits(), "d_out {d_out}, output {o}");
+            }
+        }
+    }
 
     #[test]
     fn tanh_form_is_accurate_everywhere() {
