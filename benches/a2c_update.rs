@@ -2,6 +2,9 @@
 //! steps per second, on CartPole (8 and 32 envs, SB3 zoo settings) and on the robot (the
 //! default training config). Prints which Burn backend was built.
 
+use std::hint::black_box;
+use std::time::Instant;
+
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use epersist_agent::a2c::A2c;
 use epersist_agent::config::A2cConfig;
@@ -21,9 +24,17 @@ fn bench_train<E: Env>(
     let mut agent = A2c::new(cfg, &envs.envs()[0], n, 0).unwrap();
     agent.start(&mut envs, 0).unwrap();
     g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
-        b.iter(|| {
-            agent.collect(&mut envs).unwrap();
-            agent.update().unwrap()
+        // On a rayon worker, as `train` runs: the rollout's and the update's joins hand off to
+        // the other worker without waking the pool.
+        b.iter_custom(|iters| {
+            rayon::scope(|_| {
+                let start = Instant::now();
+                for _ in 0..iters {
+                    agent.collect(&mut envs).unwrap();
+                    black_box(agent.update().unwrap());
+                }
+                start.elapsed()
+            })
         })
     });
     g.finish();

@@ -1,8 +1,9 @@
 //! Advantage actor-critic (A2C) in Burn.
 //!
-//! The networks are Burn modules ([`network::ActorCritic`]) and the loss is differentiated by
-//! Burn's autodiff; parameters live in a [`params::ParamStore`] of plain vectors that the
-//! optimizer, the checkpoint and the fast f32 rollout path ([`epersist_checkpoint::Mlp`]) share.
+//! The networks are Burn modules ([`network::ActorCritic`]); the update differentiates the loss
+//! with Burn's autodiff and the networks by hand on Burn tensors ([`backprop`]), bit for bit
+//! autodiff's; parameters live in a [`params::ParamStore`] of plain vectors that the optimizer,
+//! the checkpoint and the fast f32 rollout path ([`epersist_checkpoint::Mlp`]) share.
 
 pub mod a2c;
 pub mod backprop;
