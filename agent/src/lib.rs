@@ -13,6 +13,7 @@ pub mod config;
 pub mod device;
 pub mod distribution;
 pub mod init;
+pub mod loss_grad;
 pub mod network;
 pub mod normalizer;
 pub mod optim;

@@ -11,7 +11,7 @@ use crate::a2c::{A2c, AgentError, UpdateStats};
 use crate::config::LrSchedule;
 use crate::distribution;
 use crate::optim::clip_global_norm;
-use crate::{backprop, device};
+use crate::{backprop, device, loss_grad};
 
 /// Mean Euclidean distance between the rows of two `[n, k]` tensors (ε keeps the gradient
 /// finite where they coincide).
@@ -169,13 +169,20 @@ impl A2c {
         }
     }
 
-    /// The loss's gradient, flat in store order: the networks run forward and backward on the
-    /// plain device ([`backprop`]), the loss is differentiated by autodiff from their outputs
-    /// as leaves; bit for bit what autodiff through the whole module gives (tested). Also the
-    /// loss's parts (policy, value, entropy, total).
-    fn gradient(&mut self) -> Result<(Vec<f32>, Vec<f32>), AgentError> {
+    /// Whether CAPS's terms are in the loss (continuous actions, λ_T or λ_S > 0).
+    fn caps(&self) -> bool {
+        matches!(self.action, ActionSpec::Box { .. })
+            && (self.config.smooth_temporal > 0.0 || self.config.smooth_spatial > 0.0)
+    }
+
+    /// The loss's gradient, flat in store order, and the loss's parts (policy, value, entropy,
+    /// total): bit for bit what autodiff through the whole Burn module gives (tested). The
+    /// networks run forward and backward on the plain device ([`backprop`]), the actor on one
+    /// thread and the critic on another; the loss's gradient is written out too
+    /// ([`loss_grad`]), or with CAPS on, taken by autodiff from the networks' outputs as leaves.
+    pub(crate) fn gradient(&mut self) -> Result<(Vec<f32>, Vec<f32>), AgentError> {
         let b = self.buffer.len();
-        let (plain, dev) = (device::cpu(), self.device.clone());
+        let plain = device::cpu();
         let activation = self.config.activation;
         let advantages = self.advantages();
         let obs = Tensor::<2>::from_data(
@@ -184,61 +191,44 @@ impl A2c {
         );
         let actor = backprop::layers(&self.store, "actor", &plain);
         let critic = backprop::layers(&self.store, "critic", &plain);
-        let noise = self.spatial_noise();
-        // The actor and the critic share nothing: each runs on its own thread.
-        let ((out, actor_trace, perturbed), (values, critic_trace)) = rayon::join(
-            || {
-                let (out, trace) = backprop::forward(&actor, activation, obs.clone());
-                let perturbed = noise.map(|noise| {
-                    let noise =
-                        Tensor::<2>::from_data(TensorData::new(noise, [b, self.obs_dim]), &plain);
-                    backprop::forward(&actor, activation, obs.clone() + noise)
-                });
-                (out, trace, perturbed)
-            },
-            || backprop::forward(&critic, activation, obs.clone()),
-        );
-        let leaf = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), &dev).require_grad();
-        let (out, values) = (leaf(out), leaf(values));
-        let (perturbed, perturbed_trace) = match perturbed {
-            Some((p, trace)) => (Some(leaf(p)), Some(trace)),
-            None => (None, None),
+        let (actor_grads, critic_grads, log_std_grad, parts) = if self.caps() {
+            self.gradient_with_caps(&actor, &critic, obs, advantages)?
+        } else {
+            let column = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, 1]), &plain);
+            let (adv, returns) = (column(advantages), column(self.buffer.returns.clone()));
+            let k = self.action.actor_outputs();
+            let actions = match &self.action {
+                ActionSpec::Box { .. } => loss_grad::Actions::Gaussian {
+                    actions: Tensor::from_data(
+                        TensorData::new(self.buffer.actions.clone(), [b, k]),
+                        &plain,
+                    ),
+                    log_std: self.plain_log_std(&plain)?,
+                },
+                ActionSpec::Discrete { .. } => loss_grad::Actions::OneHot(self.one_hot(&plain)),
+            };
+            let (ent_coef, vf_coef) = (self.config.ent_coef, self.config.vf_coef);
+            // The actor and the critic share nothing: each runs on its own thread.
+            let ((actor_grads, terms), (critic_grads, value)) = rayon::join(
+                || {
+                    let (out, trace) = backprop::forward(&actor, activation, obs.clone());
+                    let terms = loss_grad::actor_terms(out, adv, actions, ent_coef);
+                    let grads = backprop::backward(&actor, trace, terms.grad_out.clone());
+                    (grads, terms)
+                },
+                || {
+                    let (values, trace) = backprop::forward(&critic, activation, obs.clone());
+                    let (value, grad) = loss_grad::value_term(values, returns, vf_coef);
+                    (backprop::backward(&critic, trace, grad), value)
+                },
+            );
+            let total = terms.policy.clone()
+                + value.clone().mul_scalar(vf_coef)
+                + terms.entropy.clone().neg().mul_scalar(ent_coef);
+            let parts = vec![terms.policy, value, terms.entropy, total];
+            (actor_grads, critic_grads, terms.grad_log_std, parts)
         };
-        let log_std = self.store.slot("log_std").map(|slot| {
-            let data = TensorData::new(self.store.values[slot.range()].to_vec(), [slot.len()]);
-            Tensor::<1>::from_data(data, &dev).require_grad()
-        });
-        let losses = self.loss(
-            out.clone(),
-            values.clone(),
-            perturbed.clone(),
-            log_std.clone(),
-            advantages,
-        )?;
-        let grads = losses.total.backward();
-        let grad_of = |t: &Tensor<2>| {
-            t.grad(&grads)
-                .unwrap_or_else(|| Tensor::zeros(t.dims(), &plain))
-        };
-        let (g_out, g_values) = (grad_of(&out), grad_of(&values));
-        let g_perturbed = perturbed.as_ref().map(grad_of);
-        let (actor_grads, critic_grads) = rayon::join(
-            || {
-                let mut grads = backprop::backward(&actor, actor_trace, g_out);
-                if let (Some(g_p), Some(trace)) = (g_perturbed, perturbed_trace) {
-                    // The actor's parameters feed two forward passes: autodiff adds the two.
-                    let extra = backprop::backward(&actor, trace, g_p);
-                    for (g, e) in grads.iter_mut().zip(extra) {
-                        g.weight = e.weight + g.weight.clone();
-                        g.bias = e.bias + g.bias.clone();
-                    }
-                }
-                grads
-            },
-            || backprop::backward(&critic, critic_trace, g_values),
-        );
-        let log_std_grad = log_std.as_ref().and_then(|t| t.grad(&grads));
-        let mut parts = Vec::with_capacity(self.store.slots.len());
+        let mut flat = Vec::with_capacity(self.store.slots.len());
         for slot in &self.store.slots {
             let named = |grads: &[backprop::Layer], rest: &str| {
                 let (k, what) = rest.split_once('.')?;
@@ -258,27 +248,117 @@ impl A2c {
             } else {
                 None
             };
-            parts.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
+            flat.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
         }
         let read = |t: Tensor<1>, what: &str| {
             t.into_data()
                 .try_into_vec::<f32>()
                 .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
         };
-        let g = read(Tensor::cat(parts, 0), "gradient")?;
-        let scalars = read(
-            Tensor::cat(
-                vec![
-                    losses.policy.detach(),
-                    losses.value.detach(),
-                    losses.entropy.detach(),
-                    losses.total.detach(),
-                ],
-                0,
-            ),
-            "loss",
-        )?;
+        let g = read(Tensor::cat(flat, 0), "gradient")?;
+        let scalars = read(Tensor::cat(parts, 0), "loss")?;
         Ok((g, scalars))
+    }
+
+    /// The Gaussian's log-std from the store, `[k]`, on `device`.
+    fn plain_log_std(&self, device: &Device) -> Result<Tensor<1>, AgentError> {
+        let slot = self
+            .store
+            .slot("log_std")
+            .ok_or_else(|| AgentError::Unsupported("continuous policy without log_std".into()))?;
+        let data = TensorData::new(self.store.values[slot.range()].to_vec(), [slot.len()]);
+        Ok(Tensor::from_data(data, device))
+    }
+
+    /// The rollout's discrete actions one-hot, `[b, n]`.
+    fn one_hot(&self, device: &Device) -> Tensor<2> {
+        let (b, k) = (self.buffer.len(), self.action.actor_outputs());
+        let mut one_hot = vec![0.0f32; b * k];
+        for (i, a) in self.buffer.actions.iter().enumerate() {
+            one_hot[i * k + *a as usize] = 1.0;
+        }
+        Tensor::from_data(TensorData::new(one_hot, [b, k]), device)
+    }
+
+    /// [`A2c::gradient`] with CAPS on: the networks as there, the loss (with its smoothness
+    /// terms, which need a second actor pass on perturbed states) through autodiff from the
+    /// networks' outputs as leaves. Returns the layers' gradients, the log-std's and the
+    /// loss's parts.
+    #[allow(clippy::type_complexity)]
+    fn gradient_with_caps(
+        &mut self,
+        actor: &[backprop::Layer],
+        critic: &[backprop::Layer],
+        obs: Tensor<2>,
+        advantages: Vec<f32>,
+    ) -> Result<
+        (
+            Vec<backprop::Layer>,
+            Vec<backprop::Layer>,
+            Option<Tensor<1>>,
+            Vec<Tensor<1>>,
+        ),
+        AgentError,
+    > {
+        let b = self.buffer.len();
+        let (plain, dev) = (device::cpu(), self.device.clone());
+        let activation = self.config.activation;
+        let noise = self.spatial_noise();
+        let ((out, actor_trace, perturbed), (values, critic_trace)) = rayon::join(
+            || {
+                let (out, trace) = backprop::forward(actor, activation, obs.clone());
+                let perturbed = noise.map(|noise| {
+                    let noise =
+                        Tensor::<2>::from_data(TensorData::new(noise, [b, self.obs_dim]), &plain);
+                    backprop::forward(actor, activation, obs.clone() + noise)
+                });
+                (out, trace, perturbed)
+            },
+            || backprop::forward(critic, activation, obs.clone()),
+        );
+        let leaf = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), &dev).require_grad();
+        let (out, values) = (leaf(out), leaf(values));
+        let (perturbed, perturbed_trace) = match perturbed {
+            Some((p, trace)) => (Some(leaf(p)), Some(trace)),
+            None => (None, None),
+        };
+        let log_std = self.plain_log_std(&dev)?.require_grad();
+        let losses = self.loss(
+            out.clone(),
+            values.clone(),
+            perturbed.clone(),
+            Some(log_std.clone()),
+            advantages,
+        )?;
+        let grads = losses.total.backward();
+        let grad_of = |t: &Tensor<2>| {
+            t.grad(&grads)
+                .unwrap_or_else(|| Tensor::zeros(t.dims(), &plain))
+        };
+        let (g_out, g_values) = (grad_of(&out), grad_of(&values));
+        let g_perturbed = perturbed.as_ref().map(grad_of);
+        let (actor_grads, critic_grads) = rayon::join(
+            || {
+                let mut grads = backprop::backward(actor, actor_trace, g_out);
+                if let (Some(g_p), Some(trace)) = (g_perturbed, perturbed_trace) {
+                    // The actor's parameters feed two forward passes: autodiff adds the two.
+                    let extra = backprop::backward(actor, trace, g_p);
+                    for (g, e) in grads.iter_mut().zip(extra) {
+                        g.weight = e.weight + g.weight.clone();
+                        g.bias = e.bias + g.bias.clone();
+                    }
+                }
+                grads
+            },
+            || backprop::backward(critic, critic_trace, g_values),
+        );
+        let parts = vec![
+            losses.policy.detach(),
+            losses.value.detach(),
+            losses.entropy.detach(),
+            losses.total.detach(),
+        ];
+        Ok((actor_grads, critic_grads, log_std.grad(&grads), parts))
     }
 
     /// One gradient update on the collected rollout.
@@ -349,9 +429,9 @@ mod tests {
     use crate::config::A2cConfig;
     use crate::params::ParamStore;
 
-    /// The gradient as autodiff gives it through the whole Burn module (the update's
-    /// definition before [`crate::backprop`]).
-    fn autodiff_gradient(agent: &mut A2c) -> Vec<f32> {
+    /// The gradient and the loss's parts as autodiff gives them through the whole Burn module
+    /// (the update's definition before [`crate::backprop`] and [`crate::loss_grad`]).
+    fn autodiff_gradient(agent: &mut A2c) -> (Vec<f32>, Vec<f32>) {
         let dev = agent.device.clone();
         let (b, d) = (agent.buffer.len(), agent.obs_dim);
         let model = agent.store.load_into(agent.model.clone(), &dev);
@@ -367,7 +447,20 @@ mod tests {
         let losses = agent
             .loss(out, values, perturbed, log_std, advantages)
             .unwrap();
-        ParamStore::grads_of(&model, &losses.total.backward())
+        let parts = Tensor::cat(
+            vec![
+                losses.policy.clone().detach(),
+                losses.value.clone().detach(),
+                losses.entropy.clone().detach(),
+                losses.total.clone().detach(),
+            ],
+            0,
+        );
+        let parts = parts.into_data().try_into_vec::<f32>().unwrap();
+        (
+            ParamStore::grads_of(&model, &losses.total.backward()),
+            parts,
+        )
     }
 
     /// Trains `agent` on `envs` for a few updates, checking before each that the update's
@@ -377,9 +470,15 @@ mod tests {
         for update in 0..5 {
             agent.collect(&mut envs).unwrap();
             let rng = agent.rng.clone();
-            let want = autodiff_gradient(&mut agent);
+            let (want, want_parts) = autodiff_gradient(&mut agent);
             agent.rng = rng;
-            let (got, _) = agent.gradient().unwrap();
+            let (got, parts) = agent.gradient().unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&parts),
+                bits(&want_parts),
+                "update {update}: the loss's parts"
+            );
             assert_eq!(got.len(), want.len());
             let differ = got
                 .iter()
