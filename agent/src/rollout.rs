@@ -11,6 +11,11 @@ use crate::a2c::{A2c, AgentError, AgentRng, RECENT_EPISODES};
 use crate::distribution;
 use crate::normalizer::ObsNormalizer;
 
+/// The rollout's f32 networks cost about this per multiply-accumulate, activations included
+/// (CartPole's actor and critic, 8.9k MACs a step: 40 steps in ≈ 85 µs on one thread of this
+/// 2-core machine); with the environments' step cost it sizes the rollout's rayon tasks.
+const POLICY_NS_PER_MAC: f64 = 0.25;
+
 /// One environment's rows of the rollout buffer and its sampling state, for a rollout chunk.
 struct EnvRows<'a> {
     obs: &'a mut [f32],
@@ -162,7 +167,9 @@ impl A2c {
                 })
             })
             .collect();
-        envs.par_chunks(&mut rows, |chunk, rows| {
+        let policy_ns = (self.actor.macs() + self.critic.macs()) as f64 * POLICY_NS_PER_MAC;
+        let work_ns = t_max as u64 * (envs.step_cost_ns() + policy_ns as u64);
+        envs.par_chunks_with_work(work_ns, &mut rows, |chunk, rows| {
             let mut scratch = MlpScratch::default();
             let mut x = vec![0.0f32; od];
             let mut out = vec![0.0f32; policy.action.actor_outputs()];

@@ -98,18 +98,29 @@ impl<E: Env> VecEnv<E> {
         self
     }
 
+    /// The environments' step cost hint ([`Env::step_cost_hint_ns`]), in nanoseconds.
+    pub fn step_cost_ns(&self) -> u64 {
+        self.cost_ns
+    }
+
     /// Environments per rayon task in the current thread pool: the whole batch in one task when
     /// it is cheaper than [`MIN_TASK_NS`], otherwise at least that much work per task (so idle
     /// workers can steal) but never fewer tasks than threads.
     pub fn chunk(&self) -> usize {
+        self.chunk_for(self.cost_ns)
+    }
+
+    /// [`VecEnv::chunk`] for a task that does `work_ns` per environment (a rollout: its steps
+    /// and the policy's work between them) instead of one step.
+    pub fn chunk_for(&self, work_ns: u64) -> usize {
         if let Some(c) = self.chunk {
             return c;
         }
-        let n = self.envs.len();
-        if n as u64 * self.cost_ns < MIN_TASK_NS {
+        let (n, work_ns) = (self.envs.len(), work_ns.max(1));
+        if n as u64 * work_ns < MIN_TASK_NS {
             return n;
         }
-        let per_task = (MIN_TASK_NS / self.cost_ns).max(1) as usize;
+        let per_task = (MIN_TASK_NS / work_ns).max(1) as usize;
         per_task
             .min(n.div_ceil(rayon::current_num_threads().max(1)))
             .max(1)
@@ -227,6 +238,20 @@ impl<E: Env> VecEnv<E> {
     where
         F: Fn(&mut EnvChunk<'_, E>, &mut [S]) -> Result<(), EnvError> + Sync,
     {
+        self.par_chunks_with_work(self.cost_ns, state, f)
+    }
+
+    /// [`VecEnv::par_chunks`] where `f` does about `work_ns` per environment, which sets how
+    /// many environments a task takes ([`VecEnv::chunk_for`]).
+    pub fn par_chunks_with_work<S: Send, F>(
+        &mut self,
+        work_ns: u64,
+        state: &mut [S],
+        f: F,
+    ) -> Result<(), EnvError>
+    where
+        F: Fn(&mut EnvChunk<'_, E>, &mut [S]) -> Result<(), EnvError> + Sync,
+    {
         if !self.started {
             return Err(EnvError::NeedsReset);
         }
@@ -236,7 +261,7 @@ impl<E: Env> VecEnv<E> {
                 got: state.len(),
             });
         }
-        let (od, chunk) = (self.obs_dim, self.chunk());
+        let (od, chunk) = (self.obs_dim, self.chunk_for(work_ns));
         let run = |c: usize,
                    envs: &mut [E],
                    obs: &mut [f32],
@@ -382,6 +407,27 @@ mod tests {
     use crate::cartpole::{CartPole, MAX_EPISODE_STEPS};
     use crate::rng::rng_from_seed;
     use rand::RngExt;
+
+    /// Eight CartPoles are one task for a step (240 ns of work), but a rollout that does 11 µs
+    /// per environment splits them between two threads; a fixed chunk overrides both.
+    #[test]
+    fn tasks_are_sized_by_the_work_they_do() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let envs = VecEnv::from_fn(8, |_| CartPole::new()).unwrap();
+        pool.install(|| {
+            assert_eq!(envs.chunk(), 8);
+            assert_eq!(envs.chunk_for(envs.step_cost_ns()), 8);
+            assert_eq!(envs.chunk_for(11_000), 4);
+            assert_eq!(envs.chunk_for(30_000), 1);
+        });
+        let fixed = VecEnv::from_fn(8, |_| CartPole::new())
+            .unwrap()
+            .with_chunk(3);
+        assert_eq!(fixed.chunk_for(11_000), 3);
+    }
 
     /// Runs `steps` random-action steps on `n` CartPoles in a pool of `threads` threads and
     /// returns every observation, reward and flag seen.
