@@ -1,8 +1,8 @@
 //! Advantage actor-critic (A2C) in Burn.
 //!
-//! The networks are Burn modules ([`network::ActorCritic`]); the update differentiates the loss
-//! with Burn's autodiff and the networks by hand on Burn tensors ([`backprop`]), bit for bit
-//! autodiff's; parameters live in a [`params::ParamStore`] of plain vectors that the optimizer,
+//! The networks are Burn modules ([`network::ActorCritic`]); the update's backward pass is
+//! written out on Burn tensors ([`backprop`], [`loss_grad`]), bit for bit Burn autodiff's
+//! (autodiff differentiates the loss only with CAPS on); parameters live in a [`params::ParamStore`] of plain vectors that the optimizer,
 //! the checkpoint and the fast f32 rollout path ([`epersist_checkpoint::Mlp`]) share.
 
 pub mod a2c;

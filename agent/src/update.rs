@@ -1,6 +1,6 @@
-//! The A2C update: one gradient step of actor and critic on the collected rollout (the loss
-//! differentiated by Burn's autodiff, the networks by [`crate::backprop`]), the learning-rate
-//! schedule and the NaN guard.
+//! The A2C update: one gradient step of actor and critic on the collected rollout (the gradient
+//! by [`crate::backprop`] and [`crate::loss_grad`], or with CAPS by autodiff for the loss), the
+//! learning-rate schedule and the NaN guard.
 
 use burn::prelude::*;
 use rand::RngExt;
