@@ -1,4 +1,5 @@
-//! The A2C learner: roll out a [`VecEnv`](epersist_env::VecEnv), compute GAE, update actor and critic with Burn.
+//! The A2C learner: roll out a [`VecEnv`](epersist_env::VecEnv), compute GAE, update actor and
+//! critic with Burn.
 
 use std::collections::VecDeque;
 

@@ -23,15 +23,10 @@ pub struct Layer {
 
 /// A network's layers read from the store (`{prefix}.{k}.weight` / `.bias`).
 pub fn layers(store: &ParamStore, prefix: &str, device: &Device) -> Vec<Layer> {
-    let tensor = |name: &str| {
-        let slot = store.slot(name)?;
-        let data = TensorData::new(store.values[slot.range()].to_vec(), slot.shape.clone());
-        Some(data)
-    };
     (0..)
         .map_while(|k| {
-            let w = tensor(&format!("{prefix}.{k}.weight"))?;
-            let b = tensor(&format!("{prefix}.{k}.bias"))?;
+            let w = store.data(&format!("{prefix}.{k}.weight"))?;
+            let b = store.data(&format!("{prefix}.{k}.bias"))?;
             Some(Layer {
                 weight: Tensor::from_data(w, device),
                 bias: Tensor::from_data(b, device),

@@ -2,8 +2,9 @@
 //!
 //! The networks are Burn modules ([`network::ActorCritic`]); the update's backward pass is
 //! written out on Burn tensors ([`backprop`], [`loss_grad`]), bit for bit Burn autodiff's
-//! (autodiff differentiates the loss only with CAPS on); parameters live in a [`params::ParamStore`] of plain vectors that the optimizer,
-//! the checkpoint and the fast f32 rollout path ([`epersist_checkpoint::Mlp`]) share.
+//! (autodiff differentiates the loss only with CAPS on); parameters live in a
+//! [`params::ParamStore`] of plain vectors that the optimizer, the checkpoint and the fast f32
+//! rollout path ([`epersist_checkpoint::Mlp`]) share.
 
 pub mod a2c;
 pub mod backprop;

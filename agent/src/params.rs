@@ -138,6 +138,16 @@ impl ParamStore {
         self.slot(name).map(|s| &self.values[s.range()])
     }
 
+    /// A parameter's values with its shape, ready for a tensor, by checkpoint name.
+    pub fn data(&self, name: &str) -> Option<TensorData> {
+        self.slot(name).map(|slot| self.slot_data(slot))
+    }
+
+    /// A slot's values with its shape.
+    fn slot_data(&self, slot: &ParamSlot) -> TensorData {
+        TensorData::new(self.values[slot.range()].to_vec(), slot.shape.clone())
+    }
+
     /// Mutable values of a parameter by checkpoint name.
     pub fn get_mut(&mut self, name: &str) -> Option<&mut [f32]> {
         let r = self.slot(name)?.range();
@@ -158,9 +168,7 @@ impl ParamStore {
                     return param;
                 };
                 self.next += 1;
-                let data =
-                    TensorData::new(self.store.values[slot.range()].to_vec(), slot.shape.clone());
-                let t = Tensor::<D>::from_data(data, self.device);
+                let t = Tensor::<D>::from_data(self.store.slot_data(slot), self.device);
                 let t = if self.device.is_autodiff() {
                     t.require_grad()
                 } else {

@@ -31,6 +31,15 @@ pub(crate) struct Losses {
     pub(crate) entropy: Tensor<1>,
 }
 
+/// What the networks' backward passes give: each layer's gradients, the log-std's, and the
+/// loss's parts (policy, value, entropy, total).
+struct NetGrads {
+    actor: Vec<backprop::Layer>,
+    critic: Vec<backprop::Layer>,
+    log_std: Option<Tensor<1>>,
+    parts: Vec<Tensor<1>>,
+}
+
 impl A2c {
     /// CAPS's smoothness terms for continuous actions (Mysore et al. 2021),
     /// `λ_T·mean‖μ(s_t) − μ(s_{t+1})‖ + λ_S·mean‖μ(s) − μ(s + σ·ε)‖`, over the rollout's
@@ -38,10 +47,10 @@ impl A2c {
     /// the perturbed states, see [`A2c::spatial_noise`]); None when both are off or the actions
     /// are discrete.
     fn smoothness_loss(&self, out: &Tensor<2>, perturbed: Option<Tensor<2>>) -> Option<Tensor<1>> {
-        let (lt, ls) = (self.config.smooth_temporal, self.config.smooth_spatial);
-        if !matches!(self.action, ActionSpec::Box { .. }) || (lt == 0.0 && ls == 0.0) {
+        if !self.caps() {
             return None;
         }
+        let (lt, ls) = (self.config.smooth_temporal, self.config.smooth_spatial);
         let dev = out.device();
         let (steps, envs) = (self.buffer.n_steps, self.buffer.n_envs);
         let mut terms = Vec::with_capacity(2);
@@ -109,7 +118,6 @@ impl A2c {
         advantages: Vec<f32>,
     ) -> Result<Losses, AgentError> {
         let b = self.buffer.len();
-        let k = self.action.actor_outputs();
         let dev = out.device();
         let adv_t = Tensor::<2>::from_data(TensorData::new(advantages, [b, 1]), &dev);
         let ret_t =
@@ -117,10 +125,7 @@ impl A2c {
         let smoothness = self.smoothness_loss(&out, perturbed);
         let (log_prob, entropy) = match &self.action {
             ActionSpec::Box { .. } => {
-                let acts = Tensor::<2>::from_data(
-                    TensorData::new(self.buffer.actions.clone(), [b, k]),
-                    &dev,
-                );
+                let acts = self.continuous_actions(&dev);
                 let log_std = log_std.ok_or_else(|| {
                     AgentError::Unsupported("continuous policy without log_std".into())
                 })?;
@@ -129,16 +134,7 @@ impl A2c {
                     distribution::gaussian_entropy_t(log_std),
                 )
             }
-            ActionSpec::Discrete { .. } => {
-                let mut one_hot = vec![0.0f32; b * k];
-                for (i, a) in self.buffer.actions.iter().enumerate() {
-                    one_hot[i * k + *a as usize] = 1.0;
-                }
-                distribution::categorical_t(
-                    out,
-                    Tensor::<2>::from_data(TensorData::new(one_hot, [b, k]), &dev),
-                )
-            }
+            ActionSpec::Discrete { .. } => distribution::categorical_t(out, self.one_hot(&dev)),
         };
         let policy = (adv_t * log_prob).mean().neg();
         let value = (ret_t - values).square().mean();
@@ -191,18 +187,14 @@ impl A2c {
         );
         let actor = backprop::layers(&self.store, "actor", &plain);
         let critic = backprop::layers(&self.store, "critic", &plain);
-        let (actor_grads, critic_grads, log_std_grad, parts) = if self.caps() {
+        let grads = if self.caps() {
             self.gradient_with_caps(&actor, &critic, obs, advantages)?
         } else {
             let column = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, 1]), &plain);
             let (adv, returns) = (column(advantages), column(self.buffer.returns.clone()));
-            let k = self.action.actor_outputs();
             let actions = match &self.action {
                 ActionSpec::Box { .. } => loss_grad::Actions::Gaussian {
-                    actions: Tensor::from_data(
-                        TensorData::new(self.buffer.actions.clone(), [b, k]),
-                        &plain,
-                    ),
+                    actions: self.continuous_actions(&plain),
                     log_std: self.plain_log_std(&plain)?,
                 },
                 ActionSpec::Discrete { .. } => loss_grad::Actions::OneHot(self.one_hot(&plain)),
@@ -225,8 +217,12 @@ impl A2c {
             let total = terms.policy.clone()
                 + value.clone().mul_scalar(vf_coef)
                 + terms.entropy.clone().neg().mul_scalar(ent_coef);
-            let parts = vec![terms.policy, value, terms.entropy, total];
-            (actor_grads, critic_grads, terms.grad_log_std, parts)
+            NetGrads {
+                actor: actor_grads,
+                critic: critic_grads,
+                log_std: terms.grad_log_std,
+                parts: vec![terms.policy, value, terms.entropy, total],
+            }
         };
         let mut flat = Vec::with_capacity(self.store.slots.len());
         for slot in &self.store.slots {
@@ -240,11 +236,11 @@ impl A2c {
                 }
             };
             let g = if let Some(rest) = slot.name.strip_prefix("actor.") {
-                named(&actor_grads, rest)
+                named(&grads.actor, rest)
             } else if let Some(rest) = slot.name.strip_prefix("critic.") {
-                named(&critic_grads, rest)
+                named(&grads.critic, rest)
             } else if slot.name == "log_std" {
-                log_std_grad.clone()
+                grads.log_std.clone()
             } else {
                 None
             };
@@ -256,18 +252,23 @@ impl A2c {
                 .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
         };
         let g = read(Tensor::cat(flat, 0), "gradient")?;
-        let scalars = read(Tensor::cat(parts, 0), "loss")?;
+        let scalars = read(Tensor::cat(grads.parts, 0), "loss")?;
         Ok((g, scalars))
     }
 
     /// The Gaussian's log-std from the store, `[k]`, on `device`.
     fn plain_log_std(&self, device: &Device) -> Result<Tensor<1>, AgentError> {
-        let slot = self
+        let data = self
             .store
-            .slot("log_std")
+            .data("log_std")
             .ok_or_else(|| AgentError::Unsupported("continuous policy without log_std".into()))?;
-        let data = TensorData::new(self.store.values[slot.range()].to_vec(), [slot.len()]);
         Ok(Tensor::from_data(data, device))
+    }
+
+    /// The rollout's (unclipped) continuous actions, `[b, k]`.
+    fn continuous_actions(&self, device: &Device) -> Tensor<2> {
+        let (b, k) = (self.buffer.len(), self.action.actor_outputs());
+        Tensor::from_data(TensorData::new(self.buffer.actions.clone(), [b, k]), device)
     }
 
     /// The rollout's discrete actions one-hot, `[b, n]`.
@@ -282,24 +283,14 @@ impl A2c {
 
     /// [`A2c::gradient`] with CAPS on: the networks as there, the loss (with its smoothness
     /// terms, which need a second actor pass on perturbed states) through autodiff from the
-    /// networks' outputs as leaves. Returns the layers' gradients, the log-std's and the
-    /// loss's parts.
-    #[allow(clippy::type_complexity)]
+    /// networks' outputs as leaves.
     fn gradient_with_caps(
         &mut self,
         actor: &[backprop::Layer],
         critic: &[backprop::Layer],
         obs: Tensor<2>,
         advantages: Vec<f32>,
-    ) -> Result<
-        (
-            Vec<backprop::Layer>,
-            Vec<backprop::Layer>,
-            Option<Tensor<1>>,
-            Vec<Tensor<1>>,
-        ),
-        AgentError,
-    > {
+    ) -> Result<NetGrads, AgentError> {
         let b = self.buffer.len();
         let (plain, dev) = (device::cpu(), self.device.clone());
         let activation = self.config.activation;
@@ -352,13 +343,17 @@ impl A2c {
             },
             || backprop::backward(critic, critic_trace, g_values),
         );
-        let parts = vec![
-            losses.policy.detach(),
-            losses.value.detach(),
-            losses.entropy.detach(),
-            losses.total.detach(),
-        ];
-        Ok((actor_grads, critic_grads, log_std.grad(&grads), parts))
+        Ok(NetGrads {
+            actor: actor_grads,
+            critic: critic_grads,
+            log_std: log_std.grad(&grads),
+            parts: vec![
+                losses.policy.detach(),
+                losses.value.detach(),
+                losses.entropy.detach(),
+                losses.total.detach(),
+            ],
+        })
     }
 
     /// One gradient update on the collected rollout.
