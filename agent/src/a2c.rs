@@ -300,34 +300,10 @@ impl A2c {
         self.recent.iter().copied().collect()
     }
 
-    /// Brings the f32 rollout networks up to the parameter store: in place once they are built
-    /// (the update's ≈ 8 µs of rebuilding otherwise), built the first time.
+    /// Rebuilds the f32 rollout networks from the parameter store.
     pub(crate) fn refresh_f32(&mut self) {
-        let built = |net: &Mlp| !net.layers.is_empty();
-        if !built(&self.actor) || !built(&self.critic) {
-            self.actor = self.f32_net("actor", self.action.actor_outputs());
-            self.critic = self.f32_net("critic", 1);
-            return;
-        }
-        let store = &self.store;
-        for (prefix, net) in [("actor", &mut self.actor), ("critic", &mut self.critic)] {
-            for (k, layer) in net.layers.iter_mut().enumerate() {
-                let weight = store.get(&format!("{prefix}.{k}.weight"));
-                let bias = store.get(&format!("{prefix}.{k}.bias"));
-                match (weight, bias) {
-                    (Some(w), Some(b))
-                        if w.len() == layer.weight.len() && b.len() == layer.bias.len() =>
-                    {
-                        layer.weight.copy_from_slice(w);
-                        layer.bias.copy_from_slice(b);
-                    }
-                    _ => {
-                        layer.weight = weight.unwrap_or_default().to_vec();
-                        layer.bias = bias.unwrap_or_default().to_vec();
-                    }
-                }
-            }
-        }
+        self.actor = self.f32_net("actor", self.action.actor_outputs());
+        self.critic = self.f32_net("critic", 1);
     }
 
     fn f32_net(&self, prefix: &str, d_out: usize) -> Mlp {
