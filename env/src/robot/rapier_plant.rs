@@ -86,6 +86,25 @@ pub struct RapierPlant {
     travel: f32,
 }
 
+/// The chassis' collision groups: everything but the wheels ([`WHEEL_GROUPS`]).
+///
+/// The wheel joints already disable chassis–wheel contacts, but only in the narrow phase, which
+/// then looks the pair's joints up on every step (the body box reaches into the wheels'
+/// bounding boxes). Excluding the pair by groups drops it in the broad phase instead; nothing
+/// the solver sees changes.
+const CHASSIS_GROUPS: InteractionGroups = InteractionGroups::new(
+    Group::GROUP_2,
+    Group::ALL.difference(Group::GROUP_3),
+    InteractionTestMode::And,
+);
+
+/// The wheels' collision groups: everything but the chassis ([`CHASSIS_GROUPS`]).
+const WHEEL_GROUPS: InteractionGroups = InteractionGroups::new(
+    Group::GROUP_3,
+    Group::ALL.difference(Group::GROUP_2),
+    InteractionTestMode::And,
+);
+
 /// The robot's horizontal forward direction for a body axle direction `axle` (world): the axle
 /// flattened and turned a quarter about the vertical, `axle × Z` (−Y at reset).
 fn heading(axle: Vector) -> Vector {
@@ -207,7 +226,8 @@ impl RapierPlant {
             ColliderBuilder::cuboid(p.body_width / 2.0, p.body_depth / 2.0, p.body_height / 2.0)
                 .translation(Vector::new(0.0, 0.0, p.body_height / 2.0 - 0.01))
                 .density(0.0)
-                .friction(0.5),
+                .friction(0.5)
+                .collision_groups(CHASSIS_GROUPS),
             chassis,
             &mut bodies,
         );
@@ -224,6 +244,7 @@ impl RapierPlant {
             );
             wheel_colliders[k] = colliders.insert_with_parent(
                 ColliderBuilder::ball(r)
+                    .collision_groups(WHEEL_GROUPS)
                     .density(0.0)
                     .friction(p.friction)
                     .friction_combine_rule(CoefficientCombineRule::Min),
@@ -414,5 +435,41 @@ impl Plant for RapierPlant {
             yaw: xb.y.atan2(xb.x),
             body_on_ground: on_ground,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chassis_and_wheels_never_make_a_contact_pair_as_the_robot_drives_and_falls() {
+        let mut plant = RapierPlant::new(PhysicsSettings::default());
+        plant.reset(&RobotParams::default(), 0.05);
+        let drive = MotorDrive {
+            target: 5.0,
+            factor: 0.01,
+        };
+        let mut touched = 0;
+        for _ in 0..400 {
+            plant.set_drives(drive, drive);
+            plant.step(0.005);
+            let Some((sets, h)) = &plant.sets else {
+                panic!("reset builds the world");
+            };
+            for w in h.wheel_colliders {
+                assert!(
+                    sets.narrow_phase
+                        .contact_pair(h.chassis_collider, w)
+                        .is_none()
+                );
+                touched += usize::from(
+                    sets.narrow_phase
+                        .contact_pair(h.ground_collider, w)
+                        .is_some_and(|p| p.has_any_active_contact()),
+                );
+            }
+        }
+        assert!(touched > 400, "the wheels stayed on the ground: {touched}");
     }
 }
