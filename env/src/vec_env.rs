@@ -218,10 +218,13 @@ impl<E: Env> VecEnv<E> {
             });
         }
         let ad = self.act_dim;
-        let mut rows: Vec<&[f32]> = actions.chunks(ad).collect();
-        self.par_chunks(&mut rows, |chunk, acts| {
-            for (j, a) in acts.iter().enumerate() {
-                chunk.step(j, a)?;
+        // A state of `()` per environment (a `Vec` of a zero-sized type does not allocate):
+        // each chunk finds its environments' action rows from their batch indices.
+        let mut unit = vec![(); self.envs.len()];
+        self.par_chunks(&mut unit, |chunk, st| {
+            for j in 0..st.len() {
+                let i = chunk.index(j);
+                chunk.step(j, &actions[i * ad..(i + 1) * ad])?;
             }
             Ok(())
         })
@@ -281,16 +284,16 @@ impl<E: Env> VecEnv<E> {
             f(&mut ch, st)?;
             Ok(ch.finished)
         };
-        let finished: Vec<Vec<(u32, EpisodeInfo)>> = if self.envs.len() <= chunk {
+        let mut all: Vec<(u32, EpisodeInfo)> = if self.envs.len() <= chunk {
             // One chunk: no fork-join (6 % of a single robot step).
-            vec![run(
+            run(
                 0,
                 &mut self.envs,
                 &mut self.obs,
                 &mut self.final_obs,
                 &mut self.slots,
                 state,
-            )?]
+            )?
         } else {
             self.envs
                 .par_chunks_mut(chunk)
@@ -302,9 +305,11 @@ impl<E: Env> VecEnv<E> {
                 .map(|(c, ((((envs, obs), final_obs), slots), st))| {
                     run(c, envs, obs, final_obs, slots, st)
                 })
-                .collect::<Result<_, EnvError>>()?
+                .collect::<Result<Vec<Vec<_>>, EnvError>>()?
+                .into_iter()
+                .flatten()
+                .collect()
         };
-        let mut all: Vec<(u32, EpisodeInfo)> = finished.into_iter().flatten().collect();
         all.sort_by_key(|(t, e)| (*t, e.env_index));
         self.finished = all.into_iter().map(|(_, e)| e).collect();
         for (i, slot) in self.slots.iter().enumerate() {

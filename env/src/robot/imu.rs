@@ -45,9 +45,13 @@ impl Default for ImuParams {
 pub struct ImuModel {
     params: ImuParams,
     scale: ImuScale,
-    dt: f32,
-    accel_hz: f32,
-    gyro_hz: f32,
+    /// The accelerometer's and the gyro's low-pass blend per sample ([`dlpf_blend`]).
+    blend: (f32, f32),
+    /// White-noise standard deviations per sample at the filters' bandwidths: gyro rad/s,
+    /// accelerometer m/s².
+    noise_std: (f32, f32),
+    /// The gyro bias' random-walk step per sample, rad/s.
+    walk_std: f32,
     gyro_bias: [f32; 3],
     accel_bias: [f32; 3],
     lp_accel: [f32; 3],
@@ -63,12 +67,16 @@ impl ImuModel {
     /// A unit set up as the firmware's `sensing` programs the chip (ranges, low-pass filter,
     /// one sample per tick); biases zero until [`ImuModel::draw_unit`].
     pub fn new(params: ImuParams, sensing: &SensingConfig) -> Self {
+        let (dt, accel_hz, gyro_hz) = (sensing.dt, sensing.dlpf.accel_hz(), sensing.dlpf.gyro_hz());
         Self {
+            blend: (dlpf_blend(accel_hz, dt), dlpf_blend(gyro_hz, dt)),
+            noise_std: (
+                deg_to_rad(params.gyro_noise_density) * gyro_hz.sqrt(),
+                params.accel_noise_density * STANDARD_GRAVITY * accel_hz.sqrt(),
+            ),
+            walk_std: deg_to_rad(params.gyro_bias_walk) * dt.sqrt(),
             params,
             scale: ImuScale::new(sensing.accel_range, sensing.gyro_range),
-            dt: sensing.dt,
-            accel_hz: sensing.dlpf.accel_hz(),
-            gyro_hz: sensing.dlpf.gyro_hz(),
             gyro_bias: [0.0; 3],
             accel_bias: [0.0; 3],
             lp_accel: [0.0; 3],
@@ -116,10 +124,7 @@ impl ImuModel {
         rate: [f32; 3],
         rng: &mut impl Rng,
     ) -> RawSample {
-        let (beta_a, beta_g) = (
-            dlpf_blend(self.accel_hz, self.dt),
-            dlpf_blend(self.gyro_hz, self.dt),
-        );
+        let (beta_a, beta_g) = self.blend;
         if !self.primed {
             self.lp_accel = specific_force;
             self.lp_gyro = rate;
@@ -130,16 +135,9 @@ impl ImuModel {
             self.lp_gyro[i] += beta_g * (rate[i] - self.lp_gyro[i]);
         }
         let noise = self.params.noise;
-        let (gs, as_) = if noise {
-            (
-                deg_to_rad(self.params.gyro_noise_density) * self.gyro_hz.sqrt(),
-                self.params.accel_noise_density * STANDARD_GRAVITY * self.accel_hz.sqrt(),
-            )
-        } else {
-            (0.0, 0.0)
-        };
+        let (gs, as_) = self.noise_std;
         if noise {
-            let walk = deg_to_rad(self.params.gyro_bias_walk) * self.dt.sqrt();
+            let walk = self.walk_std;
             for b in &mut self.gyro_bias {
                 *b += walk * normal(rng);
             }
