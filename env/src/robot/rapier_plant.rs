@@ -89,9 +89,9 @@ pub struct RapierPlant {
 /// The chassis' collision groups: everything but the wheels ([`WHEEL_GROUPS`]).
 ///
 /// The wheel joints already disable chassis–wheel contacts, but only in the narrow phase, which
-/// then looks the pair's joints up on every step (the body box reaches into the wheels'
-/// bounding boxes). Excluding the pair by groups drops it in the broad phase instead; nothing
-/// the solver sees changes.
+/// then looks the pair's joints up on each step the pair exists (the body box reaches into the
+/// wheels' bounding boxes). Excluding the pair by groups drops it in the broad phase instead;
+/// nothing the solver sees changes.
 const CHASSIS_GROUPS: InteractionGroups = InteractionGroups::new(
     Group::GROUP_2,
     Group::ALL.difference(Group::GROUP_3),
