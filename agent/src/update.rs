@@ -138,10 +138,7 @@ impl A2c {
         };
         let policy = (adv_t * log_prob).mean().neg();
         let value = (ret_t - values).square().mean();
-        let entropy_loss = entropy.clone().neg();
-        let mut total = policy.clone()
-            + value.clone().mul_scalar(self.config.vf_coef)
-            + entropy_loss.mul_scalar(self.config.ent_coef);
+        let mut total = self.total_loss(policy.clone(), value.clone(), entropy.clone());
         if let Some(s) = smoothness {
             total = total + s;
         }
@@ -151,6 +148,14 @@ impl A2c {
             value,
             entropy,
         })
+    }
+
+    /// The loss as SB3 writes it from its parts, `policy + vf_coef·value + ent_coef·(−entropy)`
+    /// (without CAPS), on the parts' device; [`loss_grad`]'s gradients assume this composition.
+    fn total_loss(&self, policy: Tensor<1>, value: Tensor<1>, entropy: Tensor<1>) -> Tensor<1> {
+        policy
+            + value.mul_scalar(self.config.vf_coef)
+            + entropy.neg().mul_scalar(self.config.ent_coef)
     }
 
     /// The learning rate of the next update.
@@ -214,9 +219,7 @@ impl A2c {
                     (backprop::backward(&critic, trace, grad), value)
                 },
             );
-            let total = terms.policy.clone()
-                + value.clone().mul_scalar(vf_coef)
-                + terms.entropy.clone().neg().mul_scalar(ent_coef);
+            let total = self.total_loss(terms.policy.clone(), value.clone(), terms.entropy.clone());
             NetGrads {
                 actor: actor_grads,
                 critic: critic_grads,
