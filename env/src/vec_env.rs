@@ -27,6 +27,8 @@ struct Slot {
     truncated: bool,
     ep_return: f64,
     ep_len: u32,
+    /// Steps taken in the current [`VecEnv::par_chunks`] call: orders the episodes that ended.
+    call_steps: u32,
 }
 
 /// At least this much work per rayon task (ns), so task overhead (~1 µs) stays small.
@@ -271,6 +273,9 @@ impl<E: Env> VecEnv<E> {
                    final_obs: &mut [f32],
                    slots: &mut [Slot],
                    st: &mut [S]| {
+            for slot in slots.iter_mut() {
+                slot.call_steps = 0;
+            }
             let mut ch = EnvChunk {
                 first: c * chunk,
                 obs_dim: od,
@@ -278,7 +283,6 @@ impl<E: Env> VecEnv<E> {
                 obs,
                 final_obs,
                 slots,
-                steps: vec![0; st.len()],
                 finished: Vec::new(),
             };
             f(&mut ch, st)?;
@@ -329,7 +333,6 @@ pub struct EnvChunk<'a, E: Env> {
     obs: &'a mut [f32],
     final_obs: &'a mut [f32],
     slots: &'a mut [Slot],
-    steps: Vec<u32>,
     finished: Vec<(u32, EpisodeInfo)>,
 }
 
@@ -374,7 +377,7 @@ impl<E: Env> EnvChunk<'_, E> {
         if s.done() {
             self.final_obs[j * od..(j + 1) * od].copy_from_slice(o);
             self.finished.push((
-                self.steps[j],
+                slot.call_steps,
                 EpisodeInfo {
                     env_index: self.first + j,
                     ret: slot.ep_return,
@@ -386,7 +389,7 @@ impl<E: Env> EnvChunk<'_, E> {
             slot.ep_len = 0;
             env.reset(None, o)?;
         }
-        self.steps[j] += 1;
+        slot.call_steps += 1;
         Ok(s)
     }
 }
@@ -471,6 +474,52 @@ mod tests {
         let one = trace(1, 16, 300, 3);
         let two = trace(2, 16, 300, 3);
         assert_eq!(one, two);
+    }
+
+    /// A rollout's section (every environment 200 steps inside one `par_chunks`, in chunks of
+    /// three on two threads) ends the same episodes, listed in the same order, as 200 calls of
+    /// `step` would: ordered by step, then by environment.
+    #[test]
+    fn a_section_lists_the_episodes_that_ended_as_stepping_one_by_one_would() {
+        let (n, steps) = (10, 200);
+        let mut rng = rng_from_seed(5);
+        let actions: Vec<f32> = (0..n * steps)
+            .map(|_| rng.random_range(0..2u8) as f32)
+            .collect();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let make = || {
+                let mut v = VecEnv::from_fn(n, |_| CartPole::new())
+                    .unwrap()
+                    .with_chunk(3);
+                v.reset(7).unwrap();
+                v
+            };
+            let mut one_by_one = make();
+            let mut expected = Vec::new();
+            for t in 0..steps {
+                one_by_one.step(&actions[t * n..(t + 1) * n]).unwrap();
+                expected.extend_from_slice(one_by_one.finished());
+            }
+            let mut section = make();
+            let mut idx: Vec<usize> = (0..n).collect();
+            section
+                .par_chunks(&mut idx, |chunk, idx| {
+                    for (j, &e) in idx.iter().enumerate() {
+                        for t in 0..steps {
+                            chunk.step(j, &actions[t * n + e..t * n + e + 1])?;
+                        }
+                    }
+                    Ok(())
+                })
+                .unwrap();
+            assert!(expected.len() > 2 * n, "random pushes end many episodes");
+            assert_eq!(section.finished(), &expected[..]);
+            assert_eq!(section.obs(), one_by_one.obs());
+        });
     }
 
     #[test]
