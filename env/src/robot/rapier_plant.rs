@@ -343,7 +343,9 @@ impl Plant for RapierPlant {
             return;
         };
         for (jh, d) in h.joints.iter().zip([left, right]) {
-            if let Some(j) = sets.joints.get_mut(*jh, true)
+            // No wake-up: the bodies never sleep (`can_sleep(false)`), and asking for one costs
+            // four hash-set inserts a tick and their processing in the next step.
+            if let Some(j) = sets.joints.get_mut(*jh, false)
                 && let Some(rev) = j.data.as_revolute_mut()
             {
                 rev.set_motor_velocity(d.target, d.factor);
