@@ -157,15 +157,23 @@ fn measure<E: Env>(mut v: VecEnv<E>, args: &BenchEnvArgs) -> anyhow::Result<f64>
         Ok(())
     };
     let warm = Instant::now();
+    let mut warm_calls = 0u64;
     while warm.elapsed() < Duration::from_millis(200) {
         advance(&mut v, &mut k)?;
+        warm_calls += 1;
     }
+    // The clock is read once per batch of about a millisecond's calls, not after every call: a
+    // clock read is ≈ 0.5 % of a robot step, and the peer scripts time their loops only at the
+    // ends.
+    let batch = (warm_calls / 200).max(1);
     let budget = Duration::from_secs_f64(seconds);
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed() < budget {
-        advance(&mut v, &mut k)?;
-        steps += per_join as u64;
+        for _ in 0..batch {
+            advance(&mut v, &mut k)?;
+        }
+        steps += batch * per_join as u64;
     }
     Ok((steps * v.len() as u64) as f64 / start.elapsed().as_secs_f64())
 }
