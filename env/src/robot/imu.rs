@@ -161,11 +161,18 @@ pub fn dlpf_blend(hz: f32, dt: f32) -> f32 {
     1.0 - (-std::f32::consts::TAU * hz * dt).exp()
 }
 
-/// Rounds to the nearest count and saturates to the int16 register range.
+/// Rounds to the nearest count (halves away from zero, as `f32::round`) and saturates to the
+/// int16 register range.
+///
+/// Without SSE4.1, `f32::round` is a libm call, and six of them a sample were ≈ 1 % of a robot
+/// step. The bounds are whole numbers, so clamping before rounding gives the same count, and
+/// within them the integer part and the remainder are exact.
 fn quantise(counts: f32) -> i16 {
-    counts
-        .round()
-        .clamp(f32::from(i16::MIN), f32::from(i16::MAX)) as i16
+    let c = counts.clamp(f32::from(i16::MIN), f32::from(i16::MAX));
+    // Toward zero; NaN gives 0, as `NaN as i16` does.
+    let whole = c as i32;
+    let rest = c - whole as f32;
+    (whole + i32::from(rest >= 0.5) - i32::from(rest <= -0.5)) as i16
 }
 
 #[cfg(test)]
@@ -190,5 +197,43 @@ mod tests {
         );
         assert_eq!(raw.accel[2], i16::MAX);
         assert_eq!(raw.gyro[2], i16::MIN);
+    }
+
+    /// What `quantise` must equal: `f32::round`, then the register's saturation.
+    fn by_libm(counts: f32) -> i16 {
+        counts
+            .round()
+            .clamp(f32::from(i16::MIN), f32::from(i16::MAX)) as i16
+    }
+
+    #[test]
+    fn quantise_rounds_and_saturates_as_f32_round_does() {
+        let mut cases = vec![
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+            0.0,
+            -0.0,
+            f32::MIN_POSITIVE,
+            1e-40,
+            0.49999997,
+            -0.49999997,
+            4e9,
+            -4e9,
+        ];
+        // Every half count and whole count across the register and past it, with the floats
+        // on either side.
+        for k in -70_000..=70_000 {
+            for x in [k as f32, k as f32 + 0.5] {
+                cases.extend([x.next_down(), x, x.next_up()]);
+            }
+        }
+        let mut rng = rng_from_seed(3);
+        cases.extend((0..200_000).map(|_| f32::from_bits(rng.next_u32())));
+        for x in cases {
+            assert_eq!(quantise(x), by_libm(x), "{x:e} ({:#010x})", x.to_bits());
+        }
     }
 }
