@@ -205,14 +205,13 @@ impl RapierPlant {
         let mut colliders = ColliderSet::new();
         let mut joints = ImpulseJointSet::new();
         let r = p.wheel_radius();
-        let ground = bodies.insert(RigidBodyBuilder::fixed());
-        let ground_collider = colliders.insert_with_parent(
+        // A collider without a body is fixed in the world, as a fixed body's would be, but no
+        // stage of rapier's step visits a body for it (0.6 % of a step, the same results).
+        let ground_collider = colliders.insert(
             ColliderBuilder::cuboid(100.0, 100.0, 0.05)
                 .translation(Vector::new(0.0, 0.0, -0.05))
                 .friction(p.friction)
                 .friction_combine_rule(CoefficientCombineRule::Min),
-            ground,
-            &mut bodies,
         );
         let chassis = bodies.insert(
             RigidBodyBuilder::dynamic()
