@@ -231,10 +231,24 @@ pub fn check_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Resu
     Ok(())
 }
 
-/// Writes the table to `path` atomically (creating its directory).
+/// Refuses a `path` that holds anything but an earlier table (a checkpoint, a summary).
+pub fn check_replaceable(path: &Path) -> anyhow::Result<()> {
+    crate::cmd::check_replaceable(path, COMMAND, WHAT, is_table)
+}
+
+/// Writes the table to `path` atomically (creating its directory), replacing only an earlier
+/// table ([`check_replaceable`]).
 pub fn write(path: &Path, table: &EpisodeTable) -> anyhow::Result<()> {
     check_names(table.controllers.iter().map(|c| c.name.as_str()))?;
-    crate::cmd::write_output(path, to_csv(table).as_bytes())
+    crate::cmd::write_own_output(path, to_csv(table).as_bytes(), COMMAND, WHAT, is_table)
+}
+
+/// The command and the output as [`check_replaceable`]'s refusal names them.
+const COMMAND: &str = "eval --episodes-csv";
+const WHAT: &str = "per-episode table";
+
+fn is_table(first_line: &str) -> bool {
+    first_line.trim_end() == HEADER
 }
 
 /// Reads the table at `path` (a regular file, as large as a checkpoint may be); errors name

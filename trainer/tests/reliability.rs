@@ -585,6 +585,71 @@ fn probe_outputs_never_overwrite_the_inputs() {
 }
 
 #[test]
+fn probe_outputs_replace_only_their_own_earlier_files() {
+    let dir = tmp("probe-own");
+    std::fs::create_dir_all(&dir).unwrap();
+    let ck = dir.join("g.safetensors");
+    std::fs::copy(reference(), &ck).unwrap();
+    // Another run's files where an output is asked for.
+    let other = dir.join("other.safetensors");
+    std::fs::copy(reference(), &other).unwrap();
+    let summary = dir.join("summary.json");
+    std::fs::write(&summary, "{\"steps\": 4000}\n").unwrap();
+    let kept = [
+        (other.clone(), std::fs::read(&other).unwrap()),
+        (summary.clone(), std::fs::read(&summary).unwrap()),
+    ];
+    let export_to = |out: &Path| {
+        export(&ExportArgs {
+            checkpoint: ck.clone(),
+            format: QFormat::Q15,
+            out: Some(out.to_path_buf()),
+            report: false,
+            episodes: 10,
+        })
+    };
+    let eval_to = |csv: Option<&Path>, episodes_csv: Option<&Path>| {
+        let mut e = EvalArgs::new(&["pid"]);
+        e.csv = csv.map(Path::to_path_buf);
+        e.episodes_csv = episodes_csv.map(Path::to_path_buf);
+        e.episodes = 1;
+        eval(&e)
+    };
+    for (p, _) in &kept {
+        let e = format!("{:#}", export_to(p).unwrap_err());
+        assert!(
+            e.contains("is not a policy source written by epersist export"),
+            "{e}"
+        );
+        for e in [eval_to(Some(p), None), eval_to(None, Some(p))] {
+            let e = format!("{:#}", e.unwrap_err());
+            assert!(e.contains("replaces only its own earlier output"), "{e}");
+        }
+    }
+    for (p, bytes) in &kept {
+        assert_eq!(&std::fs::read(p).unwrap(), bytes, "{} changed", p.display());
+    }
+    // Each command's own earlier output is replaced, as re-running it asks.
+    let (rs, csv, table) = (dir.join("p.rs"), dir.join("m.csv"), dir.join("e.csv"));
+    for _ in 0..2 {
+        export_to(&rs).unwrap();
+        eval_to(Some(&csv), Some(&table)).unwrap();
+    }
+    assert!(
+        std::fs::read_to_string(&rs)
+            .unwrap()
+            .starts_with("// @generated")
+    );
+    // A table of one kind is not the other's earlier output.
+    let e = format!("{:#}", eval_to(Some(&table), None).unwrap_err());
+    assert!(e.contains("is not a metrics table"), "{e}");
+    let e = format!("{:#}", eval_to(None, Some(&csv)).unwrap_err());
+    assert!(e.contains("is not a per-episode table"), "{e}");
+    let e = format!("{:#}", export_to(&dir).unwrap_err());
+    assert!(e.contains("names a directory"), "{e}");
+}
+
+#[test]
 fn probe_a_resume_that_would_do_nothing_or_change_the_run_is_refused() {
     let dir = tmp("probe-resume");
     let cfg = short_run(&dir);

@@ -440,6 +440,14 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             a.display()
         );
     }
+    if let Some(out) = &args.csv {
+        check_csv_replaceable(out)?;
+        crate::cmd::ensure_out_dir(out)?;
+    }
+    if let Some(out) = &args.episodes_csv {
+        crate::episode_table::check_replaceable(out)?;
+        crate::cmd::ensure_out_dir(out)?;
+    }
     if args.episodes_csv.is_some() {
         let names: Vec<String> = specs.iter().map(|s| s.name()).collect();
         crate::episode_table::check_names(names.iter().map(String::as_str))
@@ -713,10 +721,20 @@ fn print_table(r: &EvalReport) {
     }
 }
 
+/// The first line of `eval --csv`'s table.
+const CSV_HEADER: &str = "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score";
+
+fn is_csv(first_line: &str) -> bool {
+    first_line.trim_end() == CSV_HEADER
+}
+
+/// Refuses a `--csv` that holds anything but an earlier metrics table.
+fn check_csv_replaceable(path: &std::path::Path) -> anyhow::Result<()> {
+    crate::cmd::check_replaceable(path, "eval --csv", "metrics table", is_csv)
+}
+
 fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
-    let mut s = String::from(
-        "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score\n",
-    );
+    let mut s = format!("{CSV_HEADER}\n");
     let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for c in &r.controllers {
         let m = &c.metrics;
@@ -741,7 +759,7 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
             o(c.normalized_score)
         );
     }
-    crate::cmd::write_output(path, s.as_bytes())
+    crate::cmd::write_own_output(path, s.as_bytes(), "eval --csv", "metrics table", is_csv)
 }
 
 /// Whether two output paths name one file, existing or not: the same file, or the same name in

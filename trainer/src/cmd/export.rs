@@ -183,6 +183,7 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
             out.display()
         );
     }
+    check_replaceable(&out)?;
     let (source, _, mut report) = export_source(&args.checkpoint, args.format, args.episodes)?;
     // NaN counts as above the target.
     if report.max_abs_error_frac.is_nan() || report.max_abs_error_frac > ERROR_TARGET {
@@ -200,7 +201,7 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
             }
         );
     }
-    crate::cmd::write_output(&out, source.as_bytes())?;
+    crate::cmd::write_own_output(&out, source.as_bytes(), "epersist export", WHAT, is_export)?;
     report.out = out.display().to_string();
     println!(
         "exported {} as {}: {}",
@@ -222,6 +223,20 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         println!("{}", serde_json::to_string(&report)?);
     }
     Ok(report)
+}
+
+/// What `epersist export` writes, as its refusals name it.
+const WHAT: &str = "policy source";
+
+/// Whether a file's first line is the marker every export starts with.
+fn is_export(first_line: &str) -> bool {
+    first_line.starts_with(epersist_export::embed::MARKER)
+}
+
+/// Refuses an `--out` that holds anything but an earlier export (re-exporting into the
+/// firmware's policy file is the common case; a checkpoint or summary there is not).
+fn check_replaceable(out: &Path) -> anyhow::Result<()> {
+    crate::cmd::check_replaceable(out, "epersist export", WHAT, is_export)
 }
 
 /// Whether `a` and `b` name the same existing file (through links and relative paths).

@@ -38,6 +38,65 @@ pub fn check_new_file(out: &std::path::Path, command: &str, what: &str) -> anyho
     Ok(())
 }
 
+/// Refuses an `--out` that holds a file `command` did not write, so that re-running a command
+/// replaces its own earlier output but never anything else (a checkpoint, a run's summary).
+/// `ours` judges the file's first line. Called before the command's work, and again by
+/// [`write_own_output`] just before the write.
+pub fn check_replaceable(
+    out: &std::path::Path,
+    command: &str,
+    what: &str,
+    ours: impl Fn(&str) -> bool,
+) -> anyhow::Result<()> {
+    use std::io::Read;
+    let text = out.as_os_str().to_string_lossy();
+    let named_dir = text.ends_with(std::path::MAIN_SEPARATOR) || text.ends_with('/');
+    match std::fs::metadata(out) {
+        Ok(m) if m.is_dir() || named_dir => anyhow::bail!(
+            "--out {} names a directory; {command} writes a {what}: give its file name",
+            out.display()
+        ),
+        Ok(_) => {}
+        // Nothing there (or a dangling link, which the atomic write replaces, not follows).
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if named_dir {
+                anyhow::bail!(
+                    "--out {} names a directory; {command} writes a {what}: give its file name",
+                    out.display()
+                );
+            }
+            return Ok(());
+        }
+        Err(e) => anyhow::bail!("--out {}: {e}", out.display()),
+    }
+    let mut head = Vec::with_capacity(512);
+    std::fs::File::open(out)
+        .and_then(|f| f.take(4096).read_to_end(&mut head))
+        .map_err(|e| anyhow::anyhow!("--out {}: {e}", out.display()))?;
+    let first = String::from_utf8_lossy(&head);
+    let first = first.lines().next().unwrap_or("");
+    if !ours(first) {
+        anyhow::bail!(
+            "{} exists and is not a {what} written by {command}, which replaces only its own earlier output: remove it or pick another --out",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+/// [`write_output`] for a command that replaces only its own earlier output
+/// ([`check_replaceable`], checked again here in case the file changed while the command worked).
+pub fn write_own_output(
+    out: &std::path::Path,
+    bytes: &[u8],
+    command: &str,
+    what: &str,
+    ours: impl Fn(&str) -> bool,
+) -> anyhow::Result<()> {
+    check_replaceable(out, command, what, ours)?;
+    write_output(out, bytes)
+}
+
 /// Writes an output file atomically, creating its directory first; errors name the path.
 pub fn write_output(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
     use anyhow::Context;
