@@ -176,6 +176,26 @@ fn bench_env_holds_the_robot_with_the_pid_and_refuses_it_for_cartpole() {
 }
 
 #[test]
+fn bench_env_refuses_a_fork_join_that_would_far_outlast_its_seconds() {
+    use epersist_trainer::cmd::bench::{BenchController, BenchEnvArgs, env};
+    let args = |envs, steps_per_join| BenchEnvArgs {
+        env: EnvName::Twsbr,
+        envs,
+        seconds: 0.01,
+        threads: Some(1),
+        steps_per_join,
+        controller: BenchController::Random,
+    };
+    // 2,048 robots × 4,096 steps: about a minute a join at ≈ 170,000 steps/s.
+    let e = format!("{:#}", env(&args(2048, 4096)).unwrap_err());
+    assert!(
+        e.contains("fork-join") && e.contains("--steps-per-join") && e.contains("--seconds"),
+        "{e}"
+    );
+    env(&args(8, 16)).unwrap();
+}
+
+#[test]
 fn item_07_a_refused_resume_writes_nothing() {
     let dir = tmp("item07");
     let cfg = short_run(&dir);

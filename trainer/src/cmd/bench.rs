@@ -112,6 +112,32 @@ fn bench_robot_config() -> RobotEnvConfig {
     }
 }
 
+/// Refuses `--envs` × `--steps-per-join` whose single fork-join would far outlast `--seconds`
+/// (the clock is read only between joins, so such a run would not stop for minutes or hours),
+/// estimating a join from one step of every environment.
+fn refuse_overlong_joins<E: Env>(
+    v: &mut VecEnv<E>,
+    actions: &[f32],
+    args: &BenchEnvArgs,
+) -> anyhow::Result<()> {
+    let probe = Instant::now();
+    v.step(actions)?;
+    let step = probe.elapsed().as_secs_f64();
+    let join = step * f64::from(args.steps_per_join);
+    // The warm-up lasts 0.2 s; ten times the whole run leaves ordinary configurations alone.
+    let limit = 10.0 * (args.seconds + 0.2);
+    if join > limit {
+        anyhow::bail!(
+            "one fork-join of {} environments × {} steps would take about {join:.0} s here (one step of all of them took {:.1} ms), far beyond --seconds {}: the measurement stops only between joins; lower --envs or --steps-per-join, or raise --seconds",
+            args.envs,
+            args.steps_per_join,
+            step * 1e3,
+            args.seconds
+        );
+    }
+    Ok(())
+}
+
 /// Steps `v` with random actions for about `seconds` and returns env steps per second.
 fn measure<E: Env>(mut v: VecEnv<E>, args: &BenchEnvArgs) -> anyhow::Result<f64> {
     let seconds = args.seconds;
@@ -134,6 +160,9 @@ fn measure<E: Env>(mut v: VecEnv<E>, args: &BenchEnvArgs) -> anyhow::Result<f64>
             .collect(),
     };
     let ad = v.act_dim();
+    if per_join > 1 {
+        refuse_overlong_joins(&mut v, &actions[..width], args)?;
+    }
     let mut k = 0;
     // One call advances every environment `per_join` steps: `step` per step, or one
     // `par_chunks` section per `per_join` steps.
