@@ -83,6 +83,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("listening on {addr}"))?;
+        // `--port 0` asks the system for a free port: the address to open is the one bound.
+        let addr = listener
+            .local_addr()
+            .with_context(|| format!("reading the address bound for {addr}"))?;
         let tls = if cli.tls {
             let dir = cli
                 .tls_dir
