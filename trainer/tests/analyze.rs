@@ -92,3 +92,39 @@ fn a_bad_params_file_is_refused_naming_it() {
     );
     assert!(e.contains("/nonexistent/robot.toml"), "{e}");
 }
+
+#[test]
+fn params_takes_the_robot_file_other_commands_take_and_the_bare_keys() {
+    let dir = std::env::temp_dir().join(format!("epersist-analyze-p-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |params: Option<std::path::PathBuf>| {
+        analyze(&AnalyzeArgs {
+            params,
+            control: None,
+            json: false,
+            plot: None,
+        })
+    };
+    let poles = |a: &epersist_trainer::cmd::analyze::Analysis| a.open_loop_poles.clone();
+    let defaults = run(None).unwrap();
+    // The shipped robot file, as `train --config` and `sysid` use it, is the defaults.
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/robot.toml");
+    assert_eq!(poles(&run(Some(shipped)).unwrap()), poles(&defaults));
+    // A heavier battery, in either shape: the same analysis, and not the defaults'.
+    let sectioned = dir.join("sectioned.toml");
+    std::fs::write(&sectioned, "[sim.robot]\npendulum_mass = 0.12\n").unwrap();
+    let bare = dir.join("bare.toml");
+    std::fs::write(&bare, "pendulum_mass = 0.12\n").unwrap();
+    let (s, b) = (run(Some(sectioned)).unwrap(), run(Some(bare)).unwrap());
+    assert_eq!(poles(&s), poles(&b));
+    assert_ne!(poles(&s), poles(&defaults));
+    // A value out of range in a robot file is refused naming the file and the key.
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[sim.robot]\npendulum_mass = -1.0\n").unwrap();
+    let e = format!("{:#}", run(Some(bad.clone())).unwrap_err());
+    assert!(
+        e.contains(bad.to_str().unwrap()) && e.contains("pendulum_mass"),
+        "{e}"
+    );
+}

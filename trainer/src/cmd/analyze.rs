@@ -30,8 +30,8 @@ use crate::plot::{self, Panel, Series};
 /// Arguments of `epersist analyze`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct AnalyzeArgs {
-    /// Robot parameters (TOML, keys of `[sim.robot]`; default: Table 1 and the documented
-    /// assumptions).
+    /// Robot parameters: a robot file (`[sim.robot]`, as `configs/robot.toml` and `sysid` write
+    /// it) or the bare keys of `[sim.robot]` (default: Table 1 and the documented assumptions).
     #[arg(long, value_name = "FILE")]
     pub params: Option<PathBuf>,
     /// Control file with the PID gains and LQR weights (default: the shipped ones).
@@ -91,18 +91,35 @@ fn model(pitch: TransferFunction, position: TransferFunction) -> ModelTfs {
     }
 }
 
+/// `cfg` with the robot of `path`: a robot file with a `[sim]` table, read as every command
+/// that simulates another robot reads it, or a file of bare `[sim.robot]` keys.
+fn load_robot(path: &std::path::Path, cfg: TrainConfig) -> anyhow::Result<TrainConfig> {
+    let text = epersist_checkpoint::atomic::read_text(path)
+        .with_context(|| format!("--params {}", path.display()))?;
+    let sectioned = text
+        .parse::<toml::Table>()
+        .is_ok_and(|t| t.contains_key("sim"));
+    if !sectioned {
+        let mut cfg = cfg;
+        cfg.sim.robot = RobotParams::load(path)?;
+        return Ok(cfg);
+    }
+    let file = crate::config::robot_file(path)?;
+    crate::config::apply_sets(&cfg, &file.sets, &crate::config::ROBOT_KEYS)
+        .with_context(|| format!("--params {}", path.display()))
+}
+
 /// Runs the analysis (printing it) and writes plots when asked.
 pub fn analyze(args: &AnalyzeArgs) -> anyhow::Result<Analysis> {
-    let params = match &args.params {
-        Some(p) => RobotParams::load(p)?,
-        None => RobotParams::default(),
-    };
+    let mut cfg = TrainConfig::defaults_for(EnvName::Twsbr);
+    if let Some(p) = &args.params {
+        cfg = load_robot(p, cfg)?;
+    }
+    let params = cfg.sim.robot.clone();
     let control = match &args.control {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
-    let mut cfg = TrainConfig::defaults_for(EnvName::Twsbr);
-    cfg.sim.robot = params.clone();
     cfg.validate().context("--params")?;
     let sim = cfg.sim;
     let dt = sim.decision_seconds();
