@@ -101,6 +101,9 @@ fn fields(line: &str) -> Option<Vec<String>> {
     Some(out)
 }
 
+/// Largest magnitude a value of the table may have: far beyond any episode's.
+const MAX_VALUE: f64 = 1e9;
+
 /// Reads a table from CSV text; errors name the line (1-based) and the column.
 pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
     // A spreadsheet that saved the table may have put a byte-order mark before it.
@@ -142,13 +145,34 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
             if !v.is_finite() {
                 bail!("line {n}: {} is {v}: not a finite number", columns[k]);
             }
+            // No episode gives a return, a distance or a time this large; the comparison's sums
+            // and printing would overflow or fill the screen.
+            if v.abs() > MAX_VALUE {
+                bail!(
+                    "line {n}: {} is {}: beyond ±{MAX_VALUE:e}, not an episode's value",
+                    columns[k],
+                    f[k].trim()
+                );
+            }
+            Ok(v)
+        };
+        // Every column but the return is a time, a distance, an angle or a sum of squares.
+        let amount = |k: usize| -> anyhow::Result<f64> {
+            let v = num(k)?;
+            if v < 0.0 {
+                bail!(
+                    "line {n}: {} is {}: negative, which an episode cannot give",
+                    columns[k],
+                    f[k].trim()
+                );
+            }
             Ok(v)
         };
         let opt = |k: usize| -> anyhow::Result<Option<f64>> {
             if f[k].trim().is_empty() {
                 Ok(None)
             } else {
-                num(k).map(Some)
+                amount(k).map(Some)
             }
         };
         let whole = |k: usize| -> anyhow::Result<u64> {
@@ -175,17 +199,17 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
             terminated: fell,
             ret: num(4)?,
             len: u32::try_from(whole(5)?).with_context(|| format!("line {n}: length too large"))?,
-            metrics_seconds: num(6)?,
-            drift_m: num(7)?,
+            metrics_seconds: amount(6)?,
+            drift_m: amount(7)?,
             metrics: EpisodeMetrics {
                 settling_time_s: opt(8)?,
-                overshoot_deg: num(9)?,
+                overshoot_deg: amount(9)?,
                 oscillations: u32::try_from(oscillations)
                     .with_context(|| format!("line {n}: oscillations too large"))?,
-                distance_m: num(11)?,
-                effort: num(12)?,
-                smoothness: num(13)?,
-                duty_smoothness: num(14)?,
+                distance_m: amount(11)?,
+                effort: amount(12)?,
+                smoothness: amount(13)?,
+                duty_smoothness: amount(14)?,
                 rms_pitch_deg: opt(15)?,
                 speed_rms_error_mps: opt(16)?,
             },
@@ -317,6 +341,12 @@ mod tests {
         assert!(err(&format!("{HEADER}\n{row}\n{cut}\n")).contains("line 3"));
         let nan = row.replacen(",812.25,", ",NaN,", 1);
         assert!(err(&format!("{HEADER}\n{nan}\n")).contains("return is NaN"));
+        let negative = row.replacen(",0.05,", ",-0.05,", 1);
+        let e = err(&format!("{HEADER}\n{negative}\n"));
+        assert!(e.contains("distance_m is -0.05: negative"), "{e}");
+        let huge = row.replacen(",812.25,", ",1e300,", 1);
+        let e = err(&format!("{HEADER}\n{huge}\n"));
+        assert!(e.contains("return is 1e300: beyond"), "{e}");
         let fell = row.replacen(",push,7,0,", ",push,7,2,", 1);
         assert!(err(&format!("{HEADER}\n{fell}\n")).contains("fell `2`"));
         let other = row.replacen(",push,", ",track,", 1);
