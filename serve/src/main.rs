@@ -60,9 +60,31 @@ fn main() {
     }
 }
 
+/// The file `epersist-serve web` leaves in its `--out`, so that a later run replaces the app's
+/// files there and nowhere else.
+const WEB_MARKER: &str = ".epersist-web";
+const WEB_MARKER_TEXT: &str =
+    "written by `epersist-serve web`: a later run may replace the web app's files here\n";
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(What::Web { out }) = cli.what {
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        // A directory this command wrote before holds its marker: its files are ours to
+        // replace. Anywhere else, a file of the app's names is the user's (a site's index.html).
+        let marker = out.join(WEB_MARKER);
+        if !marker.is_file() {
+            for (name, _) in epersist_serve::web_files() {
+                let p = out.join(name);
+                if p.symlink_metadata().is_ok() {
+                    anyhow::bail!(
+                        "{} exists and was not written by `epersist-serve web` (no {WEB_MARKER} beside it): remove it or pick another --out",
+                        p.display()
+                    );
+                }
+            }
+        }
+        epersist_checkpoint::atomic::write_atomic(&marker, WEB_MARKER_TEXT.as_bytes())
+            .with_context(|| format!("writing {}", marker.display()))?;
         for (name, body) in epersist_serve::web_files() {
             let p = out.join(name);
             epersist_checkpoint::atomic::write_atomic(&p, body.as_bytes())

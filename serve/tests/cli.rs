@@ -33,3 +33,44 @@ fn port_0_prints_the_port_the_system_gave_and_it_answers() {
     assert_ne!(addr.port(), 0, "{url}");
     std::net::TcpStream::connect(addr).expect("the printed address accepts connections");
 }
+
+#[test]
+fn web_replaces_its_own_files_and_never_a_sites() {
+    let dir = std::env::temp_dir().join(format!("epersist-web-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let web = |out: &std::path::Path| {
+        Command::new(env!("CARGO_BIN_EXE_epersist-serve"))
+            .arg("web")
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    // Twice into one directory: the second run replaces what the first wrote.
+    let ours = dir.join("app");
+    for _ in 0..2 {
+        let o = web(&ours);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert!(
+        std::fs::read_to_string(ours.join("index.html"))
+            .unwrap()
+            .contains("<html")
+    );
+    // A site's own page is kept.
+    let site = dir.join("site");
+    std::fs::create_dir_all(&site).unwrap();
+    std::fs::write(site.join("index.html"), "my site").unwrap();
+    let o = web(&site);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("index.html") && e.contains("not written by"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(site.join("index.html")).unwrap(),
+        "my site"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
