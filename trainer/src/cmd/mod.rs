@@ -28,14 +28,24 @@ pub fn check_new_file(out: &std::path::Path, command: &str, what: &str) -> anyho
     if out.symlink_metadata().is_ok() {
         return Err(exists_error(out, command, what));
     }
-    let text = out.as_os_str().to_string_lossy();
-    if text.ends_with(std::path::MAIN_SEPARATOR) || text.ends_with('/') {
-        anyhow::bail!(
-            "--out {} names a directory; {command} writes a {what}: give its file name",
-            out.display()
-        );
+    if ends_in_separator(out) {
+        return Err(names_directory(out, command, what));
     }
     Ok(())
+}
+
+/// Whether `out` is written as a directory (`runs/new/`), existing or not.
+fn ends_in_separator(out: &std::path::Path) -> bool {
+    let text = out.as_os_str().to_string_lossy();
+    text.ends_with(std::path::MAIN_SEPARATOR) || text.ends_with('/')
+}
+
+/// The refusal of an `--out` naming a directory where a file is written.
+fn names_directory(out: &std::path::Path, command: &str, what: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "--out {} names a directory; {command} writes a {what}: give its file name",
+        out.display()
+    )
 }
 
 /// Refuses an `--out` that holds a file `command` did not write, so that re-running a command
@@ -49,21 +59,14 @@ pub fn check_replaceable(
     ours: impl Fn(&str) -> bool,
 ) -> anyhow::Result<()> {
     use std::io::Read;
-    let text = out.as_os_str().to_string_lossy();
-    let named_dir = text.ends_with(std::path::MAIN_SEPARATOR) || text.ends_with('/');
+    let named_dir = ends_in_separator(out);
     match std::fs::metadata(out) {
-        Ok(m) if m.is_dir() || named_dir => anyhow::bail!(
-            "--out {} names a directory; {command} writes a {what}: give its file name",
-            out.display()
-        ),
+        Ok(m) if m.is_dir() || named_dir => return Err(names_directory(out, command, what)),
         Ok(_) => {}
         // Nothing there (or a dangling link, which the atomic write replaces, not follows).
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             if named_dir {
-                anyhow::bail!(
-                    "--out {} names a directory; {command} writes a {what}: give its file name",
-                    out.display()
-                );
+                return Err(names_directory(out, command, what));
             }
             return Ok(());
         }
