@@ -268,6 +268,9 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
             "{from}..{to}: {e}"
         );
     }
+    // Without --to the window ends at the log's end, printed as its length is.
+    let e = fails(&["eval", "--replay", s(&log), "--from", "100"]);
+    assert!(e.contains("--to (the end, "), "{e}");
     let e = fails(&["eval", "--controller", "pid", "--from", "1"]);
     assert!(e.contains("--replay"), "{e}");
     // Nothing saved is overwritten.

@@ -338,6 +338,10 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
     let end = points.iter().flatten().map(|p| p.0).fold(0.0, f64::max);
     let (from, to) = (args.from.unwrap_or(0.0), args.to.unwrap_or(end));
     if !(from.is_finite() && to.is_finite() && from >= 0.0 && from < to && from < end) {
+        // `--to` left out is the log's end, printed as the log's length is.
+        let to = args
+            .to
+            .map_or(format!("(the end, {end:.1})"), |t| t.to_string());
         bail!(
             "--from {from} --to {to} is not a window of the log's {end:.1} s (0 ≤ from < to, from before the end)"
         );
