@@ -19,6 +19,11 @@ pub enum LqrError {
     /// The iteration did not settle (an unstabilisable system or bad weights).
     #[error("LQR: the Riccati iteration did not converge in {0} iterations")]
     NoConvergence(usize),
+    /// The gain leaves a closed-loop pole outside the unit circle.
+    #[error(
+        "LQR: the design does not stabilise the loop (a closed-loop pole of modulus {0:.6}, above 1): a state weight too small to count against R?"
+    )]
+    Unstable(f64),
 }
 
 /// Zero-order-hold discretisation of `ẋ = A·x + B·u` over `dt`.
@@ -91,7 +96,19 @@ impl Lqr {
         let p = dare(&ad, &bd, q, r)?;
         let s = r + bd.transpose() * &p * &bd;
         let k = s.try_inverse().ok_or(LqrError::Singular)? * bd.transpose() * &p * &ad;
-        Ok(Self { k, p, ad, bd })
+        let design = Self { k, p, ad, bd };
+        // A weight far below R's (1e-300 passes "positive") leaves P ≈ 0 and K ≈ 0: the
+        // unstable pitch mode unpenalised. A pole on the circle is an unweighted integrator
+        // (a zero position weight leaves position marginal), not a failure.
+        let worst = design
+            .closed_loop_poles()
+            .iter()
+            .map(|&(re, im)| re.hypot(im))
+            .fold(0.0, f64::max);
+        if worst.is_nan() || worst > 1.0 + 1e-9 {
+            return Err(LqrError::Unstable(worst));
+        }
+        Ok(design)
     }
 
     /// Eigenvalues of the closed loop `A_d − B_d·K` (inside the unit circle when stable).
@@ -115,6 +132,27 @@ mod tests {
         let p = dare(&DMatrix::from_element(1, 1, 1.1), &one, &one, &one).unwrap();
         let want = (1.21 + (1.21f64 * 1.21 + 4.0).sqrt()) / 2.0;
         assert!((p[(0, 0)] - want).abs() < 1e-9, "{} vs {want}", p[(0, 0)]);
+    }
+
+    #[test]
+    fn a_weight_too_small_to_stabilise_is_refused_and_an_unweighted_integrator_is_not() {
+        // ẋ₁ = x₁ + u (unstable), ẋ₂ = u (an integrator).
+        let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]);
+        let b = DMatrix::from_column_slice(2, 1, &[1.0, 1.0]);
+        let r = DMatrix::from_element(1, 1, 1.0);
+        let q = |q1: f64, q2: f64| {
+            DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[q1, q2]))
+        };
+        let e = Lqr::design(&a, &b, &q(1e-300, 1e-300), &r, 0.005).unwrap_err();
+        assert!(matches!(e, LqrError::Unstable(m) if m > 1.0), "{e}");
+        // Only the unstable state weighted: the integrator stays on the unit circle.
+        let d = Lqr::design(&a, &b, &q(1.0, 0.0), &r, 0.005).unwrap();
+        let worst = d
+            .closed_loop_poles()
+            .iter()
+            .map(|&(re, im)| re.hypot(im))
+            .fold(0.0, f64::max);
+        assert!(worst <= 1.0 + 1e-9, "{worst}");
     }
 
     #[test]
