@@ -77,7 +77,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 let p = out.join(name);
                 if p.symlink_metadata().is_ok() {
                     anyhow::bail!(
-                        "{} exists and was not written by `epersist-serve web` (no {WEB_MARKER} beside it): remove it or pick another --out",
+                        "{} exists and no {WEB_MARKER} beside it says `epersist-serve web` wrote it (an epersist-serve from before the marker leaves none): remove it or pick another --out",
                         p.display()
                     );
                 }

@@ -19,7 +19,7 @@ fn port_0_prints_the_port_the_system_gave_and_it_answers() {
         Command::new(env!("CARGO_BIN_EXE_epersist-serve"))
             .args(["--port", "0"])
             .stdout(Stdio::piped())
-            .stderr(Stdio::null())
+            .stderr(Stdio::piped())
             .spawn()
             .unwrap(),
     );
@@ -27,8 +27,13 @@ fn port_0_prints_the_port_the_system_gave_and_it_answers() {
     let url = BufReader::new(out)
         .lines()
         .map(Result::unwrap)
-        .find_map(|l| l.strip_prefix("open http://").map(str::to_owned))
-        .expect("the server prints the address to open");
+        .find_map(|l| l.strip_prefix("open http://").map(str::to_owned));
+    let Some(url) = url else {
+        // Its output ended without the address: it stopped, and says why on stderr.
+        let mut why = String::new();
+        std::io::Read::read_to_string(&mut child.0.stderr.take().unwrap(), &mut why).unwrap();
+        panic!("the server printed no address to open: {why}");
+    };
     let addr: std::net::SocketAddr = url.trim_end_matches('/').parse().unwrap();
     assert_ne!(addr.port(), 0, "{url}");
     std::net::TcpStream::connect(addr).expect("the printed address accepts connections");
@@ -65,7 +70,7 @@ fn web_replaces_its_own_files_and_never_a_sites() {
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        e.contains("index.html") && e.contains("not written by"),
+        e.contains("index.html") && e.contains("says `epersist-serve web` wrote it"),
         "{e}"
     );
     assert_eq!(

@@ -337,7 +337,12 @@ pub fn design_lqr(params: &RobotParams, dt: f32, weights: &LqrConfig) -> anyhow:
     let b = DMatrix::from_fn(4, 1, |i, _| b[i]);
     let q = DMatrix::from_diagonal(&DVector::from_row_slice(&weights.q));
     let r = DMatrix::from_element(1, 1, weights.r);
-    Ok(Lqr::design(&a, &b, &q, &r, f64::from(dt))?)
+    Lqr::design(&a, &b, &q, &r, f64::from(dt)).with_context(|| {
+        format!(
+            "the LQR weights lqr.q = {:?}, lqr.r = {}",
+            weights.q, weights.r
+        )
+    })
 }
 
 impl LqrController {

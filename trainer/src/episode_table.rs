@@ -156,7 +156,8 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
             }
             Ok(v)
         };
-        // Every column but the return is a time, a distance, an angle or a sum of squares.
+        // Every column but the return is a time, a distance, an angle, a count or a mean of
+        // squares or of magnitudes: none is negative for any episode.
         let amount = |k: usize| -> anyhow::Result<f64> {
             let v = num(k)?;
             if v < 0.0 {
@@ -257,7 +258,7 @@ pub fn check_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Resu
 
 /// Refuses a `path` that holds anything but an earlier table (a checkpoint, a summary).
 pub fn check_replaceable(path: &Path) -> anyhow::Result<()> {
-    crate::cmd::check_replaceable(path, COMMAND, WHAT, is_table)
+    crate::cmd::check_replaceable(path, COMMAND, WHAT, is_table).map(drop)
 }
 
 /// Writes the table to `path` atomically (creating its directory), replacing only an earlier

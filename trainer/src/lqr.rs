@@ -63,7 +63,9 @@ pub fn dare(
             q + a.transpose() * &p * a - a.transpose() * &p * b * s_inv * b.transpose() * &p * a;
         let change = (&next - &p).abs().max();
         p = next;
-        if change <= 1e-13 * p.abs().max().max(1.0) {
+        // Relative to P alone: a floor (say, of 1) would stop at once for weights far below
+        // one, before P has grown to the stabilising solution.
+        if change <= 1e-13 * p.abs().max() {
             return Ok(p);
         }
     }
@@ -135,7 +137,7 @@ mod tests {
     }
 
     #[test]
-    fn a_weight_too_small_to_stabilise_is_refused_and_an_unweighted_integrator_is_not() {
+    fn tiny_weights_still_stabilise_and_an_unweighted_unreachable_unstable_mode_is_refused() {
         // ẋ₁ = x₁ + u (unstable), ẋ₂ = u (an integrator).
         let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]);
         let b = DMatrix::from_column_slice(2, 1, &[1.0, 1.0]);
@@ -143,16 +145,33 @@ mod tests {
         let q = |q1: f64, q2: f64| {
             DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[q1, q2]))
         };
-        let e = Lqr::design(&a, &b, &q(1e-300, 1e-300), &r, 0.005).unwrap_err();
-        assert!(matches!(e, LqrError::Unstable(m) if m > 1.0), "{e}");
-        // Only the unstable state weighted: the integrator stays on the unit circle.
-        let d = Lqr::design(&a, &b, &q(1.0, 0.0), &r, 0.005).unwrap();
-        let worst = d
+        let worst = |d: &Lqr| {
+            d.closed_loop_poles()
+                .iter()
+                .map(|&(re, im)| re.hypot(im))
+                .fold(0.0, f64::max)
+        };
+        // Any positive weight on the unstable state has a stabilising design, however small
+        // against R (the iteration once stopped at P = Q, K ≈ 0, for weights below ~1e-12).
+        // (The integrator, as weakly weighted, stays within rounding of the circle.)
+        let d = Lqr::design(&a, &b, &q(1e-300, 1e-300), &r, 0.005).unwrap();
+        let poles: Vec<f64> = d
             .closed_loop_poles()
             .iter()
             .map(|&(re, im)| re.hypot(im))
-            .fold(0.0, f64::max);
-        assert!(worst <= 1.0 + 1e-9, "{worst}");
+            .collect();
+        assert!(worst(&d) <= 1.0 + 1e-9, "{poles:?}");
+        assert!(
+            poles.iter().any(|&m| m < 0.999),
+            "the unstable mode is left where it was: {poles:?}"
+        );
+        // Only the unstable state weighted: the integrator stays on the unit circle.
+        let d = Lqr::design(&a, &b, &q(1.0, 0.0), &r, 0.005).unwrap();
+        assert!(worst(&d) <= 1.0 + 1e-9, "{}", worst(&d));
+        // An unstable mode the weights ignore and the input cannot reach: refused.
+        let b = DMatrix::from_column_slice(2, 1, &[0.0, 1.0]);
+        let e = Lqr::design(&a, &b, &q(0.0, 1.0), &r, 0.005).unwrap_err();
+        assert!(matches!(e, LqrError::Unstable(m) if m > 1.0), "{e}");
     }
 
     #[test]

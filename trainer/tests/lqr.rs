@@ -71,3 +71,27 @@ fn lqr_on_the_true_state_holds_the_rapier_robot_from_10_degrees() {
     }
     assert!(env.truth().pitch.abs().to_degrees() < 1.0);
 }
+
+#[test]
+fn the_robot_design_stands_without_a_position_or_speed_weight_and_with_a_tiny_pitch_weight() {
+    use epersist_trainer::control::{LqrConfig, design_lqr};
+    let dt = RobotEnvConfig::default().decision_seconds();
+    let robot = RobotParams::default();
+    // A zero position weight leaves position an undamped integrator: a pole on the circle,
+    // within rounding, which the design's stability check lets through.
+    for q in [
+        [100.0, 1.0, 0.0, 11.0],
+        [100.0, 1.0, 0.0, 0.0],
+        [1e-300, 0.0, 0.0, 0.0],
+    ] {
+        let l = design_lqr(&robot, dt, &LqrConfig { q, r: 1.0 })
+            .unwrap_or_else(|e| panic!("q {q:?}: {e}"));
+        // The pitch mode, unstable open loop, is inside the circle.
+        let inside = l
+            .closed_loop_poles()
+            .iter()
+            .filter(|&&(re, im)| re.hypot(im) < 0.9999)
+            .count();
+        assert!(inside >= 2, "q {q:?}: {:?}", l.closed_loop_poles());
+    }
+}

@@ -669,6 +669,60 @@ fn probe_outputs_replace_only_their_own_earlier_files() {
     assert!(e.contains("names a directory"), "{e}");
 }
 
+#[cfg(unix)]
+#[test]
+fn probe_outputs_through_links_pipes_and_edited_tables() {
+    let dir = tmp("probe-links");
+    std::fs::create_dir_all(&dir).unwrap();
+    let eval_csv = |csv: &Path| {
+        let mut e = EvalArgs::new(&["pid"]);
+        e.csv = Some(csv.to_path_buf());
+        e.episodes = 1;
+        eval(&e)
+    };
+    // A link to an earlier table: the table it names is replaced, the link kept.
+    let table = dir.join("m.csv");
+    eval_csv(&table).unwrap();
+    let link = dir.join("latest.csv");
+    std::os::unix::fs::symlink(&table, &link).unwrap();
+    std::fs::write(&table, "controller,success_rate,old columns\n").unwrap();
+    eval_csv(&link).unwrap();
+    assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
+    let text = std::fs::read_to_string(&table).unwrap();
+    assert!(
+        text.starts_with("controller,success_rate,settled_rate"),
+        "{text}"
+    );
+    // A table a spreadsheet saved with a byte-order mark is still the command's own.
+    std::fs::write(&table, format!("\u{feff}{text}")).unwrap();
+    eval_csv(&table).unwrap();
+    // A dangling link, a pipe, a file named as a directory: refused, before the work.
+    let dangling = dir.join("dangling.csv");
+    std::os::unix::fs::symlink(dir.join("nothing"), &dangling).unwrap();
+    let e = format!("{:#}", eval_csv(&dangling).unwrap_err());
+    assert!(e.contains("symbolic link to nothing"), "{e}");
+    let fifo = dir.join("fifo.csv");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let e = format!("{:#}", eval_csv(&fifo).unwrap_err());
+    assert!(e.contains("not a regular file"), "{e}");
+    let slash = PathBuf::from(format!("{}/", table.display()));
+    let e = format!("{:#}", eval_csv(&slash).unwrap_err());
+    assert!(e.contains("names a directory"), "{e}");
+    // --csv naming one of --plot's files.
+    let mut e = EvalArgs::new(&["pid"]);
+    e.plot = Some(dir.join("plots"));
+    e.csv = Some(dir.join("plots/fig6.csv"));
+    e.episodes = 1;
+    let e = format!("{:#}", eval(&e).unwrap_err());
+    assert!(e.contains("one of --plot's files (fig6.csv)"), "{e}");
+}
+
 #[test]
 fn probe_a_resume_that_would_do_nothing_or_change_the_run_is_refused() {
     let dir = tmp("probe-resume");

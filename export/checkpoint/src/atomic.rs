@@ -12,9 +12,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         // Before the bytes, so a private file's new contents are never readable by others; a
-        // read-only mode does not stop this handle, already open for writing.
+        // read-only mode does not stop this handle, already open for writing. Best effort: a
+        // filesystem without Unix modes (vfat, some network mounts) refuses the change, and
+        // has no private files to keep private.
         if let Ok(old) = std::fs::metadata(path) {
-            f.set_permissions(old.permissions())?;
+            let _ = f.set_permissions(old.permissions());
         }
         f.write_all(bytes)?;
         f.sync_all()?;

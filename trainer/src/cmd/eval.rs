@@ -310,6 +310,7 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
         (args.scenario.is_some(), "--scenario"),
         (args.duration.is_some(), "--duration"),
         (args.csv.is_some(), "--csv"),
+        (args.episodes_csv.is_some(), "--episodes-csv"),
         (args.json, "--json"),
     ] {
         if given {
@@ -443,6 +444,20 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             "--csv and --episodes-csv are both {}: one would overwrite the other",
             a.display()
         );
+    }
+    if let Some(dir) = &args.plot {
+        for (flag, out) in outputs {
+            for name in plot_files() {
+                if let Some(out) = out
+                    && same_target(out, &dir.join(&name))
+                {
+                    bail!(
+                        "{flag} {} is one of --plot's files ({name}): one would overwrite the other",
+                        out.display()
+                    );
+                }
+            }
+        }
     }
     if let Some(out) = &args.csv {
         check_csv_replaceable(out)?;
@@ -728,13 +743,15 @@ fn print_table(r: &EvalReport) {
 /// The first line of `eval --csv`'s table.
 const CSV_HEADER: &str = "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score";
 
+/// Whether a first line is this table's header, or an earlier version's: every version began
+/// with these two columns, and later ones only added columns.
 fn is_csv(first_line: &str) -> bool {
-    first_line.trim_end() == CSV_HEADER
+    first_line.starts_with("controller,success_rate,")
 }
 
 /// Refuses a `--csv` that holds anything but an earlier metrics table.
 fn check_csv_replaceable(path: &std::path::Path) -> anyhow::Result<()> {
-    crate::cmd::check_replaceable(path, "eval --csv", "metrics table", is_csv)
+    crate::cmd::check_replaceable(path, "eval --csv", "metrics table", is_csv).map(drop)
 }
 
 fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
@@ -782,7 +799,15 @@ fn same_target(a: &std::path::Path, b: &std::path::Path) -> bool {
     a == b || matches!((place(a), place(b)), (Some(x), Some(y)) if x == y)
 }
 
-/// Writes `fig6.png`, `fig6.svg` and `fig6.csv` into `dir`.
+/// The name of the files `--plot DIR` writes into `DIR`, before their extensions.
+const PLOT_STEM: &str = "fig6";
+
+/// The files `--plot DIR` writes into `DIR`.
+fn plot_files() -> [String; 3] {
+    ["png", "svg", "csv"].map(|ext| format!("{PLOT_STEM}.{ext}"))
+}
+
+/// Writes [`plot_files`] into `dir`.
 fn plot_fig6(
     dir: &std::path::Path,
     traces: &[(String, Trace)],
@@ -812,8 +837,8 @@ fn plot_fig6(
             series: series(&|t| &t.position_m),
         },
     ];
-    let [png, svg] = plot::write(dir, "fig6", &panels)?;
-    let csv = dir.join("fig6.csv");
+    let [png, svg] = plot::write(dir, PLOT_STEM, &panels)?;
+    let csv = dir.join(format!("{PLOT_STEM}.csv"));
     let mut f = Vec::new();
     writeln!(f, "controller,t_s,pitch_deg,position_m,u")?;
     for (name, t) in traces {

@@ -236,7 +236,7 @@ fn is_export(first_line: &str) -> bool {
 /// Refuses an `--out` that holds anything but an earlier export (re-exporting into the
 /// firmware's policy file is the common case; a checkpoint or summary there is not).
 fn check_replaceable(out: &Path) -> anyhow::Result<()> {
-    crate::cmd::check_replaceable(out, "epersist export", WHAT, is_export)
+    crate::cmd::check_replaceable(out, "epersist export", WHAT, is_export).map(drop)
 }
 
 /// Whether `a` and `b` name the same existing file (through links and relative paths).

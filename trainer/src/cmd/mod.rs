@@ -51,40 +51,64 @@ fn names_directory(out: &std::path::Path, command: &str, what: &str) -> anyhow::
 /// Refuses an `--out` that holds a file `command` did not write, so that re-running a command
 /// replaces its own earlier output but never anything else (a checkpoint, a run's summary).
 /// `ours` judges the file's first line. Called before the command's work, and again by
-/// [`write_own_output`] just before the write.
+/// [`write_own_output`] just before the write. Returns the file to write: `out`, or for a
+/// symbolic link the file it names (replaced as `upgrade` replaces one, the link kept).
 pub fn check_replaceable(
     out: &std::path::Path,
     command: &str,
     what: &str,
     ours: impl Fn(&str) -> bool,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<std::path::PathBuf> {
     use std::io::Read;
-    let named_dir = ends_in_separator(out);
-    match std::fs::metadata(out) {
-        Ok(m) if m.is_dir() || named_dir => return Err(names_directory(out, command, what)),
-        Ok(_) => {}
-        // Nothing there (or a dangling link, which the atomic write replaces, not follows).
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            if named_dir {
-                return Err(names_directory(out, command, what));
-            }
-            return Ok(());
-        }
-        Err(e) => anyhow::bail!("--out {}: {e}", out.display()),
+    // Before any lookup: `x.rs/` on an existing file would fail as "Not a directory".
+    if ends_in_separator(out) {
+        return Err(names_directory(out, command, what));
     }
+    let link = out
+        .symlink_metadata()
+        .is_ok_and(|m| m.file_type().is_symlink());
+    let meta = match std::fs::metadata(out) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound && link => anyhow::bail!(
+            "--out {} is a symbolic link to nothing: {command} would replace the link, not write where it points; remove it or pick another --out",
+            out.display()
+        ),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out.to_path_buf()),
+        Err(e) => anyhow::bail!("--out {}: {e}", out.display()),
+    };
+    if meta.is_dir() {
+        return Err(names_directory(out, command, what));
+    }
+    // A device or a pipe (`/dev/stdout`, a FIFO) would block the read below, or be replaced.
+    if !meta.is_file() {
+        anyhow::bail!(
+            "--out {} is not a regular file: {command} writes a {what} file",
+            out.display()
+        );
+    }
+    let target = if link {
+        std::fs::canonicalize(out).map_err(|e| anyhow::anyhow!("--out {}: {e}", out.display()))?
+    } else {
+        out.to_path_buf()
+    };
     let mut head = Vec::with_capacity(512);
-    std::fs::File::open(out)
+    std::fs::File::open(&target)
         .and_then(|f| f.take(4096).read_to_end(&mut head))
         .map_err(|e| anyhow::anyhow!("--out {}: {e}", out.display()))?;
     let first = String::from_utf8_lossy(&head);
-    let first = first.lines().next().unwrap_or("");
+    // A spreadsheet that saved a table may have put a byte-order mark before it.
+    let first = first
+        .trim_start_matches('\u{feff}')
+        .lines()
+        .next()
+        .unwrap_or("");
     if !ours(first) {
         anyhow::bail!(
             "{} exists and is not a {what} written by {command}, which replaces only its own earlier output: remove it or pick another --out",
             out.display()
         );
     }
-    Ok(())
+    Ok(target)
 }
 
 /// [`write_output`] for a command that replaces only its own earlier output
@@ -96,8 +120,8 @@ pub fn write_own_output(
     what: &str,
     ours: impl Fn(&str) -> bool,
 ) -> anyhow::Result<()> {
-    check_replaceable(out, command, what, ours)?;
-    write_output(out, bytes)
+    let target = check_replaceable(out, command, what, ours)?;
+    write_output(&target, bytes)
 }
 
 /// Writes an output file atomically, creating its directory first; errors name the path.
