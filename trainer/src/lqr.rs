@@ -21,7 +21,7 @@ pub enum LqrError {
     NoConvergence(usize),
     /// The gain leaves a closed-loop pole outside the unit circle.
     #[error(
-        "LQR: the design does not stabilise the loop (a closed-loop pole of modulus {0:.6}, above 1): a state weight too small to count against R?"
+        "LQR: the design does not stabilise the loop (a closed-loop pole of modulus {0:.6}, above 1): an unstable mode that no weight covers and the input cannot reach?"
     )]
     Unstable(f64),
 }
@@ -99,14 +99,10 @@ impl Lqr {
         let s = r + bd.transpose() * &p * &bd;
         let k = s.try_inverse().ok_or(LqrError::Singular)? * bd.transpose() * &p * &ad;
         let design = Self { k, p, ad, bd };
-        // A weight far below R's (1e-300 passes "positive") leaves P ≈ 0 and K ≈ 0: the
-        // unstable pitch mode unpenalised. A pole on the circle is an unweighted integrator
-        // (a zero position weight leaves position marginal), not a failure.
-        let worst = design
-            .closed_loop_poles()
-            .iter()
-            .map(|&(re, im)| re.hypot(im))
-            .fold(0.0, f64::max);
+        // The Riccati fixed point can be a non-stabilising one: an unstable mode left out of
+        // Q that the input cannot reach costs nothing. A pole on the circle is an unweighted
+        // integrator (a zero position weight leaves position marginal), not a failure.
+        let worst = design.pole_moduli().into_iter().fold(0.0, f64::max);
         if worst.is_nan() || worst > 1.0 + 1e-9 {
             return Err(LqrError::Unstable(worst));
         }
@@ -119,6 +115,14 @@ impl Lqr {
         cl.complex_eigenvalues()
             .iter()
             .map(|c| (c.re, c.im))
+            .collect()
+    }
+
+    /// The moduli of [`Self::closed_loop_poles`] (below 1 when stable).
+    pub fn pole_moduli(&self) -> Vec<f64> {
+        self.closed_loop_poles()
+            .iter()
+            .map(|&(re, im)| re.hypot(im))
             .collect()
     }
 }
@@ -145,21 +149,12 @@ mod tests {
         let q = |q1: f64, q2: f64| {
             DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&[q1, q2]))
         };
-        let worst = |d: &Lqr| {
-            d.closed_loop_poles()
-                .iter()
-                .map(|&(re, im)| re.hypot(im))
-                .fold(0.0, f64::max)
-        };
+        let worst = |d: &Lqr| d.pole_moduli().into_iter().fold(0.0, f64::max);
         // Any positive weight on the unstable state has a stabilising design, however small
         // against R (the iteration once stopped at P = Q, K ≈ 0, for weights below ~1e-12).
         // (The integrator, as weakly weighted, stays within rounding of the circle.)
         let d = Lqr::design(&a, &b, &q(1e-300, 1e-300), &r, 0.005).unwrap();
-        let poles: Vec<f64> = d
-            .closed_loop_poles()
-            .iter()
-            .map(|&(re, im)| re.hypot(im))
-            .collect();
+        let poles = d.pole_moduli();
         assert!(worst(&d) <= 1.0 + 1e-9, "{poles:?}");
         assert!(
             poles.iter().any(|&m| m < 0.999),

@@ -87,11 +87,7 @@ fn the_robot_design_stands_without_a_position_or_speed_weight_and_with_a_tiny_pi
         let l = design_lqr(&robot, dt, &LqrConfig { q, r: 1.0 })
             .unwrap_or_else(|e| panic!("q {q:?}: {e}"));
         // The pitch mode, unstable open loop, is inside the circle.
-        let inside = l
-            .closed_loop_poles()
-            .iter()
-            .filter(|&&(re, im)| re.hypot(im) < 0.9999)
-            .count();
+        let inside = l.pole_moduli().iter().filter(|&&m| m < 0.9999).count();
         assert!(inside >= 2, "q {q:?}: {:?}", l.closed_loop_poles());
     }
 }

@@ -101,7 +101,7 @@ fn load_robot(path: &std::path::Path, cfg: TrainConfig) -> anyhow::Result<TrainC
         .is_ok_and(|t| t.contains_key("sim"));
     if !sectioned {
         let mut cfg = cfg;
-        cfg.sim.robot = RobotParams::load(path)?;
+        cfg.sim.robot = RobotParams::from_toml(&text, &path.display().to_string())?;
         return Ok(cfg);
     }
     let file = crate::config::robot_file(path)?;
