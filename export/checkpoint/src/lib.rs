@@ -11,6 +11,7 @@
 
 pub mod atomic;
 pub mod checkpoint;
+pub mod digest;
 pub mod error;
 pub mod mlp;
 pub mod policy;
