@@ -88,6 +88,9 @@ impl CartPole {
 }
 
 impl Env for CartPole {
+    fn name(&self) -> &str {
+        "cartpole"
+    }
     fn observation_space(&self) -> &BoxSpace {
         &self.obs_space
     }

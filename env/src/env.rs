@@ -37,6 +37,12 @@ pub trait Env: Send {
     /// Applies `action` for one step and writes the next observation into `obs`.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Step, EnvError>;
 
+    /// The environment's name as checkpoints and reports record it (`cartpole`, `twsbr`), like
+    /// Gymnasium's id; an environment that does not name itself is `custom`.
+    fn name(&self) -> &str {
+        "custom"
+    }
+
     /// The largest return an episode can earn, for normalised scores (`None` if unbounded).
     fn max_episode_return(&self) -> Option<f32> {
         None
@@ -54,8 +60,9 @@ pub trait Env: Send {
     }
 }
 
-/// Checks the lengths of an action and an observation buffer against an environment's spaces.
-pub(crate) fn check_shapes(
+/// Checks the lengths of an action and an observation buffer against an environment's spaces
+/// (what every `step` should do first).
+pub fn check_shapes(
     action_space: &Space,
     obs_space: &BoxSpace,
     action: &[f32],
@@ -70,8 +77,9 @@ pub(crate) fn check_shapes(
     check_obs(obs_space, obs)
 }
 
-/// Checks the length of an observation buffer.
-pub(crate) fn check_obs(obs_space: &BoxSpace, obs: &[f32]) -> Result<(), EnvError> {
+/// Checks the length of an observation buffer against an observation space (what every
+/// `reset` should do first).
+pub fn check_obs(obs_space: &BoxSpace, obs: &[f32]) -> Result<(), EnvError> {
     if obs.len() != obs_space.dim() {
         return Err(EnvError::ObservationShape {
             expected: obs_space.dim(),
@@ -81,9 +89,15 @@ pub(crate) fn check_obs(obs_space: &BoxSpace, obs: &[f32]) -> Result<(), EnvErro
     Ok(())
 }
 
-/// Reads a discrete action index from its flat `f32` encoding.
-pub(crate) fn discrete_action(action: &[f32], n: usize) -> Result<usize, EnvError> {
-    let v = action[0];
+/// Reads a discrete action index from its flat `f32` encoding (one value, a whole number in
+/// `0..n`).
+pub fn discrete_action(action: &[f32], n: usize) -> Result<usize, EnvError> {
+    let Some(&v) = action.first() else {
+        return Err(EnvError::ActionShape {
+            expected: 1,
+            got: 0,
+        });
+    };
     if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && (v as usize) < n {
         Ok(v as usize)
     } else {

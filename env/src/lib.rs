@@ -14,7 +14,7 @@ pub mod space;
 pub mod vec_env;
 
 pub use cartpole::CartPole;
-pub use env::{Env, Step};
+pub use env::{Env, Step, check_obs, check_shapes, discrete_action};
 pub use error::EnvError;
 pub use rng::EnvRng;
 pub use robot::{RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};

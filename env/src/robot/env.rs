@@ -486,6 +486,9 @@ impl<P: Plant> RobotEnv<P> {
 }
 
 impl<P: Plant> Env for RobotEnv<P> {
+    fn name(&self) -> &str {
+        P::NAME
+    }
     fn observation_space(&self) -> &BoxSpace {
         &self.obs_space
     }

@@ -30,6 +30,8 @@ pub struct PlantState {
 
 /// A simulator of the robot's mechanics.
 pub trait Plant: Send {
+    /// The environment's name with this plant, as checkpoints record it (`twsbr`, `wheeled`).
+    const NAME: &'static str;
     /// Rebuilds or resets the robot standing on its wheels at rest, tilted by `pitch` radians.
     fn reset(&mut self, params: &RobotParams, pitch: f32);
     /// Sets both wheel motors for the next control period.

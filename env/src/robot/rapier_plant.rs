@@ -286,6 +286,7 @@ impl RapierPlant {
 }
 
 impl Plant for RapierPlant {
+    const NAME: &'static str = "twsbr";
     fn reset(&mut self, params: &RobotParams, pitch: f32) {
         let geometry_changed = self
             .params

@@ -140,6 +140,7 @@ impl WheeledPlant {
 }
 
 impl Plant for WheeledPlant {
+    const NAME: &'static str = "wheeled";
     fn reset(&mut self, params: &RobotParams, pitch: f32) {
         self.k = Some(WheeledConstants::new(params));
         self.imu_height = params.imu_height;
