@@ -46,6 +46,12 @@ pub enum AgentError {
     /// Spaces the agent does not support or that disagree with the agent.
     #[error("{0}")]
     Unsupported(String),
+    /// A callback of the learner loop failed (its message as given).
+    #[error("{0}")]
+    Callback(crate::callbacks::CallbackError),
+    /// A checkpoint could not be saved or loaded.
+    #[error(transparent)]
+    Checkpoint(#[from] epersist_checkpoint::CheckpointError),
 }
 
 impl From<EnvError> for AgentError {
@@ -107,6 +113,9 @@ pub(crate) struct Restored {
 /// The A2C learner and its state: parameters, optimizer, normaliser, generator, counters.
 pub struct A2c {
     pub(crate) config: A2cConfig,
+    /// The environment's name and largest return, for [`A2c::save`].
+    pub(crate) env_name: String,
+    pub(crate) max_episode_return: Option<f32>,
     pub(crate) obs_dim: usize,
     pub(crate) action: ActionSpec,
     pub(crate) n_envs: usize,
@@ -185,6 +194,8 @@ impl A2c {
                 activation: config.activation,
             },
             config,
+            env_name: env.name().to_string(),
+            max_episode_return: env.max_episode_return(),
             obs_dim,
             action,
             n_envs,
@@ -213,6 +224,11 @@ impl A2c {
     /// The settings.
     pub fn config(&self) -> &A2cConfig {
         &self.config
+    }
+
+    /// The name of the environment the learner trains on ([`Env::name`]).
+    pub fn env_name(&self) -> &str {
+        &self.env_name
     }
 
     /// Observation width.

@@ -223,6 +223,8 @@ impl A2c {
                 ));
             }
         };
+        agent.env_name.clone_from(&ck.meta.env.name);
+        agent.max_episode_return = ck.meta.env.max_episode_return;
         agent.restore(Restored {
             values,
             optimizer,
@@ -233,5 +235,45 @@ impl A2c {
             recent: state.recent_returns,
         });
         Ok(agent)
+    }
+
+    /// Saves the learner to `path` (written atomically: a crash leaves the old file or the new
+    /// one), with its A2C configuration as the checkpoint's configuration. [`A2c::load`]
+    /// restores it to continue training; `Policy::from_checkpoint`, `epersist eval` and
+    /// `epersist export` read its policy.
+    ///
+    /// ```
+    /// use epersist_agent::{a2c::A2c, config::A2cConfig};
+    /// use epersist_env::CartPole;
+    ///
+    /// let path = std::env::temp_dir().join(format!("a2c-save-doc-{}.safetensors", std::process::id()));
+    /// let agent = A2c::new(A2cConfig::default(), &CartPole::new(), 4, 1).unwrap();
+    /// agent.save(&path).unwrap();
+    /// let back = A2c::load(&path, &CartPole::new(), 4).unwrap();
+    /// assert_eq!(back.params().values, agent.params().values);
+    /// # std::fs::remove_file(&path).unwrap();
+    /// ```
+    pub fn save(&self, path: &std::path::Path) -> Result<(), AgentError> {
+        let config = serde_json::to_value(self.config())
+            .map_err(|e| bad(format!("the configuration does not serialise: {e}")))?;
+        self.to_checkpoint(
+            &self.env_name,
+            self.max_episode_return,
+            config,
+            serde_json::Value::Null,
+        )
+        .save(path)?;
+        Ok(())
+    }
+
+    /// A learner loaded from the checkpoint at `path`, for `n_envs` environments shaped like
+    /// `env` ([`A2c::from_checkpoint`]).
+    pub fn load<E: Env>(
+        path: &std::path::Path,
+        env: &E,
+        n_envs: usize,
+    ) -> Result<Self, AgentError> {
+        let ck = Checkpoint::load(path)?;
+        Self::from_checkpoint(&ck, env, n_envs)
     }
 }

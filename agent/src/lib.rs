@@ -5,15 +5,22 @@
 //! (autodiff differentiates the loss only with CAPS on); parameters live in a
 //! [`params::ParamStore`] of plain vectors that the optimizer, the checkpoint and the fast f32
 //! rollout path ([`epersist_checkpoint::Mlp`]) share.
+//!
+//! [`learn::learn`] is the learner loop every run goes through, with [`callbacks`] for
+//! evaluation, checkpoints, logging and stopping; [`evaluation::evaluate_policy`] evaluates a
+//! policy on any environment.
 
 pub mod a2c;
 pub mod backprop;
 pub mod buffer;
+pub mod callbacks;
 pub mod checkpoint;
 pub mod config;
 pub mod device;
 pub mod distribution;
+pub mod evaluation;
 pub mod init;
+pub mod learn;
 pub mod loss_grad;
 pub mod network;
 pub mod normalizer;

@@ -10,7 +10,6 @@ pub mod control;
 pub mod envs;
 pub mod episode_table;
 pub mod episodes;
-pub mod logger;
 pub mod lqr;
 pub mod metrics;
 pub mod plot;

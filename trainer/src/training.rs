@@ -1,37 +1,23 @@
 //! `epersist train`: the A2C training loop with evaluation, checkpoints and a summary.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
 
 use anyhow::{Context, bail};
-use epersist_agent::a2c::A2c;
+use epersist_agent::a2c::{A2c, AgentError};
+use epersist_agent::callbacks::{
+    Callback, CallbackError, EvalCallback, EvalState, LoopContext, ProgressBar, SaveRequest,
+    Scored, StopOnInterrupt, StopOnReturnThreshold, TensorBoard, truncate_after,
+};
+use epersist_agent::learn::{LearnOptions, learn};
 use epersist_checkpoint::Checkpoint;
 use epersist_checkpoint::atomic::write_atomic;
 use epersist_env::VecEnv;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
-use crate::config::{EVAL_SEED_OFFSET, TrainConfig};
+use crate::config::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
 use crate::envs::{SimEnv, WithEnv, with_env};
 use crate::episodes::{EvalSummary, run_episodes};
-use crate::logger::TbLogger;
 use crate::run_lock::{LOCK_NAME, RunLock};
-
-/// Set by Ctrl-C; the loop stops at the next update and saves `latest`.
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-/// Updates between TensorBoard records.
-const LOG_EVERY_UPDATES: u64 = 20;
-
-/// Routes Ctrl-C to [`INTERRUPTED`] (once per process; a second install is a no-op).
-fn install_interrupt_handler() {
-    static INSTALLED: std::sync::Once = std::sync::Once::new();
-    INSTALLED.call_once(|| {
-        // If another handler owns SIGINT (an embedding program), Ctrl-C keeps its default effect.
-        let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst));
-    });
-}
 
 /// Where and how a run writes.
 #[derive(Debug, Clone)]
@@ -51,34 +37,12 @@ struct TrainerState {
     segment: u64,
     /// Step count of the next periodic evaluation.
     next_eval: u64,
-    /// Best selection score so far ([`selection_score`]).
+    /// Best selection score so far (`Evaluated::score`).
     best: f64,
     /// The `best` checkpoint's evaluation return (absent in runs from before the control score,
     /// whose `best` was a return: such a run starts its selection afresh when resumed).
     #[serde(default)]
     best_return: Option<f64>,
-}
-
-/// What `best` maximises: the mean return for CartPole (the learner's benchmark), the control
-/// score for the robots ([`EvalSummary::control_score`]: upright, then the comparison metrics).
-fn selection_score(cfg: &TrainConfig, e: &EvalSummary) -> f64 {
-    match cfg.env {
-        crate::config::EnvName::Cartpole => e.mean_return,
-        _ => e.control_score,
-    }
-}
-
-/// Seed of segment `k`'s environment reset (segment 0 is the run seed itself).
-fn segment_seed(seed: u64, segment: u64) -> u64 {
-    if segment == 0 {
-        seed
-    } else {
-        // SplitMix64 of (seed, segment): far from the `seed + i` training and eval seeds.
-        let mut z = seed ^ segment.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
 }
 
 /// The run's end-of-training summary, also written to `summary.json` (the paper's Table 3).
@@ -94,11 +58,11 @@ pub struct Summary {
     pub episodes: u64,
     /// Gradient updates.
     pub updates: u64,
-    /// Wall time of training, seconds.
+    /// Wall time of training, seconds (the final evaluation and save included).
     pub wall_s: f64,
     /// Environment steps of this invocation per second of its wall time, evaluations included.
     pub steps_per_s: f64,
-    /// Seconds spent in periodic evaluations.
+    /// Seconds spent in evaluations (the periodic ones and the final one).
     pub eval_s: f64,
     /// Environment steps per second of rollout and update alone (wall time minus evaluations).
     pub train_steps_per_s: f64,
@@ -245,7 +209,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     let probe = make();
     let max_return = probe.max_episode_return();
     // Everything a resume needs is checked before anything in the run directory is written.
-    let (mut agent, mut state) = if opts.resume {
+    let (mut agent, state) = if opts.resume {
         let path = dir.join("latest.safetensors");
         let ck = crate::checkpoint::load(&path).context("resuming")?;
         check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
@@ -258,17 +222,18 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         }
         remove_partial_writes(dir)?;
         // What the interrupted process logged after this checkpoint is logged again now.
-        crate::logger::truncate_after(&dir.join("tb"), ck.meta.steps)?;
+        truncate_after(&dir.join("tb"), ck.meta.steps)?;
         (agent, state)
     } else {
         let agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
+        let first = EvalState::first(cfg.eval.interval_steps);
         (
             agent,
             TrainerState {
                 segment: 0,
-                next_eval: cfg.eval.interval_steps,
-                best: f64::NEG_INFINITY,
-                best_return: None,
+                next_eval: first.next_eval,
+                best: first.best,
+                best_return: first.best_return,
             },
         )
     };
@@ -288,144 +253,73 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             );
         }
     }
-    let mut tb = TbLogger::new(&dir.join("tb"))?;
+    let mut tb = TensorBoard::new(&dir.join("tb"))?;
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
-    install_interrupt_handler();
-    INTERRUPTED.store(false, Ordering::SeqCst);
-    agent.set_planned_steps(cfg.steps);
-    // Environments restart at each segment (after every periodic checkpoint), so a resumed run
-    // rebuilds exactly the environment state an uninterrupted one has; the cut episodes end
-    // like a time limit, bootstrapped from the critic.
-    let mut reset_pending = true;
     let config_json = serde_json::to_value(cfg)?;
     let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64)
         .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
         .collect();
-
-    let bar = if opts.quiet {
-        ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::hidden())
-    } else {
-        ProgressBar::new(cfg.steps)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-
     let loop_config = probe.loop_config();
-    let save = |agent: &A2c, state: &TrainerState, name: &str| -> anyhow::Result<()> {
-        let mut ck: Checkpoint = agent.to_checkpoint(
-            cfg.env.as_str(),
-            max_return,
-            config_json.clone(),
-            serde_json::to_value(state)?,
-        );
-        ck.meta.loop_config = loop_config;
-        let path = dir.join(format!("{name}.safetensors"));
-        ck.save(&path)
-            .with_context(|| format!("saving checkpoint {}", path.display()))
-    };
-    let evaluate = |agent: &A2c| -> anyhow::Result<EvalSummary> {
-        Ok(EvalSummary::of(&run_episodes(
-            &make,
-            &agent.policy(),
-            &eval_seeds,
-        )?))
-    };
-
-    let t0 = Instant::now();
-    let mut last_eval: Option<(u64, EvalSummary)> = None;
-    let mut target_reached = false;
-    let mut interrupted = false;
-    let mut eval_s = 0.0;
-    let start_steps = agent.steps();
-    let (mut last_log_t, mut last_log_steps) = (Instant::now(), start_steps);
-    while agent.steps() < cfg.steps {
-        if INTERRUPTED.load(Ordering::SeqCst) {
-            interrupted = true;
-            break;
-        }
-        if reset_pending {
-            agent.start(&mut envs, segment_seed(cfg.seed, state.segment))?;
-            reset_pending = false;
-        }
-        agent.collect(&mut envs)?;
-        let stats = agent.update().context(
-            "training stopped; the checkpoints on disk are from the last good evaluation",
-        )?;
-        let step = agent.steps();
-        if agent.updates() % LOG_EVERY_UPDATES == 0 {
-            let now = Instant::now();
-            let secs = now.duration_since(last_log_t).as_secs_f64().max(1e-9);
-            let rate = (step - last_log_steps) as f64 / secs;
-            (last_log_t, last_log_steps) = (now, step);
-            if let Some(r) = agent.recent_mean_return() {
-                tb.scalar("rollout/ep_return", r, step);
-            }
-            tb.scalar("train/policy_loss", f64::from(stats.policy_loss), step);
-            tb.scalar("train/value_loss", f64::from(stats.value_loss), step);
-            tb.scalar("train/entropy", f64::from(stats.entropy), step);
-            tb.scalar(
-                "train/explained_variance",
-                f64::from(stats.explained_variance),
-                step,
+    let mut evaluation = EvalCallback::new(
+        cfg.eval.interval_steps,
+        |agent: &A2c| -> Result<Evaluated, CallbackError> {
+            let results = run_episodes(&make, &agent.policy(), &eval_seeds).map_err(boxed)?;
+            Ok(Evaluated {
+                summary: EvalSummary::of(&results),
+                cartpole: cfg.env == EnvName::Cartpole,
+            })
+        },
+        |agent: &A2c, req: SaveRequest<'_>| -> Result<(), CallbackError> {
+            let state = TrainerState {
+                segment: req.segment,
+                next_eval: req.state.next_eval,
+                best: req.state.best,
+                best_return: req.state.best_return,
+            };
+            let mut ck: Checkpoint = agent.to_checkpoint(
+                cfg.env.as_str(),
+                max_return,
+                config_json.clone(),
+                serde_json::to_value(state)?,
             );
-            tb.scalar("train/grad_norm", f64::from(stats.grad_norm), step);
-            tb.scalar("train/lr", f64::from(stats.learning_rate), step);
-            tb.scalar("time/steps_per_s", rate, step);
+            ck.meta.loop_config = loop_config;
+            let path = dir.join(format!("{}.safetensors", req.name));
+            ck.save(&path)
+                .with_context(|| format!("saving checkpoint {}", path.display()))
+                .map_err(boxed)
+        },
+    )
+    .resumed(EvalState {
+        next_eval: state.next_eval,
+        best: state.best,
+        best_return: state.best_return,
+    });
+    let mut interrupt = StopOnInterrupt::install();
+    let mut progress = ProgressBar::new(opts.quiet);
+    let mut threshold = cfg.target_return.map(StopOnReturnThreshold::new);
+    let start_steps = agent.steps();
+    let outcome = {
+        let mut callbacks: Vec<&mut (dyn Callback<A2c> + Send)> =
+            vec![&mut interrupt, &mut tb, &mut evaluation, &mut progress];
+        if let Some(t) = threshold.as_mut() {
+            callbacks.push(t);
         }
-        if step >= state.next_eval {
-            state.next_eval += cfg.eval.interval_steps;
-            state.segment += 1;
-            reset_pending = true;
-            let te = Instant::now();
-            let e = evaluate(&agent)?;
-            eval_s += te.elapsed().as_secs_f64();
-            last_eval = Some((agent.steps(), e));
-            tb.scalar("eval/return", e.mean_return, step);
-            tb.scalar("eval/success_rate", e.success_rate, step);
-            tb.scalar("eval/drift_m", e.mean_drift_m, step);
-            tb.flush();
-            let score = selection_score(cfg, &e);
-            if score > state.best {
-                state.best = score;
-                state.best_return = Some(e.mean_return);
-                save(&agent, &state, "best")?;
-            }
-            save(&agent, &state, "latest")?;
-        }
-        bar.set_position(agent.steps().min(cfg.steps));
-        if let Some(r) = agent.recent_mean_return() {
-            bar.set_message(format!("last-20 return {r:.1}"));
-            if cfg.target_return.is_some_and(|t| r >= t) {
-                target_reached = true;
-                break;
-            }
-        }
-    }
-    let wall = t0.elapsed().as_secs_f64();
-    bar.finish_and_clear();
-    // A periodic evaluation at the very last step is the final one: not evaluated (or logged)
-    // twice.
-    let final_eval = match last_eval {
-        Some((at, e)) if at == agent.steps() => e,
-        _ => {
-            let e = evaluate(&agent)?;
-            tb.scalar("eval/return", e.mean_return, agent.steps());
-            tb.scalar("eval/success_rate", e.success_rate, agent.steps());
-            tb.flush();
-            e
-        }
+        let options = LearnOptions::new(cfg.steps, cfg.seed).resume_at(state.segment);
+        learn(&mut agent, &mut envs, options, &mut callbacks).map_err(|e| match e {
+            AgentError::Callback(e) => anyhow::anyhow!(e),
+            e => anyhow::Error::new(e).context(
+                "training stopped; the checkpoints on disk are from the last good evaluation",
+            ),
+        })?
     };
-    let score = selection_score(cfg, &final_eval);
-    if score > state.best {
-        state.best = score;
-        state.best_return = Some(final_eval.mean_return);
-        save(&agent, &state, "best")?;
-    }
-    save(&agent, &state, "latest")?;
+    let eval_s = evaluation.seconds();
+    let best_return = evaluation.state().best_return;
+    let final_eval = evaluation
+        .final_evaluation()
+        .map(|e| e.summary)
+        .context("the run ended without its final evaluation")?;
+    let wall = outcome.wall_s;
     let summary = Summary {
         env: cfg.env.as_str().into(),
         seed: cfg.seed,
@@ -436,10 +330,10 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         steps_per_s: (agent.steps() - start_steps) as f64 / wall.max(1e-9),
         eval_s,
         train_steps_per_s: (agent.steps() - start_steps) as f64 / (wall - eval_s).max(1e-9),
-        target_reached,
-        interrupted,
+        target_reached: threshold.is_some_and(|t| t.reached()),
+        interrupted: interrupt.interrupted(),
         last20_mean_return: agent.recent_mean_return(),
-        best_eval_return: state.best_return.unwrap_or(final_eval.mean_return),
+        best_eval_return: best_return.unwrap_or(final_eval.mean_return),
         final_eval_return: final_eval.mean_return,
         final_success_rate: final_eval.success_rate,
         max_return,
@@ -449,6 +343,38 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     write_atomic(&dir.join("summary.json"), json.as_bytes())
         .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
     Ok(summary)
+}
+
+/// An anyhow error as a callback's error, its whole chain in the message.
+fn boxed(e: anyhow::Error) -> CallbackError {
+    format!("{e:#}").into()
+}
+
+/// A periodic evaluation as `best` selects it: by the mean return for CartPole (the learner's
+/// benchmark), by the control score for the robots ([`EvalSummary::control_score`]: upright,
+/// then the comparison metrics).
+#[derive(Debug, Clone, Copy)]
+struct Evaluated {
+    summary: EvalSummary,
+    cartpole: bool,
+}
+
+impl Scored for Evaluated {
+    fn score(&self) -> f64 {
+        if self.cartpole {
+            self.summary.mean_return
+        } else {
+            self.summary.control_score
+        }
+    }
+    fn mean_return(&self) -> f64 {
+        self.summary.mean_return
+    }
+    fn record(&self, ctx: &mut LoopContext) {
+        ctx.record("eval/return", self.summary.mean_return);
+        ctx.record("eval/success_rate", self.summary.success_rate);
+        ctx.record("eval/drift_m", self.summary.mean_drift_m);
+    }
 }
 
 /// The summary as the paper's Table 3 lays it out.

@@ -1,30 +1,45 @@
-//! TensorBoard event files under the run directory, with namespaced tags.
+//! TensorBoard event files with namespaced tags (`train/value_loss`, `eval/return`), written from
+//! what the loop and the other callbacks record.
 //!
 //! tensorboard-rs writes valid event files but panics on I/O errors (some in a background
 //! thread) and leaves most methods `unimplemented!()`: only `add_scalar` and `flush` are called
 //! here, and the directory is created and probed for writing before the writer exists, so a user
 //! never sees its panic.
 
+use std::io;
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use epersist_checkpoint::atomic::ensure_writable_dir;
 use tensorboard_rs::summary_writer::SummaryWriter;
 
-/// Scalars for TensorBoard.
-pub struct TbLogger {
+use super::{Callback, CallbackError};
+
+/// Writes every recorded scalar to TensorBoard event files in one directory, flushed after
+/// each round of records (non-finite values are skipped).
+pub struct TensorBoard {
     writer: SummaryWriter,
     dir: PathBuf,
 }
 
-impl TbLogger {
+impl std::fmt::Debug for TensorBoard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TensorBoard")
+            .field("dir", &self.dir)
+            .finish()
+    }
+}
+
+impl TensorBoard {
     /// A logger writing into `dir` (created), refused before any writer exists if `dir` is not
     /// writable.
-    pub fn new(dir: &Path) -> anyhow::Result<Self> {
-        ensure_writable_dir(dir).with_context(|| {
-            format!(
-                "TensorBoard directory {} cannot be created or written",
-                dir.display()
+    pub fn new(dir: &Path) -> io::Result<Self> {
+        ensure_writable_dir(dir).map_err(|e| {
+            io::Error::new(
+                e.kind(),
+                format!(
+                    "TensorBoard directory {} cannot be created or written: {e}",
+                    dir.display()
+                ),
             )
         })?;
         Ok(Self {
@@ -51,11 +66,21 @@ impl TbLogger {
     }
 }
 
+impl<L: ?Sized> Callback<L> for TensorBoard {
+    fn on_log(&mut self, step: u64, records: &[(String, f64)]) -> Result<(), CallbackError> {
+        for (tag, value) in records {
+            self.scalar(tag, *value, step);
+        }
+        self.flush();
+        Ok(())
+    }
+}
+
 /// Drops, from every event file in `dir`, the records logged after `step`: what a run killed
 /// after its last checkpoint logged, which its resumption logs again (TensorBoard would show
 /// both). Files are rewritten atomically; records are kept byte for byte; a file that does not
 /// parse as event records is left as it is.
-pub fn truncate_after(dir: &Path, step: u64) -> anyhow::Result<()> {
+pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Ok(());
     };
@@ -67,13 +92,15 @@ pub fn truncate_after(dir: &Path, step: u64) -> anyhow::Result<()> {
         if !is_events {
             continue;
         }
-        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let bytes = std::fs::read(&path)
+            .map_err(|e| io::Error::new(e.kind(), format!("reading {}: {e}", path.display())))?;
         let Some(kept) = records_up_to(&bytes, step) else {
             continue;
         };
         if kept.len() != bytes.len() {
-            epersist_checkpoint::atomic::write_atomic(&path, &kept)
-                .with_context(|| format!("rewriting {}", path.display()))?;
+            epersist_checkpoint::atomic::write_atomic(&path, &kept).map_err(|e| {
+                io::Error::new(e.kind(), format!("rewriting {}: {e}", path.display()))
+            })?;
         }
     }
     Ok(())
@@ -143,11 +170,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn item_11_points_after_the_resumed_checkpoint_are_dropped() {
+    fn points_logged_after_the_resumed_checkpoint_are_dropped() {
         let dir = std::env::temp_dir().join(format!("epersist-tb-trunc-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         {
-            let mut tb = TbLogger::new(&dir).unwrap();
+            let mut tb = TensorBoard::new(&dir).unwrap();
             for step in 1..=10 {
                 tb.scalar("x", step as f64, step * 100);
             }

@@ -1,0 +1,241 @@
+//! The learner loop from code, as a library user drives it: callbacks are called at their
+//! points, may stop the run or fail it with a message, evaluation keeps `best` and `latest`, and
+//! a saved learner loads back and acts the same.
+
+use std::path::PathBuf;
+
+use epersist_agent::a2c::{A2c, AgentError, UpdateStats};
+use epersist_agent::callbacks::{
+    Callback, CallbackError, EvalCallback, Flow, LoopContext, StopOnReturnThreshold, StopReason,
+};
+use epersist_agent::config::A2cConfig;
+use epersist_agent::evaluation::evaluate_policy;
+use epersist_agent::learn::{LearnOptions, learn};
+use epersist_env::{CartPole, EpisodeInfo, VecEnv};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("epersist-learn-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn cartpole(n: usize, seed: u64) -> (VecEnv<CartPole>, A2c) {
+    let envs = VecEnv::from_fn(n, |_| CartPole::new()).unwrap();
+    let agent = A2c::new(A2cConfig::default(), &CartPole::new(), n, seed).unwrap();
+    (envs, agent)
+}
+
+/// Counts every call and can stop the run or fail it at a given rollout.
+#[derive(Default)]
+struct Recorder {
+    starts: u32,
+    rollout_starts: u32,
+    rollout_ends: u32,
+    episodes: u64,
+    ends: u32,
+    logged: Vec<String>,
+    stop_after: Option<u32>,
+    fail_after: Option<u32>,
+}
+
+impl Callback<A2c> for Recorder {
+    fn on_training_start(&mut self, _: &A2c, _: &mut LoopContext) -> Result<(), CallbackError> {
+        self.starts += 1;
+        Ok(())
+    }
+    fn on_rollout_start(&mut self, _: &A2c, _: &mut LoopContext) -> Result<Flow, CallbackError> {
+        self.rollout_starts += 1;
+        Ok(Flow::Continue)
+    }
+    fn on_episode_end(&mut self, _: &A2c, _: &EpisodeInfo) {
+        self.episodes += 1;
+    }
+    fn on_rollout_end(
+        &mut self,
+        _: &A2c,
+        _: &UpdateStats,
+        _: &mut LoopContext,
+    ) -> Result<Flow, CallbackError> {
+        self.rollout_ends += 1;
+        if self.fail_after == Some(self.rollout_ends) {
+            return Err("the recorder's disk is full".into());
+        }
+        if self.stop_after == Some(self.rollout_ends) {
+            return Ok(Flow::Stop(StopReason::Other("enough".into())));
+        }
+        Ok(Flow::Continue)
+    }
+    fn on_training_end(&mut self, _: &A2c, _: &mut LoopContext) -> Result<(), CallbackError> {
+        self.ends += 1;
+        Ok(())
+    }
+    fn on_log(&mut self, _: u64, records: &[(String, f64)]) -> Result<(), CallbackError> {
+        self.logged.extend(records.iter().map(|(t, _)| t.clone()));
+        Ok(())
+    }
+}
+
+#[test]
+fn every_callback_point_is_reached_and_the_budget_ends_the_run() {
+    let (mut envs, mut agent) = cartpole(4, 0);
+    let mut rec = Recorder::default();
+    // 4 envs × 5 steps = 20 steps an update: 50 updates.
+    let out = learn(
+        &mut agent,
+        &mut envs,
+        LearnOptions::new(1_000, 0).log_interval(10),
+        &mut [&mut rec],
+    )
+    .unwrap();
+    assert_eq!(
+        (out.steps, out.updates, out.stopped.clone()),
+        (1_000, 50, None)
+    );
+    assert_eq!((rec.starts, rec.ends), (1, 1));
+    assert_eq!((rec.rollout_starts, rec.rollout_ends), (50, 50));
+    assert_eq!(rec.episodes, agent.episodes());
+    assert!(rec.episodes > 0);
+    // Five records of the training statistics, each with the losses.
+    let losses = rec
+        .logged
+        .iter()
+        .filter(|t| *t == "train/value_loss")
+        .count();
+    assert_eq!(losses, 5, "{:?}", rec.logged);
+}
+
+#[test]
+fn a_callback_stops_the_run_and_its_reason_is_reported() {
+    let (mut envs, mut agent) = cartpole(4, 0);
+    let mut rec = Recorder {
+        stop_after: Some(3),
+        ..Recorder::default()
+    };
+    let out = agent.learn(&mut envs, 1_000, 0, &mut [&mut rec]).unwrap();
+    assert_eq!(out.stopped, Some(StopReason::Other("enough".into())));
+    assert_eq!((out.steps, out.updates), (60, 3));
+    // The run still ends properly: the end callbacks run.
+    assert_eq!(rec.ends, 1);
+}
+
+#[test]
+fn a_failing_callback_ends_the_run_with_its_message() {
+    let (mut envs, mut agent) = cartpole(4, 0);
+    let mut rec = Recorder {
+        fail_after: Some(2),
+        ..Recorder::default()
+    };
+    let e = agent
+        .learn(&mut envs, 1_000, 0, &mut [&mut rec])
+        .unwrap_err();
+    assert!(matches!(e, AgentError::Callback(_)), "{e:?}");
+    assert_eq!(e.to_string(), "the recorder's disk is full");
+    assert_eq!(agent.updates(), 2);
+}
+
+/// Restarts the environments after every `every` rollouts, remembering the segments.
+struct Restarter {
+    every: u32,
+    n: u32,
+    segments: Vec<u64>,
+}
+
+impl Callback<A2c> for Restarter {
+    fn on_rollout_end(
+        &mut self,
+        _: &A2c,
+        _: &UpdateStats,
+        ctx: &mut LoopContext,
+    ) -> Result<Flow, CallbackError> {
+        self.n += 1;
+        if self.n.is_multiple_of(self.every) {
+            ctx.restart_envs();
+            self.segments.push(ctx.segment());
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+#[test]
+fn a_run_resumed_at_a_segment_continues_as_the_uninterrupted_one() {
+    // Uninterrupted: 40 updates with a restart every 10.
+    let (mut envs, mut agent) = cartpole(4, 3);
+    let mut r = Restarter {
+        every: 10,
+        n: 0,
+        segments: vec![],
+    };
+    learn(
+        &mut agent,
+        &mut envs,
+        LearnOptions::new(800, 3),
+        &mut [&mut r],
+    )
+    .unwrap();
+    assert_eq!(r.segments, [1, 2, 3, 4]);
+
+    // Interrupted after 20 updates (at the start of segment 2), saved, loaded, resumed.
+    let dir = tmp("resume");
+    let path = dir.join("at-400.safetensors");
+    let (mut envs2, mut first) = cartpole(4, 3);
+    let mut r2 = Restarter {
+        every: 10,
+        n: 0,
+        segments: vec![],
+    };
+    learn(
+        &mut first,
+        &mut envs2,
+        LearnOptions::new(400, 3),
+        &mut [&mut r2],
+    )
+    .unwrap();
+    first.save(&path).unwrap();
+    let mut resumed = A2c::load(&path, &CartPole::new(), 4).unwrap();
+    let mut envs3 = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+    let mut r3 = Restarter {
+        every: 10,
+        n: 0,
+        segments: vec![],
+    };
+    learn(
+        &mut resumed,
+        &mut envs3,
+        LearnOptions::new(800, 3).resume_at(2),
+        &mut [&mut r3],
+    )
+    .unwrap();
+    assert_eq!(resumed.steps(), agent.steps());
+    assert_eq!(resumed.params().values, agent.params().values);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn cartpole_from_code_reaches_its_threshold_and_the_best_policy_loads_back() {
+    let dir = tmp("cartpole");
+    let (mut envs, mut agent) = cartpole(8, 0);
+    let mut eval = EvalCallback::in_dir(&dir, 20_000, CartPole::new, 10, 1_000_000);
+    let mut stop = StopOnReturnThreshold::new(475.0);
+    let out = agent
+        .learn(&mut envs, 300_000, 0, &mut [&mut eval, &mut stop])
+        .unwrap();
+    assert!(
+        matches!(out.stopped, Some(StopReason::ReturnThreshold { .. })),
+        "{out:?}"
+    );
+    assert!(stop.reached());
+    let final_return = eval.final_evaluation().unwrap().mean_return;
+    // `best` holds the best evaluation's policy: evaluated again on the same seeds it scores
+    // what the callback recorded.
+    let best = A2c::load(&dir.join("best.safetensors"), &CartPole::new(), 8).unwrap();
+    let again = evaluate_policy(&best.policy(), CartPole::new, 10, 1_000_000).unwrap();
+    assert_eq!(Some(again.mean_return), eval.state().best_return);
+    assert!(again.mean_return >= final_return);
+    assert!(again.mean_return >= 400.0, "{again:?}");
+    // `latest` is the learner at the stop.
+    let latest = A2c::load(&dir.join("latest.safetensors"), &CartPole::new(), 8).unwrap();
+    assert_eq!(latest.params().values, agent.params().values);
+    assert_eq!(latest.steps(), agent.steps());
+    let _ = std::fs::remove_dir_all(&dir);
+}
