@@ -9,7 +9,8 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use epersist_agent::a2c::A2c;
 use epersist_agent::config::A2cConfig;
 use epersist_agent::device::BACKEND;
-use epersist_env::{CartPole, Env, RobotEnvConfig, TwsbrEnv, VecEnv};
+use epersist_env::{CartPole, Env, VecEnv};
+use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 
 fn bench_train<E: Env>(
     c: &mut Criterion,

@@ -4,7 +4,8 @@
 //! upright by its own firmware loop's PID cascade, the workload of the PyBullet peer script.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use epersist_env::{CartPole, Env, RobotEnvConfig, TwsbrEnv, VecEnv, WheeledEnv};
+use epersist_env::{CartPole, Env, VecEnv};
+use epersist_robot::{RobotEnvConfig, TwsbrEnv, WheeledEnv};
 
 fn robot_cfg() -> RobotEnvConfig {
     RobotEnvConfig {

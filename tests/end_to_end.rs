@@ -4,9 +4,10 @@
 mod common;
 
 use common::{control_loop, start};
-use epersist_env::{Env, TwsbrEnv};
+use epersist_env::Env;
 use epersist_export::quantize::QFormat;
 use epersist_firmware::{Mode, QPolicyRunner, Tick};
+use epersist_robot::TwsbrEnv;
 use epersist_trainer::cmd::export::export_source;
 use epersist_trainer::config::{EnvName, TrainConfig};
 use epersist_trainer::training::{RunOptions, train};

@@ -8,8 +8,8 @@ mod common;
 
 use common::{control_loop, reference, sim, start};
 use epersist_checkpoint::Policy;
-use epersist_env::TwsbrEnv;
 use epersist_firmware::{Mode, PolicyFn, Tick};
+use epersist_robot::TwsbrEnv;
 use epersist_trainer::envs::Scenario;
 use rayon::prelude::*;
 

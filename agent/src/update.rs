@@ -421,7 +421,8 @@ pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
 mod tests {
     use burn::prelude::*;
     use epersist_checkpoint::Activation;
-    use epersist_env::{CartPole, Env, RobotEnvConfig, VecEnv, WheeledEnv};
+    use epersist_env::{CartPole, Env, VecEnv};
+    use epersist_robot::{RobotEnvConfig, WheeledEnv};
 
     use crate::a2c::A2c;
     use crate::config::A2cConfig;

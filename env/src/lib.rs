@@ -3,13 +3,13 @@
 //! [`Env`] is the contract every environment keeps (`reset`, `step` with `terminated` and
 //! `truncated`, observation and action spaces); [`VecEnv`] steps N of them in parallel with rayon
 //! into one contiguous observation buffer; [`CartPole`] is gymnasium's CartPole-v1, used to
-//! validate the learner before it meets the robot.
+//! validate the learner before it meets the robot. Nothing here depends on a physics engine or the robot: the robot is the
+//! `epersist-robot` crate, one user of this contract among others.
 
 pub mod cartpole;
 pub mod env;
 pub mod error;
 pub mod rng;
-pub mod robot;
 pub mod space;
 pub mod vec_env;
 
@@ -17,6 +17,5 @@ pub use cartpole::CartPole;
 pub use env::{Env, Step, check_obs, check_shapes, discrete_action};
 pub use error::EnvError;
 pub use rng::EnvRng;
-pub use robot::{RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
 pub use space::{BoxSpace, Space};
 pub use vec_env::{EnvChunk, EpisodeInfo, VecEnv};

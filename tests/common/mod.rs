@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 
 use epersist_checkpoint::Checkpoint;
-use epersist_env::{RobotEnvConfig, TwsbrEnv};
 use epersist_firmware::{ControlLoop, LoopConfig, Mode, PolicyFn};
+use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 use epersist_trainer::config::TrainConfig;
 
 /// The committed reference checkpoint.

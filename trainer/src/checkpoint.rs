@@ -1,6 +1,6 @@
 //! Reading checkpoints of every supported format version: version 1 files carry the resolved
 //! training configuration, from which their loop contract is derived exactly as training derives
-//! it today ([`epersist_env::robot::loop_config`]), so they load as version 2 in memory and
+//! it today ([`epersist_robot::loop_config`]), so they load as version 2 in memory and
 //! `epersist upgrade` rewrites them.
 
 use std::path::Path;
@@ -39,7 +39,7 @@ pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
         let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone())
             .context("its training configuration does not parse")?;
         let gains = ControlConfig::default().pid.gains();
-        ck.meta.loop_config = Some(epersist_env::robot::loop_config(&cfg.sim, gains)?);
+        ck.meta.loop_config = Some(epersist_robot::loop_config(&cfg.sim, gains)?);
     }
     ck.meta.format_version = FORMAT_VERSION;
     Ok(ck)
@@ -51,7 +51,7 @@ pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
 fn default_old_observation(config: &mut Value) {
     if let Some(sim) = config.get_mut("sim").and_then(Value::as_object_mut)
         && !sim.contains_key("observation")
-        && let Ok(old) = serde_json::to_value(epersist_env::robot::PITCH_OBSERVATION)
+        && let Ok(old) = serde_json::to_value(epersist_robot::PITCH_OBSERVATION)
     {
         sim.insert("observation".into(), old);
     }

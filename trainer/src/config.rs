@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use epersist_agent::config::{A2cConfig, LrSchedule};
-use epersist_env::RobotEnvConfig;
+use epersist_robot::RobotEnvConfig;
 use serde::{Deserialize, Serialize};
 
 /// Environments `train` knows.

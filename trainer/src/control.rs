@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use epersist_checkpoint::{Checkpoint, Policy};
-use epersist_env::robot::loop_config::estimator_config;
-use epersist_env::robot::wheeled::linearize;
-use epersist_env::{RobotEnvConfig, RobotParams};
 #[cfg(doc)]
 use epersist_firmware::SpeedEstimator;
 use epersist_firmware::{Balance, BalanceGains, PidGains};
+use epersist_robot::loop_config::estimator_config;
+use epersist_robot::wheeled::linearize;
+use epersist_robot::{RobotEnvConfig, RobotParams};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -156,7 +156,7 @@ impl TunedLoop {
         sim: &RobotEnvConfig,
         gains: BalanceGains,
     ) -> anyhow::Result<epersist_firmware::LoopConfig> {
-        let mut c = epersist_env::robot::loop_config(sim, gains)?;
+        let mut c = epersist_robot::loop_config(sim, gains)?;
         c.actuation =
             epersist_firmware::Actuation::new(self.dead_zone_compensation, sim.drive_mode)
                 .map_err(|e| anyhow::anyhow!("tuned_on.dead_zone_compensation: {e}"))?;

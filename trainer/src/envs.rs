@@ -1,8 +1,9 @@
 //! The one place a configured environment name becomes an environment type.
 
-use epersist_env::robot::Plant;
-use epersist_env::{CartPole, Env, EnvError, RobotEnv, RobotEnvConfig, TwsbrEnv, WheeledEnv};
+use epersist_env::{CartPole, Env, EnvError};
 use epersist_firmware::{BalanceGains, LoopConfig, Mode};
+use epersist_robot::Plant;
+use epersist_robot::{RobotEnv, RobotEnvConfig, TwsbrEnv, WheeledEnv};
 
 use crate::config::EnvName;
 

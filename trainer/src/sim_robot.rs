@@ -10,13 +10,13 @@ use std::rc::Rc;
 use anyhow::{Context, bail};
 use embedded_hal::i2c::{ErrorKind, ErrorType, I2c, Operation};
 use embedded_hal::pwm::SetDutyCycle;
-use epersist_env::{RobotEnvConfig, TwsbrEnv};
 use epersist_firmware::app::{Robot, TickReport};
 use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config, reg};
 use epersist_firmware::{
     ControlLoop, Direction, DriveMode, LoopConfig, Mode, MotorCommand, PolicyFn, RawSample,
 };
+use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 
 /// The simulated MPU6050's registers as the bus sees them.
 #[derive(Debug, Default)]

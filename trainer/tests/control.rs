@@ -3,10 +3,11 @@
 
 use std::path::PathBuf;
 
-use epersist_env::robot::imu::ImuParams;
-use epersist_env::robot::loop_config::speed_estimator_config;
-use epersist_env::{Env, RobotEnvConfig, TwsbrEnv};
+use epersist_env::Env;
 use epersist_firmware::Balance;
+use epersist_robot::imu::ImuParams;
+use epersist_robot::loop_config::speed_estimator_config;
+use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 use epersist_trainer::cmd::eval::{EvalArgs, eval, fall_note};
 use epersist_trainer::cmd::tune_pid::{TuneArgs, tune};
 use epersist_trainer::control::ControlConfig;
@@ -321,8 +322,8 @@ fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
 fn the_loop_contract_carries_the_shipped_gains_and_the_table_1_estimator() {
     use epersist_firmware::defaults::SHIPPED_GAINS;
     assert_eq!(ControlConfig::default().pid.gains(), SHIPPED_GAINS);
-    let sim = epersist_env::RobotEnvConfig::default();
-    let contract = epersist_env::robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
+    let sim = epersist_robot::RobotEnvConfig::default();
+    let contract = epersist_robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
     assert_eq!(contract.estimator, speed_estimator_config(&sim.robot));
     assert_eq!(contract.gains, SHIPPED_GAINS);
 }
@@ -337,7 +338,7 @@ fn the_estimator_time_constant_scale_shortens_the_loops_estimate_and_is_carried(
     };
     // The contract (what a checkpoint stores and the exporter hands the chip) and a tuned
     // PID's loop both run the scaled estimate; the no-load speed stays the model's.
-    let contract = epersist_env::robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
+    let contract = epersist_robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
     assert_eq!(contract.estimator.time_constant, 0.5 * model.time_constant);
     assert_eq!(contract.estimator.full_speed, model.full_speed);
     let tuned = epersist_trainer::control::TunedLoop::of(&sim);

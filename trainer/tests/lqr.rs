@@ -2,9 +2,10 @@
 //! the gain balances the rapier robot (state from the simulator's truth; the encoderless state
 //! estimate comes with the controller work).
 
-use epersist_env::robot::imu::ImuParams;
-use epersist_env::robot::wheeled::linearize;
-use epersist_env::{Env, RobotEnvConfig, RobotParams, TwsbrEnv};
+use epersist_env::Env;
+use epersist_robot::imu::ImuParams;
+use epersist_robot::wheeled::linearize;
+use epersist_robot::{RobotEnvConfig, RobotParams, TwsbrEnv};
 use epersist_trainer::lqr::Lqr;
 use nalgebra::DMatrix;
 

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 
 use clap::Parser;
 use epersist_checkpoint::{ActionSpec, Checkpoint};
-use epersist_env::{Env, EnvError, RobotEnvConfig, TwsbrEnv};
+use epersist_env::{Env, EnvError};
 use epersist_export::quantize::QFormat;
+use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
 use epersist_trainer::cmd::export::{ExportArgs, export};
 use epersist_trainer::config::{self, EnvName, TrainConfig};

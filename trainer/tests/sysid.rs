@@ -12,7 +12,7 @@ use epersist_trainer::sysid::{self as sysid};
 
 /// The synthetic robot: CoM heights +30 %, stall torque −25 %, dead zone 0.3 (the defaults: 0.2),
 /// one tick of latency more than the defaults' 0.
-fn perturbed() -> epersist_env::RobotEnvConfig {
+fn perturbed() -> epersist_robot::RobotEnvConfig {
     let mut cfg = TrainConfig::defaults_for(EnvName::Twsbr).sim;
     cfg.randomize.enabled = false;
     cfg.robot.body_com_height *= 1.3;
@@ -30,13 +30,18 @@ const SPEED: f64 = 10.0;
 
 /// `seconds` of `cfg`'s simulated robot (IMU unit `seed`) excited at ±`amplitude`, captured
 /// through the pty.
-fn record(cfg: &epersist_env::RobotEnvConfig, seconds: f64, amplitude: f32, seed: u64) -> Captured {
+fn record(
+    cfg: &epersist_robot::RobotEnvConfig,
+    seconds: f64,
+    amplitude: f32,
+    seed: u64,
+) -> Captured {
     record_with(cfg, seconds, amplitude, seed, SimFaults::default()).unwrap()
 }
 
 /// [`record`] from a simulated robot showing `faults`: the capture's result.
 fn record_with(
-    cfg: &epersist_env::RobotEnvConfig,
+    cfg: &epersist_robot::RobotEnvConfig,
     seconds: f64,
     amplitude: f32,
     seed: u64,
@@ -61,7 +66,7 @@ fn record_with(
 fn predictor(log: &CaptureLog) -> Predictor {
     let cfg = TrainConfig::defaults_for(EnvName::Twsbr).sim;
     let contract =
-        epersist_env::robot::loop_config(&cfg, epersist_firmware::defaults::SHIPPED_GAINS).unwrap();
+        epersist_robot::loop_config(&cfg, epersist_firmware::defaults::SHIPPED_GAINS).unwrap();
     Predictor::new(log, &contract, cfg.robot.battery_voltage)
 }
 
@@ -82,7 +87,7 @@ fn a_fit_recovers_a_dead_zone_below_the_firmwares_compensation() {
 /// 60 s of `truth` (IMU unit `seed`) through the pty, fitted from the defaults: every parameter
 /// identified, within 10 % of the truth (latency exact), σ under 10 %, the held-out error cut
 /// five-fold.
-fn assert_the_fit_recovers(truth: &epersist_env::RobotEnvConfig, seed: u64) {
+fn assert_the_fit_recovers(truth: &epersist_robot::RobotEnvConfig, seed: u64) {
     let c = record(truth, 60.0, 0.15, seed);
     assert_eq!(c.garbled, 0);
     assert_eq!(

@@ -129,8 +129,7 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     )
     .unwrap();
     let contract =
-        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
-            .unwrap();
+        epersist_robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS).unwrap();
     assert_eq!(contract.actuation.dead_zone(), dz as f32);
     // Evaluated on the fitted robot without a checkpoint made on it, the PID runs on the
     // defaults' loop, and eval says so.

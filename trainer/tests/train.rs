@@ -335,7 +335,7 @@ impl epersist_trainer::envs::SimEnv for Faulty {
     ) -> Result<(), epersist_env::EnvError> {
         Ok(())
     }
-    fn robot(&self) -> Option<&epersist_env::RobotEnvConfig> {
+    fn robot(&self) -> Option<&epersist_robot::RobotEnvConfig> {
         None
     }
 }

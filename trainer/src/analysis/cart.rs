@@ -1,7 +1,7 @@
 //! The paper's cart–pendulum model (eq. 1–4) evaluated for our robot.
 
-use epersist_env::RobotParams;
 use epersist_firmware::units::STANDARD_GRAVITY;
+use epersist_robot::RobotParams;
 use serde::Serialize;
 
 use crate::analysis::linear::TransferFunction;

@@ -2,9 +2,9 @@
 //! approximations of the 100 Hz discrete controllers (their poles are far below the 50 Hz
 //! Nyquist frequency), their poles, and step responses to a pitch-sensor bias.
 
-use epersist_env::RobotParams;
-use epersist_env::robot::loop_config::speed_estimator_config;
-use epersist_env::robot::wheeled::linearize;
+use epersist_robot::RobotParams;
+use epersist_robot::loop_config::speed_estimator_config;
+use epersist_robot::wheeled::linearize;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 

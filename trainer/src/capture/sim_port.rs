@@ -20,11 +20,11 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use epersist_env::RobotEnvConfig;
-use epersist_env::robot::rapier_plant::PhysicsSettings;
 use epersist_firmware::app::MAX_REPLY;
 use epersist_firmware::protocol::{Link, Reply};
 use epersist_firmware::{Mode, PolicyFn};
+use epersist_robot::RobotEnvConfig;
+use epersist_robot::rapier_plant::PhysicsSettings;
 use serialport::{SerialPort, TTYPort};
 
 use crate::sim_robot::SimRobot;

@@ -11,8 +11,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use epersist_env::RobotParams;
-use epersist_env::robot::wheeled::linearize;
+use epersist_robot::RobotParams;
+use epersist_robot::wheeled::linearize;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 

@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use clap::Subcommand;
 use epersist_env::rng::rng_from_seed;
-use epersist_env::{Env, RobotEnvConfig, Space, VecEnv};
+use epersist_env::{Env, Space, VecEnv};
+use epersist_robot::RobotEnvConfig;
 use rand::RngExt;
 
 use crate::config::EnvName;

@@ -74,7 +74,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     // The simulated robot is exactly the configured one: no per-episode draws.
     cfg.sim.randomize.enabled = false;
     let contract =
-        epersist_env::robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
+        epersist_robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
             .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
     let plan = CapturePlan {
         seconds: args.seconds,

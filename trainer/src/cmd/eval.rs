@@ -187,11 +187,8 @@ fn environment(
     let contract = |cfg: &TrainConfig| {
         matches!(cfg.env, EnvName::Twsbr | EnvName::Wheeled)
             .then(|| {
-                epersist_env::robot::loop_config(
-                    &cfg.sim,
-                    epersist_firmware::defaults::SHIPPED_GAINS,
-                )
-                .ok()
+                epersist_robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
+                    .ok()
             })
             .flatten()
     };
@@ -524,7 +521,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
         let changed = crate::config::apply_sets(&base, sets, &crate::config::ROBOT_KEYS)
             .map_err(|e| blame_robot_file(e, args, sets))?;
-        let nominal = epersist_env::robot::loop_config(&cfg.sim, control.pid.gains())?;
+        let nominal = epersist_robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };
     // Without a checkpoint to bring its loop, a control file's PID runs on the loop its gains

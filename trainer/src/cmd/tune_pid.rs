@@ -38,8 +38,8 @@ use crate::control::{ControlConfig, Controller, PidConfig, PidController, TunedL
 use crate::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
 use crate::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
 use crate::shortfall::Measures;
-use epersist_env::RobotEnvConfig;
 use epersist_firmware::LoopConfig;
+use epersist_robot::RobotEnvConfig;
 
 /// Tuning episodes start here, disjoint from training, `best` selection and `eval` seeds.
 pub const TUNE_SEED_OFFSET: u64 = 3_000_000;

@@ -111,11 +111,10 @@ pub fn usable(log: &CaptureLog, origin: &str) -> anyhow::Result<CaptureLog> {
 /// `eval --replay` start from.
 pub fn prepare(
     path: &std::path::Path,
-    cfg: &epersist_env::RobotEnvConfig,
+    cfg: &epersist_robot::RobotEnvConfig,
 ) -> anyhow::Result<(CaptureLog, Predictor)> {
-    let contract =
-        epersist_env::robot::loop_config(cfg, epersist_firmware::defaults::SHIPPED_GAINS)
-            .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
+    let contract = epersist_robot::loop_config(cfg, epersist_firmware::defaults::SHIPPED_GAINS)
+        .map_err(|e| anyhow::anyhow!("the loop contract: {e}"))?;
     let origin = path.display().to_string();
     let log = CaptureLog::load(path)?;
     if log.tick_hz != contract.tick_hz() {
@@ -181,7 +180,7 @@ const ROBOT_TEMPLATE: &str = include_str!("../../../configs/robot.toml");
 /// compensation set to the robot's dead zone.
 pub fn robot_toml(
     model: &Model,
-    imu: &epersist_env::robot::imu::ImuParams,
+    imu: &epersist_robot::imu::ImuParams,
     fit: &Fit,
     log_name: &str,
     measured: Option<(&str, &[String])>,

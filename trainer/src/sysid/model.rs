@@ -1,5 +1,5 @@
 //! The predictor a fit scores: the simulator's reduced-order robot (the wheeled pendulum with the
-//! very motor model of training, `epersist_env::robot::{wheeled, motor}`, one RK4 step per
+//! very motor model of training, `epersist_robot::{wheeled, motor}`, one RK4 step per
 //! control tick where the wheeled env takes four: with four, three logs of the synthetic robot
 //! fitted the same values to four digits in three times the time) driven by the logged duties
 //! over short horizons.
@@ -28,13 +28,13 @@
 //! integrated gyro rate plus the accelerometer pitch's difference from it, smoothed forwards and
 //! backwards over [`PITCH_SMOOTHING_S`], over which the robot's mean acceleration is nil.
 
-use epersist_env::RobotParams;
-use epersist_env::robot::imu::dlpf_blend;
-use epersist_env::robot::motor::MotorModel;
-use epersist_env::robot::plant::Plant;
-use epersist_env::robot::wheeled::WheeledPlant;
 use epersist_firmware::units::STANDARD_GRAVITY;
 use epersist_firmware::{Direction, DriveMode, ImuScale, LoopConfig, MotorCommand};
+use epersist_robot::RobotParams;
+use epersist_robot::imu::dlpf_blend;
+use epersist_robot::motor::MotorModel;
+use epersist_robot::plant::Plant;
+use epersist_robot::wheeled::WheeledPlant;
 use rayon::prelude::*;
 
 use super::log::CaptureLog;
@@ -69,7 +69,7 @@ const WHEEL_NUDGE: f64 = 1.0;
 pub const MAX_LATENCY: u32 = 20;
 
 /// Pitch beyond which a row counts as fallen, degrees (the simulator's default episode limit).
-pub const FALLEN_DEG: f32 = epersist_env::robot::config::DEFAULT_MAX_PITCH_DEG;
+pub const FALLEN_DEG: f32 = epersist_robot::config::DEFAULT_MAX_PITCH_DEG;
 
 /// What a fit varies: the robot's parameters, the command latency and the pitch offset.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,7 +1,7 @@
 //! What a robot simulator must provide: the truth the IMU, the reward and the tests read.
 
-use super::motor::MotorDrive;
-use super::params::RobotParams;
+use crate::motor::MotorDrive;
+use crate::params::RobotParams;
 
 /// The robot's true state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -13,13 +13,13 @@
 //! m·r·l·cosθ·φ̈ + (m·l² + I_b)·θ̈ − m·g·l·sinθ        = −τ
 //! ```
 //!
-//! with `τ = Σ_motors k·(ω_t − (φ̇ − θ̇))` from [`super::motor`], integrated with RK4.
+//! with `τ = Σ_motors k·(ω_t − (φ̇ − θ̇))` from [`crate::motor`], integrated with RK4.
 
 use epersist_firmware::units::STANDARD_GRAVITY;
 
-use super::motor::MotorDrive;
-use super::params::RobotParams;
-use super::plant::{Plant, PlantState, pitch_rotation_rows};
+use crate::motor::MotorDrive;
+use crate::params::RobotParams;
+use crate::plant::{Plant, PlantState, pitch_rotation_rows};
 
 /// Lumped constants of the wheeled pendulum.
 #[derive(Debug, Clone, Copy, PartialEq)]

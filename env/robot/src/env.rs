@@ -10,18 +10,18 @@ use epersist_firmware::{
 };
 use rand::RngExt;
 
-use super::config::{EnvConfigError, RobotEnvConfig};
-use super::imu::ImuModel;
-use super::loop_config::loop_config;
-use super::motor::MotorModel;
-use super::params::RobotParams;
-use super::plant::{Plant, PlantState};
-use super::rapier_plant::RapierPlant;
-use super::wheeled::WheeledPlant;
-use crate::env::{Env, Step, check_obs, check_shapes};
-use crate::error::EnvError;
-use crate::rng::{EnvRng, rng_from_seed};
-use crate::space::{BoxSpace, Space};
+use crate::config::{EnvConfigError, RobotEnvConfig};
+use crate::imu::ImuModel;
+use crate::loop_config::loop_config;
+use crate::motor::MotorModel;
+use crate::params::RobotParams;
+use crate::plant::{Plant, PlantState};
+use crate::rapier_plant::RapierPlant;
+use crate::wheeled::WheeledPlant;
+use epersist_env::EnvError;
+use epersist_env::rng::{EnvRng, rng_from_seed};
+use epersist_env::space::{BoxSpace, Space};
+use epersist_env::{Env, Step, check_obs, check_shapes};
 
 /// The rapier3d robot environment.
 pub type TwsbrEnv = RobotEnv<RapierPlant>;
@@ -68,8 +68,8 @@ impl PolicyFn for External {
 /// default pitch, rate, estimated speed and position error, speed command, then the past
 /// actions), + `[wheel speed·r, position]` with simulated encoders
 /// (sim only; the exporter refuses such a policy). Action: one value in [−1, 1]. Reward: see
-/// [`super::config::RewardConfig`]; at most 1 per decision. With `sim.commands` enabled each
-/// episode follows drawn speed and turn commands ([`super::config::CommandConfig`]), given to
+/// [`crate::config::RewardConfig`]; at most 1 per decision. With `sim.commands` enabled each
+/// episode follows drawn speed and turn commands ([`crate::config::CommandConfig`]), given to
 /// the loop as the link would (`SPEED`, `TURN`).
 #[derive(Clone)]
 pub struct RobotEnv<P: Plant> {

@@ -8,10 +8,10 @@ use epersist_firmware::{Actuation, BalanceGains, Feature, LoopConfig, Observatio
 
 use epersist_firmware::{DriveMode, MotorCommand, SpeedEstimatorConfig};
 
-use super::config::{EnvConfigError, RobotEnvConfig};
-use super::motor::MotorModel;
-use super::params::RobotParams;
-use super::wheeled::WheeledConstants;
+use crate::config::{EnvConfigError, RobotEnvConfig};
+use crate::motor::MotorModel;
+use crate::params::RobotParams;
+use crate::wheeled::WheeledConstants;
 
 /// The loop `cfg` trains in, with the PID cascade's `gains`: sensing from `control_dt`,
 /// `filter_alpha`, `zeroing_samples` and `dlpf`; the observation's `observation` features then

@@ -1,5 +1,6 @@
-//! The paper's two-wheeled self-balancing robot: parameters, motors, MPU6050, the rapier3d
-//! simulation, the wheeled-pendulum reduced model, and the environment over either.
+//! The paper's two-wheeled self-balancing robot as an [`epersist_env::Env`]: parameters (the
+//! paper's Table 1), motors, MPU6050, the rapier3d simulation, the wheeled-pendulum reduced
+//! model, and the environment over either, whose step runs the firmware's own control loop.
 
 pub mod config;
 pub mod env;

@@ -4,9 +4,9 @@ use epersist_firmware::mpu6050::Dlpf;
 use epersist_firmware::{DriveMode, Feature};
 use serde::{Deserialize, Serialize};
 
-use super::imu::ImuParams;
-use super::params::RobotParams;
-use super::rapier_plant::PhysicsSettings;
+use crate::imu::ImuParams;
+use crate::params::RobotParams;
+use crate::rapier_plant::PhysicsSettings;
 
 /// Reward weights and scales. Per decision
 /// `r = clamp(1 − Σ_i w_i·(1 − exp(−(e_i/s_i)²)) − w_x·(1 − exp(−|e_x|/s_x)) − w_u·u² −

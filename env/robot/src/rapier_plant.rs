@@ -11,9 +11,9 @@
 
 use rapier3d::prelude::*;
 
-use super::motor::MotorDrive;
-use super::params::RobotParams;
-use super::plant::{Plant, PlantState};
+use crate::motor::MotorDrive;
+use crate::params::RobotParams;
+use crate::plant::{Plant, PlantState};
 
 /// Physics settings, chosen with the accuracy check in the tests (pitch within 0.5° RMS of a
 /// 1 ms, high-iteration reference over a 5 s trajectory).

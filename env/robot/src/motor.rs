@@ -11,7 +11,7 @@
 
 use epersist_firmware::{DriveMode, MotorCommand};
 
-use super::params::RobotParams;
+use crate::params::RobotParams;
 
 /// A velocity-motor setting: torque on the wheel (relative to the body) is
 /// `factor·(target − ω_rel)`.

@@ -3,11 +3,11 @@
 //! what a real one would after the firmware's conversion and zeroing.
 
 use epersist_env::rng::rng_from_seed;
-use epersist_env::robot::imu::{ImuModel, ImuParams};
-use epersist_env::robot::{Plant, RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
 use epersist_env::{Env, VecEnv};
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad, rad_to_deg};
 use epersist_firmware::{Sensing, SensingConfig, SensingOutput};
+use epersist_robot::imu::{ImuModel, ImuParams};
+use epersist_robot::{Plant, RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
 
 fn quiet() -> RobotEnvConfig {
     RobotEnvConfig {
@@ -126,7 +126,7 @@ fn rapier_and_the_wheeled_model_agree_in_the_linear_range() {
 #[test]
 fn default_physics_settings_are_within_half_a_degree_of_a_fine_reference() {
     let mut fine = quiet();
-    fine.physics = epersist_env::robot::rapier_plant::PhysicsSettings::REFERENCE;
+    fine.physics = epersist_robot::rapier_plant::PhysicsSettings::REFERENCE;
     let reference = controlled(&mut TwsbrEnv::new(fine).unwrap(), deg_to_rad(10.0), 500);
     let ours = controlled(&mut TwsbrEnv::new(quiet()).unwrap(), deg_to_rad(10.0), 500);
     assert_eq!((reference.len(), ours.len()), (500, 500));
@@ -292,9 +292,9 @@ fn nan_actions_are_refused() {
 
 #[test]
 fn the_linearisation_predicts_the_nonlinear_wheeled_model_near_upright() {
-    use epersist_env::robot::motor::MotorModel;
-    use epersist_env::robot::wheeled::{WheeledPlant, linearize};
     use epersist_firmware::{Actuation, DriveMode};
+    use epersist_robot::motor::MotorModel;
+    use epersist_robot::wheeled::{WheeledPlant, linearize};
     let p = RobotParams::default();
     let (a, b) = linearize(&p);
     assert!(
@@ -343,7 +343,7 @@ fn the_linearisation_predicts_the_nonlinear_wheeled_model_near_upright() {
 
 #[test]
 fn resetting_in_place_with_new_masses_equals_a_freshly_built_robot() {
-    use epersist_env::robot::rapier_plant::{PhysicsSettings, RapierPlant};
+    use epersist_robot::rapier_plant::{PhysicsSettings, RapierPlant};
     let heavy = RobotParams {
         body_mass: 0.15,
         pendulum_mass: 0.07,
@@ -468,7 +468,7 @@ fn training_episodes_draw_commands_and_evaluation_does_not() {
 
 #[test]
 fn the_reward_counts_small_errors_near_upright_and_saturates_far_out() {
-    let r = epersist_env::robot::RewardConfig::default();
+    let r = epersist_robot::RewardConfig::default();
     assert_eq!(r.reward(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 1.0);
     let one_degree = 1.0 - r.reward(deg_to_rad(1.0), 0.0, 0.0, 0.0, 0.0, 0.0);
     assert!(one_degree > 0.01, "1° costs {one_degree}");

@@ -178,7 +178,7 @@ fn quantise(counts: f32) -> i16 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::rng_from_seed;
+    use epersist_env::rng::rng_from_seed;
 
     #[test]
     fn saturates_instead_of_wrapping() {
