@@ -2,8 +2,9 @@
 //!
 //! [`Env`] is the contract every environment keeps (`reset`, `step` with `terminated` and
 //! `truncated`, observation and action spaces); [`VecEnv`] steps N of them in parallel with rayon
-//! into one contiguous observation buffer; [`CartPole`] is gymnasium's CartPole-v1, used to
-//! validate the learner before it meets the robot. Nothing here depends on a physics engine or the robot: the robot is the
+//! into one contiguous observation buffer; [`wrappers`] holds Gymnasium's wrappers by their
+//! names; [`CartPole`] is gymnasium's CartPole-v1, used to validate the learner before it meets
+//! the robot. Nothing here depends on a physics engine or the robot: the robot is the
 //! `epersist-robot` crate, one user of this contract among others.
 
 pub mod cartpole;
@@ -12,6 +13,7 @@ pub mod error;
 pub mod rng;
 pub mod space;
 pub mod vec_env;
+pub mod wrappers;
 
 pub use cartpole::CartPole;
 pub use env::{Env, Step, check_obs, check_shapes, discrete_action};
