@@ -15,7 +15,7 @@ use epersist_trainer::training::{RunOptions, train};
 /// SHA-256 of `epersist train --env cartpole --seed 6 --target-return 475`'s `best.safetensors`
 /// (`sha256sum` prints the same).
 const CARTPOLE_SEED6_BEST_SHA256: &str =
-    "badfe567d63e1f2b890db231059b899864b121a6394151fa788b547a33e4847b";
+    "a722f1b63349a785c78650d4b1462a08f9d9028ef11118c5a6f91b4a9aa710de";
 
 fn run_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-bytes-{}-{name}", std::process::id()));

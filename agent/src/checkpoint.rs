@@ -2,14 +2,18 @@
 //!
 //! Tensors: every parameter under its store name (`actor.<k>.weight` `[d_in, d_out]`,
 //! `actor.<k>.bias`, `critic.<k>.*`, `log_std`), `obs_norm.mean`/`obs_norm.var` (f32, for
-//! readers), `optim.s1`/`optim.s2` (flat optimizer state). The metadata's `state.agent` holds what
-//! resuming needs exactly: the A2C config, optimizer step count, the generator, the normaliser in
-//! f64, and the recent episode returns.
+//! readers), `optim.s1`/`optim.s2` (flat optimizer state). The metadata's `learner` is
+//! `{"kind": "a2c", "config": A2cConfig}` and `planned_steps` the budget the learning-rate
+//! schedule decays over; `state.agent` holds what else resuming needs exactly: optimizer step
+//! count, the generators, the normaliser in f64, and the recent episode returns (a format 2
+//! file kept the configuration there too).
 
 use std::collections::BTreeMap;
 
 use epersist_checkpoint::FORMAT_VERSION;
-use epersist_checkpoint::{Checkpoint, CheckpointMeta, EnvSpec, NetworkSpec, ObsNormSpec, Tensor};
+use epersist_checkpoint::{
+    Checkpoint, CheckpointMeta, EnvSpec, LearnerSpec, NetworkSpec, ObsNormSpec, Tensor,
+};
 use epersist_env::Env;
 use serde::{Deserialize, Serialize};
 
@@ -25,9 +29,14 @@ struct NormState {
     count: f64,
 }
 
+/// The learner kind A2C checkpoints record.
+pub const LEARNER_KIND: &str = "a2c";
+
 #[derive(Serialize, Deserialize)]
 struct AgentState {
-    config: A2cConfig,
+    /// Format 2 kept the configuration here; format 3 in the metadata's `learner`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    config: Option<A2cConfig>,
     optimizer_steps: u64,
     /// The generator as JSON text: its 128-bit state does not fit a JSON value tree.
     rng: String,
@@ -99,7 +108,7 @@ impl A2c {
             );
         }
         let agent = AgentState {
-            config: self.config().clone(),
+            config: None,
             optimizer_steps: self.optimizer().steps(),
             rng: serde_json::to_string(self.rng()).unwrap_or_default(),
             env_rngs: self
@@ -127,6 +136,13 @@ impl A2c {
                 critic_hidden: self.config().critic_widths().to_vec(),
                 activation: self.config().activation,
             },
+            learner: Some(LearnerSpec {
+                kind: LEARNER_KIND.into(),
+                config: serde_json::to_value(self.config())
+                    .expect("the A2C configuration is plain JSON data"),
+            }),
+            planned_steps: Some(self.planned_steps),
+            reward_norm: None,
             // The trainer fills in the loop contract of robot environments.
             loop_config: None,
             obs_norm: norm.map(|n| ObsNormSpec {
@@ -159,6 +175,18 @@ impl A2c {
                     "checkpoint has no usable agent state (is it a training checkpoint?): {e}"
                 ))
             })?;
+        let config = match (&ck.meta.learner, state.config) {
+            (Some(l), _) if l.kind != LEARNER_KIND => {
+                return Err(bad(format!(
+                    "the checkpoint was written by the `{}` learner, not A2C",
+                    l.kind
+                )));
+            }
+            (Some(l), _) => serde_json::from_value::<A2cConfig>(l.config.clone())
+                .map_err(|e| bad(format!("the checkpoint's A2C configuration: {e}")))?,
+            (None, Some(c)) => c,
+            (None, None) => return Err(bad("the checkpoint has no A2C configuration")),
+        };
         let rng: AgentRng = serde_json::from_str(&state.rng)
             .map_err(|e| bad(format!("checkpoint's generator state is unreadable: {e}")))?;
         let env_rngs = state
@@ -171,7 +199,7 @@ impl A2c {
                     "checkpoint's sampling generators are unreadable: {e}"
                 ))
             })?;
-        let mut agent = A2c::new(state.config.clone(), env, n_envs, 0)?;
+        let mut agent = A2c::new(config.clone(), env, n_envs, 0)?;
         if agent.obs_dim() != ck.meta.env.obs_dim || *agent.action() != ck.meta.env.action {
             return Err(bad(format!(
                 "checkpoint was trained on `{}` with {} observations and action {:?}; this environment has {} and {:?}",
@@ -197,14 +225,14 @@ impl A2c {
                 .unwrap_or_default()
         };
         let optimizer = Optimizer::from_state(
-            state.config.optimizer.clone(),
+            config.optimizer.clone(),
             n,
             take("optim.s1"),
             take("optim.s2"),
             state.optimizer_steps,
         )
         .ok_or_else(|| bad("optimizer state does not match the parameters"))?;
-        let normalizer = match (state.config.normalize_obs, state.normalizer) {
+        let normalizer = match (config.normalize_obs, state.normalizer) {
             (true, Some(s))
                 if s.mean.len() == agent.obs_dim() && s.var.len() == agent.obs_dim() =>
             {
@@ -212,7 +240,7 @@ impl A2c {
                     s.mean,
                     s.var,
                     s.count,
-                    state.config.obs_clip,
+                    config.obs_clip,
                     ObsNormalizer::EPSILON,
                 ))
             }
@@ -234,6 +262,9 @@ impl A2c {
             counters: (ck.meta.steps, ck.meta.updates, ck.meta.episodes),
             recent: state.recent_returns,
         });
+        if let Some(planned) = ck.meta.planned_steps {
+            agent.planned_steps = planned;
+        }
         Ok(agent)
     }
 

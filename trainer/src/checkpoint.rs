@@ -1,13 +1,14 @@
 //! Reading checkpoints of every supported format version: version 1 files carry the resolved
 //! training configuration, from which their loop contract is derived exactly as training derives
-//! it today ([`epersist_robot::loop_config`]), so they load as version 2 in memory and
-//! `epersist upgrade` rewrites them.
+//! it today ([`epersist_robot::loop_config`]); version 2 files keep their A2C configuration in
+//! the resume state. Both load as the current version in memory, and `epersist upgrade`
+//! rewrites them (with the integrity hash).
 
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use epersist_checkpoint::Checkpoint;
-use epersist_checkpoint::FORMAT_VERSION;
+use epersist_agent::checkpoint::LEARNER_KIND;
+use epersist_checkpoint::{Checkpoint, FORMAT_VERSION, LearnerSpec};
 use epersist_firmware::mpu6050::Dlpf;
 use serde_json::Value;
 
@@ -25,23 +26,48 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
     })
 }
 
-/// `ck` in the current format: unchanged if it is already, otherwise its configuration migrated
-/// and its loop contract derived. Tensors, counters and resume state are kept as they are.
+/// `ck` in the current format: unchanged if it is already, otherwise converted one version at a
+/// time: version 1's configuration migrated and its loop contract derived; version 2's A2C
+/// configuration moved from the resume state into `learner`, its planned budget taken from its
+/// training configuration. Tensors, counters and the rest of the resume state are kept as they
+/// are; saving the result writes the integrity hash.
 pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
     if ck.meta.env.name != EnvName::Cartpole.as_str() {
         default_old_observation(&mut ck.meta.config);
     }
-    if ck.meta.format_version == FORMAT_VERSION {
-        return Ok(ck);
+    if ck.meta.format_version == 1 {
+        migrate_v1_config(&mut ck.meta.config)?;
+        if ck.meta.env.name != EnvName::Cartpole.as_str() {
+            let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone())
+                .context("its training configuration does not parse")?;
+            let gains = ControlConfig::default().pid.gains();
+            ck.meta.loop_config = Some(epersist_robot::loop_config(&cfg.sim, gains)?);
+        }
+        ck.meta.format_version = 2;
     }
-    migrate_v1_config(&mut ck.meta.config)?;
-    if ck.meta.env.name != EnvName::Cartpole.as_str() {
-        let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone())
-            .context("its training configuration does not parse")?;
-        let gains = ControlConfig::default().pid.gains();
-        ck.meta.loop_config = Some(epersist_robot::loop_config(&cfg.sim, gains)?);
+    if ck.meta.format_version == 2 {
+        let config = ck
+            .meta
+            .state
+            .get_mut("agent")
+            .and_then(Value::as_object_mut)
+            .and_then(|agent| agent.remove("config"))
+            .or_else(|| ck.meta.config.get("agent").cloned())
+            .context("it records no A2C configuration (state.agent.config or config.agent)")?;
+        ck.meta.learner = Some(LearnerSpec {
+            kind: LEARNER_KIND.into(),
+            config,
+        });
+        ck.meta.planned_steps = Some(
+            ck.meta
+                .config
+                .get("steps")
+                .and_then(Value::as_u64)
+                .unwrap_or(ck.meta.steps),
+        );
+        ck.meta.format_version = 3;
     }
-    ck.meta.format_version = FORMAT_VERSION;
+    debug_assert_eq!(ck.meta.format_version, FORMAT_VERSION);
     Ok(ck)
 }
 

@@ -169,9 +169,20 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
     assert!(e.contains("bad.q15.rs") && e.contains("LOOP_WORDS"), "{e}");
 }
 
+/// `ck` as format version 2 wrote it: the A2C configuration in the resume state, no learner,
+/// no planned budget, no integrity hash.
+fn as_version_2(ck: &Checkpoint) -> Checkpoint {
+    let mut v2 = ck.clone();
+    v2.meta.format_version = 2;
+    let learner = v2.meta.learner.take().unwrap();
+    v2.meta.planned_steps = None;
+    v2.meta.state["agent"]["config"] = learner.config;
+    v2
+}
+
 /// `ck` as format version 1 wrote it: no typed loop, the DLPF as `sim.imu.dlpf_hz`.
 fn as_version_1(ck: &Checkpoint) -> Checkpoint {
-    let mut v1 = ck.clone();
+    let mut v1 = as_version_2(ck);
     v1.meta.format_version = 1;
     v1.meta.loop_config = None;
     let sim = v1.meta.config["sim"].as_object_mut().unwrap();
@@ -181,19 +192,33 @@ fn as_version_1(ck: &Checkpoint) -> Checkpoint {
 }
 
 #[test]
-fn a_version_1_checkpoint_converts_exactly_to_the_committed_version_2_reference() {
-    let v2 = Checkpoint::load(&reference()).unwrap();
-    assert_eq!(v2.meta.format_version, 2);
-    let v1 = as_version_1(&v2);
+fn a_version_2_checkpoint_upgrades_to_the_committed_reference_byte_for_byte() {
+    let reference_bytes = std::fs::read(reference()).unwrap();
+    let v3 = Checkpoint::load(&reference()).unwrap();
+    assert_eq!(v3.meta.format_version, 3);
+    let dir = tmp("upgrade2");
+    let p = dir.join("old.safetensors");
+    std::fs::write(&p, as_version_2(&v3).to_bytes().unwrap()).unwrap();
+    assert_eq!(Checkpoint::load(&p).unwrap().meta.format_version, 2);
+    assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v3);
+    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    assert!(std::fs::read(&p).unwrap() == reference_bytes);
+}
+
+#[test]
+fn a_version_1_checkpoint_converts_exactly_to_the_committed_reference() {
+    let v3 = Checkpoint::load(&reference()).unwrap();
+    assert_eq!(v3.meta.format_version, 3);
+    let v1 = as_version_1(&v3);
     let dir = tmp("upgrade");
     let p = dir.join("old.safetensors");
     std::fs::write(&p, v1.to_bytes().unwrap()).unwrap();
     assert_eq!(Checkpoint::load(&p).unwrap().meta.format_version, 1);
     // In memory, on every load path.
-    assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v2);
+    assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v3);
     // On disk: rewritten in place, then left alone.
     epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
-    assert_eq!(Checkpoint::load(&p).unwrap(), v2);
+    assert_eq!(Checkpoint::load(&p).unwrap(), v3);
     let once = std::fs::read(&p).unwrap();
     epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert_eq!(std::fs::read(&p).unwrap(), once);
@@ -257,7 +282,7 @@ fn probe_upgrade_through_a_symbolic_link_converts_the_file_it_names() {
             .file_type()
             .is_symlink()
     );
-    assert_eq!(Checkpoint::load(&target).unwrap().meta.format_version, 2);
+    assert_eq!(Checkpoint::load(&target).unwrap().meta.format_version, 3);
 }
 
 /// A configuration written before `sim.observation` existed meant `[pitch, pitch_rate]`: that

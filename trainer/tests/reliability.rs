@@ -352,13 +352,20 @@ fn item_12_crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
 fn item_13_infinite_bounds_and_exports_above_the_error_target_are_refused() {
     let dir = tmp("item13");
     std::fs::create_dir_all(&dir).unwrap();
-    // Bounds of ±1e39 (beyond f32: they read as infinite), written as a careless tool would.
+    // Bounds of ±1e39 (beyond f32: they read as infinite), written as a careless tool would,
+    // in format 2 (a format 3 file so patched fails its integrity check first; see
+    // export/checkpoint/tests/integrity.rs).
     let p = with_bounds(
         &dir,
         "inf.safetensors",
         vec![-1_000_000.0],
         vec![1_000_000.0],
     );
+    let mut v2 = Checkpoint::load(&p).unwrap();
+    v2.meta.format_version = 2;
+    v2.meta.learner = None;
+    v2.meta.planned_steps = None;
+    std::fs::write(&p, v2.to_bytes().unwrap()).unwrap();
     let bytes = std::fs::read(&p).unwrap();
     let patched = bytes_replace(&bytes, b"-1000000.0", b"-1e39     ");
     let patched = bytes_replace(&patched, b"1000000.0", b"1e39     ");

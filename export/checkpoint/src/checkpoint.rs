@@ -12,8 +12,16 @@ use crate::mlp::{Activation, Dense, Mlp};
 
 /// The safetensors metadata key that holds the [`CheckpointMeta`] JSON.
 pub const META_KEY: &str = "epersist";
-/// The format version this crate writes: 2 adds the typed loop contract (`loop`).
-pub const FORMAT_VERSION: u32 = 2;
+/// The last field of a format 3 metadata document: the integrity hash ([`content_digest`]) of
+/// the document before it and of every tensor. It is appended to the document's text and
+/// stripped from it before checking, so the hash covers the stored text exactly (one metadata
+/// entry keeps the file's bytes deterministic: safetensors orders several by a random hash).
+pub const INTEGRITY_FIELD: &str = "integrity";
+/// The format version this crate writes: 2 adds the typed loop contract (`loop`); 3 the
+/// learner's kind and tagged configuration (`learner`), the planned step budget
+/// (`planned_steps`), the reward normaliser (`reward_norm`) and the integrity hash
+/// ([`INTEGRITY_FIELD`]).
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest version this crate reads: version 1 has no `loop`, but carries the resolved
 /// training configuration it is derived from (`epersist_trainer::checkpoint::load` converts it).
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
@@ -140,6 +148,32 @@ pub struct ObsNormSpec {
     pub count: f64,
 }
 
+/// Which learner wrote a checkpoint, and its settings in that learner's own terms: a second
+/// learner, or a new option of one, adds a kind or a field here, not a format version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnerSpec {
+    /// The learner, e.g. `"a2c"`.
+    pub kind: String,
+    /// Its configuration, as the learner serialises it.
+    pub config: serde_json::Value,
+}
+
+/// A running normaliser of rewards with Stable-Baselines3 `VecNormalize`'s semantics: rewards
+/// are divided by the running standard deviation of the discounted return and clipped.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RewardNormSpec {
+    /// Discount of the return whose spread scales the rewards.
+    pub gamma: f32,
+    /// Scaled rewards are clipped to `±clip`.
+    pub clip: f32,
+    /// Added to the variance before the square root.
+    pub epsilon: f32,
+    /// Running variance of the discounted return.
+    pub var: f64,
+    /// Returns the variance was computed from.
+    pub count: f64,
+}
+
 /// Everything in a checkpoint besides its tensors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointMeta {
@@ -150,8 +184,19 @@ pub struct CheckpointMeta {
     pub env: EnvSpec,
     /// Network shapes.
     pub network: NetworkSpec,
+    /// The learner and its configuration (version 3 on; filled in when older files are
+    /// upgraded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learner: Option<LearnerSpec>,
+    /// The step budget the run planned (its schedules decay over it; version 3 on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planned_steps: Option<u64>,
     /// Observation normaliser, if training used one.
     pub obs_norm: Option<ObsNormSpec>,
+    /// Reward normaliser, if training used one (version 3 on). A policy does not use it; it
+    /// is kept so the run can go on with the same scaling.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward_norm: Option<RewardNormSpec>,
     /// The loop contract the policy was trained in (robot policies; version 2 on): what the
     /// exporter hands the chip.
     #[serde(default, rename = "loop", skip_serializing_if = "Option::is_none")]
@@ -167,6 +212,41 @@ pub struct CheckpointMeta {
     /// Trainer-owned resume state (optimizer step count, RNG streams, …).
     #[serde(default)]
     pub state: serde_json::Value,
+}
+
+/// The integrity hash of format 3: SHA-256, as hex, over the metadata document exactly as
+/// stored and every tensor in name order (name, shape and little-endian data, each framed by
+/// its length), so that any changed byte of either is found.
+pub fn content_digest<'a>(
+    meta_json: &str,
+    tensors: impl Iterator<Item = (&'a str, &'a [usize], &'a [u8])>,
+) -> String {
+    let mut buf = Vec::new();
+    let mut put = |b: &[u8]| {
+        buf.extend_from_slice(&(b.len() as u64).to_le_bytes());
+        buf.extend_from_slice(b);
+    };
+    put(b"epersist checkpoint");
+    put(meta_json.as_bytes());
+    for (name, shape, data) in tensors {
+        put(name.as_bytes());
+        let dims: Vec<u8> = shape
+            .iter()
+            .flat_map(|d| (*d as u64).to_le_bytes())
+            .collect();
+        put(&dims);
+        put(data);
+    }
+    crate::digest::sha256_hex(&buf)
+}
+
+/// A format 3 document split into the text its hash covers (the document without its last
+/// field) and the recorded hash; `None` if the last field is not the hash.
+fn split_integrity(meta_json: &str) -> Option<(String, &str)> {
+    let body = meta_json.strip_suffix("\"}")?;
+    let (rest, digest) = body.rsplit_once(&format!(",\"{INTEGRITY_FIELD}\":\""))?;
+    let is_hex = digest.len() == 64 && digest.bytes().all(|b| b.is_ascii_hexdigit());
+    is_hex.then(|| (format!("{rest}}}"), digest))
 }
 
 /// The normaliser's `(mean, var)` slices.
@@ -202,7 +282,7 @@ impl Checkpoint {
     /// Serialises to safetensors bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>, ContentError> {
         let ser = |e: &dyn std::fmt::Display| ContentError::Serialise(e.to_string());
-        let meta = serde_json::to_string(&self.meta).map_err(|e| ser(&e))?;
+        let mut meta = serde_json::to_string(&self.meta).map_err(|e| ser(&e))?;
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
             .tensors
             .iter()
@@ -216,6 +296,17 @@ impl Checkpoint {
             .map(|(k, s, b)| Ok((k.as_str(), TensorView::new(Dtype::F32, s.clone(), b)?)))
             .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
             .map_err(|e| ser(&e))?;
+        if self.meta.format_version >= 3 {
+            let digest = content_digest(
+                &meta,
+                bytes
+                    .iter()
+                    .map(|(k, s, b)| (k.as_str(), s.as_slice(), b.as_slice())),
+            );
+            // The document is an object: its closing brace gives way to the last field.
+            meta.pop();
+            meta.push_str(&format!(",\"{INTEGRITY_FIELD}\":\"{digest}\"}}"));
+        }
         // safetensors' own map type (hashbrown's without its `std` feature).
         let info = [(META_KEY.to_string(), meta)].into_iter().collect();
         safetensors::serialize(views, Some(info)).map_err(|e| ser(&e))
@@ -278,6 +369,32 @@ impl Checkpoint {
                 "format version {} is not supported (this build reads versions {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION})",
                 meta.format_version
             )));
+        }
+        // Before anything else is read from the tensors, so that damage is reported as damage.
+        if meta.format_version >= 3 {
+            let (hashed, recorded) = split_integrity(meta_json).ok_or_else(|| {
+                invalid(format!(
+                    "a format {} checkpoint without its integrity hash (the metadata's last field, `{INTEGRITY_FIELD}`)",
+                    meta.format_version
+                ))
+            })?;
+            let mut views: Vec<(String, TensorView<'_>)> = st.tensors();
+            views.sort_by(|a, b| a.0.cmp(&b.0));
+            let actual = content_digest(
+                &hashed,
+                views.iter().map(|(k, v)| (k.as_str(), v.shape(), v.data())),
+            );
+            if recorded != actual {
+                return Err(corrupt(format!(
+                    "its integrity check failed (the contents hash to sha256 {actual}, the file records {recorded}): it was changed or damaged after it was written"
+                )));
+            }
+            if meta.learner.is_none() || meta.planned_steps.is_none() {
+                return Err(invalid(format!(
+                    "a format {} checkpoint must name its learner and planned steps",
+                    meta.format_version
+                )));
+            }
         }
         if meta.format_version == 1 && meta.loop_config.is_some() {
             return Err(invalid("a version 1 checkpoint cannot carry `loop`".into()));
