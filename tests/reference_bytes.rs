@@ -15,7 +15,7 @@ use epersist_trainer::training::{RunOptions, train};
 /// SHA-256 of `epersist train --env cartpole --seed 6 --target-return 475`'s `best.safetensors`
 /// (`sha256sum` prints the same).
 const CARTPOLE_SEED6_BEST_SHA256: &str =
-    "a722f1b63349a785c78650d4b1462a08f9d9028ef11118c5a6f91b4a9aa710de";
+    "7f6264cc368a2daced7c90cac11acc8b1d905c37e346be01a26570fbfb3f7581";
 
 fn run_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-bytes-{}-{name}", std::process::id()));

@@ -16,6 +16,7 @@ use crate::network::{ActorCritic, Mlp as BurnMlp};
 use crate::normalizer::ObsNormalizer;
 use crate::optim::Optimizer;
 use crate::params::ParamStore;
+use crate::reward_normalizer::RewardNormalizer;
 use crate::{device, init};
 
 /// The agent's random generator (action sampling, initialisation).
@@ -103,6 +104,7 @@ pub(crate) struct Restored {
     pub(crate) values: Vec<f32>,
     pub(crate) optimizer: Optimizer,
     pub(crate) normalizer: Option<ObsNormalizer>,
+    pub(crate) reward_normalizer: Option<RewardNormalizer>,
     pub(crate) rng: AgentRng,
     pub(crate) env_rngs: Vec<AgentRng>,
     /// Steps, updates, episodes.
@@ -122,6 +124,7 @@ pub struct A2c {
     pub(crate) store: ParamStore,
     pub(crate) optimizer: Optimizer,
     pub(crate) normalizer: Option<ObsNormalizer>,
+    pub(crate) reward_normalizer: Option<RewardNormalizer>,
     pub(crate) model: ActorCritic,
     pub(crate) device: Device,
     pub(crate) actor: Mlp,
@@ -183,6 +186,9 @@ impl A2c {
         let normalizer = config
             .normalize_obs
             .then(|| ObsNormalizer::new(obs_dim, config.obs_clip));
+        let reward_normalizer = config
+            .normalize_reward
+            .then(|| RewardNormalizer::new(n_envs, config.gamma, config.reward_clip));
         let mut agent = Self {
             buffer: RolloutBuffer::new(config.n_steps, n_envs, obs_dim, action.flat_dim()),
             actor: Mlp {
@@ -202,6 +208,7 @@ impl A2c {
             store,
             optimizer,
             normalizer,
+            reward_normalizer,
             model,
             device,
             scratch: MlpScratch::default(),
@@ -261,6 +268,11 @@ impl A2c {
         self.normalizer.as_ref()
     }
 
+    /// The reward normaliser, if enabled.
+    pub fn reward_normalizer(&self) -> Option<&RewardNormalizer> {
+        self.reward_normalizer.as_ref()
+    }
+
     /// The initialisation generator, for checkpoints.
     pub fn rng(&self) -> &AgentRng {
         &self.rng
@@ -305,6 +317,7 @@ impl A2c {
         self.store.values = r.values;
         self.optimizer = r.optimizer;
         self.normalizer = r.normalizer;
+        self.reward_normalizer = r.reward_normalizer;
         self.rng = r.rng;
         (self.steps, self.updates, self.episodes) = r.counters;
         self.recent = r.recent.into_iter().collect();

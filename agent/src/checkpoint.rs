@@ -12,7 +12,8 @@ use std::collections::BTreeMap;
 
 use epersist_checkpoint::FORMAT_VERSION;
 use epersist_checkpoint::{
-    Checkpoint, CheckpointMeta, EnvSpec, LearnerSpec, NetworkSpec, ObsNormSpec, Tensor,
+    Checkpoint, CheckpointMeta, EnvSpec, LearnerSpec, NetworkSpec, ObsNormSpec, RewardNormSpec,
+    Tensor,
 };
 use epersist_env::Env;
 use serde::{Deserialize, Serialize};
@@ -21,6 +22,7 @@ use crate::a2c::{A2c, AgentError, AgentRng, Restored};
 use crate::config::A2cConfig;
 use crate::normalizer::ObsNormalizer;
 use crate::optim::Optimizer;
+use crate::reward_normalizer::RewardNormalizer;
 
 #[derive(Serialize, Deserialize)]
 struct NormState {
@@ -142,7 +144,14 @@ impl A2c {
                     .expect("the A2C configuration is plain JSON data"),
             }),
             planned_steps: Some(self.planned_steps),
-            reward_norm: None,
+            reward_norm: self.reward_normalizer().map(|n| RewardNormSpec {
+                gamma: n.gamma(),
+                clip: n.clip(),
+                epsilon: n.epsilon(),
+                mean: n.mean(),
+                var: n.var(),
+                count: n.count(),
+            }),
             // The trainer fills in the loop contract of robot environments.
             loop_config: None,
             obs_norm: norm.map(|n| ObsNormSpec {
@@ -251,12 +260,33 @@ impl A2c {
                 ));
             }
         };
+        let reward_normalizer = match (config.normalize_reward, &ck.meta.reward_norm) {
+            (true, Some(s))
+                if s.var.is_finite() && s.var >= 0.0 && s.count.is_finite() && s.count > 0.0 =>
+            {
+                Some(RewardNormalizer::from_stats(
+                    n_envs,
+                    config.gamma,
+                    config.reward_clip,
+                    s.mean,
+                    s.var,
+                    s.count,
+                ))
+            }
+            (false, None) => None,
+            _ => {
+                return Err(bad(
+                    "reward normaliser state does not match the configuration",
+                ));
+            }
+        };
         agent.env_name.clone_from(&ck.meta.env.name);
         agent.max_episode_return = ck.meta.env.max_episode_return;
         agent.restore(Restored {
             values,
             optimizer,
             normalizer,
+            reward_normalizer,
             rng,
             env_rngs,
             counters: (ck.meta.steps, ck.meta.updates, ck.meta.episodes),

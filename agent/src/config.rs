@@ -44,6 +44,12 @@ pub struct A2cConfig {
     pub normalize_obs: bool,
     /// Clip for normalised observations (10).
     pub obs_clip: f32,
+    /// Running reward normalisation: rewards divided by the running standard deviation of the
+    /// discounted return (`gamma`) and clipped to `±reward_clip` (false; SB3's `VecNormalize`
+    /// `norm_reward`, which rl-zoo's `normalize: true` turns on).
+    pub normalize_reward: bool,
+    /// Clip for normalised rewards (10, SB3's `clip_reward`).
+    pub reward_clip: f32,
     /// Hidden widths of both networks ([64, 64]), or of the actor alone with `critic_hidden`.
     pub hidden: Vec<usize>,
     /// Hidden widths of the critic when they differ from `hidden` (empty: the same). The critic
@@ -82,6 +88,8 @@ impl Default for A2cConfig {
             normalize_advantage: false,
             normalize_obs: false,
             obs_clip: 10.0,
+            normalize_reward: false,
+            reward_clip: 10.0,
             hidden: vec![64, 64],
             critic_hidden: Vec::new(),
             activation: Activation::Tanh,
@@ -151,6 +159,9 @@ impl A2cConfig {
         }
         if !(self.obs_clip.is_finite() && self.obs_clip > 0.0) {
             return bad("obs_clip", "must be positive");
+        }
+        if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
+            return bad("reward_clip", "must be positive");
         }
         if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
             return bad("hidden", "must list one or more widths in 1..=4096");

@@ -26,5 +26,6 @@ pub mod network;
 pub mod normalizer;
 pub mod optim;
 pub mod params;
+pub mod reward_normalizer;
 pub mod rollout;
 pub mod update;

@@ -21,6 +21,9 @@ struct EnvRows<'a> {
     obs: &'a mut [f32],
     actions: &'a mut [f32],
     rewards: &'a mut [f32],
+    /// `γ·V(final observation)` of a truncated step, added to its reward after any reward
+    /// normalisation (SB3 bootstraps the normalised reward).
+    bootstrap: &'a mut [Option<f32>],
     dones: &'a mut [bool],
     values: &'a mut [f32],
     log_probs: &'a mut [f32],
@@ -95,6 +98,9 @@ impl A2c {
         if let Some(n) = &mut self.normalizer {
             n.update(&obs);
         }
+        if let Some(n) = &mut self.reward_normalizer {
+            n.reset_returns();
+        }
         self.last_raw = obs;
         Ok(())
     }
@@ -131,6 +137,7 @@ impl A2c {
         let gamma = self.config.gamma;
         let mut raw = vec![0.0f32; n * t_max * od];
         let mut last_values = vec![0.0f32; n];
+        let mut bootstrap = vec![None; n * t_max];
         let policy = RolloutPolicy {
             actor: &self.actor,
             critic: &self.critic,
@@ -144,6 +151,7 @@ impl A2c {
         let mut obs = b.obs.chunks_mut(t_max * od);
         let mut actions = b.actions.chunks_mut(t_max * ad);
         let mut rewards = b.rewards.chunks_mut(t_max);
+        let mut bootstraps = bootstrap.chunks_mut(t_max);
         let mut dones = b.dones.chunks_mut(t_max);
         let mut values = b.values.chunks_mut(t_max);
         let mut log_probs = b.log_probs.chunks_mut(t_max);
@@ -157,6 +165,7 @@ impl A2c {
                     obs: obs.next()?,
                     actions: actions.next()?,
                     rewards: rewards.next()?,
+                    bootstrap: bootstraps.next()?,
                     dones: dones.next()?,
                     values: values.next()?,
                     log_probs: log_probs.next()?,
@@ -185,14 +194,14 @@ impl A2c {
                     let a = &mut r.actions[t * ad..(t + 1) * ad];
                     r.log_probs[t] = policy.sample(&out, r.rng, a, &mut env_action);
                     let s = chunk.step(j, &env_action)?;
-                    let mut reward = s.reward;
+                    r.rewards[t] = s.reward;
+                    r.bootstrap[t] = None;
                     if s.truncated && !s.terminated {
                         // Bootstrap on truncation (SB3): the time limit is not a terminal state.
                         policy.normalize(chunk.final_obs(j), &mut x);
                         policy.critic.forward(&x, &mut v, &mut scratch);
-                        reward += gamma * v[0];
+                        r.bootstrap[t] = Some(gamma * v[0]);
                     }
-                    r.rewards[t] = reward;
                     r.dones[t] = s.done();
                     r.last_raw.copy_from_slice(chunk.obs(j));
                     r.raw[t * od..(t + 1) * od].copy_from_slice(chunk.obs(j));
@@ -214,6 +223,16 @@ impl A2c {
         }
         if let Some(norm) = &mut self.normalizer {
             norm.update(&raw);
+        }
+        // After the rollout, yet step by step as SB3 does while stepping: no action depends on
+        // the scaled rewards.
+        if let Some(norm) = &mut self.reward_normalizer {
+            norm.normalize_rollout(&mut self.buffer.rewards, &self.buffer.dones, t_max);
+        }
+        for (r, b) in self.buffer.rewards.iter_mut().zip(&bootstrap) {
+            if let Some(b) = b {
+                *r += b;
+            }
         }
         self.buffer
             .compute_gae(&last_values, gamma, self.config.gae_lambda);

@@ -157,58 +157,86 @@ impl Callback<A2c> for Restarter {
     }
 }
 
+fn restarter() -> Restarter {
+    Restarter {
+        every: 10,
+        n: 0,
+        segments: vec![],
+    }
+}
+
 #[test]
 fn a_run_resumed_at_a_segment_continues_as_the_uninterrupted_one() {
-    // Uninterrupted: 40 updates with a restart every 10.
-    let (mut envs, mut agent) = cartpole(4, 3);
-    let mut r = Restarter {
-        every: 10,
-        n: 0,
-        segments: vec![],
+    let normalised = A2cConfig {
+        normalize_obs: true,
+        normalize_reward: true,
+        ..A2cConfig::default()
     };
-    learn(
-        &mut agent,
-        &mut envs,
-        LearnOptions::new(800, 3),
-        &mut [&mut r],
-    )
-    .unwrap();
-    assert_eq!(r.segments, [1, 2, 3, 4]);
+    for config in [A2cConfig::default(), normalised] {
+        let fresh = || {
+            let envs = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+            (
+                envs,
+                A2c::new(config.clone(), &CartPole::new(), 4, 3).unwrap(),
+            )
+        };
+        // Uninterrupted: 40 updates with a restart every 10.
+        let (mut envs, mut agent) = fresh();
+        let mut r = restarter();
+        learn(
+            &mut agent,
+            &mut envs,
+            LearnOptions::new(800, 3),
+            &mut [&mut r],
+        )
+        .unwrap();
+        assert_eq!(r.segments, [1, 2, 3, 4]);
 
-    // Interrupted after 20 updates (at the start of segment 2), saved, loaded, resumed.
-    let dir = tmp("resume");
-    let path = dir.join("at-400.safetensors");
-    let (mut envs2, mut first) = cartpole(4, 3);
-    let mut r2 = Restarter {
-        every: 10,
-        n: 0,
-        segments: vec![],
+        // Stopped after 20 updates (at the start of segment 2), saved, loaded, resumed.
+        let dir = tmp("resume");
+        let path = dir.join("at-400.safetensors");
+        let (mut envs2, mut first) = fresh();
+        learn(
+            &mut first,
+            &mut envs2,
+            LearnOptions::new(400, 3),
+            &mut [&mut restarter()],
+        )
+        .unwrap();
+        first.save(&path).unwrap();
+        let mut resumed = A2c::load(&path, &CartPole::new(), 4).unwrap();
+        let mut envs3 = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+        learn(
+            &mut resumed,
+            &mut envs3,
+            LearnOptions::new(800, 3).resume_at(2),
+            &mut [&mut restarter()],
+        )
+        .unwrap();
+        assert_eq!(resumed.steps(), agent.steps());
+        assert_eq!(resumed.params().values, agent.params().values);
+        assert_eq!(resumed.normalizer(), agent.normalizer());
+        assert_eq!(resumed.reward_normalizer(), agent.reward_normalizer());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn reward_normalisation_changes_the_learning_not_the_reported_returns() {
+    let config = A2cConfig {
+        normalize_reward: true,
+        ..A2cConfig::default()
     };
-    learn(
-        &mut first,
-        &mut envs2,
-        LearnOptions::new(400, 3),
-        &mut [&mut r2],
-    )
-    .unwrap();
-    first.save(&path).unwrap();
-    let mut resumed = A2c::load(&path, &CartPole::new(), 4).unwrap();
-    let mut envs3 = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
-    let mut r3 = Restarter {
-        every: 10,
-        n: 0,
-        segments: vec![],
-    };
-    learn(
-        &mut resumed,
-        &mut envs3,
-        LearnOptions::new(800, 3).resume_at(2),
-        &mut [&mut r3],
-    )
-    .unwrap();
-    assert_eq!(resumed.steps(), agent.steps());
-    assert_eq!(resumed.params().values, agent.params().values);
-    let _ = std::fs::remove_dir_all(&dir);
+    let mut envs = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+    let mut agent = A2c::new(config, &CartPole::new(), 4, 0).unwrap();
+    let (mut envs0, mut plain) = cartpole(4, 0);
+    agent.learn(&mut envs, 2_000, 0, &mut []).unwrap();
+    plain.learn(&mut envs0, 2_000, 0, &mut []).unwrap();
+    assert_ne!(agent.params().values, plain.params().values);
+    // CartPole pays 1 a step: the episodes' returns are their lengths, unscaled.
+    let n = agent.reward_normalizer().unwrap();
+    assert!(n.count() > 1_000.0 && n.var() > 1.0, "{n:?}");
+    assert!(agent.recent_mean_return().unwrap() >= 8.0);
 }
 
 #[test]

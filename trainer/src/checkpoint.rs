@@ -8,6 +8,7 @@ use std::path::Path;
 
 use anyhow::{Context, bail};
 use epersist_agent::checkpoint::LEARNER_KIND;
+use epersist_agent::config::A2cConfig;
 use epersist_checkpoint::{Checkpoint, FORMAT_VERSION, LearnerSpec};
 use epersist_firmware::mpu6050::Dlpf;
 use serde_json::Value;
@@ -54,10 +55,17 @@ pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
             .and_then(|agent| agent.remove("config"))
             .or_else(|| ck.meta.config.get("agent").cloned())
             .context("it records no A2C configuration (state.agent.config or config.agent)")?;
+        // Both configurations as this version writes them, settings added since at their
+        // defaults (which are what the run trained with).
+        let config: A2cConfig =
+            serde_json::from_value(config).context("its A2C configuration does not parse")?;
         ck.meta.learner = Some(LearnerSpec {
             kind: LEARNER_KIND.into(),
-            config,
+            config: serde_json::to_value(config)?,
         });
+        if let Ok(cfg) = serde_json::from_value::<TrainConfig>(ck.meta.config.clone()) {
+            ck.meta.config = serde_json::to_value(cfg)?;
+        }
         ck.meta.planned_steps = Some(
             ck.meta
                 .config

@@ -65,6 +65,7 @@ pub const TABLE: &[Range] = &[
     positive("agent.max_grad_norm", 1e3, ""),
     positive("agent.learning_rate", 1.0, ""),
     positive("agent.obs_clip", 1e3, "standard deviations"),
+    positive("agent.reward_clip", 1e3, "standard deviations"),
     closed("agent.hidden", 1.0, 1024.0, "units per layer"),
     closed("agent.critic_hidden", 1.0, 1024.0, "units per layer"),
     closed("agent.log_std_init", -5.0, 5.0, ""),

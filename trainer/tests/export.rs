@@ -193,14 +193,22 @@ fn as_version_1(ck: &Checkpoint) -> Checkpoint {
 
 #[test]
 fn a_version_2_checkpoint_upgrades_to_the_committed_reference_byte_for_byte() {
+    // The reference as the last format 2 release wrote it (the same tensors).
+    let fixture = root().join("tests/fixtures/reference_v2.safetensors");
     let reference_bytes = std::fs::read(reference()).unwrap();
     let v3 = Checkpoint::load(&reference()).unwrap();
     assert_eq!(v3.meta.format_version, 3);
     let dir = tmp("upgrade2");
     let p = dir.join("old.safetensors");
-    std::fs::write(&p, as_version_2(&v3).to_bytes().unwrap()).unwrap();
-    assert_eq!(Checkpoint::load(&p).unwrap().meta.format_version, 2);
+    std::fs::copy(&fixture, &p).unwrap();
+    let v2 = Checkpoint::load(&p).unwrap();
+    assert_eq!(v2.meta.format_version, 2);
+    assert_eq!(v2.tensors, v3.tensors);
     assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v3);
+    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    assert!(std::fs::read(&p).unwrap() == reference_bytes);
+    // The synthetic format 2 layout the other tests start from converts alike.
+    std::fs::write(&p, as_version_2(&v3).to_bytes().unwrap()).unwrap();
     epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert!(std::fs::read(&p).unwrap() == reference_bytes);
 }

@@ -168,6 +168,8 @@ pub struct RewardNormSpec {
     pub clip: f32,
     /// Added to the variance before the square root.
     pub epsilon: f32,
+    /// Running mean of the discounted return.
+    pub mean: f64,
     /// Running variance of the discounted return.
     pub var: f64,
     /// Returns the variance was computed from.
