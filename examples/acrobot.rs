@@ -12,11 +12,13 @@ use std::f64::consts::PI;
 use epersist_agent::a2c::A2c;
 use epersist_agent::config::A2cConfig;
 use epersist_agent::evaluation::{Evaluation, evaluate_policy};
+use epersist_agent::export::export_policy;
 use epersist_env::rng::{EnvRng, rng_from_seed};
 use epersist_env::wrappers::TimeLimit;
 use epersist_env::{
     BoxSpace, Env, EnvError, Space, Step, VecEnv, check_obs, check_shapes, discrete_action,
 };
+use epersist_export::quantize::QFormat;
 use rand::RngExt;
 
 /// Acrobot-v1 exactly as `gymnasium/envs/classic_control/acrobot.py` (1.x, the "book"
@@ -183,7 +185,8 @@ const N_ENVS: usize = 16;
 
 /// Trains seed `seed` for `steps`, then evaluates the deterministic policy on 100 fresh
 /// episodes (seeds 10,000–10,099, as the SB3 peer script does).
-fn run(seed: u64, steps: u64) -> Result<(Evaluation, f64), Box<dyn std::error::Error>> {
+/// Also gives the trained learner back.
+fn run(seed: u64, steps: u64) -> Result<(Evaluation, f64, A2c), Box<dyn std::error::Error>> {
     let mut envs = VecEnv::from_fn(N_ENVS, |_| make())?;
     let mut model = A2c::new(zoo_recipe(), &make(), N_ENVS, seed)?;
     let t = std::time::Instant::now();
@@ -192,6 +195,7 @@ fn run(seed: u64, steps: u64) -> Result<(Evaluation, f64), Box<dyn std::error::E
     Ok((
         evaluate_policy(&model.policy(), make, 100, 10_000)?,
         seconds,
+        model,
     ))
 }
 
@@ -202,13 +206,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
     };
     let (seed, steps) = (arg(1, 0)?, arg(2, 500_000)?);
-    let (e, seconds) = run(seed, steps)?;
+    let (e, seconds, model) = run(seed, steps)?;
     println!(
         "seed={seed} steps={steps} train_s={seconds:.1} steps_per_s={:.0} mean_return={:.1} std_return={:.1}",
         steps as f64 / seconds,
         e.mean_return,
         e.std_return
     );
+    // The policy in fixed point for a microcontroller, checked against the float one.
+    let exported = export_policy(&model.policy(), QFormat::Q15, make, 20, 20_000);
+    match &exported {
+        Ok(x) => println!("q15 export: {:?}", x.check),
+        Err(e) => println!("q15 export refused: {e}"),
+    }
+    if let (Some(path), Ok(x)) = (std::env::var_os("ACROBOT_POLICY_OUT"), &exported) {
+        std::fs::write(&path, &x.source)?;
+    }
     Ok(())
 }
 
@@ -268,7 +281,7 @@ mod tests {
 
     #[test]
     fn the_recipe_trains_from_code_on_a_small_budget() {
-        let (e, _) = run(0, 16_000).unwrap();
+        let (e, _, _) = run(0, 16_000).unwrap();
         assert_eq!(e.episodes.len(), 100);
         // Every episode ends by the limit or the swing-up, −1 a step until then.
         assert!(e.episodes.iter().all(|ep| ep.len <= MAX_EPISODE_STEPS));

@@ -55,7 +55,7 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
     let (source, q, report) =
         export_source(&dir.join("latest.safetensors"), QFormat::Q15, 2).unwrap();
     let contract = loop_from_source(&source).unwrap();
-    assert_eq!(contract, report.loop_config);
+    assert_eq!(Some(contract), report.loop_config);
     assert_eq!(contract.actuation.drive_mode(), DriveMode::Coast);
     assert_eq!(contract.sensing.alpha, 0.95);
     assert_eq!(contract.actuation.dead_zone(), 0.12);

@@ -19,6 +19,7 @@ pub mod config;
 pub mod device;
 pub mod distribution;
 pub mod evaluation;
+pub mod export;
 pub mod init;
 pub mod learn;
 pub mod loss_grad;

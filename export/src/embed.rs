@@ -10,7 +10,9 @@ use epersist_firmware::loop_config::LOOP_WORDS;
 
 use epersist_checkpoint::CheckpointError;
 
-use crate::quantize::{QFormat, QuantizeError, firmware_source, fnv1a64, loop_of, quantize};
+use crate::quantize::{
+    QFormat, QuantizeError, check_source, firmware_source, fnv1a64, loop_of, quantize,
+};
 
 /// Why a policy file cannot be embedded; every variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -61,6 +63,7 @@ pub fn embed_source(path: &Path, format: Option<&str>) -> Result<String, EmbedEr
                 "not a file written by `epersist export` (its first line is not the @generated marker)".into(),
             ));
         }
+        check_source(&text).map_err(quant)?;
         loop_from_source(&text).map_err(quant)?;
         return Ok(text);
     }
@@ -135,9 +138,10 @@ fn array_items<'a>(
 /// checked by the kernel's `validate`. The normaliser comments are informative only: the
 /// inputs' integer conversions are what runs.
 pub fn quantized_from_source(text: &str) -> Result<crate::quantize::Quantized, QuantizeError> {
-    use crate::quantize::{QFormat, QLayerData, Quantized};
+    use crate::quantize::{HeadData, QFormat, QLayerData, Quantized};
     use epersist_firmware::qmlp::{QActivation, QInput};
     let bad = |why: String| QuantizeError::Source(why);
+    check_source(text)?;
     let int = |s: &str, what: &str| -> Result<i64, QuantizeError> {
         s.trim()
             .parse::<i64>()
@@ -151,6 +155,7 @@ pub fn quantized_from_source(text: &str) -> Result<crate::quantize::Quantized, Q
     };
     let start = text
         .find("epersist_firmware::q_policy! {")
+        .or_else(|| text.find("epersist_qmlp::q_policy! {"))
         .ok_or_else(|| bad("it has no `q_policy!` invocation".into()))?;
     let inv = &text[start..];
     let field = |key: &str| -> Result<&str, QuantizeError> {
@@ -256,21 +261,42 @@ pub fn quantized_from_source(text: &str) -> Result<crate::quantize::Quantized, Q
     }
     let input_clip = i16::try_from(int(&line("input_clip")?, "input_clip")?)
         .map_err(|_| bad("input_clip out of range".into()))?;
-    let action = line("action")?;
-    let (lo, hi) = action
-        .trim_start_matches('(')
-        .trim_end_matches(')')
-        .split_once(',')
-        .ok_or_else(|| bad(format!("`action: {action}` is not a pair")))?;
-    let at = |v: &str| {
-        i16::try_from(int(v, "action").unwrap_or(i64::MAX))
-            .map_err(|_| bad("action out of range".into()))
-    };
-    let action_q = (at(lo)?, at(hi)?);
     let out_frac = layers
         .last()
         .map_or(0, |l| i32::from(l.activation.out_frac()));
     let real = |v: i16| (f64::from(v) * 2f64.powi(-out_frac)) as f32;
+    let pair = |t: &[String]| -> Result<(i16, i16), QuantizeError> {
+        let at = |v: &str| {
+            i16::try_from(int(v, "action")?).map_err(|_| bad("action out of range".into()))
+        };
+        match t {
+            [lo, hi] => Ok((at(lo)?, at(hi)?)),
+            _ => Err(bad(format!("an action bound of {} items: {t:?}", t.len()))),
+        }
+    };
+    let head = if inv.contains("\n    argmax,") {
+        HeadData::Argmax {
+            n: layers.last().map_or(0, |l| l.d_out),
+        }
+    } else {
+        let q: Vec<(i16, i16)> = match line("action") {
+            Ok(action) => {
+                let inner = action.trim_start_matches('(').trim_end_matches(')');
+                vec![pair(
+                    &inner.split(", ").map(str::to_string).collect::<Vec<_>>(),
+                )?]
+            }
+            Err(_) => tuples("actions")?
+                .iter()
+                .map(|t| pair(t))
+                .collect::<Result<_, _>>()?,
+        };
+        HeadData::Box {
+            low: q.iter().map(|b| real(b.0)).collect(),
+            high: q.iter().map(|b| real(b.1)).collect(),
+            q,
+        }
+    };
     let n = inputs.len();
     let q = Quantized {
         format,
@@ -281,9 +307,7 @@ pub fn quantized_from_source(text: &str) -> Result<crate::quantize::Quantized, Q
         obs_clip: (f64::from(input_clip) * 2f64.powi(-i32::from(input_frac))) as f32,
         inputs,
         input_clip,
-        action_low: real(action_q.0),
-        action_high: real(action_q.1),
-        action_q,
+        head,
     };
     q.with_policy(|p| p.mlp.validate())
         .map_err(|e| bad(format!("the network: {e:?}")))?;
@@ -305,25 +329,51 @@ mod tests {
         let again = firmware_source(&q, &contract, 0, "x");
         let body = |s: &str| {
             s.lines()
-                .skip(3)
+                .skip(4)
                 .filter(|l| !l.starts_with("// mean") && !l.starts_with("// inv_std"))
                 .collect::<Vec<_>>()
                 .join("\n")
         };
         assert_eq!(body(&again), body(&text));
-        // A damaged file is refused, naming the problem.
-        let broken = text.replace("format: Q15", "format: Q31");
+        // Any edit below the header is refused by the content hash, naming it.
+        let edited = text.replacen("-16384, 16384", "-16384, 16383", 1);
+        let e = quantized_from_source(&edited).unwrap_err().to_string();
+        assert!(e.contains("does not match its hash"), "{e}");
+        // A damaged file that still hashes right (a tool that rewrote the hash) is refused by
+        // the parser, naming the problem.
+        let broken = rehash(&text.replace("format: Q15", "format: Q31"));
         assert!(
             quantized_from_source(&broken)
                 .unwrap_err()
                 .to_string()
                 .contains("Q31")
         );
-        let broken = text.replacen(
+        let broken = rehash(&text.replacen(
             "static W1: [i16; 1024] = [",
             "static W1: [i16; 1024] = [ 99999999,",
             1,
-        );
+        ));
         assert!(quantized_from_source(&broken).is_err());
+        // A file from before the hash is refused, saying to export it again.
+        let old: String = text
+            .lines()
+            .filter(|l| !l.starts_with(crate::quantize::CONTENT_HASH_PREFIX))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let e = quantized_from_source(&old).unwrap_err().to_string();
+        assert!(e.contains("export it again"), "{e}");
+    }
+
+    /// `text` with its content hash recomputed.
+    pub(crate) fn rehash(text: &str) -> String {
+        let prefix = crate::quantize::CONTENT_HASH_PREFIX;
+        let at = text.find(prefix).unwrap();
+        let end = at + text[at..].find('\n').unwrap();
+        let body = &text[end + 1..];
+        format!(
+            "{}{prefix}{}\n{body}",
+            &text[..at],
+            epersist_checkpoint::digest::sha256_hex(body.as_bytes())
+        )
     }
 }

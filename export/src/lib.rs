@@ -1,7 +1,10 @@
-//! The checkpoint → fixed-point exporter: quantises a robot checkpoint's policy (q7/q15
-//! power-of-two formats for the firmware's `qmlp` kernel), measures its error against the f32
-//! policy, and writes the Rust source the firmware build embeds — weights and the loop contract
-//! (`LOOP`) as data. [`embed`] is what the firmware policy crate's build script runs.
+//! The policy → fixed-point exporter: quantises a policy (q7/q15 power-of-two formats for the
+//! `epersist-qmlp` kernel), measures it against the f32 policy, and writes Rust source that a
+//! microcontroller crate includes. [`check`] is the gate an export must pass; `epersist_agent::export::export_policy` exports
+//! any environment's policy from code (the source depends on `epersist-qmlp` alone); a robot checkpoint's export also
+//! carries its loop contract (`LOOP`) for the robot's firmware ([`quantize::firmware_source`]).
+//! [`embed`] is what the firmware policy crate's build script runs.
 
+pub mod check;
 pub mod embed;
 pub mod quantize;

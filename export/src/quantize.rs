@@ -23,7 +23,9 @@
 use std::fmt::Write as _;
 
 use epersist_firmware::LoopConfig;
-use epersist_firmware::qmlp::{QActivation, QInput, QLayer, QMlp, QPolicy, QWeights, weight_index};
+use epersist_firmware::qmlp::{
+    MAX_OUTPUTS, QActivation, QHead, QInput, QLayer, QMlp, QPolicy, QWeights, weight_index,
+};
 
 use epersist_checkpoint::checkpoint::{ActionSpec, Checkpoint};
 use epersist_checkpoint::mlp::{Activation, MlpScratch};
@@ -110,20 +112,35 @@ pub struct Quantized {
     pub inputs: Vec<QInput>,
     /// `obs_clip` at the input scale.
     pub input_clip: i16,
-    /// Action bounds.
-    pub action_low: f32,
-    /// Action bounds.
-    pub action_high: f32,
-    /// The action bounds at the output layer's scale.
-    pub action_q: (i16, i16),
+    /// How the outputs become the action.
+    pub head: HeadData,
+}
+
+/// How a quantised policy's outputs become its action ([`QHead`], owning its data).
+#[derive(Debug, Clone, PartialEq)]
+pub enum HeadData {
+    /// Continuous actions: each output clipped to its bounds.
+    Box {
+        /// Lower bounds.
+        low: Vec<f32>,
+        /// Upper bounds.
+        high: Vec<f32>,
+        /// The bounds at the output layer's scale.
+        q: Vec<(i16, i16)>,
+    },
+    /// One discrete action: the arg-max of `n` outputs.
+    Argmax {
+        /// Choices.
+        n: usize,
+    },
 }
 
 /// Why a checkpoint cannot be quantised.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum QuantizeError {
-    /// Only single continuous-action policies run on the robot.
-    #[error("the policy must have one continuous action (a Box of 1); this one has {0}")]
-    Action(String),
+    /// The policy has more outputs than the kernel runs.
+    #[error("the policy has {0} outputs; the kernel runs at most {MAX_OUTPUTS}")]
+    Action(usize),
     /// A weight or calibration value is not finite.
     #[error("{0} is not finite")]
     NonFinite(String),
@@ -159,11 +176,21 @@ pub fn quantize(
     format: QFormat,
     calibration: Option<&[Vec<f32>]>,
 ) -> Result<Quantized, QuantizeError> {
-    let policy = Policy::from_checkpoint(ck)?;
-    let (low, high) = match &ck.meta.env.action {
-        ActionSpec::Box { low, high } if low.len() == 1 => (low[0], high[0]),
-        other => return Err(QuantizeError::Action(format!("{other:?}"))),
-    };
+    quantize_policy(&Policy::from_checkpoint(ck)?, format, calibration)
+}
+
+/// Quantises `policy` (any environment's: continuous actions of up to [`MAX_OUTPUTS`]
+/// dimensions, or a discrete choice among as many). `calibration` holds observations from
+/// rollouts (raw, before normalisation); without it, worst-case ranges are used.
+pub fn quantize_policy(
+    policy: &Policy,
+    format: QFormat,
+    calibration: Option<&[Vec<f32>]>,
+) -> Result<Quantized, QuantizeError> {
+    let outputs = policy.action_spec().actor_outputs();
+    if outputs > MAX_OUTPUTS {
+        return Err(QuantizeError::Action(outputs));
+    }
     let actor = policy.actor().clone();
     let d_obs = actor.d_in();
     let (mean, inv_std, clip) = match policy.normalizer() {
@@ -301,6 +328,18 @@ pub fn quantize(
             .round()
             .clamp(-32768.0, 32767.0) as i16
     };
+    let head = match policy.action_spec() {
+        ActionSpec::Box { low, high } => HeadData::Box {
+            q: low
+                .iter()
+                .zip(high)
+                .map(|(l, h)| (at_out(*l), at_out(*h)))
+                .collect(),
+            low: low.clone(),
+            high: high.clone(),
+        },
+        ActionSpec::Discrete { n } => HeadData::Argmax { n: *n },
+    };
     Ok(Quantized {
         format,
         layers,
@@ -310,9 +349,7 @@ pub fn quantize(
         obs_clip: clip,
         inputs,
         input_clip,
-        action_low: low,
-        action_high: high,
-        action_q: (at_out(low), at_out(high)),
+        head,
     })
 }
 
@@ -429,7 +466,10 @@ impl Quantized {
             },
             inputs: &self.inputs,
             input_clip: self.input_clip,
-            action: self.action_q,
+            head: match &self.head {
+                HeadData::Box { q, .. } => QHead::Box(q),
+                HeadData::Argmax { .. } => QHead::Argmax,
+            },
         };
         f(&p)
     }
@@ -445,7 +485,7 @@ impl Quantized {
             self.layers.iter().map(|l| l.weights.len()).sum::<usize>() * self.format.weight_bytes();
         let b: usize = self.layers.iter().map(|l| l.bias.len() * 4).sum();
         let norm = self.inputs.len() * core::mem::size_of::<QInput>();
-        w + b + norm + 257 * 2
+        w + b + norm + epersist_firmware::qmlp::TANH_ENTRIES * 2
     }
 
     /// RAM bytes one inference needs: the input buffer and the two scratch halves (`i16`).
@@ -463,9 +503,11 @@ impl Quantized {
     }
 
     /// Deterministic Rust source defining `POLICY` (a `QPolicy<'static>`) and its buffer sizes,
-    /// for `include!` in the firmware; `source` names where it came from (e.g. a content hash) and
-    /// `extra` are further lines of items (e.g. the control period the policy was trained at).
-    pub fn to_rust(&self, source: &str, extra: &[String]) -> String {
+    /// for `include!` in a firmware crate; `kernel` is the crate whose `q_policy!` it invokes
+    /// (`epersist_qmlp`, or `epersist_firmware` which re-exports it), `source` names where it
+    /// came from (e.g. a content hash) and `extra` are further lines of items (e.g. the loop
+    /// contract). Its fourth line is the SHA-256 of everything after it ([`check_source`]).
+    pub fn to_rust(&self, kernel: &str, source: &str, extra: &[String]) -> String {
         let mut s = String::new();
         let _ = writeln!(
             s,
@@ -481,6 +523,7 @@ impl Quantized {
             self.flash_bytes(),
             self.ram_bytes()
         );
+        let header = std::mem::take(&mut s);
         s.push('\n');
         let _ = writeln!(s, "/// Observation width.");
         let _ = writeln!(s, "pub const OBS_DIM: usize = {};", self.obs_mean.len());
@@ -535,7 +578,7 @@ impl Quantized {
         );
         let _ = writeln!(s, "// mean    [{}]", floats(&self.obs_mean));
         let _ = writeln!(s, "// inv_std [{}]", floats(&self.obs_inv_std));
-        let _ = writeln!(s, "epersist_firmware::q_policy! {{");
+        let _ = writeln!(s, "{kernel}::q_policy! {{");
         let _ = writeln!(
             s,
             "    format: {},",
@@ -569,10 +612,54 @@ impl Quantized {
         }
         let _ = writeln!(s, "    ],");
         let _ = writeln!(s, "    input_clip: {},", self.input_clip);
-        let _ = writeln!(s, "    action: ({}, {}),", self.action_q.0, self.action_q.1);
+        match &self.head {
+            HeadData::Box { q, .. } if q.len() == 1 => {
+                let _ = writeln!(s, "    action: ({}, {}),", q[0].0, q[0].1);
+            }
+            HeadData::Box { q, .. } => {
+                let _ = writeln!(s, "    actions: [");
+                for (lo, hi) in q {
+                    let _ = writeln!(s, "        ({lo}, {hi}),");
+                }
+                let _ = writeln!(s, "    ],");
+            }
+            HeadData::Argmax { .. } => {
+                let _ = writeln!(s, "    argmax,");
+            }
+        }
         let _ = writeln!(s, "}}");
-        s
+        format!(
+            "{header}{CONTENT_HASH_PREFIX}{}\n{s}",
+            epersist_checkpoint::digest::sha256_hex(s.as_bytes())
+        )
     }
+}
+
+/// The fourth line of an exported source starts so; the SHA-256 of the text after that line
+/// follows.
+pub const CONTENT_HASH_PREFIX: &str = "// Content SHA-256 (the lines below): ";
+
+/// Checks an exported source's content hash: any edit below its header (a weight, the loop
+/// contract, the head) is refused, as the firmware build and `epersist-serve --policy` read it.
+pub fn check_source(text: &str) -> Result<(), QuantizeError> {
+    let bad = |why: &str| QuantizeError::Source(why.to_string());
+    let at = text
+        .find(&format!("\n{CONTENT_HASH_PREFIX}"))
+        .ok_or_else(|| {
+            bad("it has no content hash (exported by an older epersist): export it again")
+        })?;
+    let line = &text[at + 1..];
+    let end = line
+        .find('\n')
+        .ok_or_else(|| bad("it ends after its content hash"))?;
+    let recorded = &line[CONTENT_HASH_PREFIX.len()..end];
+    let actual = epersist_checkpoint::digest::sha256_hex(line[end + 1..].as_bytes());
+    if recorded != actual {
+        return Err(QuantizeError::Source(format!(
+            "its content does not match its hash (sha256 {actual}, the file records {recorded}): it was edited or damaged after export; export it again"
+        )));
+    }
+    Ok(())
 }
 
 /// FNV-1a 64-bit hash, to name a checkpoint's content in generated code (not for security).
@@ -582,26 +669,112 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
     })
 }
 
-/// Errors of the quantised policy against the float one on `states`, as fractions of the action
-/// range: `(max, mean)`.
+/// Errors of the quantised policy against the float one on `states`, as fractions of each
+/// action's range, over every continuous action: `(max, mean)`. A discrete policy has no such
+/// error ([`argmax_agreement`] is its gate): `(0, 0)`.
 pub fn action_errors(q: &Quantized, float: &Policy, states: &[Vec<f32>]) -> (f64, f64) {
-    let range = f64::from(q.action_high - q.action_low).max(f64::MIN_POSITIVE);
+    let HeadData::Box { low, high, .. } = &q.head else {
+        return (0.0, 0.0);
+    };
+    let ranges: Vec<f64> = low
+        .iter()
+        .zip(high)
+        .map(|(l, h)| f64::from(h - l).max(f64::MIN_POSITIVE))
+        .collect();
     let mut float = float.clone();
-    let mut a = [0.0f32; 1];
-    let (mut max, mut sum) = (0.0f64, 0.0f64);
+    let mut a = vec![0.0f32; ranges.len()];
+    let mut qa = vec![0.0f32; ranges.len()];
+    let (mut max, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
     q.with_policy(|p| {
         let mut input = vec![0i16; p.obs_dim()];
         let mut scratch = vec![0i16; 2 * p.mlp.max_width()];
         for s in states {
             float.act(s, &mut a);
-            let qa = p.act(s, &mut input, &mut scratch).unwrap_or(f32::NAN);
-            let e = (f64::from(qa) - f64::from(a[0])).abs() / range;
-            let e = if e.is_finite() { e } else { 1.0 };
-            max = max.max(e);
-            sum += e;
+            if p.act_into(s, &mut input, &mut scratch, &mut qa).is_err() {
+                qa.fill(f32::NAN);
+            }
+            for ((x, y), r) in qa.iter().zip(&a).zip(&ranges) {
+                let e = (f64::from(*x) - f64::from(*y)).abs() / r;
+                let e = if e.is_finite() { e } else { 1.0 };
+                max = max.max(e);
+                sum += e;
+                n += 1;
+            }
         }
     });
-    (max, sum / states.len().max(1) as f64)
+    (max, sum / n.max(1) as f64)
+}
+
+/// How a discrete policy's fixed-point choices compare with the float policy's.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ArgmaxAgreement {
+    /// States compared.
+    pub states: usize,
+    /// Fraction of them on which both choose the same action.
+    pub agreement: f64,
+    /// Disagreements on states that are not near-ties ([`NEAR_TIE`]): each one a real error.
+    pub clear_disagreements: usize,
+}
+
+/// A state is a near-tie when the float policy's two most likely actions differ in probability
+/// (softmax of its logits) by less than this: where a choice is that close, either is one the
+/// float policy nearly made.
+pub const NEAR_TIE: f32 = 0.01;
+
+/// The fraction of the agreement gate: the fixed-point arg-max must equal the float one on at
+/// least this share of the states, and every other state must be a near-tie.
+pub const ARGMAX_AGREEMENT_TARGET: f64 = 0.999;
+
+/// Compares the fixed-point and float arg-max on `states` (a discrete policy; `None` for a
+/// continuous one).
+pub fn argmax_agreement(
+    q: &Quantized,
+    float: &Policy,
+    states: &[Vec<f32>],
+) -> Option<ArgmaxAgreement> {
+    let HeadData::Argmax { n } = q.head else {
+        return None;
+    };
+    let actor = float.actor();
+    let mut scratch = MlpScratch::default();
+    let mut x = vec![0.0f32; actor.d_in()];
+    let mut logits = vec![0.0f32; n];
+    let (mut agree, mut clear) = (0usize, 0usize);
+    q.with_policy(|p| {
+        let mut input = vec![0i16; p.obs_dim()];
+        let mut qscratch = vec![0i16; 2 * p.mlp.max_width()];
+        let mut qa = [0.0f32];
+        for s in states {
+            float.normalize(s, &mut x);
+            actor.forward(&x, &mut logits, &mut scratch);
+            let mut fa = [0.0f32];
+            float.action_spec().deterministic_action(&logits, &mut fa);
+            let ok = p.act_into(s, &mut input, &mut qscratch, &mut qa).is_ok();
+            if ok && qa[0] == fa[0] {
+                agree += 1;
+                continue;
+            }
+            let mut sorted = logits.clone();
+            sorted.sort_by(|a, b| b.total_cmp(a));
+            let z: f32 = sorted.iter().map(|l| (l - sorted[0]).exp()).sum();
+            let gap = (1.0 - (sorted[1] - sorted[0]).exp()) / z;
+            if !(ok && gap < NEAR_TIE) {
+                clear += 1;
+            }
+        }
+    });
+    Some(ArgmaxAgreement {
+        states: states.len(),
+        agreement: agree as f64 / states.len().max(1) as f64,
+        clear_disagreements: clear,
+    })
+}
+
+/// Source of a policy for any microcontroller crate: it invokes `epersist_qmlp::q_policy!` and
+/// names nothing else, so the crate depends on `epersist-qmlp` alone. `source` says where the
+/// policy came from.
+pub fn policy_source(q: &Quantized, source: &str) -> String {
+    q.to_rust("epersist_qmlp", source, &[])
 }
 
 /// The loop contract a robot checkpoint's policy runs in on the chip: its typed `loop`, checked
@@ -683,6 +856,7 @@ pub fn firmware_source(
         "pub const LOOP: epersist_firmware::LoopConfig = match epersist_firmware::LoopConfig::decode(&LOOP_WORDS) {\n    Ok(c) => c,\n    Err(_) => panic!(\"LOOP_WORDS: not a loop contract this firmware reads\"),\n};".to_string(),
     );
     q.to_rust(
+        "epersist_firmware",
         &format!("checkpoint with FNV-1a-64 {content_hash:016x}; ranges from {calibration}"),
         &extra,
     )
@@ -691,6 +865,98 @@ pub fn firmware_source(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::check::ExportCheck;
+    use crate::embed::quantized_from_source;
+    use epersist_checkpoint::{Dense, Mlp};
+
+    /// A small tanh network of `d_out` outputs over 3 observations, with a normaliser.
+    fn network(d_out: usize, action: ActionSpec) -> Policy {
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+        };
+        let mut dense = |d_in: usize, d_out: usize| Dense {
+            d_in,
+            d_out,
+            weight: (0..d_in * d_out).map(|_| next()).collect(),
+            bias: (0..d_out).map(|_| 0.2 * next()).collect(),
+        };
+        let actor = Mlp {
+            layers: vec![dense(3, 16), dense(16, d_out)],
+            activation: Activation::Tanh,
+        };
+        let (mean, var) = ([0.1, -0.2, 0.0], [0.5, 2.0, 1.0]);
+        Policy::new(actor, action, Some((&mean, &var, 1e-8, 10.0)))
+    }
+
+    fn states() -> Vec<Vec<f32>> {
+        (0..2000)
+            .map(|k| {
+                let t = k as f32 * 0.01;
+                vec![t.sin(), 2.0 * (1.3 * t).cos(), (0.7 * t).sin() * t.cos()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn several_continuous_actions_export_and_read_back_within_the_error_target() {
+        let action = ActionSpec::Box {
+            low: vec![-1.0, -2.0],
+            high: vec![1.0, 0.5],
+        };
+        let policy = network(2, action);
+        let q = quantize_policy(&policy, QFormat::Q15, Some(&states())).unwrap();
+        let check = ExportCheck::measure(&q, &policy, &states());
+        assert!(check.failure(QFormat::Q15).is_none(), "{check:?}");
+        assert!(check.max_abs_error_frac > 0.0 && check.argmax.is_none());
+        let source = policy_source(&q, "a test network");
+        assert!(source.contains("epersist_qmlp::q_policy!") && source.contains("actions: ["));
+        assert!(!source.contains("epersist_firmware"));
+        let back = quantized_from_source(&source).unwrap();
+        assert_eq!(back.layers, q.layers);
+        let (HeadData::Box { q: a, .. }, HeadData::Box { q: b, .. }) = (&back.head, &q.head) else {
+            panic!("a Box head")
+        };
+        assert_eq!(a, b);
+        // Both actions are clipped to their own bounds.
+        q.with_policy(|p| {
+            let (mut input, mut scratch, mut out) = ([0i16; 3], [0i16; 32], [0.0f32; 2]);
+            p.act_into(&[1e6, -1e6, 1e6], &mut input, &mut scratch, &mut out)
+                .unwrap();
+            assert!((-1.0..=1.0).contains(&out[0]) && (-2.0..=0.5).contains(&out[1]));
+        });
+    }
+
+    #[test]
+    fn a_discrete_policy_exports_with_an_argmax_head_that_chooses_as_the_float_one() {
+        let policy = network(3, ActionSpec::Discrete { n: 3 });
+        let q = quantize_policy(&policy, QFormat::Q15, Some(&states())).unwrap();
+        let a = argmax_agreement(&q, &policy, &states()).unwrap();
+        assert_eq!(a.states, 2000);
+        assert!(
+            a.agreement >= ARGMAX_AGREEMENT_TARGET && a.clear_disagreements == 0,
+            "{a:?}"
+        );
+        let source = policy_source(&q, "a test network");
+        assert!(source.contains("\n    argmax,\n"));
+        let back = quantized_from_source(&source).unwrap();
+        assert_eq!(back.head, HeadData::Argmax { n: 3 });
+        // A network whose weights were scrambled after calibration chooses otherwise: the gate
+        // sees it.
+        let mut wrong = q.clone();
+        wrong.layers[1].bias.reverse();
+        let a = argmax_agreement(&wrong, &policy, &states()).unwrap();
+        let check = ExportCheck {
+            states: a.states,
+            max_abs_error_frac: 0.0,
+            mean_abs_error_frac: 0.0,
+            argmax: Some(a),
+        };
+        assert!(check.failure(QFormat::Q15).is_some(), "{a:?}");
+    }
 
     #[test]
     fn the_integer_input_conversion_is_the_normaliser_to_one_lsb() {

@@ -23,10 +23,14 @@ pub mod mpu6050;
 pub mod outbox;
 pub mod pid;
 pub mod protocol;
-pub mod qmlp;
 pub mod safety;
 pub mod sensing;
 pub mod units;
+
+/// The fixed-point MLP kernel (its own crate, so that other microcontroller crates can run
+/// exported policies without the robot's drivers).
+pub use epersist_qmlp as qmlp;
+pub use epersist_qmlp::q_policy;
 
 pub use actuation::{Actuation, Direction, DriveMode, MotorCommand};
 pub use axes::{Axis, AxisMap};

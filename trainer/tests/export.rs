@@ -161,12 +161,33 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
         e.contains("epersist upgrade") && e.contains("v1.safetensors"),
         "{e}"
     );
-    // An exported file whose loop contract was damaged fails the build, naming it.
+    // An exported file whose loop contract was edited fails the build, naming it: by its
+    // content hash, and (re-hashed, as a tool might) by the contract's own check.
     let text = std::fs::read_to_string(&reference_rs).unwrap();
     let bad = dir.join("bad.q15.rs");
-    std::fs::write(&bad, text.replacen("0x4c430001", "0x4c430002", 1)).unwrap();
+    let edited = text.replacen("0x4c430001", "0x4c430002", 1);
+    std::fs::write(&bad, &edited).unwrap();
+    let e = embed_source(&bad, None).unwrap_err().to_string();
+    assert!(
+        e.contains("bad.q15.rs") && e.contains("does not match its hash"),
+        "{e}"
+    );
+    std::fs::write(&bad, rehash(&edited)).unwrap();
     let e = embed_source(&bad, None).unwrap_err().to_string();
     assert!(e.contains("bad.q15.rs") && e.contains("LOOP_WORDS"), "{e}");
+}
+
+/// `text` (an exported source) with its content hash recomputed.
+fn rehash(text: &str) -> String {
+    let prefix = epersist_export::quantize::CONTENT_HASH_PREFIX;
+    let at = text.find(prefix).unwrap();
+    let end = at + text[at..].find('\n').unwrap();
+    let body = &text[end + 1..];
+    format!(
+        "{}{prefix}{}\n{body}",
+        &text[..at],
+        epersist_checkpoint::digest::sha256_hex(body.as_bytes())
+    )
 }
 
 /// `ck` as format version 2 wrote it: the A2C configuration in the resume state, no learner,

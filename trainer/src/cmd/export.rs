@@ -1,14 +1,16 @@
-//! `epersist export`: a checkpoint → fixed-point Rust source for the firmware, with its error
-//! measured against the float policy on rollout states.
+//! `epersist export`: a checkpoint → fixed-point Rust source, with its error measured against
+//! the float policy on rollout states. A robot policy's source carries its loop contract for the
+//! robot's firmware; any other (CartPole's) invokes `epersist_qmlp::q_policy!` only, for any
+//! microcontroller crate.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use epersist_checkpoint::{Checkpoint, Policy};
+use epersist_export::check::ExportCheck;
 use epersist_export::quantize::{
-    QFormat, Quantized, action_errors, firmware_source, fnv1a64, loop_of, quantize,
+    ArgmaxAgreement, QFormat, Quantized, firmware_source, fnv1a64, loop_of, policy_source, quantize,
 };
-use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::config::TrainConfig;
@@ -55,9 +57,12 @@ pub struct ExportReport {
     pub ram_bytes: usize,
     /// Multiply-accumulates per inference.
     pub macs: usize,
-    /// The loop contract the chip will run (the exported `LOOP`).
-    #[serde(rename = "loop")]
-    pub loop_config: epersist_firmware::LoopConfig,
+    /// A discrete policy's agreement of choices with the float policy on the report states.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub argmax: Option<ArgmaxAgreement>,
+    /// The loop contract the chip will run (the exported `LOOP`; robot policies).
+    #[serde(rename = "loop", skip_serializing_if = "Option::is_none")]
+    pub loop_config: Option<epersist_firmware::LoopConfig>,
 }
 
 /// Observations of the float policy's rollouts, one episode per seed.
@@ -69,27 +74,11 @@ struct Rollouts<'a> {
 impl WithEnv for Rollouts<'_> {
     type Output = Vec<Vec<f32>>;
     fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<Self::Output> {
-        let per: Vec<Vec<Vec<f32>>> = self
-            .seeds
-            .par_iter()
-            .map(|&seed| -> anyhow::Result<Vec<Vec<f32>>> {
-                let mut env = make();
-                let mut p = self.policy.clone();
-                let mut obs = vec![0.0; env.observation_space().dim()];
-                let mut a = vec![0.0; env.action_space().flat_dim()];
-                env.reset(Some(seed), &mut obs)?;
-                let mut out = vec![obs.clone()];
-                loop {
-                    p.act(&obs, &mut a);
-                    let s = env.step(&a, &mut obs)?;
-                    if s.done() {
-                        return Ok(out);
-                    }
-                    out.push(obs.clone());
-                }
-            })
-            .collect::<anyhow::Result<_>>()?;
-        Ok(per.into_iter().flatten().collect())
+        Ok(epersist_agent::export::rollout_states(
+            self.policy,
+            make,
+            self.seeds,
+        )?)
     }
 }
 
@@ -126,7 +115,11 @@ pub fn export_source(
             .with_context(|| format!("cannot read {}", path.display()))?;
     let ck = crate::checkpoint::upgrade(Checkpoint::from_bytes(&bytes, path)?)
         .with_context(|| format!("{}", path.display()))?;
-    let contract = loop_of(&ck).with_context(|| format!("{}", path.display()))?;
+    // A robot policy runs in the firmware's loop: its contract must be one the chip runs.
+    let contract = match ck.meta.loop_config {
+        Some(_) => Some(loop_of(&ck).with_context(|| format!("{}", path.display()))?),
+        None => None,
+    };
     let calib = rollout_states(&ck, path, EXPORT_SEED_OFFSET, episodes)?;
     let held_out = rollout_states(
         &ck,
@@ -137,33 +130,38 @@ pub fn export_source(
     let q = quantize(&ck, format, Some(&calib)).with_context(|| format!("{}", path.display()))?;
     let policy =
         Policy::from_checkpoint(&ck).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let (max, mean) = action_errors(&q, &policy, &held_out);
-    let source = firmware_source(
-        &q,
-        &contract,
-        fnv1a64(&bytes),
-        &format!(
-            "{} rollout states of {episodes} episodes (seeds from {EXPORT_SEED_OFFSET})",
-            calib.len()
-        ),
+    let check = ExportCheck::measure(&q, &policy, &held_out);
+    let ranges = format!(
+        "{} rollout states of {episodes} episodes (seeds from {EXPORT_SEED_OFFSET})",
+        calib.len()
     );
+    let source = match &contract {
+        Some(c) => firmware_source(&q, c, fnv1a64(&bytes), &ranges),
+        None => policy_source(
+            &q,
+            &format!(
+                "`{}` checkpoint with FNV-1a-64 {:016x}; ranges from {ranges}",
+                ck.meta.env.name,
+                fnv1a64(&bytes)
+            ),
+        ),
+    };
     let report = ExportReport {
         out: String::new(),
         format,
-        max_abs_error_frac: max,
-        mean_abs_error_frac: mean,
-        states: held_out.len(),
+        max_abs_error_frac: check.max_abs_error_frac,
+        mean_abs_error_frac: check.mean_abs_error_frac,
+        states: check.states,
         flash_bytes: q.flash_bytes(),
         ram_bytes: q.ram_bytes(),
         macs: q.macs(),
+        argmax: check.argmax,
         loop_config: contract,
     };
     Ok((source, q, report))
 }
 
-/// Largest |fixed − float| action `epersist export` accepts, as a fraction of the action range:
-/// 1 % (the exporter's design target; the reference policy's q15 export is at 0.02 %).
-pub const ERROR_TARGET: f64 = 0.01;
+pub use epersist_export::check::ERROR_TARGET;
 
 /// Runs `epersist export`; refuses, writing nothing, an export whose error exceeds
 /// [`ERROR_TARGET`].
@@ -185,15 +183,16 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
     }
     check_replaceable(&out)?;
     let (source, _, mut report) = export_source(&args.checkpoint, args.format, args.episodes)?;
-    // NaN counts as above the target.
-    if report.max_abs_error_frac.is_nan() || report.max_abs_error_frac > ERROR_TARGET {
+    let check = ExportCheck {
+        states: report.states,
+        max_abs_error_frac: report.max_abs_error_frac,
+        mean_abs_error_frac: report.mean_abs_error_frac,
+        argmax: report.argmax,
+    };
+    if let Some(why) = check.failure(args.format) {
         bail!(
-            "{}: the {} policy's action differs from the float policy's by up to {:.2} % of the action range on {} rollout states, above the {:.0} % target; nothing written (a weight or normaliser value too large for the format?{})",
+            "{}: {why}; nothing written (a weight or normaliser value too large for the format?{})",
             args.checkpoint.display(),
-            args.format.name(),
-            100.0 * report.max_abs_error_frac,
-            report.states,
-            100.0 * ERROR_TARGET,
             if args.format == QFormat::Q7 {
                 " try --format q15"
             } else {
@@ -209,12 +208,20 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         report.format.name(),
         report.out
     );
-    println!(
-        "action error vs float on {} rollout states: max {:.3} %, mean {:.4} % of the action range",
-        report.states,
-        100.0 * report.max_abs_error_frac,
-        100.0 * report.mean_abs_error_frac
-    );
+    match report.argmax {
+        Some(a) => println!(
+            "choices vs float on {} rollout states: the same on {:.3} %, {} clear disagreements",
+            a.states,
+            100.0 * a.agreement,
+            a.clear_disagreements
+        ),
+        None => println!(
+            "action error vs float on {} rollout states: max {:.3} %, mean {:.4} % of the action range",
+            report.states,
+            100.0 * report.max_abs_error_frac,
+            100.0 * report.mean_abs_error_frac
+        ),
+    }
     println!(
         "flash {} bytes, RAM {} bytes per inference, {} MACs per inference",
         report.flash_bytes, report.ram_bytes, report.macs

@@ -1,5 +1,7 @@
-//! A fixed-point multilayer perceptron that takes its weights as data: the kernel the exported
-//! policy runs on, with no heap, no floats inside the network and no policy baked in.
+//! A fixed-point multilayer perceptron that takes its weights as data: the kernel an exported
+//! policy runs on, with no heap, no floats inside the network, no policy baked in and no
+//! dependency, so that any microcontroller crate can run a policy `epersist export` wrote by
+//! depending on this crate alone (the robot's firmware uses it too).
 //!
 //! Number format: every tensor is an integer with a power-of-two scale, `value = q · 2^-frac`
 //! (the CMSIS-NN q7/q15 and ESP-DL approach), so requantising between layers is a rounding
@@ -7,23 +9,31 @@
 //! [`QMlp::validate`] refuses a row whose worst case `|b| + 2^15·Σ|w|` does not fit, so the
 //! kernel never needs 64-bit arithmetic (five instructions per add on RV32); the exporter picks
 //! the weight scale that fits (q15 gives up a few of its bits on wide layers). Rounding is round-half-up
-//! (`(acc + 2^(s-1)) >> s`), and every narrowing saturates. tanh is a 257-entry table over
-//! [0, 8] in Q15 with linear interpolation (odd symmetry for negative inputs): its error is below
-//! 1.25e-4 (≈ 4 LSB of Q15: h²/8·max|tanh''| = 9.4e-5 from interpolation plus rounding), see
-//! the test.
+//! (`(acc + 2^(s-1)) >> s`), and every narrowing saturates. tanh takes a Q15 argument and is a
+//! 1025-entry table over [0, 8] in Q15 with linear interpolation (odd symmetry for negative
+//! inputs): its error is below 1.5 LSB of Q15 (h²/8·max|tanh''| = 5.9e-6 from interpolation
+//! plus rounding), see the test.
 
-/// Fractional bits of the tanh table's argument.
-pub const TANH_ARG_FRAC: u32 = 12;
-/// tanh(x) for x = k/32, k = 0..=256, in Q15 (rounded; 1.0 saturates to 32767).
-pub static TANH_TABLE: [i16; 257] = tanh_table();
+#![no_std]
 
-const fn tanh_table() -> [i16; 257] {
+/// Fractional bits of the tanh table's argument: Q15, so that rounding the pre-activation costs
+/// no more than the table's own rounding (Q12 arguments cost 1.2e-4, the largest error of a
+/// tanh layer, enough to flip a discrete policy's near-equal choices).
+pub const TANH_ARG_FRAC: u32 = 15;
+/// Table steps per unit of the argument (a power of two: 2^7).
+const TANH_STEP_BITS: u32 = 7;
+/// Entries of [`TANH_TABLE`]: [0, 8] in steps of 1/128.
+pub const TANH_ENTRIES: usize = (8 << TANH_STEP_BITS) + 1;
+/// tanh(x) for x = k/128, k = 0..=1024, in Q15 (rounded; 1.0 saturates to 32767).
+pub static TANH_TABLE: [i16; TANH_ENTRIES] = tanh_table();
+
+const fn tanh_table() -> [i16; TANH_ENTRIES] {
     // Built at compile time from the series-free identity tanh(x) = 1 − 2/(e^{2x} + 1), with
     // e^{2x} from a const-evaluable Taylor expansion of e^{y/2^k} squared k times.
-    let mut t = [0i16; 257];
+    let mut t = [0i16; TANH_ENTRIES];
     let mut k = 0;
-    while k < 257 {
-        let x = k as f64 / 32.0;
+    while k < TANH_ENTRIES {
+        let x = k as f64 / (1u32 << TANH_STEP_BITS) as f64;
         let e = exp_const(2.0 * x);
         let v = 1.0 - 2.0 / (e + 1.0);
         let q = v * 32768.0 + 0.5;
@@ -54,20 +64,21 @@ const fn exp_const(y: f64) -> f64 {
     r
 }
 
-/// tanh of `x` in Q12, as Q15.
+/// tanh of `x` in Q15 ([`TANH_ARG_FRAC`]), as Q15.
 #[inline]
 pub fn tanh_q(x: i32) -> i16 {
+    const SHIFT: u32 = TANH_ARG_FRAC - TANH_STEP_BITS;
     let neg = x < 0;
     let a = x.unsigned_abs();
-    // 1/32 per table step = 2^(12-5) Q12 units per step.
-    let idx = (a >> 7) as usize;
-    let v = if idx >= 256 {
+    // 1/128 per table step = 2^(15-7) Q15 units per step.
+    let idx = (a >> SHIFT) as usize;
+    let v = if idx >= TANH_ENTRIES - 1 {
         32767
     } else {
-        let frac = (a & 0x7f) as i32;
+        let frac = (a & ((1 << SHIFT) - 1)) as i32;
         let lo = i32::from(TANH_TABLE[idx]);
         let hi = i32::from(TANH_TABLE[idx + 1]);
-        lo + (((hi - lo) * frac + 64) >> 7)
+        lo + (((hi - lo) * frac + (1 << (SHIFT - 1))) >> SHIFT)
     };
     if neg { -v as i16 } else { v as i16 }
 }
@@ -505,8 +516,23 @@ pub fn from_fixed(v: i16, frac: u8) -> f32 {
     f32::from_bits(sign | ((e as u32) << 23) | mant)
 }
 
+/// Most outputs a policy's last layer may have (the actions of a continuous policy, the choices
+/// of a discrete one): [`QPolicy::act_into`] keeps them on the stack.
+pub const MAX_OUTPUTS: usize = 32;
+
+/// How the network's outputs become the action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QHead<'a> {
+    /// Continuous actions: output `i` is the Gaussian mean of action `i`, clipped to bounds
+    /// `(low, high)` at the output layer's scale.
+    Box(&'a [(i16, i16)]),
+    /// One discrete action: the index of the largest output (the first on ties), as the float
+    /// policy's arg-max.
+    Argmax,
+}
+
 /// A policy for the chip: observation (f32, from the sensing pipeline) → normalise and
-/// quantise ([`QInput`]) → fixed-point MLP → action within its bounds.
+/// quantise ([`QInput`]) → fixed-point MLP → action ([`QHead`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QPolicy<'a> {
     /// The network.
@@ -515,8 +541,8 @@ pub struct QPolicy<'a> {
     pub inputs: &'a [QInput],
     /// Normalised inputs are clipped to ±this (the training clip, at the input scale).
     pub input_clip: i16,
-    /// Action bounds at the output layer's scale (the Gaussian mean is clipped to them).
-    pub action: (i16, i16),
+    /// How the outputs become the action.
+    pub head: QHead<'a>,
 }
 
 impl<'a> QPolicy<'a> {
@@ -525,34 +551,84 @@ impl<'a> QPolicy<'a> {
         self.inputs.len()
     }
 
-    /// The action for `obs`, using `input` (≥ obs_dim) and `scratch` (≥ 2·max_width) buffers.
+    /// Values of one action: the continuous actions, or 1 (the discrete index).
+    pub fn action_dim(&self) -> usize {
+        match self.head {
+            QHead::Box(bounds) => bounds.len(),
+            QHead::Argmax => 1,
+        }
+    }
+
+    /// The first action value for `obs` (a one-output continuous policy's action, a discrete
+    /// policy's index), using `input` (≥ obs_dim) and `scratch` (≥ 2·max_width) buffers.
     pub fn act(&self, obs: &[f32], input: &mut [i16], scratch: &mut [i16]) -> Result<f32, QError> {
+        let mut action = [0.0f32; 1];
+        self.act_into(obs, input, scratch, &mut action)?;
+        Ok(action[0])
+    }
+
+    /// The whole action for `obs` into `action` (≥ [`QPolicy::action_dim`] values): each
+    /// continuous action clipped to its bounds, or the arg-max index as an integer-valued `f32`.
+    pub fn act_into(
+        &self,
+        obs: &[f32],
+        input: &mut [i16],
+        scratch: &mut [i16],
+        action: &mut [f32],
+    ) -> Result<(), QError> {
         let n = self.obs_dim();
         let (Some(obs), Some(input)) = (obs.get(..n), input.get_mut(..n)) else {
             return Err(QError::Buffer);
         };
+        let Some(last) = self.mlp.layers.last() else {
+            return Err(QError::Shape { layer: 0 });
+        };
+        let d_out = last.d_out;
+        if d_out > MAX_OUTPUTS || action.len() < self.action_dim() {
+            return Err(QError::Buffer);
+        }
         for ((z, x), c) in input.iter_mut().zip(obs).zip(self.inputs) {
             *z = c.convert(*x, self.input_clip);
         }
-        let mut out = [0i16; 1];
-        self.mlp.forward(input, &mut out, scratch)?;
-        let frac = self.mlp.layers[self.mlp.layers.len() - 1]
-            .activation
-            .out_frac();
-        let (lo, hi) = self.action;
-        Ok(from_fixed(out[0].max(lo).min(hi), frac))
+        let mut out = [0i16; MAX_OUTPUTS];
+        self.mlp.forward(input, &mut out[..d_out], scratch)?;
+        match self.head {
+            QHead::Box(bounds) => {
+                if bounds.len() != d_out {
+                    return Err(QError::Shape {
+                        layer: self.mlp.layers.len() - 1,
+                    });
+                }
+                let frac = last.activation.out_frac();
+                for ((a, o), (lo, hi)) in action.iter_mut().zip(&out[..d_out]).zip(bounds) {
+                    *a = from_fixed((*o).max(*lo).min(*hi), frac);
+                }
+            }
+            QHead::Argmax => {
+                let mut best = 0;
+                for (i, o) in out[..d_out].iter().enumerate() {
+                    if *o > out[best] {
+                        best = i;
+                    }
+                }
+                action[0] = best as f32;
+            }
+        }
+        Ok(())
     }
 }
 
 /// Declares `pub static POLICY` from an exported policy's data, so that files `epersist export`
 /// writes carry numbers and names of arrays only — the kernel's types and fields are spelled out
 /// here, once. The exporter writes the invocation; the arrays `W0`, `B0`, … are its `static`s,
-/// and each input is `(frac, scale, offset, shift)` ([`QInput`]).
+/// and each input is `(frac, scale, offset, shift)` ([`QInput`]). The head is `action: (low,
+/// high)` for one continuous action, `actions: [(low, high), …]` for several, or `argmax` for
+/// a discrete one ([`QHead`]).
 ///
 /// ```
 /// static W0: [i16; 2] = [16384, -16384];
 /// static B0: [i32; 1] = [0];
-/// epersist_firmware::q_policy! {
+/// epersist_qmlp::q_policy! {
 ///     format: Q15,
 ///     input_frac: 12,
 ///     layers: [(2, 1, W0, B0, 26, linear(12))],
@@ -562,6 +638,24 @@ impl<'a> QPolicy<'a> {
 /// }
 /// assert_eq!(POLICY.obs_dim(), 2);
 /// ```
+///
+/// A discrete policy of three choices:
+///
+/// ```
+/// static W0: [i16; 6] = [16384, -16384, 0, 8192, 0, -8192];
+/// static B0: [i32; 3] = [0, 0, 1 << 20];
+/// epersist_qmlp::q_policy! {
+///     format: Q15,
+///     input_frac: 12,
+///     layers: [(2, 3, W0, B0, 26, linear(12))],
+///     inputs: [(20, 1 << 30, 0, 38), (20, 1 << 30, 0, 38)],
+///     input_clip: 32767,
+///     argmax,
+/// }
+/// let (mut input, mut scratch) = ([0i16; 2], [0i16; 6]);
+/// // At the origin only the third output's bias is positive.
+/// assert_eq!(POLICY.act(&[0.0, 0.0], &mut input, &mut scratch), Ok(2.0));
+/// ```
 #[macro_export]
 macro_rules! q_policy {
     (
@@ -570,37 +664,42 @@ macro_rules! q_policy {
         layers: [$(($d_in:expr, $d_out:expr, $w:ident, $b:ident, $acc_frac:expr, $act:ident $(($out:expr))?)),+ $(,)?],
         inputs: [$(($frac:expr, $scale:expr, $offset:expr, $shift:expr)),+ $(,)?],
         input_clip: $clip:expr,
-        action: ($low:expr, $high:expr) $(,)?
+        $($head:tt)+
     ) => {
-        static LAYERS: [$crate::qmlp::QLayer<'static>; $crate::q_policy!(@count $($w)+)] = [$(
-            $crate::qmlp::QLayer {
+        static LAYERS: [$crate::QLayer<'static>; $crate::q_policy!(@count $($w)+)] = [$(
+            $crate::QLayer {
                 d_in: $d_in,
                 d_out: $d_out,
-                weights: $crate::qmlp::QWeights::$format(&$w),
+                weights: $crate::QWeights::$format(&$w),
                 bias: &$b,
                 acc_frac: $acc_frac,
                 activation: $crate::q_policy!(@act $act $($out)?),
             }
         ),+];
-        static INPUTS: [$crate::qmlp::QInput; $crate::q_policy!(@count $($frac)+)] = [$(
-            $crate::qmlp::QInput { frac: $frac, scale: $scale, offset: $offset, shift: $shift }
+        static INPUTS: [$crate::QInput; $crate::q_policy!(@count $($frac)+)] = [$(
+            $crate::QInput { frac: $frac, scale: $scale, offset: $offset, shift: $shift }
         ),+];
         /// The exported policy.
-        pub static POLICY: $crate::qmlp::QPolicy<'static> = $crate::qmlp::QPolicy {
-            mlp: $crate::qmlp::QMlp {
+        pub static POLICY: $crate::QPolicy<'static> = $crate::QPolicy {
+            mlp: $crate::QMlp {
                 layers: &LAYERS,
                 input_frac: $input_frac,
             },
             inputs: &INPUTS,
             input_clip: $clip,
-            action: ($low, $high),
+            head: $crate::q_policy!(@head $($head)+),
         };
     };
+    (@head action: ($low:expr, $high:expr) $(,)?) => { $crate::QHead::Box(&[($low, $high)]) };
+    (@head actions: [$(($low:expr, $high:expr)),+ $(,)?] $(,)?) => {
+        $crate::QHead::Box(&[$(($low, $high)),+])
+    };
+    (@head argmax $(,)?) => { $crate::QHead::Argmax };
     (@count $($x:tt)+) => { <[()]>::len(&[$($crate::q_policy!(@unit $x)),+]) };
     (@unit $x:tt) => { () };
-    (@act tanh) => { $crate::qmlp::QActivation::Tanh };
-    (@act relu $out:expr) => { $crate::qmlp::QActivation::Relu { out_frac: $out } };
-    (@act linear $out:expr) => { $crate::qmlp::QActivation::Linear { out_frac: $out } };
+    (@act tanh) => { $crate::QActivation::Tanh };
+    (@act relu $out:expr) => { $crate::QActivation::Relu { out_frac: $out } };
+    (@act linear $out:expr) => { $crate::QActivation::Linear { out_frac: $out } };
 }
 
 #[cfg(test)]
@@ -624,14 +723,16 @@ mod tests {
     }
 
     #[test]
-    fn the_tanh_table_is_accurate_to_four_lsb() {
+    fn the_tanh_table_is_accurate_to_one_and_a_half_lsb() {
+        // Interpolation (h²/8·max|tanh''| = 5.9e-6 at h = 1/128) plus the table's and the
+        // result's rounding (half an LSB each, 1.5e-5): below 1.5 LSB of Q15.
         let mut worst = 0.0f64;
-        for k in -40000..=40000 {
-            let x = k as f64 / 4096.0;
+        for k in (-320_000..=320_000).step_by(7) {
+            let x = k as f64 / 32768.0;
             let got = f64::from(tanh_q(k)) / 32768.0;
             worst = worst.max((got - libm::tanh(x)).abs());
         }
-        assert!(worst < 1.25e-4, "max error {worst}");
+        assert!(worst < 1.5 / 32768.0, "max error {worst}");
         assert_eq!(tanh_q(i32::MAX), 32767);
         assert_eq!(tanh_q(i32::MIN + 1), -32767);
     }
@@ -716,7 +817,13 @@ mod tests {
                 };
                 let acc_frac = i64::from(l.acc_frac);
                 match l.activation {
-                    QActivation::Tanh => tanh_q(shift(acc_frac - 12) as i32),
+                    // The kernel's shift to the argument saturates to `i32` (a left one can
+                    // overflow when the accumulator has fewer than 15 fractional bits).
+                    QActivation::Tanh => tanh_q(
+                        shift(acc_frac - TANH_ARG_FRAC as i64)
+                            .clamp(i64::from(i32::MIN), i64::from(i32::MAX))
+                            as i32,
+                    ),
                     QActivation::Relu { out_frac } => {
                         let v = if acc > 0 {
                             shift(acc_frac - i64::from(out_frac))
