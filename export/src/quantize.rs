@@ -653,7 +653,7 @@ pub fn check_source(text: &str) -> Result<(), QuantizeError> {
         .find('\n')
         .ok_or_else(|| bad("it ends after its content hash"))?;
     let recorded = &line[CONTENT_HASH_PREFIX.len()..end];
-    let actual = epersist_checkpoint::digest::sha256_hex(line[end + 1..].as_bytes());
+    let actual = epersist_checkpoint::digest::sha256_hex(&line.as_bytes()[end + 1..]);
     if recorded != actual {
         return Err(QuantizeError::Source(format!(
             "its content does not match its hash (sha256 {actual}, the file records {recorded}): it was edited or damaged after export; export it again"
