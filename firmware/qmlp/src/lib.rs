@@ -409,11 +409,25 @@ impl<'a> QMlp<'a> {
         out: &mut [i16],
         scratch: &mut [i16],
     ) -> Result<(), QError> {
+        let d_out = self.layers.last().map_or(0, |l| l.d_out);
+        if out.len() < d_out {
+            return Err(QError::Buffer);
+        }
+        out[..d_out].copy_from_slice(self.forward_in(input, scratch)?);
+        Ok(())
+    }
+
+    /// [`QMlp::forward`] leaving the outputs in `scratch`: the slice of it that holds them.
+    pub fn forward_in<'s>(
+        &self,
+        input: &[i16],
+        scratch: &'s mut [i16],
+    ) -> Result<&'s [i16], QError> {
         let w = self.max_width();
         let Some(last) = self.layers.last() else {
             return Err(QError::Shape { layer: 0 });
         };
-        if scratch.len() < 2 * w || input.len() < self.layers[0].d_in || out.len() < last.d_out {
+        if scratch.len() < 2 * w || input.len() < self.layers[0].d_in {
             return Err(QError::Buffer);
         }
         let (a, b) = scratch.split_at_mut(w);
@@ -423,8 +437,7 @@ impl<'a> QMlp<'a> {
             l.forward(src, dst)?;
             core::mem::swap(&mut src, &mut dst);
         }
-        out[..last.d_out].copy_from_slice(&src[..last.d_out]);
-        Ok(())
+        Ok(&src[..last.d_out])
     }
 }
 
@@ -517,7 +530,7 @@ pub fn from_fixed(v: i16, frac: u8) -> f32 {
 }
 
 /// Most outputs a policy's last layer may have (the actions of a continuous policy, the choices
-/// of a discrete one): [`QPolicy::act_into`] keeps them on the stack.
+/// of a discrete one), as the exporter allows.
 pub const MAX_OUTPUTS: usize = 32;
 
 /// How the network's outputs become the action.
@@ -584,14 +597,13 @@ impl<'a> QPolicy<'a> {
             return Err(QError::Shape { layer: 0 });
         };
         let d_out = last.d_out;
-        if d_out > MAX_OUTPUTS || action.len() < self.action_dim() {
+        if action.len() < self.action_dim() {
             return Err(QError::Buffer);
         }
         for ((z, x), c) in input.iter_mut().zip(obs).zip(self.inputs) {
             *z = c.convert(*x, self.input_clip);
         }
-        let mut out = [0i16; MAX_OUTPUTS];
-        self.mlp.forward(input, &mut out[..d_out], scratch)?;
+        let out = self.mlp.forward_in(input, scratch)?;
         match self.head {
             QHead::Box(bounds) => {
                 if bounds.len() != d_out {
@@ -600,13 +612,13 @@ impl<'a> QPolicy<'a> {
                     });
                 }
                 let frac = last.activation.out_frac();
-                for ((a, o), (lo, hi)) in action.iter_mut().zip(&out[..d_out]).zip(bounds) {
+                for ((a, o), (lo, hi)) in action.iter_mut().zip(out).zip(bounds) {
                     *a = from_fixed((*o).max(*lo).min(*hi), frac);
                 }
             }
             QHead::Argmax => {
                 let mut best = 0;
-                for (i, o) in out[..d_out].iter().enumerate() {
+                for (i, o) in out.iter().enumerate() {
                     if *o > out[best] {
                         best = i;
                     }
