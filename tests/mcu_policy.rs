@@ -10,7 +10,9 @@ use epersist_env::CartPole;
 use epersist_export::quantize::QFormat;
 use epersist_trainer::cmd::export::export_source;
 
-/// The exported file exactly as the microcontroller crate includes it.
+/// The exported file exactly as the microcontroller crate includes it (the test uses only some
+/// of its constants).
+#[allow(dead_code)]
 mod mcu {
     include!("../examples/mcu_policy/src/policy.q15.rs");
 }

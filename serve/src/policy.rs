@@ -4,10 +4,10 @@ use std::path::Path;
 
 use anyhow::{Context, bail};
 use epersist_checkpoint::Checkpoint;
+use epersist_config::train::{TrainConfig, apply_sets};
 use epersist_export::quantize::{QFormat, Quantized, loop_of, quantize};
 use epersist_firmware::{LoopConfig, PolicyFn};
 use epersist_robot::RobotEnvConfig;
-use epersist_trainer::config::{TrainConfig, apply_sets};
 
 /// The committed reference checkpoint, whose export the firmware embeds: its training
 /// configuration is the simulation `serve` runs by default.

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use epersist_firmware::Mode;
 use epersist_firmware::app::MAX_REPLY;
 use epersist_firmware::protocol::{Link, ProtoError, Reply};
-use epersist_trainer::sim_robot::SimRobot;
+use epersist_sim_board::SimRobot;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use tokio::sync::{Semaphore, broadcast, mpsc, watch};

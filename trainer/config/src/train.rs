@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use epersist_agent::config::{A2cConfig, LrSchedule};
+use crate::a2c::{A2cConfig, LrSchedule};
 use epersist_robot::RobotEnvConfig;
 use serde::{Deserialize, Serialize};
 

@@ -1,0 +1,189 @@
+//! A2C hyper-parameters, with Stable-Baselines3's meanings and defaults.
+
+use epersist_checkpoint::Activation;
+use serde::{Deserialize, Serialize};
+
+use crate::optimizer::OptimizerConfig;
+
+/// How the learning rate changes over training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// The same rate throughout (SB3's default).
+    #[default]
+    Constant,
+    /// Decays linearly from `learning_rate` to 0 over the planned steps (SB3's `linear_schedule`).
+    Linear,
+}
+
+/// A2C settings. Every field has SB3's meaning; the defaults are SB3's `A2C` defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct A2cConfig {
+    /// Steps per environment per update (SB3 `n_steps`, 5).
+    pub n_steps: usize,
+    /// Discount factor (0.99).
+    pub gamma: f32,
+    /// GAE λ; 1.0 gives plain n-step returns (SB3 A2C's default).
+    pub gae_lambda: f32,
+    /// Entropy bonus weight (0.0).
+    pub ent_coef: f32,
+    /// Value loss weight (0.5).
+    pub vf_coef: f32,
+    /// Global gradient-norm clip (0.5).
+    pub max_grad_norm: f32,
+    /// Learning rate (7e-4).
+    pub learning_rate: f32,
+    /// Learning-rate schedule (constant).
+    pub lr_schedule: LrSchedule,
+    /// Optimizer (RMSprop α 0.99, ε 1e-5, no momentum — SB3's A2C optimizer).
+    pub optimizer: OptimizerConfig,
+    /// Normalise advantages per update (false).
+    pub normalize_advantage: bool,
+    /// Running observation normalisation (false; SB3's `VecNormalize`).
+    pub normalize_obs: bool,
+    /// Clip for normalised observations (10).
+    pub obs_clip: f32,
+    /// Running reward normalisation: rewards divided by the running standard deviation of the
+    /// discounted return (`gamma`) and clipped to `±reward_clip` (false; SB3's `VecNormalize`
+    /// `norm_reward`, which rl-zoo's `normalize: true` turns on).
+    pub normalize_reward: bool,
+    /// Clip for normalised rewards (10, SB3's `clip_reward`).
+    pub reward_clip: f32,
+    /// Hidden widths of both networks ([64, 64]), or of the actor alone with `critic_hidden`.
+    pub hidden: Vec<usize>,
+    /// Hidden widths of the critic when they differ from `hidden` (empty: the same). The critic
+    /// never leaves the trainer, so it may be larger than an actor sized for the chip.
+    pub critic_hidden: Vec<usize>,
+    /// Activation between hidden layers (tanh).
+    pub activation: Activation,
+    /// Initial log standard deviation of the Gaussian policy (0.0).
+    pub log_std_init: f32,
+    /// Orthogonal initialisation (true).
+    pub ortho_init: bool,
+    /// Temporal action-smoothness weight λ_T (CAPS, Mysore et al. 2021): the actor loss adds
+    /// λ_T × the mean distance between the policy's means at consecutive states of an episode
+    /// (0.0: off; SB3's A2C has none).
+    pub smooth_temporal: f32,
+    /// Spatial action-smoothness weight λ_S (CAPS): λ_S × the mean distance between the means
+    /// at a state and at a copy perturbed by `smooth_sigma` (0.0: off).
+    pub smooth_spatial: f32,
+    /// Standard deviation of the spatial perturbation, in the units the policy sees (standard
+    /// deviations with `normalize_obs`; 0.05).
+    pub smooth_sigma: f32,
+}
+
+impl Default for A2cConfig {
+    fn default() -> Self {
+        Self {
+            n_steps: 5,
+            gamma: 0.99,
+            gae_lambda: 1.0,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            learning_rate: 7e-4,
+            lr_schedule: LrSchedule::Constant,
+            optimizer: OptimizerConfig::default(),
+            normalize_advantage: false,
+            normalize_obs: false,
+            obs_clip: 10.0,
+            normalize_reward: false,
+            reward_clip: 10.0,
+            hidden: vec![64, 64],
+            critic_hidden: Vec::new(),
+            activation: Activation::Tanh,
+            log_std_init: 0.0,
+            ortho_init: true,
+            smooth_temporal: 0.0,
+            smooth_spatial: 0.0,
+            smooth_sigma: 0.05,
+        }
+    }
+}
+
+/// A setting that cannot work, named by its key.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("invalid `{key}`: {reason}")]
+pub struct ConfigError {
+    /// The key, e.g. `agent.gamma`.
+    pub key: String,
+    /// What it must be.
+    pub reason: String,
+}
+
+impl A2cConfig {
+    /// The critic's hidden widths: `critic_hidden`, or `hidden` where it is empty.
+    pub fn critic_widths(&self) -> &[usize] {
+        if self.critic_hidden.is_empty() {
+            &self.hidden
+        } else {
+            &self.critic_hidden
+        }
+    }
+
+    /// Checks every value; the error names the first bad key (prefixed `agent.`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, reason: &str| {
+            Err(ConfigError {
+                key: format!("agent.{key}"),
+                reason: reason.to_string(),
+            })
+        };
+        let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
+        let nonneg = |v: f32| v.is_finite() && v >= 0.0;
+        if self.n_steps == 0 {
+            return bad("n_steps", "must be at least 1");
+        }
+        if !unit(self.gamma) {
+            return bad("gamma", "must be in [0, 1]");
+        }
+        if !unit(self.gae_lambda) {
+            return bad("gae_lambda", "must be in [0, 1]");
+        }
+        if !nonneg(self.ent_coef) {
+            return bad("ent_coef", "must be a non-negative number");
+        }
+        if !nonneg(self.vf_coef) {
+            return bad("vf_coef", "must be a non-negative number");
+        }
+        if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
+            return bad("max_grad_norm", "must be positive");
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0 && self.learning_rate < 1.0)
+        {
+            return bad("learning_rate", "must be in (0, 1)");
+        }
+        if let Err((k, r)) = self.optimizer.validate() {
+            return bad(k, r);
+        }
+        if !(self.obs_clip.is_finite() && self.obs_clip > 0.0) {
+            return bad("obs_clip", "must be positive");
+        }
+        if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
+            return bad("reward_clip", "must be positive");
+        }
+        if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            return bad("hidden", "must list one or more widths in 1..=4096");
+        }
+        if self.critic_hidden.iter().any(|&h| h == 0 || h > 4096) {
+            return bad(
+                "critic_hidden",
+                "widths must be in 1..=4096 (empty: as `hidden`)",
+            );
+        }
+        if !(nonneg(self.smooth_temporal) && self.smooth_temporal <= 100.0) {
+            return bad("smooth_temporal", "must be in [0, 100]");
+        }
+        if !(nonneg(self.smooth_spatial) && self.smooth_spatial <= 100.0) {
+            return bad("smooth_spatial", "must be in [0, 100]");
+        }
+        if !(nonneg(self.smooth_sigma) && self.smooth_sigma <= 10.0) {
+            return bad("smooth_sigma", "must be in [0, 10]");
+        }
+        if !(self.log_std_init.is_finite() && self.log_std_init.abs() <= 5.0) {
+            return bad("log_std_init", "must be in [-5, 5]");
+        }
+        Ok(())
+    }
+}
