@@ -47,9 +47,10 @@ pub enum AgentError {
     /// Spaces the agent does not support or that disagree with the agent.
     #[error("{0}")]
     Unsupported(String),
-    /// A callback of the learner loop failed (its message as given).
+    /// A callback of the learner loop failed (its message as given; the type is
+    /// `callbacks::CallbackError`).
     #[error("{0}")]
-    Callback(crate::callbacks::CallbackError),
+    Callback(Box<dyn std::error::Error + Send + Sync>),
     /// A checkpoint could not be saved or loaded.
     #[error(transparent)]
     Checkpoint(#[from] epersist_checkpoint::CheckpointError),

@@ -5,8 +5,6 @@ use epersist_checkpoint::Policy;
 use epersist_env::{Env, EnvError};
 use rayon::prelude::*;
 
-use crate::callbacks::{LoopContext, Scored};
-
 /// One evaluation episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeReturn {
@@ -50,21 +48,6 @@ impl Evaluation {
             std_return: var.sqrt(),
             mean_len,
         }
-    }
-}
-
-impl Scored for Evaluation {
-    /// The mean return.
-    fn score(&self) -> f64 {
-        self.mean_return
-    }
-    fn mean_return(&self) -> f64 {
-        self.mean_return
-    }
-    fn record(&self, ctx: &mut LoopContext) {
-        ctx.record("eval/return", self.mean_return);
-        ctx.record("eval/return_std", self.std_return);
-        ctx.record("eval/ep_length", self.mean_len);
     }
 }
 

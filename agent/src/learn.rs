@@ -4,72 +4,13 @@
 //! The command line's `train` runs this same loop with its own callbacks; a library user runs it
 //! on any [`Env`] with the built-in ones (see [`crate::callbacks`]) or their own.
 
-use std::path::Path;
 use std::time::Instant;
 
-use epersist_checkpoint::Policy;
 use epersist_env::{Env, VecEnv};
 
-use crate::a2c::{A2c, AgentError, UpdateStats};
+use crate::a2c::{A2c, AgentError};
 use crate::callbacks::{Callback, Flow, LoopContext, StopReason};
-
-/// What the loop needs of a learner: start and roll out its environments, update, and report.
-pub trait Learner {
-    /// Resets the environments (environment `i` with `seed + i`) and takes their first
-    /// observations.
-    fn start<E: Env>(&mut self, envs: &mut VecEnv<E>, seed: u64) -> Result<(), AgentError>;
-    /// Collects one rollout from the environments.
-    fn collect<E: Env>(&mut self, envs: &mut VecEnv<E>) -> Result<(), AgentError>;
-    /// One update on the collected rollout.
-    fn update(&mut self) -> Result<UpdateStats, AgentError>;
-    /// Environment steps taken so far (over all environments).
-    fn steps(&self) -> u64;
-    /// Updates done so far.
-    fn updates(&self) -> u64;
-    /// Training episodes finished so far.
-    fn episodes(&self) -> u64;
-    /// Mean return of the most recent training episodes, once enough have finished.
-    fn recent_mean_return(&self) -> Option<f64>;
-    /// Sets the step budget schedules decay over.
-    fn set_planned_steps(&mut self, steps: u64);
-    /// The current deterministic policy, as a checkpoint of the learner would hold it.
-    fn policy(&self) -> Policy;
-    /// Saves the learner as a checkpoint at `path`, atomically.
-    fn save(&self, path: &Path) -> Result<(), AgentError>;
-}
-
-impl Learner for A2c {
-    fn start<E: Env>(&mut self, envs: &mut VecEnv<E>, seed: u64) -> Result<(), AgentError> {
-        A2c::start(self, envs, seed)
-    }
-    fn collect<E: Env>(&mut self, envs: &mut VecEnv<E>) -> Result<(), AgentError> {
-        A2c::collect(self, envs)
-    }
-    fn update(&mut self) -> Result<UpdateStats, AgentError> {
-        A2c::update(self)
-    }
-    fn steps(&self) -> u64 {
-        A2c::steps(self)
-    }
-    fn updates(&self) -> u64 {
-        A2c::updates(self)
-    }
-    fn episodes(&self) -> u64 {
-        A2c::episodes(self)
-    }
-    fn recent_mean_return(&self) -> Option<f64> {
-        A2c::recent_mean_return(self)
-    }
-    fn set_planned_steps(&mut self, steps: u64) {
-        A2c::set_planned_steps(self, steps);
-    }
-    fn policy(&self) -> Policy {
-        A2c::policy(self)
-    }
-    fn save(&self, path: &Path) -> Result<(), AgentError> {
-        A2c::save(self, path)
-    }
-}
+pub use crate::learner::Learner;
 
 /// Updates between two records of the training statistics (`train/*`, `rollout/ep_return`,
 /// `time/steps_per_s`) when [`LearnOptions::log_interval`] is not set.

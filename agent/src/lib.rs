@@ -22,6 +22,7 @@ pub mod evaluation;
 pub mod export;
 pub mod init;
 pub mod learn;
+pub mod learner;
 pub mod loss_grad;
 pub mod network;
 pub mod normalizer;

@@ -64,3 +64,100 @@ impl ExportCheck {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::embed::quantized_from_source;
+    use crate::quantize::{HeadData, policy_source, quantize_policy};
+    use epersist_checkpoint::{ActionSpec, Activation, Dense, Mlp};
+
+    /// A small tanh network of `d_out` outputs over 3 observations, with a normaliser.
+    fn network(d_out: usize, action: ActionSpec) -> Policy {
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+        };
+        let mut dense = |d_in: usize, d_out: usize| Dense {
+            d_in,
+            d_out,
+            weight: (0..d_in * d_out).map(|_| next()).collect(),
+            bias: (0..d_out).map(|_| 0.2 * next()).collect(),
+        };
+        let actor = Mlp {
+            layers: vec![dense(3, 16), dense(16, d_out)],
+            activation: Activation::Tanh,
+        };
+        let (mean, var) = ([0.1, -0.2, 0.0], [0.5, 2.0, 1.0]);
+        Policy::new(actor, action, Some((&mean, &var, 1e-8, 10.0)))
+    }
+
+    fn states() -> Vec<Vec<f32>> {
+        (0..2000)
+            .map(|k| {
+                let t = k as f32 * 0.01;
+                vec![t.sin(), 2.0 * (1.3 * t).cos(), (0.7 * t).sin() * t.cos()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn several_continuous_actions_export_and_read_back_within_the_error_target() {
+        let action = ActionSpec::Box {
+            low: vec![-1.0, -2.0],
+            high: vec![1.0, 0.5],
+        };
+        let policy = network(2, action);
+        let q = quantize_policy(&policy, QFormat::Q15, Some(&states())).unwrap();
+        let check = ExportCheck::measure(&q, &policy, &states());
+        assert!(check.failure(QFormat::Q15).is_none(), "{check:?}");
+        assert!(check.max_abs_error_frac > 0.0 && check.argmax.is_none());
+        let source = policy_source(&q, "a test network");
+        assert!(source.contains("epersist_qmlp::q_policy!") && source.contains("actions: ["));
+        assert!(!source.contains("epersist_firmware"));
+        let back = quantized_from_source(&source).unwrap();
+        assert_eq!(back.layers, q.layers);
+        let (HeadData::Box { q: a, .. }, HeadData::Box { q: b, .. }) = (&back.head, &q.head) else {
+            panic!("a Box head")
+        };
+        assert_eq!(a, b);
+        // Both actions are clipped to their own bounds.
+        q.with_policy(|p| {
+            let (mut input, mut scratch, mut out) = ([0i16; 3], [0i16; 32], [0.0f32; 2]);
+            p.act_into(&[1e6, -1e6, 1e6], &mut input, &mut scratch, &mut out)
+                .unwrap();
+            assert!((-1.0..=1.0).contains(&out[0]) && (-2.0..=0.5).contains(&out[1]));
+        });
+    }
+
+    #[test]
+    fn a_discrete_policy_exports_with_an_argmax_head_that_chooses_as_the_float_one() {
+        let policy = network(3, ActionSpec::Discrete { n: 3 });
+        let q = quantize_policy(&policy, QFormat::Q15, Some(&states())).unwrap();
+        let a = argmax_agreement(&q, &policy, &states()).unwrap();
+        assert_eq!(a.states, 2000);
+        assert!(
+            a.agreement >= ARGMAX_AGREEMENT_TARGET && a.clear_disagreements == 0,
+            "{a:?}"
+        );
+        let source = policy_source(&q, "a test network");
+        assert!(source.contains("\n    argmax,\n"));
+        let back = quantized_from_source(&source).unwrap();
+        assert_eq!(back.head, HeadData::Argmax { n: 3 });
+        // A network whose weights were scrambled after calibration chooses otherwise: the gate
+        // sees it.
+        let mut wrong = q.clone();
+        wrong.layers[1].bias.reverse();
+        let a = argmax_agreement(&wrong, &policy, &states()).unwrap();
+        let check = ExportCheck {
+            states: a.states,
+            max_abs_error_frac: 0.0,
+            mean_abs_error_frac: 0.0,
+            argmax: Some(a),
+        };
+        assert!(check.failure(QFormat::Q15).is_some(), "{a:?}");
+    }
+}

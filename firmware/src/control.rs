@@ -11,13 +11,10 @@ use crate::balance::Balance;
 use crate::error::ConfigError;
 use crate::excitation::Excitation;
 use crate::imu::RawSample;
-use crate::loop_config::{Feature, LoopConfig, MAX_OBS};
+use crate::loop_config::{Feature, LoopConfig, MAX_HISTORY, MAX_OBS};
 use crate::qmlp::{QError, QPolicy};
 use crate::safety::compensate;
 use crate::sensing::{Attitude, Sensing, SensingOutput};
-
-/// Most past actions a policy observation can carry.
-pub const MAX_HISTORY: usize = 8;
 
 /// A policy the loop can run: observation → action in [−1, 1].
 pub trait PolicyFn {

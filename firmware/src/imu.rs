@@ -200,6 +200,66 @@ impl OffsetRegisters {
     }
 }
 
+/// Digital low-pass filter setting (`CONFIG.DLPF_CFG`), gyro bandwidth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
+pub enum Dlpf {
+    /// 260 Hz accel / 256 Hz gyro (filter off).
+    Hz260 = 0,
+    /// 184/188 Hz.
+    Hz188 = 1,
+    /// 94/98 Hz.
+    Hz98 = 2,
+    /// 44/42 Hz (the simulator's default).
+    Hz42 = 3,
+    /// 21/20 Hz.
+    Hz20 = 4,
+    /// 10 Hz.
+    Hz10 = 5,
+    /// 5 Hz.
+    Hz5 = 6,
+}
+
+impl Dlpf {
+    /// Every setting, in `DLPF_CFG` order (the index is the register value).
+    pub const ALL: [Self; 7] = [
+        Self::Hz260,
+        Self::Hz188,
+        Self::Hz98,
+        Self::Hz42,
+        Self::Hz20,
+        Self::Hz10,
+        Self::Hz5,
+    ];
+
+    /// Accelerometer bandwidth, Hz (register map rev. 4.2, `CONFIG` table).
+    pub const fn accel_hz(self) -> f32 {
+        match self {
+            Self::Hz260 => 260.0,
+            Self::Hz188 => 184.0,
+            Self::Hz98 => 94.0,
+            Self::Hz42 => 44.0,
+            Self::Hz20 => 21.0,
+            Self::Hz10 => 10.0,
+            Self::Hz5 => 5.0,
+        }
+    }
+
+    /// Gyroscope bandwidth, Hz (same table).
+    pub const fn gyro_hz(self) -> f32 {
+        match self {
+            Self::Hz260 => 256.0,
+            Self::Hz188 => 188.0,
+            Self::Hz98 => 98.0,
+            Self::Hz42 => 42.0,
+            Self::Hz20 => 20.0,
+            Self::Hz10 => 10.0,
+            Self::Hz5 => 5.0,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,13 +13,15 @@
 use crate::actuation::{Actuation, DriveMode};
 use crate::axes::{Axis, AxisMap};
 use crate::balance::{Balance, BalanceGains, SpeedEstimatorConfig};
-use crate::control::MAX_HISTORY;
 use crate::error::{ConfigError, check_range};
+use crate::imu::Dlpf;
 use crate::imu::{AccelRange, GyroRange};
-use crate::mpu6050::Dlpf;
 use crate::pid::PidGains;
 use crate::safety::SafetyConfig;
 use crate::sensing::{Sensing, SensingConfig};
+
+/// Most past actions a policy observation can carry.
+pub const MAX_HISTORY: usize = 8;
 
 /// Most values an observation can hold.
 pub const MAX_OBS: usize = 16;

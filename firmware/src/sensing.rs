@@ -7,8 +7,7 @@ use crate::axes::AxisMap;
 use crate::error::ConfigError;
 use crate::filter::ComplementaryFilter;
 use crate::gyro_zero::{GyroZeroing, ZeroingStatus};
-use crate::imu::{AccelRange, GyroRange, ImuScale, RawSample};
-use crate::mpu6050::Dlpf;
+use crate::imu::{AccelRange, Dlpf, GyroRange, ImuScale, RawSample};
 
 /// Everything the sensing pipeline is configured by.
 #[derive(Debug, Clone, Copy, PartialEq)]

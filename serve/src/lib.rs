@@ -5,6 +5,7 @@
 pub mod policy;
 pub mod server;
 pub mod sim;
+pub mod socket;
 pub mod tls;
 
 use std::thread::JoinHandle;

@@ -149,19 +149,10 @@ pub fn router(state: AppState) -> Router {
     r.with_state(state)
 }
 
-/// The kernel's send buffer per connection: a client that stops reading fills it in 64 KiB, so
-/// the server's sends to it block and time out instead of the kernel queueing megabytes.
-pub const SEND_BUFFER: usize = 64 * 1024;
-
-/// Limits `tcp`'s send buffer to [`SEND_BUFFER`] (best effort).
-pub fn limit_send_buffer(tcp: &tokio::net::TcpStream) {
-    let _ = socket2::SockRef::from(tcp).set_send_buffer_size(SEND_BUFFER);
-}
-
 /// Serves the routes on `listener` until the process ends.
 pub async fn serve(listener: tokio::net::TcpListener, state: AppState) -> std::io::Result<()> {
     use axum::serve::ListenerExt;
-    let listener = listener.tap_io(|tcp| limit_send_buffer(tcp));
+    let listener = listener.tap_io(|tcp| crate::socket::limit_send_buffer(tcp));
     axum::serve(listener, router(state).into_make_service()).await
 }
 

@@ -14,7 +14,6 @@ use epersist_firmware::mpu6050::Dlpf;
 use serde_json::Value;
 
 use crate::config::{EnvName, TrainConfig};
-use crate::control::ControlConfig;
 
 /// Reads and checks `path`, converting an older format to the current one in memory.
 pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
@@ -41,7 +40,7 @@ pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
         if ck.meta.env.name != EnvName::Cartpole.as_str() {
             let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone())
                 .context("its training configuration does not parse")?;
-            let gains = ControlConfig::default().pid.gains();
+            let gains = epersist_firmware::defaults::SHIPPED_GAINS;
             ck.meta.loop_config = Some(epersist_robot::loop_config(&cfg.sim, gains)?);
         }
         ck.meta.format_version = 2;

@@ -18,6 +18,7 @@ pub mod episode_table;
 pub mod episodes;
 pub mod lqr;
 pub mod metrics;
+pub mod outputs;
 pub mod plot;
 pub mod run_lock;
 pub mod shortfall;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::{Callback, CallbackError, Flow, LoopContext};
 use crate::a2c::UpdateStats;
 use crate::evaluation::{Evaluation, evaluate_policy};
-use crate::learn::Learner;
+use crate::learner::Learner;
 
 /// An evaluation's result as [`EvalCallback`] ranks and logs it.
 pub trait Scored {
@@ -21,6 +21,23 @@ pub trait Scored {
     fn mean_return(&self) -> f64;
     /// Records the evaluation's scalars (`eval/return`, …) for the loggers.
     fn record(&self, ctx: &mut LoopContext);
+}
+
+/// A generic environment's evaluation ranks by its mean return and logs `eval/return`,
+/// `eval/return_std` and `eval/ep_length`.
+impl Scored for Evaluation {
+    /// The mean return.
+    fn score(&self) -> f64 {
+        self.mean_return
+    }
+    fn mean_return(&self) -> f64 {
+        self.mean_return
+    }
+    fn record(&self, ctx: &mut LoopContext) {
+        ctx.record("eval/return", self.mean_return);
+        ctx.record("eval/return_std", self.std_return);
+        ctx.record("eval/ep_length", self.mean_len);
+    }
 }
 
 /// Where the evaluation schedule and the selection stand: what a checkpoint keeps so a resumed

@@ -2,7 +2,7 @@
 
 use super::{Callback, CallbackError, Flow, LoopContext};
 use crate::a2c::UpdateStats;
-use crate::learn::Learner;
+use crate::learner::Learner;
 
 /// Draws steps done of the budget, the rate, the time left and the mean return of the recent
 /// training episodes on standard error; cleared when the run ends.

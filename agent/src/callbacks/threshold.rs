@@ -3,7 +3,7 @@
 
 use super::{Callback, CallbackError, Flow, LoopContext, StopReason};
 use crate::a2c::UpdateStats;
-use crate::learn::Learner;
+use crate::learner::Learner;
 
 /// Stops the run once the learner's mean return over its recent training episodes
 /// ([`Learner::recent_mean_return`], the last 20 for A2C) reaches `threshold`.

@@ -28,12 +28,12 @@ pub fn loop_config(
         key: format!("sim.{key}"),
         reason: e.to_string(),
     };
-    if cfg.action_history > epersist_firmware::control::MAX_HISTORY {
+    if cfg.action_history > epersist_firmware::loop_config::MAX_HISTORY {
         return Err(EnvConfigError {
             key: "sim.action_history".into(),
             reason: format!(
                 "the firmware loop keeps at most {} past actions",
-                epersist_firmware::control::MAX_HISTORY
+                epersist_firmware::loop_config::MAX_HISTORY
             ),
         });
     }
