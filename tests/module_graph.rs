@@ -47,26 +47,53 @@ fn module_of(src: &Path, file: &Path) -> Option<String> {
     (!matches!(name.as_str(), "lib" | "main")).then_some(name)
 }
 
-/// The modules `text` names as `crate::name`, outside `//` comments.
+/// The modules `text` names as `crate::name` or in `crate::{a, b::c}`, outside `//` comments.
+/// (`super::` paths are not followed: the crates' top-level files use `crate::`.)
 fn referenced(text: &str) -> BTreeSet<String> {
+    let ident = |s: &str| -> String {
+        s.trim_start()
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect()
+    };
+    let code: String = text
+        .lines()
+        .map(|l| l.split("//").next().unwrap_or(""))
+        .collect::<Vec<_>>()
+        .join("\n");
     let mut out = BTreeSet::new();
-    for line in text.lines() {
-        let code = line.split("//").next().unwrap_or("");
-        let mut rest = code;
-        while let Some(at) = rest.find("crate::") {
-            let after = &rest[at + "crate::".len()..];
-            let name: String = after
-                .chars()
-                .take_while(|c| c.is_alphanumeric() || *c == '_')
-                .collect();
-            // `$crate::` in macros is the crate itself, not a module edge.
-            let is_macro = rest[..at].ends_with('$');
-            if !name.is_empty() && !is_macro {
-                out.insert(name);
+    let mut rest = code.as_str();
+    while let Some(at) = rest.find("crate::") {
+        let after = &rest[at + "crate::".len()..];
+        // `$crate::` in macros is the crate itself, not a module edge.
+        if !rest[..at].ends_with('$') {
+            if let Some(group) = after.strip_prefix('{') {
+                // The group's top-level items: split at commas outside nested braces.
+                let (mut depth, mut item) = (0, String::new());
+                for c in group.chars() {
+                    match c {
+                        '{' => depth += 1,
+                        '}' if depth == 0 => break,
+                        '}' => depth -= 1,
+                        ',' if depth == 0 => {
+                            out.insert(ident(&item));
+                            item.clear();
+                            continue;
+                        }
+                        _ => {}
+                    }
+                    if depth == 0 {
+                        item.push(c);
+                    }
+                }
+                out.insert(ident(&item));
+            } else {
+                out.insert(ident(after));
             }
-            rest = after;
         }
+        rest = after;
     }
+    out.remove("");
     out
 }
 
@@ -148,6 +175,10 @@ fn the_check_finds_a_cycle_and_ignores_comments_and_macros() {
     assert_eq!(
         referenced("use crate::a::X; // crate::b\nlet y = $crate::c::Z; crate::d::f()"),
         ["a", "d"].into_iter().map(String::from).collect()
+    );
+    assert_eq!(
+        referenced("use crate::{e, f::{G, H}, g::I};"),
+        ["e", "f", "g"].into_iter().map(String::from).collect()
     );
     let edges: BTreeMap<String, BTreeSet<String>> = [
         ("a", vec!["b"]),

@@ -315,15 +315,20 @@ impl A2c {
     /// # std::fs::remove_file(&path).unwrap();
     /// ```
     pub fn save(&self, path: &std::path::Path) -> Result<(), AgentError> {
+        self.save_with_state(path, serde_json::Value::Null)
+    }
+
+    /// [`A2c::save`] with the loop's resume state kept under `state.trainer` (what
+    /// [`crate::callbacks::ResumePoint::of`] reads back).
+    pub fn save_with_state(
+        &self,
+        path: &std::path::Path,
+        loop_state: serde_json::Value,
+    ) -> Result<(), AgentError> {
         let config = serde_json::to_value(self.config())
             .map_err(|e| bad(format!("the configuration does not serialise: {e}")))?;
-        self.to_checkpoint(
-            &self.env_name,
-            self.max_episode_return,
-            config,
-            serde_json::Value::Null,
-        )
-        .save(path)?;
+        self.to_checkpoint(&self.env_name, self.max_episode_return, config, loop_state)
+            .save(path)?;
         Ok(())
     }
 

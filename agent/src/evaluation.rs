@@ -51,6 +51,26 @@ impl Evaluation {
     }
 }
 
+/// Refuses an environment whose spaces are not the ones `policy` was trained on, before a
+/// mismatched buffer could reach the policy.
+pub fn check_fits<E: Env>(policy: &Policy, env: &E) -> Result<(), EnvError> {
+    let obs = env.observation_space().dim();
+    if obs != policy.actor().d_in() {
+        return Err(EnvError::ObservationShape {
+            expected: policy.actor().d_in(),
+            got: obs,
+        });
+    }
+    let act = env.action_space().flat_dim();
+    if act != policy.action_spec().flat_dim() {
+        return Err(EnvError::ActionShape {
+            expected: policy.action_spec().flat_dim(),
+            got: act,
+        });
+    }
+    Ok(())
+}
+
 /// Steps in one evaluation episode beyond which it is refused as endless: an environment
 /// without a time limit (wrap it in `TimeLimit`) would otherwise never end the evaluation.
 pub const MAX_EPISODE_STEPS: u32 = 10_000_000;
@@ -76,6 +96,10 @@ pub fn evaluate_policy<E: Env, F: Fn() -> E + Sync>(
     episodes: usize,
     seed: u64,
 ) -> Result<Evaluation, EnvError> {
+    if episodes == 0 {
+        return Err(EnvError::custom("an evaluation needs at least one episode"));
+    }
+    check_fits(policy, &make())?;
     let episodes = (0..episodes as u64)
         .into_par_iter()
         .map(|i| {

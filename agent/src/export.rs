@@ -19,6 +19,7 @@ pub fn rollout_states<E: Env, F: Fn() -> E + Sync>(
     make: F,
     seeds: &[u64],
 ) -> Result<Vec<Vec<f32>>, EnvError> {
+    crate::evaluation::check_fits(policy, &make())?;
     let per: Vec<Vec<Vec<f32>>> = seeds
         .par_iter()
         .map(|&seed| -> Result<Vec<Vec<f32>>, EnvError> {
@@ -97,9 +98,14 @@ pub fn export_policy<E: Env, F: Fn() -> E + Sync>(
     episodes: u32,
     seed: u64,
 ) -> Result<Exported, ExportError> {
+    if episodes == 0 {
+        return Err(ExportError::Gate(
+            "an export needs at least one calibration episode".into(),
+        ));
+    }
     let n = u64::from(episodes);
-    let calib: Vec<u64> = (seed..seed + n).collect();
-    let held: Vec<u64> = (seed + n..seed + 2 * n).collect();
+    let calib: Vec<u64> = (0..n).map(|i| seed.wrapping_add(i)).collect();
+    let held: Vec<u64> = (n..2 * n).map(|i| seed.wrapping_add(i)).collect();
     let calibration = rollout_states(policy, &make, &calib)?;
     let held_out = rollout_states(policy, &make, &held)?;
     let quantized = quantize_policy(policy, format, Some(&calibration))?;

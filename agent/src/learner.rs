@@ -29,8 +29,10 @@ pub trait Learner {
     fn set_planned_steps(&mut self, steps: u64);
     /// The current deterministic policy, as a checkpoint of the learner would hold it.
     fn policy(&self) -> Policy;
-    /// Saves the learner as a checkpoint at `path`, atomically.
-    fn save(&self, path: &Path) -> Result<(), AgentError>;
+    /// Saves the learner as a checkpoint at `path`, atomically, with `loop_state` (the loop's
+    /// and the callbacks' resume state, JSON) kept beside the learner's own.
+    fn save_with_state(&self, path: &Path, loop_state: serde_json::Value)
+    -> Result<(), AgentError>;
 }
 
 impl Learner for A2c {
@@ -61,7 +63,11 @@ impl Learner for A2c {
     fn policy(&self) -> Policy {
         A2c::policy(self)
     }
-    fn save(&self, path: &Path) -> Result<(), AgentError> {
-        A2c::save(self, path)
+    fn save_with_state(
+        &self,
+        path: &Path,
+        loop_state: serde_json::Value,
+    ) -> Result<(), AgentError> {
+        A2c::save_with_state(self, path, loop_state)
     }
 }

@@ -6,11 +6,13 @@ use std::path::PathBuf;
 
 use epersist_agent::a2c::{A2c, AgentError, UpdateStats};
 use epersist_agent::callbacks::{
-    Callback, CallbackError, EvalCallback, Flow, LoopContext, StopOnReturnThreshold, StopReason,
+    Callback, CallbackError, EvalCallback, Flow, LoopContext, ResumePoint, StopOnReturnThreshold,
+    StopReason,
 };
 use epersist_agent::config::A2cConfig;
 use epersist_agent::evaluation::evaluate_policy;
 use epersist_agent::learn::{LearnOptions, learn};
+use epersist_checkpoint::Checkpoint;
 use epersist_env::{CartPole, EpisodeInfo, VecEnv};
 
 fn tmp(name: &str) -> PathBuf {
@@ -266,4 +268,109 @@ fn cartpole_from_code_reaches_its_threshold_and_the_best_policy_loads_back() {
     assert_eq!(latest.params().values, agent.params().values);
     assert_eq!(latest.steps(), agent.steps());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn two_callbacks_restarting_in_one_round_start_one_segment() {
+    let (mut envs, mut agent) = cartpole(4, 0);
+    let (mut a, mut b) = (restarter(), restarter());
+    learn(
+        &mut agent,
+        &mut envs,
+        LearnOptions::new(400, 0),
+        &mut [&mut a, &mut b],
+    )
+    .unwrap();
+    assert_eq!(a.segments, [1, 2]);
+    assert_eq!(b.segments, [1, 2]);
+}
+
+#[test]
+fn a_run_saved_by_eval_callback_in_dir_resumes_bit_for_bit() {
+    // Uninterrupted: 1,200 steps with an evaluation (and a segment) every 400.
+    let dir = tmp("in-dir-full");
+    let (mut envs, mut agent) = cartpole(4, 5);
+    let mut eval = EvalCallback::in_dir(&dir, 400, CartPole::new, 3, 1_000_000);
+    agent.learn(&mut envs, 1_200, 5, &mut [&mut eval]).unwrap();
+
+    // Stopped at the second evaluation (800 steps), then resumed from its `latest`.
+    let part = tmp("in-dir-part");
+    let (mut envs2, mut first) = cartpole(4, 5);
+    let mut eval2 = EvalCallback::in_dir(&part, 400, CartPole::new, 3, 1_000_000);
+    first.learn(&mut envs2, 800, 5, &mut [&mut eval2]).unwrap();
+    let latest = part.join("latest.safetensors");
+    let point = ResumePoint::of(&Checkpoint::load(&latest).unwrap()).unwrap();
+    assert_eq!((point.segment, point.eval.next_eval), (2, 1_200));
+    let mut resumed = A2c::load(&latest, &CartPole::new(), 4).unwrap();
+    let mut envs3 = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+    let mut eval3 =
+        EvalCallback::in_dir(&part, 400, CartPole::new, 3, 1_000_000).resumed(point.eval);
+    learn(
+        &mut resumed,
+        &mut envs3,
+        LearnOptions::new(1_200, 5).resume_at(point.segment),
+        &mut [&mut eval3],
+    )
+    .unwrap();
+    assert_eq!(resumed.params().values, agent.params().values);
+    assert_eq!(eval3.state(), eval.state());
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&part);
+}
+
+#[test]
+fn evaluation_and_export_refuse_what_cannot_be_measured() {
+    let agent = A2c::new(A2cConfig::default(), &CartPole::new(), 1, 0).unwrap();
+    let e = evaluate_policy(&agent.policy(), CartPole::new, 0, 0).unwrap_err();
+    assert!(e.to_string().contains("at least one episode"), "{e}");
+    // A policy for 4 observations on an environment of 6 is refused before any step.
+    let wide = epersist_env::wrappers::TimeLimit::new(Wide(CartPole::new()), 10).unwrap();
+    let e = evaluate_policy(&agent.policy(), || wide.clone(), 2, 0).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            epersist_env::EnvError::ObservationShape {
+                expected: 4,
+                got: 6
+            }
+        ),
+        "{e:?}"
+    );
+    let e = epersist_agent::export::export_policy(
+        &agent.policy(),
+        epersist_export::quantize::QFormat::Q15,
+        CartPole::new,
+        0,
+        0,
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("at least one calibration episode"),
+        "{e}"
+    );
+}
+
+/// CartPole seen through 6 observations (the last two always 0): the wrong width for a
+/// CartPole policy.
+#[derive(Debug, Clone)]
+struct Wide(CartPole);
+
+impl epersist_env::Env for Wide {
+    fn observation_space(&self) -> &epersist_env::BoxSpace {
+        static SPACE: std::sync::OnceLock<epersist_env::BoxSpace> = std::sync::OnceLock::new();
+        SPACE.get_or_init(|| epersist_env::BoxSpace::uniform(6, -10.0, 10.0))
+    }
+    fn action_space(&self) -> &epersist_env::Space {
+        self.0.action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<(), epersist_env::EnvError> {
+        self.0.reset(seed, &mut obs[..4])
+    }
+    fn step(
+        &mut self,
+        action: &[f32],
+        obs: &mut [f32],
+    ) -> Result<epersist_env::Step, epersist_env::EnvError> {
+        self.0.step(action, &mut obs[..4])
+    }
 }

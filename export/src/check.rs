@@ -41,6 +41,9 @@ impl ExportCheck {
     /// [`ERROR_TARGET`] off (NaN counts as off), or a discrete choice that differs on more than
     /// 0.1 % of the states or on any state that is not a near-tie.
     pub fn failure(&self, format: QFormat) -> Option<String> {
+        if self.states == 0 {
+            return Some("no rollout states to compare the fixed-point policy with".into());
+        }
         if let Some(a) = self.argmax {
             return (a.agreement < ARGMAX_AGREEMENT_TARGET || a.clear_disagreements > 0).then(|| {
                 format!(

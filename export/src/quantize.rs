@@ -193,6 +193,12 @@ pub fn quantize_policy(
     }
     let actor = policy.actor().clone();
     let d_obs = actor.d_in();
+    if let Some(s) = calibration.and_then(|c| c.iter().find(|s| s.len() != d_obs)) {
+        return Err(QuantizeError::Source(format!(
+            "a calibration state has {} values, the policy reads {d_obs}",
+            s.len()
+        )));
+    }
     let (mean, inv_std, clip) = match policy.normalizer() {
         Some((m, s, c)) => (m.to_vec(), s.to_vec(), c),
         None => (vec![0.0; d_obs], vec![1.0; d_obs], f32::MAX),
@@ -688,7 +694,15 @@ pub fn action_errors(q: &Quantized, float: &Policy, states: &[Vec<f32>]) -> (f64
     q.with_policy(|p| {
         let mut input = vec![0i16; p.obs_dim()];
         let mut scratch = vec![0i16; 2 * p.mlp.max_width()];
+        let d_in = float.actor().d_in();
         for s in states {
+            // A state of another width is as far off as an action can be.
+            if s.len() != d_in {
+                max = 1.0;
+                sum += ranges.len() as f64;
+                n += ranges.len();
+                continue;
+            }
             float.act(s, &mut a);
             if p.act_into(s, &mut input, &mut scratch, &mut qa).is_err() {
                 qa.fill(f32::NAN);
@@ -745,6 +759,10 @@ pub fn argmax_agreement(
         let mut qscratch = vec![0i16; 2 * p.mlp.max_width()];
         let mut qa = [0.0f32];
         for s in states {
+            if s.len() != x.len() {
+                clear += 1;
+                continue;
+            }
             float.normalize(s, &mut x);
             actor.forward(&x, &mut logits, &mut scratch);
             let mut fa = [0.0f32];
@@ -757,7 +775,10 @@ pub fn argmax_agreement(
             let mut sorted = logits.clone();
             sorted.sort_by(|a, b| b.total_cmp(a));
             let z: f32 = sorted.iter().map(|l| (l - sorted[0]).exp()).sum();
-            let gap = (1.0 - (sorted[1] - sorted[0]).exp()) / z;
+            // One choice only: no second to be near.
+            let gap = sorted
+                .get(1)
+                .map_or(1.0, |second| (1.0 - (second - sorted[0]).exp()) / z);
             if !(ok && gap < NEAR_TIE) {
                 clear += 1;
             }

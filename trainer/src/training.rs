@@ -37,7 +37,8 @@ struct TrainerState {
     segment: u64,
     /// Step count of the next periodic evaluation.
     next_eval: u64,
-    /// Best selection score so far (`Evaluated::score`).
+    /// Best selection score so far (`Evaluated::score`; `null` in JSON, −∞, before any).
+    #[serde(deserialize_with = "epersist_agent::callbacks::null_as_neg_inf")]
     best: f64,
     /// The `best` checkpoint's evaluation return (absent in runs from before the control score,
     /// whose `best` was a return: such a run starts its selection afresh when resumed).

@@ -75,10 +75,13 @@ impl LoopContext {
 
     /// Starts a new segment: the environments are reset (with the segment's seed) before the
     /// next rollout. A checkpoint saved right after this call resumes bit for bit, since a
-    /// resumed run starts with the same reset.
+    /// resumed run starts with the same reset. Calls before that reset start one segment only,
+    /// so two callbacks restarting in the same round save the same segment.
     pub fn restart_envs(&mut self) {
-        self.segment += 1;
-        self.restart = true;
+        if !self.restart {
+            self.segment += 1;
+            self.restart = true;
+        }
     }
 
     /// Records a scalar (a TensorBoard tag such as `eval/return`) at the current step; every

@@ -46,7 +46,9 @@ impl Scored for Evaluation {
 pub struct EvalState {
     /// Step count of the next periodic evaluation.
     pub next_eval: u64,
-    /// Best score so far (−∞ before the first evaluation).
+    /// Best score so far (−∞ before the first evaluation; JSON writes a non-finite number as
+    /// `null`, read back as −∞).
+    #[serde(deserialize_with = "null_as_neg_inf")]
     pub best: f64,
     /// The `best` checkpoint's mean evaluation return.
     pub best_return: Option<f64>,
@@ -60,6 +62,30 @@ impl EvalState {
             best: f64::NEG_INFINITY,
             best_return: None,
         }
+    }
+}
+
+/// Reads a score that JSON may hold as `null` (a non-finite number): `null` is −∞, no score.
+pub fn null_as_neg_inf<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NEG_INFINITY))
+}
+
+/// Where a run saved by [`EvalCallback::in_dir`] stands: the loop's segment and the evaluation
+/// schedule, from the checkpoint's `state.trainer` (the same layout `epersist train` writes), so
+/// a run goes on with `LearnOptions::resume_at(segment)` and [`EvalCallback::resumed`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ResumePoint {
+    /// The segment the next rollout starts.
+    pub segment: u64,
+    /// The evaluation schedule and selection.
+    #[serde(flatten)]
+    pub eval: EvalState,
+}
+
+impl ResumePoint {
+    /// The resume point a checkpoint records, if it records one.
+    pub fn of(ck: &epersist_checkpoint::Checkpoint) -> Option<Self> {
+        serde_json::from_value(ck.meta.state.get("trainer")?.clone()).ok()
     }
 }
 
@@ -184,7 +210,8 @@ impl<'a, L: Learner> EvalCallback<'a, L, Evaluation> {
     /// Every `interval` steps, evaluates the learner's deterministic policy on `episodes` fresh
     /// environments from `make` (reset with seeds `seed`, `seed + 1`, …: keep them apart from
     /// the training seeds) by its mean return ([`evaluate_policy`]), and keeps
-    /// `best.safetensors` and `latest.safetensors` in `dir` (which must exist).
+    /// `best.safetensors` and `latest.safetensors` in `dir` (which must exist), each with its
+    /// [`ResumePoint`].
     ///
     /// ```
     /// use epersist_agent::{a2c::A2c, callbacks::EvalCallback, config::A2cConfig};
@@ -212,7 +239,14 @@ impl<'a, L: Learner> EvalCallback<'a, L, Evaluation> {
             interval,
             move |learner: &L| Ok(evaluate_policy(&learner.policy(), &make, episodes, seed)?),
             move |learner: &L, req: SaveRequest<'_>| {
-                Ok(learner.save(&dir.join(format!("{}.safetensors", req.name)))?)
+                let point = ResumePoint {
+                    segment: req.segment,
+                    eval: *req.state,
+                };
+                Ok(learner.save_with_state(
+                    &dir.join(format!("{}.safetensors", req.name)),
+                    serde_json::to_value(point)?,
+                )?)
             },
         )
     }

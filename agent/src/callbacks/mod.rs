@@ -10,7 +10,7 @@ mod tensorboard;
 mod threshold;
 
 pub use callback::{Callback, CallbackError, Flow, LoopContext, StopReason};
-pub use eval::{EvalCallback, EvalState, SaveRequest, Scored};
+pub use eval::{EvalCallback, EvalState, ResumePoint, SaveRequest, Scored, null_as_neg_inf};
 pub use interrupt::StopOnInterrupt;
 pub use progress::ProgressBar;
 pub use tensorboard::{TensorBoard, truncate_after};

@@ -373,30 +373,41 @@ impl Checkpoint {
             )));
         }
         // Before anything else is read from the tensors, so that damage is reported as damage.
-        if meta.format_version >= 3 {
-            let (hashed, recorded) = split_integrity(meta_json).ok_or_else(|| {
-                invalid(format!(
+        // A hash is checked wherever it is, whatever version the document claims: a version
+        // digit edited down must not switch the check off.
+        match split_integrity(meta_json) {
+            Some((hashed, recorded)) => {
+                let mut views: Vec<(String, TensorView<'_>)> = st.tensors();
+                views.sort_by(|a, b| a.0.cmp(&b.0));
+                let actual = content_digest(
+                    &hashed,
+                    views.iter().map(|(k, v)| (k.as_str(), v.shape(), v.data())),
+                );
+                if recorded != actual {
+                    return Err(corrupt(format!(
+                        "its integrity check failed (the contents hash to sha256 {actual}, the file records {recorded}): it was changed or damaged after it was written"
+                    )));
+                }
+                if meta.format_version < 3 {
+                    return Err(invalid(format!(
+                        "it says format {} but carries a format 3 integrity hash: its version was edited",
+                        meta.format_version
+                    )));
+                }
+            }
+            None if meta.format_version >= 3 => {
+                return Err(invalid(format!(
                     "a format {} checkpoint without its integrity hash (the metadata's last field, `{INTEGRITY_FIELD}`)",
                     meta.format_version
-                ))
-            })?;
-            let mut views: Vec<(String, TensorView<'_>)> = st.tensors();
-            views.sort_by(|a, b| a.0.cmp(&b.0));
-            let actual = content_digest(
-                &hashed,
-                views.iter().map(|(k, v)| (k.as_str(), v.shape(), v.data())),
-            );
-            if recorded != actual {
-                return Err(corrupt(format!(
-                    "its integrity check failed (the contents hash to sha256 {actual}, the file records {recorded}): it was changed or damaged after it was written"
                 )));
             }
-            if meta.learner.is_none() || meta.planned_steps.is_none() {
-                return Err(invalid(format!(
-                    "a format {} checkpoint must name its learner and planned steps",
-                    meta.format_version
-                )));
-            }
+            None => {}
+        }
+        if meta.format_version >= 3 && (meta.learner.is_none() || meta.planned_steps.is_none()) {
+            return Err(invalid(format!(
+                "a format {} checkpoint must name its learner and planned steps",
+                meta.format_version
+            )));
         }
         if meta.format_version == 1 && meta.loop_config.is_some() {
             return Err(invalid("a version 1 checkpoint cannot carry `loop`".into()));

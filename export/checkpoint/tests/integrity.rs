@@ -107,3 +107,11 @@ fn an_older_format_has_no_hash_and_still_loads() {
     assert!(!header.contains(INTEGRITY_FIELD));
     assert_eq!(load(&bytes).unwrap().meta.format_version, 2);
 }
+
+#[test]
+fn a_version_edited_down_does_not_switch_the_check_off() {
+    // One bit, '3' → '2': the hash covers the digit, so the file is refused as damaged.
+    let bytes = reference_bytes();
+    let edited = edit_header(&bytes, "format_version\\\":3", "format_version\\\":2");
+    assert_damaged(load(&edited));
+}
