@@ -157,10 +157,20 @@ mod tests {
 
     #[test]
     fn bad_hyper_parameters_are_named() {
-        let c = OptimizerConfig::Rmsprop {
-            alpha: 1.5,
-            eps: 1e-5,
+        let c = crate::config::A2cConfig {
+            optimizer: OptimizerConfig::Rmsprop {
+                alpha: 1.5,
+                eps: 1e-5,
+            },
+            ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().0, "optimizer.alpha");
+        assert_eq!(c.validate().unwrap_err().key, "agent.optimizer.alpha");
+        let nan = crate::config::A2cConfig {
+            gamma: f32::NAN,
+            ..Default::default()
+        };
+        let e = nan.validate().unwrap_err();
+        assert_eq!(e.key, "agent.gamma");
+        assert!(e.reason.contains("NaN"), "{e}");
     }
 }

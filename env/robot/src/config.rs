@@ -179,6 +179,10 @@ pub const FULL_OBSERVATION: [Feature; 5] = [
 /// configuration without `observation` meant then).
 pub const PITCH_OBSERVATION: [Feature; 2] = [Feature::Pitch, Feature::PitchRate];
 
+/// The largest termination pitch an episode may have, degrees: beyond 90° the body is past
+/// horizontal and the IMU's tilt estimate wraps (the validation table uses the same bound).
+pub const MAX_PITCH_LIMIT_DEG: f32 = 89.0;
+
 /// Everything a robot environment is configured by.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -319,8 +323,8 @@ impl RobotEnvConfig {
         if !pos(self.episode_seconds) || self.decisions_per_episode() == 0 {
             return bad("episode_seconds", "must allow at least one decision");
         }
-        if !(pos(self.max_pitch_deg) && self.max_pitch_deg < 90.0) {
-            return bad("max_pitch_deg", "must be in (0, 90)");
+        if !(pos(self.max_pitch_deg) && self.max_pitch_deg <= MAX_PITCH_LIMIT_DEG) {
+            return bad("max_pitch_deg", "must be in (0, 89]");
         }
         if !(self.start_pitch_deg.is_finite()
             && self.start_pitch_deg >= 0.0

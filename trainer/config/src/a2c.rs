@@ -122,67 +122,21 @@ impl A2cConfig {
         }
     }
 
-    /// Checks every value; the error names the first bad key (prefixed `agent.`).
+    /// Checks every value; the error names the first bad key (prefixed `agent.`). The numeric
+    /// bounds are the one validation table's ([`crate::ranges`]), the same that `train` applies
+    /// to a configuration file; what the table cannot say (at least one hidden layer) is
+    /// checked here.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |key: &str, reason: &str| {
-            Err(ConfigError {
-                key: format!("agent.{key}"),
-                reason: reason.to_string(),
-            })
-        };
-        let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
-        let nonneg = |v: f32| v.is_finite() && v >= 0.0;
-        if self.n_steps == 0 {
-            return bad("n_steps", "must be at least 1");
-        }
-        if !unit(self.gamma) {
-            return bad("gamma", "must be in [0, 1]");
-        }
-        if !unit(self.gae_lambda) {
-            return bad("gae_lambda", "must be in [0, 1]");
-        }
-        if !nonneg(self.ent_coef) {
-            return bad("ent_coef", "must be a non-negative number");
-        }
-        if !nonneg(self.vf_coef) {
-            return bad("vf_coef", "must be a non-negative number");
-        }
-        if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
-            return bad("max_grad_norm", "must be positive");
-        }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0 && self.learning_rate < 1.0)
-        {
-            return bad("learning_rate", "must be in (0, 1)");
-        }
-        if let Err((k, r)) = self.optimizer.validate() {
-            return bad(k, r);
-        }
-        if !(self.obs_clip.is_finite() && self.obs_clip > 0.0) {
-            return bad("obs_clip", "must be positive");
-        }
-        if !(self.reward_clip.is_finite() && self.reward_clip > 0.0) {
-            return bad("reward_clip", "must be positive");
-        }
-        if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 4096) {
-            return bad("hidden", "must list one or more widths in 1..=4096");
-        }
-        if self.critic_hidden.iter().any(|&h| h == 0 || h > 4096) {
-            return bad(
-                "critic_hidden",
-                "widths must be in 1..=4096 (empty: as `hidden`)",
-            );
-        }
-        if !(nonneg(self.smooth_temporal) && self.smooth_temporal <= 100.0) {
-            return bad("smooth_temporal", "must be in [0, 100]");
-        }
-        if !(nonneg(self.smooth_spatial) && self.smooth_spatial <= 100.0) {
-            return bad("smooth_spatial", "must be in [0, 100]");
-        }
-        if !(nonneg(self.smooth_sigma) && self.smooth_sigma <= 10.0) {
-            return bad("smooth_sigma", "must be in [0, 10]");
-        }
-        if !(self.log_std_init.is_finite() && self.log_std_init.abs() <= 5.0) {
-            return bad("log_std_init", "must be in [-5, 5]");
+        let doc = serde_json::json!({ "agent": self });
+        crate::ranges::check(&doc).map_err(|e| ConfigError {
+            key: e.key.clone(),
+            reason: format!("{} is outside {}", e.value, e.range),
+        })?;
+        if self.hidden.is_empty() {
+            return Err(ConfigError {
+                key: "agent.hidden".into(),
+                reason: "must list one or more widths".into(),
+            });
         }
         Ok(())
     }

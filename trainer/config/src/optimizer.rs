@@ -53,33 +53,3 @@ impl Default for OptimizerConfig {
         }
     }
 }
-
-impl OptimizerConfig {
-    /// `Err((field, reason))` for a value that cannot work.
-    pub fn validate(&self) -> Result<(), (&'static str, &'static str)> {
-        let unit = |v: f32| v.is_finite() && (0.0..1.0).contains(&v);
-        let pos = |v: f32| v.is_finite() && v > 0.0;
-        match *self {
-            Self::Rmsprop { alpha, eps } => {
-                if !unit(alpha) {
-                    return Err(("optimizer.alpha", "must be in [0, 1)"));
-                }
-                if !pos(eps) {
-                    return Err(("optimizer.eps", "must be positive"));
-                }
-            }
-            Self::Adam { beta1, beta2, eps } => {
-                if !unit(beta1) {
-                    return Err(("optimizer.beta1", "must be in [0, 1)"));
-                }
-                if !unit(beta2) {
-                    return Err(("optimizer.beta2", "must be in [0, 1)"));
-                }
-                if !pos(eps) {
-                    return Err(("optimizer.eps", "must be positive"));
-                }
-            }
-        }
-        Ok(())
-    }
-}

@@ -81,7 +81,11 @@ pub const TABLE: &[Range] = &[
     closed("sim.decision_ticks", 1.0, 100.0, "ticks"),
     closed("sim.latency_ticks", 0.0, 100.0, "ticks"),
     positive("sim.episode_seconds", 3600.0, "s"),
-    positive("sim.max_pitch_deg", 89.0, "degrees"),
+    positive(
+        "sim.max_pitch_deg",
+        epersist_robot::config::MAX_PITCH_LIMIT_DEG as f64,
+        "degrees",
+    ),
     closed("sim.start_pitch_deg", 0.0, 89.0, "degrees"),
     closed("sim.action_history", 0.0, 8.0, "actions"),
     closed(
