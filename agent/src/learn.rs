@@ -20,7 +20,10 @@ pub const DEFAULT_LOG_INTERVAL: u64 = 20;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[must_use]
 pub struct LearnOptions {
-    /// The step budget: the loop stops at the first update that reaches it.
+    /// The step budget, counted on the learner's own step count (which includes earlier calls
+    /// and a loaded checkpoint's steps, as SB3's `learn(…, reset_num_timesteps=False)`): the
+    /// loop stops at the first update that reaches it, and does nothing if the learner is there
+    /// already.
     pub total_steps: u64,
     /// The run seed: segment 0 resets environment `i` with `seed + i`.
     pub seed: u64,
@@ -86,7 +89,12 @@ pub fn segment_seed(seed: u64, segment: u64) -> u64 {
     }
 }
 
-/// Trains `learner` on `envs` until `options.total_steps` or until a callback stops it.
+/// Trains `learner` on `envs` until its step count reaches `options.total_steps` or a callback
+/// stops it.
+///
+/// Each call is one loop: its first rollout resets the environments with the seed of
+/// `options.segment`. To go on with a run rather than start its environments afresh, pass the
+/// segment it saved (`LearnOptions::resume_at`, [`crate::callbacks::ResumePoint`]).
 ///
 /// Each iteration: every callback's `on_rollout_start` (any may stop the run), a reset of the
 /// environments when the segment changed, one rollout and one update, `on_episode_end` for each
@@ -212,7 +220,8 @@ fn dispatch_records<L>(
 }
 
 impl A2c {
-    /// Trains on `envs` for `total_steps` from seed `seed` with `callbacks` ([`learn`] with
+    /// Trains on `envs` until the learner has taken `total_steps` steps in all (earlier calls
+    /// count), from seed `seed`, with `callbacks` ([`learn`] with
     /// [`LearnOptions::new`]).
     pub fn learn<E: Env>(
         &mut self,

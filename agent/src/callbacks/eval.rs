@@ -111,6 +111,10 @@ type Save<'a, L> = Box<dyn FnMut(&L, SaveRequest<'_>) -> Result<(), CallbackErro
 /// `latest` always. At the end of training, evaluates once more (unless the last periodic
 /// evaluation was at the final step) and saves the same way, so `latest` holds the final
 /// learner however the run ended.
+///
+/// The restart is what makes the saved checkpoints resume bit for bit. Its cost: the training
+/// episodes running at an evaluation are cut. The learner bootstraps them from its critic, as at
+/// a time limit, but they never finish, so `on_episode_end` and `episodes()` do not count them.
 pub struct EvalCallback<'a, L, R> {
     interval: u64,
     evaluate: Evaluate<'a, L, R>,
@@ -210,15 +214,14 @@ impl<'a, L: Learner> EvalCallback<'a, L, Evaluation> {
     /// Every `interval` steps, evaluates the learner's deterministic policy on `episodes` fresh
     /// environments from `make` (reset with seeds `seed`, `seed + 1`, …: keep them apart from
     /// the training seeds) by its mean return ([`evaluate_policy`]), and keeps
-    /// `best.safetensors` and `latest.safetensors` in `dir` (which must exist), each with its
-    /// [`ResumePoint`].
+    /// `best.safetensors` and `latest.safetensors` in `dir` (created at the first save), each
+    /// with its [`ResumePoint`].
     ///
     /// ```
     /// use epersist_agent::{a2c::A2c, callbacks::EvalCallback, config::A2cConfig};
     /// use epersist_env::{CartPole, VecEnv};
     ///
     /// let dir = std::env::temp_dir().join(format!("eval-in-dir-doc-{}", std::process::id()));
-    /// std::fs::create_dir_all(&dir).unwrap();
     /// let mut envs = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
     /// let mut agent = A2c::new(A2cConfig::default(), &CartPole::new(), 4, 0).unwrap();
     /// let mut eval = EvalCallback::in_dir(&dir, 500, CartPole::new, 5, 10_000);
@@ -243,6 +246,8 @@ impl<'a, L: Learner> EvalCallback<'a, L, Evaluation> {
                     segment: req.segment,
                     eval: *req.state,
                 };
+                std::fs::create_dir_all(&dir)
+                    .map_err(|e| format!("creating {}: {e}", dir.display()))?;
                 Ok(learner.save_with_state(
                     &dir.join(format!("{}.safetensors", req.name)),
                     serde_json::to_value(point)?,
