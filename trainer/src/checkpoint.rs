@@ -1,6 +1,6 @@
 //! Reading checkpoints of every supported format version: version 1 files carry the resolved
 //! training configuration, from which their loop contract is derived exactly as training derives
-//! it today ([`epersist_robot::loop_config`]); version 2 files keep their A2C configuration in
+//! it today ([`epersist_robot::loop_config()`]); version 2 files keep their A2C configuration in
 //! the resume state. Both load as the current version in memory, and `epersist upgrade`
 //! rewrites them (with the integrity hash).
 

@@ -35,7 +35,7 @@ pub enum Command {
     Telemetry(u16),
     /// `TELEM?`: one telemetry frame now.
     TelemetryOnce,
-    /// `LOG 1` / `LOG 0`: a [`LogFrame`] every control tick on the wired link, or none.
+    /// `LOG 1` / `LOG 0`: a [`LogFrame`](super::LogFrame) every control tick on the wired link, or none.
     Log(bool),
     /// `EXCITE <amplitude> <seconds> <seed>`: a PRBS of that amplitude added to the PID
     /// cascade's output for that long (amplitude or seconds 0: end a running one).

@@ -10,7 +10,7 @@
 //! timeout), and a pty cannot tell the simulation how far the host is behind (it moves written
 //! bytes to the reader's queue asynchronously: an unpaced simulation ran 250 ticks ahead of what
 //! the queue's count showed). So the simulated clock stops when the host has sent nothing for
-//! [`HOST_QUIET_TICKS`], as a loaded machine's descheduled host does; a real board's clock does
+//! `HOST_QUIET_TICKS`, as a loaded machine's descheduled host does; a real board's clock does
 //! not, which is what the dead-man timeout is for (tested on the register-level rig).
 
 use std::io::{ErrorKind, Read, Write};

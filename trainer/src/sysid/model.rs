@@ -14,7 +14,7 @@
 //! instead biased the fitted no-load speed 6–9 % high in the synthetic test: an open-loop speed
 //! drifts). The residual, each tick: the predicted gyro rate and forward and up accelerometer
 //! axes, through the chip's low-pass filter, minus the logged ones (the accelerometer's weighted
-//! by [`ACCEL_WEIGHT`] and without their segment mean).
+//! by `ACCEL_WEIGHT` and without their segment mean).
 //!
 //! The model is the wheeled pendulum rather than the rapier robot: restarting rapier at each
 //! segment rebuilds its contacts, and at the true parameters its residual was 4× the wheeled
