@@ -2,7 +2,7 @@
 //! episodes, run in parallel, each episode's return and length.
 
 use epersist_checkpoint::Policy;
-use epersist_env::{Env, EnvError};
+use epersist_env::{Env, EnvError, Step};
 use rayon::prelude::*;
 
 /// One evaluation episode.
@@ -71,6 +71,58 @@ pub fn check_fits<E: Env>(policy: &Policy, env: &E) -> Result<(), EnvError> {
     Ok(())
 }
 
+/// What one episode of [`run_episode`] calls around each step.
+#[derive(Debug, Clone, Copy)]
+pub struct EpisodeHooks<B, A, S> {
+    /// Before step `t` (0-based): a disturbance, a command.
+    pub before_step: B,
+    /// The action for the current observation.
+    pub act: A,
+    /// After step `t`, with what it returned and the action it took: a metric, a trace.
+    pub after_step: S,
+}
+
+/// Runs one episode on `env`, already reset with `seed` (its first observation in `obs`), to its
+/// end: every evaluation's loop, the robot's scenarios and metrics included (their hooks add the
+/// disturbances and the traces). Refuses an episode that does not end within
+/// [`MAX_EPISODE_STEPS`].
+pub fn run_episode<E, B, A, S>(
+    env: &mut E,
+    seed: u64,
+    obs: &mut [f32],
+    action: &mut [f32],
+    mut hooks: EpisodeHooks<B, A, S>,
+) -> Result<EpisodeReturn, EnvError>
+where
+    E: Env,
+    B: FnMut(&mut E, u32) -> Result<(), EnvError>,
+    A: FnMut(&E, &[f32], &mut [f32]),
+    S: FnMut(&E, &Step, &[f32], u32),
+{
+    let (mut ret, mut len) = (0.0, 0u32);
+    loop {
+        (hooks.before_step)(env, len)?;
+        (hooks.act)(env, obs, action);
+        let s = env.step(action, obs)?;
+        ret += f64::from(s.reward);
+        (hooks.after_step)(env, &s, action, len);
+        len += 1;
+        if s.done() {
+            return Ok(EpisodeReturn {
+                seed,
+                ret,
+                len,
+                terminated: s.terminated,
+            });
+        }
+        if len >= MAX_EPISODE_STEPS {
+            return Err(EnvError::custom(format!(
+                "evaluation episode with seed {seed} has not ended after {MAX_EPISODE_STEPS} steps: give the environment a time limit (TimeLimit)"
+            )));
+        }
+    }
+}
+
 /// Steps in one evaluation episode beyond which it is refused as endless: an environment
 /// without a time limit (wrap it in `TimeLimit`) would otherwise never end the evaluation.
 pub const MAX_EPISODE_STEPS: u32 = 10_000_000;
@@ -109,26 +161,17 @@ pub fn evaluate_policy<E: Env, F: Fn() -> E + Sync>(
             let mut obs = vec![0.0; env.observation_space().dim()];
             let mut action = vec![0.0; env.action_space().flat_dim()];
             env.reset(Some(seed), &mut obs)?;
-            let (mut ret, mut len) = (0.0, 0u32);
-            loop {
-                policy.act(&obs, &mut action);
-                let s = env.step(&action, &mut obs)?;
-                ret += f64::from(s.reward);
-                len += 1;
-                if s.done() {
-                    return Ok(EpisodeReturn {
-                        seed,
-                        ret,
-                        len,
-                        terminated: s.terminated,
-                    });
-                }
-                if len >= MAX_EPISODE_STEPS {
-                    return Err(EnvError::custom(format!(
-                        "evaluation episode with seed {seed} has not ended after {MAX_EPISODE_STEPS} steps: give the environment a time limit (TimeLimit)"
-                    )));
-                }
-            }
+            run_episode(
+                &mut env,
+                seed,
+                &mut obs,
+                &mut action,
+                EpisodeHooks {
+                    before_step: |_: &mut E, _| Ok(()),
+                    act: |_: &E, obs: &[f32], action: &mut [f32]| policy.act(obs, action),
+                    after_step: |_: &E, _: &Step, _: &[f32], _| {},
+                },
+            )
         })
         .collect::<Result<Vec<_>, EnvError>>()?;
     Ok(Evaluation::of(episodes))

@@ -1,6 +1,10 @@
-//! Deterministic evaluation of a controller on seeded episodes, episodes run in parallel.
+//! Deterministic evaluation of a controller on seeded episodes, episodes run in parallel: the
+//! robot's scenarios and metrics as hooks of the generic episode loop
+//! (`epersist_agent::evaluation::run_episode`, which `evaluate_policy` runs too).
 
+use epersist_agent::evaluation::{EpisodeHooks, run_episode};
 use epersist_checkpoint::Policy;
+use epersist_env::Step;
 use rayon::prelude::*;
 
 use crate::control::{Controller, PolicyController};
@@ -148,7 +152,6 @@ where
             env.begin(seed, spec.scenario, &mut obs)?;
             let dt = f64::from(env.step_seconds());
             let start_position = f64::from(env.sample().1);
-            let (mut ret, mut len) = (0.0, 0u32);
             // Where the speed command puts the robot: the track's command moves it 0.6 m, and a
             // robot that follows it has not drifted.
             let mut commanded_m = 0.0;
@@ -171,37 +174,44 @@ where
                 });
             };
             record(&mut trace, &env, 0, 0.0);
-            loop {
-                env.disturb(seed, spec.scenario, len)?;
-                ctl.act(&obs, env.estimate(), &mut action);
-                let s = env.step(&action, &mut obs)?;
-                ret += f64::from(s.reward);
-                commanded_m += f64::from(
-                    spec.scenario
-                        .map_or(0.0, |sc| sc.speed_command((f64::from(len) * dt) as f32)),
-                ) * dt;
-                len += 1;
-                let u = env.applied().unwrap_or(action[0]);
-                record(&mut trace, &env, len, f64::from(u));
-                if s.done() {
-                    let drift_m = (f64::from(env.position().unwrap_or(0.0)) - commanded_m).abs();
-                    let metrics = EpisodeMetrics::of(&trace, from, s.terminated);
-                    return Ok(EpisodeResult {
-                        seed,
-                        ret,
-                        len,
-                        terminated: s.terminated,
-                        drift_m,
-                        metrics,
-                        metrics_seconds: (f64::from(len) * dt - from).max(0.0),
-                        trace: match spec.keep {
-                            Keep::All => Some(trace),
-                            Keep::One(k) if k == i => Some(trace),
-                            _ => None,
-                        },
-                    });
-                }
-            }
+            // The generic episode loop, with the scenario's disturbances before each step and
+            // the metrics' trace after it.
+            let ep = run_episode(
+                &mut env,
+                seed,
+                &mut obs,
+                &mut action,
+                EpisodeHooks {
+                    before_step: |env: &mut E, t| env.disturb(seed, spec.scenario, t),
+                    act: |env: &E, obs: &[f32], action: &mut [f32]| {
+                        ctl.act(obs, env.estimate(), action)
+                    },
+                    after_step: |env: &E, _: &Step, action: &[f32], t: u32| {
+                        commanded_m += f64::from(
+                            spec.scenario
+                                .map_or(0.0, |sc| sc.speed_command((f64::from(t) * dt) as f32)),
+                        ) * dt;
+                        let u = env.applied().unwrap_or(action[0]);
+                        record(&mut trace, env, t + 1, f64::from(u));
+                    },
+                },
+            )?;
+            let drift_m = (f64::from(env.position().unwrap_or(0.0)) - commanded_m).abs();
+            let metrics = EpisodeMetrics::of(&trace, from, ep.terminated);
+            Ok(EpisodeResult {
+                seed,
+                ret: ep.ret,
+                len: ep.len,
+                terminated: ep.terminated,
+                drift_m,
+                metrics,
+                metrics_seconds: (f64::from(ep.len) * dt - from).max(0.0),
+                trace: match spec.keep {
+                    Keep::All => Some(trace),
+                    Keep::One(k) if k == i => Some(trace),
+                    _ => None,
+                },
+            })
         })
         .collect()
 }
