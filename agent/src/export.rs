@@ -4,12 +4,14 @@
 //! `save_code` does for C++.
 
 use epersist_checkpoint::Policy;
-use epersist_env::{Env, EnvError};
+use epersist_env::{Env, EnvError, Step};
 use epersist_export::check::ExportCheck;
 use epersist_export::quantize::{
     QFormat, QuantizeError, Quantized, policy_source, quantize_policy,
 };
 use rayon::prelude::*;
+
+use crate::evaluation::{EpisodeHooks, run_episode};
 
 /// The observations of the deterministic `policy`'s rollouts on environments from `make`, one
 /// episode per seed (each episode's states in order, the episodes in seed order), run in
@@ -28,20 +30,30 @@ pub fn rollout_states<E: Env, F: Fn() -> E + Sync>(
             let mut obs = vec![0.0; env.observation_space().dim()];
             let mut a = vec![0.0; env.action_space().flat_dim()];
             env.reset(Some(seed), &mut obs)?;
-            let mut out = vec![obs.clone()];
-            loop {
-                p.act(&obs, &mut a);
-                if env.step(&a, &mut obs)?.done() {
-                    return Ok(out);
-                }
-                out.push(obs.clone());
-                if out.len() > MAX_STATES_PER_EPISODE {
-                    return Err(EnvError::custom(format!(
-                        "the calibration episode with seed {seed} has not ended after {} steps: give the environment a time limit (TimeLimit)",
-                        MAX_STATES_PER_EPISODE
-                    )));
-                }
-            }
+            let mut out = Vec::new();
+            // Every state an action is taken in: the first, and each one an episode goes on from.
+            run_episode(
+                &mut env,
+                seed,
+                &mut obs,
+                &mut a,
+                EpisodeHooks {
+                    before_step: |_: &mut E, t: u32| {
+                        if t as usize >= MAX_STATES_PER_EPISODE {
+                            return Err(EnvError::custom(format!(
+                                "the calibration episode with seed {seed} has not ended after {MAX_STATES_PER_EPISODE} steps: give the environment a time limit (TimeLimit)"
+                            )));
+                        }
+                        Ok(())
+                    },
+                    act: |_: &E, obs: &[f32], a: &mut [f32]| {
+                        out.push(obs.to_vec());
+                        p.act(obs, a);
+                    },
+                    after_step: |_: &E, _: &Step, _: &[f32], _| {},
+                },
+            )?;
+            Ok(out)
         })
         .collect::<Result<_, _>>()?;
     Ok(per.into_iter().flatten().collect())
