@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use epersist_agent::a2c::{A2c, AgentError};
 use epersist_agent::callbacks::{
-    Callback, CallbackError, EvalCallback, EvalState, LoopContext, ProgressBar, SaveRequest,
-    Scored, StopOnInterrupt, StopOnReturnThreshold, TensorBoard, truncate_after,
+    Callback, CallbackError, EvalCallback, EvalState, LoopContext, ProgressBar, ResumePoint,
+    SaveRequest, Scored, StopOnInterrupt, StopOnReturnThreshold, TensorBoard, truncate_after,
 };
 use epersist_agent::learn::{LearnOptions, learn};
 use epersist_checkpoint::Checkpoint;
@@ -28,22 +28,6 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Continue the run in `out` from its `latest` checkpoint.
     pub resume: bool,
-}
-
-/// What the trainer keeps in a checkpoint's `state.trainer` to continue a run.
-#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
-struct TrainerState {
-    /// The segment the next rollout starts (environments are reset at each segment's start).
-    segment: u64,
-    /// Step count of the next periodic evaluation.
-    next_eval: u64,
-    /// Best selection score so far (`Evaluated::score`; `null` in JSON, −∞, before any).
-    #[serde(deserialize_with = "epersist_agent::callbacks::null_as_neg_inf")]
-    best: f64,
-    /// The `best` checkpoint's evaluation return (absent in runs from before the control score,
-    /// whose `best` was a return: such a run starts its selection afresh when resumed).
-    #[serde(default)]
-    best_return: Option<f64>,
 }
 
 /// The run's end-of-training summary, also written to `summary.json` (the paper's Table 3).
@@ -216,10 +200,13 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;
-        let mut state: TrainerState = serde_json::from_value(ck.meta.state["trainer"].clone())
+        // What `state.trainer` keeps: the segment and the evaluation schedule and selection.
+        let mut state: ResumePoint = serde_json::from_value(ck.meta.state["trainer"].clone())
             .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
-        if state.best_return.is_none() {
-            state.best = f64::NEG_INFINITY;
+        // A run from before the control score chose `best` by its return: its selection starts
+        // afresh.
+        if state.eval.best_return.is_none() {
+            state.eval.best = f64::NEG_INFINITY;
         }
         remove_partial_writes(dir)?;
         // What the interrupted process logged after this checkpoint is logged again now.
@@ -227,14 +214,11 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         (agent, state)
     } else {
         let agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
-        let first = EvalState::first(cfg.eval.interval_steps);
         (
             agent,
-            TrainerState {
+            ResumePoint {
                 segment: 0,
-                next_eval: first.next_eval,
-                best: first.best,
-                best_return: first.best_return,
+                eval: EvalState::first(cfg.eval.interval_steps),
             },
         )
     };
@@ -272,11 +256,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             })
         },
         |agent: &A2c, req: SaveRequest<'_>| -> Result<(), CallbackError> {
-            let state = TrainerState {
+            let state = ResumePoint {
                 segment: req.segment,
-                next_eval: req.state.next_eval,
-                best: req.state.best,
-                best_return: req.state.best_return,
+                eval: *req.state,
             };
             let mut ck: Checkpoint = agent.to_checkpoint(
                 cfg.env.as_str(),
@@ -291,11 +273,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
                 .map_err(boxed)
         },
     )
-    .resumed(EvalState {
-        next_eval: state.next_eval,
-        best: state.best,
-        best_return: state.best_return,
-    });
+    .resumed(state.eval);
     let mut interrupt = StopOnInterrupt::install();
     let mut progress = ProgressBar::new(opts.quiet);
     let mut threshold = cfg.target_return.map(StopOnReturnThreshold::new);

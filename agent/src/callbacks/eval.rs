@@ -50,7 +50,8 @@ pub struct EvalState {
     /// `null`, read back as −∞).
     #[serde(deserialize_with = "null_as_neg_inf")]
     pub best: f64,
-    /// The `best` checkpoint's mean evaluation return.
+    /// The `best` checkpoint's mean evaluation return (absent in files from before it was kept).
+    #[serde(default)]
     pub best_return: Option<f64>,
 }
 
