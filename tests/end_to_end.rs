@@ -32,7 +32,7 @@ fn train_export_and_run_in_the_firmware_loop() {
     assert_eq!(summary.final_success_rate, 1.0, "{summary:?}");
     assert!(summary.best_eval_return > 0.8 * f64::from(summary.max_return.unwrap()));
     let (_, q, report) = export_source(&dir.join("best.safetensors"), QFormat::Q15, 5).unwrap();
-    assert!(report.max_abs_error_frac <= 0.01, "{report:?}");
+    assert!(report.check.max_abs_error_frac <= 0.01, "{report:?}");
     q.with_policy(|p| {
         for i in [0, 5, 10, 14, 19] {
             let runner =

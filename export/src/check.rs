@@ -21,7 +21,8 @@ pub struct ExportCheck {
     pub max_abs_error_frac: f64,
     /// Mean of the same.
     pub mean_abs_error_frac: f64,
-    /// A discrete policy's agreement of choices.
+    /// A discrete policy's agreement of choices (absent for a continuous one).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub argmax: Option<ArgmaxAgreement>,
 }
 

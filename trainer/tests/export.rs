@@ -27,13 +27,13 @@ fn tmp(name: &str) -> PathBuf {
 fn both_formats_match_the_float_policy_within_one_percent_on_rollout_states() {
     for format in [QFormat::Q15, QFormat::Q7] {
         let (_, q, r) = export_source(&reference(), format, 10).unwrap();
-        assert!(r.states >= 5_000, "{}", r.states);
+        assert!(r.check.states >= 5_000, "{}", r.check.states);
         assert!(
-            r.max_abs_error_frac <= 0.01,
+            r.check.max_abs_error_frac <= 0.01,
             "{format:?}: max error {} of the range",
-            r.max_abs_error_frac
+            r.check.max_abs_error_frac
         );
-        assert!(r.mean_abs_error_frac < r.max_abs_error_frac);
+        assert!(r.check.mean_abs_error_frac < r.check.max_abs_error_frac);
         assert_eq!(r.macs, q.macs());
         assert!(r.flash_bytes > 0 && r.ram_bytes > 0);
     }

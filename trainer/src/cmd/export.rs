@@ -9,7 +9,7 @@ use anyhow::{Context, bail};
 use epersist_checkpoint::{Checkpoint, Policy};
 use epersist_export::check::ExportCheck;
 use epersist_export::quantize::{
-    ArgmaxAgreement, QFormat, Quantized, firmware_source, fnv1a64, loop_of, policy_source, quantize,
+    QFormat, Quantized, firmware_source, fnv1a64, loop_of, policy_source, quantize,
 };
 use serde::Serialize;
 
@@ -45,21 +45,17 @@ pub struct ExportReport {
     pub out: String,
     /// Weight format.
     pub format: QFormat,
-    /// Largest |fixed − float| action on the report states, as a fraction of the action range.
-    pub max_abs_error_frac: f64,
-    /// Mean of the same.
-    pub mean_abs_error_frac: f64,
-    /// Report states (from rollouts on seeds not used for calibration).
-    pub states: usize,
+    /// The comparison with the float policy on the report states (rollouts on seeds not used
+    /// for calibration): its fields stand in the report itself (`states`,
+    /// `max_abs_error_frac`, `mean_abs_error_frac`, and `argmax` for a discrete policy).
+    #[serde(flatten)]
+    pub check: ExportCheck,
     /// Flash bytes of the policy data.
     pub flash_bytes: usize,
     /// RAM bytes per inference.
     pub ram_bytes: usize,
     /// Multiply-accumulates per inference.
     pub macs: usize,
-    /// A discrete policy's agreement of choices with the float policy on the report states.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub argmax: Option<ArgmaxAgreement>,
     /// The loop contract the chip will run (the exported `LOOP`; robot policies).
     #[serde(rename = "loop", skip_serializing_if = "Option::is_none")]
     pub loop_config: Option<epersist_firmware::LoopConfig>,
@@ -149,13 +145,10 @@ pub fn export_source(
     let report = ExportReport {
         out: String::new(),
         format,
-        max_abs_error_frac: check.max_abs_error_frac,
-        mean_abs_error_frac: check.mean_abs_error_frac,
-        states: check.states,
+        check,
         flash_bytes: q.flash_bytes(),
         ram_bytes: q.ram_bytes(),
         macs: q.macs(),
-        argmax: check.argmax,
         loop_config: contract,
     };
     Ok((source, q, report))
@@ -183,13 +176,7 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
     }
     check_replaceable(&out)?;
     let (source, _, mut report) = export_source(&args.checkpoint, args.format, args.episodes)?;
-    let check = ExportCheck {
-        states: report.states,
-        max_abs_error_frac: report.max_abs_error_frac,
-        mean_abs_error_frac: report.mean_abs_error_frac,
-        argmax: report.argmax,
-    };
-    if let Some(why) = check.failure(args.format) {
+    if let Some(why) = report.check.failure(args.format) {
         bail!(
             "{}: {why}; nothing written (a weight or normaliser value too large for the format?{})",
             args.checkpoint.display(),
@@ -208,7 +195,8 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         report.format.name(),
         report.out
     );
-    match report.argmax {
+    let check = &report.check;
+    match check.argmax {
         Some(a) => println!(
             "choices vs float on {} rollout states: the same on {:.3} %, {} clear disagreements",
             a.states,
@@ -217,9 +205,9 @@ pub fn export(args: &ExportArgs) -> anyhow::Result<ExportReport> {
         ),
         None => println!(
             "action error vs float on {} rollout states: max {:.3} %, mean {:.4} % of the action range",
-            report.states,
-            100.0 * report.max_abs_error_frac,
-            100.0 * report.mean_abs_error_frac
+            check.states,
+            100.0 * check.max_abs_error_frac,
+            100.0 * check.mean_abs_error_frac
         ),
     }
     println!(
