@@ -78,8 +78,5 @@ impl<E: Env> Env for ClipAction<E> {
         }
         self.env.step(&self.clipped, obs)
     }
-    fn max_episode_return(&self) -> Option<f32> {
-        self.env.max_episode_return()
-    }
     forward_env_info!();
 }

@@ -12,10 +12,13 @@ pub use record_episode_statistics::{EpisodeStatistics, RecordEpisodeStatistics};
 pub use rescale_action::RescaleAction;
 pub use time_limit::TimeLimit;
 
-/// The `Env` methods a wrapper that changes neither the spaces' meaning nor the episode's end
-/// hands to the environment it wraps.
+/// The `Env` methods every wrapper here hands to the environment it wraps: none of them
+/// changes the name, the largest return, the travel or a step's cost.
 macro_rules! forward_env_info {
     () => {
+        fn max_episode_return(&self) -> Option<f32> {
+            self.env.max_episode_return()
+        }
         fn name(&self) -> &str {
             self.env.name()
         }

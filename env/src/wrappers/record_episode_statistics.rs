@@ -132,8 +132,5 @@ impl<E: Env> Env for RecordEpisodeStatistics<E> {
         }
         Ok(s)
     }
-    fn max_episode_return(&self) -> Option<f32> {
-        self.env.max_episode_return()
-    }
     forward_env_info!();
 }

@@ -100,8 +100,5 @@ impl<E: Env> Env for RescaleAction<E> {
         }
         self.env.step(&self.scaled, obs)
     }
-    fn max_episode_return(&self) -> Option<f32> {
-        self.env.max_episode_return()
-    }
     forward_env_info!();
 }

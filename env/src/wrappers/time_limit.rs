@@ -91,8 +91,5 @@ impl<E: Env> Env for TimeLimit<E> {
         }
         Ok(s)
     }
-    fn max_episode_return(&self) -> Option<f32> {
-        self.env.max_episode_return()
-    }
     forward_env_info!();
 }
