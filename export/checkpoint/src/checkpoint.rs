@@ -375,10 +375,11 @@ impl Checkpoint {
         // Before anything else is read from the tensors, so that damage is reported as damage.
         // A hash is checked wherever it is, whatever version the document claims: a version
         // digit edited down must not switch the check off.
+        // In name order: the hash's order, and the map's.
+        let mut views: Vec<(String, TensorView<'_>)> = st.tensors();
+        views.sort_by(|a, b| a.0.cmp(&b.0));
         match split_integrity(meta_json) {
             Some((hashed, recorded)) => {
-                let mut views: Vec<(String, TensorView<'_>)> = st.tensors();
-                views.sort_by(|a, b| a.0.cmp(&b.0));
                 let actual = content_digest(
                     &hashed,
                     views.iter().map(|(k, v)| (k.as_str(), v.shape(), v.data())),
@@ -417,7 +418,7 @@ impl Checkpoint {
                 .map_err(|e| invalid(format!("its loop contract: {e}")))?;
         }
         let mut tensors = BTreeMap::new();
-        for (name, view) in st.tensors() {
+        for (name, view) in views {
             if view.dtype() != Dtype::F32 {
                 return Err(invalid(format!(
                     "tensor `{name}` is {:?}, expected F32",
