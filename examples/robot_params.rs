@@ -10,12 +10,12 @@
 use std::path::Path;
 
 use epersist_checkpoint::Policy;
+use epersist_config::train::{EnvName, TrainConfig};
+use epersist_control::controllers::{ControlConfig, PidController, PolicyController};
+use epersist_evaluation::envs::Scenario;
+use epersist_evaluation::episodes::{EpisodeSpec, EvalSummary, run_controlled};
+use epersist_recipe::training::{RunOptions, train};
 use epersist_robot::TwsbrEnv;
-use epersist_trainer::config::{EnvName, TrainConfig};
-use epersist_trainer::control::{ControlConfig, PidController, PolicyController};
-use epersist_trainer::envs::Scenario;
-use epersist_trainer::episodes::{EpisodeSpec, EvalSummary, run_controlled};
-use epersist_trainer::training::{RunOptions, train};
 
 /// Trains the robot with `pendulum_mass` kg at `pendulum_height` m for `steps` into `dir`;
 /// returns the evaluation of the best policy and of the PID cascade on 20 tilted starts.
@@ -40,11 +40,11 @@ fn run(
         },
     )?;
     if !quiet {
-        epersist_trainer::training::print_summary(&summary);
+        epersist_recipe::training::print_summary(&summary);
     }
 
     // The same 20 starts for both controllers, tilted within ±10°, on the robot trained for.
-    let ck = epersist_trainer::checkpoint::load(&dir.join("best.safetensors"))?;
+    let ck = epersist_config::upgrade::load(&dir.join("best.safetensors"))?;
     let policy = Policy::from_checkpoint(&ck)?;
     let proto = TwsbrEnv::new(cfg.sim.clone())?;
     let seeds: Vec<u64> = (50_000..50_020).collect();
@@ -98,7 +98,7 @@ mod tests {
         assert_eq!((learned.episodes, pid.episodes), (20, 20));
         // The shipped cascade holds the heavier robot too (the learned one needs its full budget).
         assert_eq!(pid.success_rate, 1.0, "{pid:?}");
-        let ck = epersist_trainer::checkpoint::load(&dir.join("best.safetensors")).unwrap();
+        let ck = epersist_config::upgrade::load(&dir.join("best.safetensors")).unwrap();
         let cfg: TrainConfig = serde_json::from_value(ck.meta.config).unwrap();
         assert_eq!(cfg.sim.robot.pendulum_mass, 0.090);
         let _ = std::fs::remove_dir_all(&dir);

@@ -4,13 +4,13 @@
 mod common;
 
 use common::{control_loop, start};
+use epersist_config::train::{EnvName, TrainConfig};
 use epersist_env::Env;
 use epersist_export::quantize::QFormat;
 use epersist_firmware::{Mode, QPolicyRunner, Tick};
+use epersist_recipe::training::{RunOptions, train};
 use epersist_robot::TwsbrEnv;
 use epersist_trainer::cmd::export::export_source;
-use epersist_trainer::config::{EnvName, TrainConfig};
-use epersist_trainer::training::{RunOptions, train};
 
 #[test]
 fn train_export_and_run_in_the_firmware_loop() {

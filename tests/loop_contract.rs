@@ -4,16 +4,16 @@
 //! the same q15 policy drove it: its observations and duties are bit-identical over the whole
 //! episode, so the chip runs exactly the loop the policy was trained in.
 
+use epersist_config::train::{self as config, EnvName};
 use epersist_env::Env;
 use epersist_export::embed::loop_from_source;
 use epersist_export::quantize::QFormat;
 use epersist_firmware::{ControlLoop, DriveMode, Mode, PolicyFn, QPolicyRunner, Tick};
+use epersist_recipe::training::{RunOptions, train};
 use epersist_robot::Recording;
 use epersist_robot::RobotEnvConfig;
 use epersist_robot::TwsbrEnv;
 use epersist_trainer::cmd::export::export_source;
-use epersist_trainer::config::{self, EnvName};
-use epersist_trainer::training::{RunOptions, train};
 
 /// A policy that remembers every observation it was asked about.
 struct Recorder<P> {

@@ -7,21 +7,24 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-/// Every crate of the workspace and its outside-workspace crates, by its `src` directory.
-const CRATES: &[&str] = &[
-    "env/src",
-    "env/robot/src",
-    "agent/src",
-    "trainer/src",
-    "trainer/config/src",
-    "trainer/sim-board/src",
-    "export/src",
-    "export/checkpoint/src",
-    "firmware/src",
-    "firmware/qmlp/src",
-    "firmware/policy/src",
-    "serve/src",
-];
+/// Every member crate of the workspace, by its `src` directory, read from the root manifest's
+/// `members` so that a new crate is checked without being listed here.
+fn crates() -> Vec<String> {
+    let manifest = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml"))
+        .unwrap();
+    let line = manifest
+        .lines()
+        .find(|l| l.trim_start().starts_with("members"))
+        .expect("the root manifest lists its members on one line");
+    let members: Vec<String> = line
+        .split('"')
+        .skip(1)
+        .step_by(2)
+        .map(|m| format!("{m}/src"))
+        .collect();
+    assert!(members.len() > 10, "members parsed from {line:?}");
+    members
+}
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for entry in std::fs::read_dir(dir).unwrap() {
@@ -162,7 +165,7 @@ fn cycle(edges: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
 fn no_two_modules_of_a_crate_import_each_other() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut found = Vec::new();
-    for krate in CRATES {
+    for krate in &crates() {
         if let Some(c) = cycle(&graph(&root.join(krate))) {
             found.push(format!("{krate}: {}", c.join(" → ")));
         }

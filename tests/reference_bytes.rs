@@ -8,9 +8,9 @@
 use std::path::{Path, PathBuf};
 
 use epersist_checkpoint::digest::sha256_hex;
+use epersist_config::train::{EnvName, resolve};
+use epersist_recipe::training::{RunOptions, train};
 use epersist_trainer::cmd::train::DEFAULT_ENV;
-use epersist_trainer::config::{EnvName, resolve};
-use epersist_trainer::training::{RunOptions, train};
 
 /// SHA-256 of `epersist train --env cartpole --seed 6 --target-return 475`'s `best.safetensors`
 /// (`sha256sum` prints the same).

@@ -8,9 +8,9 @@ mod common;
 
 use common::{control_loop, reference, sim, start};
 use epersist_checkpoint::Policy;
+use epersist_evaluation::envs::Scenario;
 use epersist_firmware::{Mode, PolicyFn, Tick};
 use epersist_robot::TwsbrEnv;
-use epersist_trainer::envs::Scenario;
 use rayon::prelude::*;
 
 const SEEDS: u64 = 20;

@@ -11,9 +11,9 @@ use epersist_firmware::app::TickReport;
 use epersist_firmware::protocol::Link;
 use epersist_firmware::safety::{SafetyState, Trip};
 use epersist_firmware::{Mode, MotorCommand, PolicyFn};
-use epersist_trainer::sim_robot::SimRobot;
+use epersist_sim_board::SimRobot;
 
-/// The simulated board (`epersist_trainer::sim_robot`) with the reference's environment, the
+/// The simulated board (`epersist_sim_board`) with the reference's environment, the
 /// arming band widened to 12° so that a start at 10° arms while held (a person holds it there
 /// and lets go).
 struct Rig<P: PolicyFn> {

@@ -31,8 +31,7 @@ struct NormState {
     count: f64,
 }
 
-/// The learner kind A2C checkpoints record.
-pub const LEARNER_KIND: &str = "a2c";
+pub use epersist_config::a2c::LEARNER_KIND;
 
 #[derive(Serialize, Deserialize)]
 struct AgentState {

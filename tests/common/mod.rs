@@ -6,9 +6,9 @@
 use std::path::PathBuf;
 
 use epersist_checkpoint::Checkpoint;
+use epersist_config::train::TrainConfig;
 use epersist_firmware::{ControlLoop, LoopConfig, Mode, PolicyFn};
 use epersist_robot::{RobotEnvConfig, TwsbrEnv};
-use epersist_trainer::config::TrainConfig;
 
 /// The committed reference checkpoint.
 pub fn reference() -> Checkpoint {

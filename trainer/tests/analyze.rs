@@ -1,8 +1,8 @@
 //! `epersist analyze`: the paper's transfer functions by hand, the unstable open loop, stable
 //! closed loops, the JSON line and the plots.
 
-use epersist_trainer::analysis::cart::CartParams;
-use epersist_trainer::analysis::linear::all_stable;
+use epersist_control::analysis::cart::CartParams;
+use epersist_control::analysis::linear::all_stable;
 use epersist_trainer::cmd::analyze::{AnalyzeArgs, analyze};
 
 #[test]

@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
+use epersist_evaluation::envs::Scenario;
 use epersist_trainer::cmd::compare::{CompareArgs, Unit, Verdict, compare};
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
-use epersist_trainer::envs::Scenario;
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-compare-{name}-{}", std::process::id()));

@@ -3,15 +3,15 @@
 
 use std::path::PathBuf;
 
+use epersist_control::controllers::ControlConfig;
 use epersist_env::Env;
+use epersist_evaluation::envs::Scenario;
 use epersist_firmware::Balance;
 use epersist_robot::imu::ImuParams;
 use epersist_robot::loop_config::speed_estimator_config;
 use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 use epersist_trainer::cmd::eval::{EvalArgs, eval, fall_note};
 use epersist_trainer::cmd::tune_pid::{TuneArgs, tune};
-use epersist_trainer::control::ControlConfig;
-use epersist_trainer::envs::Scenario;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -109,7 +109,7 @@ fn unknown_controllers_bad_checkpoints_and_wrong_environments_are_refused() {
     );
     assert!(e.contains("corrupt.safetensors"), "{e}");
     let args = EvalArgs {
-        env: Some(epersist_trainer::config::EnvName::Cartpole),
+        env: Some(epersist_config::train::EnvName::Cartpole),
         ..EvalArgs::new(&["lqr"])
     };
     let e = format!("{:#}", eval(&args).unwrap_err());
@@ -180,7 +180,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             episodes: 4,
             random: 3,
             local: 2,
-            env: Some(epersist_trainer::config::EnvName::Twsbr),
+            env: Some(epersist_config::train::EnvName::Twsbr),
             out: out.clone(),
             control: None,
             config: None,
@@ -198,7 +198,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     // The file records the loop the gains were tuned on.
     assert_eq!(
         a.tuned_on,
-        Some(epersist_trainer::control::TunedLoop::of(
+        Some(epersist_control::controllers::TunedLoop::of(
             &RobotEnvConfig::default()
         ))
     );
@@ -218,7 +218,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         episodes: 4,
         random: 3,
         local: 2,
-        env: Some(epersist_trainer::config::EnvName::Twsbr),
+        env: Some(epersist_config::train::EnvName::Twsbr),
         out: dir.join("a.toml"),
         control: Some(dir.join("no-such-start.toml")),
         config: None,
@@ -243,7 +243,7 @@ fn tune_pid_no_regression_keeps_to_gains_at_least_as_good_as_the_start_on_every_
             episodes: 4,
             random: 6,
             local: 0,
-            env: Some(epersist_trainer::config::EnvName::Twsbr),
+            env: Some(epersist_config::train::EnvName::Twsbr),
             out: dir.join(name),
             control: None,
             config: None,
@@ -282,7 +282,7 @@ fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
             episodes: 3,
             random: 6,
             local: 2,
-            env: Some(epersist_trainer::config::EnvName::Twsbr),
+            env: Some(epersist_config::train::EnvName::Twsbr),
             out: out.clone(),
             control: Some(start.clone()),
             config: None,
@@ -310,7 +310,7 @@ fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
     };
     assert_eq!(
         file.tuned_on.unwrap(),
-        epersist_trainer::control::TunedLoop::of(&sim)
+        epersist_control::controllers::TunedLoop::of(&sim)
     );
     assert_eq!(
         file.tuned_on.unwrap().estimator.time_constant,
@@ -341,7 +341,7 @@ fn the_estimator_time_constant_scale_shortens_the_loops_estimate_and_is_carried(
     let contract = epersist_robot::loop_config(&sim, SHIPPED_GAINS).unwrap();
     assert_eq!(contract.estimator.time_constant, 0.5 * model.time_constant);
     assert_eq!(contract.estimator.full_speed, model.full_speed);
-    let tuned = epersist_trainer::control::TunedLoop::of(&sim);
+    let tuned = epersist_control::controllers::TunedLoop::of(&sim);
     assert_eq!(tuned.estimator, contract.estimator);
     // At its default the setting is not written, so configurations (and the checkpoints that
     // store them) are the bytes they were before it existed; set, it is.
@@ -352,11 +352,11 @@ fn the_estimator_time_constant_scale_shortens_the_loops_estimate_and_is_carried(
     assert_eq!(back, sim);
     // A scale that cannot be a time constant is refused by its key.
     for bad in ["0", "-1", "nan", "21"] {
-        let e = epersist_trainer::config::resolve(
+        let e = epersist_config::train::resolve(
             None,
             &[format!("sim.estimator_time_constant_scale={bad}")],
             None,
-            epersist_trainer::config::EnvName::Twsbr,
+            epersist_config::train::EnvName::Twsbr,
         )
         .unwrap_err()
         .to_string();
@@ -365,11 +365,11 @@ fn the_estimator_time_constant_scale_shortens_the_loops_estimate_and_is_carried(
             "{bad}: {e}"
         );
     }
-    let ok = epersist_trainer::config::resolve(
+    let ok = epersist_config::train::resolve(
         None,
         &["sim.estimator_time_constant_scale=0.613".into()],
         None,
-        epersist_trainer::config::EnvName::Twsbr,
+        epersist_config::train::EnvName::Twsbr,
     )
     .unwrap();
     assert_eq!(ok.sim.estimator_time_constant_scale, 0.613);

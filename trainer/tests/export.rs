@@ -225,12 +225,12 @@ fn a_version_2_checkpoint_upgrades_to_the_committed_reference_byte_for_byte() {
     let v2 = Checkpoint::load(&p).unwrap();
     assert_eq!(v2.meta.format_version, 2);
     assert_eq!(v2.tensors, v3.tensors);
-    assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v3);
-    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    assert_eq!(epersist_config::upgrade::load(&p).unwrap(), v3);
+    epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert!(std::fs::read(&p).unwrap() == reference_bytes);
     // The synthetic format 2 layout the other tests start from converts alike.
     std::fs::write(&p, as_version_2(&v3).to_bytes().unwrap()).unwrap();
-    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert!(std::fs::read(&p).unwrap() == reference_bytes);
 }
 
@@ -244,12 +244,12 @@ fn a_version_1_checkpoint_converts_exactly_to_the_committed_reference() {
     std::fs::write(&p, v1.to_bytes().unwrap()).unwrap();
     assert_eq!(Checkpoint::load(&p).unwrap().meta.format_version, 1);
     // In memory, on every load path.
-    assert_eq!(epersist_trainer::checkpoint::load(&p).unwrap(), v3);
+    assert_eq!(epersist_config::upgrade::load(&p).unwrap(), v3);
     // On disk: rewritten in place, then left alone.
-    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert_eq!(Checkpoint::load(&p).unwrap(), v3);
     let once = std::fs::read(&p).unwrap();
-    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert_eq!(std::fs::read(&p).unwrap(), once);
     // A DLPF bandwidth no MPU6050 setting has is refused, naming the key; the file is kept.
     let mut odd = v1.clone();
@@ -259,7 +259,7 @@ fn a_version_1_checkpoint_converts_exactly_to_the_committed_reference() {
     std::fs::write(&q, &bytes).unwrap();
     let e = format!(
         "{:#}",
-        epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&q)).unwrap_err()
+        epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&q)).unwrap_err()
     );
     assert!(
         e.contains("sim.imu.dlpf_hz") && e.contains("odd.safetensors"),
@@ -304,7 +304,7 @@ fn probe_upgrade_through_a_symbolic_link_converts_the_file_it_names() {
     std::fs::write(&target, v1.to_bytes().unwrap()).unwrap();
     let link = dir.join("link.safetensors");
     std::os::unix::fs::symlink(&target, &link).unwrap();
-    epersist_trainer::checkpoint::upgrade_files(std::slice::from_ref(&link)).unwrap();
+    epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&link)).unwrap();
     assert!(
         std::fs::symlink_metadata(&link)
             .unwrap()
@@ -326,7 +326,7 @@ fn a_checkpoint_from_before_the_observation_key_keeps_its_observation() {
     let dir = tmp("old-observation");
     let p = dir.join("old.safetensors");
     std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
-    let loaded = epersist_trainer::checkpoint::load(&p).unwrap();
+    let loaded = epersist_config::upgrade::load(&p).unwrap();
     assert_eq!(
         loaded.meta.config["sim"]["observation"],
         serde_json::json!(["pitch", "pitch_rate"])

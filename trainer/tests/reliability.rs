@@ -5,15 +5,15 @@ use std::path::{Path, PathBuf};
 
 use clap::Parser;
 use epersist_checkpoint::{ActionSpec, Checkpoint};
+use epersist_config::ranges;
+use epersist_config::train::{self as config, EnvName, TrainConfig};
+use epersist_control::controllers::ControlConfig;
 use epersist_env::{Env, EnvError};
 use epersist_export::quantize::QFormat;
+use epersist_recipe::training::{RunOptions, train};
 use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
 use epersist_trainer::cmd::export::{ExportArgs, export};
-use epersist_trainer::config::{self, EnvName, TrainConfig};
-use epersist_trainer::control::ControlConfig;
-use epersist_trainer::ranges;
-use epersist_trainer::training::{RunOptions, train};
 use serde_json::Value;
 
 fn tmp(name: &str) -> PathBuf {
@@ -263,7 +263,7 @@ fn item_10_a_used_run_directory_is_never_overwritten() {
     train(&c, &opts(&empty, false)).unwrap();
 }
 
-use epersist_trainer::run_lock::RunLock as RunLockProbe;
+use epersist_recipe::run_lock::RunLock as RunLockProbe;
 
 #[test]
 fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
@@ -272,7 +272,7 @@ fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
     let before = snapshot(&dir);
     // Another process's lock (the lock is per open file, so a second one in this process
     // conflicts the same way).
-    let held = epersist_trainer::run_lock::RunLock::acquire(&dir).unwrap();
+    let held = epersist_recipe::run_lock::RunLock::acquire(&dir).unwrap();
     cfg.steps = 6_000;
     let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
     assert!(e.contains("another epersist process is training"), "{e}");
@@ -280,7 +280,7 @@ fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
     // A new run into an empty directory that is locked is refused too.
     let empty = tmp("item10b-empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let other = epersist_trainer::run_lock::RunLock::acquire(&empty).unwrap();
+    let other = epersist_recipe::run_lock::RunLock::acquire(&empty).unwrap();
     let e = format!("{:#}", train(&cfg, &opts(&empty, false)).unwrap_err());
     assert!(e.contains("another epersist process is training"), "{e}");
     // Once let go (a finished or killed process), the resume goes ahead; the lock file left

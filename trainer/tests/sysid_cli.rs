@@ -121,11 +121,11 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     let t: toml::Table = text.parse().unwrap();
     let dz = t["sim"]["robot"]["motor_dead_zone"].as_float().unwrap();
     assert_eq!(t["sim"]["dead_zone_compensation"].as_float(), Some(dz));
-    let cfg = epersist_trainer::config::resolve(
+    let cfg = epersist_config::train::resolve(
         Some(&robot),
         &[],
         None,
-        epersist_trainer::config::EnvName::Twsbr,
+        epersist_config::train::EnvName::Twsbr,
     )
     .unwrap();
     let contract =
@@ -394,7 +394,7 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
     std::fs::write(&out, "hello\n").unwrap();
     let e = fails(&["sysid", s(&out), "--out", s(&robot)]);
     assert!(e.contains("x.csv:1: not an epersist capture"), "{e}");
-    let header = epersist_trainer::sysid::log::HEADER;
+    let header = epersist_sysid::log::HEADER;
     std::fs::write(
         &out,
         format!("# epersist capture tick_hz=200\n{header}\n0,1,2,3,4,5,6,7,8,9,10,11,12,13\n0,2,2"),

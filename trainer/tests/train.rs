@@ -1,8 +1,8 @@
 //! `train` and `eval` end to end on short runs: files, summary, refusals, JSON shape.
 
+use epersist_config::train::{EnvName, TrainConfig};
+use epersist_recipe::training::{RunOptions, train};
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
-use epersist_trainer::config::{EnvName, TrainConfig};
-use epersist_trainer::training::{RunOptions, train};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-train-test-{}-{name}", std::process::id()));
@@ -311,17 +311,17 @@ impl epersist_env::Env for Faulty {
     }
 }
 
-impl epersist_trainer::envs::SimEnv for Faulty {
+impl epersist_evaluation::envs::SimEnv for Faulty {
     fn step_seconds(&self) -> f32 {
-        epersist_trainer::envs::SimEnv::step_seconds(&self.inner)
+        epersist_evaluation::envs::SimEnv::step_seconds(&self.inner)
     }
     fn sample(&self) -> (f32, f32) {
-        epersist_trainer::envs::SimEnv::sample(&self.inner)
+        epersist_evaluation::envs::SimEnv::sample(&self.inner)
     }
     fn begin(
         &mut self,
         seed: u64,
-        scenario: Option<epersist_trainer::envs::Scenario>,
+        scenario: Option<epersist_evaluation::envs::Scenario>,
         obs: &mut [f32],
     ) -> anyhow::Result<()> {
         anyhow::ensure!(scenario.is_none(), "no scenarios");
@@ -330,7 +330,7 @@ impl epersist_trainer::envs::SimEnv for Faulty {
     fn disturb(
         &mut self,
         _: u64,
-        _: Option<epersist_trainer::envs::Scenario>,
+        _: Option<epersist_evaluation::envs::Scenario>,
         _: u32,
     ) -> Result<(), epersist_env::EnvError> {
         Ok(())
@@ -353,7 +353,7 @@ fn nan_injection_stops_the_run_and_leaves_best_and_latest_loadable() {
         after: 5_000,
     };
     // Evaluation episodes step the same counter; the fault starts once 5,000 steps were taken.
-    let err = epersist_trainer::training::train_with(&cfg, &opts(&dir, false), || proto.clone())
+    let err = epersist_recipe::training::train_with(&cfg, &opts(&dir, false), || proto.clone())
         .unwrap_err();
     let msg = format!("{err:#}");
     assert!(

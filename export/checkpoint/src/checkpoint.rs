@@ -23,7 +23,7 @@ pub const INTEGRITY_FIELD: &str = "integrity";
 /// ([`INTEGRITY_FIELD`]).
 pub const FORMAT_VERSION: u32 = 3;
 /// The oldest version this crate reads: version 1 has no `loop`, but carries the resolved
-/// training configuration it is derived from (`epersist_trainer::checkpoint::load` converts it).
+/// training configuration it is derived from (`epersist_config::upgrade::load` converts it).
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
 /// What the environment looked like to the policy.

@@ -5,6 +5,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::optimizer::OptimizerConfig;
 
+/// The learner kind an A2C checkpoint records (its metadata's `learner.kind`).
+pub const LEARNER_KIND: &str = "a2c";
+
 /// How the learning rate changes over training.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]

@@ -1,6 +1,7 @@
 //! Epersist's configuration, free of Burn: the A2C learner's settings, the training run's
 //! (`TrainConfig`: environment, budget, evaluation, learner, simulator), how a file and `--set`
-//! resolve into one, and the one validation table every numeric setting is checked against.
+//! resolve into one, the one validation table every numeric setting is checked against, and
+//! the upgrade of older checkpoints (their configurations migrated) to the current format.
 //! Everything that reads a configuration or a checkpoint's (the live simulator, the exporter)
 //! depends on this crate, not on the learner.
 
@@ -8,6 +9,7 @@ pub mod a2c;
 pub mod optimizer;
 pub mod ranges;
 pub mod train;
+pub mod upgrade;
 
 pub use a2c::{A2cConfig, LrSchedule};
 pub use optimizer::OptimizerConfig;

@@ -16,16 +16,16 @@ use epersist_robot::wheeled::linearize;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use crate::analysis::cart::CartParams;
-use crate::analysis::closed_loop::{
+use crate::plot::{self, Panel, Series};
+use epersist_config::train::{EnvName, TrainConfig};
+use epersist_control::analysis::cart::CartParams;
+use epersist_control::analysis::closed_loop::{
     ClosedLoop, LoopPoles, Sample, inner_pid_poles, lqr_loop, pid_loop,
 };
-use crate::analysis::linear::{
+use epersist_control::analysis::linear::{
     Complex, TransferFunction, eigenvalues, state_space_tf, tf_impulse, unstable,
 };
-use crate::config::{EnvName, TrainConfig};
-use crate::control::{ControlConfig, PAPER_PID, PidConfig, design_lqr};
-use crate::plot::{self, Panel, Series};
+use epersist_control::controllers::{ControlConfig, PAPER_PID, PidConfig, design_lqr};
 
 /// Arguments of `epersist analyze`.
 #[derive(Debug, Clone, clap::Args)]
@@ -104,8 +104,8 @@ fn load_robot(path: &std::path::Path, cfg: TrainConfig) -> anyhow::Result<TrainC
         cfg.sim.robot = RobotParams::from_toml(&text, &path.display().to_string())?;
         return Ok(cfg);
     }
-    let file = crate::config::robot_file(path)?;
-    crate::config::apply_sets(&cfg, &file.sets, &crate::config::ROBOT_KEYS)
+    let file = epersist_config::train::robot_file(path)?;
+    epersist_config::train::apply_sets(&cfg, &file.sets, &epersist_config::train::ROBOT_KEYS)
         .with_context(|| format!("--params {}", path.display()))
 }
 

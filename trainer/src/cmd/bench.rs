@@ -9,8 +9,8 @@ use epersist_env::{Env, Space, VecEnv};
 use epersist_robot::RobotEnvConfig;
 use rand::RngExt;
 
-use crate::config::EnvName;
-use crate::envs::{SimEnv, WithEnv, with_env};
+use epersist_config::train::EnvName;
+use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
 
 /// What `epersist bench` measures.
 #[derive(Debug, Subcommand)]
@@ -94,7 +94,7 @@ impl WithEnv for Throughput<'_> {
     fn run<E: SimEnv, F: Fn() -> E + Sync>(self, make: F) -> anyhow::Result<f64> {
         let mut v = VecEnv::from_fn(self.args.envs as usize, |_| make())?;
         if self.args.controller == BenchController::Pid {
-            let gains = crate::control::PidConfig::default().gains();
+            let gains = epersist_control::controllers::PidConfig::default().gains();
             for e in v.envs_mut() {
                 e.use_cascade(gains)
                     .context("--controller pid needs a robot environment")?;

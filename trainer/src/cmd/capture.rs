@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::bail;
 
-use crate::capture::sim_port::{self, SimPort};
-use crate::capture::{CapturePlan, Captured, capture};
-use crate::config::{EnvName, resolve};
+use epersist_config::train::{EnvName, resolve};
+use epersist_sysid::capture::sim_port::{self, SimPort};
+use epersist_sysid::capture::{CapturePlan, Captured, capture};
 
 /// Arguments of `epersist capture`.
 #[derive(Debug, Clone, clap::Args)]
@@ -61,7 +61,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     }
     for s in &args.sets {
         let key = s.split_once('=').map_or(s.as_str(), |(k, _)| k.trim());
-        if !crate::config::is_robot_key(key) {
+        if !epersist_config::train::is_robot_key(key) {
             bail!("--set {s}: capture --sim takes sim.robot.*, sim.imu.* and sim.latency_ticks");
         }
     }

@@ -17,7 +17,7 @@
 //!   end with a fall (all but the rates) the episodes both stayed up in.
 //!
 //! A controller that fell in every episode has no value of the measures that end with its
-//! falls (as [`crate::shortfall`] holds `tune-pid --no-regression` candidates only to such a
+//! falls (as [`epersist_evaluation::shortfall`] holds `tune-pid --no-regression` candidates only to such a
 //! start's rates): a run that stays up 20 s is not compared with a fall on drift or effort.
 //!
 //! A measure is worse (better) when the one-sided p-value of a difference that large in that
@@ -30,9 +30,9 @@ use anyhow::bail;
 use clap::Args;
 use serde::Serialize;
 
-use crate::episode_table::{self, ControllerEpisodes, EpisodeTable};
-use crate::shortfall::{MeasureValue, Measures, is_worse};
-use crate::significance::{self, Test};
+use epersist_evaluation::episode_table::{self, ControllerEpisodes, EpisodeTable};
+use epersist_evaluation::shortfall::{MeasureValue, Measures, is_worse};
+use epersist_evaluation::significance::{self, Test};
 
 /// Arguments of `epersist compare`.
 #[derive(Debug, Clone, Args)]
@@ -386,8 +386,8 @@ pub fn compare(args: &CompareArgs) -> anyhow::Result<CompareReport> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episodes::EpisodeResult;
-    use crate::metrics::EpisodeMetrics;
+    use epersist_evaluation::episodes::EpisodeResult;
+    use epersist_evaluation::metrics::EpisodeMetrics;
 
     /// A controller whose episodes (seeds 0–3) oscillate `osc` times and drift `drift` m.
     fn controller(name: &str, osc: u32, drift: f64) -> ControllerEpisodes {

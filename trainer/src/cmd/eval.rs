@@ -7,15 +7,18 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use serde::Serialize;
 
-use crate::config::{EnvName, TrainConfig};
-use crate::control::{ControlConfig, ControllerFactory, ControllerSpec, factory};
-use crate::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
-use crate::episodes::{EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled};
-use crate::metrics::{EpisodeMetrics, MetricsSummary, SETTLING_BAND_DEG, Trace};
 use crate::plot::{self, Panel, Series};
+use epersist_config::train::{EnvName, TrainConfig};
+use epersist_control::controllers::{ControlConfig, ControllerFactory, ControllerSpec, factory};
+use epersist_evaluation::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
+use epersist_evaluation::episode_table::{self, EpisodeTable};
+use epersist_evaluation::episodes::{
+    EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled,
+};
+use epersist_evaluation::metrics::{EpisodeMetrics, MetricsSummary, SETTLING_BAND_DEG, Trace};
 
 /// Evaluation seeds start here (plus `seed·10000`), disjoint from training seeds (`seed + i`) and
-/// from the seeds that selected the `best` checkpoint ([`crate::config::EVAL_SEED_OFFSET`]).
+/// from the seeds that selected the `best` checkpoint ([`epersist_config::train::EVAL_SEED_OFFSET`]).
 pub const FRESH_SEED_OFFSET: u64 = 2_000_000;
 
 /// Arguments of `epersist eval`.
@@ -240,10 +243,10 @@ fn environment(
 
 /// The simulated robot's changes (the `--config` robot file's values, then the `--set`s), with
 /// the loop compensation the file names; the file is read once.
-fn robot_changes(args: &EvalArgs) -> anyhow::Result<crate::config::RobotFile> {
+fn robot_changes(args: &EvalArgs) -> anyhow::Result<epersist_config::train::RobotFile> {
     let mut changes = match &args.config {
-        Some(p) => crate::config::robot_file(p)?,
-        None => crate::config::RobotFile {
+        Some(p) => epersist_config::train::robot_file(p)?,
+        None => epersist_config::train::RobotFile {
             sets: Vec::new(),
             dead_zone_compensation: None,
         },
@@ -255,7 +258,7 @@ fn robot_changes(args: &EvalArgs) -> anyhow::Result<crate::config::RobotFile> {
 /// A value error about a key that `--config`'s file set (and no `--set` after it), named with
 /// the file: the key alone does not say which of the two to mend.
 fn blame_robot_file(
-    e: crate::config::ConfigError,
+    e: epersist_config::train::ConfigError,
     args: &EvalArgs,
     sets: &[String],
 ) -> anyhow::Error {
@@ -317,15 +320,15 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
         }
     }
     let sets = robot_changes(args)?.sets;
-    let cfg = crate::config::apply_sets(
+    let cfg = epersist_config::train::apply_sets(
         &TrainConfig::defaults_for(EnvName::Twsbr),
         &sets,
-        &crate::config::ROBOT_KEYS,
+        &epersist_config::train::ROBOT_KEYS,
     )
     .map_err(|e| blame_robot_file(e, args, &sets))?;
     let origin = log_path.display().to_string();
-    let (_, predictor) = crate::sysid::prepare(log_path, &cfg.sim)?;
-    let model = crate::sysid::model::Model {
+    let (_, predictor) = epersist_sysid::prepare(log_path, &cfg.sim)?;
+    let model = epersist_sysid::model::Model {
         params: cfg.sim.robot.clone(),
         latency: cfg.sim.latency_ticks,
         pitch_offset: 0.0,
@@ -369,7 +372,7 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
     let panel = Panel {
         title: format!(
             "{origin}: pitch and the simulated robot's {:.0} ms predictions",
-            crate::sysid::model::HORIZON as f64 * f64::from(cfg.sim.control_dt) * 1e3
+            epersist_sysid::model::HORIZON as f64 * f64::from(cfg.sim.control_dt) * 1e3
         ),
         x_label: "time (s)".into(),
         y_label: "pitch (°)".into(),
@@ -461,13 +464,12 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         crate::cmd::ensure_out_dir(out)?;
     }
     if let Some(out) = &args.episodes_csv {
-        crate::episode_table::check_replaceable(out)?;
+        check_table_replaceable(out)?;
         crate::cmd::ensure_out_dir(out)?;
     }
     if args.episodes_csv.is_some() {
         let names: Vec<String> = specs.iter().map(|s| s.name()).collect();
-        crate::episode_table::check_names(names.iter().map(String::as_str))
-            .context("--episodes-csv")?;
+        episode_table::check_names(names.iter().map(String::as_str)).context("--episodes-csv")?;
     }
     let (env, mut cfg) = environment(args, &specs)?;
     if let Some(d) = args.duration {
@@ -519,8 +521,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             base.sim.imu = defaults.imu;
             base.sim.latency_ticks = defaults.latency_ticks;
         }
-        let changed = crate::config::apply_sets(&base, sets, &crate::config::ROBOT_KEYS)
-            .map_err(|e| blame_robot_file(e, args, sets))?;
+        let changed =
+            epersist_config::train::apply_sets(&base, sets, &epersist_config::train::ROBOT_KEYS)
+                .map_err(|e| blame_robot_file(e, args, sets))?;
         let nominal = epersist_robot::loop_config(&cfg.sim, control.pid.gains())?;
         (changed.sim, Some(nominal))
     };
@@ -550,7 +553,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
         _ => contract,
     };
-    let here = tuned_loop.unwrap_or_else(|| crate::control::TunedLoop::of(&cfg.sim));
+    let here = tuned_loop.unwrap_or_else(|| epersist_control::controllers::TunedLoop::of(&cfg.sim));
     if is_robot
         && let Some(note) = loop_note(
             args,
@@ -637,16 +640,16 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         println!("metrics CSV: {}", path.display());
     }
     if let Some(path) = &args.episodes_csv {
-        let table = crate::episode_table::EpisodeTable {
-            scenario: crate::episode_table::scenario_name(args.scenario),
+        let table = episode_table::EpisodeTable {
+            scenario: episode_table::scenario_name(args.scenario),
             controllers: specs
                 .iter()
                 .zip(&results)
-                .map(|(spec, r)| crate::episode_table::ControllerEpisodes {
+                .map(|(spec, r)| episode_table::ControllerEpisodes {
                     name: spec.name(),
                     episodes: r
                         .iter()
-                        .map(|e| crate::episodes::EpisodeResult {
+                        .map(|e| epersist_evaluation::episodes::EpisodeResult {
                             trace: None,
                             ..e.clone()
                         })
@@ -654,7 +657,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                 })
                 .collect(),
         };
-        crate::episode_table::write(path, &table)?;
+        write_table(path, &table)?;
         println!("episodes CSV: {}", path.display());
     }
     if let Some(dir) = &args.plot {
@@ -857,4 +860,29 @@ fn plot_fig6(
         .iter()
         .map(|p| p.display().to_string())
         .collect())
+}
+
+/// `--episodes-csv`'s output, as its refusals name it.
+const TABLE_COMMAND: &str = "eval --episodes-csv";
+const TABLE_WHAT: &str = "per-episode table";
+
+/// Refuses an `--episodes-csv` path that holds anything but an earlier table (a checkpoint, a
+/// summary), before the episodes run.
+fn check_table_replaceable(path: &std::path::Path) -> anyhow::Result<()> {
+    crate::outputs::check_replaceable(path, TABLE_COMMAND, TABLE_WHAT, episode_table::is_table)
+        .map(drop)
+}
+
+/// Writes the table to `path` atomically (creating its directory), replacing only an earlier
+/// table ([`check_table_replaceable`]).
+fn write_table(path: &std::path::Path, table: &EpisodeTable) -> anyhow::Result<()> {
+    episode_table::check_names(table.controllers.iter().map(|c| c.name.as_str()))?;
+    let csv = episode_table::to_csv(table);
+    crate::outputs::write_own_output(
+        path,
+        csv.as_bytes(),
+        TABLE_COMMAND,
+        TABLE_WHAT,
+        episode_table::is_table,
+    )
 }

@@ -13,8 +13,8 @@ use epersist_export::quantize::{
 };
 use serde::Serialize;
 
-use crate::config::TrainConfig;
-use crate::envs::{SimEnv, WithEnv, with_env};
+use epersist_config::train::TrainConfig;
+use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
 
 /// Calibration episodes start here; report episodes follow them.
 pub const EXPORT_SEED_OFFSET: u64 = 4_000_000;
@@ -109,7 +109,7 @@ pub fn export_source(
     let bytes =
         epersist_checkpoint::atomic::read_bounded(path, epersist_checkpoint::atomic::MAX_READ)
             .with_context(|| format!("cannot read {}", path.display()))?;
-    let ck = crate::checkpoint::upgrade(Checkpoint::from_bytes(&bytes, path)?)
+    let ck = epersist_config::upgrade::upgrade(Checkpoint::from_bytes(&bytes, path)?)
         .with_context(|| format!("{}", path.display()))?;
     // A robot policy runs in the firmware's loop: its contract must be one the chip runs.
     let contract = match ck.meta.loop_config {

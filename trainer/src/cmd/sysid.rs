@@ -4,10 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 
-use crate::config::{EnvName, resolve_text};
-use crate::sysid::fit::{self, Fit, Param};
-use crate::sysid::model::{HORIZON, Model};
-use crate::sysid::{self, NOT_FITTED};
+use epersist_config::train::{EnvName, resolve_text};
+use epersist_sysid::fit::{self, Fit, Param};
+use epersist_sysid::model::{HORIZON, Model};
+use epersist_sysid::{self as sysid, NOT_FITTED};
 
 /// Arguments of `epersist sysid`.
 #[derive(Debug, Clone, clap::Args)]
@@ -24,7 +24,7 @@ pub struct SysidArgs {
     #[arg(long, value_name = "KEY,…")]
     pub fit: Option<String>,
     /// Largest latency tried, control ticks.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(0..=crate::sysid::model::MAX_LATENCY as i64))]
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(0..=epersist_sysid::model::MAX_LATENCY as i64))]
     pub max_latency: u32,
     /// Where to write the fitted robot (`[sim]`, `[sim.robot]`, `[sim.imu]`); an existing file
     /// is not overwritten.

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use crate::config::{self, EnvName};
-use crate::training;
+use epersist_config::train::{self as config, EnvName};
+use epersist_recipe::training;
 
 /// Arguments of `epersist train`.
 #[derive(Debug, Clone, clap::Args)]

@@ -24,7 +24,7 @@
 //! The cost weighs the measures against each other, so the gains it finds may trade one of
 //! them for the rest. `--no-regression` ranks candidates first by how far they fall short of
 //! the starting gains (run on the loop those were tuned on, on this robot, on the same
-//! episodes) on their worst `eval` measure ([`crate::shortfall`]), then by cost: what a user
+//! episodes) on their worst `eval` measure ([`epersist_evaluation::shortfall`]), then by cost: what a user
 //! who retunes a robot that works wants, no measure worse than before.
 
 use std::path::{Path, PathBuf};
@@ -33,11 +33,13 @@ use anyhow::Context;
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 
-use crate::config::{EnvName, TrainConfig};
-use crate::control::{ControlConfig, Controller, PidConfig, PidController, TunedLoop};
-use crate::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
-use crate::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
-use crate::shortfall::Measures;
+use epersist_config::train::{EnvName, TrainConfig};
+use epersist_control::controllers::{
+    ControlConfig, Controller, PidConfig, PidController, TunedLoop,
+};
+use epersist_evaluation::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
+use epersist_evaluation::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
+use epersist_evaluation::shortfall::Measures;
 use epersist_firmware::LoopConfig;
 use epersist_robot::RobotEnvConfig;
 
@@ -270,7 +272,12 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
-    let cfg = crate::config::resolve(args.config.as_deref(), &args.sets, args.env, EnvName::Twsbr)?;
+    let cfg = epersist_config::train::resolve(
+        args.config.as_deref(),
+        &args.sets,
+        args.env,
+        EnvName::Twsbr,
+    )?;
     let env = cfg.env;
     if !matches!(env, EnvName::Twsbr | EnvName::Wheeled) {
         anyhow::bail!("tune-pid needs a robot environment (twsbr, wheeled)");
@@ -525,7 +532,7 @@ const WHAT: &str = "control file";
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::EpisodeMetrics;
+    use epersist_evaluation::metrics::EpisodeMetrics;
 
     fn result(overshoot_deg: f64, drift_m: f64, len: u32, terminated: bool) -> EpisodeResult {
         EpisodeResult {

@@ -5,7 +5,7 @@ use epersist_firmware::{BalanceGains, LoopConfig, Mode};
 use epersist_robot::Plant;
 use epersist_robot::{RobotEnv, RobotEnvConfig, TwsbrEnv, WheeledEnv};
 
-use crate::config::EnvName;
+use epersist_config::train::EnvName;
 
 /// How an evaluation episode starts and what disturbs it (`eval --scenario`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]

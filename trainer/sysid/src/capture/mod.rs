@@ -15,8 +15,8 @@ use anyhow::{Context, bail};
 use epersist_firmware::protocol::{self, LogFrame};
 use serialport::SerialPort;
 
-use crate::sysid::log::{CaptureLog, LogRow};
-use crate::sysid::model::FALLEN_DEG;
+use crate::log::{CaptureLog, LogRow};
+use crate::model::FALLEN_DEG;
 
 /// What to record.
 #[derive(Debug, Clone, PartialEq)]

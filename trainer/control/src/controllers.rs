@@ -195,10 +195,10 @@ impl ControlConfig {
         Ok(c)
     }
 
-    /// Checks the values against the validation table ([`crate::ranges`]); the error names the
+    /// Checks the values against the validation table ([`epersist_config::ranges`]); the error names the
     /// key.
     pub fn validate(&self) -> anyhow::Result<()> {
-        crate::ranges::check(&serde_json::to_value(self)?)?;
+        epersist_config::ranges::check(&serde_json::to_value(self)?)?;
         let p = &self.pid;
         for (k, v) in [
             ("pid.kp", p.kp),
@@ -279,7 +279,7 @@ impl ControllerSpec {
                     );
                 }
                 let checkpoint =
-                    Box::new(crate::checkpoint::load(&path).context("loading controller")?);
+                    Box::new(epersist_config::upgrade::load(&path).context("loading controller")?);
                 Self::Checkpoint { path, checkpoint }
             }
         })

@@ -2,13 +2,13 @@
 //! and its IMU's noise and bias, recorded through a pseudo-terminal by the same capture code a
 //! real robot's USB serial port gets, then fitted; and the logs a fit must refuse.
 
-use epersist_trainer::capture::sim_port::{self, SimFaults, SimPort};
-use epersist_trainer::capture::{CapturePlan, Captured, capture};
-use epersist_trainer::config::{EnvName, TrainConfig};
-use epersist_trainer::sysid::fit::{self, Param};
-use epersist_trainer::sysid::log::CaptureLog;
-use epersist_trainer::sysid::model::{Model, Predictor};
-use epersist_trainer::sysid::{self as sysid};
+use epersist_config::train::{EnvName, TrainConfig};
+use epersist_sysid::capture::sim_port::{self, SimFaults, SimPort};
+use epersist_sysid::capture::{CapturePlan, Captured, capture};
+use epersist_sysid::fit::{self, Param};
+use epersist_sysid::log::CaptureLog;
+use epersist_sysid::model::{Model, Predictor};
+use epersist_sysid::{self as sysid};
 
 /// The synthetic robot: CoM heights +30 %, stall torque −25 %, dead zone 0.3 (the defaults: 0.2),
 /// one tick of latency more than the defaults' 0.

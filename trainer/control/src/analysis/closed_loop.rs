@@ -9,7 +9,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use crate::analysis::linear::{Complex, all_stable, count_zero, eigenvalues};
-use crate::control::PidConfig;
+use crate::controllers::PidConfig;
 
 /// A closed loop's poles, and how many of them sit at s = 0.
 #[derive(Debug, Clone, Serialize)]
@@ -31,18 +31,20 @@ pub struct LoopPoles {
 
 /// The linear closed loops: plant `[θ, θ̇, p, ṗ]` plus controller states, as `ẋ = M·x + E·b`
 /// with `b` a bias on the measured pitch.
-pub(crate) struct ClosedLoop {
-    pub(crate) m: DMatrix<f64>,
-    pub(crate) bias: DVector<f64>,
+pub struct ClosedLoop {
+    /// The state matrix `M`.
+    pub m: DMatrix<f64>,
+    /// The bias input's column `E`.
+    pub bias: DVector<f64>,
     /// Indices of the pitch-loop states in `m`.
-    pub(crate) pitch_states: Vec<usize>,
+    pub pitch_states: Vec<usize>,
 }
 
 /// One simulated sample: time (s), pitch (deg), position (m).
-pub(crate) type Sample = (f64, f64, f64);
+pub type Sample = (f64, f64, f64);
 
 /// Builds a closed loop from its (linear) right-hand side `f(x, bias)`.
-pub(crate) fn from_rhs(
+pub fn from_rhs(
     n: usize,
     pitch_states: Vec<usize>,
     f: impl Fn(&[f64], f64) -> Vec<f64>,
@@ -84,12 +86,7 @@ fn plant_rhs(a: &[[f64; 4]; 4], b: &[f64; 4], x: &[f64], u: f64) -> Vec<f64> {
 
 /// The shipped cascade (or a plain pitch PID when the outer gains are 0) around `(a, b)`:
 /// states `[θ, θ̇, p, ṗ, z, ω̂, p̂]`, z the integral of the pitch error, ω̂ and p̂ the estimator.
-pub(crate) fn pid_loop(
-    a: &[[f64; 4]; 4],
-    b: &[f64; 4],
-    pid: &PidConfig,
-    p: &RobotParams,
-) -> ClosedLoop {
+pub fn pid_loop(a: &[[f64; 4]; 4], b: &[f64; 4], pid: &PidConfig, p: &RobotParams) -> ClosedLoop {
     let (wf, r, tau) = estimator_constants(p);
     let (kp, ki, kd, kv, kx) = (
         f64::from(pid.kp),
@@ -112,12 +109,7 @@ pub(crate) fn pid_loop(
 }
 
 /// LQR on `[θ + bias, θ̇, p̂, v̂]` around `(a, b)`: states `[θ, θ̇, p, ṗ, ω̂, p̂]`.
-pub(crate) fn lqr_loop(
-    a: &[[f64; 4]; 4],
-    b: &[f64; 4],
-    k: [f64; 4],
-    p: &RobotParams,
-) -> ClosedLoop {
+pub fn lqr_loop(a: &[[f64; 4]; 4], b: &[f64; 4], k: [f64; 4], p: &RobotParams) -> ClosedLoop {
     let (wf, r, tau) = estimator_constants(p);
     from_rhs(6, vec![0, 1, 3, 4, 5], move |x, bias| {
         let v_hat = r * (x[4] + x[1]);
@@ -129,12 +121,15 @@ pub(crate) fn lqr_loop(
     })
 }
 
-pub(crate) fn submatrix(m: &DMatrix<f64>, idx: &[usize]) -> DMatrix<f64> {
+/// The square submatrix of `m` on the states `idx`, in that order.
+pub fn submatrix(m: &DMatrix<f64>, idx: &[usize]) -> DMatrix<f64> {
     DMatrix::from_fn(idx.len(), idx.len(), |i, j| m[(idx[i], idx[j])])
 }
 
 impl ClosedLoop {
-    pub(crate) fn poles(&self, inner_pid_only: Option<Vec<Complex>>) -> LoopPoles {
+    /// The poles of the whole loop and of its pitch loop alone, with the inner PID loop's
+    /// (`inner_pid_only`) where the caller has them.
+    pub fn poles(&self, inner_pid_only: Option<Vec<Complex>>) -> LoopPoles {
         let full = eigenvalues(&self.m);
         let pitch_loop = eigenvalues(&submatrix(&self.m, &self.pitch_states));
         LoopPoles {
@@ -147,7 +142,7 @@ impl ClosedLoop {
     }
 
     /// `θ` (deg) and `p` (m) over `t_end` seconds from `x0` with a constant pitch bias.
-    pub(crate) fn simulate(&self, x0: &DVector<f64>, bias: f64, t_end: f64) -> Vec<Sample> {
+    pub fn simulate(&self, x0: &DVector<f64>, bias: f64, t_end: f64) -> Vec<Sample> {
         let dt = 0.005;
         let n = self.m.nrows();
         // Exact discretisation of ẋ = M·x + E·b with b held: the augmented exponential.
@@ -179,7 +174,9 @@ pub fn pid_pitch_only_poles(p: &RobotParams, pid: &PidConfig) -> Vec<Complex> {
     inner_pid_poles(&a, &b, pid, p)
 }
 
-pub(crate) fn inner_pid_poles(
+/// The poles of the pitch PID alone on the linearised plant `(a, b)`: the angle loop without
+/// the speed loop around it.
+pub fn inner_pid_poles(
     a: &[[f64; 4]; 4],
     b: &[f64; 4],
     pid: &PidConfig,

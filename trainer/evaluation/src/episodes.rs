@@ -7,9 +7,9 @@ use epersist_checkpoint::Policy;
 use epersist_env::Step;
 use rayon::prelude::*;
 
-use crate::control::{Controller, PolicyController};
 use crate::envs::{Scenario, SimEnv};
 use crate::metrics::{EpisodeMetrics, Sample, Trace};
+use epersist_control::controllers::{Controller, PolicyController};
 
 /// The outcome of one evaluation episode.
 #[derive(Debug, Clone, PartialEq)]

@@ -5,8 +5,9 @@
 //! scale and a ruler give (masses, wheel diameter and spacing) are inputs (`--measured`), and the
 //! fit moves what the data identifies: the CoM height given the masses, the motor's stall torque
 //! and no-load speed, the dead zone, the latency and the pitch offset. [`NOT_FITTED`] names the
-//! rest and why.
+//! rest and why. [`capture`] is the host side of recording such a log.
 
+pub mod capture;
 pub mod fit;
 pub mod log;
 pub mod model;

@@ -2,11 +2,11 @@
 //! the gain balances the rapier robot (state from the simulator's truth; the encoderless state
 //! estimate comes with the controller work).
 
+use epersist_control::lqr::Lqr;
 use epersist_env::Env;
 use epersist_robot::imu::ImuParams;
 use epersist_robot::wheeled::linearize;
 use epersist_robot::{RobotEnvConfig, RobotParams, TwsbrEnv};
-use epersist_trainer::lqr::Lqr;
 use nalgebra::DMatrix;
 
 fn design() -> Lqr {
@@ -75,7 +75,7 @@ fn lqr_on_the_true_state_holds_the_rapier_robot_from_10_degrees() {
 
 #[test]
 fn the_robot_design_stands_without_a_position_or_speed_weight_and_with_a_tiny_pitch_weight() {
-    use epersist_trainer::control::{LqrConfig, design_lqr};
+    use epersist_control::controllers::{LqrConfig, design_lqr};
     let dt = RobotEnvConfig::default().decision_seconds();
     let robot = RobotParams::default();
     // A zero position weight leaves position an undamped integrator: a pole on the circle,

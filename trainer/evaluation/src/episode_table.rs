@@ -256,23 +256,8 @@ pub fn check_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Resu
     Ok(())
 }
 
-/// Refuses a `path` that holds anything but an earlier table (a checkpoint, a summary).
-pub fn check_replaceable(path: &Path) -> anyhow::Result<()> {
-    crate::outputs::check_replaceable(path, COMMAND, WHAT, is_table).map(drop)
-}
-
-/// Writes the table to `path` atomically (creating its directory), replacing only an earlier
-/// table ([`check_replaceable`]).
-pub fn write(path: &Path, table: &EpisodeTable) -> anyhow::Result<()> {
-    check_names(table.controllers.iter().map(|c| c.name.as_str()))?;
-    crate::outputs::write_own_output(path, to_csv(table).as_bytes(), COMMAND, WHAT, is_table)
-}
-
-/// The command and the output as [`check_replaceable`]'s refusal names them.
-const COMMAND: &str = "eval --episodes-csv";
-const WHAT: &str = "per-episode table";
-
-fn is_table(first_line: &str) -> bool {
+/// Whether a file whose first line is `first_line` is such a table (what `eval` may replace).
+pub fn is_table(first_line: &str) -> bool {
     first_line.trim_end() == HEADER
 }
 

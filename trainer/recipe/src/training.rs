@@ -14,10 +14,10 @@ use epersist_checkpoint::atomic::write_atomic;
 use epersist_env::VecEnv;
 use serde::Serialize;
 
-use crate::config::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
-use crate::envs::{SimEnv, WithEnv, with_env};
-use crate::episodes::{EvalSummary, run_episodes};
 use crate::run_lock::{LOCK_NAME, RunLock};
+use epersist_config::train::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
+use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
+use epersist_evaluation::episodes::{EvalSummary, run_episodes};
 
 /// Where and how a run writes.
 #[derive(Debug, Clone)]
@@ -196,7 +196,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     // Everything a resume needs is checked before anything in the run directory is written.
     let (mut agent, state) = if opts.resume {
         let path = dir.join("latest.safetensors");
-        let ck = crate::checkpoint::load(&path).context("resuming")?;
+        let ck = epersist_config::upgrade::load(&path).context("resuming")?;
         check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
             .with_context(|| format!("resuming from {}", path.display()))?;

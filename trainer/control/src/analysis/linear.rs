@@ -76,7 +76,7 @@ pub fn eigenvalues(m: &DMatrix<f64>) -> Vec<Complex> {
 
 /// Characteristic polynomial and the adjugate's matrix coefficients of `sI − A`
 /// (Faddeev–LeVerrier): `det = Σ c[k]·s^(n−k)`, `adj = Σ M[k]·s^(n−1−k)`.
-pub(crate) fn faddeev_leverrier(a: &DMatrix<f64>) -> (Vec<f64>, Vec<DMatrix<f64>>) {
+pub fn faddeev_leverrier(a: &DMatrix<f64>) -> (Vec<f64>, Vec<DMatrix<f64>>) {
     let n = a.nrows();
     let id = DMatrix::identity(n, n);
     let mut c = vec![1.0];
@@ -119,13 +119,15 @@ pub fn state_space_tf(a: &DMatrix<f64>, b: &DVector<f64>, c: &DVector<f64>) -> T
 }
 
 /// Poles smaller than this fraction of the largest are round-off of an exact zero.
-pub(crate) const ZERO_TOLERANCE: f64 = 1e-7;
+pub const ZERO_TOLERANCE: f64 = 1e-7;
 
-pub(crate) fn zero_threshold(poles: &[Complex]) -> f64 {
+/// The magnitude below which a pole of `poles` counts as zero ([`ZERO_TOLERANCE`] of the largest).
+pub fn zero_threshold(poles: &[Complex]) -> f64 {
     ZERO_TOLERANCE * poles.iter().map(|p| p[0].hypot(p[1])).fold(1.0, f64::max)
 }
 
-pub(crate) fn count_zero(poles: &[Complex]) -> usize {
+/// How many of `poles` are zero (below [`zero_threshold`]).
+pub fn count_zero(poles: &[Complex]) -> usize {
     let tol = zero_threshold(poles);
     poles.iter().filter(|p| p[0].hypot(p[1]) < tol).count()
 }
@@ -137,7 +139,7 @@ pub fn all_stable(poles: &[Complex]) -> bool {
 }
 
 /// Impulse response of a transfer function (controllable canonical form), truncated at 1 rad.
-pub(crate) fn tf_impulse(tf: &TransferFunction, t_end: f64) -> Vec<(f64, f64)> {
+pub fn tf_impulse(tf: &TransferFunction, t_end: f64) -> Vec<(f64, f64)> {
     let n = tf.den.len() - 1;
     let a0 = tf.den[0];
     let mut a = DMatrix::zeros(n, n);
@@ -169,7 +171,8 @@ pub(crate) fn tf_impulse(tf: &TransferFunction, t_end: f64) -> Vec<(f64, f64)> {
     out
 }
 
-pub(crate) fn unstable(poles: &[Complex]) -> Option<Complex> {
+/// The first pole in the right half-plane, if any.
+pub fn unstable(poles: &[Complex]) -> Option<Complex> {
     poles.iter().copied().find(|p| p[0] > 1e-9)
 }
 

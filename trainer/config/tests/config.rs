@@ -1,11 +1,11 @@
 //! The configuration: shipped files equal the defaults, bad input is refused naming the key.
 
-use epersist_trainer::config::{EnvName, TrainConfig, resolve};
+use epersist_config::train::{EnvName, TrainConfig, resolve};
 use std::path::Path;
 
 fn file(name: &str) -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
+        .join("../..")
         .join("configs")
         .join(name)
 }
@@ -54,8 +54,8 @@ fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
     // A wrong type is named by its full key, not by a line of the merged document.
     let e = err(&["agent.n_steps=\"five\""]);
     assert!(e.contains("`agent.n_steps`") && !e.contains("line"), "{e}");
-    let robot = epersist_trainer::config::apply_sets(
-        &epersist_trainer::config::TrainConfig::defaults_for(EnvName::Twsbr),
+    let robot = epersist_config::train::apply_sets(
+        &epersist_config::train::TrainConfig::defaults_for(EnvName::Twsbr),
         &["sim.robot.body_mass=\"x\"".to_string()],
         &["sim.robot."],
     )

@@ -7,13 +7,12 @@
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use epersist_agent::checkpoint::LEARNER_KIND;
-use epersist_agent::config::A2cConfig;
 use epersist_checkpoint::{Checkpoint, FORMAT_VERSION, LearnerSpec};
 use epersist_firmware::mpu6050::Dlpf;
 use serde_json::Value;
 
-use crate::config::{EnvName, TrainConfig};
+use crate::a2c::{A2cConfig, LEARNER_KIND};
+use crate::train::{EnvName, TrainConfig};
 
 /// Reads and checks `path`, converting an older format to the current one in memory.
 pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
@@ -111,33 +110,6 @@ fn migrate_v1_config(config: &mut Value) -> anyhow::Result<()> {
     };
     if let Some(sim) = config.get_mut("sim").and_then(Value::as_object_mut) {
         sim.insert("dlpf".into(), serde_json::to_value(dlpf)?);
-    }
-    Ok(())
-}
-
-/// `epersist upgrade FILE…`: rewrites each older checkpoint in the current format, in place and
-/// atomically; a file already current is left untouched, a file that cannot be read or
-/// converted is refused and left as it was.
-pub fn upgrade_files(files: &[std::path::PathBuf]) -> anyhow::Result<()> {
-    for path in files {
-        let ck = Checkpoint::load(path)?;
-        let from = ck.meta.format_version;
-        if from == FORMAT_VERSION {
-            println!(
-                "{}: already format version {FORMAT_VERSION}",
-                path.display()
-            );
-            continue;
-        }
-        let ck = upgrade(ck).with_context(|| format!("{}: cannot convert it", path.display()))?;
-        // Through a symbolic link: the file it names is the one converted.
-        let target = std::fs::canonicalize(path)
-            .with_context(|| format!("{}: cannot resolve it", path.display()))?;
-        ck.save(&target)?;
-        println!(
-            "{}: format version {from} -> {FORMAT_VERSION}",
-            path.display()
-        );
     }
     Ok(())
 }

@@ -1,5 +1,5 @@
 //! The simulated robot on a pseudo-terminal: the firmware's whole `Robot` on the rapier robot
-//! ([`crate::sim_robot::SimRobot`]) reading the link from one end of a pty pair and writing its
+//! ([`epersist_sim_board::SimRobot`]) reading the link from one end of a pty pair and writing its
 //! replies, telemetry and log frames back, while `epersist capture` opens the other end by its
 //! path like the robot's USB serial device.
 //!
@@ -27,7 +27,7 @@ use epersist_robot::RobotEnvConfig;
 use epersist_robot::rapier_plant::PhysicsSettings;
 use serialport::{SerialPort, TTYPort};
 
-use crate::sim_robot::SimRobot;
+use epersist_sim_board::SimRobot;
 
 /// Ticks without a byte from the host after which the simulated clock stops (half the shipped
 /// link timeout of 200 ticks: the capture's keep-alive comes four times per timeout).
