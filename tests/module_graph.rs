@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 /// Every member crate of the workspace, by its `src` directory, read from the root manifest's
 /// `members` so that a new crate is checked without being listed here.
 fn crates() -> Vec<String> {
-    let manifest = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml"))
-        .unwrap();
+    let manifest =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml")).unwrap();
     let line = manifest
         .lines()
         .find(|l| l.trim_start().starts_with("members"))

@@ -1,5 +1,5 @@
-//! Regression tests of the reliability issue's items, each named after its number, and the
-//! sweep of the validation table over every numeric key of the defaults.
+//! Failures a user can cause, each refused with a message naming it (never a panic, a hang or a
+//! lost file), and the sweep of the validation table over every numeric key of the defaults.
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +8,6 @@ use epersist_checkpoint::{ActionSpec, Checkpoint};
 use epersist_config::ranges;
 use epersist_config::train::{self as config, EnvName, TrainConfig};
 use epersist_control::controllers::ControlConfig;
-use epersist_env::{Env, EnvError};
 use epersist_export::quantize::QFormat;
 use epersist_recipe::training::{RunOptions, train};
 use epersist_robot::{RobotEnvConfig, TwsbrEnv};
@@ -68,25 +67,24 @@ fn short_run(dir: &Path) -> TrainConfig {
 }
 
 #[test]
-fn item_01_a_gyro_too_noisy_for_zeroing_is_refused_and_never_hangs() {
+fn a_gyro_too_noisy_for_zeroing_is_refused_and_never_hangs() {
     for v in ["0.3", "-1", "inf", "1e30"] {
         let e = resolve(&[&format!("sim.imu.gyro_noise_density={v}")]).unwrap_err();
         assert!(e.contains("gyro_noise_density"), "{v}: {e}");
     }
-    // Built directly (bypassing the table), the environment's reset gives up instead of
-    // zeroing for ever.
+    // Built directly, the environment checks the same table: nothing reaches its reset's
+    // zeroing with a gyro it cannot zero.
     let mut sim = RobotEnvConfig::default();
     sim.imu.gyro_noise_density = 0.3;
-    let mut env = TwsbrEnv::new(sim).unwrap();
-    let mut obs = vec![0.0; env.observation_space().dim()];
-    assert!(matches!(
-        env.reset(Some(1), &mut obs),
-        Err(EnvError::ZeroingFailed { .. })
-    ));
+    let Err(e) = TwsbrEnv::new(sim) else {
+        panic!("a gyro noise of 0.3 °/s/√Hz was accepted");
+    };
+    assert_eq!(e.key, "sim.imu.gyro_noise_density", "{e}");
+    assert!(e.to_string().contains("[0, 0.1]"), "{e}");
 }
 
 #[test]
-fn item_02_non_finite_or_negative_imu_settings_are_refused() {
+fn non_finite_or_negative_imu_settings_are_refused() {
     for set in [
         "sim.imu.accel_noise_density=nan",
         "sim.imu.gyro_residual_std=-0.1",
@@ -100,7 +98,7 @@ fn item_02_non_finite_or_negative_imu_settings_are_refused() {
 }
 
 #[test]
-fn item_03_absurd_finite_values_are_refused() {
+fn absurd_finite_values_are_refused() {
     let e = resolve(&["sim.robot.body_mass=1e30"]).unwrap_err();
     assert!(e.contains("sim.robot.body_mass") && e.contains("kg"), "{e}");
     let mut args = EvalArgs::new(&["pid"]);
@@ -126,7 +124,7 @@ fn item_03_absurd_finite_values_are_refused() {
 }
 
 #[test]
-fn item_04_set_env_chooses_the_environment_or_is_refused() {
+fn set_env_chooses_the_environment_or_is_refused() {
     let e = resolve(&["env=bogus"]).unwrap_err();
     assert!(e.contains("env") && e.contains("bogus"), "{e}");
     let c = resolve(&["env=cartpole"]).unwrap();
@@ -138,7 +136,7 @@ fn item_04_set_env_chooses_the_environment_or_is_refused() {
 }
 
 #[test]
-fn item_05_negative_pid_gains_in_a_control_file_are_refused() {
+fn negative_pid_gains_in_a_control_file_are_refused() {
     let dir = tmp("item05");
     std::fs::create_dir_all(&dir).unwrap();
     let f = dir.join("control.toml");
@@ -148,7 +146,7 @@ fn item_05_negative_pid_gains_in_a_control_file_are_refused() {
 }
 
 #[test]
-fn item_06_bench_threads_are_bounded() {
+fn bench_threads_are_bounded() {
     let r = epersist_trainer::cli::Cli::try_parse_from([
         "epersist",
         "bench",
@@ -197,7 +195,7 @@ fn bench_env_refuses_a_fork_join_that_would_far_outlast_its_seconds() {
 }
 
 #[test]
-fn item_07_a_refused_resume_writes_nothing() {
+fn a_refused_resume_writes_nothing() {
     let dir = tmp("item07");
     let cfg = short_run(&dir);
     let before = snapshot(&dir);
@@ -213,7 +211,7 @@ fn item_07_a_refused_resume_writes_nothing() {
 }
 
 #[test]
-fn item_08_a_budget_below_the_steps_done_is_refused() {
+fn a_budget_below_the_steps_done_is_refused() {
     let dir = tmp("item08");
     let mut cfg = short_run(&dir);
     let before = snapshot(&dir);
@@ -227,7 +225,7 @@ fn item_08_a_budget_below_the_steps_done_is_refused() {
 }
 
 #[test]
-fn item_09_a_changed_network_is_refused_on_resume() {
+fn a_changed_network_is_refused_on_resume() {
     let dir = tmp("item09");
     let mut cfg = short_run(&dir);
     cfg.steps = 8_000;
@@ -241,7 +239,7 @@ fn item_09_a_changed_network_is_refused_on_resume() {
 }
 
 #[test]
-fn item_10_a_used_run_directory_is_never_overwritten() {
+fn a_used_run_directory_is_never_overwritten() {
     let dir = tmp("item10");
     let cfg = short_run(&dir);
     std::fs::remove_file(dir.join("latest.safetensors")).unwrap();
@@ -311,7 +309,7 @@ fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
 }
 
 #[test]
-fn item_11_partial_writes_of_a_killed_run_are_removed_on_resume() {
+fn partial_writes_of_a_killed_run_are_removed_on_resume() {
     let dir = tmp("item11");
     let mut cfg = short_run(&dir);
     let partial = dir.join(".latest.safetensors.tmp-4242");
@@ -332,7 +330,7 @@ fn with_bounds(dir: &Path, name: &str, low: Vec<f32>, high: Vec<f32>) -> PathBuf
 }
 
 #[test]
-fn item_12_crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
+fn crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
     let dir = tmp("item12");
     std::fs::create_dir_all(&dir).unwrap();
     for (name, low, high) in [
@@ -349,7 +347,7 @@ fn item_12_crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
 }
 
 #[test]
-fn item_13_infinite_bounds_and_exports_above_the_error_target_are_refused() {
+fn infinite_bounds_and_exports_above_the_error_target_are_refused() {
     let dir = tmp("item13");
     std::fs::create_dir_all(&dir).unwrap();
     // Bounds of ±1e39 (beyond f32: they read as infinite), written as a careless tool would,

@@ -179,9 +179,8 @@ pub const FULL_OBSERVATION: [Feature; 5] = [
 /// configuration without `observation` meant then).
 pub const PITCH_OBSERVATION: [Feature; 2] = [Feature::Pitch, Feature::PitchRate];
 
-/// The largest termination pitch an episode may have, degrees: beyond 90° the body is past
-/// horizontal and the IMU's tilt estimate wraps (the validation table uses the same bound).
-pub const MAX_PITCH_LIMIT_DEG: f32 = 89.0;
+/// The largest termination pitch an episode may have, degrees (the validation table's bound).
+pub use epersist_ranges::MAX_PITCH_LIMIT_DEG;
 
 /// Everything a robot environment is configured by.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -285,9 +284,6 @@ pub struct EnvConfigError {
 }
 
 impl RobotEnvConfig {
-    /// The range of `estimator_time_constant_scale`: a twentieth to twenty times the model's.
-    pub const ESTIMATOR_TIME_CONSTANT_SCALE: (f32, f32) = (0.05, 20.0);
-
     /// Seconds per decision (`control_dt` × `decision_ticks`).
     pub fn decision_seconds(&self) -> f32 {
         self.control_dt * self.decision_ticks as f32
@@ -298,7 +294,9 @@ impl RobotEnvConfig {
         (self.episode_seconds / self.decision_seconds()).round() as u32
     }
 
-    /// Checks every value; the error names the key.
+    /// Checks every value; the error names the key. Each number's range is the validation
+    /// table's ([`epersist_ranges::TABLE`], under `sim.`); what is checked here is what a
+    /// range cannot say: rules between values and the observation's features.
     pub fn validate(&self) -> Result<(), EnvConfigError> {
         let bad = |key: &str, reason: &str| {
             Err(EnvConfigError {
@@ -310,58 +308,19 @@ impl RobotEnvConfig {
             key: format!("sim.robot.{}", e.field),
             reason: e.to_string(),
         })?;
-        let pos = |v: f32| v.is_finite() && v > 0.0;
-        if !(pos(self.control_dt) && self.control_dt <= 0.1) {
-            return bad("control_dt", "must be in (0, 0.1] seconds");
-        }
-        if self.decision_ticks == 0 || self.decision_ticks > 100 {
-            return bad("decision_ticks", "must be in 1..=100");
-        }
-        if self.latency_ticks > 100 {
-            return bad("latency_ticks", "must be at most 100");
-        }
-        if !pos(self.episode_seconds) || self.decisions_per_episode() == 0 {
+        let doc = serde_json::to_value(self).map_err(|e| EnvConfigError {
+            key: "sim".into(),
+            reason: e.to_string(),
+        })?;
+        epersist_ranges::check_at("sim", &doc).map_err(|e| EnvConfigError {
+            reason: e.to_string(),
+            key: e.key,
+        })?;
+        if self.decisions_per_episode() == 0 {
             return bad("episode_seconds", "must allow at least one decision");
         }
-        if !(pos(self.max_pitch_deg) && self.max_pitch_deg <= MAX_PITCH_LIMIT_DEG) {
-            return bad("max_pitch_deg", "must be in (0, 89]");
-        }
-        if !(self.start_pitch_deg.is_finite()
-            && self.start_pitch_deg >= 0.0
-            && self.start_pitch_deg < self.max_pitch_deg)
-        {
-            return bad("start_pitch_deg", "must be in [0, max_pitch_deg)");
-        }
-        if self.action_history > 16 {
-            return bad("action_history", "must be at most 16");
-        }
-        // The firmware's own limit: the loop is built with `Actuation::new`.
-        let max = epersist_firmware::Actuation::MAX_DEAD_ZONE as f32;
-        if !(self.dead_zone_compensation.is_finite()
-            && (0.0..=max).contains(&self.dead_zone_compensation))
-        {
-            return bad("dead_zone_compensation", "must be a duty in [0, 0.95]");
-        }
-        let (lo, hi) = Self::ESTIMATOR_TIME_CONSTANT_SCALE;
-        if !(self.estimator_time_constant_scale.is_finite()
-            && (lo..=hi).contains(&self.estimator_time_constant_scale))
-        {
-            return bad(
-                "estimator_time_constant_scale",
-                &format!("must be a factor in [{lo}, {hi}] on the motor model's time constant"),
-            );
-        }
-        if !(self.filter_alpha.is_finite() && (0.0..=1.0).contains(&self.filter_alpha)) {
-            return bad("filter_alpha", "must be in [0, 1]");
-        }
-        if self.zeroing_samples == 0 {
-            return bad("zeroing_samples", "must be at least 1");
-        }
-        if self.physics.substeps == 0 || self.physics.substeps > 100 {
-            return bad("physics.substeps", "must be in 1..=100");
-        }
-        if self.physics.solver_iterations == 0 || self.physics.solver_iterations > 100 {
-            return bad("physics.solver_iterations", "must be in 1..=100");
+        if self.start_pitch_deg >= self.max_pitch_deg {
+            return bad("start_pitch_deg", "must be below max_pitch_deg");
         }
         if self.observation.is_empty() || self.observation.len() + self.action_history > 16 {
             return bad(
@@ -377,59 +336,8 @@ impl RobotEnvConfig {
                 return bad("observation", "each feature at most once");
             }
         }
-        let r = &self.reward;
-        if [r.pitch, r.rate, r.speed, r.position, r.effort, r.smoothness]
-            .iter()
-            .any(|w| !(w.is_finite() && *w >= 0.0))
-            || ![
-                r.pitch_scale_deg,
-                r.rate_scale,
-                r.speed_scale,
-                r.position_scale,
-            ]
-            .into_iter()
-            .all(pos)
-        {
-            return bad("reward", "weights must be non-negative and scales positive");
-        }
-        let c = &self.commands;
-        if !(c.max_speed.is_finite()
-            && (0.0..=epersist_firmware::protocol::limits::SPEED).contains(&c.max_speed))
-        {
-            return bad(
-                "commands.max_speed",
-                "must be in [0, the link's SPEED limit]",
-            );
-        }
-        if !(c.max_turn.is_finite()
-            && (0.0..=epersist_firmware::protocol::limits::TURN).contains(&c.max_turn))
-        {
-            return bad("commands.max_turn", "must be in [0, the link's TURN limit]");
-        }
-        if !pos(c.hold_min_s) {
-            return bad("commands.hold_min_s", "must be positive");
-        }
-        if !(c.hold_max_s.is_finite() && c.hold_max_s >= c.hold_min_s) {
+        if self.commands.hold_max_s < self.commands.hold_min_s {
             return bad("commands.hold_max_s", "must be at least hold_min_s");
-        }
-        if !(c.zero_probability.is_finite() && (0.0..=1.0).contains(&c.zero_probability)) {
-            return bad("commands.zero_probability", "must be in [0, 1]");
-        }
-        let z = &self.randomize;
-        if [z.mass, z.com_height, z.friction, z.motor, z.imu_noise]
-            .iter()
-            .any(|v| !(v.is_finite() && (0.0..0.9).contains(v)))
-        {
-            return bad("randomize", "relative spreads must be in [0, 0.9)");
-        }
-        if !(z.push_rate_hz.is_finite() && (0.0..=100.0).contains(&z.push_rate_hz)) {
-            return bad("randomize.push_rate_hz", "must be in [0, 100] per second");
-        }
-        if !(z.push_impulse.is_finite() && (0.0..=10.0).contains(&z.push_impulse)) {
-            return bad("randomize.push_impulse", "must be in [0, 10] N·s");
-        }
-        if !(z.dead_zone.is_finite() && (0.0..0.5).contains(&z.dead_zone)) {
-            return bad("randomize.dead_zone", "must be in [0, 0.5)");
         }
         Ok(())
     }

@@ -89,11 +89,11 @@ impl Default for RobotParams {
 #[error("invalid robot parameter `{field}` = {value}: {reason}")]
 pub struct ParamsError {
     /// The field, e.g. `wheel_diameter`.
-    pub field: &'static str,
-    /// The value given.
-    pub value: f32,
+    pub field: String,
+    /// The value given, as written.
+    pub value: String,
     /// What it must be.
-    pub reason: &'static str,
+    pub reason: String,
 }
 
 /// Why a parameters file could not be used.
@@ -186,70 +186,41 @@ impl RobotParams {
         (self.battery_voltage - self.driver_drop).max(0.0)
     }
 
-    /// Checks every value; the error names the first bad field.
+    /// Checks every value; the error names the first bad field. Each number's range is the
+    /// validation table's ([`epersist_ranges::TABLE`], under `sim.robot.`); what is checked
+    /// here is what a range cannot say: the rules between values.
     pub fn validate(&self) -> Result<(), ParamsError> {
-        let positive: [(&'static str, f32); 17] = [
-            ("body_mass", self.body_mass),
-            ("wheel_diameter", self.wheel_diameter),
-            ("wheel_spacing", self.wheel_spacing),
-            ("friction", self.friction),
-            ("body_com_height", self.body_com_height),
-            ("pendulum_height", self.pendulum_height),
-            ("body_width", self.body_width),
-            ("body_depth", self.body_depth),
-            ("body_height", self.body_height),
-            ("wheel_mass", self.wheel_mass),
-            ("gear_ratio", self.gear_ratio),
-            ("rotor_inertia", self.rotor_inertia),
-            ("motor_nominal_voltage", self.motor_nominal_voltage),
-            ("motor_no_load_speed", self.motor_no_load_speed),
-            ("motor_stall_torque", self.motor_stall_torque),
-            ("battery_voltage", self.battery_voltage),
-            ("imu_height", self.imu_height),
-        ];
-        for (field, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ParamsError {
-                    field,
-                    value,
-                    reason: "must be a positive finite number",
-                });
-            }
-        }
-        let nonneg = [
-            ("pendulum_mass", self.pendulum_mass),
-            ("gear_friction", self.gear_friction),
-            ("driver_drop", self.driver_drop),
-        ];
-        for (field, value) in nonneg {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(ParamsError {
-                    field,
-                    value,
-                    reason: "must be a non-negative finite number",
-                });
-            }
-        }
-        if !(self.motor_dead_zone.is_finite() && (0.0..0.95).contains(&self.motor_dead_zone)) {
-            return Err(ParamsError {
-                field: "motor_dead_zone",
-                value: self.motor_dead_zone,
-                reason: "must be a duty in [0, 0.95)",
-            });
-        }
+        const SECTION: &str = "sim.robot";
+        let doc = serde_json::to_value(self).map_err(|e| ParamsError {
+            field: "(all)".into(),
+            value: String::new(),
+            reason: e.to_string(),
+        })?;
+        epersist_ranges::check_at(SECTION, &doc).map_err(|e| ParamsError {
+            field: e.key[SECTION.len() + 1..].to_string(),
+            reason: format!("must be a finite number in {}", e.range),
+            value: e.value,
+        })?;
+        let between = |field: &str, value: f32, reason: &str| {
+            Err(ParamsError {
+                field: field.into(),
+                value: value.to_string(),
+                reason: reason.into(),
+            })
+        };
         if self.driver_drop >= self.battery_voltage {
-            return Err(ParamsError {
-                field: "driver_drop",
-                value: self.driver_drop,
-                reason: "must be below battery_voltage",
-            });
+            return between(
+                "driver_drop",
+                self.driver_drop,
+                "must be below battery_voltage",
+            );
         }
         if self.body_width >= self.wheel_spacing {
-            return Err(ParamsError {
-                field: "body_width",
-                value: self.body_width,
-                reason: "must be narrower than wheel_spacing",
-            });
+            return between(
+                "body_width",
+                self.body_width,
+                "must be narrower than wheel_spacing",
+            );
         }
         Ok(())
     }

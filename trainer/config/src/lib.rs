@@ -5,9 +5,11 @@
 //! Everything that reads a configuration or a checkpoint's (the live simulator, the exporter)
 //! depends on this crate, not on the learner.
 
+/// The one validation table (the `epersist-ranges` crate, below every configuration).
+pub use epersist_ranges as ranges;
+
 pub mod a2c;
 pub mod optimizer;
-pub mod ranges;
 pub mod train;
 pub mod upgrade;
 

@@ -118,8 +118,9 @@ const ESTIMATOR_SCALE_RANGE: (f32, f32) = (0.3, 3.0);
 
 /// A searched log scale as a valid `sim.estimator_time_constant_scale`.
 fn estimator_scale(ln_scale: f32) -> f32 {
-    let (lo, hi) = RobotEnvConfig::ESTIMATOR_TIME_CONSTANT_SCALE;
-    ln_scale.exp().clamp(lo, hi)
+    let range = epersist_config::ranges::rule("sim.estimator_time_constant_scale")
+        .expect("the validation table bounds the estimator's scale");
+    ln_scale.exp().clamp(range.lo as f32, range.hi as f32)
 }
 
 fn to_pid(x: &[f32; 5], max_lean_deg: f32) -> PidConfig {

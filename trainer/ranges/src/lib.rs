@@ -4,12 +4,23 @@
 //! unit. Values are checked on the serialised document, so a non-finite number (which JSON holds
 //! as `null`) is refused like any other value outside its range, and the error names the key.
 //!
+//! Every `validate` checks against it — the training configuration's, the learner's
+//! (`A2cConfig`), the robot environment's (`RobotEnvConfig`, with [`check_at`] on its section)
+//! and the robot's parameters (`RobotParams`) — so each bound is written once; those keep only
+//! the rules between values (a start pitch below the termination pitch, a driver drop below the
+//! battery's voltage). This crate sits below all of them: it depends on the firmware's limits
+//! alone.
+//!
 //! Ranges are physical or practical limits, far beyond anything reasonable but tight enough that
 //! a value inside them cannot hang or overflow a run (e.g. a 1e30 kg body, a gyro so noisy that
 //! start-up zeroing never finishes). Table 1 values and datasheet figures are cited in
 //! `RobotParams` and `ImuParams`, where the defaults are.
 
 use serde_json::Value;
+
+/// The largest termination pitch an episode may have, degrees: beyond 90° the body is past
+/// horizontal and the IMU's tilt estimate wraps.
+pub const MAX_PITCH_LIMIT_DEG: f32 = 89.0;
 
 /// One rule: a dotted key (`*` matches any one segment), the closed range `[lo, hi]` (with
 /// `open_lo`: `(lo, hi]`), and the unit for messages.
@@ -81,11 +92,7 @@ pub const TABLE: &[Range] = &[
     closed("sim.decision_ticks", 1.0, 100.0, "ticks"),
     closed("sim.latency_ticks", 0.0, 100.0, "ticks"),
     positive("sim.episode_seconds", 3600.0, "s"),
-    positive(
-        "sim.max_pitch_deg",
-        epersist_robot::config::MAX_PITCH_LIMIT_DEG as f64,
-        "degrees",
-    ),
+    positive("sim.max_pitch_deg", MAX_PITCH_LIMIT_DEG as f64, "degrees"),
     closed("sim.start_pitch_deg", 0.0, 89.0, "degrees"),
     closed("sim.action_history", 0.0, 8.0, "actions"),
     closed(
@@ -228,6 +235,19 @@ impl Range {
 /// `null` where the table expects a number is a non-finite value.
 pub fn check(doc: &Value) -> Result<(), RangeError> {
     walk(doc, &mut String::new())
+}
+
+/// [`check`] for a section of the configuration on its own: `doc` is what lies under the
+/// dotted `prefix` (`sim` for a robot environment's configuration, `sim.robot` for a robot's
+/// parameters), and errors name the full key.
+///
+/// ```
+/// let robot = serde_json::json!({ "body_mass": 1e30 });
+/// let e = epersist_ranges::check_at("sim.robot", &robot).unwrap_err();
+/// assert_eq!(e.key, "sim.robot.body_mass");
+/// ```
+pub fn check_at(prefix: &str, doc: &Value) -> Result<(), RangeError> {
+    walk(doc, &mut prefix.to_string())
 }
 
 fn walk(v: &Value, key: &mut String) -> Result<(), RangeError> {
