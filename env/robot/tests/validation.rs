@@ -59,13 +59,17 @@ fn every_robot_setting_past_the_tables_range_is_refused_by_the_environment_by_na
 
 #[test]
 fn a_robots_parameters_are_checked_against_the_same_ranges() {
-    let mut p = RobotParams::default();
-    p.body_mass = 1e30;
+    let p = RobotParams {
+        body_mass: 1e30,
+        ..RobotParams::default()
+    };
     let e = p.validate().unwrap_err();
     assert_eq!(e.field, "body_mass");
     assert!(e.to_string().contains("[0.001, 100] kg"), "{e}");
-    p = RobotParams::default();
-    p.body_width = p.wheel_spacing;
+    let p = RobotParams {
+        body_width: RobotParams::default().wheel_spacing,
+        ..RobotParams::default()
+    };
     assert_eq!(p.validate().unwrap_err().field, "body_width");
     assert!(RobotParams::default().validate().is_ok());
 }
