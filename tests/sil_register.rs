@@ -306,6 +306,37 @@ fn an_unpaired_radio_link_may_stop_and_read_but_not_move_or_configure() {
     assert_eq!(replies, ["OK SPEED 0.05"]);
 }
 
+#[test]
+fn each_link_has_its_own_telemetry_rate_and_a_radio_cannot_silence_the_cable() {
+    use epersist_firmware::protocol::Channel;
+    let mut rig = Rig::new(5, 0.0, epersist_policy::runner().unwrap(), Mode::Pid);
+    let radio = Link::Radio { paired: false };
+    // Frames each channel sends over one simulated second (200 ticks).
+    let second = |rig: &mut Rig<_>| {
+        let mut n = [0; 2];
+        for _ in 0..200 {
+            rig.sim.step();
+            for c in Channel::ALL {
+                if rig.sim.robot_mut().telemetry_due(c).is_some() {
+                    n[c.index()] += 1;
+                }
+            }
+        }
+        n
+    };
+    assert_eq!(second(&mut rig), [0, 0], "a link starts without a stream");
+    assert_eq!(rig.send("TELEM 50", Link::Wired), "OK TELEM 50");
+    assert_eq!(rig.send("TELEM 10", radio), "OK TELEM 10");
+    assert_eq!(second(&mut rig), [50, 10]);
+    // An unpaired phone's TELEM 0 stops its own stream only.
+    assert_eq!(rig.send("TELEM 0", radio), "OK TELEM 0");
+    assert_eq!(second(&mut rig), [50, 0]);
+    // A BLE client that leaves takes its stream with it; the next starts without one.
+    assert_eq!(rig.send("TELEM 25", radio), "OK TELEM 25");
+    rig.sim.robot_mut().link_closed(Channel::Radio);
+    assert_eq!(second(&mut rig), [50, 0]);
+}
+
 impl<P: PolicyFn> Rig<P> {
     /// Sends `line` over `link`; the one reply.
     fn send(&mut self, line: &str, link: Link) -> String {

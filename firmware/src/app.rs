@@ -15,7 +15,8 @@ use crate::l298n::{Bridge, L298n};
 use crate::mpu6050::Mpu6050;
 use crate::pid::PidGains;
 use crate::protocol::{
-    self, Command, LineBuffer, LineEvent, Link, LogFrame, MAX_LINE, ProtoError, Reply, Telemetry,
+    self, Channel, Command, LineBuffer, LineEvent, Link, LogFrame, MAX_LINE, ProtoError, Reply,
+    Telemetry, TelemetryRate,
 };
 use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState, Trip};
 use crate::sensing::Attitude;
@@ -47,8 +48,8 @@ pub struct Robot<I, L, R, P: PolicyFn> {
     motors: L298n<L, R>,
     control: ControlLoop<P>,
     safety: Safety,
-    telemetry_every: u32,
-    telemetry_countdown: u32,
+    /// Each channel's telemetry rate (USB and BLE each their own: protocol version 3).
+    telemetry: [TelemetryRate; 2],
     command_seen: bool,
     last_raw: Option<RawSample>,
     last_tick_us: Option<u32>,
@@ -84,8 +85,7 @@ where
             motors,
             safety: Safety::new(control.config().safety),
             control,
-            telemetry_every: 0,
-            telemetry_countdown: 0,
+            telemetry: [TelemetryRate::OFF; 2],
             command_seen: false,
             last_raw: None,
             last_tick_us: None,
@@ -207,18 +207,18 @@ where
         }
     }
 
-    /// The periodic telemetry frame, if one is due this tick (call once per tick).
-    pub fn telemetry_due(&mut self) -> Option<Telemetry> {
-        if self.telemetry_every == 0 {
-            return None;
-        }
-        if self.telemetry_countdown == 0 {
-            self.telemetry_countdown = self.telemetry_every - 1;
-            Some(self.telemetry())
-        } else {
-            self.telemetry_countdown -= 1;
-            None
-        }
+    /// `channel`'s periodic telemetry frame, if one is due this tick (call once per tick for
+    /// each channel the board has).
+    pub fn telemetry_due(&mut self, channel: Channel) -> Option<Telemetry> {
+        self.telemetry[channel.index()]
+            .due()
+            .then(|| self.telemetry())
+    }
+
+    /// `channel`'s link closed (a BLE client left): its stream stops, and the next client on
+    /// it starts with none until it asks with `TELEM`.
+    pub fn link_closed(&mut self, channel: Channel) {
+        self.telemetry[channel.index()] = TelemetryRate::OFF;
     }
 
     /// This tick's log frame, while `LOG 1` (call once per tick, after [`Self::tick`]).
@@ -261,8 +261,24 @@ where
     }
 
     /// Handles one line from `link`, writing exactly one reply line into `reply`; a refused
-    /// line changes nothing.
+    /// line changes nothing. `TELEM` sets the rate of the link's own channel.
     pub fn handle_line(&mut self, line: &[u8], link: Link, reply: &mut impl Write) {
+        let i = link.channel().index();
+        let mut rate = self.telemetry[i];
+        self.handle_line_with(line, link, &mut rate, reply);
+        self.telemetry[i] = rate;
+    }
+
+    /// [`Self::handle_line`] for a host with telemetry streams of its own (the web server, one
+    /// per client): `TELEM` sets `telemetry`, the rate of the stream the line's sender reads,
+    /// and the caller sends [`Self::telemetry`] frames when [`TelemetryRate::due`] says.
+    pub fn handle_line_with(
+        &mut self,
+        line: &[u8],
+        link: Link,
+        telemetry: &mut TelemetryRate,
+        reply: &mut impl Write,
+    ) {
         let cmd = match protocol::parse(line) {
             Ok(c) if !link.allows(&c) => {
                 let _ = ProtoError::NotAuthenticated.write_reply(reply);
@@ -354,12 +370,7 @@ where
                 write!(reply, "OK STOP")
             }
             Command::Telemetry(hz) => {
-                self.telemetry_every = if hz == 0 {
-                    0
-                } else {
-                    (self.control.config().tick_hz() / u32::from(hz)).max(1)
-                };
-                self.telemetry_countdown = 0;
+                telemetry.set(hz, self.control.config().tick_hz());
                 write!(reply, "OK TELEM {hz}")
             }
             Command::TelemetryOnce => self.telemetry().write(reply),

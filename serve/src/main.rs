@@ -41,6 +41,32 @@ struct Cli {
     /// address (repeatable; used when the certificate is made).
     #[arg(long = "tls-name", requires = "tls")]
     tls_names: Vec<String>,
+    /// Another origin whose pages may open the WebSockets, `scheme://host[:port]` (repeatable;
+    /// by default only pages this server served, opened by address or `localhost`).
+    #[arg(long = "allow-origin", value_name = "ORIGIN")]
+    allow_origins: Vec<String>,
+    /// Connections open at once; more are closed as soon as they arrive.
+    #[arg(long, default_value_t = epersist_serve::Limits::default().max_connections)]
+    max_connections: usize,
+    /// Seconds a request's headers may take to arrive.
+    #[arg(long, value_name = "SECONDS", default_value_t = epersist_serve::Limits::default().header_timeout.as_secs_f64())]
+    header_timeout: f64,
+    /// Seconds a connection may send nothing (WebSockets are pinged, which browsers answer).
+    #[arg(long, value_name = "SECONDS", default_value_t = epersist_serve::Limits::default().idle_timeout.as_secs_f64())]
+    idle_timeout: f64,
+    /// Seconds a TLS handshake may take (`--tls`).
+    #[arg(long, value_name = "SECONDS", default_value_t = epersist_serve::Limits::default().handshake_timeout.as_secs_f64())]
+    handshake_timeout: f64,
+}
+
+/// `seconds` as a duration, refused (naming `flag`) when not a finite positive number.
+fn seconds(flag: &str, seconds: f64) -> anyhow::Result<std::time::Duration> {
+    std::time::Duration::try_from_secs_f64(seconds)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| {
+            anyhow::anyhow!("{flag} must be a positive number of seconds, not {seconds}")
+        })
 }
 
 #[derive(Debug, Subcommand)]
@@ -93,6 +119,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         println!("wrote the web app to {}", out.display());
         return Ok(());
     }
+    let options = epersist_serve::Options {
+        key: epersist_serve::ControlKey::random(),
+        origins: epersist_serve::OriginPolicy::new(&cli.allow_origins)?,
+        limits: epersist_serve::Limits {
+            max_connections: cli.max_connections,
+            header_timeout: seconds("--header-timeout", cli.header_timeout)?,
+            idle_timeout: seconds("--idle-timeout", cli.idle_timeout)?,
+            handshake_timeout: seconds("--handshake-timeout", cli.handshake_timeout)?,
+        },
+    };
+    options.limits.validate()?;
     let setup = epersist_serve::policy::setup(cli.policy.as_deref(), &cli.sets)?;
     let description = setup.description.clone();
     let addr = SocketAddr::new(cli.bind, cli.port);
@@ -133,13 +170,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } else {
             None
         };
-        let running = epersist_serve::start(setup, cli.seed)?;
+        let running = epersist_serve::start(setup, cli.seed, options)?;
         println!(
             "simulating the robot with {description} (seed {})",
             cli.seed
         );
         let scheme = if tls.is_some() { "https" } else { "http" };
-        println!("open {scheme}://{addr}/");
+        // The key is the right to drive: it goes to the user at this console only.
+        println!(
+            "open {scheme}://{addr}/?key={} to drive (without the key a page watches and may STOP)",
+            running.state.key().expose()
+        );
         if !cli.bind.is_loopback() {
             println!(
                 "note: listening on {} — reachable from other machines on this network{}",
@@ -152,10 +193,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
         }
         match tls {
-            Some(config) => {
-                let listener = epersist_serve::tls::TlsListener::new(listener, config)?;
-                epersist_serve::serve_tls(listener, running.state).await
-            }
+            Some(config) => epersist_serve::serve_tls(listener, config, running.state).await,
             None => epersist_serve::serve(listener, running.state).await,
         }
         .context("serving")

@@ -1,21 +1,24 @@
 //! The simulation thread: the simulated board ticked on its own clock, paced to wall time, with
-//! the link lines of every client fed to the firmware in arrival order.
+//! the link lines of every client fed to the firmware from each client's own queue — the
+//! driver's first, every `STOP` next, the others in turn — so no client can delay another's
+//! lines, and telemetry sent to each client at its own rate.
 //!
 //! The firmware's clock is the tick count (as the register-level SIL test feeds `Robot::tick`),
 //! so a stall of the host slows the simulation down (it is counted and reported) but can never
 //! look like a late tick to the firmware's watchdog.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use epersist_firmware::Mode;
 use epersist_firmware::app::MAX_REPLY;
-use epersist_firmware::protocol::{Link, ProtoError, Reply};
+use epersist_firmware::protocol::{Link, ProtoError, Reply, TelemetryRate};
 use epersist_sim_board::SimRobot;
 use serde::{Deserialize, Serialize};
-use std::sync::Arc;
-use tokio::sync::{Semaphore, broadcast, mpsc, watch};
+use tokio::sync::{Semaphore, mpsc, watch};
 
 use crate::policy::{ServePolicy, Setup};
 
@@ -26,63 +29,139 @@ const STALL: Duration = Duration::from_millis(50);
 /// longest).
 pub type ClientId = u64;
 
-/// Messages to the simulation thread.
+/// One line a link client sent, as its connection queued it.
+#[derive(Debug)]
+pub struct QueuedLine {
+    /// The line without its terminator; `None` for one longer than the protocol allows (its
+    /// buffer discarded it).
+    pub line: Option<Vec<u8>>,
+    /// The simulation's tick count when the server read it (what its delay is counted from).
+    pub arrived: u64,
+    /// It is a `STOP`, served ahead of other clients' traffic.
+    pub stop: bool,
+}
+
+/// A link client's own queue of lines to the robot: its connection pushes, the simulation
+/// takes, so no client's lines can fill another's path. Its length is bounded by the client's
+/// credit ([`LINE_CREDIT`]).
+#[derive(Debug, Default)]
+pub struct LineQueue {
+    lines: Mutex<VecDeque<QueuedLine>>,
+    stops: AtomicUsize,
+}
+
+impl LineQueue {
+    /// Queues `line` (the connection holds a credit permit for it).
+    pub fn push(&self, line: QueuedLine) {
+        if line.stop {
+            self.stops.fetch_add(1, Ordering::AcqRel);
+        }
+        self.lock().push_back(line);
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, VecDeque<QueuedLine>> {
+        // A panic while holding it cannot leave the queue inconsistent: take it as it is.
+        self.lines.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Takes up to `n` lines from the front.
+    fn take(&self, n: usize) -> Vec<QueuedLine> {
+        let mut q = self.lock();
+        let n = n.min(q.len());
+        let taken: Vec<QueuedLine> = q.drain(..n).collect();
+        let stops = taken.iter().filter(|l| l.stop).count();
+        if stops > 0 {
+            self.stops.fetch_sub(stops, Ordering::AcqRel);
+        }
+        taken
+    }
+
+    /// Takes the lines up to and including its last `STOP` (none if it has none).
+    fn take_through_stops(&self) -> Vec<QueuedLine> {
+        if self.stops.load(Ordering::Acquire) == 0 {
+            return Vec::new();
+        }
+        let n = self
+            .lock()
+            .iter()
+            .rposition(|l| l.stop)
+            .map_or(0, |i| i + 1);
+        self.take(n)
+    }
+}
+
+/// Messages to the simulation thread (lines travel in each client's [`LineQueue`]).
 #[derive(Debug)]
 pub enum ToSim {
-    /// A link client connected; its reply lines go to `replies`.
-    Connect {
-        /// The client.
-        id: ClientId,
-        /// The token its page chose, if any.
-        token: Option<String>,
-        /// Where its replies go (bounded: a client that stops reading is dropped).
-        replies: mpsc::Sender<String>,
-        /// One permit per line the client may have waiting or answered but unsent; its link
-        /// task returns it when the reply is sent, and the simulation closes it when it drops
-        /// the client.
-        credit: Arc<Semaphore>,
-    },
+    /// A link client connected.
+    Connect(Box<NewClient>),
     /// A link client left.
     Disconnect {
         /// The client.
         id: ClientId,
     },
-    /// A complete line from a client's own line buffer.
-    Line {
-        /// The client.
-        id: ClientId,
-        /// The line, without its terminator.
-        line: Vec<u8>,
+    /// A simulator-only command (never reaches the firmware's parser) from the `/sim` socket
+    /// tied to link client `from` (`None`: tied to none, so without any rights).
+    Sim {
+        /// The link client the socket belongs to.
+        from: Option<ClientId>,
+        /// The command.
+        cmd: SimCommand,
     },
-    /// A client's line was longer than the protocol allows (its buffer discarded it).
-    TooLong {
-        /// The client.
-        id: ClientId,
+    /// The `/sim` socket tied to link client `from` closed: a pause it made ends.
+    SimClosed {
+        /// The link client the socket belonged to.
+        from: Option<ClientId>,
     },
-    /// A simulator-only command (never reaches the firmware's parser).
-    Sim(SimCommand),
+}
+
+/// What the simulation needs of a new link client.
+#[derive(Debug)]
+pub struct NewClient {
+    /// The client.
+    pub id: ClientId,
+    /// It presented the server's control key, so it may drive.
+    pub keyed: bool,
+    /// Its lines to the robot.
+    pub lines: Arc<LineQueue>,
+    /// Where its replies go (bounded: a client that stops reading is dropped).
+    pub replies: mpsc::Sender<String>,
+    /// Where its telemetry frames go, at its own `TELEM` rate (lossy: a slow reader misses
+    /// frames, never replies).
+    pub telemetry: mpsc::Sender<Arc<str>>,
+    /// One permit per line the client may have waiting or answered but unsent; its link task
+    /// returns it when the reply is sent, and the simulation closes it when it drops the client.
+    pub credit: Arc<Semaphore>,
+    /// Set while it drives, for its connection (which throttles only the others).
+    pub driving: Arc<AtomicBool>,
 }
 
 /// Simulator-only commands, from the `/sim` channel.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "cmd", rename_all = "lowercase", deny_unknown_fields)]
 pub enum SimCommand {
-    /// An impulse along the heading, N·s (positive: forward), within ±1.
+    /// An impulse along the heading, N·s (positive: forward), within ±1. The driver's only.
     Push {
         /// The impulse.
         impulse: f32,
     },
-    /// Stand the robot up again where it is and hold it until the firmware arms.
+    /// Stand the robot up again where it is and hold it until the firmware arms. The driver's
+    /// only.
     Reset,
-    /// Freeze the simulation (the firmware's clock stops too).
+    /// Freeze the simulation (the firmware's clock stops too) until `resume`, or until the
+    /// socket that paused it closes or its client stops driving. The driver's only.
     Pause,
-    /// Continue.
+    /// Continue. The driver's only.
     Resume,
-    /// The link client whose page chose `token` drives from now on.
-    Take {
-        /// The token.
-        token: String,
-    },
+    /// The socket's link client drives from now on: only one that presented the control key.
+    Take,
+}
+
+impl SimCommand {
+    /// Whether only the driver may give it (every command but `take`).
+    pub fn needs_driver(&self) -> bool {
+        !matches!(self, Self::Take)
+    }
 }
 
 /// What the simulator channel shows: the true state (for drawing) and the server's own.
@@ -100,8 +179,11 @@ pub struct SimState {
     pub heading_deg: f32,
     /// The firmware's supervisor state (`RUN`, `TILT`, …).
     pub state: String,
-    /// The token of the driving client, if it gave one.
-    pub driver: Option<String>,
+    /// The driving link client (each `/sim` socket is told only whether it is its own).
+    #[serde(skip)]
+    pub driver: Option<ClientId>,
+    /// Someone drives.
+    pub has_driver: bool,
     /// Link clients connected.
     pub clients: usize,
     /// The simulation is paused.
@@ -112,12 +194,21 @@ pub struct SimState {
     pub lost_s: f64,
     /// The largest lateness of a tick against wall time, ms (pacing jitter).
     pub max_late_ms: f64,
+    /// The most ticks any of the driver's lines waited between the server reading it and the
+    /// firmware handling it.
+    pub max_driver_delay_ticks: u64,
+    /// The most ticks any client's `STOP` waited so.
+    pub max_stop_delay_ticks: u64,
 }
 
 struct Client {
-    token: Option<String>,
+    keyed: bool,
+    lines: Arc<LineQueue>,
     replies: mpsc::Sender<String>,
+    telemetry: mpsc::Sender<Arc<str>>,
     credit: Arc<Semaphore>,
+    driving: Arc<AtomicBool>,
+    rate: TelemetryRate,
 }
 
 /// The simulation thread's state.
@@ -126,7 +217,11 @@ struct Sim {
     setup_seed: u64,
     clients: BTreeMap<ClientId, Client>,
     driver: Option<ClientId>,
-    telemetry: broadcast::Sender<String>,
+    /// The link client whose `/sim` socket paused the simulation.
+    paused_by: Option<ClientId>,
+    /// Where the round-robin over the other clients' lines goes on from.
+    cursor: ClientId,
+    clock: Arc<AtomicU64>,
     state: watch::Sender<SimState>,
     stats: SimState,
     holding: u32,
@@ -138,6 +233,15 @@ const HOLD_TICKS: u32 = 400;
 
 /// Messages drained before each tick at most, so a flood cannot stop the clock.
 const DRAIN: usize = 1024;
+/// Lines of clients other than the driver handled per tick at most (beyond the driver's and
+/// every client's `STOP`s, which are always served), so lines cannot stop the clock either.
+pub const LINES_PER_TICK: usize = 256;
+/// Lines of one such client per round of the round-robin.
+const LINES_PER_ROUND: usize = 4;
+/// Lines one client may have waiting in its queue or answered but unsent.
+pub const LINE_CREDIT: usize = 64;
+/// Telemetry frames queued per client before it misses frames.
+pub const TELEMETRY_QUEUE: usize = 16;
 
 /// The simulated board for `setup` on seed `seed`, refused when the firmware's contract does
 /// not run at the simulation's rate or observes something else (a policy embedded with
@@ -165,13 +269,13 @@ pub fn build(setup: Setup, seed: u64) -> anyhow::Result<SimRobot<ServePolicy>> {
     Ok(rig)
 }
 
-/// Runs the simulation of `rig` until every sender is gone: telemetry lines to `telemetry`, the
-/// state to `state`.
+/// Runs the simulation of `rig` until every sender is gone: the tick count to `clock` (what the
+/// server stamps lines with), the state to `state`.
 pub fn run(
     rig: SimRobot<ServePolicy>,
     seed: u64,
     inbox: Receiver<ToSim>,
-    telemetry: broadcast::Sender<String>,
+    clock: Arc<AtomicU64>,
     state: watch::Sender<SimState>,
 ) -> anyhow::Result<()> {
     let dt = Duration::from_micros(u64::from(rig.tick_us()));
@@ -180,7 +284,9 @@ pub fn run(
         setup_seed: seed,
         clients: BTreeMap::new(),
         driver: None,
-        telemetry,
+        paused_by: None,
+        cursor: 0,
+        clock,
         state,
         stats: SimState::default(),
         holding: HOLD_TICKS,
@@ -199,6 +305,7 @@ pub fn run(
                 Err(std::sync::mpsc::TryRecvError::Disconnected) => return Ok(()),
             }
         }
+        sim.serve_lines();
         if !sim.stats.paused {
             sim.tick();
         }
@@ -245,56 +352,166 @@ pub fn run(
 impl Sim {
     fn handle(&mut self, m: ToSim) {
         match m {
-            ToSim::Connect {
-                id,
-                token,
-                replies,
-                credit,
-            } => {
+            ToSim::Connect(c) => {
+                let NewClient {
+                    id,
+                    keyed,
+                    lines,
+                    replies,
+                    telemetry,
+                    credit,
+                    driving,
+                } = *c;
                 self.clients.insert(
                     id,
                     Client {
-                        token,
+                        keyed,
+                        lines,
                         replies,
+                        telemetry,
                         credit,
+                        driving,
+                        rate: TelemetryRate::OFF,
                     },
                 );
-                if self.driver.is_none() {
-                    self.driver = Some(id);
+                if keyed && self.driver.is_none() {
+                    self.set_driver(Some(id));
                 }
             }
             ToSim::Disconnect { id } => self.drop_client(id),
-            ToSim::Line { id, line } => {
-                // The driver has the robot as over a cable; the others as over an unpaired
-                // radio: they may STOP and read, not move or configure (the firmware's rule).
-                let link = if self.driver == Some(id) {
-                    Link::Wired
-                } else {
-                    Link::Radio { paired: false }
-                };
-                let mut reply = Reply::<MAX_REPLY>::default();
-                if self.clients.contains_key(&id) {
-                    self.rig.robot_mut().handle_line(&line, link, &mut reply);
+            ToSim::Sim { from, cmd } => self.sim_command(from, cmd),
+            ToSim::SimClosed { from } => {
+                if from.is_some() && self.paused_by == from {
+                    self.resume();
                 }
-                self.reply(id, reply.as_str());
             }
-            ToSim::TooLong { id } => {
-                let mut reply = Reply::<MAX_REPLY>::default();
-                let _ = ProtoError::TooLong.write_reply(&mut reply);
-                self.reply(id, reply.as_str());
-            }
-            ToSim::Sim(cmd) => self.sim_command(cmd),
         }
     }
 
+    /// Hands the robot to `id` (or to nobody), telling both connections.
+    fn set_driver(&mut self, id: Option<ClientId>) {
+        if self.driver == id {
+            return;
+        }
+        if let Some(c) = self.driver.and_then(|d| self.clients.get(&d)) {
+            c.driving.store(false, Ordering::Release);
+        }
+        // A pause is the driver's: it ends when another drives.
+        if self.paused_by.is_some() && self.paused_by == self.driver {
+            self.resume();
+        }
+        self.driver = id;
+        if let Some(c) = id.and_then(|d| self.clients.get(&d)) {
+            c.driving.store(true, Ordering::Release);
+        }
+    }
+
+    fn resume(&mut self) {
+        self.stats.paused = false;
+        self.paused_by = None;
+    }
+
+    /// Serves the clients' lines: the driver's all, then every queued `STOP` (with the lines
+    /// its client sent before it, so its replies keep their order), then the others round-robin
+    /// within [`LINES_PER_TICK`].
+    fn serve_lines(&mut self) {
+        if let Some(d) = self.driver
+            && let Some(q) = self.clients.get(&d).map(|c| c.lines.clone())
+        {
+            for l in q.take(LINE_CREDIT) {
+                self.handle_line(d, l);
+            }
+        }
+        let others: Vec<(ClientId, Arc<LineQueue>)> = self
+            .clients
+            .iter()
+            .filter(|(id, _)| Some(**id) != self.driver)
+            .map(|(id, c)| (*id, c.lines.clone()))
+            .collect();
+        for (id, q) in &others {
+            for l in q.take_through_stops() {
+                self.handle_line(*id, l);
+            }
+        }
+        if others.is_empty() {
+            return;
+        }
+        // Round-robin from the client after the one served last.
+        let start = others
+            .iter()
+            .position(|(id, _)| *id > self.cursor)
+            .unwrap_or(0);
+        let mut budget = LINES_PER_TICK;
+        let mut idle_round = false;
+        while budget > 0 && !idle_round {
+            idle_round = true;
+            for k in 0..others.len() {
+                let (id, q) = &others[(start + k) % others.len()];
+                let taken = q.take(LINES_PER_ROUND.min(budget));
+                if taken.is_empty() {
+                    continue;
+                }
+                idle_round = false;
+                budget -= taken.len();
+                self.cursor = *id;
+                for l in taken {
+                    self.handle_line(*id, l);
+                }
+                if budget == 0 {
+                    break;
+                }
+            }
+        }
+    }
+
+    fn handle_line(&mut self, id: ClientId, l: QueuedLine) {
+        let delay = self.ticks.saturating_sub(l.arrived);
+        if Some(id) == self.driver {
+            self.stats.max_driver_delay_ticks = self.stats.max_driver_delay_ticks.max(delay);
+        }
+        if l.stop {
+            self.stats.max_stop_delay_ticks = self.stats.max_stop_delay_ticks.max(delay);
+        }
+        // The driver has the robot as over a cable; the others as over an unpaired radio:
+        // they may STOP and read, not move or configure (the firmware's rule).
+        let link = if self.driver == Some(id) {
+            Link::Wired
+        } else {
+            Link::Radio { paired: false }
+        };
+        let Some(c) = self.clients.get_mut(&id) else {
+            return;
+        };
+        let mut reply = Reply::<MAX_REPLY>::default();
+        match l.line {
+            Some(line) => {
+                self.rig
+                    .robot_mut()
+                    .handle_line_with(&line, link, &mut c.rate, &mut reply);
+            }
+            None => {
+                let _ = ProtoError::TooLong.write_reply(&mut reply);
+            }
+        }
+        self.reply(id, reply.as_str());
+    }
+
     fn drop_client(&mut self, id: ClientId) {
+        if self.paused_by == Some(id) {
+            self.resume();
+        }
+        if self.driver == Some(id) {
+            // The longest-connected client left that holds the key drives.
+            let next = self
+                .clients
+                .iter()
+                .find(|(k, c)| **k != id && c.keyed)
+                .map(|(k, _)| *k);
+            self.set_driver(next);
+        }
         if let Some(c) = self.clients.remove(&id) {
             // Its link task stops waiting for credit and closes the connection.
             c.credit.close();
-        }
-        if self.driver == Some(id) {
-            // The longest-connected client that is left drives.
-            self.driver = self.clients.keys().next().copied();
         }
     }
 
@@ -311,7 +528,15 @@ impl Sim {
         }
     }
 
-    fn sim_command(&mut self, cmd: SimCommand) {
+    fn sim_command(&mut self, from: Option<ClientId>, cmd: SimCommand) {
+        // The server refused these already; checked again here, where the driver is known
+        // for certain.
+        let Some(from) = from.filter(|f| self.clients.contains_key(f)) else {
+            return;
+        };
+        if cmd.needs_driver() && self.driver != Some(from) {
+            return;
+        }
         match cmd {
             SimCommand::Push { impulse } => {
                 if impulse.is_finite() {
@@ -327,15 +552,14 @@ impl Sim {
                     .reset_with_pitch(Some(self.setup_seed), 0.0, &mut obs);
                 self.holding = HOLD_TICKS;
             }
-            SimCommand::Pause => self.stats.paused = true,
-            SimCommand::Resume => self.stats.paused = false,
-            SimCommand::Take { token } => {
-                if let Some((&id, _)) = self
-                    .clients
-                    .iter()
-                    .find(|(_, c)| c.token.as_deref() == Some(token.as_str()))
-                {
-                    self.driver = Some(id);
+            SimCommand::Pause => {
+                self.stats.paused = true;
+                self.paused_by = Some(from);
+            }
+            SimCommand::Resume => self.resume(),
+            SimCommand::Take => {
+                if self.clients.get(&from).is_some_and(|c| c.keyed) {
+                    self.set_driver(Some(from));
                 }
             }
         }
@@ -352,11 +576,21 @@ impl Sim {
             self.rig.step();
         }
         self.ticks += 1;
-        if let Some(t) = self.rig.robot_mut().telemetry_due() {
-            let mut line = Reply::<MAX_REPLY>::default();
-            let _ = t.write(&mut line);
+        self.clock.store(self.ticks, Ordering::Release);
+        // Each client's own stream at its own rate (protocol version 3); the frame is made
+        // once for all that are due.
+        let mut frame: Option<Arc<str>> = None;
+        for c in self.clients.values_mut() {
+            if !c.rate.due() {
+                continue;
+            }
+            let f = frame.get_or_insert_with(|| {
+                let mut line = Reply::<MAX_REPLY>::default();
+                let _ = self.rig.robot().telemetry().write(&mut line);
+                Arc::from(format!("{}\n", line.as_str()))
+            });
             // Lossy by design: a lagging receiver misses frames, never replies.
-            let _ = self.telemetry.send(format!("{}\n", line.as_str()));
+            let _ = c.telemetry.try_send(f.clone());
         }
     }
 
@@ -368,10 +602,8 @@ impl Sim {
         self.stats.speed_mps = truth.speed;
         self.stats.heading_deg = truth.yaw.to_degrees();
         self.stats.state = self.rig.robot().safety_state().name().to_string();
-        self.stats.driver = self
-            .driver
-            .and_then(|d| self.clients.get(&d))
-            .and_then(|c| c.token.clone());
+        self.stats.driver = self.driver;
+        self.stats.has_driver = self.driver.is_some();
         self.stats.clients = self.clients.len();
         self.state.send_replace(self.stats.clone());
     }

@@ -2,21 +2,13 @@
 //! use (rcgen) and kept for the next runs, so a browser asked once to accept it keeps trusting
 //! it. Web Bluetooth needs a secure context; this is one (after the browser's warning).
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::{Context, bail};
-use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::mpsc;
-use tokio_rustls::TlsAcceptor;
 use tokio_rustls::rustls::ServerConfig;
 use tokio_rustls::rustls::pki_types::pem::PemObject;
 use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
-
-/// A TLS handshake slower than this drops that connection only.
-const HANDSHAKE: Duration = Duration::from_secs(10);
 
 /// Where the certificate lives by default: `$XDG_CONFIG_HOME/epersist/tls`, else
 /// `~/.config/epersist/tls`, else `.epersist-tls` here.
@@ -103,58 +95,4 @@ pub fn load_or_create(dir: &Path, names: &[String]) -> anyhow::Result<(ServerCon
 #[allow(deprecated)]
 pub fn ring_provider() -> tokio_rustls::rustls::crypto::CryptoProvider {
     tokio_rustls::rustls::crypto::ring::default_provider()
-}
-
-/// A listener that hands axum TLS streams: handshakes run in their own tasks, so a slow or
-/// failing one delays no other connection.
-pub struct TlsListener {
-    ready: mpsc::Receiver<(tokio_rustls::server::TlsStream<TcpStream>, SocketAddr)>,
-    local: SocketAddr,
-}
-
-impl TlsListener {
-    /// Serves TLS with `config` on `tcp`.
-    pub fn new(tcp: TcpListener, config: ServerConfig) -> std::io::Result<Self> {
-        let local = tcp.local_addr()?;
-        let acceptor = TlsAcceptor::from(Arc::new(config));
-        let (tx, ready) = mpsc::channel(64);
-        tokio::spawn(async move {
-            loop {
-                let Ok((stream, addr)) = tcp.accept().await else {
-                    // Out of file descriptors and the like: wait, then go on.
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    continue;
-                };
-                crate::socket::limit_send_buffer(&stream);
-                let (acceptor, tx) = (acceptor.clone(), tx.clone());
-                tokio::spawn(async move {
-                    if let Ok(Ok(tls)) =
-                        tokio::time::timeout(HANDSHAKE, acceptor.accept(stream)).await
-                    {
-                        let _ = tx.send((tls, addr)).await;
-                    }
-                });
-            }
-        });
-        Ok(Self { ready, local })
-    }
-}
-
-impl axum::serve::Listener for TlsListener {
-    type Io = tokio_rustls::server::TlsStream<TcpStream>;
-    type Addr = SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        loop {
-            if let Some(c) = self.ready.recv().await {
-                return c;
-            }
-            // The accepting task is gone (it never ends): nothing more will come.
-            std::future::pending::<()>().await;
-        }
-    }
-
-    fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        Ok(self.local)
-    }
 }

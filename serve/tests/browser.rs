@@ -1,7 +1,9 @@
-//! The web app in a real headless Chromium, driven over the DevTools protocol: it loads from a
-//! running server, connects to the simulator, presses START, pushes the joystick forward, and
-//! the telemetry plot fills while the simulated robot's true speed turns positive. A screenshot
-//! is written under the target directory. Without Chromium (Debian's `chromium`; `CHROMIUM`
+//! The web app in a real headless Chromium at a phone's size (390 × 844), driven over the
+//! DevTools protocol: it loads from a running server by the address the server prints (with
+//! its control key), connects to its simulator by itself, fits the screen without sideways
+//! scrolling, drives, presses START, pushes the joystick forward, and the telemetry plot fills
+//! while the simulated robot's true speed turns positive. A screenshot is written under the
+//! target directory. Without Chromium (Debian's `chromium`; `CHROMIUM`
 //! names another binary) it prints a skip line.
 
 mod common;
@@ -46,7 +48,7 @@ fn launch(binary: &str, profile: &std::path::Path) -> (Child, String) {
             "--no-sandbox",
             "--disable-gpu",
             "--no-first-run",
-            "--window-size=900,1400",
+            "--window-size=500,900",
             "--remote-debugging-port=0",
         ])
         .arg(format!("--user-data-dir={}", profile.display()))
@@ -141,7 +143,8 @@ async fn the_page_drives_the_simulated_robot_forward() {
         println!("skipped: no Chromium found (apt-get install chromium, or set CHROMIUM)");
         return;
     };
-    let addr = server().await;
+    let s = server().await;
+    let addr = s.addr;
     let profile = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("chromium-profile");
     let _ = std::fs::remove_dir_all(&profile);
     let (mut child, url) = launch(&binary, &profile);
@@ -163,9 +166,15 @@ async fn the_page_drives_the_simulated_robot_forward() {
         .await;
     cdp.session = attached["sessionId"].as_str().unwrap().to_string();
     cdp.call("Page.enable", json!({})).await;
+    // A phone's screen (the window's size is the desktop's minimum, wider than a phone).
+    cdp.call(
+        "Emulation.setDeviceMetricsOverride",
+        json!({ "width": 390, "height": 844, "deviceScaleFactor": 3, "mobile": true }),
+    )
+    .await;
     cdp.call(
         "Page.navigate",
-        json!({ "url": format!("http://{addr}/?connect=sim") }),
+        json!({ "url": format!("http://{addr}/?key={}", s.key) }),
     )
     .await;
     // Connected once the status line says so.
@@ -175,7 +184,36 @@ async fn the_page_drives_the_simulated_robot_forward() {
         .await
         != json!("connected: simulator")
     {
-        assert!(Instant::now() < deadline, "the page did not connect");
+        assert!(
+            Instant::now() < deadline,
+            "the page did not connect by itself"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // A phone's width, no sideways scrolling; the page's own link drives.
+    let (width, scroll) = (
+        cdp.eval("window.innerWidth").await,
+        cdp.eval("document.documentElement.scrollWidth").await,
+    );
+    println!("viewport {width} px, content {scroll} px wide");
+    assert!(
+        width.as_u64().unwrap() <= 420,
+        "not a phone's width: {width}"
+    );
+    assert!(
+        scroll.as_u64() <= width.as_u64(),
+        "the page scrolls sideways: {scroll} px of content in {width} px"
+    );
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while cdp
+        .eval("document.getElementById('sim-info').dataset.driving")
+        .await
+        != json!("true")
+    {
+        assert!(
+            Instant::now() < deadline,
+            "the page with the key does not drive"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     // Telemetry at 50 Hz; let the firmware zero its gyro and arm while the simulator holds it.

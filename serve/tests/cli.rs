@@ -34,8 +34,18 @@ fn port_0_prints_the_port_the_system_gave_and_it_answers() {
         std::io::Read::read_to_string(&mut child.0.stderr.take().unwrap(), &mut why).unwrap();
         panic!("the server printed no address to open: {why}");
     };
-    let addr: std::net::SocketAddr = url.trim_end_matches('/').parse().unwrap();
+    // `ADDR/?key=KEY to drive …`: the address, and the control key for the user alone.
+    let (addr, rest) = url.split_once('/').unwrap();
+    let addr: std::net::SocketAddr = addr.parse().unwrap();
     assert_ne!(addr.port(), 0, "{url}");
+    let key = rest
+        .strip_prefix("?key=")
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no control key in {url}"));
+    assert!(
+        key.len() == 32 && key.bytes().all(|b| b.is_ascii_hexdigit()),
+        "{key}"
+    );
     std::net::TcpStream::connect(addr).expect("the printed address accepts connections");
 }
 
@@ -78,4 +88,25 @@ fn web_replaces_its_own_files_and_never_a_sites() {
         "my site"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_limits_and_origins_are_refused_by_name_before_serving() {
+    for (args, named) in [
+        (&["--idle-timeout", "0"][..], "--idle-timeout"),
+        (&["--header-timeout", "nan"][..], "--header-timeout"),
+        (&["--handshake-timeout=-1"][..], "--handshake-timeout"),
+        (&["--max-connections", "0"][..], "--max-connections"),
+        (&["--allow-origin", "robot.example"][..], "--allow-origin"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_epersist-serve"))
+            .args(["--port", "0"])
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        assert!(err.contains(named), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
 }

@@ -1,47 +1,19 @@
 //! `epersist-serve` over real sockets: the link WebSocket speaks the robot's protocol, bad
-//! input is refused without harming the server, one client drives and any may stop, and a
-//! client that does not read cannot hold the server's memory.
+//! input is refused without harming the server, one key holder drives and any client may stop,
+//! and a client that does not read cannot hold the server's memory.
 
 mod common;
 
-use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-use common::server;
+use common::{Server, Ws, reply, send, server, sim_error, sim_send, sim_state};
 use futures_util::{SinkExt, StreamExt};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message;
-use tokio_tungstenite::{MaybeTlsStream, WebSocketStream, connect_async};
 
-type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
-
-async fn link(addr: SocketAddr, token: &str) -> Ws {
-    connect_async(format!("ws://{addr}/link?token={token}"))
-        .await
-        .unwrap()
-        .0
-}
-
-async fn send(ws: &mut Ws, text: &str) {
-    ws.send(Message::Text(text.into())).await.unwrap();
-}
-
-/// The next reply line (telemetry frames `T …` skipped), within 2 s.
-async fn reply(ws: &mut Ws) -> String {
-    let deadline = Instant::now() + Duration::from_secs(2);
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        match tokio::time::timeout(left, ws.next()).await {
-            Ok(Some(Ok(Message::Text(t)))) if !t.starts_with("T ") => return t.to_string(),
-            Ok(Some(Ok(Message::Text(_)))) => {}
-            other => panic!("no reply: {other:?}"),
-        }
-    }
-}
-
-async fn ping_works(addr: SocketAddr) {
-    let mut ws = link(addr, "probe").await;
+async fn ping_works(s: &Server) {
+    let mut ws = s.watcher().await;
     send(&mut ws, "PING\n").await;
     assert_eq!(reply(&mut ws).await, "OK PONG\n");
 }
@@ -49,8 +21,8 @@ async fn ping_works(addr: SocketAddr) {
 #[tokio::test]
 async fn ping_gets_pong_byte_for_byte_and_lines_may_span_frames() {
     let _serial = common::SERIAL.lock().await;
-    let addr = server().await;
-    let mut ws = link(addr, "a").await;
+    let s = server().await;
+    let mut ws = s.keyed().await;
     send(&mut ws, "PING\n").await;
     assert_eq!(reply(&mut ws).await, "OK PONG\n");
     // One line in three frames, then two lines in one, CR and CRLF terminated.
@@ -90,8 +62,8 @@ async fn telemetry(ws: &mut Ws, window: Duration) -> Vec<(f32, f32)> {
 #[tokio::test]
 async fn telemetry_at_50_hz_arrives_and_stop_zeroes_both_duties() {
     let _serial = common::SERIAL.lock().await;
-    let addr = server().await;
-    let mut ws = link(addr, "a").await;
+    let s = server().await;
+    let mut ws = s.keyed().await;
     // Let the firmware zero its gyro and arm (held upright by the simulator).
     tokio::time::sleep(Duration::from_millis(1500)).await;
     send(&mut ws, "TELEM 50\n").await;
@@ -113,9 +85,10 @@ async fn telemetry_at_50_hz_arrives_and_stop_zeroes_both_duties() {
 #[tokio::test]
 async fn bad_frames_are_refused_and_the_server_keeps_serving() {
     let _serial = common::SERIAL.lock().await;
-    let addr = server().await;
+    let s = server().await;
+    let addr = s.addr;
     // A line over 64 bytes: the robot's own error, and the link goes on.
-    let mut ws = link(addr, "a").await;
+    let mut ws = s.keyed().await;
     send(&mut ws, &format!("{}\nPING\n", "A".repeat(100))).await;
     assert!(reply(&mut ws).await.starts_with("ERR 1 "));
     assert_eq!(reply(&mut ws).await, "OK PONG\n");
@@ -131,9 +104,9 @@ async fn bad_frames_are_refused_and_the_server_keeps_serving() {
         }
     };
     assert_eq!(u16::from(closed.unwrap().code), 1003);
-    ping_works(addr).await;
+    ping_works(&s).await;
     // A 1 MB message: the connection is closed (message too big).
-    let mut ws = link(addr, "b").await;
+    let mut ws = s.watcher().await;
     let _ = ws.send(Message::Text("A".repeat(1 << 20).into())).await;
     let ended = tokio::time::timeout(Duration::from_secs(2), async {
         loop {
@@ -145,7 +118,7 @@ async fn bad_frames_are_refused_and_the_server_keeps_serving() {
     })
     .await;
     assert!(ended.is_ok(), "a 1 MB message did not end the connection");
-    ping_works(addr).await;
+    ping_works(&s).await;
     // Invalid UTF-8 in a text frame, sent by hand: the connection ends, the server serves on.
     let mut raw = TcpStream::connect(addr).await.unwrap();
     raw.write_all(
@@ -172,81 +145,82 @@ async fn bad_frames_are_refused_and_the_server_keeps_serving() {
     })
     .await;
     assert!(ended.is_ok(), "invalid UTF-8 did not end the connection");
-    ping_works(addr).await;
+    ping_works(&s).await;
 }
 
 #[tokio::test]
-async fn twenty_clients_one_drives_any_may_stop_and_control_is_taken_on_the_sim_channel() {
+async fn twenty_clients_one_drives_any_may_stop_and_only_a_key_holder_takes_control() {
     let _serial = common::SERIAL.lock().await;
-    let addr = server().await;
-    let mut clients = Vec::new();
-    for k in 0..20 {
-        clients.push(link(addr, &format!("c{k}")).await);
+    let s = server().await;
+    // Two pages with the key and eighteen without: the first with the key drives.
+    let (mut sim0, mut driver) = s.page().await;
+    let (mut sim1, mut second) = s.page().await;
+    let mut watchers = Vec::new();
+    for _ in 0..18 {
+        watchers.push(s.watcher().await);
     }
-    // The longest-connected client drives; the others watch.
-    send(&mut clients[0], "SPEED 0.05\n").await;
-    assert_eq!(reply(&mut clients[0]).await, "OK SPEED 0.05\n");
-    for c in clients.iter_mut().skip(1) {
+    send(&mut driver, "SPEED 0.05\n").await;
+    assert_eq!(reply(&mut driver).await, "OK SPEED 0.05\n");
+    for c in watchers.iter_mut().chain([&mut second]) {
         send(c, "SPEED 0.05\n").await;
         assert!(reply(c).await.starts_with("ERR 8 "));
         send(c, "PING\n").await;
         assert_eq!(reply(c).await, "OK PONG\n");
     }
-    send(&mut clients[7], "STOP\n").await;
-    assert_eq!(reply(&mut clients[7]).await, "OK STOP\n");
-    // Client 5 takes control on the simulator channel.
-    let (mut sim, _) = connect_async(format!("ws://{addr}/sim")).await.unwrap();
-    sim.send(Message::Text(r#"{"cmd":"take","token":"c5"}"#.into()))
-        .await
-        .unwrap();
+    send(&mut watchers[7], "STOP\n").await;
+    assert_eq!(reply(&mut watchers[7]).await, "OK STOP\n");
+    // Each socket is told whether its own link drives; no key or token is broadcast.
+    let v = sim_state(&mut sim0).await;
+    assert_eq!(
+        (v["driving"].clone(), v["clients"].clone()),
+        (true.into(), 20.into())
+    );
+    assert!(!v.to_string().contains(&s.key), "{v}");
+    assert_eq!(sim_state(&mut sim1).await["driving"], false);
+    // The second key holder takes control on its own simulator socket.
+    sim_send(&mut sim1, r#"{"cmd":"take"}"#).await;
     let deadline = Instant::now() + Duration::from_secs(2);
-    loop {
-        if let Some(Ok(Message::Text(t))) = sim.next().await {
-            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
-            if v["driver"] == "c5" {
-                assert_eq!(v["clients"], 20);
-                break;
-            }
-        }
+    while sim_state(&mut sim1).await["driving"] != true {
         assert!(Instant::now() < deadline, "control was not taken");
     }
-    send(&mut clients[5], "SPEED 0.05\n").await;
-    assert_eq!(reply(&mut clients[5]).await, "OK SPEED 0.05\n");
-    send(&mut clients[0], "SPEED 0.05\n").await;
-    assert!(reply(&mut clients[0]).await.starts_with("ERR 8 "));
+    send(&mut second, "SPEED 0.05\n").await;
+    assert_eq!(reply(&mut second).await, "OK SPEED 0.05\n");
+    send(&mut driver, "SPEED 0.05\n").await;
+    assert!(reply(&mut driver).await.starts_with("ERR 8 "));
     // A malformed simulator command gets an error, not a crash.
-    sim.send(Message::Text(r#"{"cmd":"fly"}"#.into()))
-        .await
-        .unwrap();
-    loop {
-        if let Some(Ok(Message::Text(t))) = sim.next().await
-            && t.contains("error")
-        {
-            break;
-        }
+    sim_send(&mut sim1, r#"{"cmd":"fly"}"#).await;
+    assert!(sim_error(&mut sim1).await.contains("fly"));
+    // When the driver leaves, the longest-connected key holder left drives, never a watcher.
+    drop(second);
+    drop(sim1);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    send(&mut driver, "SPEED 0.05\n").await;
+    assert_eq!(reply(&mut driver).await, "OK SPEED 0.05\n");
+    drop(driver);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    send(&mut watchers[0], "SPEED 0.05\n").await;
+    assert!(reply(&mut watchers[0]).await.starts_with("ERR 8 "));
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while sim_state(&mut sim0).await["has_driver"] != false {
+        assert!(Instant::now() < deadline, "a watcher was made the driver");
     }
-    // When the driver leaves, the longest-connected client left drives.
-    drop(clients.remove(5));
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    send(&mut clients[0], "SPEED 0.05\n").await;
-    assert_eq!(reply(&mut clients[0]).await, "OK SPEED 0.05\n");
 }
 
 #[tokio::test]
 async fn a_client_that_never_reads_is_dropped_and_the_others_are_served() {
     let _serial = common::SERIAL.lock().await;
-    let addr = server().await;
-    let (mut sim, _) = connect_async(format!("ws://{addr}/sim")).await.unwrap();
+    let s = server().await;
+    let addr = s.addr;
+    let (mut sim, _) = s.sim().await;
     // A client with a small receive buffer that sends 100,000 PINGs and reads nothing: its
     // replies fill the socket, the server's send times out, and it is dropped; the server holds
     // at most its bounded queues for it meanwhile.
     let sock = tokio::net::TcpSocket::new_v4().unwrap();
     sock.set_recv_buffer_size(4096).unwrap();
     let stream = sock.connect(addr).await.unwrap();
-    let (mut slow, _) =
-        tokio_tungstenite::client_async(format!("ws://{addr}/link?token=slow"), stream)
-            .await
-            .unwrap();
+    let (mut slow, _) = tokio_tungstenite::client_async(format!("ws://{addr}/link"), stream)
+        .await
+        .unwrap();
     let connected = Instant::now() + Duration::from_secs(5);
     while sim_state(&mut sim).await["clients"] != 1 {
         assert!(
@@ -266,7 +240,7 @@ async fn a_client_that_never_reads_is_dropped_and_the_others_are_served() {
         }
     }
     // Others are served meanwhile.
-    ping_works(addr).await;
+    ping_works(&s).await;
     let started = Instant::now();
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
@@ -283,22 +257,15 @@ async fn a_client_that_never_reads_is_dropped_and_the_others_are_served() {
         "dropped {:.1} s after the flood",
         started.elapsed().as_secs_f64()
     );
-    ping_works(addr).await;
-}
-
-/// The next state frame of the simulator channel.
-async fn sim_state(sim: &mut Ws) -> serde_json::Value {
-    match tokio::time::timeout(Duration::from_secs(2), sim.next()).await {
-        Ok(Some(Ok(Message::Text(t)))) => serde_json::from_str(&t).unwrap(),
-        other => panic!("{other:?}"),
-    }
+    ping_works(&s).await;
 }
 
 #[tokio::test]
 async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
     let _serial = common::SERIAL.lock().await;
-    let addr = server().await;
-    let (mut sim, _) = connect_async(format!("ws://{addr}/sim")).await.unwrap();
+    let s = server().await;
+    // The page's own simulator socket, tied to the driving link.
+    let (mut sim, _link) = s.page().await;
     // Every state frame of 2 s of wall time.
     let first = sim_state(&mut sim).await;
     let start = Instant::now();
@@ -317,9 +284,7 @@ async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
         (1.8..2.3).contains(&simulated),
         "{simulated} s simulated in 2 s"
     );
-    sim.send(Message::Text(r#"{"cmd":"pause"}"#.into()))
-        .await
-        .unwrap();
+    sim_send(&mut sim, r#"{"cmd":"pause"}"#).await;
     // Frames stop coming while paused; the last says so.
     // The state goes on arriving while paused, says so, and its clock stands still.
     let mut paused = Vec::new();
@@ -332,12 +297,8 @@ async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
     }
     assert!(paused.len() > 5, "no paused state frames: {paused:?}");
     assert_eq!(paused.first(), paused.last(), "the clock ran while paused");
-    sim.send(Message::Text(r#"{"cmd":"push","impulse":0.3}"#.into()))
-        .await
-        .unwrap();
-    sim.send(Message::Text(r#"{"cmd":"resume"}"#.into()))
-        .await
-        .unwrap();
+    sim_send(&mut sim, r#"{"cmd":"push","impulse":0.3}"#).await;
+    sim_send(&mut sim, r#"{"cmd":"resume"}"#).await;
     // The push shows in the true pitch within half a second.
     let mut moved = false;
     for _ in 0..25 {
@@ -348,9 +309,7 @@ async fn the_simulator_channel_pushes_resets_pauses_and_reports_pacing() {
         }
     }
     assert!(moved, "a push did not move the robot");
-    sim.send(Message::Text(r#"{"cmd":"reset"}"#.into()))
-        .await
-        .unwrap();
+    sim_send(&mut sim, r#"{"cmd":"reset"}"#).await;
 }
 
 #[test]
@@ -359,7 +318,7 @@ fn an_exported_source_runs_and_a_foreign_file_is_refused() {
     let exported = root.join("firmware/policy/reference.q15.rs");
     let setup = epersist_serve::policy::setup(Some(&exported), &[]).unwrap();
     assert!(setup.description.ends_with("reference.q15.rs"));
-    epersist_serve::start(setup, 0).unwrap();
+    epersist_serve::start(setup, 0, epersist_serve::Options::default()).unwrap();
     let e = epersist_serve::policy::setup(Some(&root.join("serve/src/lib.rs")), &[]).err();
     assert!(
         format!("{e:?}").contains("not a file written by `epersist export`"),

@@ -11,7 +11,7 @@ use tokio_rustls::rustls::pki_types::{CertificateDer, ServerName};
 use tokio_rustls::rustls::{ClientConfig, RootCertStore};
 use tokio_tungstenite::tungstenite::Message;
 
-use epersist_serve::tls::{TlsListener, load_or_create, ring_provider};
+use epersist_serve::tls::{load_or_create, ring_provider};
 
 fn dir(name: &str) -> std::path::PathBuf {
     let d = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
@@ -66,11 +66,31 @@ async fn the_page_and_the_link_are_served_over_https_and_wss() {
     let d = dir("tls-serve");
     let (config, _) = load_or_create(&d, &names()).unwrap();
     let setup = epersist_serve::policy::setup(None, &[]).unwrap();
-    let running = epersist_serve::start(setup, 0).unwrap();
+    let options = epersist_serve::Options {
+        limits: epersist_serve::Limits {
+            handshake_timeout: std::time::Duration::from_millis(500),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let running = epersist_serve::start(setup, 0, options).unwrap();
     let tcp = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = tcp.local_addr().unwrap();
-    let listener = TlsListener::new(tcp, config).unwrap();
-    tokio::spawn(epersist_serve::serve_tls(listener, running.state));
+    tokio::spawn(epersist_serve::serve_tls(tcp, config, running.state));
+    // A client that never starts its handshake is closed after the handshake timeout.
+    let mut silent = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let started = std::time::Instant::now();
+    let mut byte = [0u8; 1];
+    let ended =
+        tokio::time::timeout(std::time::Duration::from_secs(3), silent.read(&mut byte)).await;
+    assert!(
+        matches!(ended, Ok(Ok(0) | Err(_))),
+        "a silent TLS client was held: {ended:?}"
+    );
+    println!(
+        "a silent TLS client was closed after {:?}",
+        started.elapsed()
+    );
     // A client that trusts exactly the made certificate.
     let mut roots = RootCertStore::empty();
     for c in CertificateDer::pem_file_iter(d.join("cert.pem")).unwrap() {

@@ -12,7 +12,9 @@ const $ = (id) => document.getElementById(id);
 let limits = null;
 let transport = null;
 let sim = null;
-const token = Math.random().toString(36).slice(2, 10);
+// The right to drive the simulator: the key in the address the server printed (`/?key=…`).
+// Without it the page watches and may STOP.
+const key = new URLSearchParams(location.search).get("key");
 
 // --- transports: { send(line), close() }, calling onLine(line) and onClose(why) ---
 
@@ -35,8 +37,10 @@ function wsUrl(path) {
   return `${proto}//${location.host}${path}`;
 }
 
-function webSocketTransport(onLine, onClose) {
-  const ws = new WebSocket(wsUrl(`/link?token=${token}`));
+function webSocketTransport(session, onLine, onClose) {
+  const query = new URLSearchParams({ session });
+  if (key) query.set("key", key);
+  const ws = new WebSocket(wsUrl(`/link?${query}`));
   const split = lineSplitter(onLine);
   ws.onmessage = (e) => split(e.data);
   ws.onclose = (e) => onClose(e.reason || `closed (${e.code})`);
@@ -121,10 +125,17 @@ async function connect(kind) {
   if (sim) { sim.close(); sim = null; }
   try {
     const closed = (why) => { $("link").textContent = `disconnected: ${why}`; transport = null; };
-    transport = kind === "sim" ? await webSocketTransport(onLine, closed) : await bluetoothTransport(onLine, closed);
+    if (kind === "sim") {
+      // The simulator channel first: the server names its session, which ties this page's
+      // link to it (so its pushes and pauses carry the link's rights).
+      const session = await openSim();
+      transport = await webSocketTransport(session, onLine, closed);
+    } else {
+      transport = await bluetoothTransport(onLine, closed);
+    }
     $("link").textContent = `connected: ${transport.name}`;
     document.querySelectorAll(".sim-only").forEach((e) => { e.hidden = kind !== "sim"; });
-    if (kind === "sim") openSim();
+    if (kind === "sim" && !key) log("watching: open the address the server printed (with its key) to drive");
     send(`TELEM ${$("telem").value}`);
     send("GAINS?");
   } catch (e) {
@@ -132,18 +143,24 @@ async function connect(kind) {
   }
 }
 
-/** The simulator's own channel: pushes, reset, control; the true state for the drawing. */
+/** The simulator's own channel: pushes, reset, control; the true state for the drawing. Resolves
+ * to the session the server gives it. */
 function openSim() {
   sim = new WebSocket(wsUrl("/sim"));
-  sim.onmessage = (e) => {
-    const s = JSON.parse(e.data);
-    if (s.error) { log(`simulator: ${s.error}`, true); return; }
-    truePosition = s.position_m;
-    const driving = s.driver === token ? "you drive" : (s.driver ? "someone else drives" : "watching");
-    $("sim-info").textContent = `${s.t.toFixed(1)} s, ${s.speed_mps.toFixed(2)} m/s, ${s.clients} client(s), ${driving}${s.paused ? ", paused" : ""}${s.stalls ? `, ${s.stalls} stall(s)` : ""}`;
-    $("sim-info").dataset.speed = s.speed_mps;
-    draw();
-  };
+  return new Promise((resolve, reject) => {
+    sim.onerror = () => reject(new Error("cannot reach the simulator"));
+    sim.onmessage = (e) => {
+      const s = JSON.parse(e.data);
+      if (s.session) { resolve(s.session); return; }
+      if (s.error) { log(`simulator: ${s.error}`, true); return; }
+      truePosition = s.position_m;
+      const driving = s.driving ? "you drive" : (s.has_driver ? "someone else drives" : "nobody drives");
+      $("sim-info").textContent = `${s.t.toFixed(1)} s, ${s.speed_mps.toFixed(2)} m/s, ${s.clients} client(s), ${driving}${s.paused ? ", paused" : ""}${s.stalls ? `, ${s.stalls} stall(s)` : ""}`;
+      $("sim-info").dataset.speed = s.speed_mps;
+      $("sim-info").dataset.driving = s.driving;
+      draw();
+    };
+  });
 }
 
 function simCommand(cmd) {
@@ -153,9 +170,13 @@ function simCommand(cmd) {
 // --- plot: pitch, rate, duties over the last 10 s ---
 
 const series = [[], [], [], [], []];
+/** The plot fills its panel, on a phone too (no sideways scrolling). */
+function plotWidth() {
+  return Math.max(200, Math.min(880, $("plot").clientWidth - 16));
+}
 let lastPlot = 0;
 const plot = new uPlot({
-  width: Math.min(880, window.innerWidth - 40),
+  width: plotWidth(),
   height: 220,
   scales: { x: { time: false }, deg: {}, duty: { range: [-1, 1] } },
   axes: [{ label: "s" }, { scale: "deg", label: "° / °/s" }, { scale: "duty", side: 1, label: "duty" }],
@@ -167,6 +188,8 @@ const plot = new uPlot({
     { label: "duty R", stroke: "#a60", scale: "duty" },
   ],
 }, series, $("plot"));
+
+window.addEventListener("resize", () => plot.setSize({ width: plotWidth(), height: 220 }));
 
 function push(t, pitch, rate, left, right) {
   if (series[0].length && t < series[0][series[0].length - 1]) series.forEach((s) => { s.length = 0; });
@@ -278,10 +301,13 @@ $("telem").onchange = () => send(`TELEM ${$("telem").value}`);
 $("push-back").onclick = () => simCommand({ cmd: "push", impulse: -0.15 });
 $("push-fwd").onclick = () => simCommand({ cmd: "push", impulse: 0.15 });
 $("reset").onclick = () => simCommand({ cmd: "reset" });
-$("take").onclick = () => simCommand({ cmd: "take", token });
+$("take").onclick = () => simCommand({ cmd: "take" });
 
-fetch("limits.json").then((r) => r.json()).then((l) => { limits = l; }).catch(() => log("limits.json is missing: the joystick is off", true));
 drawStick();
 draw();
-// Served by epersist-serve, the simulator is there: connect to it straight away.
-if (location.protocol.startsWith("http") && new URLSearchParams(location.search).get("connect") === "sim") connect("sim");
+// Served by epersist-serve (its limits.json says so), the simulator is there: connect to it
+// straight away.
+fetch("limits.json").then((r) => r.json()).then((l) => {
+  limits = l;
+  if (l.simulator) connect("sim");
+}).catch(() => log("limits.json is missing: the joystick is off", true));

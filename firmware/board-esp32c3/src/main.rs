@@ -39,7 +39,7 @@ use epersist_firmware::l298n::{BrakeBridge, L298n};
 use epersist_firmware::loop_config::check_wiring;
 use epersist_firmware::mpu6050::{self, Mpu6050, Mpu6050Config};
 use epersist_firmware::outbox::{Framed, Outbox};
-use epersist_firmware::protocol::{self, LineBuffer, LineEvent, Link, MAX_LINE, Reply};
+use epersist_firmware::protocol::{self, Channel, LineBuffer, LineEvent, Link, MAX_LINE, Reply};
 use epersist_firmware::{ControlLoop, DriveMode};
 use epersist_policy::LOOP;
 
@@ -158,7 +158,7 @@ async fn control_task(
                     break;
                 }
             }
-            let (telemetry, log) = critical_section::with(|cs| {
+            let (usb_telemetry, ble_telemetry, log) = critical_section::with(|cs| {
                 let r = &mut robot.borrow_ref_mut(cs).0;
                 r.tick(now_us, battery);
                 while let Ok(b) = usb.read_byte() {
@@ -166,12 +166,22 @@ async fn control_task(
                         usb_out.push_line(reply);
                     });
                 }
-                (r.telemetry_due(), r.log_due())
+                (
+                    r.telemetry_due(Channel::Wired),
+                    r.telemetry_due(Channel::Radio),
+                    r.log_due(),
+                )
             });
-            if let Some(t) = telemetry {
+            // Each link its own stream (protocol version 3): `TELEM` over BLE never changes
+            // the USB rate, nor the other way round.
+            if let Some(t) = usb_telemetry {
                 let mut line = Reply::<MAX_REPLY>::default();
                 let _ = t.write(&mut line);
                 usb_out.push_line(line.as_str());
+            }
+            if let Some(t) = ble_telemetry {
+                let mut line = Reply::<MAX_REPLY>::default();
+                let _ = t.write(&mut line);
                 queue(ble_lines, line.as_str());
             }
             // The log is for the cable only (`LOG 1` is refused on BLE).
@@ -340,7 +350,13 @@ async fn main(_spawner: embassy_executor::Spawner) -> ! {
             let mut lines = LineBuffer::<MAX_LINE>::default();
             loop {
                 match select(conn.next(), Timer::after(Duration::from_millis(20))).await {
-                    Either::First(GattConnectionEvent::Disconnected { .. }) => break,
+                    Either::First(GattConnectionEvent::Disconnected { .. }) => {
+                        // The next phone starts without a stream until it sends `TELEM`.
+                        critical_section::with(|cs| {
+                            robot.borrow_ref_mut(cs).0.link_closed(Channel::Radio)
+                        });
+                        break;
+                    }
                     Either::First(GattConnectionEvent::Gatt {
                         event: GattEvent::Write(w),
                     }) => {

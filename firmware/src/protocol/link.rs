@@ -25,3 +25,36 @@ impl Link {
         }
     }
 }
+
+/// A link's kind as its telemetry stream sees it: on the board, USB and BLE each have their own
+/// rate, whatever a BLE connection's pairing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    /// The wired link (USB serial).
+    Wired,
+    /// The radio link (BLE).
+    Radio,
+}
+
+impl Channel {
+    /// Both channels, in index order.
+    pub const ALL: [Self; 2] = [Self::Wired, Self::Radio];
+
+    /// The channel's index into per-channel state.
+    pub const fn index(self) -> usize {
+        match self {
+            Self::Wired => 0,
+            Self::Radio => 1,
+        }
+    }
+}
+
+impl Link {
+    /// The telemetry channel this link's lines belong to.
+    pub fn channel(self) -> Channel {
+        match self {
+            Self::Wired => Channel::Wired,
+            Self::Radio { .. } => Channel::Radio,
+        }
+    }
+}

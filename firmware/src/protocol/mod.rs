@@ -25,16 +25,19 @@ pub mod limits;
 pub use command::{Command, parse};
 pub use error::{ProtoError, code};
 pub use line_buffer::{LineBuffer, LineEvent};
-pub use link::Link;
+pub use link::{Channel, Link};
 pub use log_frame::{LogFrame, LogFrameError};
 pub use reply::Reply;
-pub use telemetry::Telemetry;
+pub use telemetry::{Telemetry, TelemetryRate};
 
 /// Protocol version, reported by `VER` and in every `OK VER` reply. Version 2: CR, LF and CRLF
 /// terminators, empty lines ignored, tiny numbers refused, overflowing numbers out of range
 /// (`ERR 7`), `PITCH` refused beyond the cascade's lean limit, `SPEED` up to 0.15 m/s and
 /// followed by the policy too (`MODE RL`); `LOG` (a frame every tick for system identification)
 /// and `EXCITE` (a seeded PRBS on the cascade's output), refused in the wrong state with `ERR 9`.
-pub const VERSION: u32 = 2;
+/// Version 3: telemetry per link — `TELEM <hz>` sets the rate of the link it came on only (the
+/// board's USB and BLE each their own, a new BLE connection starting with none; each of the
+/// web server's clients its own), so no link can silence another's stream.
+pub const VERSION: u32 = 3;
 /// Longest accepted line, bytes (without the newline).
 pub const MAX_LINE: usize = 64;

@@ -49,3 +49,53 @@ impl Telemetry {
         }
     }
 }
+
+/// How often one link's telemetry stream sends a frame (`TELEM <hz>`). Each link has its own —
+/// the board's USB and BLE, each of the web server's clients — so `TELEM` on one never changes
+/// another's stream.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TelemetryRate {
+    hz: u16,
+    every: u32,
+    countdown: u32,
+}
+
+impl TelemetryRate {
+    /// No periodic frames (what every link starts with).
+    pub const OFF: Self = Self {
+        hz: 0,
+        every: 0,
+        countdown: 0,
+    };
+
+    /// `hz` frames a second (0: none) on a loop of `tick_hz` ticks a second, at most one a
+    /// tick; the first is due at the next tick.
+    pub fn set(&mut self, hz: u16, tick_hz: u32) {
+        self.hz = hz;
+        self.every = if hz == 0 {
+            0
+        } else {
+            (tick_hz / u32::from(hz)).max(1)
+        };
+        self.countdown = 0;
+    }
+
+    /// The rate as asked for, frames a second.
+    pub fn hz(&self) -> u16 {
+        self.hz
+    }
+
+    /// Whether a frame is due this tick (call once per tick).
+    pub fn due(&mut self) -> bool {
+        if self.every == 0 {
+            return false;
+        }
+        if self.countdown == 0 {
+            self.countdown = self.every - 1;
+            true
+        } else {
+            self.countdown -= 1;
+            false
+        }
+    }
+}

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use epersist_firmware::app::MAX_REPLY;
-use epersist_firmware::protocol::{Link, Reply};
+use epersist_firmware::protocol::{Channel, Link, Reply};
 use epersist_firmware::{Mode, PolicyFn};
 use epersist_robot::RobotEnvConfig;
 use epersist_robot::rapier_plant::PhysicsSettings;
@@ -235,7 +235,7 @@ fn run(
         let report = if released { sim.step() } else { sim.hold() };
         released |= report.decision.just_armed;
         let mut line = Reply::<MAX_REPLY>::default();
-        if let Some(t) = sim.robot_mut().telemetry_due() {
+        if let Some(t) = sim.robot_mut().telemetry_due(Channel::Wired) {
             let _ = t.write(&mut line);
             out.extend_from_slice(line.as_bytes());
             out.push(b'\n');
