@@ -203,7 +203,7 @@ async fn control_task(
 fn drain_slices(period_us: u64) -> u64 {
     (1..=(period_us / 1000).max(1))
         .rev()
-        .find(|n| period_us % n == 0)
+        .find(|n| period_us.is_multiple_of(*n))
         .unwrap_or(1)
 }
 
