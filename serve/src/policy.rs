@@ -103,8 +103,13 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
             "the embedded reference policy".to_string(),
         ),
         Some(p) if p.extension().is_some_and(|e| e == "rs") => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("--policy {}", p.display()))?;
+            // Bounded and regular: a FIFO, a device or a huge file named `.rs` is refused
+            // before anything is read.
+            let bytes =
+                epersist_checkpoint::atomic::read_bounded(p, epersist_checkpoint::atomic::MAX_READ)
+                    .with_context(|| format!("--policy {}", p.display()))?;
+            let text = String::from_utf8(bytes)
+                .map_err(|_| anyhow::anyhow!("--policy {}: not UTF-8 text", p.display()))?;
             if !text.starts_with(epersist_export::embed::MARKER) {
                 bail!(
                     "{}: not a file written by `epersist export` (its first line is not the @generated marker)",
@@ -118,7 +123,8 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
             (owned(q), reference()?.1, contract, p.display().to_string())
         }
         Some(p) => {
-            let ck = Checkpoint::load(p).with_context(|| format!("--policy {}", p.display()))?;
+            // The checkpoint's error names the file already.
+            let ck = Checkpoint::load(p).context("--policy")?;
             let cfg = TrainConfig::of_checkpoint(&ck, p)?;
             let contract = loop_of(&ck).with_context(|| format!("{}", p.display()))?;
             let q = quantize(&ck, QFormat::Q15, None)

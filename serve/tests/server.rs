@@ -327,5 +327,61 @@ fn an_exported_source_runs_and_a_foreign_file_is_refused() {
     let e = epersist_serve::policy::setup(None, &["sim.imu.noise=false".into()]).err();
     assert!(format!("{e:?}").contains("never arm"), "{e:?}");
     let e = epersist_serve::policy::setup(Some(&root.join("no/such.safetensors")), &[]).err();
-    assert!(format!("{e:?}").contains("no/such.safetensors"), "{e:?}");
+    let e = format!("{:#}", e.unwrap());
+    assert!(e.contains("no/such.safetensors"), "{e}");
+    assert_eq!(e.matches("No such file").count(), 1, "the cause twice: {e}");
+}
+
+#[test]
+fn a_policy_that_is_a_fifo_a_device_or_huge_is_refused_before_it_is_read() {
+    let dir = std::env::temp_dir().join(format!("epersist-serve-policy-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let fifo = dir.join("fifo.rs");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let zero = dir.join("zero.rs");
+    std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+    // Sparse: 1.5 GB that take no disk.
+    let huge = dir.join("huge.rs");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(1_500_000_000)
+        .unwrap();
+    for p in [&fifo, &zero, &huge] {
+        let t = std::time::Instant::now();
+        let e = format!(
+            "{:#}",
+            epersist_serve::policy::setup(Some(p), &[]).err().unwrap()
+        );
+        assert!(
+            e.contains("not a regular file") || e.contains("more than"),
+            "{}: {e}",
+            p.display()
+        );
+        assert!(t.elapsed() < std::time::Duration::from_secs(1), "{e}");
+    }
+    // A checkpoint with one flipped bit in its tensors fails its integrity check here too.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut bytes = std::fs::read(root.join("firmware/policy/reference.safetensors")).unwrap();
+    let last = bytes.len() - 7;
+    bytes[last] ^= 0x04;
+    let flipped = dir.join("flipped.safetensors");
+    std::fs::write(&flipped, &bytes).unwrap();
+    let e = format!(
+        "{:#}",
+        epersist_serve::policy::setup(Some(&flipped), &[])
+            .err()
+            .unwrap()
+    );
+    assert!(
+        e.contains("flipped.safetensors") && e.contains("integrity"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

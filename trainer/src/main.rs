@@ -13,9 +13,15 @@ fn main() -> std::process::ExitCode {
     let cli = epersist_trainer::cli::Cli::parse();
     match epersist_trainer::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
+        Err(e) => match e.downcast_ref::<epersist_trainer::cmd::train::Interrupted>() {
+            Some(stop) => {
+                eprintln!("{stop}");
+                std::process::ExitCode::from(stop.exit_status())
+            }
+            None => {
+                eprintln!("error: {e:#}");
+                std::process::ExitCode::FAILURE
+            }
+        },
     }
 }

@@ -15,6 +15,7 @@ pub fn exists_error(out: &std::path::Path, command: &str, what: &str) -> anyhow:
 /// there (a dangling link too: writing would follow it) or a path naming a directory
 /// (`runs/new/`), each of which the final write would refuse only after the work.
 pub fn check_new_file(out: &std::path::Path, command: &str, what: &str) -> anyhow::Result<()> {
+    check_name(out, command)?;
     if out.symlink_metadata().is_ok() {
         return Err(exists_error(out, command, what));
     }
@@ -22,6 +23,30 @@ pub fn check_new_file(out: &std::path::Path, command: &str, what: &str) -> anyho
         return Err(names_directory(out, command, what));
     }
     Ok(())
+}
+
+/// Refuses an `--out` whose file name no filesystem takes (over 255 bytes), which the final
+/// write would refuse only after the work.
+fn check_name(out: &std::path::Path, command: &str) -> anyhow::Result<()> {
+    use epersist_checkpoint::atomic::MAX_NAME;
+    let n = out.file_name().map_or(0, |n| n.len());
+    if n > MAX_NAME {
+        anyhow::bail!(
+            "{} {}: its file name is {n} bytes, longer than the {MAX_NAME} a file name may have: pick a shorter one",
+            flag(command),
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+/// The option naming the output in `command` (`eval --csv` → `--csv`), `--out` by default, so
+/// a refusal names the flag the user gave.
+pub fn flag(command: &str) -> &str {
+    command
+        .split_whitespace()
+        .find(|w| w.starts_with("--"))
+        .unwrap_or("--out")
 }
 
 /// Whether `out` is written as a directory (`runs/new/`), existing or not.
@@ -33,7 +58,8 @@ fn ends_in_separator(out: &std::path::Path) -> bool {
 /// The refusal of an `--out` naming a directory where a file is written.
 fn names_directory(out: &std::path::Path, command: &str, what: &str) -> anyhow::Error {
     anyhow::anyhow!(
-        "--out {} names a directory; {command} writes a {what}: give its file name",
+        "{} {} names a directory; {command} writes a {what}: give its file name",
+        flag(command),
         out.display()
     )
 }
@@ -54,17 +80,19 @@ pub fn check_replaceable(
     if ends_in_separator(out) {
         return Err(names_directory(out, command, what));
     }
+    check_name(out, command)?;
     let link = out
         .symlink_metadata()
         .is_ok_and(|m| m.file_type().is_symlink());
     let meta = match std::fs::metadata(out) {
         Ok(m) => m,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound && link => anyhow::bail!(
-            "--out {} is a symbolic link to nothing: {command} would replace the link, not write where it points; remove it or pick another --out",
-            out.display()
+            "{f} {} is a symbolic link to nothing: {command} would replace the link, not write where it points; remove it or pick another {f}",
+            out.display(),
+            f = flag(command),
         ),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out.to_path_buf()),
-        Err(e) => anyhow::bail!("--out {}: {e}", out.display()),
+        Err(e) => anyhow::bail!("{} {}: {e}", flag(command), out.display()),
     };
     if meta.is_dir() {
         return Err(names_directory(out, command, what));
@@ -72,19 +100,21 @@ pub fn check_replaceable(
     // A device or a pipe (`/dev/stdout`, a FIFO) would block the read below, or be replaced.
     if !meta.is_file() {
         anyhow::bail!(
-            "--out {} is not a regular file: {command} writes a {what} file",
+            "{} {} is not a regular file: {command} writes a {what} file",
+            flag(command),
             out.display()
         );
     }
     let target = if link {
-        std::fs::canonicalize(out).map_err(|e| anyhow::anyhow!("--out {}: {e}", out.display()))?
+        std::fs::canonicalize(out)
+            .map_err(|e| anyhow::anyhow!("{} {}: {e}", flag(command), out.display()))?
     } else {
         out.to_path_buf()
     };
     let mut head = Vec::with_capacity(512);
     std::fs::File::open(&target)
         .and_then(|f| f.take(4096).read_to_end(&mut head))
-        .map_err(|e| anyhow::anyhow!("--out {}: {e}", out.display()))?;
+        .map_err(|e| anyhow::anyhow!("{} {}: {e}", flag(command), out.display()))?;
     let first = String::from_utf8_lossy(&head);
     // A spreadsheet that saved a table may have put a byte-order mark before it.
     let first = first
@@ -94,8 +124,9 @@ pub fn check_replaceable(
         .unwrap_or("");
     if !ours(first) {
         anyhow::bail!(
-            "{} exists and is not a {what} written by {command}, which replaces only its own earlier output: remove it or pick another --out",
-            out.display()
+            "{} exists and is not a {what} written by {command}, which replaces only its own earlier output: remove it or pick another {}",
+            out.display(),
+            flag(command)
         );
     }
     Ok(target)
@@ -127,14 +158,14 @@ pub fn write_output(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> 
 
 /// Proves the directory `out` goes into writable (creating it if needed) before a command's
 /// work, so a bad `--out` is refused first rather than after the work is done.
-pub fn ensure_out_dir(out: &std::path::Path) -> anyhow::Result<()> {
+pub fn ensure_out_dir(out: &std::path::Path, command: &str) -> anyhow::Result<()> {
     use anyhow::Context;
     let dir = match out.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => std::path::Path::new("."),
     };
     epersist_checkpoint::atomic::ensure_writable_dir(dir)
-        .with_context(|| format!("--out: {} cannot be written", dir.display()))
+        .with_context(|| format!("{}: {} cannot be written", flag(command), dir.display()))
 }
 
 /// The error of writing such an output: [`exists_error`] if the file appeared while the command

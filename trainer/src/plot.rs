@@ -2,6 +2,10 @@
 //!
 //! The font (DejaVu Sans Mono, Bitstream Vera licence in `assets/`) is compiled in, so plots
 //! render the same on a machine without any fonts installed.
+//!
+//! A plot directory holds [`MARKER`], the list of the files `epersist` wrote there: a plot
+//! replaces only a file that list names (its own earlier plot), never one of the user's
+//! (the tables' replace-only-own rule, for files whose format has no room for a marker).
 
 use std::path::{Path, PathBuf};
 use std::sync::Once;
@@ -123,14 +127,63 @@ where
 /// Writes `dir/name.png` and `dir/name.svg` with `panels` stacked; returns both paths.
 pub fn write(dir: &Path, name: &str, panels: &[Panel]) -> anyhow::Result<[PathBuf; 2]> {
     register_font();
+    let files = [format!("{name}.png"), format!("{name}.svg")];
+    check_replaceable(dir, &files)?;
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create plot directory {}", dir.display()))?;
+    // Listed before they are written: a write cut short leaves a file the next run may replace.
+    record(dir, &files)?;
     let size = (1000, 380 * panels.len().max(1) as u32);
-    let png = dir.join(format!("{name}.png"));
-    let svg = dir.join(format!("{name}.svg"));
+    let [png, svg] = files.map(|f| dir.join(f));
     draw(&BitMapBackend::new(&png, size).into_drawing_area(), panels)
         .with_context(|| format!("writing {}", png.display()))?;
     draw(&SVGBackend::new(&svg, size).into_drawing_area(), panels)
         .with_context(|| format!("writing {}", svg.display()))?;
     Ok([png, svg])
+}
+
+/// The file in a plot directory listing, one per line, the files `epersist` wrote there.
+pub const MARKER: &str = ".epersist-plots";
+
+/// The files [`MARKER`] in `dir` lists (none when there is no marker).
+fn written(dir: &Path) -> anyhow::Result<std::collections::BTreeSet<String>> {
+    let marker = dir.join(MARKER);
+    if marker.symlink_metadata().is_err() {
+        return Ok(Default::default());
+    }
+    let text = epersist_checkpoint::atomic::read_text(&marker)
+        .with_context(|| format!("reading {}", marker.display()))?;
+    Ok(text.lines().map(str::to_string).collect())
+}
+
+/// Refuses, before any work, to write `names` into the plot directory `dir` where one of them
+/// exists and was not written by `epersist` (the marker does not list it), or is no regular
+/// file.
+pub fn check_replaceable(dir: &Path, names: &[String]) -> anyhow::Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        anyhow::bail!("--plot {} is not a directory", dir.display());
+    }
+    let ours = written(dir)?;
+    for name in names {
+        let p = dir.join(name);
+        let Ok(meta) = p.symlink_metadata() else {
+            continue;
+        };
+        if !meta.is_file() || !ours.contains(name) {
+            anyhow::bail!(
+                "--plot {}: {name} exists and epersist did not write it (its {MARKER} does not list it): remove it or pick another --plot directory",
+                dir.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Adds `names` to the plot directory's list of files `epersist` wrote.
+pub fn record(dir: &Path, names: &[String]) -> anyhow::Result<()> {
+    let mut all = written(dir)?;
+    all.extend(names.iter().cloned());
+    let text: String = all.iter().map(|n| format!("{n}\n")).collect();
+    epersist_checkpoint::atomic::write_atomic(&dir.join(MARKER), text.as_bytes())
+        .with_context(|| format!("writing {}", dir.join(MARKER).display()))
 }

@@ -204,3 +204,22 @@ fn the_command_line_reports_verdicts_what_it_left_out_and_where_no_verdict_is_po
     let (ok, out) = run(&["compare", a, d.join("nothing.csv").to_str().unwrap()]);
     assert!(!ok && out.contains("nothing.csv"), "{out}");
 }
+
+#[test]
+fn a_table_with_its_rows_in_another_order_compares_as_the_same_episodes() {
+    let d = tmp("shuffled");
+    let a = d.join("a.csv");
+    table(&a, 6, &[], None);
+    let text = std::fs::read_to_string(&a).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    // The header stays first; the rows are reversed.
+    lines[1..].reverse();
+    let b = d.join("b.csv");
+    std::fs::write(&b, lines.join("\n") + "\n").unwrap();
+    let report = compare(&args(&a, &b)).unwrap();
+    assert!(
+        report.measures.iter().all(|m| m.verdict == Verdict::Alike),
+        "a shuffled copy differs: {:?}",
+        report.measures
+    );
+}

@@ -809,3 +809,189 @@ fn probe_a_flag_and_a_set_of_the_same_key_are_refused() {
         .is_err()
     );
 }
+
+#[test]
+fn a_run_stopped_before_its_first_checkpoint_says_what_to_do() {
+    let dir = tmp("before-first");
+    std::fs::create_dir_all(dir.join("tb")).unwrap();
+    std::fs::write(
+        dir.join("config.toml"),
+        TrainConfig::defaults_for(EnvName::Cartpole).to_toml(),
+    )
+    .unwrap();
+    let cfg = TrainConfig::defaults_for(EnvName::Cartpole);
+    for resume in [false, true] {
+        let e = format!("{:#}", train(&cfg, &opts(&dir, resume)).unwrap_err());
+        assert!(
+            e.contains("before its first checkpoint") && e.contains("remove the directory"),
+            "resume {resume}: {e}"
+        );
+    }
+}
+
+#[test]
+fn a_controller_that_is_not_a_regular_file_is_named_so() {
+    for path in ["/dev/zero", "/tmp"] {
+        let e = format!("{:#}", eval(&EvalArgs::new(&[path])).unwrap_err());
+        assert!(
+            e.contains("not a regular file") && !e.contains("no such file"),
+            "{path}: {e}"
+        );
+    }
+}
+
+#[test]
+fn outputs_with_the_longest_legal_name_are_written_and_longer_ones_refused_first() {
+    let dir = tmp("long-names");
+    std::fs::create_dir_all(&dir).unwrap();
+    let legal = dir.join(format!("{}.csv", "m".repeat(250)));
+    let mut e = EvalArgs::new(&["pid"]);
+    e.episodes = 1;
+    e.csv = Some(legal.clone());
+    eval(&e).unwrap();
+    assert!(legal.is_file());
+    let too_long = dir.join(format!("{}.csv", "m".repeat(260)));
+    e.csv = Some(too_long);
+    let t = std::time::Instant::now();
+    let err = format!("{:#}", eval(&e).unwrap_err());
+    assert!(err.contains("--csv") && err.contains("255"), "{err}");
+    assert!(!err.contains("--out"), "names another flag: {err}");
+    // Refused before the episodes ran.
+    assert!(t.elapsed() < std::time::Duration::from_secs(2));
+}
+#[test]
+fn plots_replace_only_their_own_earlier_files() {
+    use epersist_trainer::cmd::analyze::{AnalyzeArgs, analyze};
+    let dir = tmp("plots-own");
+    std::fs::create_dir_all(&dir).unwrap();
+    // The user's own figure of the same name.
+    let foreign = dir.join("fig6.png");
+    std::fs::write(&foreign, b"the user's figure").unwrap();
+    let mut e = EvalArgs::new(&["pid"]);
+    e.episodes = 1;
+    e.plot = Some(dir.clone());
+    let err = format!("{:#}", eval(&e).unwrap_err());
+    assert!(
+        err.contains("fig6.png") && err.contains("did not write"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&foreign).unwrap(), b"the user's figure");
+    // Into a fresh directory, and again over its own files.
+    std::fs::remove_file(&foreign).unwrap();
+    eval(&e).unwrap();
+    eval(&e).unwrap();
+    assert!(dir.join("fig6.png").is_file() && dir.join("fig6.csv").is_file());
+    // analyze's files likewise.
+    let analyze_dir = tmp("plots-own-analyze");
+    std::fs::create_dir_all(&analyze_dir).unwrap();
+    std::fs::write(analyze_dir.join("closed_loop_step.svg"), b"mine").unwrap();
+    let args = AnalyzeArgs {
+        params: None,
+        control: None,
+        json: false,
+        plot: Some(analyze_dir.clone()),
+    };
+    let err = format!("{:#}", analyze(&args).unwrap_err());
+    assert!(err.contains("closed_loop_step.svg"), "{err}");
+    // Nothing of analyze's was written beside the refused file.
+    assert!(!analyze_dir.join("open_loop_impulse.png").exists());
+    assert_eq!(
+        std::fs::read(analyze_dir.join("closed_loop_step.svg")).unwrap(),
+        b"mine"
+    );
+}
+
+/// The reference checkpoint with one edit that keeps its length: a bit of an actor weight
+/// flipped, the activation renamed, or an action bound changed.
+fn corrupted(edit: &str) -> Vec<u8> {
+    let mut bytes = std::fs::read(reference()).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let replace = |bytes: &mut Vec<u8>, from: &str, to: &str| {
+        assert_eq!(from.len(), to.len());
+        let head = &bytes[8..8 + n];
+        let at = head
+            .windows(from.len())
+            .position(|w| w == from.as_bytes())
+            .unwrap_or_else(|| panic!("`{from}` is not in the header"));
+        bytes[8 + at..8 + at + to.len()].copy_from_slice(to.as_bytes());
+    };
+    match edit {
+        "weight" => {
+            let start = header["actor.0.weight"]["data_offsets"][0]
+                .as_u64()
+                .unwrap() as usize;
+            bytes[8 + n + start + 5] ^= 0x10;
+        }
+        // The metadata is a JSON string inside the header: its quotes are escaped there.
+        "activation" => replace(&mut bytes, r#"\"tanh\""#, r#"\"relu\""#),
+        "bound" => replace(&mut bytes, r#"low\":[-1.0]"#, r#"low\":[-9.0]"#),
+        _ => unreachable!(),
+    }
+    bytes
+}
+
+#[test]
+fn a_corrupted_checkpoint_is_refused_by_every_reader_naming_the_file() {
+    let dir = tmp("corrupt");
+    std::fs::create_dir_all(&dir).unwrap();
+    for edit in ["weight", "activation", "bound"] {
+        let bad = dir.join(format!("{edit}.safetensors"));
+        std::fs::write(&bad, corrupted(edit)).unwrap();
+        let named = |who: &str, e: String| {
+            assert!(
+                e.contains(&*bad.to_string_lossy()) && e.contains("integrity"),
+                "{who}, {edit}: {e}"
+            );
+        };
+        // eval, export, the firmware build's embedding, and resume.
+        named(
+            "eval",
+            format!(
+                "{:#}",
+                eval(&EvalArgs::new(&[bad.to_str().unwrap()])).unwrap_err()
+            ),
+        );
+        let args = ExportArgs {
+            checkpoint: bad.clone(),
+            format: QFormat::Q15,
+            out: Some(dir.join(format!("{edit}.rs"))),
+            report: false,
+            episodes: 2,
+        };
+        named("export", format!("{:#}", export(&args).unwrap_err()));
+        assert!(!dir.join(format!("{edit}.rs")).exists());
+        named(
+            "EPERSIST_POLICY",
+            epersist_export::embed::embed_source(&bad, None)
+                .unwrap_err()
+                .to_string(),
+        );
+        let run = dir.join(format!("run-{edit}"));
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::copy(&bad, run.join("latest.safetensors")).unwrap();
+        let cfg = TrainConfig::defaults_for(EnvName::Twsbr);
+        std::fs::write(run.join("config.toml"), cfg.to_toml()).unwrap();
+        let e = format!("{:#}", train(&cfg, &opts(&run, true)).unwrap_err());
+        assert!(e.contains("integrity"), "resume, {edit}: {e}");
+    }
+}
+
+#[test]
+fn an_exported_source_with_a_changed_array_is_refused_by_the_firmware_build() {
+    let dir = tmp("corrupt-source");
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.q15.rs");
+    let text = std::fs::read_to_string(&good).unwrap();
+    // One weight's digit changed, deep in an array.
+    let at = text.rfind("W0: [").unwrap() + 40;
+    let digit = text[at..].find(|c: char| c.is_ascii_digit()).unwrap() + at;
+    let mut bad = text.into_bytes();
+    bad[digit] = if bad[digit] == b'1' { b'2' } else { b'1' };
+    let path = dir.join("edited.rs");
+    std::fs::write(&path, &bad).unwrap();
+    let e = epersist_export::embed::embed_source(&path, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("edited.rs") && e.contains("hash"), "{e}");
+}

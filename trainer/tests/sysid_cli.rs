@@ -291,7 +291,24 @@ fn bad_ports_files_and_flags_are_refused_with_the_reason() {
         "--out",
         s(&out),
     ]);
-    assert!(e.contains("opening /dev/epersist-no-such-port"), "{e}");
+    assert!(e.contains("--port /dev/epersist-no-such-port"), "{e}");
+    // Not a typewriter: a device that is no terminal, and a directory, say what they are.
+    let e = fails(&["capture", "--port", "/dev/null", "--out", s(&out)]);
+    assert!(
+        e.contains("no terminal") && !e.contains("typewriter"),
+        "{e}"
+    );
+    let e = fails(&["capture", "--port", "/tmp", "--out", s(&out)]);
+    assert!(e.contains("not a serial device"), "{e}");
+    let e = fails(&[
+        "capture",
+        "--sim",
+        "--sim-speed",
+        "1e-300",
+        "--out",
+        s(&out),
+    ]);
+    assert!(e.contains("--sim-speed 1e-300"), "{e}");
     let e = fails(&[
         "capture",
         "--port",

@@ -204,10 +204,9 @@ fn an_unwritable_output_directory_is_refused_before_training() {
     assert!(e.contains("/proc/epersist-no"), "{e}");
 }
 
-#[test]
-fn ctrl_c_stops_cleanly_and_saves_latest() {
-    let dir = tmp("sigint");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_epersist"))
+/// `epersist train` on CartPole in `dir` until `signal` (`INT`, `TERM`) arrives; its exit status.
+fn train_until(dir: &std::path::Path, signal: &str) -> std::process::ExitStatus {
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_epersist"))
         .args([
             "train",
             "--env",
@@ -217,8 +216,9 @@ fn ctrl_c_stops_cleanly_and_saves_latest() {
             "100000000",
             "--out",
         ])
-        .arg(&dir)
+        .arg(dir)
         .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
     // The handler is installed right after the TensorBoard directory is created.
@@ -228,17 +228,51 @@ fn ctrl_c_stops_cleanly_and_saves_latest() {
     }
     std::thread::sleep(std::time::Duration::from_millis(500));
     let status = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([&format!("-{signal}"), &child.id().to_string()])
         .status()
         .unwrap();
     assert!(status.success());
-    let status = child.wait().unwrap();
-    assert!(status.success(), "exit status {status:?}");
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--resume"), "{err}");
+    out.status
+}
+
+#[test]
+fn sigint_and_sigterm_stop_cleanly_save_latest_and_exit_130_and_143() {
+    for (signal, code, number) in [("INT", 130, 2), ("TERM", 143, 15)] {
+        let dir = tmp(&format!("sig{signal}"));
+        let status = train_until(&dir, signal);
+        assert_eq!(status.code(), Some(code), "SIG{signal}: {status:?}");
+        let ck = epersist_checkpoint::Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
+        assert!(ck.meta.steps > 0);
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(summary["interrupted"], true);
+        assert_eq!(summary["signal"], number);
+    }
+}
+
+#[test]
+fn a_resume_with_a_new_evaluation_interval_evaluates_and_saves_on_the_new_schedule() {
+    let dir = tmp("resume-interval");
+    // A first part whose periodic evaluation would come only after a billion steps.
+    let mut first = short(EnvName::Cartpole, 4_000);
+    first.eval.interval_steps = 1_000_000_000;
+    train(&first, &opts(&dir, false)).unwrap();
+    let mut rest = first.clone();
+    rest.steps = 12_000;
+    rest.eval.interval_steps = 2_000;
+    train(&rest, &opts(&dir, true)).unwrap();
     let ck = epersist_checkpoint::Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
-    assert!(ck.meta.steps > 0);
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["interrupted"], true);
+    let next = ck.meta.state["trainer"]["next_eval"].as_u64().unwrap();
+    assert!(
+        next <= ck.meta.steps + 2_000,
+        "the old schedule was kept: next evaluation at {next}, {} steps done",
+        ck.meta.steps
+    );
+    assert_eq!(ck.meta.config["eval"]["interval_steps"], 2_000);
 }
 
 #[test]

@@ -21,7 +21,7 @@ pub enum Flow {
 #[derive(Debug, Clone, PartialEq)]
 #[non_exhaustive]
 pub enum StopReason {
-    /// The user pressed Ctrl-C ([`super::StopOnInterrupt`]).
+    /// SIGINT (Ctrl-C) or SIGTERM arrived ([`super::StopOnInterrupt`]).
     Interrupted,
     /// The recent training return reached its threshold ([`super::StopOnReturnThreshold`]).
     ReturnThreshold {

@@ -11,7 +11,7 @@ mod threshold;
 
 pub use callback::{Callback, CallbackError, Flow, LoopContext, StopReason};
 pub use eval::{EvalCallback, EvalState, ResumePoint, SaveRequest, Scored, null_as_neg_inf};
-pub use interrupt::StopOnInterrupt;
+pub use interrupt::{SIGINT, SIGTERM, StopOnInterrupt};
 pub use progress::ProgressBar;
 pub use tensorboard::{TensorBoard, truncate_after};
 pub use threshold::StopOnReturnThreshold;

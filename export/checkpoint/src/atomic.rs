@@ -152,18 +152,63 @@ pub fn is_partial_write(name: &str) -> bool {
             .is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
 }
 
+/// The longest file name the filesystems the project writes to allow, bytes.
+pub const MAX_NAME: usize = 255;
+
 /// `dir/.name.tmp-<pid>`: same directory (so the rename is atomic), hidden, unique per process.
+/// A name too long to take the prefix and suffix is cut, with a hash of the whole name in
+/// its place, so every name a file may have (up to [`MAX_NAME`] bytes) can be written.
 fn temp_sibling(path: &Path) -> PathBuf {
+    use std::hash::{DefaultHasher, Hash, Hasher};
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "file".into());
-    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+    let suffix = format!(".tmp-{}", std::process::id());
+    let room = MAX_NAME - 1 - suffix.len();
+    let stem = if name.len() <= room {
+        name
+    } else {
+        let mut h = DefaultHasher::new();
+        name.hash(&mut h);
+        let tag = format!("~{:016x}", h.finish());
+        let mut cut = room - tag.len();
+        while !name.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        format!("{}{tag}", &name[..cut])
+    };
+    path.with_file_name(format!(".{stem}{suffix}"))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_file_name_of_the_longest_allowed_length_is_written_both_ways() {
+        let dir = std::env::temp_dir().join(format!("epersist-atomic-long-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // Multi-byte characters, so the cut must fall on a character boundary.
+        let name = format!("{}.csv", "é".repeat((MAX_NAME - 4) / 2));
+        assert!(name.len() <= MAX_NAME);
+        let p = dir.join(&name);
+        write_atomic(&p, b"a").unwrap();
+        write_atomic(&p, b"b").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"b");
+        let q = dir.join(format!("n{}", &name[2..]));
+        write_new_atomic(&q, b"c").unwrap();
+        let left: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.'))
+            .collect();
+        assert!(left.is_empty(), "temporaries left: {left:?}");
+        let tmp = temp_sibling(&p);
+        let tmp = tmp.file_name().unwrap().to_string_lossy();
+        assert!(tmp.len() <= MAX_NAME && is_partial_write(&tmp), "{tmp}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn replaces_the_whole_file_and_leaves_no_temporary() {

@@ -273,10 +273,14 @@ impl ControllerSpec {
             "lqr" => Self::Lqr,
             other => {
                 let path = PathBuf::from(other);
-                if !path.is_file() {
-                    bail!(
+                match std::fs::metadata(&path) {
+                    Ok(m) if m.is_file() => {}
+                    Ok(_) => bail!(
+                        "controller `{other}` is not a regular file (a directory, a device or a pipe): give pid, pid:paper, lqr or a checkpoint file"
+                    ),
+                    Err(_) => bail!(
                         "unknown controller `{other}`: expected pid, pid:paper, lqr or a checkpoint file (no such file)"
-                    );
+                    ),
                 }
                 let checkpoint =
                     Box::new(epersist_config::upgrade::load(&path).context("loading controller")?);

@@ -53,8 +53,11 @@ pub struct Summary {
     pub train_steps_per_s: f64,
     /// Whether `target_return` was reached (false when none was set).
     pub target_reached: bool,
-    /// Stopped early by Ctrl-C (`latest` holds the state at the stop).
+    /// Stopped early by SIGINT (Ctrl-C) or SIGTERM (`latest` holds the state at the stop).
     pub interrupted: bool,
+    /// The signal that stopped it (2: SIGINT, 15: SIGTERM), when one did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub signal: Option<i32>,
     /// Mean return of the last 20 training episodes.
     pub last20_mean_return: Option<f64>,
     /// The `best` checkpoint's deterministic evaluation mean return (chosen by the control score
@@ -139,6 +142,9 @@ fn refuse_used_dir(dir: &Path) -> anyhow::Result<()> {
         .filter(|name| name != LOCK_NAME)
         .min();
     if let Some(name) = first {
+        if stopped_before_first_checkpoint(dir) {
+            bail!("{}", before_first_checkpoint(dir));
+        }
         bail!(
             "{} is not empty (it holds `{name}`): a new run goes to a new or empty directory so nothing there is overwritten; choose another --out, or --resume {} to continue a run",
             dir.display(),
@@ -146,6 +152,23 @@ fn refuse_used_dir(dir: &Path) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Whether `dir` holds a run that was stopped before it saved anything: its configuration, but
+/// no checkpoint and no summary.
+fn stopped_before_first_checkpoint(dir: &Path) -> bool {
+    dir.join("config.toml").exists()
+        && ["latest.safetensors", "best.safetensors", "summary.json"]
+            .iter()
+            .all(|f| !dir.join(f).exists())
+}
+
+/// What to do with the directory of a run that was stopped before its first checkpoint.
+fn before_first_checkpoint(dir: &Path) -> String {
+    format!(
+        "{} holds a run that stopped before its first checkpoint (it has a config.toml but no latest.safetensors): there is nothing to resume; remove the directory to train there again, or choose another --out",
+        dir.display()
+    )
 }
 
 /// Trains with `cfg`, writing into the run directory; returns the summary.
@@ -196,6 +219,9 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     // Everything a resume needs is checked before anything in the run directory is written.
     let (mut agent, state) = if opts.resume {
         let path = dir.join("latest.safetensors");
+        if stopped_before_first_checkpoint(dir) {
+            bail!("--resume: {}", before_first_checkpoint(dir));
+        }
         let ck = epersist_config::upgrade::load(&path).context("resuming")?;
         check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
         let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
@@ -207,6 +233,16 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         // afresh.
         if state.eval.best_return.is_none() {
             state.eval.best = f64::NEG_INFINITY;
+        }
+        // `--set eval.interval_steps=N` on resume: the schedule follows the new interval from
+        // the checkpoint on (the old one's next evaluation may be far away, or long past).
+        let interval = ck
+            .meta
+            .config
+            .pointer("/eval/interval_steps")
+            .and_then(serde_json::Value::as_u64);
+        if interval != Some(cfg.eval.interval_steps) {
+            state.eval.next_eval = ck.meta.steps + cfg.eval.interval_steps;
         }
         remove_partial_writes(dir)?;
         // What the interrupted process logged after this checkpoint is logged again now.
@@ -311,6 +347,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         train_steps_per_s: (agent.steps() - start_steps) as f64 / (wall - eval_s).max(1e-9),
         target_reached: threshold.is_some_and(|t| t.reached()),
         interrupted: interrupt.interrupted(),
+        signal: interrupt.signal(),
         last20_mean_return: agent.recent_mean_return(),
         best_eval_return: best_return.unwrap_or(final_eval.mean_return),
         final_eval_return: final_eval.mean_return,
@@ -386,7 +423,12 @@ pub fn print_summary(s: &Summary) {
     );
     println!("  target reached                {}", s.target_reached);
     if s.interrupted {
-        println!("  interrupted (Ctrl-C)          latest.safetensors holds the state at the stop");
+        let by = if s.signal == Some(epersist_agent::callbacks::SIGTERM) {
+            "SIGTERM"
+        } else {
+            "Ctrl-C"
+        };
+        println!("  interrupted ({by:<7})       latest.safetensors holds the state at the stop");
     }
     println!("  run directory                 {}", s.run_dir.display());
 }

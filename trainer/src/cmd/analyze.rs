@@ -306,6 +306,16 @@ fn plots(
     loops: &[(&str, ClosedLoop)],
     b: &DVector<f64>,
 ) -> anyhow::Result<Vec<String>> {
+    let names: Vec<String> = [
+        "open_loop_impulse",
+        "closed_loop_impulse",
+        "closed_loop_step",
+    ]
+    .iter()
+    .flat_map(|n| [format!("{n}.png"), format!("{n}.svg")])
+    .collect();
+    // All refused before any is written.
+    plot::check_replaceable(dir, &names)?;
     let mut files = Vec::new();
     let open = Panel {
         title: "Open-loop impulse response of G_pitch (truncated at 1 rad)".into(),

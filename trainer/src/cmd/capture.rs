@@ -55,7 +55,7 @@ pub fn run(args: &CaptureArgs) -> anyhow::Result<Captured> {
     super::check_new_file(&args.out, COMMAND, WHAT)?;
     // A recording cannot be repeated for free: a directory it cannot be written to is found
     // before the robot moves.
-    super::ensure_out_dir(&args.out)?;
+    super::ensure_out_dir(&args.out, COMMAND)?;
     if !args.sim && (!args.sets.is_empty() || args.config.is_some()) {
         bail!("--set and --config describe the simulated robot: use them with --sim");
     }

@@ -134,6 +134,9 @@ impl CompareReport {
     }
 }
 
+/// Tables of at least this many episodes in all get a line on stderr before the tests run.
+const PROGRESS_ROWS: usize = 2_000;
+
 /// Refuses tables that did not run the same episodes.
 fn check_same_episodes(
     a: &EpisodeTable,
@@ -288,8 +291,23 @@ pub fn compare_tables(
 
 /// Runs `epersist compare`.
 pub fn compare(args: &CompareArgs) -> anyhow::Result<CompareReport> {
-    let a = episode_table::read(&args.a)?;
-    let b = episode_table::read(&args.b)?;
+    let (mut a, mut b) = (episode_table::read(&args.a)?, episode_table::read(&args.b)?);
+    // An episode is its seed, wherever its row is: a sorted or shuffled copy compares alike.
+    for c in a.controllers.iter_mut().chain(b.controllers.iter_mut()) {
+        c.episodes.sort_by_key(|e| e.seed);
+    }
+    let rows: usize = [&a, &b]
+        .iter()
+        .flat_map(|t| &t.controllers)
+        .map(|c| c.episodes.len())
+        .sum();
+    // Permutation tests over many rows take a while: say so, on stderr, before the wait.
+    if rows >= PROGRESS_ROWS {
+        eprintln!(
+            "compare: {rows} episodes, {} permutation rounds a measure; this takes a while",
+            args.rounds
+        );
+    }
     let report = compare_tables(&a, &b, args)?;
     let unit = match report.unit {
         Unit::Controller => "each controller's mean is one value (its seed)",

@@ -303,6 +303,12 @@ pub struct ReplayReport {
 
 /// `eval --replay`: the log's pitch against the simulated robot's prediction of it.
 pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<ReplayReport> {
+    let dir = args
+        .plot
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/replay"));
+    // A foreign `replay.png` there is refused before the replay runs.
+    plot::check_replaceable(&dir, &["replay.png".into(), "replay.svg".into()])?;
     // What evaluates controllers means nothing to a replay: refused rather than ignored.
     for (given, flag) in [
         (!args.controllers.is_empty(), "--controller"),
@@ -365,10 +371,6 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
     }
     let rms_deg = (sq / n.max(1) as f64).sqrt();
     let window_rms_deg = (window_sq / window_n.max(1) as f64).sqrt();
-    let dir = args
-        .plot
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs/replay"));
     let panel = Panel {
         title: format!(
             "{origin}: pitch and the simulated robot's {:.0} ms predictions",
@@ -446,6 +448,8 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         );
     }
     if let Some(dir) = &args.plot {
+        // A foreign file of those names is refused before the episodes run.
+        plot::check_replaceable(dir, &plot_files())?;
         for (flag, out) in outputs {
             for name in plot_files() {
                 if let Some(out) = out
@@ -461,11 +465,11 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     }
     if let Some(out) = &args.csv {
         check_csv_replaceable(out)?;
-        crate::cmd::ensure_out_dir(out)?;
+        crate::cmd::ensure_out_dir(out, "eval --csv")?;
     }
     if let Some(out) = &args.episodes_csv {
         check_table_replaceable(out)?;
-        crate::cmd::ensure_out_dir(out)?;
+        crate::cmd::ensure_out_dir(out, TABLE_COMMAND)?;
     }
     if args.episodes_csv.is_some() {
         let names: Vec<String> = specs.iter().map(|s| s.name()).collect();
@@ -838,7 +842,10 @@ fn plot_fig6(
         },
     ];
     let [png, svg] = plot::write(dir, PLOT_STEM, &panels)?;
-    let csv = dir.join(format!("{PLOT_STEM}.csv"));
+    let csv_name = format!("{PLOT_STEM}.csv");
+    plot::check_replaceable(dir, std::slice::from_ref(&csv_name))?;
+    plot::record(dir, std::slice::from_ref(&csv_name))?;
+    let csv = dir.join(csv_name);
     let mut f = Vec::new();
     writeln!(f, "controller,t_s,pitch_deg,position_m,u")?;
     for (name, t) in traces {

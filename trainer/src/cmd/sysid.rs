@@ -84,7 +84,7 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
     }
     let origin = args.log.display().to_string();
     let (log, predictor) = sysid::prepare(&args.log, &cfg.sim)?;
-    super::ensure_out_dir(&args.out)?;
+    super::ensure_out_dir(&args.out, COMMAND)?;
     let start = Model {
         params: cfg.sim.robot.clone(),
         latency: cfg.sim.latency_ticks,
@@ -112,6 +112,12 @@ pub fn sysid(args: &SysidArgs) -> anyhow::Result<SysidReport> {
         t0.elapsed().as_secs_f64()
     );
     print_report(&fit, fit_latency);
+    // A log that determines nothing it was asked to fit has no robot to write.
+    if !fit.estimates.is_empty() && fit.estimates.iter().all(|e| !e.identified) {
+        anyhow::bail!(
+            "{origin} determines none of the fitted parameters (every σ above its limit): nothing written; capture again with the excitation on and the IMU working"
+        );
+    }
     let text = sysid::robot_toml(
         &fit.model,
         &cfg.sim.imu,

@@ -84,8 +84,50 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     };
     let summary = training::train(&cfg, &opts)?;
     training::print_summary(&summary);
-    Ok(())
+    match summary.signal {
+        // Saved, but not finished: the exit status says so, so `train && export` stops here.
+        Some(signal) => Err(Interrupted {
+            signal,
+            run_dir: summary.run_dir,
+        }
+        .into()),
+        None => Ok(()),
+    }
 }
+
+/// A run stopped by a signal after saving its state: `epersist` exits with 128 + the signal
+/// (130 for Ctrl-C, 143 for SIGTERM), as shells report a process the signal ended.
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The signal's number.
+    pub signal: i32,
+    /// The run's directory, to resume.
+    pub run_dir: std::path::PathBuf,
+}
+
+impl Interrupted {
+    /// The process's exit status.
+    pub fn exit_status(&self) -> u8 {
+        u8::try_from(128 + self.signal).unwrap_or(u8::MAX)
+    }
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let name = if self.signal == epersist_agent::callbacks::SIGTERM {
+            "SIGTERM"
+        } else {
+            "Ctrl-C"
+        };
+        write!(
+            f,
+            "interrupted by {name}: {dir}/latest.safetensors holds the state at the stop; continue with `epersist train --resume {dir}`",
+            dir = self.run_dir.display()
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
 
 fn finite(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {

@@ -306,7 +306,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     }
     // The search's result must not be lost to an unwritable --out: checked before it, once
     // everything else has been.
-    super::ensure_out_dir(&args.out)?;
+    super::ensure_out_dir(&args.out, COMMAND)?;
     let score_on = |candidates: &[PidConfig],
                     scale: Option<f32>,
                     contract: &dyn Fn(&RobotEnvConfig) -> anyhow::Result<Option<LoopConfig>>|

@@ -53,6 +53,10 @@ pub const MIN_SECONDS: f64 = 10.0;
 pub const MIN_EXCITED: f64 = 0.25;
 
 /// The log's CSV line of row `i`.
+/// The largest pitch rate a log may hold, °/s: the MPU6050's widest full-scale range
+/// (`GyroRange::Dps2000`, datasheet table 6.1).
+pub const MAX_RATE_DPS: f32 = 2000.0;
+
 fn line_of(i: usize) -> usize {
     i + 3
 }
@@ -63,6 +67,27 @@ fn line_of(i: usize) -> usize {
 pub fn usable(log: &CaptureLog, origin: &str) -> anyhow::Result<CaptureLog> {
     if log.rows.is_empty() {
         bail!("{origin} has no frames");
+    }
+    // A rate the MPU6050 cannot measure (its widest range is ±2000 °/s) is corruption; one such
+    // spike would wreck the pitch reconstructed from the rates and leave no usable segment.
+    let most = MAX_RATE_DPS;
+    if let Some(i) = log.rows.iter().position(|r| r.frame.rate_dps.abs() > most) {
+        bail!(
+            "{origin}:{}: rate_dps {} is beyond the gyro's widest range (±{most} °/s): the log is corrupt there; capture again, or cut the log before that line",
+            line_of(i),
+            log.rows[i].frame.rate_dps
+        );
+    }
+    // A frozen or disconnected IMU repeats one sample: nothing in it responds to anything.
+    if log.rows.len() > 1
+        && log
+            .rows
+            .iter()
+            .all(|r| r.frame.raw == log.rows[0].frame.raw)
+    {
+        bail!(
+            "{origin}: the IMU reads the same sample in every row (a frozen or disconnected sensor): nothing can be fitted from it; check the MPU6050's wiring and capture again"
+        );
     }
     let mut out = log.clone();
     if let Some(i) = log

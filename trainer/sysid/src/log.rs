@@ -15,6 +15,16 @@ pub const HEADER: &str =
 /// The first line's prefix, before the key=value settings.
 const MAGIC: &str = "# epersist capture";
 
+/// The longest row [`CaptureLog::to_csv`] writes, bytes: the host time and the frame's fourteen
+/// fields at their longest decimal forms (an f64 of 24 characters, a u32 of 10, six i16 of 6,
+/// six f32 of 16) with the commas and the newline, rounded up.
+pub const MAX_ROW: u64 = 192;
+
+/// The largest capture file read, bytes: what `capture`'s longest recording writes fits (it
+/// refuses a plan whose log could be larger before recording, [`CaptureLog::max_bytes`]),
+/// with room to spare: 300 s at the board's 200 Hz is 11.5 MB at most.
+pub const MAX_LOG: u64 = 64 << 20;
+
 /// One frame and when the host read it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LogRow {
@@ -66,13 +76,15 @@ impl CaptureLog {
             let f = &r.frame;
             let [ax, ay, az] = f.raw.accel;
             let [gx, gy, gz] = f.raw.gyro;
+            // `{:?}`: the shortest exact form, with an exponent for huge and tiny values, so a
+            // row never outgrows MAX_ROW (`{}` writes 1e30 as 31 digits).
             let _ = write!(
                 s,
-                "{},{},{ax},{ay},{az},{gx},{gy},{gz},{},{},{},{},{},",
+                "{:?},{},{ax},{ay},{az},{gx},{gy},{gz},{:?},{:?},{:?},{:?},{:?},",
                 r.host_s, f.tick, f.pitch_deg, f.rate_dps, f.duty_left, f.duty_right, f.excitation
             );
             if let Some(v) = f.battery_v {
-                let _ = write!(s, "{v}");
+                let _ = write!(s, "{v:?}");
             }
             s.push('\n');
         }
@@ -130,10 +142,19 @@ impl CaptureLog {
         Ok(Self { tick_hz, rows })
     }
 
-    /// Reads a capture file (bounded: a device or a huge file is refused).
+    /// The most bytes a capture of `seconds` at `tick_hz` can take: its two header lines and a
+    /// row of [`MAX_ROW`] bytes per tick, with a second's worth to spare.
+    pub fn max_bytes(seconds: f64, tick_hz: u32) -> u64 {
+        let rows = (seconds.max(0.0) + 1.0) * f64::from(tick_hz);
+        1024 + (rows.ceil() as u64).saturating_mul(MAX_ROW)
+    }
+
+    /// Reads a capture file (bounded by [`MAX_LOG`]: a device or a huge file is refused).
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = epersist_checkpoint::atomic::read_text(path)
+        let bytes = epersist_checkpoint::atomic::read_bounded(path, MAX_LOG)
             .with_context(|| format!("reading the capture {}", path.display()))?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))?;
         Self::from_csv(&text, &path.display().to_string())
     }
 }

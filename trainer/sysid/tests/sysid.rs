@@ -177,6 +177,24 @@ fn a_log_without_excitation_or_of_a_fallen_robot_is_refused_with_the_reason() {
     };
     let e = format!("{:#}", sysid::usable(&short, "short.csv").unwrap_err());
     assert!(e.contains("5.0 s of log; a fit needs at least 10 s"), "{e}");
+    // A frozen IMU: the same sample in every row.
+    let mut frozen = c.log.clone();
+    let still = frozen.rows[0].frame.raw;
+    for r in &mut frozen.rows {
+        r.frame.raw = still;
+    }
+    let e = format!("{:#}", sysid::usable(&frozen, "frozen.csv").unwrap_err());
+    assert!(e.contains("same sample in every row"), "{e}");
+    // One rate no gyro can measure, and a float's largest: named by line, not "0 segments".
+    for spike in [1e6, 3e38] {
+        let mut spiked = c.log.clone();
+        spiked.rows[500].frame.rate_dps = spike;
+        let e = format!("{:#}", sysid::usable(&spiked, "spike.csv").unwrap_err());
+        assert!(
+            e.contains("spike.csv:503: rate_dps") && e.contains("corrupt"),
+            "{e}"
+        );
+    }
 }
 
 #[test]
@@ -236,4 +254,84 @@ fn a_capture_whose_excitation_ended_early_or_whose_robot_restarted_is_refused() 
         e.contains("sent no log frame") && e.contains("restarted"),
         "{e}"
     );
+}
+
+#[test]
+fn a_sim_speed_outside_its_range_is_refused_and_the_slowest_robot_stops_at_once() {
+    let cfg = perturbed();
+    for speed in [1e-300, 1e-20, 0.0, -1.0, f64::NAN, f64::INFINITY, 20.5] {
+        let e = match SimPort::spawn(&cfg, 0, speed) {
+            Ok(_) => panic!("--sim-speed {speed} was accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains("--sim-speed"), "{speed}: {e}");
+    }
+    // The slowest: a tick every half second of wall time; a host that talks to it and leaves
+    // does not have to wait for its next tick.
+    let sim = SimPort::spawn(&cfg, 0, sim_port::MIN_SPEED).unwrap();
+    let mut port = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(sim.path())
+        .unwrap();
+    std::io::Write::write_all(&mut port, b"PING\n").unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    let t = std::time::Instant::now();
+    sim.finish().unwrap();
+    assert!(
+        t.elapsed() < std::time::Duration::from_millis(300),
+        "stopping took {:?}",
+        t.elapsed()
+    );
+}
+
+#[test]
+fn the_longest_capture_capture_allows_is_read_back_by_sysid() {
+    use epersist_firmware::RawSample;
+    use epersist_firmware::protocol::LogFrame;
+    use epersist_sysid::log::{CaptureLog, LogRow, MAX_LOG, MAX_ROW};
+    let seconds = f64::from(epersist_firmware::protocol::limits::EXCITE_SECONDS);
+    let tick_hz = 200;
+    // Every field at its widest form a parsed log can hold (duties within ±1, times ≥ 0).
+    let wide = |tick: u32| LogRow {
+        host_s: 1.234_567_890_123_456_7e-300,
+        frame: LogFrame {
+            tick,
+            raw: RawSample {
+                accel: [i16::MIN; 3],
+                gyro: [i16::MIN; 3],
+            },
+            pitch_deg: -1.175_494_4e-38,
+            rate_dps: -3.402_823_4e38,
+            duty_left: -1.175_494_4e-38,
+            duty_right: -1.175_494_4e-38,
+            excitation: -1.175_494_4e-38,
+            battery_v: Some(-3.402_823_4e38),
+        },
+    };
+    let one = CaptureLog {
+        tick_hz,
+        rows: vec![wide(u32::MAX)],
+    }
+    .to_csv();
+    let row = one.lines().last().unwrap().len() as u64 + 1;
+    assert!(row <= MAX_ROW, "a row of {row} bytes");
+    let rows = (seconds * f64::from(tick_hz)) as u32;
+    let log = CaptureLog {
+        tick_hz,
+        rows: (0..rows).map(wide).collect(),
+    };
+    let text = log.to_csv();
+    println!(
+        "{seconds} s at {tick_hz} Hz: {} bytes (bound {}, read limit {MAX_LOG})",
+        text.len(),
+        CaptureLog::max_bytes(seconds, tick_hz)
+    );
+    assert!(text.len() as u64 <= CaptureLog::max_bytes(seconds, tick_hz));
+    assert!(CaptureLog::max_bytes(seconds, tick_hz) <= MAX_LOG);
+    let path = std::env::temp_dir().join(format!("epersist-longest-{}.csv", std::process::id()));
+    std::fs::write(&path, &text).unwrap();
+    let back = CaptureLog::load(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(back, log);
 }

@@ -72,6 +72,21 @@ struct Session<'a> {
     restarted: Option<(u32, u32)>,
 }
 
+/// Reply lines kept while none is awaited: a command waits for one, a few may be late.
+const MAX_REPLIES: usize = 64;
+
+/// Queues a reply line, dropping the oldest beyond [`MAX_REPLIES`] (true when one was dropped):
+/// a device that answers what nobody asked (a stream of `OK` lines among its frames) cannot
+/// fill the host's memory.
+fn keep_reply(replies: &mut VecDeque<String>, line: &str) -> bool {
+    let dropped = replies.len() >= MAX_REPLIES;
+    if dropped {
+        replies.pop_front();
+    }
+    replies.push_back(line.to_string());
+    dropped
+}
+
 impl<'a> Session<'a> {
     fn new(port: &'a mut dyn SerialPort) -> Self {
         let now = Instant::now();
@@ -159,7 +174,8 @@ impl<'a> Session<'a> {
                 Err(_) => self.garbled += 1,
             }
         } else if text.starts_with("OK") || text.starts_with("ERR") {
-            self.replies.push_back(text.to_string());
+            // Replies nobody awaits (the keep-alive's) are dropped when too many: not garbled.
+            keep_reply(&mut self.replies, text);
         } else if !text.starts_with("T ") {
             self.garbled += 1;
         }
@@ -214,6 +230,16 @@ pub fn capture(
             "--seconds {} is not in (0, {}]: the excitation lasts at most that long",
             plan.seconds,
             protocol::limits::EXCITE_SECONDS
+        );
+    }
+    // What this records must be readable by `sysid` and `eval --replay` afterwards.
+    let most = CaptureLog::max_bytes(plan.seconds, plan.tick_hz);
+    if most > crate::log::MAX_LOG {
+        bail!(
+            "--seconds {} at the robot's {} Hz could write {most} bytes, more than the {} a capture may be: record fewer seconds",
+            plan.seconds,
+            plan.tick_hz,
+            crate::log::MAX_LOG
         );
     }
     if !(plan.amplitude > 0.0 && plan.amplitude <= protocol::limits::EXCITE_AMPLITUDE) {
@@ -347,4 +373,20 @@ pub fn capture(
         garbled: s.garbled,
         fell_at,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn replies_nobody_asked_for_are_bounded() {
+        let mut q = VecDeque::new();
+        let dropped = (0..100_000)
+            .filter(|k| keep_reply(&mut q, &format!("OK PONG {k}")))
+            .count();
+        assert_eq!(q.len(), MAX_REPLIES);
+        assert_eq!(dropped, 100_000 - MAX_REPLIES);
+        assert_eq!(q.back().unwrap(), "OK PONG 99999");
+    }
 }

@@ -36,6 +36,9 @@ const HOST_QUIET_TICKS: u32 = 100;
 /// Fastest speed-up of the simulated robot over real time: one second of robot time, the link's
 /// dead-man timeout, is then 50 ms of the host's.
 pub const MAX_SPEED: f64 = 20.0;
+/// Slowest: a tick of 5 ms then takes half a second of the host's, and a 300 s capture (the
+/// longest) under nine hours; slower has no use and ends in durations no clock holds.
+pub const MIN_SPEED: f64 = 0.01;
 
 /// The simulated board runs no policy (`capture` balances with the PID cascade).
 struct NoPolicy;
@@ -79,8 +82,10 @@ impl SimPort {
         speed: f64,
         faults: SimFaults,
     ) -> anyhow::Result<Self> {
-        if !(speed > 0.0 && speed <= MAX_SPEED) {
-            bail!("the simulated robot's speed-up {speed} is not in (0, {MAX_SPEED}]");
+        if !(MIN_SPEED..=MAX_SPEED).contains(&speed) {
+            bail!(
+                "--sim-speed {speed:?}: the simulated robot's speed-up must be in [{MIN_SPEED}, {MAX_SPEED}] (1: as fast as a real board)"
+            );
         }
         let (mut master, slave) = TTYPort::pair().context("opening a pseudo-terminal pair")?;
         let path = slave
@@ -214,6 +219,10 @@ fn run(
         }
         let due = start + Duration::from_secs_f64(ticks as f64 * tick_s);
         while Instant::now() < due {
+            // However slow the clock, a stop ends the wait for the next tick.
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
             read_into(&mut port, &mut input);
             std::thread::sleep(Duration::from_micros(100));
         }
@@ -291,8 +300,29 @@ fn write_all(port: &mut TTYPort, mut bytes: &[u8], stop: &AtomicBool) -> anyhow:
 /// Opens `path` as the capture opens a robot's USB serial device (its baud rate is ignored by a
 /// USB CDC device and a pty alike).
 pub fn open(path: &str, baud: u32) -> anyhow::Result<Box<dyn SerialPort>> {
+    // A serial port is a character device: a file, a directory or `/dev/null` gets the reason
+    // in words, not the terminal layer's "Not a typewriter".
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        let meta = std::fs::metadata(path).with_context(|| format!("--port {path}"))?;
+        if !meta.file_type().is_char_device() {
+            bail!(
+                "--port {path} is not a serial device (a file or a directory): give the robot's port, e.g. /dev/ttyACM0, or use --sim"
+            );
+        }
+    }
     serialport::new(path, baud)
         .timeout(Duration::from_millis(20))
         .open()
-        .with_context(|| format!("opening {path}"))
+        .map_err(|e| {
+            // ENOTTY: a character device that is no terminal.
+            let why = if e.to_string().contains("typewriter") {
+                "it is a device but no terminal (a serial port is one; /dev/null is not)"
+                    .to_string()
+            } else {
+                e.to_string()
+            };
+            anyhow::anyhow!("--port {path}: cannot open it as a serial port: {why}")
+        })
 }
