@@ -18,8 +18,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod device;
 pub mod distribution;
-pub mod evaluation;
-pub mod export;
 pub mod init;
 pub mod learn;
 pub mod learner;
@@ -31,3 +29,8 @@ pub mod params;
 pub mod reward_normalizer;
 pub mod rollout;
 pub mod update;
+
+/// The one episode loop and `evaluate_policy` (the Burn-free `epersist-rollout` crate's).
+pub use epersist_rollout::evaluation;
+/// Export from code with calibration rollouts (the `epersist-rollout` crate's).
+pub use epersist_rollout::export;

@@ -4,7 +4,8 @@
 use epersist_checkpoint::Policy;
 
 use crate::quantize::{
-    ARGMAX_AGREEMENT_TARGET, ArgmaxAgreement, QFormat, Quantized, action_errors, argmax_agreement,
+    ARGMAX_AGREEMENT_TARGET, ArgmaxAgreement, QFormat, Quantized, RECORD_PREFIX, action_errors,
+    argmax_agreement,
 };
 
 /// Largest |fixed − float| continuous action an export accepts, as a fraction of the action's
@@ -69,6 +70,34 @@ impl ExportCheck {
     }
 }
 
+impl ExportCheck {
+    /// The record line of this check of a `format` export: `passed (…)` with the measurement,
+    /// or `failed: …` with why ([`Self::failure`]); only a passed record is embedded.
+    pub fn record(&self, format: QFormat) -> String {
+        if let Some(why) = self.failure(format) {
+            return format!("{RECORD_PREFIX}failed: {why}");
+        }
+        match self.argmax {
+            Some(a) => format!(
+                "{RECORD_PREFIX}passed ({} chooses as the float policy on {:.3} % of {} rollout states, {} clear disagreements; gate {:.1} %, none clear)",
+                format.name(),
+                100.0 * a.agreement,
+                a.states,
+                a.clear_disagreements,
+                100.0 * ARGMAX_AGREEMENT_TARGET
+            ),
+            None => format!(
+                "{RECORD_PREFIX}passed ({} action within {:.4} % of the action range of the float policy's, mean {:.4} %, on {} rollout states; gate {:.0} %)",
+                format.name(),
+                100.0 * self.max_abs_error_frac,
+                100.0 * self.mean_abs_error_frac,
+                self.states,
+                100.0 * ERROR_TARGET
+            ),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,8 +148,12 @@ mod tests {
         let check = ExportCheck::measure(&q, &policy, &states());
         assert!(check.failure(QFormat::Q15).is_none(), "{check:?}");
         assert!(check.max_abs_error_frac > 0.0 && check.argmax.is_none());
-        let source = policy_source(&q, "a test network");
+        let source = policy_source(&q, "a test network", &check.record(QFormat::Q15));
         assert!(source.contains("epersist_qmlp::q_policy!") && source.contains("actions: ["));
+        assert!(
+            crate::quantize::check_record(&source).is_ok(),
+            "the check is recorded"
+        );
         assert!(!source.contains("epersist_firmware"));
         let back = quantized_from_source(&source).unwrap();
         assert_eq!(back.layers, q.layers);
@@ -147,8 +180,10 @@ mod tests {
             a.agreement >= ARGMAX_AGREEMENT_TARGET && a.clear_disagreements == 0,
             "{a:?}"
         );
-        let source = policy_source(&q, "a test network");
+        let check = ExportCheck::measure(&q, &policy, &states());
+        let source = policy_source(&q, "a test network", &check.record(QFormat::Q15));
         assert!(source.contains("\n    argmax,\n"));
+        assert!(source.contains("// Export check: passed (q15 chooses as the float policy"));
         let back = quantized_from_source(&source).unwrap();
         assert_eq!(back.head, HeadData::Argmax { n: 3 });
         // A network whose weights were scrambled after calibration chooses otherwise: the gate

@@ -641,6 +641,22 @@ impl Quantized {
     }
 }
 
+/// The start of the line an exported source records its export check in (below its content
+/// hash, so an edit of it is refused like any other).
+pub const RECORD_PREFIX: &str = "// Export check: ";
+
+/// Refuses an exported source that does not record a passed export check: one exported by an
+/// older epersist, or written by hand. (The content hash, checked apart, covers the record.)
+pub fn check_record(text: &str) -> Result<(), String> {
+    match text.lines().find(|l| l.starts_with(RECORD_PREFIX)) {
+        Some(l) if l[RECORD_PREFIX.len()..].starts_with("passed ") => Ok(()),
+        Some(l) => Err(format!("its export check did not pass: {l}")),
+        None => Err(
+            "it records no export check (exported by an older epersist): export it again with `epersist export`, which measures the fixed-point error".into(),
+        ),
+    }
+}
+
 /// The fourth line of an exported source starts so; the SHA-256 of the text after that line
 /// follows.
 pub const CONTENT_HASH_PREFIX: &str = "// Content SHA-256 (the lines below): ";
@@ -793,9 +809,9 @@ pub fn argmax_agreement(
 
 /// Source of a policy for any microcontroller crate: it invokes `epersist_qmlp::q_policy!` and
 /// names nothing else, so the crate depends on `epersist-qmlp` alone. `source` says where the
-/// policy came from.
-pub fn policy_source(q: &Quantized, source: &str) -> String {
-    q.to_rust("epersist_qmlp", source, &[])
+/// policy came from; `record` is its export check's line (`ExportCheck::record`).
+pub fn policy_source(q: &Quantized, source: &str, record: &str) -> String {
+    q.to_rust("epersist_qmlp", source, &[record.to_string()])
 }
 
 /// The loop contract a robot checkpoint's policy runs in on the chip: its typed `loop`, checked
@@ -844,14 +860,17 @@ fn feature_list(l: &LoopConfig) -> String {
 /// The firmware source for `q`, quantised from the checkpoint whose file bytes hash to
 /// `content_hash` ([`fnv1a64`]), with the loop contract it was trained in as one `LOOP` const
 /// (data: [`LoopConfig::encode`]'s words, decoded by the firmware at compile time; the settings
-/// are spelled out in a comment above them).
+/// are spelled out in a comment above them) and `record`, its export check's line
+/// (`ExportCheck::record`).
 pub fn firmware_source(
     q: &Quantized,
     contract: &LoopConfig,
     content_hash: u64,
     calibration: &str,
+    record: &str,
 ) -> String {
     let mut extra = vec![
+        record.to_string(),
         "/// The loop contract the policy was trained in, as `epersist_firmware::LoopConfig::encode`"
             .to_string(),
         "/// writes it. In words:".to_string(),

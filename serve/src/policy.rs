@@ -116,6 +116,11 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
                     p.display()
                 );
             }
+            // An export runs only with its passed gate recorded (and covered by its hash).
+            epersist_export::quantize::check_source(&text)
+                .with_context(|| format!("{}", p.display()))?;
+            epersist_export::quantize::check_record(&text)
+                .map_err(|e| anyhow::anyhow!("--policy {}: {e}", p.display()))?;
             let contract = epersist_export::embed::loop_from_source(&text)
                 .with_context(|| format!("{}", p.display()))?;
             let q = epersist_export::embed::quantized_from_source(&text)
@@ -129,6 +134,7 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
             let contract = loop_of(&ck).with_context(|| format!("{}", p.display()))?;
             let q = quantize(&ck, QFormat::Q15, None)
                 .with_context(|| format!("quantising {}", p.display()))?;
+            gate(&ck, &q, &cfg, contract, p)?;
             (owned(q), cfg, contract, p.display().to_string())
         }
     };
@@ -138,4 +144,47 @@ pub fn setup(policy: Option<&Path>, sets: &[String]) -> anyhow::Result<Setup> {
         contract,
         description,
     })
+}
+
+/// Rollout episodes the fixed-point policy is checked on before it runs (seeds from
+/// [`GATE_SEED_OFFSET`]).
+pub const GATE_EPISODES: u32 = 4;
+/// The gate's first rollout seed (apart from training's and export's seeds).
+pub const GATE_SEED_OFFSET: u64 = 5_000_000;
+
+/// The export gate on the simulated board: the q15 policy `q` must act as the float policy in
+/// `ck` to within 1 % of the action range on rollouts of the float policy in the robot it was
+/// trained for, or it does not run (as `epersist export` would not write it).
+fn gate(
+    ck: &Checkpoint,
+    q: &Quantized,
+    cfg: &TrainConfig,
+    contract: LoopConfig,
+    path: &Path,
+) -> anyhow::Result<()> {
+    let float = epersist_checkpoint::Policy::from_checkpoint(ck)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let mut sim = cfg.sim.clone();
+    // Rollouts of the nominal robot (no randomisation, as the export's).
+    sim.randomize.enabled = false;
+    // Checked here, so the maker below cannot fail.
+    epersist_robot::TwsbrEnv::with_loop(sim.clone(), contract)
+        .with_context(|| format!("{}: its robot", path.display()))?;
+    let make = || {
+        epersist_robot::TwsbrEnv::with_loop(sim.clone(), contract)
+            .unwrap_or_else(|e| unreachable!("checked above: {e}"))
+    };
+    let seeds: Vec<u64> = (0..u64::from(GATE_EPISODES))
+        .map(|k| GATE_SEED_OFFSET + k)
+        .collect();
+    let states = epersist_rollout::export::rollout_states(&float, make, &seeds)
+        .with_context(|| format!("{}: rollouts for the export gate", path.display()))?;
+    let check = epersist_export::check::ExportCheck::measure(q, &float, &states);
+    if let Some(why) = check.failure(QFormat::Q15) {
+        bail!(
+            "--policy {}: {why}; the simulated board runs only a policy that passes the export gate (`epersist export` refuses it too)",
+            path.display()
+        );
+    }
+    Ok(())
 }

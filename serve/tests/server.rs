@@ -385,3 +385,30 @@ fn a_policy_that_is_a_fifo_a_device_or_huge_is_refused_before_it_is_read() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_checkpoint_whose_fixed_point_policy_fails_the_export_gate_does_not_run() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let reference = root.join("firmware/policy/reference.safetensors");
+    // The reference passes the gate and runs.
+    epersist_serve::policy::setup(Some(&reference), &[]).unwrap();
+    // One actor weight of 1e30: a valid file (saved with its integrity hash) whose q15 policy
+    // saturates where the float one does not.
+    let mut ck = epersist_checkpoint::Checkpoint::load(&reference).unwrap();
+    ck.tensors.get_mut("actor.0.weight").unwrap().data[0] = 1e30;
+    let dir = std::env::temp_dir().join(format!("epersist-serve-gate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let huge = dir.join("huge.safetensors");
+    ck.save(&huge).unwrap();
+    let e = format!(
+        "{:#}",
+        epersist_serve::policy::setup(Some(&huge), &[])
+            .err()
+            .unwrap()
+    );
+    assert!(
+        e.contains("huge.safetensors") && e.contains("export gate") && e.contains("1 %"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

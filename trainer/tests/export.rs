@@ -107,47 +107,37 @@ fn bad_checkpoints_are_refused_naming_the_file_and_nothing_is_written() {
 }
 
 #[test]
-fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() {
+fn the_build_script_path_embeds_checked_exports_only_and_refuses_the_rest() {
     let dir = tmp("embed");
     let reference_rs = root().join("firmware/policy/reference.q15.rs");
+    let text = std::fs::read_to_string(&reference_rs).unwrap();
     assert!(
-        embed_source(&reference_rs, None)
+        embed_source(&reference_rs)
             .unwrap()
             .contains("epersist_firmware::q_policy!")
     );
-    let from_ck = embed_source(&reference(), Some("q7")).unwrap();
-    assert!(from_ck.contains("format: Q7,") && from_ck.contains("worst-case"));
+    assert!(
+        text.contains("// Export check: passed"),
+        "the reference records its check"
+    );
     // Data only: no field of the kernel's types is spelled out in an exported file.
-    assert!(!from_ck.contains("qmlp::") && !from_ck.contains("bias_frac:"));
+    assert!(!text.contains("qmlp::") && !text.contains("bias_frac:"));
     let fake = dir.join("fake.rs");
     std::fs::write(&fake, "pub static POLICY: u8 = 0;").unwrap();
-    let e = embed_source(&fake, None).unwrap_err().to_string();
+    let e = embed_source(&fake).unwrap_err().to_string();
     assert!(
         e.contains("fake.rs") && e.contains("epersist export"),
         "{e}"
     );
-    let e = embed_source(&reference(), Some("q3"))
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("q3"), "{e}");
-    let e = embed_source(&dir.join("none.safetensors"), None)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("none.safetensors"), "{e}");
-    // A policy that reads more than the firmware loop computes (simulated encoders) cannot
-    // run on the robot.
-    let mut ck = Checkpoint::load(&reference()).unwrap();
-    let mut contract = ck.meta.loop_config.unwrap();
-    contract.observation = epersist_firmware::Observation::standard(0);
-    ck.meta.loop_config = Some(contract);
-    let p = dir.join("enc.safetensors");
-    std::fs::write(&p, ck.to_bytes().unwrap()).unwrap();
-    let e = embed_source(&p, None).unwrap_err().to_string();
+    // A checkpoint, of any version, is refused with the command that exports it: its
+    // fixed-point error is not known.
+    let e = embed_source(&reference()).unwrap_err().to_string();
     assert!(
-        e.contains("encoders") && e.contains("enc.safetensors"),
+        e.contains("reference.safetensors")
+            && e.contains("epersist export")
+            && e.contains("not embedded"),
         "{e}"
     );
-    // A build script cannot derive a version 1 file's contract: it says how to convert it.
     let p = dir.join("v1.safetensors");
     std::fs::write(
         &p,
@@ -156,24 +146,40 @@ fn the_build_script_path_accepts_exports_and_checkpoints_and_refuses_the_rest() 
             .unwrap(),
     )
     .unwrap();
-    let e = embed_source(&p, None).unwrap_err().to_string();
+    let e = embed_source(&p).unwrap_err().to_string();
     assert!(
-        e.contains("epersist upgrade") && e.contains("v1.safetensors"),
+        e.contains("v1.safetensors") && e.contains("epersist export"),
+        "{e}"
+    );
+    let e = embed_source(&dir.join("none.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("none.safetensors"), "{e}");
+    // An export without its check record (an older epersist's, re-hashed) is refused.
+    let unrecorded: String = text
+        .lines()
+        .filter(|l| !l.starts_with("// Export check: "))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let old = dir.join("old.q15.rs");
+    std::fs::write(&old, rehash(&unrecorded)).unwrap();
+    let e = embed_source(&old).unwrap_err().to_string();
+    assert!(
+        e.contains("old.q15.rs") && e.contains("records no export check"),
         "{e}"
     );
     // An exported file whose loop contract was edited fails the build, naming it: by its
     // content hash, and (re-hashed, as a tool might) by the contract's own check.
-    let text = std::fs::read_to_string(&reference_rs).unwrap();
     let bad = dir.join("bad.q15.rs");
     let edited = text.replacen("0x4c430001", "0x4c430002", 1);
     std::fs::write(&bad, &edited).unwrap();
-    let e = embed_source(&bad, None).unwrap_err().to_string();
+    let e = embed_source(&bad).unwrap_err().to_string();
     assert!(
         e.contains("bad.q15.rs") && e.contains("does not match its hash"),
         "{e}"
     );
     std::fs::write(&bad, rehash(&edited)).unwrap();
-    let e = embed_source(&bad, None).unwrap_err().to_string();
+    let e = embed_source(&bad).unwrap_err().to_string();
     assert!(e.contains("bad.q15.rs") && e.contains("LOOP_WORDS"), "{e}");
 }
 

@@ -963,7 +963,7 @@ fn a_corrupted_checkpoint_is_refused_by_every_reader_naming_the_file() {
         assert!(!dir.join(format!("{edit}.rs")).exists());
         named(
             "EPERSIST_POLICY",
-            epersist_export::embed::embed_source(&bad, None)
+            epersist_export::embed::embed_source(&bad)
                 .unwrap_err()
                 .to_string(),
         );
@@ -990,7 +990,7 @@ fn an_exported_source_with_a_changed_array_is_refused_by_the_firmware_build() {
     bad[digit] = if bad[digit] == b'1' { b'2' } else { b'1' };
     let path = dir.join("edited.rs");
     std::fs::write(&path, &bad).unwrap();
-    let e = epersist_export::embed::embed_source(&path, None)
+    let e = epersist_export::embed::embed_source(&path)
         .unwrap_err()
         .to_string();
     assert!(e.contains("edited.rs") && e.contains("hash"), "{e}");

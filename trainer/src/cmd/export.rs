@@ -132,7 +132,7 @@ pub fn export_source(
         calib.len()
     );
     let source = match &contract {
-        Some(c) => firmware_source(&q, c, fnv1a64(&bytes), &ranges),
+        Some(c) => firmware_source(&q, c, fnv1a64(&bytes), &ranges, &check.record(format)),
         None => policy_source(
             &q,
             &format!(
@@ -140,6 +140,7 @@ pub fn export_source(
                 ck.meta.env.name,
                 fnv1a64(&bytes)
             ),
+            &check.record(format),
         ),
     };
     let report = ExportReport {

@@ -131,6 +131,7 @@ pub fn export_policy<E: Env, F: Fn() -> E + Sync>(
             "a policy; ranges from {} rollout states of {episodes} episodes (seeds from {seed})",
             calibration.len()
         ),
+        &check.record(format),
     );
     Ok(Exported {
         source,
