@@ -183,7 +183,7 @@ fn print_report(fit: &Fit, fit_latency: bool) {
                     " ({:.1} %: {:.1} % statistical, {:.0} % the model's own)",
                     100.0 * e.sigma / e.value.abs(),
                     100.0 * e.sigma_stat / e.value.abs(),
-                    100.0 * fit::MODEL_ERROR
+                    100.0 * e.param.model_error()
                 )
             }
         );

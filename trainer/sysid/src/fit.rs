@@ -80,6 +80,14 @@ impl Param {
         })
     }
 
+    /// The model's own relative error in it, added in quadrature to its statistical σ.
+    pub fn model_error(self) -> f64 {
+        match self {
+            Self::ComHeight => COM_MODEL_ERROR,
+            _ => MODEL_ERROR,
+        }
+    }
+
     /// Whether its coordinate is relative (`value = start·e^z`): then σ_z is the relative σ.
     fn relative(self) -> bool {
         matches!(
@@ -140,7 +148,8 @@ pub struct Estimate {
     pub sigma: f64,
     /// The statistical part alone, from the residuals.
     pub sigma_stat: f64,
-    /// The log determines it: σ under 10 % of the value (0.25° for the pitch offset).
+    /// The log determines it: the statistical σ under 10 % of the value (σ under 0.25° for the
+    /// pitch offset).
     pub identified: bool,
 }
 
@@ -153,7 +162,15 @@ pub struct Estimate {
 /// from the model than the simulator is, so the 5 % stays).
 pub const MODEL_ERROR: f64 = 0.05;
 
-/// Largest relative σ of a parameter reported as fitted.
+/// The model's own error for the combined CoM height, relative: the fit scales the body's and
+/// the pendulum's heights together, and a robot whose one part alone sits ±30 % off (the
+/// coverage test, `trainer/sysid/tests/sysid.rs`, 20 robots that also differ in masses, stall
+/// torque, dead zone and latency) was fitted 6.0–9.0 % off its true combined height, where the
+/// other parameters stayed within 5 %. With it the stated interval covered the truth in 20 of 20
+/// fits (with [`MODEL_ERROR`] alone, 0 of 20).
+pub const COM_MODEL_ERROR: f64 = 0.10;
+
+/// Largest relative statistical σ of a parameter reported as fitted.
 pub const MAX_RELATIVE_SIGMA: f64 = 0.10;
 /// Largest σ of the pitch offset reported as fitted, degrees.
 pub const MAX_OFFSET_SIGMA_DEG: f64 = 0.25;
@@ -295,13 +312,15 @@ pub fn fit(
         let sigma = if *p == Param::PitchOffset {
             sigma_stat
         } else {
-            sigma_stat.hypot(MODEL_ERROR * value.abs())
+            sigma_stat.hypot(p.model_error() * value.abs())
         };
+        // Whether the log determines it: its statistical σ (the model's own error is there
+        // whatever the log).
         let identified = sigma.is_finite()
             && if *p == Param::PitchOffset {
                 sigma < MAX_OFFSET_SIGMA_DEG
             } else {
-                sigma < MAX_RELATIVE_SIGMA * value.abs()
+                sigma_stat < MAX_RELATIVE_SIGMA * value.abs()
             };
         if !identified {
             // Never present as fitted what the data does not carry: the start value stands.

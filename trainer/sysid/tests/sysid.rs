@@ -144,7 +144,12 @@ fn assert_the_fit_recovers(truth: &epersist_robot::RobotEnvConfig, seed: u64) {
             e.param.key(),
             e.value
         );
-        assert!(e.sigma < 0.10 * e.value, "{}: σ {}", e.param.key(), e.sigma);
+        assert!(
+            e.sigma_stat < 0.10 * e.value,
+            "{}: statistical σ {}",
+            e.param.key(),
+            e.sigma_stat
+        );
     }
     assert!(
         f.held_out_after < 0.2 * f.held_out_before,
@@ -334,4 +339,105 @@ fn the_longest_capture_capture_allows_is_read_back_by_sysid() {
     let back = CaptureLog::load(&path).unwrap();
     let _ = std::fs::remove_file(&path);
     assert_eq!(back, log);
+}
+
+/// A robot the fit's model cannot represent exactly, number `k` of the coverage test: one of its
+/// two CoM heights alone ±30 % (the fit scales both together), masses ±20 % (weighed, so given
+/// to the fit as `--measured` does), the stall torque and the dead zone within the training
+/// randomisation (±10 %, ±0.05 around 0.2), one tick of latency more.
+fn misfit_robot(k: u64) -> epersist_robot::RobotEnvConfig {
+    // A fixed sequence of draws in [-1, 1] (SplitMix64), so the test is the same every run.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64.wrapping_mul(k + 1);
+    let mut draw = || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) as f64 / u64::MAX as f64 * 2.0 - 1.0) as f32
+    };
+    let mut cfg = TrainConfig::defaults_for(EnvName::Twsbr).sim;
+    cfg.randomize.enabled = false;
+    let one = 1.0 + 0.3 * if draw() > 0.0 { 1.0 } else { -1.0 };
+    if k.is_multiple_of(2) {
+        cfg.robot.body_com_height *= one;
+    } else {
+        cfg.robot.pendulum_height *= one;
+    }
+    cfg.robot.body_mass *= 1.0 + 0.2 * draw();
+    cfg.robot.pendulum_mass *= 1.0 + 0.2 * draw();
+    cfg.robot.motor_stall_torque *= 1.0 + 0.1 * draw();
+    cfg.robot.motor_dead_zone = 0.2 + 0.05 * draw();
+    cfg.latency_ticks += 1;
+    cfg
+}
+
+#[test]
+fn the_stated_interval_covers_the_truth_of_robots_the_model_cannot_represent_exactly() {
+    const ROBOTS: u64 = 20;
+    let defaults = TrainConfig::defaults_for(EnvName::Twsbr).sim;
+    // One robot's identified estimates with their truths: (key, fitted, σ, truth).
+    let one = |k: u64| -> Vec<(&'static str, f64, f64, f64)> {
+        let truth = misfit_robot(k);
+        let c = record(&truth, 40.0, 0.15, 100 + k);
+        let log = sysid::usable(&c.log, "coverage.csv").unwrap();
+        // The masses a scale gives (`--measured`); the rest from the defaults.
+        let mut start_params = defaults.robot.clone();
+        start_params.body_mass = truth.robot.body_mass;
+        start_params.pendulum_mass = truth.robot.pendulum_mass;
+        let start = Model {
+            params: start_params,
+            latency: defaults.latency_ticks,
+            pitch_offset: 0.0,
+        };
+        let f = fit::fit(&predictor(&log), &start, &Param::ALL, 0..=4).unwrap();
+        let truth_model = Model {
+            params: truth.robot.clone(),
+            latency: truth.latency_ticks,
+            pitch_offset: 0.0,
+        };
+        f.estimates
+            .iter()
+            .filter(|e| e.identified && e.param != Param::PitchOffset)
+            .map(|e| (e.param.key(), e.value, e.sigma, e.param.value(&truth_model)))
+            .collect()
+    };
+    // Four captures at a time: each is paced to the wall clock, not the CPU.
+    let mut results = Vec::new();
+    for chunk in (0..ROBOTS).collect::<Vec<_>>().chunks(4) {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = chunk
+                .iter()
+                .map(|&k| (k, s.spawn(move || one(k))))
+                .collect();
+            for (k, h) in handles {
+                results.push((k, h.join().unwrap()));
+            }
+        });
+    }
+    let mut covered: std::collections::BTreeMap<&str, (u32, u32)> = Default::default();
+    for (k, estimates) in &results {
+        for &(key, value, sigma, t) in estimates {
+            let inside = (value - t).abs() <= sigma;
+            println!(
+                "robot {k:2} {key:<20} fitted {value:.4} ± {sigma:.4} truth {t:.4} ({:+.1} %) {}",
+                100.0 * (value - t) / t,
+                if inside { "covered" } else { "OUTSIDE" }
+            );
+            let n = covered.entry(key).or_default();
+            n.0 += u32::from(inside);
+            n.1 += 1;
+        }
+    }
+    assert_eq!(
+        covered.len(),
+        4,
+        "every physical parameter identified: {covered:?}"
+    );
+    for (key, (inside, n)) in &covered {
+        println!("{key}: the interval covers the truth in {inside} of {n} fits");
+        assert!(
+            f64::from(*inside) >= 0.9 * f64::from(*n),
+            "{key}: covered in {inside} of {n} fits"
+        );
+    }
 }
