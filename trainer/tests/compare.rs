@@ -223,3 +223,32 @@ fn a_table_with_its_rows_in_another_order_compares_as_the_same_episodes() {
         report.measures
     );
 }
+
+#[test]
+fn a_long_compare_says_on_stderr_that_it_takes_a_while() {
+    let d = tmp("long");
+    let small = d.join("small.csv");
+    table(&small, 4, &[], None);
+    let text = std::fs::read_to_string(&small).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    let rows: Vec<&str> = lines.collect();
+    // 1,000 episodes a side: the measured rows repeated under new seeds.
+    let mut big = format!("{header}\n");
+    for i in 0..1000 {
+        let f: Vec<&str> = rows[i % rows.len()].split(',').collect();
+        big.push_str(&format!("{},{},{},{}\n", f[0], f[1], 2_000_000 + i, f[3..].join(",")));
+    }
+    let (a, b) = (d.join("a.csv"), d.join("b.csv"));
+    std::fs::write(&a, &big).unwrap();
+    std::fs::write(&b, &big).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_epersist"))
+        .args(["compare", "--rounds", "2000"])
+        .arg(&a)
+        .arg(&b)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("2000 episodes") && err.contains("takes a while"), "{err}");
+}
