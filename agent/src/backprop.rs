@@ -4,7 +4,7 @@
 //!
 //! Why: the networks are ≈ 40 of the ≈ 50 operations of an update, and registering, ordering
 //! and freeing their graph nodes (one global mutex per operation) cost more than the arithmetic
-//! (README "Where the CartPole time went"). The loss's gradient is written out the same way
+//! (docs/results/2026-12-24-measurements.md, "Where the CartPole time went"). The loss's gradient is written out the same way
 //! ([`crate::loss_grad`]), or with CAPS on taken by autodiff from the networks' outputs.
 
 use burn::prelude::*;

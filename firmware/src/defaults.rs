@@ -5,8 +5,8 @@
 use crate::balance::BalanceGains;
 use crate::pid::PidGains;
 
-/// The PID cascade `epersist tune-pid --seed 0` found on the simulator of issue 6 (README,
-/// "Classical control": today's seed 0 finds gains that hold the same episodes alike).
+/// The PID cascade `epersist tune-pid --seed 0` found on the simulator as first built (the
+/// guide's control chapter: today's seed 0 finds gains that hold the same episodes alike).
 pub const SHIPPED_GAINS: BalanceGains = BalanceGains {
     pitch: PidGains {
         kp: 4.138_475_4,

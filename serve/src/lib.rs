@@ -2,7 +2,7 @@
 //! I2C bus and PWM, safety, the command link, the policy or the PID cascade) on the rapier
 //! robot, served with the web app over WebSockets that carry the robot's own line protocol.
 //!
-//! What it guarantees to the user at the keyboard (the README's "Reliability" lists them with
+//! What it guarantees to the user at the keyboard (the guide's "What is guaranteed" (docs/src/reference/guarantees.md) lists them with
 //! their tests): only the page it served, or an origin named with `--allow-origin`, can open
 //! its WebSockets; only a client with the control key it printed can drive; anyone connected
 //! can `STOP`, and a `STOP` is never held behind other clients' traffic; each client's

@@ -1,4 +1,4 @@
-//! `epersist-serve`: the live simulator and web remote (see the README, "Drive it from a phone").
+//! `epersist-serve`: the live simulator and web remote (see the guide's web remote chapter, docs/src/web-remote.md).
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::path::PathBuf;

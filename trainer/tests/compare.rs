@@ -43,7 +43,7 @@ fn table(path: &Path, episodes: u32, sets: &[&str], scenario: Option<Scenario>) 
 fn a_slower_loop_is_found_worse_and_a_controller_is_alike_to_itself() {
     let d = tmp("latency");
     let (nominal, slow) = (d.join("nominal.csv"), d.join("slow.csv"));
-    // Four ticks of latency put the shipped gains in a limit cycle (README "Fit the simulator
+    // Four ticks of latency put the shipped gains in a limit cycle (the guide's sysid chapter, "Fit the simulator
     // to your robot").
     let osc_nominal = table(&nominal, 10, &[], None);
     let osc_slow = table(&slow, 10, &["sim.latency_ticks=4"], None);
@@ -237,7 +237,13 @@ fn a_long_compare_says_on_stderr_that_it_takes_a_while() {
     let mut big = format!("{header}\n");
     for i in 0..1000 {
         let f: Vec<&str> = rows[i % rows.len()].split(',').collect();
-        big.push_str(&format!("{},{},{},{}\n", f[0], f[1], 2_000_000 + i, f[3..].join(",")));
+        big.push_str(&format!(
+            "{},{},{},{}\n",
+            f[0],
+            f[1],
+            2_000_000 + i,
+            f[3..].join(",")
+        ));
     }
     let (a, b) = (d.join("a.csv"), d.join("b.csv"));
     std::fs::write(&a, &big).unwrap();
@@ -248,7 +254,14 @@ fn a_long_compare_says_on_stderr_that_it_takes_a_while() {
         .arg(&b)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("2000 episodes") && err.contains("takes a while"), "{err}");
+    assert!(
+        err.contains("2000 episodes") && err.contains("takes a while"),
+        "{err}"
+    );
 }

@@ -221,7 +221,7 @@ pub struct RobotEnvConfig {
     /// The speed estimator's time constant as a multiple of the motor model's (1: the model's).
     /// Below 1 the estimate leads the wheels, a phase lead for the controllers that act on it:
     /// the shipped PID gains rely on the lead the defaults' estimator has on weaker motors
-    /// (README "Fit the simulator to your robot"). A loop design value, not a robot fact.
+    /// (the guide's "Fitting the simulator" (docs/src/sysid.md)). A loop design value, not a robot fact.
     #[serde(skip_serializing_if = "is_model_time_constant")]
     pub estimator_time_constant_scale: f32,
     /// Complementary filter α.

@@ -1,4 +1,4 @@
-//! Epersist on an ESP32-C3 (see the README's wiring table): every 5 ms read the MPU6050, run the
+//! Epersist on an ESP32-C3 (see the wiring table in the guide's board chapter, docs/src/board.md): every 5 ms read the MPU6050, run the
 //! core's `Robot` tick (sensing → PID or the embedded fixed-point policy → safety), drive the
 //! L298N through four LEDC channels and feed the watchdog. The command link is the core's line
 //! protocol over BLE (Nordic UART Service, which phone terminal apps speak) and over the USB

@@ -1,6 +1,6 @@
 //! Runs the embedded policy N times (N from the first argument) for instruction counting:
 //! `valgrind --tool=callgrind` at N and N + 1000 gives instructions per inference as the
-//! difference / 1000 (README, "Cost on the chip").
+//! difference / 1000 (the guide's export chapter, "Cost on the chip").
 
 fn main() {
     let n: u32 = std::env::args()

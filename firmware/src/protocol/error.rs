@@ -26,7 +26,7 @@ pub enum ProtoError {
     NotAuthenticated,
 }
 
-/// The numeric codes of `ERR <code> …`, stable across versions (the README's table lists them).
+/// The numeric codes of `ERR <code> …`, stable across versions (the guide's protocol reference lists them).
 pub mod code {
     /// The line is longer than [`super::MAX_LINE`].
     pub const TOO_LONG: u8 = 1;

@@ -7,8 +7,8 @@
 //! ignored. Every other line gets exactly one reply line, `OK …` or `ERR <code> <reason>`.
 //! Malformed, over-long or out-of-range input gets an error reply and changes nothing. Numbers
 //! are 0 or at least [`limits::MIN_MAGNITUDE`] in magnitude, and the canonical form writes each in
-//! its shorter exact form (`0.25`, `1e-5`), so a reply never outgrows the line it answers. The README's
-//! "Command link" section is the specification; [`Command::write`] produces the canonical form.
+//! its shorter exact form (`0.25`, `1e-5`), so a reply never outgrows the line it answers. The guide's
+//! protocol reference (docs/src/reference/protocol.md) is the specification; [`Command::write`] produces the canonical form.
 
 mod command;
 mod error;

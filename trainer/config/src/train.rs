@@ -97,7 +97,7 @@ impl TrainConfig {
     }
 
     /// The robot's training defaults: IMU noise and domain randomisation on, observation
-    /// normalisation, and the settings chosen by the measurements in the README.
+    /// normalisation, and the settings chosen by the measurements in the guide and docs/results.
     fn robot_defaults(env: EnvName) -> Self {
         let mut sim = RobotEnvConfig::default();
         sim.randomize.enabled = true;
@@ -122,7 +122,7 @@ impl TrainConfig {
                 normalize_obs: true,
                 log_std_init: -0.5,
                 // An actor that fits the chip's budget (1,280 MACs on 7 inputs) with a critic
-                // that never ships (README "A network for the chip's budget").
+                // that never ships (the guide's control chapter, "A network for the chip's budget").
                 hidden: vec![32, 32],
                 critic_hidden: vec![64, 64],
                 ..A2cConfig::default()

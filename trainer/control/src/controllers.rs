@@ -55,7 +55,7 @@ pub struct PidConfig {
 impl Default for PidConfig {
     /// The gains `epersist tune-pid --seed 0` found on the simulator of issue 6 (24 randomised
     /// ±10° episodes, 211 candidates, started from kp 6, ki 2, kd 0.25, speed 0.15, position
-    /// 0.05; README, "Classical control"). The position gain went to almost nothing: the
+    /// 0.05; the guide's control chapter). The position gain went to almost nothing: the
     /// position estimate integrates the speed estimate's model error, so holding it costs more
     /// than it saves.
     fn default() -> Self {

@@ -54,7 +54,7 @@ pub struct EvalSummary {
 
 /// Scales of the control score's terms, of the order of the classical controllers' figures and
 /// the acceptance limits (LQR on the default robot: settling 0.1 s, 1.5 oscillations per s,
-/// |Δu| 0.03, |Δduty| 0.14, drift 0.06 m; README "PID or RL?"), so each term is between 0.3 and
+/// |Δu| 0.03, |Δduty| 0.14, drift 0.06 m; the guide's "PID or RL?" (docs/src/control.md)), so each term is between 0.3 and
 /// 1.5 at LQR's quality and none dominates the others.
 pub mod score_scale {
     /// Settling time, s.
@@ -73,7 +73,7 @@ impl EvalSummary {
     /// Summarises episode results. The control score, which picks a robot run's `best`, is
     /// `1000 × success rate − mean cost`, the cost summing settling time (the whole episode if
     /// never), oscillations per second, |Δu|, |Δduty| and drift, each over its
-    /// [`score_scale`]: upright first, then the metrics the paper and the README compare
+    /// [`score_scale`]: upright first, then the metrics the paper and the guide compare
     /// controllers by, none of which the return alone can trade away.
     pub fn of(results: &[EpisodeResult]) -> Self {
         let n = results.len().max(1) as f64;

@@ -191,7 +191,7 @@ pub fn train_with<E: SimEnv, F: Fn() -> E + Sync>(
     let (dir, _lock) = prepare_run_dir(opts.out.as_deref(), cfg, opts.resume)?;
     // The loop runs on one of rayon's workers: the rollout's fork-join and the update's
     // actor/critic join then hand work to the other worker directly, where from this thread
-    // each would wake the pool (README "Where the CartPole time went": 370 → 270 µs an update).
+    // each would wake the pool (docs/results/2026-12-24-measurements.md, "Where the CartPole time went": 370 → 270 µs an update).
     rayon::scope(|_| run(cfg, opts, &dir, &make))
 }
 

@@ -16,7 +16,7 @@
 //! on their own robot —, a quarter of full effort, 5 % output change per step), and a fall costs
 //! 10 times the fraction of the episode it cut off, so any candidate that stays up beats one that
 //! falls. Without the overshoot term and with 0.5 m drift, gains tuned on a small-dead-zone
-//! robot swung 2.05° past upright from a tilt against the shipped gains' 0.97° (README "Fit
+//! robot swung 2.05° past upright from a tilt against the shipped gains' 0.97° (the guide's sysid chapter, "Fit
 //! the simulator to your robot", "A robot whose motors start sooner"). The search works in
 //! log-gain space: a seeded random search over wide ranges, then a (1+1) evolution strategy
 //! with the 1/5th success rule around the best.
