@@ -144,7 +144,7 @@ fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
     // measured 0.012).
     assert!(e_fixed < 0.03, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
     // For comparison (not asserted): the cascade on the same profile falls (its encoderless
-    // speed estimate under-reads at speed; the guide's "PID or RL?" (docs/src/control.md)).
+    // speed estimate under-reads at speed; docs/results/2026-12-24-pid-vs-rl.md).
     let (n_pid, _, _) = runs(&fixed, Mode::Pid, true);
     println!(
         "speed RMS error: float {e_float:.4}, fixed {e_fixed:.4} m/s; PID upright {n_pid}/{SEEDS}"

@@ -199,7 +199,7 @@ fn follow_speed_over_the_link(mode: Mode, profile: &[f32]) -> (Vec<f32>, f32) {
 /// sent over the link: each step's mean speed within 30 % of the command, the RMS error under
 /// 0.03 m/s (measured 0.010; the loop-level SIL test's 20 seeds average 0.012).
 /// The cascade, at ±0.05 m/s, goes the commanded way but 2–3× too fast (its encoderless speed
-/// estimate under-reads at speed; at ±0.1 m/s it falls: the guide's "PID or RL?" (docs/src/control.md)).
+/// estimate under-reads at speed; at ±0.1 m/s it falls: docs/results/2026-12-24-pid-vs-rl.md).
 #[test]
 fn both_modes_follow_a_speed_profile_sent_over_the_link() {
     let track = [0.0, 0.1, -0.1, 0.15, 0.0];

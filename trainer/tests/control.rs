@@ -386,7 +386,7 @@ fn the_track_scenario_commands_speed_through_the_firmware_loop_and_scores_the_tr
     let lqr = &r.controllers[0];
     let policy = &r.controllers[1];
     // The commands reach the loop: LQR (on the loop's tracking errors) and the policy (which
-    // observes the command) follow them; the policy more closely (the guide's "PID or RL?" (docs/src/control.md)).
+    // observes the command) follow them; the policy more closely (docs/results/2026-12-24-pid-vs-rl.md).
     let (e_lqr, e_policy) = (
         lqr.metrics.speed_rms_error_mps.unwrap(),
         policy.metrics.speed_rms_error_mps.unwrap(),

@@ -122,7 +122,7 @@ impl TrainConfig {
                 normalize_obs: true,
                 log_std_init: -0.5,
                 // An actor that fits the chip's budget (1,280 MACs on 7 inputs) with a critic
-                // that never ships (the guide's control chapter, "A network for the chip's budget").
+                // that never ships (docs/results/2026-12-24-pid-vs-rl.md, "A network for the chip's budget").
                 hidden: vec![32, 32],
                 critic_hidden: vec![64, 64],
                 ..A2cConfig::default()

@@ -54,7 +54,7 @@ pub struct EvalSummary {
 
 /// Scales of the control score's terms, of the order of the classical controllers' figures and
 /// the acceptance limits (LQR on the default robot: settling 0.1 s, 1.5 oscillations per s,
-/// |Δu| 0.03, |Δduty| 0.14, drift 0.06 m; the guide's "PID or RL?" (docs/src/control.md)), so each term is between 0.3 and
+/// |Δu| 0.03, |Δduty| 0.14, drift 0.06 m; docs/results/2026-12-24-pid-vs-rl.md), so each term is between 0.3 and
 /// 1.5 at LQR's quality and none dominates the others.
 pub mod score_scale {
     /// Settling time, s.
