@@ -405,3 +405,40 @@ fn nan_injection_stops_the_run_and_leaves_best_and_latest_loadable() {
     }
     let _ = proto.inner.observation_space();
 }
+
+#[test]
+fn pendulum_trains_evaluates_by_its_mean_return_and_exports() {
+    let dir = tmp("pendulum");
+    let mut cfg = TrainConfig::defaults_for(EnvName::Pendulum);
+    cfg.steps = 16_000;
+    cfg.eval.interval_steps = 8_000;
+    cfg.eval.episodes = 3;
+    let s = train(&cfg, &opts(&dir, false)).unwrap();
+    assert_eq!(s.env, "pendulum");
+    assert!(s.steps >= 16_000);
+    // Pendulum never terminates: every episode is 200 steps, its return the negative cost.
+    assert!(
+        s.final_eval_return < 0.0 && s.final_eval_return > -2000.0,
+        "{s:?}"
+    );
+    let ck = epersist_checkpoint::Checkpoint::load(&dir.join("best.safetensors")).unwrap();
+    assert_eq!(ck.meta.env.name, "pendulum");
+    let report = eval(&EvalArgs {
+        episodes: 4,
+        ..EvalArgs::new(&[dir.join("best.safetensors").to_str().unwrap()])
+    })
+    .unwrap();
+    let r = report.controllers[0].mean_return;
+    assert!(r < 0.0 && r > -2000.0, "mean return {r}");
+    // Exported for the kernel alone (no loop contract), with its check recorded.
+    let args = epersist_trainer::cmd::export::ExportArgs {
+        checkpoint: dir.join("best.safetensors"),
+        format: epersist_export::quantize::QFormat::Q15,
+        out: Some(dir.join("pendulum.q15.rs")),
+        report: false,
+        episodes: 4,
+    };
+    epersist_trainer::cmd::export::export(&args).unwrap();
+    let text = std::fs::read_to_string(dir.join("pendulum.q15.rs")).unwrap();
+    assert!(text.contains("epersist_qmlp::q_policy!") && text.contains("// Export check: passed"));
+}

@@ -16,6 +16,8 @@ pub enum EnvName {
     Wheeled,
     /// Gymnasium's CartPole-v1 (for validating the learner).
     Cartpole,
+    /// Gymnasium's Pendulum-v1 (the standard continuous-control check).
+    Pendulum,
 }
 
 impl EnvName {
@@ -25,7 +27,14 @@ impl EnvName {
             Self::Twsbr => "twsbr",
             Self::Wheeled => "wheeled",
             Self::Cartpole => "cartpole",
+            Self::Pendulum => "pendulum",
         }
+    }
+
+    /// Whether it is the robot (twsbr or wheeled): the firmware loop, the robot's metrics and
+    /// scenarios, the control score.
+    pub fn is_robot(self) -> bool {
+        matches!(self, Self::Twsbr | Self::Wheeled)
     }
 }
 
@@ -90,6 +99,34 @@ impl TrainConfig {
                 target_return: None,
                 eval: EvalConfig::default(),
                 agent: A2cConfig::default(),
+                sim: RobotEnvConfig::default(),
+            },
+            // rl-zoo's A2C recipe for Pendulum-v1 (`hyperparams/a2c.yml`): 8 envs, n_steps 8, γ 0.99, λ 0.9,
+            // ent_coef 0, vf_coef 0.4, max_grad_norm 0.5, lr linear from 7e-4, RMSprop,
+            // observation and reward normalisation, log_std_init −2, no orthogonal init, 1e6
+            // steps; its `use_sde` (gSDE) is not built yet.
+            EnvName::Pendulum => Self {
+                env,
+                seed: 0,
+                steps: 1_000_000,
+                envs: 8,
+                target_return: None,
+                eval: EvalConfig::default(),
+                agent: A2cConfig {
+                    n_steps: 8,
+                    gamma: 0.99,
+                    gae_lambda: 0.9,
+                    ent_coef: 0.0,
+                    vf_coef: 0.4,
+                    max_grad_norm: 0.5,
+                    learning_rate: 7e-4,
+                    lr_schedule: LrSchedule::Linear,
+                    normalize_obs: true,
+                    normalize_reward: true,
+                    log_std_init: -2.0,
+                    ortho_init: false,
+                    ..A2cConfig::default()
+                },
                 sim: RobotEnvConfig::default(),
             },
             EnvName::Twsbr | EnvName::Wheeled => Self::robot_defaults(env),

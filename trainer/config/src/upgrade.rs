@@ -31,12 +31,15 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
 /// training configuration. Tensors, counters and the rest of the resume state are kept as they
 /// are; saving the result writes the integrity hash.
 pub fn upgrade(mut ck: Checkpoint) -> anyhow::Result<Checkpoint> {
-    if ck.meta.env.name != EnvName::Cartpole.as_str() {
+    let robot = ![EnvName::Cartpole, EnvName::Pendulum]
+        .iter()
+        .any(|e| ck.meta.env.name == e.as_str());
+    if robot {
         default_old_observation(&mut ck.meta.config);
     }
     if ck.meta.format_version == 1 {
         migrate_v1_config(&mut ck.meta.config)?;
-        if ck.meta.env.name != EnvName::Cartpole.as_str() {
+        if robot {
             let cfg: TrainConfig = serde_json::from_value(ck.meta.config.clone())
                 .context("its training configuration does not parse")?;
             let gains = epersist_firmware::defaults::SHIPPED_GAINS;

@@ -1,6 +1,6 @@
 //! The one place a configured environment name becomes an environment type.
 
-use epersist_env::{CartPole, Env, EnvError};
+use epersist_env::{CartPole, Env, EnvError, Pendulum};
 use epersist_firmware::{BalanceGains, LoopConfig, Mode};
 use epersist_robot::Plant;
 use epersist_robot::{RobotEnv, RobotEnvConfig, TwsbrEnv, WheeledEnv};
@@ -131,6 +131,36 @@ pub trait SimEnv: Env + Clone {
     /// passed to `step` is then ignored); robot envs only.
     fn use_cascade(&mut self, _gains: BalanceGains) -> anyhow::Result<()> {
         anyhow::bail!("the PID cascade controls the robot environments (twsbr, wheeled) only")
+    }
+}
+
+impl SimEnv for Pendulum {
+    fn step_seconds(&self) -> f32 {
+        0.05
+    }
+    fn sample(&self) -> (f32, f32) {
+        // The angle from upright; a pendulum has no position.
+        (self.state()[0] as f32, 0.0)
+    }
+    fn begin(
+        &mut self,
+        seed: u64,
+        scenario: Option<Scenario>,
+        obs: &mut [f32],
+    ) -> anyhow::Result<()> {
+        if let Some(s) = scenario {
+            anyhow::bail!(
+                "scenario `{}` needs a robot environment (twsbr, wheeled), not pendulum",
+                s.name()
+            );
+        }
+        Ok(self.reset(Some(seed), obs)?)
+    }
+    fn disturb(&mut self, _: u64, _: Option<Scenario>, _: u32) -> Result<(), EnvError> {
+        Ok(())
+    }
+    fn robot(&self) -> Option<&RobotEnvConfig> {
+        None
     }
 }
 
@@ -281,6 +311,7 @@ pub fn with_env_loop<W: WithEnv>(
 ) -> anyhow::Result<W::Output> {
     match (env, contract) {
         (EnvName::Cartpole, _) => work.run(CartPole::new),
+        (EnvName::Pendulum, _) => work.run(Pendulum::new),
         (EnvName::Twsbr, None) => {
             let proto = TwsbrEnv::new(sim.clone())?;
             work.run(|| proto.clone())

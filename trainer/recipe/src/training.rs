@@ -15,7 +15,7 @@ use epersist_env::VecEnv;
 use serde::Serialize;
 
 use crate::run_lock::{LOCK_NAME, RunLock};
-use epersist_config::train::{EVAL_SEED_OFFSET, EnvName, TrainConfig};
+use epersist_config::train::{EVAL_SEED_OFFSET, TrainConfig};
 use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
 use epersist_evaluation::episodes::{EvalSummary, run_episodes};
 
@@ -288,7 +288,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             let results = run_episodes(&make, &agent.policy(), &eval_seeds).map_err(boxed)?;
             Ok(Evaluated {
                 summary: EvalSummary::of(&results),
-                cartpole: cfg.env == EnvName::Cartpole,
+                by_return: !cfg.env.is_robot(),
             })
         },
         |agent: &A2c, req: SaveRequest<'_>| -> Result<(), CallbackError> {
@@ -372,12 +372,13 @@ fn boxed(e: anyhow::Error) -> CallbackError {
 #[derive(Debug, Clone, Copy)]
 struct Evaluated {
     summary: EvalSummary,
-    cartpole: bool,
+    /// Chosen by the mean return (not the robot's control score).
+    by_return: bool,
 }
 
 impl Scored for Evaluated {
     fn score(&self) -> f64 {
-        if self.cartpole {
+        if self.by_return {
             self.summary.mean_return
         } else {
             self.summary.control_score

@@ -188,7 +188,8 @@ fn environment(
     specs: &[ControllerSpec],
 ) -> anyhow::Result<(EnvName, TrainConfig)> {
     let contract = |cfg: &TrainConfig| {
-        matches!(cfg.env, EnvName::Twsbr | EnvName::Wheeled)
+        cfg.env
+            .is_robot()
             .then(|| {
                 epersist_robot::loop_config(&cfg.sim, epersist_firmware::defaults::SHIPPED_GAINS)
                     .ok()
@@ -502,7 +503,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             args.episodes
         );
     }
-    let is_robot = matches!(env, EnvName::Twsbr | EnvName::Wheeled);
+    let is_robot = env.is_robot();
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
     let changes = robot_changes(args)?;
@@ -708,7 +709,7 @@ pub fn fall_note(r: &EvalReport) -> Option<String> {
 
 fn print_table(r: &EvalReport) {
     println!(
-        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}",
+        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9}",
         "controller",
         "success",
         "settled",
@@ -721,12 +722,13 @@ fn print_table(r: &EvalReport) {
         "|Δu|",
         "|Δduty|",
         "rms °",
-        "v err"
+        "v err",
+        "return"
     );
     for c in &r.controllers {
         let m = &c.metrics;
         println!(
-            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>7} {:>7}",
+            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>7} {:>7} {:>9.2}",
             c.name,
             100.0 * c.success_rate,
             100.0 * m.settled_rate,
@@ -739,7 +741,8 @@ fn print_table(r: &EvalReport) {
             m.smoothness,
             m.duty_smoothness,
             opt(m.rms_pitch_deg, 3),
-            opt(m.speed_rms_error_mps, 4)
+            opt(m.speed_rms_error_mps, 4),
+            c.mean_return
         );
     }
 }
