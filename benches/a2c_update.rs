@@ -1,6 +1,7 @@
 //! Training throughput: one rollout (n_steps × n_envs env steps) plus one A2C update, in env
-//! steps per second, on CartPole (8 and 32 envs, SB3 zoo settings) and on the robot (the
-//! default training config). Prints which Burn backend was built.
+//! steps per second, on CartPole (8 and 32 envs, SB3 zoo settings), on Pendulum (rl-zoo's
+//! recipe, with and without gSDE) and on the robot (the default training config, with and
+//! without gSDE). Prints which Burn backend was built.
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -9,7 +10,8 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use epersist_agent::a2c::A2c;
 use epersist_agent::config::A2cConfig;
 use epersist_agent::device::BACKEND;
-use epersist_env::{CartPole, Env, VecEnv};
+use epersist_config::{EnvName, TrainConfig};
+use epersist_env::{CartPole, Env, Pendulum, VecEnv};
 use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 
 fn bench_train<E: Env>(
@@ -54,7 +56,23 @@ fn benches(c: &mut Criterion) {
         log_std_init: -0.5,
         ..A2cConfig::default()
     };
-    bench_train(c, "twsbr", cfg, 16, || TwsbrEnv::new(sim.clone()).unwrap());
+    bench_train(c, "twsbr", cfg.clone(), 16, || {
+        TwsbrEnv::new(sim.clone()).unwrap()
+    });
+    let sde = A2cConfig {
+        use_sde: true,
+        ..cfg
+    };
+    bench_train(c, "twsbr-gsde", sde, 16, || {
+        TwsbrEnv::new(sim.clone()).unwrap()
+    });
+    let recipe = TrainConfig::defaults_for(EnvName::Pendulum).agent;
+    let plain = A2cConfig {
+        use_sde: false,
+        ..recipe.clone()
+    };
+    bench_train(c, "pendulum-gsde", recipe, 8, Pendulum::new);
+    bench_train(c, "pendulum", plain, 8, Pendulum::new);
 }
 
 criterion_group!(a2c_update, benches);

@@ -100,6 +100,13 @@ fn action_spec(space: &Space) -> Result<ActionSpec, AgentError> {
     }
 }
 
+/// The shape of gSDE's log-std parameter: `[latent, actions]` with `full_std`, else
+/// `[latent, 1]` (SB3's `proba_distribution_net`), the latent being the last hidden width.
+pub(crate) fn sde_shape(config: &A2cConfig, actions: usize) -> [usize; 2] {
+    let latent = config.hidden.last().copied().unwrap_or(0);
+    [latent, if config.full_std { actions } else { 1 }]
+}
+
 /// Everything a checkpoint restores into a fresh learner.
 pub(crate) struct Restored {
     pub(crate) values: Vec<f32>,
@@ -108,6 +115,7 @@ pub(crate) struct Restored {
     pub(crate) reward_normalizer: Option<RewardNormalizer>,
     pub(crate) rng: AgentRng,
     pub(crate) env_rngs: Vec<AgentRng>,
+    pub(crate) sde_exploration: Vec<f32>,
     /// Steps, updates, episodes.
     pub(crate) counters: (u64, u64, u64),
     pub(crate) recent: Vec<f64>,
@@ -135,6 +143,9 @@ pub struct A2c {
     pub(crate) buffer: RolloutBuffer,
     pub(crate) last_raw: Vec<f32>,
     pub(crate) env_rngs: Vec<AgentRng>,
+    /// gSDE's exploration matrices, one `[latent, actions]` per environment, row-major, as last
+    /// drawn (empty without gSDE or before the first rollout).
+    pub(crate) sde_exploration: Vec<f32>,
     pub(crate) steps: u64,
     pub(crate) updates: u64,
     pub(crate) episodes: u64,
@@ -164,6 +175,12 @@ impl A2c {
         let action = action_spec(env.action_space())?;
         let device = device::autodiff();
         let outputs = action.actor_outputs();
+        let continuous = matches!(action, ActionSpec::Box { .. });
+        if config.use_sde && !continuous {
+            return Err(AgentError::Unsupported(
+                "`use_sde` (gSDE) needs continuous actions; this environment's are discrete".into(),
+            ));
+        }
         let model = ActorCritic {
             actor: BurnMlp::new(obs_dim, &config.hidden, outputs, config.activation, &device),
             critic: BurnMlp::new(
@@ -173,8 +190,12 @@ impl A2c {
                 config.activation,
                 &device,
             ),
-            log_std: matches!(action, ActionSpec::Box { .. }).then(|| {
+            log_std: (continuous && !config.use_sde).then(|| {
                 Param::from_tensor(Tensor::<1>::full([outputs], config.log_std_init, &device))
+            }),
+            sde_log_std: (continuous && config.use_sde).then(|| {
+                let shape = sde_shape(&config, outputs);
+                Param::from_tensor(Tensor::<2>::full(shape, config.log_std_init, &device))
             }),
         };
         let mut store = ParamStore::from_module(&model);
@@ -182,6 +203,9 @@ impl A2c {
         if config.ortho_init {
             init::init_network(&mut store, "actor", init::POLICY_GAIN, &mut rng);
             init::init_network(&mut store, "critic", init::VALUE_GAIN, &mut rng);
+        } else {
+            init::default_init_network(&mut store, "actor", &mut rng);
+            init::default_init_network(&mut store, "critic", &mut rng);
         }
         let optimizer = Optimizer::new(config.optimizer.clone(), store.len());
         let normalizer = config
@@ -216,6 +240,7 @@ impl A2c {
             rng,
             last_raw: vec![0.0; n_envs * obs_dim],
             env_rngs: Vec::new(),
+            sde_exploration: Vec::new(),
             steps: 0,
             updates: 0,
             episodes: 0,
@@ -284,6 +309,12 @@ impl A2c {
         &self.env_rngs
     }
 
+    /// gSDE's exploration matrices as last drawn, one `[latent, actions]` per environment,
+    /// row-major (empty without gSDE or before the first rollout).
+    pub fn sde_exploration(&self) -> &[f32] {
+        &self.sde_exploration
+    }
+
     /// Environment steps taken.
     pub fn steps(&self) -> u64 {
         self.steps
@@ -315,6 +346,7 @@ impl A2c {
         if r.env_rngs.len() == self.n_envs {
             self.env_rngs = r.env_rngs;
         }
+        self.sde_exploration = r.sde_exploration;
         self.store.values = r.values;
         self.optimizer = r.optimizer;
         self.normalizer = r.normalizer;

@@ -55,6 +55,13 @@ pub struct Trace {
     steps: Vec<Step>,
 }
 
+impl Trace {
+    /// The last layer's input: the last hidden layer's activations (gSDE's features).
+    pub fn latent(&self) -> Option<Tensor<2>> {
+        self.steps.last().map(|s| s.input.clone())
+    }
+}
+
 /// `x → layers` with `activation` between them, as [`crate::network::Mlp::forward`] computes it
 /// (the same operations in the same order, so the same values); returns the output and the trace.
 pub fn forward(layers: &[Layer], activation: Activation, x: Tensor<2>) -> (Tensor<2>, Trace) {
@@ -94,6 +101,28 @@ pub fn forward(layers: &[Layer], activation: Activation, x: Tensor<2>) -> (Tenso
 /// respect to the network's output; the input's gradient is not computed (observations are
 /// constants of the loss).
 pub fn backward(layers: &[Layer], trace: Trace, grad_out: Tensor<2>) -> Vec<Layer> {
+    backward_with_latent(layers, trace, grad_out, None)
+}
+
+/// Where the loss reaches the last layer's input (gSDE's features with `learn_features`)
+/// directly: its gradient there, `2·a` from the loss's `h·h`, and the order in which
+/// burn-autodiff adds the three contributions at that node (the order its traversal reaches
+/// them, which differs between the loss's graphs; the sums differ in the last bit).
+pub enum LatentGrad {
+    /// `dx + (a + a)`: the product's two sides first (the written-out loss's graph).
+    ProductFirst(Tensor<2>),
+    /// `a + (a + dx)`: the last layer's first (the graph with CAPS's terms).
+    LayerFirst(Tensor<2>),
+}
+
+/// [`backward`] where the loss also reaches the last layer's input directly.
+pub fn backward_with_latent(
+    layers: &[Layer],
+    trace: Trace,
+    grad_out: Tensor<2>,
+    grad_latent: Option<LatentGrad>,
+) -> Vec<Layer> {
+    let mut grad_latent = grad_latent;
     let mut grads: Vec<Layer> = Vec::with_capacity(layers.len());
     let mut g = grad_out;
     for (k, (layer, step)) in layers.iter().zip(trace.steps).enumerate().rev() {
@@ -117,6 +146,15 @@ pub fn backward(layers: &[Layer], trace: Trace, grad_out: Tensor<2>) -> Vec<Laye
         let bias = g.clone().sum_dim(0).reshape([d_out]);
         if k > 0 {
             g = linear(g, layer.weight.clone().swap_dims(0, 1), None);
+            match grad_latent.take() {
+                Some(LatentGrad::ProductFirst(twice)) => g = g + twice,
+                Some(LatentGrad::LayerFirst(twice)) => {
+                    // Halving `a + a` gives `a` exactly.
+                    let a = twice.mul_scalar(0.5);
+                    g = a.clone() + (a + g);
+                }
+                None => {}
+            }
         }
         grads.push(Layer { weight, bias });
     }

@@ -1,8 +1,10 @@
 //! The learner ↔ the checkpoint format of `epersist-checkpoint`.
 //!
 //! Tensors: every parameter under its store name (`actor.<k>.weight` `[d_in, d_out]`,
-//! `actor.<k>.bias`, `critic.<k>.*`, `log_std`), `obs_norm.mean`/`obs_norm.var` (f32, for
-//! readers), `optim.s1`/`optim.s2` (flat optimizer state). The metadata's `learner` is
+//! `actor.<k>.bias`, `critic.<k>.*`, `log_std` or gSDE's `sde_log_std` `[latent, actions or 1]`),
+//! `sde.exploration` (gSDE's exploration matrices `[envs, latent, actions]` as last drawn),
+//! `obs_norm.mean`/`obs_norm.var` (f32, for readers), `optim.s1`/`optim.s2` (flat optimizer
+//! state). The metadata's `learner` is
 //! `{"kind": "a2c", "config": A2cConfig}` and `planned_steps` the budget the learning-rate
 //! schedule decays over; `state.agent` holds what else resuming needs exactly: optimizer step
 //! count, the generators, the normaliser in f64, and the recent episode returns (a format 2
@@ -32,6 +34,9 @@ struct NormState {
 }
 
 pub use epersist_config::a2c::LEARNER_KIND;
+
+/// The tensor holding gSDE's exploration matrices, `[envs, latent, actions]`.
+pub const SDE_EXPLORATION: &str = "sde.exploration";
 
 #[derive(Serialize, Deserialize)]
 struct AgentState {
@@ -87,6 +92,16 @@ impl A2c {
                 Tensor {
                     shape: vec![s2.len()],
                     data: s2.to_vec(),
+                },
+            );
+        }
+        if !self.sde_exploration.is_empty() {
+            let [latent, _] = crate::a2c::sde_shape(self.config(), self.action().actor_outputs());
+            tensors.insert(
+                SDE_EXPLORATION.into(),
+                Tensor {
+                    shape: vec![self.n_envs(), latent, self.action().actor_outputs()],
+                    data: self.sde_exploration.clone(),
                 },
             );
         }
@@ -279,6 +294,37 @@ impl A2c {
                 ));
             }
         };
+        // The matrices in effect when the checkpoint was saved; a run resumed with another
+        // number of environments draws its own at its first rollout.
+        let sde_exploration = match ck.tensors.get(SDE_EXPLORATION) {
+            Some(t) if agent.config.use_sde => {
+                let [latent, _] =
+                    crate::a2c::sde_shape(&agent.config, agent.action.actor_outputs());
+                let want = [n_envs, latent, agent.action.actor_outputs()];
+                if t.shape.len() != 3 || t.data.len() != t.shape.iter().product::<usize>() {
+                    return Err(bad(format!(
+                        "`{SDE_EXPLORATION}` holds {} values for shape {:?}",
+                        t.data.len(),
+                        t.shape
+                    )));
+                }
+                if t.shape[1..] != want[1..] {
+                    return Err(bad(format!(
+                        "`{SDE_EXPLORATION}` has shape {:?}; this policy's matrices are [{}, {}]",
+                        t.shape, want[1], want[2]
+                    )));
+                }
+                if t.data.iter().any(|v| !v.is_finite()) {
+                    return Err(bad(format!("`{SDE_EXPLORATION}` holds a non-finite value")));
+                }
+                if t.shape[0] == n_envs {
+                    t.data.clone()
+                } else {
+                    Vec::new()
+                }
+            }
+            _ => Vec::new(),
+        };
         agent.env_name.clone_from(&ck.meta.env.name);
         agent.max_episode_return = ck.meta.env.max_episode_return;
         agent.restore(Restored {
@@ -288,6 +334,7 @@ impl A2c {
             reward_normalizer,
             rng,
             env_rngs,
+            sde_exploration,
             counters: (ck.meta.steps, ck.meta.updates, ck.meta.episodes),
             recent: state.recent_returns,
         });

@@ -1,5 +1,6 @@
-//! Orthogonal initialisation, as SB3 does it (gain √2 for hidden layers, 0.01 for the policy
-//! head, 1 for the value head, zero biases), drawn from the agent's seeded generator.
+//! Initialisation from the agent's seeded generator: orthogonal, as SB3 does it (gain √2 for
+//! hidden layers, 0.01 for the policy head, 1 for the value head, zero biases), or without
+//! `ortho_init` PyTorch's default for `nn.Linear`, which SB3 then keeps.
 
 use rand::RngExt;
 use rand_distr::StandardNormal;
@@ -85,6 +86,25 @@ pub fn init_network(
         }
         if let Some(b) = store.get_mut(&format!("{prefix}.{k}.bias")) {
             b.fill(0.0);
+        }
+    }
+}
+
+/// Re-initialises every layer of one network as PyTorch's `nn.Linear` does by default (what SB3
+/// keeps with `ortho_init=False`): weights and biases uniform in `±1/√d_in` (`kaiming_uniform_`
+/// with `a = √5` gives that bound).
+pub fn default_init_network(store: &mut ParamStore, prefix: &str, rng: &mut impl rand::Rng) {
+    for k in 0.. {
+        let name = format!("{prefix}.{k}.weight");
+        let Some(d_in) = store.slot(&name).map(|s| s.shape[0]) else {
+            break;
+        };
+        let bound = 1.0 / (d_in as f32).sqrt();
+        for name in [name, format!("{prefix}.{k}.bias")] {
+            if let Some(v) = store.get_mut(&name) {
+                v.iter_mut()
+                    .for_each(|x| *x = rng.random_range(-bound..bound));
+            }
         }
     }
 }

@@ -18,6 +18,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod device;
 pub mod distribution;
+pub mod gsde;
 pub mod init;
 pub mod learn;
 pub mod learner;

@@ -11,6 +11,7 @@
 use burn::prelude::*;
 
 use crate::distribution::HALF_LN_2PI;
+use crate::gsde;
 
 /// `mean(x)`'s backward: autodiff's `ones·(1/n)` times the gradient broadcast from `[1]`.
 fn mean_backward(grad: Tensor<1>, rows: usize, device: &Device) -> Tensor<2> {
@@ -32,8 +33,13 @@ pub struct ActorTerms {
     pub entropy: Tensor<1>,
     /// Gradient with respect to the actor's outputs, `[rows, k]`.
     pub grad_out: Tensor<2>,
-    /// Gradient with respect to the log-std, `[k]` (continuous actions).
+    /// Gradient with respect to the log-std, `[k]` (continuous actions without gSDE).
     pub grad_log_std: Option<Tensor<1>>,
+    /// Gradient with respect to gSDE's log-std, `[latent, columns]`.
+    pub grad_sde_log_std: Option<Tensor<2>>,
+    /// Gradient with respect to the actor's features, `[rows, latent]` (gSDE with
+    /// `learn_features`).
+    pub grad_latent: Option<Tensor<2>>,
 }
 
 /// The rollout's part of a policy term: what was done and how much better it was.
@@ -46,6 +52,20 @@ pub enum Actions {
         actions: Tensor<2>,
         /// The state-independent log standard deviation.
         log_std: Tensor<1>,
+    },
+    /// gSDE ([`crate::gsde`]): the (unclipped) actions `[rows, k]`, the log-std
+    /// `[latent, columns]` and the actor's features `[rows, latent]`.
+    Sde {
+        /// The sampled actions.
+        actions: Tensor<2>,
+        /// The exploration matrix's log standard deviation.
+        log_std: Tensor<2>,
+        /// The actor's last hidden activations.
+        latent: Tensor<2>,
+        /// SB3's `use_expln`.
+        use_expln: bool,
+        /// SB3's `learn_features`: the features' gradient is wanted.
+        learn_features: bool,
     },
 }
 
@@ -92,6 +112,8 @@ pub fn actor_terms(out: Tensor<2>, adv: Tensor<2>, actions: Actions, ent_coef: f
                 entropy,
                 grad_out: from_exp_shifted + g_lp,
                 grad_log_std: None,
+                grad_sde_log_std: None,
+                grad_latent: None,
             }
         }
         Actions::Gaussian { actions, log_std } => {
@@ -117,6 +139,46 @@ pub fn actor_terms(out: Tensor<2>, adv: Tensor<2>, actions: Actions, ent_coef: f
                 entropy,
                 grad_out: g_diff.neg(),
                 grad_log_std: Some(g_sum + g_ls.reshape([k])),
+                grad_sde_log_std: None,
+                grad_latent: None,
+            }
+        }
+        Actions::Sde {
+            actions,
+            log_std,
+            latent,
+            use_expln,
+            learn_features,
+        } => {
+            // gsde::forward, then gsde::log_prob_and_entropy_t's operations.
+            let f = gsde::forward(log_std.clone(), latent.clone(), k, use_expln);
+            let ls = f.ls.clone();
+            let enls = ls.clone().neg().exp();
+            let diff = actions - out;
+            let z = diff.clone() * enls.clone();
+            let t1 = (z.clone() * z.clone()).mul_scalar(-0.5);
+            let log_prob = (t1 - ls.clone()).sub_scalar(HALF_LN_2PI).sum_dim(1);
+            let entropy = ls.add_scalar(0.5 + HALF_LN_2PI).sum_dim(1).mean();
+            let (policy, g_log_prob) = grad_log_prob(&log_prob);
+            let g_t2 = sum_dim1_backward(g_log_prob, rows, k, &device);
+            let g_ls_sub = g_t2.clone().neg();
+            let g_zsq = g_t2.mul_scalar(-0.5);
+            let g_z = (g_zsq.clone() * z.clone()) + (g_zsq * z);
+            let g_diff = g_z.clone() * enls.clone();
+            let g_ls_neg = (g_z * diff * enls).neg();
+            let g_ent =
+                sum_dim1_backward(mean_backward(g_entropy, rows, &device), rows, k, &device);
+            // Autodiff adds each new contribution to the sum so far, the latest operation's
+            // first: the entropy's, the log-prob's subtraction, then exp(−ls).
+            let g_ls = g_ls_neg + (g_ls_sub + g_ent);
+            let (g_log_std, g_latent) = gsde::backward(&f, &log_std, &latent, g_ls, learn_features);
+            ActorTerms {
+                policy,
+                entropy,
+                grad_out: g_diff.neg(),
+                grad_log_std: None,
+                grad_sde_log_std: Some(g_log_std),
+                grad_latent: g_latent,
             }
         }
     }

@@ -35,9 +35,19 @@ impl Mlp {
 
     /// Forward pass: `[batch, d_in]` → `[batch, d_out]`.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        self.forward_with_latent(x).1
+    }
+
+    /// Forward pass that also returns the last layer's input (the last hidden layer's
+    /// activations, gSDE's features): `([batch, latent], [batch, d_out])`.
+    pub fn forward_with_latent(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let n = self.layers.len();
         let mut h = x;
+        let mut latent = h.clone();
         for (k, layer) in self.layers.iter().enumerate() {
+            if k + 1 == n {
+                latent = h.clone();
+            }
             h = layer.forward(h);
             if k + 1 < n {
                 h = match self.activation {
@@ -46,7 +56,7 @@ impl Mlp {
                 };
             }
         }
-        h
+        (latent, h)
     }
 }
 
@@ -58,14 +68,18 @@ fn tanh_via_exp(x: Tensor<2>) -> Tensor<2> {
     e.add_scalar(1.0).recip().mul_scalar(-2.0).add_scalar(1.0)
 }
 
-/// Actor (action means or logits), critic (state value) and, for continuous actions, the
-/// state-independent log standard deviation of the Gaussian policy.
+/// Actor (action means or logits), critic (state value) and, for continuous actions, the log
+/// standard deviation of the Gaussian policy: state-independent, or with gSDE that of the
+/// exploration matrix's entries.
 #[derive(Module, Debug)]
 pub struct ActorCritic {
     /// Policy network.
     pub actor: Mlp,
     /// Value network.
     pub critic: Mlp,
-    /// Log-std per action dimension (continuous actions only).
+    /// Log-std per action dimension (continuous actions without gSDE).
     pub log_std: Option<Param<Tensor<1>>>,
+    /// gSDE's log-std, `[latent, actions]` (`full_std`) or `[latent, 1]` (continuous actions
+    /// with `use_sde`).
+    pub sde_log_std: Option<Param<Tensor<2>>>,
 }

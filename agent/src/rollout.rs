@@ -8,8 +8,8 @@ use rand::RngExt;
 use rand_distr::StandardNormal;
 
 use crate::a2c::{A2c, AgentError, AgentRng, RECENT_EPISODES};
-use crate::distribution;
 use crate::normalizer::ObsNormalizer;
+use crate::{distribution, gsde};
 
 /// The rollout's f32 networks cost about this per multiply-accumulate, activations included
 /// (CartPole's actor and critic, 8.9k MACs a step: 40 steps in ≈ 85 µs on one thread of this
@@ -31,6 +31,8 @@ struct EnvRows<'a> {
     last_raw: &'a mut [f32],
     rng: &'a mut AgentRng,
     last_value: &'a mut f32,
+    /// gSDE's exploration matrix of this environment (empty without gSDE).
+    exploration: &'a mut [f32],
 }
 
 /// The fixed policy of one rollout, shared read-only by the rollout chunks.
@@ -41,6 +43,9 @@ struct RolloutPolicy<'a> {
     action: &'a ActionSpec,
     std: Vec<f32>,
     log_std: &'a [f32],
+    /// gSDE's standard deviations `[latent, actions]`, and the resampling period in steps
+    /// (≤ 0: once per rollout); None without gSDE.
+    sde: Option<(Vec<f32>, i64)>,
 }
 
 impl RolloutPolicy<'_> {
@@ -51,16 +56,27 @@ impl RolloutPolicy<'_> {
         }
     }
 
-    /// Samples an action from the actor's output `out` into `stored` (as the learner keeps it)
-    /// and `env_action` (as the environment gets it); returns its log-probability.
+    /// Samples an action from the actor's output `out` (and, with gSDE, its features `latent`
+    /// and the environment's exploration matrix) into `stored` (as the learner keeps it) and
+    /// `env_action` (as the environment gets it); returns its log-probability.
     fn sample(
         &self,
         out: &[f32],
+        latent: &[f32],
+        exploration: &[f32],
         rng: &mut AgentRng,
         stored: &mut [f32],
         env_action: &mut [f32],
     ) -> f32 {
         match self.action {
+            ActionSpec::Box { low, high } if self.sde.is_some() => {
+                let std = self.sde.as_ref().map_or(&[][..], |(s, _)| s.as_slice());
+                let lp = gsde::sample(out, latent, std, exploration, stored);
+                for j in 0..out.len() {
+                    env_action[j] = stored[j].clamp(low[j], high[j]);
+                }
+                lp
+            }
             ActionSpec::Box { low, high } => {
                 for j in 0..out.len() {
                     let z: f32 = rng.sample(StandardNormal);
@@ -135,6 +151,14 @@ impl A2c {
         let ad = self.action.flat_dim();
         let log_std: Vec<f32> = self.store.get("log_std").unwrap_or_default().to_vec();
         let gamma = self.config.gamma;
+        let sde = self.config.use_sde.then(|| {
+            let latent = self.config.hidden.last().copied().unwrap_or(0);
+            let log_std = self.store.get("sde_log_std").unwrap_or_default();
+            let std = gsde::std_matrix(log_std, latent, ad, self.config.use_expln);
+            (std, self.config.sde_sample_freq)
+        });
+        let matrix = sde.as_ref().map_or(0, |(std, _)| std.len());
+        self.sde_exploration.resize(n * matrix, 0.0);
         let mut raw = vec![0.0f32; n * t_max * od];
         let mut last_values = vec![0.0f32; n];
         let mut bootstrap = vec![None; n * t_max];
@@ -145,6 +169,7 @@ impl A2c {
             action: &self.action,
             std: log_std.iter().map(|l| l.exp()).collect(),
             log_std: &log_std,
+            sde,
         };
         // Each environment's rows of every buffer, side by side.
         let b = &mut self.buffer;
@@ -159,6 +184,8 @@ impl A2c {
         let mut last_raw = self.last_raw.chunks_mut(od);
         let mut rngs = self.env_rngs.iter_mut();
         let mut last_value = last_values.iter_mut();
+        let mut explorations = self.sde_exploration.chunks_mut(matrix.max(1));
+        let mut no_matrix = std::iter::repeat_with(|| &mut [][..]);
         let mut rows: Vec<EnvRows<'_>> = (0..n)
             .map_while(|_| {
                 Some(EnvRows {
@@ -173,6 +200,11 @@ impl A2c {
                     last_raw: last_raw.next()?,
                     rng: rngs.next()?,
                     last_value: last_value.next()?,
+                    exploration: if matrix > 0 {
+                        explorations.next()?
+                    } else {
+                        no_matrix.next()?
+                    },
                 })
             })
             .collect();
@@ -184,15 +216,27 @@ impl A2c {
             let mut out = vec![0.0f32; policy.action.actor_outputs()];
             let mut v = [0.0f32];
             let mut env_action = vec![0.0f32; ad];
+            let mut latent = Vec::new();
             for (j, r) in rows.iter_mut().enumerate() {
                 for t in 0..t_max {
+                    if let Some((std, freq)) = &policy.sde {
+                        // SB3 draws at the rollout's start and every `sde_sample_freq` steps.
+                        if t == 0 || (*freq > 0 && t as i64 % freq == 0) {
+                            gsde::draw_exploration(std, r.rng, r.exploration);
+                        }
+                    }
                     policy.normalize(r.last_raw, &mut x);
                     policy.actor.forward(&x, &mut out, &mut scratch);
+                    if policy.sde.is_some() {
+                        latent.clear();
+                        latent.extend_from_slice(policy.actor.last_input(&scratch));
+                    }
                     policy.critic.forward(&x, &mut v, &mut scratch);
                     r.obs[t * od..(t + 1) * od].copy_from_slice(&x);
                     r.values[t] = v[0];
                     let a = &mut r.actions[t * ad..(t + 1) * ad];
-                    r.log_probs[t] = policy.sample(&out, r.rng, a, &mut env_action);
+                    r.log_probs[t] =
+                        policy.sample(&out, &latent, r.exploration, r.rng, a, &mut env_action);
                     let s = chunk.step(j, &env_action)?;
                     r.rewards[t] = s.reward;
                     r.bootstrap[t] = None;
@@ -237,5 +281,65 @@ impl A2c {
         self.buffer
             .compute_gae(&last_values, gamma, self.config.gae_lambda);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use epersist_env::{Pendulum, VecEnv};
+
+    use crate::a2c::A2c;
+    use crate::config::A2cConfig;
+
+    /// One 64-step rollout on Pendulum from `config`; per step, the sampled action minus the
+    /// policy's mean, and whether the episode went on to the next step.
+    fn noise(config: A2cConfig) -> Vec<f32> {
+        let mut envs = VecEnv::from_fn(1, |_| Pendulum::new()).unwrap();
+        let config = A2cConfig {
+            n_steps: 64,
+            ..config
+        };
+        let mut agent = A2c::new(config, &envs.envs()[0], 1, 11).unwrap();
+        agent.start(&mut envs, 11).unwrap();
+        agent.collect(&mut envs).unwrap();
+        let d = agent.obs_dim;
+        let mut scratch = agent.scratch.clone();
+        (0..64)
+            .map(|t| {
+                let mut mean = [0.0];
+                let x = &agent.buffer.obs[t * d..(t + 1) * d];
+                agent.actor.forward(x, &mut mean, &mut scratch);
+                agent.buffer.actions[t] - mean[0]
+            })
+            .collect()
+    }
+
+    /// Mean |n_{t+1} − n_t| over mean |n_t|: about 1.13 for independent draws, near 0 for
+    /// noise that follows a slowly changing state.
+    fn jerk(n: &[f32]) -> f32 {
+        let step: f32 =
+            n.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f32>() / (n.len() - 1) as f32;
+        step / (n.iter().map(|v| v.abs()).sum::<f32>() / n.len() as f32)
+    }
+
+    /// gSDE's point: the noise of consecutive actions is nearly the same (the features change
+    /// little in one 50 ms step), where per-step Gaussian noise is drawn afresh; resampling the
+    /// matrix every step makes it fresh again.
+    #[test]
+    fn gsde_noise_changes_smoothly_from_step_to_step() {
+        let gsde = A2cConfig {
+            use_sde: true,
+            log_std_init: -1.0,
+            ..A2cConfig::default()
+        };
+        let smooth = jerk(&noise(gsde.clone()));
+        let every_step = jerk(&noise(A2cConfig {
+            sde_sample_freq: 1,
+            ..gsde
+        }));
+        let gaussian = jerk(&noise(A2cConfig::default()));
+        assert!(smooth < 0.3, "gSDE: {smooth}");
+        assert!(every_step > 0.7, "gSDE resampled every step: {every_step}");
+        assert!(gaussian > 0.7, "per-step Gaussian: {gaussian}");
     }
 }

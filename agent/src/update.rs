@@ -11,7 +11,7 @@ use crate::a2c::{A2c, AgentError, UpdateStats};
 use crate::config::LrSchedule;
 use crate::distribution;
 use crate::optim::clip_global_norm;
-use crate::{backprop, device, loss_grad};
+use crate::{backprop, device, gsde, loss_grad};
 
 /// Mean Euclidean distance between the rows of two `[n, k]` tensors (ε keeps the gradient
 /// finite where they coincide).
@@ -31,13 +31,30 @@ pub(crate) struct Losses {
     pub(crate) entropy: Tensor<1>,
 }
 
-/// What the networks' backward passes give: each layer's gradients, the log-std's, and the
-/// loss's parts (policy, value, entropy, total).
+/// What the networks' backward passes give: each layer's gradients, the log-std's (or gSDE's),
+/// and the loss's parts (policy, value, entropy, total).
 struct NetGrads {
     actor: Vec<backprop::Layer>,
     critic: Vec<backprop::Layer>,
     log_std: Option<Tensor<1>>,
+    sde_log_std: Option<Tensor<2>>,
     parts: Vec<Tensor<1>>,
+}
+
+/// How a continuous policy spreads its actions around the means, as the loss sees it.
+pub(crate) enum Spread {
+    /// Discrete actions: no spread.
+    None,
+    /// A state-independent log-std `[k]`.
+    Fixed(Tensor<1>),
+    /// gSDE: the log-std `[latent, columns]` and the actor's features `[rows, latent]`
+    /// (detached unless `learn_features`).
+    Sde {
+        /// The exploration matrix's log standard deviation.
+        log_std: Tensor<2>,
+        /// The actor's last hidden activations.
+        latent: Tensor<2>,
+    },
 }
 
 impl A2c {
@@ -108,13 +125,13 @@ impl A2c {
 
     /// The loss as SB3 writes it (policy gradient, value MSE × vf_coef, −entropy × ent_coef),
     /// plus CAPS, from the actor's outputs `out` `[b, k]`, the values `[b, 1]`, the means at the
-    /// perturbed states and the Gaussian's log-std, all on `out`'s (autodiff) device.
+    /// perturbed states and the Gaussian's spread, all on `out`'s (autodiff) device.
     pub(crate) fn loss(
         &self,
         out: Tensor<2>,
         values: Tensor<2>,
         perturbed: Option<Tensor<2>>,
-        log_std: Option<Tensor<1>>,
+        spread: Spread,
         advantages: Vec<f32>,
     ) -> Result<Losses, AgentError> {
         let b = self.buffer.len();
@@ -123,18 +140,28 @@ impl A2c {
         let ret_t =
             Tensor::<2>::from_data(TensorData::new(self.buffer.returns.clone(), [b, 1]), &dev);
         let smoothness = self.smoothness_loss(&out, perturbed);
-        let (log_prob, entropy) = match &self.action {
-            ActionSpec::Box { .. } => {
+        let (log_prob, entropy) = match (&self.action, spread) {
+            (ActionSpec::Box { .. }, Spread::Fixed(log_std)) => {
                 let acts = self.continuous_actions(&dev);
-                let log_std = log_std.ok_or_else(|| {
-                    AgentError::Unsupported("continuous policy without log_std".into())
-                })?;
                 (
                     distribution::gaussian_log_prob_t(acts, out, log_std.clone()),
                     distribution::gaussian_entropy_t(log_std),
                 )
             }
-            ActionSpec::Discrete { .. } => distribution::categorical_t(out, self.one_hot(&dev)),
+            (ActionSpec::Box { .. }, Spread::Sde { log_std, latent }) => {
+                let acts = self.continuous_actions(&dev);
+                let k = self.action.actor_outputs();
+                let f = gsde::forward(log_std, latent, k, self.config.use_expln);
+                gsde::log_prob_and_entropy_t(acts, out, f.ls)
+            }
+            (ActionSpec::Discrete { .. }, _) => {
+                distribution::categorical_t(out, self.one_hot(&dev))
+            }
+            (ActionSpec::Box { .. }, Spread::None) => {
+                return Err(AgentError::Unsupported(
+                    "continuous policy without log_std".into(),
+                ));
+            }
         };
         let policy = (adv_t * log_prob).mean().neg();
         let value = (ret_t - values).square().mean();
@@ -197,20 +224,52 @@ impl A2c {
         } else {
             let column = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, 1]), &plain);
             let (adv, returns) = (column(advantages), column(self.buffer.returns.clone()));
+            let sde = self.config.use_sde;
             let actions = match &self.action {
-                ActionSpec::Box { .. } => loss_grad::Actions::Gaussian {
+                ActionSpec::Box { .. } if sde => None,
+                ActionSpec::Box { .. } => Some(loss_grad::Actions::Gaussian {
                     actions: self.continuous_actions(&plain),
                     log_std: self.plain_log_std(&plain)?,
-                },
-                ActionSpec::Discrete { .. } => loss_grad::Actions::OneHot(self.one_hot(&plain)),
+                }),
+                ActionSpec::Discrete { .. } => {
+                    Some(loss_grad::Actions::OneHot(self.one_hot(&plain)))
+                }
             };
+            let sde_inputs = if sde {
+                Some((
+                    self.continuous_actions(&plain),
+                    self.plain_sde_log_std(&plain)?,
+                ))
+            } else {
+                None
+            };
+            let (use_expln, learn_features) = (self.config.use_expln, self.config.learn_features);
             let (ent_coef, vf_coef) = (self.config.ent_coef, self.config.vf_coef);
             // The actor and the critic share nothing: each runs on its own thread.
             let ((actor_grads, terms), (critic_grads, value)) = rayon::join(
                 || {
                     let (out, trace) = backprop::forward(&actor, activation, obs.clone());
+                    let actions = match (actions, sde_inputs, trace.latent()) {
+                        (Some(a), _, _) => a,
+                        (None, Some((actions, log_std)), Some(latent)) => loss_grad::Actions::Sde {
+                            actions,
+                            log_std,
+                            latent,
+                            use_expln,
+                            learn_features,
+                        },
+                        _ => unreachable!("gSDE's inputs are built whenever it is on"),
+                    };
                     let terms = loss_grad::actor_terms(out, adv, actions, ent_coef);
-                    let grads = backprop::backward(&actor, trace, terms.grad_out.clone());
+                    let grads = backprop::backward_with_latent(
+                        &actor,
+                        trace,
+                        terms.grad_out.clone(),
+                        terms
+                            .grad_latent
+                            .clone()
+                            .map(backprop::LatentGrad::ProductFirst),
+                    );
                     (grads, terms)
                 },
                 || {
@@ -224,6 +283,7 @@ impl A2c {
                 actor: actor_grads,
                 critic: critic_grads,
                 log_std: terms.grad_log_std,
+                sde_log_std: terms.grad_sde_log_std,
                 parts: vec![terms.policy, value, terms.entropy, total],
             }
         };
@@ -244,6 +304,8 @@ impl A2c {
                 named(&grads.critic, rest)
             } else if slot.name == "log_std" {
                 grads.log_std.clone()
+            } else if slot.name == "sde_log_std" {
+                grads.sde_log_std.clone().map(|g| g.reshape([slot.len()]))
             } else {
                 None
             };
@@ -266,6 +328,31 @@ impl A2c {
             .data("log_std")
             .ok_or_else(|| AgentError::Unsupported("continuous policy without log_std".into()))?;
         Ok(Tensor::from_data(data, device))
+    }
+
+    /// gSDE's log-std from the store, `[latent, columns]`, on `device`.
+    fn plain_sde_log_std(&self, device: &Device) -> Result<Tensor<2>, AgentError> {
+        let shape = crate::a2c::sde_shape(&self.config, self.action.actor_outputs());
+        let values = self
+            .store
+            .get("sde_log_std")
+            .ok_or_else(|| AgentError::Unsupported("gSDE policy without sde_log_std".into()))?;
+        Ok(Tensor::from_data(
+            TensorData::new(values.to_vec(), shape),
+            device,
+        ))
+    }
+
+    /// The loss's spread on `device` (gSDE's features `latent` from the actor's pass).
+    fn spread(&self, latent: Option<Tensor<2>>, device: &Device) -> Result<Spread, AgentError> {
+        match (&self.action, latent) {
+            (ActionSpec::Discrete { .. }, _) => Ok(Spread::None),
+            (ActionSpec::Box { .. }, Some(latent)) if self.config.use_sde => Ok(Spread::Sde {
+                log_std: self.plain_sde_log_std(device)?,
+                latent,
+            }),
+            (ActionSpec::Box { .. }, _) => Ok(Spread::Fixed(self.plain_log_std(device)?)),
+        }
     }
 
     /// The rollout's (unclipped) continuous actions, `[b, k]`.
@@ -316,12 +403,33 @@ impl A2c {
             Some((p, trace)) => (Some(leaf(p)), Some(trace)),
             None => (None, None),
         };
-        let log_std = self.plain_log_std(&dev)?.require_grad();
+        let latent = self.config.use_sde.then(|| {
+            let latent = actor_trace
+                .latent()
+                .unwrap_or_else(|| Tensor::zeros([b, 0], &plain));
+            let latent = Tensor::<2>::from_data(latent.into_data(), &dev);
+            if self.config.learn_features {
+                latent.require_grad()
+            } else {
+                latent
+            }
+        });
+        let (log_std, sde_log_std, spread) = match self.spread(latent.clone(), &dev)? {
+            Spread::Fixed(l) => {
+                let l = l.require_grad();
+                (Some(l.clone()), None, Spread::Fixed(l))
+            }
+            Spread::Sde { log_std, latent } => {
+                let l = log_std.require_grad();
+                (None, Some(l.clone()), Spread::Sde { log_std: l, latent })
+            }
+            Spread::None => (None, None, Spread::None),
+        };
         let losses = self.loss(
             out.clone(),
             values.clone(),
             perturbed.clone(),
-            Some(log_std.clone()),
+            spread,
             advantages,
         )?;
         let grads = losses.total.backward();
@@ -330,10 +438,14 @@ impl A2c {
                 .unwrap_or_else(|| Tensor::zeros(t.dims(), &plain))
         };
         let (g_out, g_values) = (grad_of(&out), grad_of(&values));
+        let g_latent = latent
+            .as_ref()
+            .filter(|_| self.config.learn_features)
+            .map(|l| backprop::LatentGrad::LayerFirst(grad_of(l)));
         let g_perturbed = perturbed.as_ref().map(grad_of);
         let (actor_grads, critic_grads) = rayon::join(
             || {
-                let mut grads = backprop::backward(actor, actor_trace, g_out);
+                let mut grads = backprop::backward_with_latent(actor, actor_trace, g_out, g_latent);
                 if let (Some(g_p), Some(trace)) = (g_perturbed, perturbed_trace) {
                     // The actor's parameters feed two forward passes: autodiff adds the two.
                     let extra = backprop::backward(actor, trace, g_p);
@@ -349,7 +461,8 @@ impl A2c {
         Ok(NetGrads {
             actor: actor_grads,
             critic: critic_grads,
-            log_std: log_std.grad(&grads),
+            log_std: log_std.and_then(|l| l.grad(&grads)),
+            sde_log_std: sde_log_std.and_then(|l| l.grad(&grads)),
             parts: vec![
                 losses.policy.detach(),
                 losses.value.detach(),
@@ -421,12 +534,13 @@ pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
 mod tests {
     use burn::prelude::*;
     use epersist_checkpoint::Activation;
-    use epersist_env::{CartPole, Env, VecEnv};
+    use epersist_env::{CartPole, Env, Pendulum, VecEnv};
     use epersist_robot::{RobotEnvConfig, WheeledEnv};
 
     use crate::a2c::A2c;
     use crate::config::A2cConfig;
     use crate::params::ParamStore;
+    use crate::update::Spread;
 
     /// The gradient and the loss's parts as autodiff gives them through the whole Burn module
     /// (the update's definition before [`crate::backprop`] and [`crate::loss_grad`]).
@@ -435,16 +549,28 @@ mod tests {
         let (b, d) = (agent.buffer.len(), agent.obs_dim);
         let model = agent.store.load_into(agent.model.clone(), &dev);
         let obs = Tensor::<2>::from_data(TensorData::new(agent.buffer.obs.clone(), [b, d]), &dev);
-        let out = model.actor.forward(obs.clone());
+        let (latent, out) = model.actor.forward_with_latent(obs.clone());
         let perturbed = agent.spatial_noise().map(|noise| {
             let noise = Tensor::<2>::from_data(TensorData::new(noise, [b, d]), &dev);
             model.actor.forward(obs.clone() + noise)
         });
         let values = model.critic.forward(obs);
-        let log_std = model.log_std.as_ref().map(|p| p.val());
+        let spread = match (&model.log_std, &model.sde_log_std) {
+            (Some(l), _) => Spread::Fixed(l.val()),
+            (None, Some(l)) => Spread::Sde {
+                log_std: l.val(),
+                // SB3 detaches the features unless `learn_features`.
+                latent: if agent.config.learn_features {
+                    latent
+                } else {
+                    latent.detach()
+                },
+            },
+            (None, None) => Spread::None,
+        };
         let advantages = agent.advantages();
         let losses = agent
-            .loss(out, values, perturbed, log_std, advantages)
+            .loss(out, values, perturbed, spread, advantages)
             .unwrap();
         let parts = Tensor::cat(
             vec![
@@ -484,6 +610,14 @@ mod tests {
                 .zip(&want)
                 .filter(|(a, b)| a.to_bits() != b.to_bits())
                 .count();
+            if differ > 0 {
+                for slot in &agent.store.slots {
+                    let n = slot
+                        .range()
+                        .filter(|&i| got[i].to_bits() != want[i].to_bits());
+                    eprintln!("{}: {} differ", slot.name, n.count());
+                }
+            }
             assert_eq!(
                 differ,
                 0,
@@ -528,6 +662,50 @@ mod tests {
                 ent_coef: 0.01,
                 smooth_temporal,
                 smooth_spatial,
+                ..A2cConfig::default()
+            };
+            let envs = VecEnv::from_fn(4, |_| env.clone()).unwrap();
+            let agent = A2c::new(config, &env, 4, 9).unwrap();
+            check_gradients(agent, envs);
+        }
+    }
+
+    #[test]
+    fn the_gradient_is_autodiffs_bit_for_bit_with_gsde() {
+        // Each of SB3's gSDE options, on both sides of expln's threshold.
+        for (full_std, use_expln, learn_features, log_std_init) in [
+            (true, false, false, -2.0),
+            (false, false, false, -2.0),
+            (true, true, false, 0.5),
+            (true, true, false, -0.5),
+            (true, false, true, -1.0),
+            (false, true, true, 0.3),
+        ] {
+            let config = A2cConfig {
+                n_steps: 8,
+                use_sde: true,
+                full_std,
+                use_expln,
+                learn_features,
+                log_std_init,
+                ent_coef: 0.01,
+                normalize_obs: true,
+                ..A2cConfig::default()
+            };
+            let envs = VecEnv::from_fn(8, |_| Pendulum::new()).unwrap();
+            let agent = A2c::new(config, &envs.envs()[0], 8, 5).unwrap();
+            check_gradients(agent, envs);
+        }
+        // With CAPS the loss goes through autodiff from the networks' outputs and features.
+        let env = WheeledEnv::new_wheeled(RobotEnvConfig::default()).unwrap();
+        for learn_features in [false, true] {
+            let config = A2cConfig {
+                n_steps: 8,
+                hidden: vec![16, 16],
+                use_sde: true,
+                learn_features,
+                smooth_temporal: 0.5,
+                smooth_spatial: 0.2,
                 ..A2cConfig::default()
             };
             let envs = VecEnv::from_fn(4, |_| env.clone()).unwrap();

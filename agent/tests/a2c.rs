@@ -249,3 +249,34 @@ fn a_critic_wider_than_the_actor_trains_and_round_trips() {
     let b = A2c::from_checkpoint(&ck, &envs.envs()[0], 8).unwrap();
     assert_eq!(b.params(), a.params());
 }
+
+/// Without orthogonal initialisation the weights still come from the run's seed (they
+/// once came from Burn's unseeded generator, and a seed did not fix the run).
+#[test]
+fn default_init_is_seeded_and_inside_pytorchs_bounds() {
+    let config = A2cConfig {
+        ortho_init: false,
+        ..A2cConfig::default()
+    };
+    let make = |seed| {
+        let env = epersist_env::Pendulum::new();
+        A2c::new(config.clone(), &env, 2, seed)
+            .unwrap()
+            .params()
+            .clone()
+    };
+    let (a, b, c) = (make(1), make(1), make(2));
+    assert_eq!(a.values, b.values, "the same seed, the same weights");
+    assert_ne!(a.values, c.values);
+    for slot in a.slots.iter().filter(|s| s.name.contains(".weight")) {
+        let bound = 1.0 / (slot.shape[0] as f32).sqrt();
+        let v = &a.values[slot.range()];
+        assert!(v.iter().all(|x| x.abs() <= bound), "{}", slot.name);
+        let spread = v.iter().map(|x| x.abs()).fold(0.0, f32::max);
+        assert!(
+            spread > 0.9 * bound,
+            "{}: uniform up to the bound",
+            slot.name
+        );
+    }
+}

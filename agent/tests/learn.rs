@@ -13,7 +13,7 @@ use epersist_agent::config::A2cConfig;
 use epersist_agent::evaluation::evaluate_policy;
 use epersist_agent::learn::{LearnOptions, learn};
 use epersist_checkpoint::Checkpoint;
-use epersist_env::{CartPole, EpisodeInfo, VecEnv};
+use epersist_env::{CartPole, EpisodeInfo, Pendulum, VecEnv};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-learn-{}-{name}", std::process::id()));
@@ -373,4 +373,82 @@ impl epersist_env::Env for Wide {
     ) -> Result<epersist_env::Step, epersist_env::EnvError> {
         self.0.step(action, &mut obs[..4])
     }
+}
+
+/// gSDE's state (the log-std, the exploration matrices, the generators) survives a checkpoint:
+/// a run stopped, saved, loaded and resumed ends where the uninterrupted one does.
+#[test]
+fn a_gsde_run_resumed_at_a_segment_continues_as_the_uninterrupted_one() {
+    for config in [
+        A2cConfig {
+            use_sde: true,
+            n_steps: 8,
+            log_std_init: -2.0,
+            normalize_obs: true,
+            ..A2cConfig::default()
+        },
+        A2cConfig {
+            use_sde: true,
+            sde_sample_freq: 3,
+            full_std: false,
+            use_expln: true,
+            learn_features: true,
+            n_steps: 8,
+            ..A2cConfig::default()
+        },
+    ] {
+        let fresh = || {
+            let envs = VecEnv::from_fn(4, |_| Pendulum::new()).unwrap();
+            let agent = A2c::new(config.clone(), &Pendulum::new(), 4, 3).unwrap();
+            (envs, agent)
+        };
+        let (mut envs, mut agent) = fresh();
+        learn(
+            &mut agent,
+            &mut envs,
+            LearnOptions::new(1_280, 3),
+            &mut [&mut restarter()],
+        )
+        .unwrap();
+        let dir = tmp("gsde-resume");
+        let path = dir.join("at-640.safetensors");
+        let (mut envs2, mut first) = fresh();
+        learn(
+            &mut first,
+            &mut envs2,
+            LearnOptions::new(640, 3),
+            &mut [&mut restarter()],
+        )
+        .unwrap();
+        first.save(&path).unwrap();
+        let ck = Checkpoint::load(&path).unwrap();
+        // Pendulum has one action: `full_std` or not, one column.
+        assert_eq!(ck.tensors["sde_log_std"].shape, [64, 1]);
+        assert_eq!(ck.tensors["sde.exploration"].shape, [4, 64, 1]);
+        assert_eq!(ck.meta.learner.as_ref().unwrap().config["use_sde"], true);
+        let mut resumed = A2c::load(&path, &Pendulum::new(), 4).unwrap();
+        assert_eq!(resumed.sde_exploration(), first.sde_exploration());
+        let mut envs3 = VecEnv::from_fn(4, |_| Pendulum::new()).unwrap();
+        learn(
+            &mut resumed,
+            &mut envs3,
+            LearnOptions::new(1_280, 3).resume_at(2),
+            &mut [&mut restarter()],
+        )
+        .unwrap();
+        assert_eq!(resumed.steps(), agent.steps());
+        assert_eq!(resumed.params().values, agent.params().values);
+        assert_eq!(resumed.sde_exploration(), agent.sde_exploration());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn gsde_on_discrete_actions_is_refused_by_name() {
+    let config = A2cConfig {
+        use_sde: true,
+        ..A2cConfig::default()
+    };
+    let err = A2c::new(config, &CartPole::new(), 4, 0).err().unwrap();
+    assert!(err.to_string().contains("use_sde"), "{err}");
 }

@@ -136,6 +136,14 @@ impl Mlp {
         out.copy_from_slice(&a[..width]);
     }
 
+    /// The last layer's input in the latest [`Mlp::forward`] with `scratch`: the last hidden
+    /// layer's activations (gSDE's features), or the input itself without hidden layers.
+    pub fn last_input<'s>(&self, scratch: &'s MlpScratch) -> &'s [f32] {
+        let width = self.layers.last().map_or(0, |l| l.d_in);
+        // `forward` swaps its buffers after each layer: the last layer read `a`, now `b`.
+        &scratch.b[..width.min(scratch.b.len())]
+    }
+
     /// Every layer's output before its activation for input `x` (for calibrating the
     /// fixed-point export).
     pub fn pre_activations(&self, x: &[f32], scratch: &mut MlpScratch) -> Vec<Vec<f32>> {
@@ -239,8 +247,14 @@ mod tests {
         };
         // h = relu([1*1 + 2*0.5, 1*-1 + 2*2 + 0.1]) = [2, 3.1]; y = 2 + 3.1 - 0.2
         let mut out = [0.0];
-        mlp.forward(&[1.0, 2.0], &mut out, &mut MlpScratch::default());
+        let mut scratch = MlpScratch::default();
+        mlp.forward(&[1.0, 2.0], &mut out, &mut scratch);
         assert!((out[0] - 4.9).abs() < 1e-6);
         assert_eq!(mlp.macs(), 6);
+        assert_eq!(
+            mlp.last_input(&scratch),
+            [2.0, 3.1],
+            "the hidden layer's activations"
+        );
     }
 }

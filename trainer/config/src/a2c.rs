@@ -60,8 +60,31 @@ pub struct A2cConfig {
     pub critic_hidden: Vec<usize>,
     /// Activation between hidden layers (tanh).
     pub activation: Activation,
-    /// Initial log standard deviation of the Gaussian policy (0.0).
+    /// Initial log standard deviation of the Gaussian policy (0.0), or with `use_sde` of the
+    /// exploration matrix's entries.
     pub log_std_init: f32,
+    /// Generalized state-dependent exploration (gSDE, Raffin et al. 2021, SB3's `use_sde`):
+    /// the action noise is the policy's last hidden features times an exploration matrix drawn
+    /// per environment, so it changes smoothly with the state instead of afresh every step
+    /// (false; continuous actions only).
+    #[serde(skip_serializing_if = "is_false")]
+    pub use_sde: bool,
+    /// With `use_sde`: draw new exploration matrices every this many steps of a rollout;
+    /// −1 (or 0): only at each rollout's start (SB3's `sde_sample_freq`, −1).
+    #[serde(skip_serializing_if = "is_minus_one")]
+    pub sde_sample_freq: i64,
+    /// With `use_sde`: one standard deviation per (feature, action) entry of the exploration
+    /// matrix; false: one per feature, shared by the actions (SB3's `full_std`, true).
+    #[serde(skip_serializing_if = "is_true")]
+    pub full_std: bool,
+    /// With `use_sde`: the standard deviation is `exp(log_std)` below 0 and `log1p(log_std) + 1`
+    /// above, which grows slower (SB3's `use_expln`, false).
+    #[serde(skip_serializing_if = "is_false")]
+    pub use_expln: bool,
+    /// With `use_sde`: the noise's variance trains the policy's features too; false: the
+    /// features are constants of the noise (SB3's `learn_features`, false).
+    #[serde(skip_serializing_if = "is_false")]
+    pub learn_features: bool,
     /// Orthogonal initialisation (true).
     pub ortho_init: bool,
     /// Temporal action-smoothness weight λ_T (CAPS, Mysore et al. 2021): the actor loss adds
@@ -97,12 +120,31 @@ impl Default for A2cConfig {
             critic_hidden: Vec::new(),
             activation: Activation::Tanh,
             log_std_init: 0.0,
+            use_sde: false,
+            sde_sample_freq: -1,
+            full_std: true,
+            use_expln: false,
+            learn_features: false,
             ortho_init: true,
             smooth_temporal: 0.0,
             smooth_spatial: 0.0,
             smooth_sigma: 0.05,
         }
     }
+}
+
+// gSDE's settings are written only where they differ from SB3's defaults, so a configuration
+// without gSDE (the robot's reference run's among them) serialises as before gSDE existed.
+fn is_false(v: &bool) -> bool {
+    !*v
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
+}
+
+fn is_minus_one(v: &i64) -> bool {
+    *v == -1
 }
 
 /// A setting that cannot work, named by its key.

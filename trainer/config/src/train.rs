@@ -103,8 +103,8 @@ impl TrainConfig {
             },
             // rl-zoo's A2C recipe for Pendulum-v1 (`hyperparams/a2c.yml`): 8 envs, n_steps 8, γ 0.99, λ 0.9,
             // ent_coef 0, vf_coef 0.4, max_grad_norm 0.5, lr linear from 7e-4, RMSprop,
-            // observation and reward normalisation, log_std_init −2, no orthogonal init, 1e6
-            // steps; its `use_sde` (gSDE) is not built yet.
+            // observation and reward normalisation, gSDE with log_std_init −2, no orthogonal
+            // init, 1e6 steps.
             EnvName::Pendulum => Self {
                 env,
                 seed: 0,
@@ -123,6 +123,7 @@ impl TrainConfig {
                     lr_schedule: LrSchedule::Linear,
                     normalize_obs: true,
                     normalize_reward: true,
+                    use_sde: true,
                     log_std_init: -2.0,
                     ortho_init: false,
                     ..A2cConfig::default()
@@ -196,6 +197,12 @@ impl TrainConfig {
         }
         if self.eval.episodes == 0 {
             return bad("eval.episodes", "must be at least 1");
+        }
+        if self.agent.use_sde && self.env == EnvName::Cartpole {
+            return bad(
+                "agent.use_sde",
+                "gSDE needs continuous actions; cartpole's are discrete",
+            );
         }
         let rollout = self.agent.n_steps as u64 * self.envs as u64;
         if rollout > 1 << 20 {
@@ -533,7 +540,15 @@ pub fn resolve_text(
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 2] = ["target_return", "sim.estimator_time_constant_scale"];
+const OPTIONAL_KEYS: [&str; 7] = [
+    "target_return",
+    "sim.estimator_time_constant_scale",
+    "agent.use_sde",
+    "agent.sde_sample_freq",
+    "agent.full_std",
+    "agent.use_expln",
+    "agent.learn_features",
+];
 /// Sections whose keys depend on a `kind` tag; serde checks them.
 const TAGGED_SECTIONS: [&str; 1] = ["agent.optimizer"];
 

@@ -16,6 +16,8 @@ fn shipped_configs_are_exactly_the_defaults() {
     assert_eq!(twsbr, TrainConfig::defaults_for(EnvName::Twsbr));
     let cartpole = resolve(Some(&file("cartpole.toml")), &[], None, EnvName::Twsbr).unwrap();
     assert_eq!(cartpole, TrainConfig::defaults_for(EnvName::Cartpole));
+    let pendulum = resolve(Some(&file("pendulum.toml")), &[], None, EnvName::Twsbr).unwrap();
+    assert_eq!(pendulum, TrainConfig::defaults_for(EnvName::Pendulum));
 }
 
 #[test]
@@ -43,6 +45,22 @@ fn err_in(file: Option<&std::path::Path>, sets: &[&str]) -> String {
     resolve(file, &sets, Some(EnvName::Twsbr), EnvName::Twsbr)
         .unwrap_err()
         .to_string()
+}
+
+#[test]
+fn gsde_settings_that_cannot_work_are_refused_by_name() {
+    let e = err(&["agent.use_sde=true", "agent.sde_sample_freq=-5"]);
+    assert!(e.contains("`agent.sde_sample_freq`"), "{e}");
+    let sets = ["agent.use_sde=true".to_string()];
+    let e = resolve(None, &sets, Some(EnvName::Cartpole), EnvName::Twsbr)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`agent.use_sde`") && e.contains("discrete"),
+        "{e}"
+    );
+    // On a continuous environment it resolves.
+    resolve(None, &sets, Some(EnvName::Wheeled), EnvName::Twsbr).unwrap();
 }
 
 #[test]

@@ -80,6 +80,7 @@ pub const TABLE: &[Range] = &[
     closed("agent.hidden", 1.0, 1024.0, "units per layer"),
     closed("agent.critic_hidden", 1.0, 1024.0, "units per layer"),
     closed("agent.log_std_init", -5.0, 5.0, ""),
+    closed("agent.sde_sample_freq", -1.0, 1e6, "steps"),
     closed("agent.smooth_temporal", 0.0, 100.0, ""),
     closed("agent.smooth_spatial", 0.0, 100.0, ""),
     closed("agent.smooth_sigma", 0.0, 10.0, "standard deviations"),
