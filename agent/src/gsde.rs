@@ -226,7 +226,7 @@ mod tests {
 
     /// Features, means and actions of two rows, three features, two actions, and log-stds with
     /// entries below, at and above 0: the fixture the expected values were computed on with
-    /// SB3 2.x's `StateDependentNoiseDistribution` (`proba_distribution`, `log_prob`,
+    /// SB3 2.9.2's `StateDependentNoiseDistribution` (`proba_distribution`, `log_prob`,
     /// `entropy`) in float64.
     const LATENT: [f32; 6] = [0.3, -0.7, 0.1, 0.9, 0.2, -0.4];
     const MEAN: [f32; 4] = [0.5, -0.2, -1.0, 0.3];
