@@ -62,22 +62,7 @@ impl From<EnvError> for AgentError {
     }
 }
 
-/// What one update measured (SB3's `train/*` metrics).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct UpdateStats {
-    /// `−mean(A·log π(a|s))`.
-    pub policy_loss: f32,
-    /// `mean((R − V)²)`.
-    pub value_loss: f32,
-    /// Mean policy entropy.
-    pub entropy: f32,
-    /// `1 − Var(R − V)/Var(R)` over the rollout.
-    pub explained_variance: f32,
-    /// Global gradient norm before clipping.
-    pub grad_norm: f32,
-    /// Learning rate used.
-    pub learning_rate: f32,
-}
+pub use crate::stats::{PpoStats, UpdateStats};
 
 /// The action space as the agent sees it.
 fn action_spec(space: &Space) -> Result<ActionSpec, AgentError> {

@@ -57,11 +57,38 @@ fn bad(msg: impl Into<String>) -> AgentError {
     AgentError::Unsupported(msg.into())
 }
 
+/// The learner's resume state in `ck` (`state.agent`).
+fn agent_state(ck: &Checkpoint) -> Result<AgentState, AgentError> {
+    serde_json::from_value(ck.meta.state["agent"].clone()).map_err(|e| {
+        bad(format!(
+            "checkpoint has no usable agent state (is it a training checkpoint?): {e}"
+        ))
+    })
+}
+
 impl A2c {
     /// The learner as a checkpoint. `env_name` and `max_episode_return` describe the environment;
     /// `config` is the resolved training configuration; `trainer_state` is kept under `state.trainer`.
     pub fn to_checkpoint(
         &self,
+        env_name: &str,
+        max_episode_return: Option<f32>,
+        config: serde_json::Value,
+        trainer_state: serde_json::Value,
+    ) -> Checkpoint {
+        let learner = LearnerSpec {
+            kind: LEARNER_KIND.into(),
+            config: serde_json::to_value(self.config())
+                .expect("the A2C configuration is plain JSON data"),
+        };
+        self.to_checkpoint_as(learner, env_name, max_episode_return, config, trainer_state)
+    }
+
+    /// [`A2c::to_checkpoint`] recording `learner` as the learner (PPO's checkpoints hold this
+    /// state under their own kind and configuration).
+    pub(crate) fn to_checkpoint_as(
+        &self,
+        learner: LearnerSpec,
         env_name: &str,
         max_episode_return: Option<f32>,
         config: serde_json::Value,
@@ -152,11 +179,7 @@ impl A2c {
                 critic_hidden: self.config().critic_widths().to_vec(),
                 activation: self.config().activation,
             },
-            learner: Some(LearnerSpec {
-                kind: LEARNER_KIND.into(),
-                config: serde_json::to_value(self.config())
-                    .expect("the A2C configuration is plain JSON data"),
-            }),
+            learner: Some(learner),
             planned_steps: Some(self.planned_steps),
             reward_norm: self.reward_normalizer().map(|n| RewardNormSpec {
                 gamma: n.gamma(),
@@ -192,12 +215,7 @@ impl A2c {
         env: &E,
         n_envs: usize,
     ) -> Result<Self, AgentError> {
-        let state: AgentState =
-            serde_json::from_value(ck.meta.state["agent"].clone()).map_err(|e| {
-                bad(format!(
-                    "checkpoint has no usable agent state (is it a training checkpoint?): {e}"
-                ))
-            })?;
+        let state = agent_state(ck)?;
         let config = match (&ck.meta.learner, state.config) {
             (Some(l), _) if l.kind != LEARNER_KIND => {
                 return Err(bad(format!(
@@ -210,6 +228,18 @@ impl A2c {
             (None, Some(c)) => c,
             (None, None) => return Err(bad("the checkpoint has no A2C configuration")),
         };
+        Self::restore_from(ck, env, n_envs, config)
+    }
+
+    /// The learner state of `ck` restored into a fresh learner with `config` (the shared part of
+    /// A2C's and PPO's loading).
+    pub(crate) fn restore_from<E: Env>(
+        ck: &Checkpoint,
+        env: &E,
+        n_envs: usize,
+        config: A2cConfig,
+    ) -> Result<Self, AgentError> {
+        let state = agent_state(ck)?;
         let rng: AgentRng = serde_json::from_str(&state.rng)
             .map_err(|e| bad(format!("checkpoint's generator state is unreadable: {e}")))?;
         let env_rngs = state

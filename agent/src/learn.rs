@@ -170,6 +170,11 @@ pub fn learn<L: Learner, E: Env>(
             );
             ctx.record("train/grad_norm", f64::from(stats.grad_norm));
             ctx.record("train/lr", f64::from(stats.learning_rate));
+            if let Some(p) = stats.ppo {
+                ctx.record("train/clip_fraction", f64::from(p.clip_fraction));
+                ctx.record("train/approx_kl", f64::from(p.approx_kl));
+                ctx.record("train/clip_range", f64::from(p.clip_range));
+            }
             ctx.record("time/steps_per_s", rate);
         }
         for episode in envs.finished() {

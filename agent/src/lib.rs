@@ -27,8 +27,11 @@ pub mod network;
 pub mod normalizer;
 pub mod optim;
 pub mod params;
+pub mod ppo;
+pub mod ppo_loss;
 pub mod reward_normalizer;
 pub mod rollout;
+pub mod stats;
 pub mod update;
 
 /// The one episode loop and `evaluate_policy` (the Burn-free `epersist-rollout` crate's).

@@ -140,29 +140,11 @@ impl A2c {
         let ret_t =
             Tensor::<2>::from_data(TensorData::new(self.buffer.returns.clone(), [b, 1]), &dev);
         let smoothness = self.smoothness_loss(&out, perturbed);
-        let (log_prob, entropy) = match (&self.action, spread) {
-            (ActionSpec::Box { .. }, Spread::Fixed(log_std)) => {
-                let acts = self.continuous_actions(&dev);
-                (
-                    distribution::gaussian_log_prob_t(acts, out, log_std.clone()),
-                    distribution::gaussian_entropy_t(log_std),
-                )
-            }
-            (ActionSpec::Box { .. }, Spread::Sde { log_std, latent }) => {
-                let acts = self.continuous_actions(&dev);
-                let k = self.action.actor_outputs();
-                let f = gsde::forward(log_std, latent, k, self.config.use_expln);
-                gsde::log_prob_and_entropy_t(acts, out, f.ls)
-            }
-            (ActionSpec::Discrete { .. }, _) => {
-                distribution::categorical_t(out, self.one_hot(&dev))
-            }
-            (ActionSpec::Box { .. }, Spread::None) => {
-                return Err(AgentError::Unsupported(
-                    "continuous policy without log_std".into(),
-                ));
-            }
+        let actions = match &self.action {
+            ActionSpec::Box { .. } => self.continuous_actions(&dev),
+            ActionSpec::Discrete { .. } => self.one_hot(&dev),
         };
+        let (log_prob, entropy) = self.policy_terms(out, spread, actions)?;
         let policy = (adv_t * log_prob).mean().neg();
         let value = (ret_t - values).square().mean();
         let mut total = self.total_loss(policy.clone(), value.clone(), entropy.clone());
@@ -174,6 +156,35 @@ impl A2c {
             policy,
             value,
             entropy,
+        })
+    }
+
+    /// The log-probability `[rows, 1]` of `actions` (the continuous actions `[rows, k]`, or the
+    /// discrete ones one-hot) under the policy whose actor gave `out`, and its mean entropy
+    /// `[1]`, as tensor operations on `out`'s device (what autodiff differentiates; A2C's and
+    /// PPO's losses share them).
+    pub(crate) fn policy_terms(
+        &self,
+        out: Tensor<2>,
+        spread: Spread,
+        actions: Tensor<2>,
+    ) -> Result<(Tensor<2>, Tensor<1>), AgentError> {
+        Ok(match (&self.action, spread) {
+            (ActionSpec::Box { .. }, Spread::Fixed(log_std)) => (
+                distribution::gaussian_log_prob_t(actions, out, log_std.clone()),
+                distribution::gaussian_entropy_t(log_std),
+            ),
+            (ActionSpec::Box { .. }, Spread::Sde { log_std, latent }) => {
+                let k = self.action.actor_outputs();
+                let f = gsde::forward(log_std, latent, k, self.config.use_expln);
+                gsde::log_prob_and_entropy_t(actions, out, f.ls)
+            }
+            (ActionSpec::Discrete { .. }, _) => distribution::categorical_t(out, actions),
+            (ActionSpec::Box { .. }, Spread::None) => {
+                return Err(AgentError::Unsupported(
+                    "continuous policy without log_std".into(),
+                ));
+            }
         })
     }
 
@@ -344,7 +355,11 @@ impl A2c {
     }
 
     /// The loss's spread on `device` (gSDE's features `latent` from the actor's pass).
-    fn spread(&self, latent: Option<Tensor<2>>, device: &Device) -> Result<Spread, AgentError> {
+    pub(crate) fn spread(
+        &self,
+        latent: Option<Tensor<2>>,
+        device: &Device,
+    ) -> Result<Spread, AgentError> {
         match (&self.action, latent) {
             (ActionSpec::Discrete { .. }, _) => Ok(Spread::None),
             (ActionSpec::Box { .. }, Some(latent)) if self.config.use_sde => Ok(Spread::Sde {
@@ -506,6 +521,7 @@ impl A2c {
             explained_variance: explained_variance(&self.buffer.values, &self.buffer.returns),
             grad_norm,
             learning_rate: lr,
+            ppo: None,
         })
     }
 }

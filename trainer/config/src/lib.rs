@@ -10,9 +10,11 @@ pub use epersist_ranges as ranges;
 
 pub mod a2c;
 pub mod optimizer;
+pub mod ppo;
 pub mod train;
 pub mod upgrade;
 
 pub use a2c::{A2cConfig, LrSchedule};
 pub use optimizer::OptimizerConfig;
+pub use ppo::PpoConfig;
 pub use train::{ConfigError, EnvName, EvalConfig, TrainConfig};

@@ -1,0 +1,212 @@
+//! PPO's clipped objective on one minibatch of the rollout, and its gradient.
+//!
+//! The loss is SB3's: `−mean(min(A·r, A·clip(r, 1 ± ε))) + ent_coef·(−entropy) + vf_coef·mean((R −
+//! V')²)`, with `r = exp(log π(a|s) − log π_old(a|s))`, the advantages normalised per minibatch
+//! (if configured) and `V'` the value, or with `clip_range_vf` the rollout's value plus the
+//! change clipped. The networks run forward and backward as in A2C's update ([`crate::backprop`],
+//! the actor on one thread and the critic on another); the loss is differentiated by autodiff from
+//! the networks' outputs as leaves, as A2C's is with CAPS.
+
+use burn::prelude::*;
+use epersist_checkpoint::ActionSpec;
+
+use crate::a2c::{A2c, AgentError};
+use crate::update::Spread;
+use crate::{backprop, device};
+
+/// PPO's settings for one minibatch.
+pub(crate) struct Clip {
+    /// The surrogate's ε.
+    pub(crate) range: f32,
+    /// The value clip, if any.
+    pub(crate) range_vf: Option<f32>,
+    /// Normalise the minibatch's advantages.
+    pub(crate) normalize_advantage: bool,
+}
+
+/// What a minibatch's loss measured.
+pub(crate) struct Measured {
+    /// The clipped surrogate's value (the policy loss).
+    pub(crate) policy: f32,
+    /// `mean((R − V')²)`.
+    pub(crate) value: f32,
+    /// Mean entropy.
+    pub(crate) entropy: f32,
+    /// `mean((r − 1) − ln r)`.
+    pub(crate) approx_kl: f32,
+    /// Share of rows with `|r − 1| > ε`.
+    pub(crate) clip_fraction: f32,
+}
+
+/// `rows` of a flat `[n, width]` buffer, as a `[rows, width]` tensor on `device`.
+fn gather(data: &[f32], width: usize, rows: &[usize], device: &Device) -> Tensor<2> {
+    let mut out = Vec::with_capacity(rows.len() * width);
+    for &r in rows {
+        out.extend_from_slice(&data[r * width..(r + 1) * width]);
+    }
+    Tensor::from_data(TensorData::new(out, [rows.len(), width]), device)
+}
+
+/// The minibatch's advantages, normalised as SB3 does (`(A − mean)/(std + 1e-8)`, the unbiased
+/// std) when asked.
+fn advantages(all: &[f32], rows: &[usize], normalize: bool) -> Vec<f32> {
+    let mut adv: Vec<f32> = rows.iter().map(|&r| all[r]).collect();
+    let n = adv.len();
+    if normalize && n > 1 {
+        let m = adv.iter().sum::<f32>() / n as f32;
+        let s = (adv.iter().map(|a| (a - m) * (a - m)).sum::<f32>() / (n - 1) as f32).sqrt();
+        adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
+    }
+    adv
+}
+
+impl A2c {
+    /// The gradient of PPO's loss on the rollout's `rows` (flat, in store order) with what the
+    /// loss measured, at the current parameters.
+    pub(crate) fn ppo_gradient(
+        &self,
+        rows: &[usize],
+        clip: &Clip,
+        ent_coef: f32,
+        vf_coef: f32,
+    ) -> Result<(Vec<f32>, Measured), AgentError> {
+        let (plain, dev) = (device::cpu(), self.device.clone());
+        let b = rows.len();
+        let activation = self.config.activation;
+        let k = self.action.actor_outputs();
+        let obs = gather(&self.buffer.obs, self.obs_dim, rows, &plain);
+        let actor = backprop::layers(&self.store, "actor", &plain);
+        let critic = backprop::layers(&self.store, "critic", &plain);
+        let ((out, actor_trace), (values, critic_trace)) = rayon::join(
+            || backprop::forward(&actor, activation, obs.clone()),
+            || backprop::forward(&critic, activation, obs.clone()),
+        );
+        let leaf = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), &dev).require_grad();
+        let latent = self.config.use_sde.then(|| {
+            let latent = actor_trace
+                .latent()
+                .unwrap_or_else(|| Tensor::zeros([b, 0], &plain));
+            let latent = Tensor::<2>::from_data(latent.into_data(), &dev);
+            if self.config.learn_features {
+                latent.require_grad()
+            } else {
+                latent
+            }
+        });
+        let (out, values) = (leaf(out), leaf(values));
+        let (log_std, sde_log_std, spread) = match self.spread(latent.clone(), &dev)? {
+            Spread::Fixed(l) => {
+                let l = l.require_grad();
+                (Some(l.clone()), None, Spread::Fixed(l))
+            }
+            Spread::Sde { log_std, latent } => {
+                let l = log_std.require_grad();
+                (None, Some(l.clone()), Spread::Sde { log_std: l, latent })
+            }
+            Spread::None => (None, None, Spread::None),
+        };
+        let actions = match &self.action {
+            ActionSpec::Box { .. } => gather(&self.buffer.actions, k, rows, &dev),
+            ActionSpec::Discrete { .. } => {
+                let mut one_hot = vec![0.0f32; b * k];
+                for (i, &r) in rows.iter().enumerate() {
+                    one_hot[i * k + self.buffer.actions[r] as usize] = 1.0;
+                }
+                Tensor::from_data(TensorData::new(one_hot, [b, k]), &dev)
+            }
+        };
+        let (log_prob, entropy) = self.policy_terms(out.clone(), spread, actions)?;
+        let column = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, 1]), &dev);
+        let pick = |all: &[f32]| rows.iter().map(|&r| all[r]).collect::<Vec<f32>>();
+        let adv = column(advantages(
+            &self.buffer.advantages,
+            rows,
+            clip.normalize_advantage,
+        ));
+        let old_log_prob = column(pick(&self.buffer.log_probs));
+        let old_values = column(pick(&self.buffer.values));
+        let returns = column(pick(&self.buffer.returns));
+        let log_ratio = log_prob - old_log_prob;
+        let ratio = log_ratio.clone().exp();
+        let (lo, hi) = (1.0 - clip.range, 1.0 + clip.range);
+        let surrogate = (adv.clone() * ratio.clone()).min_pair(adv * ratio.clone().clamp(lo, hi));
+        let policy = surrogate.mean().neg();
+        let predicted = match clip.range_vf {
+            None => values.clone(),
+            Some(c) => old_values.clone() + (values.clone() - old_values).clamp(-c, c),
+        };
+        let d = returns - predicted;
+        let value = (d.clone() * d).mean();
+        let total = policy.clone()
+            + entropy.clone().neg().mul_scalar(ent_coef)
+            + value.clone().mul_scalar(vf_coef);
+        let grads = total.backward();
+        let grad_of = |t: &Tensor<2>| {
+            t.grad(&grads)
+                .unwrap_or_else(|| Tensor::zeros(t.dims(), &plain))
+        };
+        let (g_out, g_values) = (grad_of(&out), grad_of(&values));
+        let g_latent = latent
+            .as_ref()
+            .filter(|_| self.config.learn_features)
+            .map(|l| backprop::LatentGrad::LayerFirst(grad_of(l)));
+        let (actor_grads, critic_grads) = rayon::join(
+            || backprop::backward_with_latent(&actor, actor_trace, g_out, g_latent),
+            || backprop::backward(&critic, critic_trace, g_values),
+        );
+        let g_log_std = log_std.and_then(|l| l.grad(&grads));
+        let g_sde = sde_log_std.and_then(|l| l.grad(&grads));
+        let mut flat = Vec::with_capacity(self.store.values.len());
+        for slot in &self.store.slots {
+            let layer = |grads: &[backprop::Layer], rest: &str| {
+                let (i, what) = rest.split_once('.')?;
+                let layer = grads.get(i.parse::<usize>().ok()?)?;
+                match what {
+                    "weight" => Some(layer.weight.clone().reshape([slot.len()])),
+                    "bias" => Some(layer.bias.clone()),
+                    _ => None,
+                }
+            };
+            let g = if let Some(rest) = slot.name.strip_prefix("actor.") {
+                layer(&actor_grads, rest)
+            } else if let Some(rest) = slot.name.strip_prefix("critic.") {
+                layer(&critic_grads, rest)
+            } else if slot.name == "log_std" {
+                g_log_std.clone()
+            } else if slot.name == "sde_log_std" {
+                g_sde.clone().map(|g| g.reshape([slot.len()]))
+            } else {
+                None
+            };
+            flat.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
+        }
+        let read = |t: Tensor<1>, what: &str| {
+            t.into_data()
+                .try_into_vec::<f32>()
+                .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
+        };
+        let g = read(Tensor::cat(flat, 0), "gradient")?;
+        let scalars = read(
+            Tensor::cat(vec![policy.detach(), value.detach(), entropy.detach()], 0),
+            "loss",
+        )?;
+        let ratios = read(ratio.detach().reshape([b]), "ratios")?;
+        let n = b as f32;
+        let approx_kl = ratios.iter().map(|r| (r - 1.0) - r.ln()).sum::<f32>() / n;
+        let clip_fraction = ratios
+            .iter()
+            .filter(|r| (**r - 1.0).abs() > clip.range)
+            .count() as f32
+            / n;
+        Ok((
+            g,
+            Measured {
+                policy: scalars[0],
+                value: scalars[1],
+                entropy: scalars[2],
+                approx_kl,
+                clip_fraction,
+            },
+        ))
+    }
+}
