@@ -28,7 +28,9 @@ pub mod normalizer;
 pub mod optim;
 pub mod params;
 pub mod ppo;
-pub mod ppo_loss;
+pub mod ppo_grad;
+#[cfg(test)]
+mod ppo_loss;
 pub mod reward_normalizer;
 pub mod rollout;
 pub mod stats;

@@ -5,7 +5,7 @@
 //! rollout (vectorised, with gSDE), GAE, the normalisers, the optimizer and the checkpoint layout
 //! are A2C's machinery, held in an [`A2c`] built from [`PpoConfig::actor_critic`]. An update
 //! runs `n_epochs` passes over the rollout in shuffled minibatches of `batch_size` rows, each one
-//! gradient step on the clipped objective ([`crate::ppo_loss`]), stopping early when `target_kl`
+//! gradient step on the clipped objective ([`crate::ppo_grad`]), stopping early when `target_kl`
 //! is exceeded.
 
 use std::path::Path;
@@ -18,14 +18,14 @@ use crate::a2c::{A2c, AgentError, PpoStats, UpdateStats};
 use crate::config::LrSchedule;
 use crate::learner::Learner;
 use crate::optim::clip_global_norm;
-use crate::ppo_loss::Clip;
+use crate::ppo_grad::Clip;
 use crate::update::explained_variance;
 
 pub use epersist_config::ppo::{LEARNER_KIND, PpoConfig};
 
 /// The PPO learner: A2C's actor-critic machinery with PPO's update.
 pub struct Ppo {
-    core: A2c,
+    pub(crate) core: A2c,
     config: PpoConfig,
 }
 
@@ -148,7 +148,9 @@ impl Ppo {
             }
             let mut kls = Vec::new();
             for rows in order.chunks(self.config.batch_size) {
-                let (mut g, m) = self.core.ppo_gradient(rows, clip, ent_coef, vf_coef)?;
+                let (mut g, m) = self
+                    .core
+                    .ppo_minibatch_gradient(rows, clip, ent_coef, vf_coef)?;
                 if ![m.policy, m.value, m.entropy].iter().all(|v| v.is_finite()) {
                     return Err(non_finite("loss"));
                 }

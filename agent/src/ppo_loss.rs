@@ -1,4 +1,5 @@
-//! PPO's clipped objective on one minibatch of the rollout, and its gradient.
+//! PPO's clipped objective on one minibatch of the rollout and its gradient as Burn tensor
+//! operations: the reference [`crate::ppo_grad`]'s fused slices are tested against.
 //!
 //! The loss is SB3's: `−mean(min(A·r, A·clip(r, 1 ± ε))) + ent_coef·(−entropy) + vf_coef·mean((R −
 //! V')²)`, with `r = exp(log π(a|s) − log π_old(a|s))`, the advantages normalised per minibatch
@@ -11,32 +12,9 @@ use burn::prelude::*;
 use epersist_checkpoint::ActionSpec;
 
 use crate::a2c::{A2c, AgentError};
+use crate::ppo_grad::{Clip, Measured, advantages};
 use crate::update::Spread;
 use crate::{backprop, device};
-
-/// PPO's settings for one minibatch.
-pub(crate) struct Clip {
-    /// The surrogate's ε.
-    pub(crate) range: f32,
-    /// The value clip, if any.
-    pub(crate) range_vf: Option<f32>,
-    /// Normalise the minibatch's advantages.
-    pub(crate) normalize_advantage: bool,
-}
-
-/// What a minibatch's loss measured.
-pub(crate) struct Measured {
-    /// The clipped surrogate's value (the policy loss).
-    pub(crate) policy: f32,
-    /// `mean((R − V')²)`.
-    pub(crate) value: f32,
-    /// Mean entropy.
-    pub(crate) entropy: f32,
-    /// `mean((r − 1) − ln r)`.
-    pub(crate) approx_kl: f32,
-    /// Share of rows with `|r − 1| > ε`.
-    pub(crate) clip_fraction: f32,
-}
 
 /// `rows` of a flat `[n, width]` buffer, as a `[rows, width]` tensor on `device`.
 fn gather(data: &[f32], width: usize, rows: &[usize], device: &Device) -> Tensor<2> {
@@ -45,19 +23,6 @@ fn gather(data: &[f32], width: usize, rows: &[usize], device: &Device) -> Tensor
         out.extend_from_slice(&data[r * width..(r + 1) * width]);
     }
     Tensor::from_data(TensorData::new(out, [rows.len(), width]), device)
-}
-
-/// The minibatch's advantages, normalised as SB3 does (`(A − mean)/(std + 1e-8)`, the unbiased
-/// std) when asked.
-fn advantages(all: &[f32], rows: &[usize], normalize: bool) -> Vec<f32> {
-    let mut adv: Vec<f32> = rows.iter().map(|&r| all[r]).collect();
-    let n = adv.len();
-    if normalize && n > 1 {
-        let m = adv.iter().sum::<f32>() / n as f32;
-        let s = (adv.iter().map(|a| (a - m) * (a - m)).sum::<f32>() / (n - 1) as f32).sqrt();
-        adv.iter_mut().for_each(|a| *a = (*a - m) / (s + 1e-8));
-    }
-    adv
 }
 
 impl A2c {
@@ -208,5 +173,128 @@ impl A2c {
                 clip_fraction,
             },
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use epersist_checkpoint::Activation;
+    use epersist_env::{CartPole, Env, Pendulum, VecEnv};
+    use rand::RngExt;
+
+    use crate::ppo::{Ppo, PpoConfig};
+    use crate::ppo_grad::{Clip, Measured};
+
+    fn norm(v: &[f32]) -> f64 {
+        v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt()
+    }
+
+    /// Over three rollouts (the last two after an update on them), the fused minibatch gradient and measures agree with
+    /// the Burn formulation's on random minibatches; returns the largest clip fraction seen
+    /// (so a caller can see the clipped branch was reached).
+    fn agree<E: Env>(config: PpoConfig, mut envs: VecEnv<E>, what: &str) -> f32 {
+        let n = envs.len();
+        let mut ppo = Ppo::new(config.clone(), &envs.envs()[0], n, 4).unwrap();
+        ppo.core.start(&mut envs, 3).unwrap();
+        let mut most_clipped = 0.0f32;
+        for round in 0..3 {
+            ppo.core.collect(&mut envs).unwrap();
+            // After an update on this rollout, so that the ratios differ from 1.
+            if round > 0 {
+                ppo.update().unwrap();
+            }
+            let clip = Clip {
+                range: 0.05,
+                range_vf: config.clip_range_vf,
+                normalize_advantage: config.normalize_advantage,
+            };
+            let total = ppo.core.buffer.len();
+            for _ in 0..3 {
+                let rows: Vec<usize> = (0..config.batch_size)
+                    .map(|_| ppo.core.rng.random_range(0..total))
+                    .collect();
+                let (ce, vf) = (config.ent_coef, config.vf_coef);
+                let (want, w) = ppo.core.ppo_gradient(&rows, &clip, ce, vf).unwrap();
+                let (got, g) = ppo
+                    .core
+                    .ppo_minibatch_gradient(&rows, &clip, ce, vf)
+                    .unwrap();
+                let diff: Vec<f32> = got.iter().zip(&want).map(|(a, b)| a - b).collect();
+                let (d, s) = (norm(&diff), norm(&want));
+                assert!(s > 0.0, "{what}: a gradient that is not all zeros");
+                for slot in &ppo.core.store.slots {
+                    let (d, s) = (norm(&diff[slot.range()]), norm(&want[slot.range()]));
+                    assert!(
+                        d <= 1e-4 * s.max(1e-3),
+                        "{what}, {}: |Δg| {d:e} of {s:e}",
+                        slot.name
+                    );
+                }
+                assert!(
+                    d <= 1e-4 * s,
+                    "{what}, round {round}: |Δg| {d:e} of |g| {s:e}"
+                );
+                let fields =
+                    |m: &Measured| [m.policy, m.value, m.entropy, m.approx_kl, m.clip_fraction];
+                for (a, b) in fields(&g).iter().zip(fields(&w)) {
+                    assert!(
+                        (a - b).abs() <= 1e-4 * b.abs().max(1e-2),
+                        "{what}: {a} vs {b}"
+                    );
+                }
+                most_clipped = most_clipped.max(w.clip_fraction);
+            }
+        }
+        most_clipped
+    }
+
+    #[test]
+    fn the_fused_minibatch_gradient_matches_the_burn_formulation() {
+        let base = PpoConfig {
+            n_steps: 32,
+            batch_size: 64,
+            n_epochs: 4,
+            learning_rate: 3e-3,
+            ent_coef: 0.01,
+            ..PpoConfig::default()
+        };
+        let cartpole = || VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+        let pendulum = || VecEnv::from_fn(4, |_| Pendulum::new()).unwrap();
+        let mut clipped = Vec::new();
+        for activation in [Activation::Tanh, Activation::Relu] {
+            let config = PpoConfig {
+                activation,
+                ..base.clone()
+            };
+            clipped.push(agree(config, cartpole(), "categorical"));
+        }
+        let config = PpoConfig {
+            clip_range_vf: Some(0.1),
+            normalize_reward: true,
+            ..base.clone()
+        };
+        clipped.push(agree(config, pendulum(), "Gaussian, value clip"));
+        for (full_std, use_expln, learn_features, log_std_init) in [
+            (true, false, false, -2.0),
+            (false, false, false, -1.0),
+            (true, true, false, 0.5),
+            (true, false, true, -1.0),
+            (false, true, true, 0.3),
+        ] {
+            let config = PpoConfig {
+                use_sde: true,
+                sde_sample_freq: 4,
+                full_std,
+                use_expln,
+                learn_features,
+                log_std_init,
+                ..base.clone()
+            };
+            clipped.push(agree(config, pendulum(), "gSDE"));
+        }
+        assert!(
+            clipped.iter().all(|c| *c > 0.0),
+            "every case reaches the clipped branch: {clipped:?}"
+        );
     }
 }
