@@ -66,7 +66,9 @@ fn benches(c: &mut Criterion) {
     bench_train(c, "twsbr-gsde", sde, 16, || {
         TwsbrEnv::new(sim.clone()).unwrap()
     });
-    let recipe = TrainConfig::defaults_for(EnvName::Pendulum).agent;
+    let recipe = TrainConfig::defaults_for(EnvName::Pendulum)
+        .agent
+        .actor_critic();
     let plain = A2cConfig {
         use_sde: false,
         ..recipe.clone()

@@ -8,49 +8,26 @@
 use std::time::Instant;
 
 use epersist_agent::callbacks::StopOnReturnThreshold;
-use epersist_agent::config::LrSchedule;
 use epersist_agent::evaluation::evaluate_policy;
 use epersist_agent::learn::Learner;
 use epersist_agent::ppo::{Ppo, PpoConfig};
+use epersist_config::train::{Algo, EnvName, TrainConfig};
 use epersist_env::{CartPole, Pendulum, VecEnv};
 
-/// rl-zoo's PPO recipe for CartPole-v1: 8 envs, n_steps 32, batch 256, `gae_lambda` 0.8,
-/// γ 0.98, 20 epochs, learning rate and clip linear from 1e-3 and 0.2, `ent_coef` 0.
-fn cartpole_recipe() -> PpoConfig {
-    PpoConfig {
-        n_steps: 32,
-        batch_size: 256,
-        gae_lambda: 0.8,
-        gamma: 0.98,
-        n_epochs: 20,
-        learning_rate: 1e-3,
-        lr_schedule: LrSchedule::Linear,
-        clip_range: 0.2,
-        clip_schedule: LrSchedule::Linear,
-        ..PpoConfig::default()
-    }
-}
-
-/// rl-zoo's PPO recipe for Pendulum-v1: 4 envs, n_steps 1024, `gae_lambda` 0.95, γ 0.9, 10
-/// epochs, 1e-3, clip 0.2, gSDE resampled every 4 steps, 1e5 steps.
-fn pendulum_recipe() -> PpoConfig {
-    PpoConfig {
-        n_steps: 1024,
-        gae_lambda: 0.95,
-        gamma: 0.9,
-        n_epochs: 10,
-        learning_rate: 1e-3,
-        clip_range: 0.2,
-        use_sde: true,
-        sde_sample_freq: 4,
-        ..PpoConfig::default()
-    }
+/// The PPO recipe `epersist train --algo ppo` uses for `env` (rl-zoo's for CartPole-v1 and
+/// Pendulum-v1), from the one place it is defined.
+fn recipe(env: EnvName) -> PpoConfig {
+    let cfg = TrainConfig::defaults_for_algo(env, Algo::Ppo);
+    cfg.agent
+        .ppo()
+        .cloned()
+        .expect("PPO's defaults are PPO settings")
 }
 
 /// CartPole until the last 20 training episodes average 475 (or `budget`): seconds and steps.
 fn cartpole(seed: u64, budget: u64) -> Result<(f64, u64, bool), Box<dyn std::error::Error>> {
     let mut envs = VecEnv::from_fn(8, |_| CartPole::new())?;
-    let mut model = Ppo::new(cartpole_recipe(), &CartPole::new(), 8, seed)?;
+    let mut model = Ppo::new(recipe(EnvName::Cartpole), &CartPole::new(), 8, seed)?;
     let mut stop = StopOnReturnThreshold::new(475.0);
     let t = Instant::now();
     // On a rayon worker, as `epersist train` runs: the update's actor/critic join hands work to
@@ -63,7 +40,7 @@ fn cartpole(seed: u64, budget: u64) -> Result<(f64, u64, bool), Box<dyn std::err
 /// 100 fresh episodes.
 fn pendulum(seed: u64, budget: u64) -> Result<(f64, f64, f64), Box<dyn std::error::Error>> {
     let mut envs = VecEnv::from_fn(4, |_| Pendulum::new())?;
-    let mut model = Ppo::new(pendulum_recipe(), &Pendulum::new(), 4, seed)?;
+    let mut model = Ppo::new(recipe(EnvName::Pendulum), &Pendulum::new(), 4, seed)?;
     let t = Instant::now();
     rayon::scope(|_| model.learn(&mut envs, budget, seed, &mut []))?;
     let wall = t.elapsed().as_secs_f64();
@@ -105,7 +82,7 @@ mod tests {
     #[test]
     fn ppo_learns_cartpole_and_trains_pendulum_with_gsde() {
         let mut envs = VecEnv::from_fn(8, |_| CartPole::new()).unwrap();
-        let mut model = Ppo::new(cartpole_recipe(), &CartPole::new(), 8, 0).unwrap();
+        let mut model = Ppo::new(recipe(EnvName::Cartpole), &CartPole::new(), 8, 0).unwrap();
         model.learn(&mut envs, 20_000, 0, &mut []).unwrap();
         let e = evaluate_policy(&model.policy(), CartPole::new, 10, 5_000).unwrap();
         assert!(

@@ -1,9 +1,9 @@
 //! What the learner loop drives: any learner that rolls out, updates and reports through this
-//! trait goes through the same loop, callbacks, evaluation and export (A2C today).
+//! trait goes through the same loop, callbacks, evaluation and export (A2C and PPO).
 
 use std::path::Path;
 
-use epersist_checkpoint::Policy;
+use epersist_checkpoint::{Checkpoint, Policy};
 use epersist_env::{Env, VecEnv};
 
 use crate::a2c::{A2c, AgentError, UpdateStats};
@@ -33,6 +33,16 @@ pub trait Learner {
     /// and the callbacks' resume state, JSON) kept beside the learner's own.
     fn save_with_state(&self, path: &Path, loop_state: serde_json::Value)
     -> Result<(), AgentError>;
+    /// The learner as a checkpoint recording it by kind and configuration: `env_name` and
+    /// `max_episode_return` describe the environment, `config` is the training run's
+    /// configuration and `trainer_state` is kept under `state.trainer`.
+    fn to_checkpoint(
+        &self,
+        env_name: &str,
+        max_episode_return: Option<f32>,
+        config: serde_json::Value,
+        trainer_state: serde_json::Value,
+    ) -> Checkpoint;
 }
 
 impl Learner for A2c {
@@ -69,5 +79,14 @@ impl Learner for A2c {
         loop_state: serde_json::Value,
     ) -> Result<(), AgentError> {
         A2c::save_with_state(self, path, loop_state)
+    }
+    fn to_checkpoint(
+        &self,
+        env_name: &str,
+        max_episode_return: Option<f32>,
+        config: serde_json::Value,
+        trainer_state: serde_json::Value,
+    ) -> Checkpoint {
+        A2c::to_checkpoint(self, env_name, max_episode_return, config, trainer_state)
     }
 }

@@ -316,4 +316,13 @@ impl Learner for Ppo {
         .save(path)?;
         Ok(())
     }
+    fn to_checkpoint(
+        &self,
+        env_name: &str,
+        max_episode_return: Option<f32>,
+        config: serde_json::Value,
+        trainer_state: serde_json::Value,
+    ) -> Checkpoint {
+        Ppo::to_checkpoint(self, env_name, max_episode_return, config, trainer_state)
+    }
 }

@@ -21,7 +21,7 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Train an A2C policy (defaults: the paper robot; see `--env`).
+    /// Train a policy with A2C or PPO (defaults: the paper robot; see `--env`, `--algo`).
     Train(cmd::train::TrainArgs),
     /// Evaluate controllers on the same fresh, seeded episodes.
     Eval(cmd::eval::EvalArgs),

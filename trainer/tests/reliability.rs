@@ -201,7 +201,7 @@ fn a_refused_resume_writes_nothing() {
     let before = snapshot(&dir);
     let mut bigger = cfg.clone();
     bigger.steps = 8_000;
-    bigger.agent.hidden = vec![8];
+    bigger.agent.a2c_mut().unwrap().hidden = vec![8];
     assert!(train(&bigger, &opts(&dir, true)).is_err());
     assert_eq!(
         snapshot(&dir),
@@ -229,7 +229,7 @@ fn a_changed_network_is_refused_on_resume() {
     let dir = tmp("item09");
     let mut cfg = short_run(&dir);
     cfg.steps = 8_000;
-    cfg.agent.hidden = vec![32, 32];
+    cfg.agent.a2c_mut().unwrap().hidden = vec![32, 32];
     let e = format!("{:#}", train(&cfg, &opts(&dir, true)).unwrap_err());
     assert!(e.contains("agent.hidden") && e.contains("[32, 32]"), "{e}");
     let ck = Checkpoint::load(&dir.join("latest.safetensors")).unwrap();
@@ -574,7 +574,7 @@ fn probe_degenerate_masses_rollouts_and_networks_are_refused() {
 fn probe_the_adam_optimizer_can_be_chosen_from_a_file_or_a_set() {
     let c = resolve(&["agent.optimizer.kind=\"adam\""]).unwrap();
     assert!(matches!(
-        c.agent.optimizer,
+        c.agent.a2c().unwrap().optimizer,
         epersist_agent::optim::OptimizerConfig::Adam { .. }
     ));
     let dir = tmp("probe-adam");
@@ -583,7 +583,7 @@ fn probe_the_adam_optimizer_can_be_chosen_from_a_file_or_a_set() {
     std::fs::write(&f, "[agent.optimizer]\nkind = \"adam\"\nbeta1 = 0.8\n").unwrap();
     let c = config::resolve(Some(&f), &[], None, EnvName::Twsbr).unwrap();
     assert!(matches!(
-        c.agent.optimizer,
+        c.agent.a2c().unwrap().optimizer,
         epersist_agent::optim::OptimizerConfig::Adam { beta1, .. } if beta1 == 0.8
     ));
 }
@@ -743,7 +743,8 @@ fn probe_a_resume_that_would_do_nothing_or_change_the_run_is_refused() {
     assert!(train(&other, &opts(&dir, true)).is_err());
     let mut c = cfg.clone();
     c.steps = 8_000;
-    c.agent.normalize_obs = !c.agent.normalize_obs;
+    let a2c = c.agent.a2c_mut().unwrap();
+    a2c.normalize_obs = !a2c.normalize_obs;
     let e = format!("{:#}", train(&c, &opts(&dir, true)).unwrap_err());
     assert!(e.contains("normalize_obs"), "{e}");
     assert_eq!(snapshot(&dir), before);

@@ -280,7 +280,7 @@ fn a_resumed_run_matches_an_uninterrupted_one() {
     let mut whole = short(EnvName::Twsbr, 12_800);
     whole.eval.interval_steps = 6_400;
     // The first part has a smaller budget; a linear schedule would decay over it instead.
-    whole.agent.lr_schedule = epersist_agent::config::LrSchedule::Constant;
+    whole.agent.a2c_mut().unwrap().lr_schedule = epersist_agent::config::LrSchedule::Constant;
     let a = tmp("resume-a");
     train(&whole, &opts(&a, false)).unwrap();
     let b = tmp("resume-b");

@@ -17,4 +17,4 @@ pub mod upgrade;
 pub use a2c::{A2cConfig, LrSchedule};
 pub use optimizer::OptimizerConfig;
 pub use ppo::PpoConfig;
-pub use train::{ConfigError, EnvName, EvalConfig, TrainConfig};
+pub use train::{AgentConfig, Algo, ConfigError, EnvName, EvalConfig, TrainConfig};

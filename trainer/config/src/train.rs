@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::a2c::{A2cConfig, LrSchedule};
+use crate::ppo::PpoConfig;
 use epersist_robot::RobotEnvConfig;
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +39,100 @@ impl EnvName {
     }
 }
 
+/// The learners `train` runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    /// Advantage actor-critic (the default; the paper's learner).
+    #[default]
+    A2c,
+    /// Proximal policy optimisation.
+    Ppo,
+}
+
+impl Algo {
+    /// The name as written in configurations and checkpoints (`learner.kind`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::A2c => crate::a2c::LEARNER_KIND,
+            Self::Ppo => crate::ppo::LEARNER_KIND,
+        }
+    }
+
+    /// Whether it is A2C, the default (whose configurations do not write `algo`, so they are
+    /// the same bytes as before PPO existed).
+    pub fn is_a2c(&self) -> bool {
+        *self == Self::A2c
+    }
+}
+
+/// The `[agent]` section: the settings of the learner the configuration's `algo` names.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum AgentConfig {
+    /// A2C's settings.
+    A2c(A2cConfig),
+    /// PPO's settings.
+    Ppo(PpoConfig),
+}
+
+impl AgentConfig {
+    /// Which learner these settings are for.
+    pub fn algo(&self) -> Algo {
+        match self {
+            Self::A2c(_) => Algo::A2c,
+            Self::Ppo(_) => Algo::Ppo,
+        }
+    }
+
+    /// The settings of the actor-critic machinery both learners share (networks, rollout,
+    /// normalisation, exploration): A2C's own, or PPO's [`PpoConfig::actor_critic`].
+    pub fn actor_critic(&self) -> A2cConfig {
+        match self {
+            Self::A2c(c) => c.clone(),
+            Self::Ppo(c) => c.actor_critic(),
+        }
+    }
+
+    /// A2C's settings, if these are A2C's.
+    pub fn a2c(&self) -> Option<&A2cConfig> {
+        match self {
+            Self::A2c(c) => Some(c),
+            Self::Ppo(_) => None,
+        }
+    }
+
+    /// A2C's settings to change, if these are A2C's.
+    pub fn a2c_mut(&mut self) -> Option<&mut A2cConfig> {
+        match self {
+            Self::A2c(c) => Some(c),
+            Self::Ppo(_) => None,
+        }
+    }
+
+    /// PPO's settings, if these are PPO's.
+    pub fn ppo(&self) -> Option<&PpoConfig> {
+        match self {
+            Self::Ppo(c) => Some(c),
+            Self::A2c(_) => None,
+        }
+    }
+
+    /// Checks every value; the error names the key.
+    pub fn validate(&self) -> Result<(), crate::a2c::ConfigError> {
+        match self {
+            Self::A2c(c) => c.validate(),
+            Self::Ppo(c) => c.validate(),
+        }
+    }
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self::A2c(A2cConfig::default())
+    }
+}
+
 /// Periodic deterministic evaluation on held-out seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -57,9 +152,10 @@ impl Default for EvalConfig {
     }
 }
 
-/// Everything `epersist train` runs with.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// Everything `epersist train` runs with. Written with `algo` (the learner, left out for
+/// A2C) before `[agent]`, its settings.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(try_from = "TrainConfigDoc")]
 pub struct TrainConfig {
     /// Environment to train on.
     pub env: EnvName,
@@ -70,17 +166,92 @@ pub struct TrainConfig {
     /// Environments stepped in parallel.
     pub envs: usize,
     /// Stop once the mean return of the last 20 training episodes reaches this.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_return: Option<f64>,
     /// Evaluation settings.
-    #[serde(default)]
     pub eval: EvalConfig,
-    /// A2C hyper-parameters.
-    #[serde(default)]
-    pub agent: A2cConfig,
+    /// The learner and its hyper-parameters (A2C's or PPO's).
+    pub agent: AgentConfig,
     /// The robot simulation (`twsbr` and `wheeled`; ignored by `cartpole`).
-    #[serde(default)]
     pub sim: RobotEnvConfig,
+}
+
+impl Serialize for TrainConfig {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        // The order and omissions of the struct before PPO, so an A2C configuration is the
+        // same bytes.
+        #[derive(Serialize)]
+        struct Written<'a> {
+            env: EnvName,
+            seed: u64,
+            steps: u64,
+            envs: usize,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            target_return: Option<f64>,
+            #[serde(skip_serializing_if = "Algo::is_a2c")]
+            algo: Algo,
+            eval: &'a EvalConfig,
+            agent: &'a AgentConfig,
+            sim: &'a RobotEnvConfig,
+        }
+        Written {
+            env: self.env,
+            seed: self.seed,
+            steps: self.steps,
+            envs: self.envs,
+            target_return: self.target_return,
+            algo: self.agent.algo(),
+            eval: &self.eval,
+            agent: &self.agent,
+            sim: &self.sim,
+        }
+        .serialize(s)
+    }
+}
+
+/// A [`TrainConfig`] as written, its `[agent]` section read once `algo` says whose it is.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrainConfigDoc {
+    env: EnvName,
+    seed: u64,
+    steps: u64,
+    envs: usize,
+    #[serde(default)]
+    target_return: Option<f64>,
+    #[serde(default)]
+    algo: Algo,
+    #[serde(default)]
+    eval: EvalConfig,
+    // A TOML value holds what TOML can write (NaN included, which the validation then names);
+    // a checkpoint's JSON configuration reads into it as well.
+    #[serde(default)]
+    agent: Option<toml::Value>,
+    #[serde(default)]
+    sim: RobotEnvConfig,
+}
+
+impl TryFrom<TrainConfigDoc> for TrainConfig {
+    type Error = String;
+    fn try_from(d: TrainConfigDoc) -> Result<Self, String> {
+        let why =
+            |e: toml::de::Error| format!("agent ({} settings): {}", d.algo.as_str(), e.message());
+        let agent = match (d.algo, d.agent.clone()) {
+            (Algo::A2c, None) => AgentConfig::A2c(A2cConfig::default()),
+            (Algo::Ppo, None) => AgentConfig::Ppo(PpoConfig::default()),
+            (Algo::A2c, Some(v)) => AgentConfig::A2c(v.try_into().map_err(why)?),
+            (Algo::Ppo, Some(v)) => AgentConfig::Ppo(v.try_into().map_err(why)?),
+        };
+        Ok(Self {
+            env: d.env,
+            seed: d.seed,
+            steps: d.steps,
+            envs: d.envs,
+            target_return: d.target_return,
+            eval: d.eval,
+            agent,
+            sim: d.sim,
+        })
+    }
 }
 
 /// Evaluation seeds start here (plus `seed·10000 + i`), disjoint from training seeds `seed + i`.
@@ -98,7 +269,7 @@ impl TrainConfig {
                 envs: 8,
                 target_return: None,
                 eval: EvalConfig::default(),
-                agent: A2cConfig::default(),
+                agent: AgentConfig::A2c(A2cConfig::default()),
                 sim: RobotEnvConfig::default(),
             },
             // rl-zoo's A2C recipe for Pendulum-v1 (`hyperparams/a2c.yml`): 8 envs, n_steps 8, γ 0.99, λ 0.9,
@@ -112,7 +283,7 @@ impl TrainConfig {
                 envs: 8,
                 target_return: None,
                 eval: EvalConfig::default(),
-                agent: A2cConfig {
+                agent: AgentConfig::A2c(A2cConfig {
                     n_steps: 8,
                     gamma: 0.99,
                     gae_lambda: 0.9,
@@ -127,7 +298,7 @@ impl TrainConfig {
                     log_std_init: -2.0,
                     ortho_init: false,
                     ..A2cConfig::default()
-                },
+                }),
                 sim: RobotEnvConfig::default(),
             },
             EnvName::Twsbr | EnvName::Wheeled => Self::robot_defaults(env),
@@ -150,7 +321,7 @@ impl TrainConfig {
                 interval_steps: 50_000,
                 episodes: 50,
             },
-            agent: A2cConfig {
+            agent: AgentConfig::A2c(A2cConfig {
                 n_steps: 8,
                 gamma: 0.99,
                 gae_lambda: 0.95,
@@ -164,8 +335,74 @@ impl TrainConfig {
                 hidden: vec![32, 32],
                 critic_hidden: vec![64, 64],
                 ..A2cConfig::default()
-            },
+            }),
             sim,
+        }
+    }
+
+    /// The defaults for `env` and the learner `algo`: A2C's are [`TrainConfig::defaults_for`];
+    /// PPO's are rl-zoo's recipes (`hyperparams/ppo.yml`) for CartPole and Pendulum, and for the
+    /// robot the recipe the guide's measurements chose, on the same robot, budget and networks
+    /// as A2C's.
+    pub fn defaults_for_algo(env: EnvName, algo: Algo) -> Self {
+        let a2c = Self::defaults_for(env);
+        let agent = match (algo, env) {
+            (Algo::A2c, _) => return a2c,
+            // CartPole-v1: 8 envs, n_steps 32, batch 256, λ 0.8, γ 0.98, 20 epochs, learning
+            // rate and clip linear from 1e-3 and 0.2, ent_coef 0, 1e5 steps.
+            (Algo::Ppo, EnvName::Cartpole) => PpoConfig {
+                n_steps: 32,
+                batch_size: 256,
+                gae_lambda: 0.8,
+                gamma: 0.98,
+                n_epochs: 20,
+                learning_rate: 1e-3,
+                lr_schedule: LrSchedule::Linear,
+                clip_range: 0.2,
+                clip_schedule: LrSchedule::Linear,
+                ..PpoConfig::default()
+            },
+            // Pendulum-v1: 4 envs, n_steps 1024, λ 0.95, γ 0.9, 10 epochs, 1e-3, clip 0.2,
+            // gSDE resampled every 4 steps, 1e5 steps.
+            (Algo::Ppo, EnvName::Pendulum) => PpoConfig {
+                n_steps: 1024,
+                gae_lambda: 0.95,
+                gamma: 0.9,
+                n_epochs: 10,
+                learning_rate: 1e-3,
+                clip_range: 0.2,
+                use_sde: true,
+                sde_sample_freq: 4,
+                ..PpoConfig::default()
+            },
+            (Algo::Ppo, EnvName::Twsbr | EnvName::Wheeled) => {
+                let shared = a2c.agent.actor_critic();
+                PpoConfig {
+                    n_steps: 128,
+                    batch_size: 256,
+                    n_epochs: 10,
+                    gamma: shared.gamma,
+                    gae_lambda: shared.gae_lambda,
+                    learning_rate: 3e-4,
+                    lr_schedule: LrSchedule::Linear,
+                    normalize_obs: shared.normalize_obs,
+                    log_std_init: shared.log_std_init,
+                    hidden: shared.hidden,
+                    critic_hidden: shared.critic_hidden,
+                    ..PpoConfig::default()
+                }
+            }
+        };
+        let (steps, envs) = match env {
+            EnvName::Cartpole => (100_000, 8),
+            EnvName::Pendulum => (100_000, 4),
+            EnvName::Twsbr | EnvName::Wheeled => (a2c.steps, a2c.envs),
+        };
+        Self {
+            steps,
+            envs,
+            agent: AgentConfig::Ppo(agent),
+            ..a2c
         }
     }
 
@@ -198,13 +435,14 @@ impl TrainConfig {
         if self.eval.episodes == 0 {
             return bad("eval.episodes", "must be at least 1");
         }
-        if self.agent.use_sde && self.env == EnvName::Cartpole {
+        let shared = self.agent.actor_critic();
+        if shared.use_sde && self.env == EnvName::Cartpole {
             return bad(
                 "agent.use_sde",
                 "gSDE needs continuous actions; cartpole's are discrete",
             );
         }
-        let rollout = self.agent.n_steps as u64 * self.envs as u64;
+        let rollout = shared.n_steps as u64 * self.envs as u64;
         if rollout > 1 << 20 {
             return bad(
                 "agent.n_steps",
@@ -216,14 +454,25 @@ impl TrainConfig {
                 key: "steps".into(),
                 reason: format!(
                     "must be at least one rollout (agent.n_steps {} x envs {} = {rollout})",
-                    self.agent.n_steps, self.envs
+                    shared.n_steps, self.envs
                 ),
             });
         }
-        if self.agent.hidden.is_empty() || self.agent.hidden.len() > 8 {
+        if let AgentConfig::Ppo(ppo) = &self.agent
+            && ppo.batch_size as u64 > rollout
+        {
+            return Err(ConfigError::Invalid {
+                key: "agent.batch_size".into(),
+                reason: format!(
+                    "must be at most one rollout (agent.n_steps {} x envs {} = {rollout} rows)",
+                    shared.n_steps, self.envs
+                ),
+            });
+        }
+        if shared.hidden.is_empty() || shared.hidden.len() > 8 {
             return bad("agent.hidden", "must have 1 to 8 layers");
         }
-        if self.agent.critic_widths().is_empty() || self.agent.critic_widths().len() > 8 {
+        if shared.critic_widths().is_empty() || shared.critic_widths().len() > 8 {
             return bad("agent.critic_hidden", "must have 1 to 8 layers");
         }
         self.agent.validate().map_err(|e| ConfigError::Invalid {
@@ -464,7 +713,18 @@ pub fn resolve_text(
         }
         (None, None) => default_env,
     };
-    let defaults = TrainConfig::defaults_for(env);
+    // The learner is chosen as the environment is, by `--set algo=…` (what `--algo` gives) or
+    // the file's `algo`, and picks its own defaults for `[agent]`.
+    let set_algo = sets.iter().rev().find_map(|s| {
+        let (k, v) = s.split_once('=')?;
+        (k.trim() == "algo").then(|| v.trim().trim_matches('"').to_string())
+    });
+    let algo = match (set_algo, file_table.get("algo")) {
+        (Some(name), _) => parse_algo(toml::Value::String(name), "--set")?,
+        (None, Some(v)) => parse_algo(v.clone(), &origin)?,
+        (None, None) => Algo::default(),
+    };
+    let defaults = TrainConfig::defaults_for_algo(env, algo);
     let mut table: toml::Table =
         toml::Table::try_from(&defaults).map_err(|e| ConfigError::Parse {
             origin: "defaults".into(),
@@ -537,11 +797,23 @@ pub fn resolve_text(
     Ok(cfg)
 }
 
+/// `algo`'s value (from `origin`) as a learner, or an error naming the key.
+fn parse_algo(v: toml::Value, origin: &str) -> Result<Algo, ConfigError> {
+    v.try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: origin.into(),
+            message: format!("`algo`: {}", e.message()),
+        })
+}
+
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 7] = [
+const OPTIONAL_KEYS: [&str; 10] = [
     "target_return",
+    "algo",
+    "agent.clip_range_vf",
+    "agent.target_kl",
     "sim.estimator_time_constant_scale",
     "agent.use_sde",
     "agent.sde_sample_freq",

@@ -29,10 +29,13 @@ fn set_overrides_reach_the_config() {
         "agent.activation=relu".into(),
     ];
     let c = resolve(None, &sets, Some(EnvName::Twsbr), EnvName::Twsbr).unwrap();
-    assert_eq!(c.agent.learning_rate, 3e-4);
+    assert_eq!(c.agent.a2c().unwrap().learning_rate, 3e-4);
     assert_eq!(c.sim.robot.body_mass, 0.2);
     assert_eq!(c.envs, 4);
-    assert_eq!(c.agent.activation, epersist_checkpoint::Activation::Relu);
+    assert_eq!(
+        c.agent.a2c().unwrap().activation,
+        epersist_checkpoint::Activation::Relu
+    );
 }
 
 fn err(sets: &[&str]) -> String {

@@ -1,4 +1,5 @@
-//! `epersist train`: the A2C training loop with evaluation, checkpoints and a summary.
+//! `epersist train`: the training run (A2C or PPO, through the one learner loop) with
+//! evaluation, checkpoints and a summary.
 
 use std::path::{Path, PathBuf};
 
@@ -9,13 +10,15 @@ use epersist_agent::callbacks::{
     SaveRequest, Scored, StopOnInterrupt, StopOnReturnThreshold, TensorBoard, truncate_after,
 };
 use epersist_agent::learn::{LearnOptions, learn};
+use epersist_agent::learner::Learner;
+use epersist_agent::ppo::Ppo;
 use epersist_checkpoint::Checkpoint;
 use epersist_checkpoint::atomic::write_atomic;
 use epersist_env::VecEnv;
 use serde::Serialize;
 
 use crate::run_lock::{LOCK_NAME, RunLock};
-use epersist_config::train::{EVAL_SEED_OFFSET, TrainConfig};
+use epersist_config::train::{AgentConfig, EVAL_SEED_OFFSET, TrainConfig};
 use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
 use epersist_evaluation::episodes::{EvalSummary, run_episodes};
 
@@ -213,6 +216,42 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     dir: &Path,
     make: F,
 ) -> anyhow::Result<Summary> {
+    let n = cfg.envs;
+    match &cfg.agent {
+        AgentConfig::A2c(c) => run_learner(
+            cfg,
+            opts,
+            dir,
+            make,
+            |probe| A2c::new(c.clone(), probe, n, cfg.seed),
+            |ck, probe| A2c::from_checkpoint(ck, probe, n),
+        ),
+        AgentConfig::Ppo(c) => run_learner(
+            cfg,
+            opts,
+            dir,
+            make,
+            |probe| Ppo::new(c.clone(), probe, n, cfg.seed),
+            |ck, probe| Ppo::from_checkpoint(ck, probe, n),
+        ),
+    }
+}
+
+/// The run with the learner `fresh` makes, or `restore` restores from the run's `latest`
+/// checkpoint when resuming.
+fn run_learner<L, E, F>(
+    cfg: &TrainConfig,
+    opts: &RunOptions,
+    dir: &Path,
+    make: F,
+    fresh: impl FnOnce(&E) -> Result<L, AgentError>,
+    restore: impl FnOnce(&Checkpoint, &E) -> Result<L, AgentError>,
+) -> anyhow::Result<Summary>
+where
+    L: Learner + Send,
+    E: SimEnv,
+    F: Fn() -> E + Sync,
+{
     let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
     let probe = make();
     let max_return = probe.max_episode_return();
@@ -224,8 +263,8 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         }
         let ck = epersist_config::upgrade::load(&path).context("resuming")?;
         check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
-        let agent = A2c::from_checkpoint(&ck, &probe, cfg.envs)
-            .with_context(|| format!("resuming from {}", path.display()))?;
+        let agent =
+            restore(&ck, &probe).with_context(|| format!("resuming from {}", path.display()))?;
         // What `state.trainer` keeps: the segment and the evaluation schedule and selection.
         let mut state: ResumePoint = serde_json::from_value(ck.meta.state["trainer"].clone())
             .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
@@ -249,7 +288,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
         truncate_after(&dir.join("tb"), ck.meta.steps)?;
         (agent, state)
     } else {
-        let agent = A2c::new(cfg.agent.clone(), &probe, cfg.envs, cfg.seed)?;
+        let agent = fresh(&probe)?;
         (
             agent,
             ResumePoint {
@@ -284,14 +323,14 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     let loop_config = probe.loop_config();
     let mut evaluation = EvalCallback::new(
         cfg.eval.interval_steps,
-        |agent: &A2c| -> Result<Evaluated, CallbackError> {
+        |agent: &L| -> Result<Evaluated, CallbackError> {
             let results = run_episodes(&make, &agent.policy(), &eval_seeds).map_err(boxed)?;
             Ok(Evaluated {
                 summary: EvalSummary::of(&results),
                 by_return: !cfg.env.is_robot(),
             })
         },
-        |agent: &A2c, req: SaveRequest<'_>| -> Result<(), CallbackError> {
+        |agent: &L, req: SaveRequest<'_>| -> Result<(), CallbackError> {
             let state = ResumePoint {
                 segment: req.segment,
                 eval: *req.state,
@@ -315,7 +354,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     let mut threshold = cfg.target_return.map(StopOnReturnThreshold::new);
     let start_steps = agent.steps();
     let outcome = {
-        let mut callbacks: Vec<&mut (dyn Callback<A2c> + Send)> =
+        let mut callbacks: Vec<&mut (dyn Callback<L> + Send)> =
             vec![&mut interrupt, &mut tb, &mut evaluation, &mut progress];
         if let Some(t) = threshold.as_mut() {
             callbacks.push(t);
@@ -451,6 +490,14 @@ fn check_resume(
             cfg.steps
         );
     }
+    let learner = ck.meta.learner.as_ref().map_or("a2c", |l| l.kind.as_str());
+    if learner != cfg.agent.algo().as_str() {
+        bail!(
+            "{}: the run trains with `{learner}`, the configuration asks for algo = `{}`; a resumed run keeps its learner",
+            path.display(),
+            cfg.agent.algo().as_str()
+        );
+    }
     if ck.meta.env.name != cfg.env.as_str() {
         bail!(
             "{}: the run trains on `{}`, the configuration asks for `{}`; a resumed run keeps its environment",
@@ -459,7 +506,8 @@ fn check_resume(
             cfg.env.as_str()
         );
     }
-    if ck.meta.obs_norm.is_some() != cfg.agent.normalize_obs {
+    let shared = cfg.agent.actor_critic();
+    if ck.meta.obs_norm.is_some() != shared.normalize_obs {
         bail!(
             "{}: the run's policy was trained with agent.normalize_obs = {}; a resumed run keeps it",
             path.display(),
@@ -467,9 +515,9 @@ fn check_resume(
         );
     }
     let net = &ck.meta.network;
-    if net.actor_hidden != cfg.agent.hidden
-        || net.critic_hidden != cfg.agent.critic_widths()
-        || net.activation != cfg.agent.activation
+    if net.actor_hidden != shared.hidden
+        || net.critic_hidden != shared.critic_widths()
+        || net.activation != shared.activation
     {
         bail!(
             "{}: the run's network is actor {:?}, critic {:?}, {:?} but the configuration asks for agent.hidden = {:?}, critic {:?}, agent.activation = {:?}; a resumed run keeps its network (start a new run to change it)",
@@ -477,9 +525,9 @@ fn check_resume(
             net.actor_hidden,
             net.critic_hidden,
             net.activation,
-            cfg.agent.hidden,
-            cfg.agent.critic_widths(),
-            cfg.agent.activation
+            shared.hidden,
+            shared.critic_widths(),
+            shared.activation
         );
     }
     if let (Some(was), Some(now)) = (ck.meta.loop_config.as_ref(), loop_now)

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use epersist_config::train::{self as config, EnvName};
+use epersist_config::train::{self as config, Algo, EnvName};
 use epersist_recipe::training;
 
 /// Arguments of `epersist train`.
@@ -17,6 +17,9 @@ pub struct TrainArgs {
     /// Environment (picks its default settings).
     #[arg(long, value_enum)]
     pub env: Option<EnvName>,
+    /// Learner (picks its default settings for `[agent]`; A2C unless given).
+    #[arg(long, value_enum)]
+    pub algo: Option<Algo>,
     /// Seed (same seed and config → same run).
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub seed: Option<u64>,
@@ -48,6 +51,7 @@ pub const DEFAULT_ENV: EnvName = EnvName::Twsbr;
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let mut sets = args.sets.clone();
     let flags = [
+        ("algo", args.algo.map(|a| a.as_str().to_string())),
         ("seed", args.seed.map(|v| v.to_string())),
         ("steps", args.steps.map(|v| v.to_string())),
         ("envs", args.envs.map(|v| v.to_string())),
