@@ -104,19 +104,51 @@ fn exp(x: f32) -> f32 {
     // Adding and subtracting 1.5·2²³ rounds to the nearest integer without a rounding call.
     const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    // The integer n in the low mantissa bits (no float-to-int conversion, whose saturating
+    // semantics keep the loop from vectorising).
+    let n_int = shifted.to_bits().wrapping_sub(ROUND.to_bits()) as i32;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    f32::from_bits(((n as i32 + 127) << 23) as u32) * p
+    f32::from_bits(((n_int + 127) << 23) as u32) * p
 }
 
 /// `tanh(y) = 1 − 2/(e^{2y} + 1)`, the form [`crate::network`] computes.
 #[inline(always)]
 fn tanh(y: f32) -> f32 {
     1.0 - 2.0 / (exp(2.0 * y) + 1.0)
+}
+
+/// Applies `f` to every element of `v`, compiled for the widest vector unit this CPU has: the
+/// crate is built for the baseline x86-64 (4-wide SSE), where the activation's loops ran at a
+/// quarter of the width the matrix kernels (which choose at run time too) use. Every path runs
+/// the same operations, unfused, so the results are the same bits on every CPU.
+#[inline(always)]
+fn map_wide(v: &mut [f32], f: impl Fn(f32) -> f32 + Copy) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn avx512(v: &mut [f32], f: impl Fn(f32) -> f32) {
+            v.iter_mut().for_each(|x| *x = f(*x));
+        }
+        #[target_feature(enable = "avx2")]
+        fn avx2(v: &mut [f32], f: impl Fn(f32) -> f32) {
+            v.iter_mut().for_each(|x| *x = f(*x));
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for (checked above).
+            return unsafe { avx512(v, f) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe { avx2(v, f) };
+        }
+    }
+    v.iter_mut().for_each(|x| *x = f(*x));
 }
 
 /// One dense layer of a network in the store: where its parameters are.
@@ -193,8 +225,8 @@ fn forward(
         );
         if k + 1 < layers.len() {
             match activation {
-                Activation::Tanh => y.iter_mut().for_each(|v| *v = tanh(*v)),
-                Activation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+                Activation::Tanh => map_wide(&mut y, tanh),
+                Activation::Relu => map_wide(&mut y, |v| v.max(0.0)),
             }
         }
         acts.push(y);
