@@ -174,6 +174,13 @@ pub fn learn<L: Learner, E: Env>(
                 ctx.record("train/clip_fraction", f64::from(p.clip_fraction));
                 ctx.record("train/approx_kl", f64::from(p.approx_kl));
                 ctx.record("train/clip_range", f64::from(p.clip_range));
+                if let Some(c) = p.clip_range_vf {
+                    ctx.record("train/clip_range_vf", f64::from(c));
+                }
+                // SB3's PPO names for the common measures.
+                ctx.record("train/policy_gradient_loss", f64::from(stats.policy_loss));
+                ctx.record("train/entropy_loss", -f64::from(stats.entropy));
+                ctx.record("train/loss", f64::from(p.loss));
             }
             ctx.record("time/steps_per_s", rate);
         }

@@ -1,10 +1,11 @@
-//! Advantage actor-critic (A2C) in Burn.
+//! The learners: advantage actor-critic (A2C) in Burn, and PPO ([`ppo`]) on the same machinery.
 //!
 //! The networks are Burn modules ([`network::ActorCritic`]); the update's backward pass is
 //! written out on Burn tensors ([`backprop`], [`loss_grad`]), bit for bit Burn autodiff's
 //! (autodiff differentiates the loss only with CAPS on); parameters live in a
 //! [`params::ParamStore`] of plain vectors that the optimizer, the checkpoint and the fast f32
-//! rollout path ([`epersist_checkpoint::Mlp`]) share.
+//! rollout path ([`epersist_checkpoint::Mlp`]) share. PPO's many small minibatch steps run on
+//! plain slices instead ([`ppo_grad`]).
 //!
 //! [`learn::learn`] is the learner loop every run goes through, with [`callbacks`] for
 //! evaluation, checkpoints, logging and stopping; [`evaluation::evaluate_policy`] evaluates a

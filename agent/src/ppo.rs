@@ -23,6 +23,10 @@ use crate::update::explained_variance;
 
 pub use epersist_config::ppo::{LEARNER_KIND, PpoConfig};
 
+/// Updates between records of the training statistics: every one, as SB3's PPO logs each
+/// iteration (a PPO update is a whole rollout's epochs, not one step as A2C's).
+pub const LOG_INTERVAL: u64 = 1;
+
 /// The PPO learner: A2C's actor-critic machinery with PPO's update.
 pub struct Ppo {
     pub(crate) core: A2c,
@@ -116,6 +120,8 @@ impl Ppo {
                 clip_fraction: avg(3),
                 approx_kl: run.approx_kl,
                 clip_range: clip.range,
+                clip_range_vf: clip.range_vf,
+                loss: avg(0) - self.config.ent_coef * avg(2) + self.config.vf_coef * avg(1),
                 epochs: run.epochs,
             }),
         })
@@ -246,7 +252,7 @@ impl Ppo {
         crate::learn::learn(
             self,
             envs,
-            crate::learn::LearnOptions::new(total_steps, seed),
+            crate::learn::LearnOptions::new(total_steps, seed).log_interval(LOG_INTERVAL),
             callbacks,
         )
     }

@@ -28,6 +28,11 @@ pub struct PpoStats {
     pub approx_kl: f32,
     /// `train/clip_range`: the clip ε of this update.
     pub clip_range: f32,
+    /// `train/clip_range_vf`: the value clip, when one is set.
+    pub clip_range_vf: Option<f32>,
+    /// `train/loss`: the total loss, averaged over the update's minibatch steps (SB3 logs the
+    /// last minibatch's).
+    pub loss: f32,
     /// Epochs run (fewer than `n_epochs` when `target_kl` stopped the update).
     pub epochs: u32,
 }

@@ -122,6 +122,23 @@ fn a_resumed_ppo_run_matches_an_uninterrupted_one() {
         "parameters, normaliser and optimizer state differ"
     );
     assert_eq!(ca.meta.state, cb.meta.state);
+    // SB3's PPO tags in the TensorBoard log.
+    let mut log = Vec::new();
+    for entry in std::fs::read_dir(a.join("tb")).unwrap() {
+        log.extend(std::fs::read(entry.unwrap().path()).unwrap());
+    }
+    let text = String::from_utf8_lossy(&log);
+    for tag in [
+        "train/clip_fraction",
+        "train/approx_kl",
+        "train/clip_range",
+        "train/policy_gradient_loss",
+        "train/entropy_loss",
+        "train/loss",
+        "train/value_loss",
+    ] {
+        assert!(text.contains(tag), "no {tag} in the TensorBoard log");
+    }
     for d in [a, b] {
         let _ = std::fs::remove_dir_all(d);
     }

@@ -359,7 +359,13 @@ where
         if let Some(t) = threshold.as_mut() {
             callbacks.push(t);
         }
-        let options = LearnOptions::new(cfg.steps, cfg.seed).resume_at(state.segment);
+        let log_interval = match cfg.agent {
+            AgentConfig::A2c(_) => epersist_agent::learn::DEFAULT_LOG_INTERVAL,
+            AgentConfig::Ppo(_) => epersist_agent::ppo::LOG_INTERVAL,
+        };
+        let options = LearnOptions::new(cfg.steps, cfg.seed)
+            .resume_at(state.segment)
+            .log_interval(log_interval);
         learn(&mut agent, &mut envs, options, &mut callbacks).map_err(|e| match e {
             AgentError::Callback(e) => anyhow::anyhow!(e),
             e => anyhow::Error::new(e).context(
