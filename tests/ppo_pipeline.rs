@@ -1,9 +1,8 @@
 //! PPO through the whole pipeline, as A2C goes: the robot's PPO recipe (`epersist train --algo
-//! ppo`) trains a policy that `eval` scores, `export` ships with its check passed, and
-//! `epersist-serve --policy` takes as a checkpoint or as the exported source; the exported
-//! source, read back without rebuilding the firmware, keeps the robot up through the
-//! firmware's drivers in the register-level software-in-the-loop.
-
+//! ppo`) trains a policy that `eval` scores, `export` ships with its check passed, the firmware
+//! build (`EPERSIST_POLICY`) embeds, and `epersist-serve --policy` takes as a checkpoint or as
+//! the exported source. The exported source, read back without rebuilding the firmware, keeps
+//! the robot up through the firmware's drivers in the register-level software-in-the-loop.
 mod common;
 
 use common::start;
@@ -88,6 +87,9 @@ fn a_ppo_robot_policy_is_evaluated_exported_served_and_balances_in_the_sil_from_
     assert!(source.contains("// Export check: passed"));
     let exported = dir.join("ppo.q15.rs");
     std::fs::write(&exported, &source).unwrap();
+    // What the firmware build does with `EPERSIST_POLICY=ppo.q15.rs`.
+    let embedded = epersist_export::embed::embed_source(&exported).unwrap();
+    assert!(embedded.contains("epersist_firmware::q_policy!"));
     epersist_serve::policy::setup(Some(&best), &[]).unwrap();
 
     // The register-level SIL from the exported source, read back as the server reads it.

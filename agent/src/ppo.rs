@@ -105,7 +105,7 @@ impl Ppo {
         self.core.optimizer = optimizer;
         self.core.updates += 1;
         self.core.refresh_f32();
-        let avg = |i: usize| (run.sums[i] / f64::from(run.steps.max(1))) as f32;
+        let avg = |i: usize| (run.sums[i] / f64::from(run.measured.max(1))) as f32;
         Ok(UpdateStats {
             policy_loss: avg(0),
             value_loss: avg(1),
@@ -161,9 +161,19 @@ impl Ppo {
                     return Err(non_finite("loss"));
                 }
                 kls.push(m.approx_kl);
+                // As SB3, a minibatch's losses are logged before its KL is checked.
+                for (s, v) in
+                    run.sums
+                        .iter_mut()
+                        .zip([m.policy, m.value, m.entropy, m.clip_fraction])
+                {
+                    *s += f64::from(v);
+                }
+                run.measured += 1;
                 if self.config.target_kl.is_some_and(|t| m.approx_kl > 1.5 * t) {
-                    // SB3 stops before this minibatch's step.
+                    // SB3 stops before this minibatch's step, and counts the cut epoch.
                     run.approx_kl = mean(&kls);
+                    run.epochs += 1;
                     return Ok(run);
                 }
                 if g.iter().any(|v| !v.is_finite()) {
@@ -174,14 +184,6 @@ impl Ppo {
                 if self.core.store.values.iter().any(|v| !v.is_finite()) {
                     return Err(non_finite("parameters"));
                 }
-                for (s, v) in
-                    run.sums
-                        .iter_mut()
-                        .zip([m.policy, m.value, m.entropy, m.clip_fraction])
-                {
-                    *s += f64::from(v);
-                }
-                run.steps += 1;
             }
             run.approx_kl = mean(&kls);
             run.epochs += 1;
@@ -258,12 +260,12 @@ impl Ppo {
     }
 }
 
-/// What an update's epochs measured: sums over the minibatch steps of the policy loss, value
-/// loss, entropy and clip fraction, the step count, and the last values.
+/// What an update's epochs measured: sums over the measured minibatches of the policy loss,
+/// value loss, entropy and clip fraction, how many were measured, and the last values.
 #[derive(Default)]
 struct Epochs {
     sums: [f64; 4],
-    steps: u32,
+    measured: u32,
     grad_norm: f32,
     approx_kl: f32,
     epochs: u32,
@@ -330,5 +332,49 @@ impl Learner for Ppo {
         trainer_state: serde_json::Value,
     ) -> Checkpoint {
         Ppo::to_checkpoint(self, env_name, max_episode_return, config, trainer_state)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use epersist_env::{CartPole, VecEnv};
+
+    use super::{Ppo, PpoConfig};
+
+    /// A learner on CartPole with a collected rollout of 4 × 64 rows, in minibatches of 64.
+    fn collected(target_kl: Option<f32>) -> Ppo {
+        let config = PpoConfig {
+            n_steps: 64,
+            batch_size: 64,
+            n_epochs: 10,
+            learning_rate: 3e-3,
+            target_kl,
+            ..PpoConfig::default()
+        };
+        let mut envs = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+        let mut ppo = Ppo::new(config, &CartPole::new(), 4, 1).unwrap();
+        ppo.core.start(&mut envs, 1).unwrap();
+        ppo.core.collect(&mut envs).unwrap();
+        ppo
+    }
+
+    #[test]
+    fn target_kl_stops_the_epochs_before_the_step_that_would_exceed_it() {
+        // The first minibatch's ratios are 1 but for rounding (the rollout's network computes
+        // tanh its own way; KL ≈ 1e-8): it steps; the second's KL is then far above 1e-6, so
+        // the update stops there, in its first epoch, before its step.
+        let mut stopped = collected(Some(1e-6));
+        let before = stopped.core.store.values.clone();
+        let stats = stopped.update().unwrap().ppo.unwrap();
+        assert_eq!(stats.epochs, 1, "the cut epoch counts, as SB3's");
+        assert!(stats.approx_kl > 0.0);
+        assert_ne!(
+            stopped.core.store.values, before,
+            "the first minibatch stepped"
+        );
+        let mut full = collected(None);
+        let stats = full.update().unwrap().ppo.unwrap();
+        assert_eq!(stats.epochs, 10);
+        assert!(full.core.store.values != stopped.core.store.values);
     }
 }

@@ -126,7 +126,8 @@ fn tanh(y: f32) -> f32 {
 /// Applies `f` to every element of `v`, compiled for the widest vector unit this CPU has: the
 /// crate is built for the baseline x86-64 (4-wide SSE), where the activation's loops ran at a
 /// quarter of the width the matrix kernels (which choose at run time too) use. Every path runs
-/// the same operations, unfused, so the results are the same bits on every CPU.
+/// the same operations, unfused, so an activation is the same bits on every CPU (the matrix
+/// kernels' sums are not: matrixmultiply's AVX-512, FMA and SSE kernels add in other orders).
 #[inline(always)]
 fn map_wide(v: &mut [f32], f: impl Fn(f32) -> f32 + Copy) {
     #[cfg(target_arch = "x86_64")]

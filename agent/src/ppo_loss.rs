@@ -197,20 +197,19 @@ mod tests {
         let mut ppo = Ppo::new(config.clone(), &envs.envs()[0], n, 4).unwrap();
         ppo.core.start(&mut envs, 3).unwrap();
         let mut most_clipped = 0.0f32;
+        let mut value_clipped = false;
         for round in 0..3 {
             ppo.core.collect(&mut envs).unwrap();
             // After an update on this rollout, so that the ratios differ from 1.
             if round > 0 {
                 ppo.update().unwrap();
             }
-            let clip = Clip {
-                range: 0.05,
-                range_vf: config.clip_range_vf,
-                normalize_advantage: config.normalize_advantage,
-            };
+            let clip = clip_of(&config);
             let total = ppo.core.buffer.len();
-            for _ in 0..3 {
-                let rows: Vec<usize> = (0..config.batch_size)
+            // A full minibatch, a short last one, and one of a single row (whose advantage is
+            // not normalised).
+            for size in [config.batch_size, 37, 1] {
+                let rows: Vec<usize> = (0..size)
                     .map(|_| ppo.core.rng.random_range(0..total))
                     .collect();
                 let (ce, vf) = (config.ent_coef, config.vf_coef);
@@ -243,9 +242,39 @@ mod tests {
                     );
                 }
                 most_clipped = most_clipped.max(w.clip_fraction);
+                if clip.range_vf.is_some() {
+                    let unclipped = Clip {
+                        range_vf: None,
+                        ..clip_of(&config)
+                    };
+                    let (free, _) = ppo
+                        .core
+                        .ppo_minibatch_gradient(&rows, &unclipped, ce, vf)
+                        .unwrap();
+                    let critic = ppo
+                        .core
+                        .store
+                        .slots
+                        .iter()
+                        .filter(|s| s.name.starts_with("critic."));
+                    value_clipped |= critic.flat_map(|s| s.range()).any(|i| free[i] != got[i]);
+                }
             }
         }
+        assert!(
+            config.clip_range_vf.is_none() || value_clipped,
+            "{what}: the value clip never changed the critic's gradient"
+        );
         most_clipped
+    }
+
+    /// The minibatch settings the comparison uses: a tight surrogate clip, so that rows clip.
+    fn clip_of(config: &PpoConfig) -> Clip {
+        Clip {
+            range: 0.05,
+            range_vf: config.clip_range_vf,
+            normalize_advantage: config.normalize_advantage,
+        }
     }
 
     #[test]
@@ -273,7 +302,15 @@ mod tests {
             normalize_reward: true,
             ..base.clone()
         };
-        clipped.push(agree(config, pendulum(), "Gaussian, value clip"));
+        clipped.push(agree(config.clone(), pendulum(), "Gaussian, value clip"));
+        clipped.push(agree(
+            PpoConfig {
+                activation: Activation::Relu,
+                ..config
+            },
+            pendulum(),
+            "Gaussian, ReLU",
+        ));
         for (full_std, use_expln, learn_features, log_std_init) in [
             (true, false, false, -2.0),
             (false, false, false, -1.0),
@@ -281,16 +318,19 @@ mod tests {
             (true, false, true, -1.0),
             (false, true, true, 0.3),
         ] {
-            let config = PpoConfig {
-                use_sde: true,
-                sde_sample_freq: 4,
-                full_std,
-                use_expln,
-                learn_features,
-                log_std_init,
-                ..base.clone()
-            };
-            clipped.push(agree(config, pendulum(), "gSDE"));
+            for activation in [Activation::Tanh, Activation::Relu] {
+                let config = PpoConfig {
+                    use_sde: true,
+                    sde_sample_freq: 4,
+                    full_std,
+                    use_expln,
+                    learn_features,
+                    log_std_init,
+                    activation,
+                    ..base.clone()
+                };
+                clipped.push(agree(config, pendulum(), "gSDE"));
+            }
         }
         assert!(
             clipped.iter().all(|c| *c > 0.0),

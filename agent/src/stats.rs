@@ -33,6 +33,7 @@ pub struct PpoStats {
     /// `train/loss`: the total loss, averaged over the update's minibatch steps (SB3 logs the
     /// last minibatch's).
     pub loss: f32,
-    /// Epochs run (fewer than `n_epochs` when `target_kl` stopped the update).
+    /// Epochs run, counting the one a `target_kl` stop cut short (SB3's count; fewer than
+    /// `n_epochs` when it stopped the update).
     pub epochs: u32,
 }

@@ -3,5 +3,6 @@
 //! for CartPole), `best`/`latest` checkpoints, TensorBoard, resume bit for bit, the run lock
 //! that keeps two runs out of one directory, and the run's summary.
 
+pub mod chosen_learner;
 pub mod run_lock;
 pub mod training;

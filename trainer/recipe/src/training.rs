@@ -4,19 +4,19 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use epersist_agent::a2c::{A2c, AgentError};
+use epersist_agent::a2c::AgentError;
 use epersist_agent::callbacks::{
     Callback, CallbackError, EvalCallback, EvalState, LoopContext, ProgressBar, ResumePoint,
     SaveRequest, Scored, StopOnInterrupt, StopOnReturnThreshold, TensorBoard, truncate_after,
 };
 use epersist_agent::learn::{LearnOptions, learn};
 use epersist_agent::learner::Learner;
-use epersist_agent::ppo::Ppo;
 use epersist_checkpoint::Checkpoint;
 use epersist_checkpoint::atomic::write_atomic;
 use epersist_env::VecEnv;
 use serde::Serialize;
 
+use crate::chosen_learner::ChosenLearner;
 use crate::run_lock::{LOCK_NAME, RunLock};
 use epersist_config::train::{AgentConfig, EVAL_SEED_OFFSET, TrainConfig};
 use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
@@ -216,25 +216,14 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     dir: &Path,
     make: F,
 ) -> anyhow::Result<Summary> {
-    let n = cfg.envs;
-    match &cfg.agent {
-        AgentConfig::A2c(c) => run_learner(
-            cfg,
-            opts,
-            dir,
-            make,
-            |probe| A2c::new(c.clone(), probe, n, cfg.seed),
-            |ck, probe| A2c::from_checkpoint(ck, probe, n),
-        ),
-        AgentConfig::Ppo(c) => run_learner(
-            cfg,
-            opts,
-            dir,
-            make,
-            |probe| Ppo::new(c.clone(), probe, n, cfg.seed),
-            |ck, probe| Ppo::from_checkpoint(ck, probe, n),
-        ),
-    }
+    run_learner(
+        cfg,
+        opts,
+        dir,
+        make,
+        |probe| ChosenLearner::new(cfg, probe),
+        |ck, probe| ChosenLearner::restore(cfg, ck, probe),
+    )
 }
 
 /// The run with the learner `fresh` makes, or `restore` restores from the run's `latest`

@@ -37,7 +37,7 @@ pub struct TrainArgs {
     pub out: Option<PathBuf>,
     /// Continue the run in DIR from its `latest` checkpoint (its config.toml, plus any
     /// `--set`/`--steps` given, e.g. a larger budget).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "env"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "env", "algo"])]
     pub resume: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
