@@ -443,3 +443,61 @@ fn the_log_frames_every_tick_and_the_excitation_runs_only_while_the_safety_rules
     assert_eq!(rig.send("LOG 0", Link::Wired), "OK LOG 0");
     assert!(rig.sim.robot().log_due().is_none());
 }
+
+/// The true heading change (degrees) of the reference policy's robot, seed `seed` of the
+/// reference's randomised robots with `mismatch` between its motors, driving `SPEED 0.1` with no
+/// turn for 30 s over the link.
+fn heading_change_at_speed(seed: u64, mismatch: f32) -> f32 {
+    let mut cfg = sim();
+    cfg.randomize.motor_mismatch = mismatch;
+    let mut rig = SimRobot::new(
+        &cfg,
+        seed,
+        0.0,
+        epersist_policy::runner().unwrap(),
+        Mode::Policy,
+        |_| {},
+    )
+    .unwrap();
+    rig.hold_until_armed(2000).expect("arms");
+    let start = rig.env().truth().yaw;
+    let mut turned = 0.0f32;
+    let mut last = start;
+    for k in 0..6000u32 {
+        if k % 100 == 0 {
+            rig.robot_mut().receive(b"SPEED 0.1\n", Link::Wired, |_| {});
+        }
+        rig.step();
+        let t = rig.env().truth();
+        assert!(!t.body_on_ground, "seed {seed} fell at tick {k}");
+        // Unwrapped: the truth's yaw is in (−π, π].
+        let d = t.yaw - last;
+        turned +=
+            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        last = t.yaw;
+    }
+    turned.to_degrees()
+}
+
+/// Two motors never match: with the left and right drawn apart (`randomize.motor_mismatch`), a
+/// robot told to drive straight turns, as a real one does without a heading loop; with them
+/// matched it keeps its heading.
+#[test]
+fn mismatched_motors_turn_a_robot_driving_straight_and_matched_ones_do_not() {
+    let matched: Vec<f32> = (0..5)
+        .map(|s| heading_change_at_speed(9_100 + s, 0.0))
+        .collect();
+    let mismatched: Vec<f32> = (0..5)
+        .map(|s| heading_change_at_speed(9_100 + s, 0.05))
+        .collect();
+    println!(
+        "heading change over 30 s at 0.1 m/s: matched {matched:?}°, 5 % mismatch {mismatched:?}°"
+    );
+    assert!(
+        matched.iter().all(|d| d.abs() < 1.0),
+        "matched: {matched:?}°"
+    );
+    let mut turned: Vec<f32> = mismatched.iter().map(|d| d.abs()).collect();
+    turned.sort_by(f32::total_cmp);
+    assert!(turned[2] > 10.0, "5 % mismatch: {mismatched:?}°");
+}

@@ -118,6 +118,11 @@ impl Default for CommandConfig {
     }
 }
 
+/// Whether a setting is at 0 (left out of configurations, see [`Randomization::motor_mismatch`]).
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
+}
+
 /// Per-episode domain randomisation, drawn from the environment's seeded generator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -132,6 +137,13 @@ pub struct Randomization {
     pub friction: f32,
     /// Relative spread of motor stall torque, no-load speed and battery voltage.
     pub motor: f32,
+    /// Relative spread of each wheel's motor apart from the pair's draw (stall torque and
+    /// no-load speed, the left and the right drawn separately, uniform ±): no two motors match,
+    /// so a robot without a heading loop veers. 0 (the default until the loop holds a heading)
+    /// draws nothing, and configurations leave it out, so runs and files are as before it
+    /// existed.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub motor_mismatch: f32,
     /// Absolute spread of the motors' dead zone around its nominal value (duty).
     pub dead_zone: f32,
     /// Relative spread of the IMU noise densities.
@@ -153,6 +165,7 @@ impl Default for Randomization {
             com_height: 0.1,
             friction: 0.2,
             motor: 0.1,
+            motor_mismatch: 0.0,
             dead_zone: 0.05,
             imu_noise: 0.5,
             latency_ticks: 1,

@@ -78,7 +78,8 @@ pub struct RobotEnv<P: Plant> {
     rng: EnvRng,
     control: ControlLoop<External>,
     raw: RawSample,
-    motor: MotorModel,
+    /// The left and the right wheel's motor.
+    motors: [MotorModel; 2],
     imu: ImuModel,
     params: RobotParams,
     latency: usize,
@@ -174,7 +175,10 @@ impl<P: Plant> RobotEnv<P> {
         })?;
         let imu = ImuModel::new(config.imu.clone(), &contract.sensing);
         Ok(Self {
-            motor: MotorModel::new(&config.robot),
+            motors: [
+                MotorModel::new(&config.robot),
+                MotorModel::new(&config.robot),
+            ],
             params: config.robot.clone(),
             latency: config.latency_ticks as usize,
             queue: VecDeque::new(),
@@ -379,7 +383,15 @@ impl<P: Plant> RobotEnv<P> {
             }
             self.latency += self.rng.random_range(0..=z.latency_ticks) as usize;
         }
-        self.motor = MotorModel::new(&p);
+        let mut sides = [p.clone(), p.clone()];
+        if z.enabled && z.motor_mismatch > 0.0 {
+            for side in &mut sides {
+                for v in [&mut side.motor_stall_torque, &mut side.motor_no_load_speed] {
+                    *v *= 1.0 + self.rng.random_range(-z.motor_mismatch..=z.motor_mismatch);
+                }
+            }
+        }
+        self.motors = sides.map(|side| MotorModel::new(&side));
         self.imu = ImuModel::new(imu_params, &self.control.config().sensing);
         self.params = p;
     }
@@ -463,8 +475,8 @@ impl<P: Plant> RobotEnv<P> {
         self.queue.push_back((left, right));
         let (left, right) = self.queue.pop_front().unwrap_or((left, right));
         let mode = self.control.config().actuation.drive_mode();
-        let l = self.motor.drive(left, mode);
-        let r = self.motor.drive(right, mode);
+        let l = self.motors[0].drive(left, mode);
+        let r = self.motors[1].drive(right, mode);
         self.plant.set_drives(l, r);
         let dt = self.config.control_dt;
         self.plant.step(dt);

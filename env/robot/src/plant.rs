@@ -22,8 +22,12 @@ pub struct PlantState {
     pub position: f32,
     /// Forward speed of the axle midpoint, m/s.
     pub speed: f32,
-    /// Heading change since reset, rad.
+    /// Heading change since reset, rad, counterclockwise seen from above, in (−π, π].
     pub yaw: f32,
+    /// The axle midpoint on the ground since reset, m: `[x, y]` with x along the heading at
+    /// reset and y to its left, so the heading points along `(cos yaw, sin yaw)` (the frame a
+    /// path is given in).
+    pub world_xy: [f32; 2],
     /// The body touches the ground.
     pub body_on_ground: bool,
 }

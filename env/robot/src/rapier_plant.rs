@@ -117,6 +117,14 @@ fn chassis_heading(sets: &Sets, h: &Handles) -> Vector {
     heading(*sets.bodies[h.chassis].rotation() * Vector::X)
 }
 
+/// The axle midpoint in [`PlantState::world_xy`]'s frame. The midpoint starts at the world's
+/// origin facing −Y, so x (the heading at reset) is −Y and y (its left) is +X.
+fn axle_xy(sets: &Sets, h: &Handles) -> [f32; 2] {
+    let mid =
+        (sets.bodies[h.wheels[0]].translation() + sets.bodies[h.wheels[1]].translation()) / 2.0;
+    [-mid.y, mid.x]
+}
+
 /// The axle midpoint's speed along `forward`, m/s.
 fn forward_speed(sets: &Sets, h: &Handles, forward: Vector) -> f32 {
     let vmid = (sets.bodies[h.wheels[0]].linvel() + sets.bodies[h.wheels[1]].linvel()) * 0.5;
@@ -435,6 +443,7 @@ impl Plant for RapierPlant {
             position: self.travel,
             speed: forward_speed(sets, h, forward),
             yaw: xb.y.atan2(xb.x),
+            world_xy: axle_xy(sets, h),
             body_on_ground: on_ground,
         }
     }
@@ -473,5 +482,39 @@ mod tests {
             }
         }
         assert!(touched > 400, "the wheels stayed on the ground: {touched}");
+    }
+
+    #[test]
+    fn the_pose_starts_at_the_origin_runs_along_the_heading_and_stays_put_in_a_spin() {
+        let drive = |target| MotorDrive {
+            target,
+            factor: 0.01,
+        };
+        let mut plant = RapierPlant::new(PhysicsSettings::default());
+        plant.reset(&RobotParams::default(), 0.0);
+        let s = plant.state();
+        assert!(
+            s.world_xy.iter().all(|v| v.abs() < 1e-6) && s.yaw.abs() < 1e-6,
+            "{s:?}"
+        );
+        // Both wheels forward for 0.2 s (before the body tips far): along x, the distance
+        // travelled.
+        for _ in 0..40 {
+            plant.set_drives(drive(5.0), drive(5.0));
+            plant.step(0.005);
+        }
+        let s = plant.state();
+        assert!(s.position.abs() > 0.005, "it moved: {s:?}");
+        assert!((s.world_xy[0] - s.position).abs() < 1e-3, "{s:?}");
+        assert!(s.world_xy[1].abs() < 1e-3 && s.yaw.abs() < 0.01, "{s:?}");
+        // The wheels opposed: the robot turns on the spot.
+        plant.reset(&RobotParams::default(), 0.0);
+        for _ in 0..40 {
+            plant.set_drives(drive(5.0), drive(-5.0));
+            plant.step(0.005);
+        }
+        let s = plant.state();
+        assert!(s.yaw.abs() > 0.05, "it turned: {s:?}");
+        assert!(s.world_xy.iter().all(|v| v.abs() < 5e-3), "{s:?}");
     }
 }

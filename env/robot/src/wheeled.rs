@@ -214,6 +214,8 @@ impl Plant for WheeledPlant {
             position: k.radius * phi,
             speed,
             yaw: 0.0,
+            // The reduced model drives straight along its heading.
+            world_xy: [k.radius * phi, 0.0],
             body_on_ground: on_ground,
         }
     }

@@ -223,7 +223,8 @@ struct TrainConfigDoc {
     #[serde(default)]
     eval: EvalConfig,
     // A TOML value holds what TOML can write (NaN included, which the validation then names);
-    // a checkpoint's JSON configuration reads into it as well.
+    // a checkpoint's JSON configuration reads into it as well, as long as no learner setting is
+    // written as null or as an integer above i64::MAX (an `Option` setting must skip `None`).
     #[serde(default)]
     agent: Option<toml::Value>,
     #[serde(default)]
@@ -809,8 +810,9 @@ fn parse_algo(v: toml::Value, origin: &str) -> Result<Algo, ConfigError> {
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 10] = [
+const OPTIONAL_KEYS: [&str; 11] = [
     "target_return",
+    "sim.randomize.motor_mismatch",
     "algo",
     "agent.clip_range_vf",
     "agent.target_kl",

@@ -176,6 +176,7 @@ pub const TABLE: &[Range] = &[
     closed("sim.randomize.com_height", 0.0, 0.89, "relative"),
     closed("sim.randomize.friction", 0.0, 0.89, "relative"),
     closed("sim.randomize.motor", 0.0, 0.89, "relative"),
+    closed("sim.randomize.motor_mismatch", 0.0, 0.5, "relative"),
     closed("sim.randomize.imu_noise", 0.0, 0.89, "relative"),
     closed("sim.randomize.dead_zone", 0.0, 0.49, "duty"),
     closed("sim.randomize.latency_ticks", 0.0, 100.0, "ticks"),
