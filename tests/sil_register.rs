@@ -249,7 +249,7 @@ fn malformed_link_input_gets_an_error_and_changes_nothing() {
 }
 
 #[test]
-fn item_15_a_pitch_trim_beyond_the_lean_limit_is_refused_not_misreported() {
+fn a_pitch_trim_beyond_the_lean_limit_is_refused_not_misreported() {
     let mut rig = Rig::new(5, 0.0, epersist_policy::runner().unwrap(), Mode::Pid);
     let mut replies = Vec::new();
     rig.sim
@@ -444,10 +444,20 @@ fn the_log_frames_every_tick_and_the_excitation_runs_only_while_the_safety_rules
     assert!(rig.sim.robot().log_due().is_none());
 }
 
-/// The true heading change (degrees) of the reference policy's robot, seed `seed` of the
-/// reference's randomised robots with `mismatch` between its motors, driving `SPEED 0.1` with no
-/// turn for 30 s over the link.
-fn heading_change_at_speed(seed: u64, mismatch: f32) -> f32 {
+/// What a 30 s drive at `SPEED 0.1` with no turn did: the true heading change and the loop's
+/// own (degrees), and where the robot went against where its loop thinks it went (m, from the
+/// start).
+#[derive(Debug)]
+struct Drive {
+    turned_deg: f32,
+    loop_turned_deg: f32,
+    went: [f32; 2],
+    loop_went: [f32; 2],
+}
+
+/// The reference policy's robot, seed `seed` of the reference's randomised robots with
+/// `mismatch` between its motors, driving `SPEED 0.1` with no turn for 30 s over the link.
+fn drive_straight(seed: u64, mismatch: f32) -> Drive {
     let mut cfg = sim();
     cfg.randomize.motor_mismatch = mismatch;
     let mut rig = SimRobot::new(
@@ -460,9 +470,10 @@ fn heading_change_at_speed(seed: u64, mismatch: f32) -> f32 {
     )
     .unwrap();
     rig.hold_until_armed(2000).expect("arms");
-    let start = rig.env().truth().yaw;
+    let start = rig.env().truth();
+    let loop_start = rig.robot().control().pose();
     let mut turned = 0.0f32;
-    let mut last = start;
+    let mut last = start.yaw;
     for k in 0..6000u32 {
         if k % 100 == 0 {
             rig.robot_mut().receive(b"SPEED 0.1\n", Link::Wired, |_| {});
@@ -476,28 +487,43 @@ fn heading_change_at_speed(seed: u64, mismatch: f32) -> f32 {
             (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
         last = t.yaw;
     }
-    turned.to_degrees()
+    let (end, loop_end) = (rig.env().truth(), rig.robot().control().pose());
+    Drive {
+        turned_deg: turned.to_degrees(),
+        loop_turned_deg: (loop_end.heading - loop_start.heading).to_degrees(),
+        went: [
+            end.world_xy[0] - start.world_xy[0],
+            end.world_xy[1] - start.world_xy[1],
+        ],
+        loop_went: [loop_end.x - loop_start.x, loop_end.y - loop_start.y],
+    }
 }
 
 /// Two motors never match: with the left and right drawn apart (`randomize.motor_mismatch`), a
 /// robot told to drive straight turns, as a real one does without a heading loop; with them
-/// matched it keeps its heading.
+/// matched it keeps its heading. Either way the loop's dead-reckoned heading follows the true
+/// one, and its position the true one up to the speed estimate's error.
 #[test]
-fn mismatched_motors_turn_a_robot_driving_straight_and_matched_ones_do_not() {
-    let matched: Vec<f32> = (0..5)
-        .map(|s| heading_change_at_speed(9_100 + s, 0.0))
-        .collect();
-    let mismatched: Vec<f32> = (0..5)
-        .map(|s| heading_change_at_speed(9_100 + s, 0.05))
-        .collect();
-    println!(
-        "heading change over 30 s at 0.1 m/s: matched {matched:?}°, 5 % mismatch {mismatched:?}°"
-    );
+fn mismatched_motors_turn_a_robot_driving_straight_and_its_loop_sees_the_turn() {
+    let matched: Vec<Drive> = (0..5).map(|s| drive_straight(9_100 + s, 0.0)).collect();
+    let mismatched: Vec<Drive> = (0..5).map(|s| drive_straight(9_100 + s, 0.05)).collect();
+    for d in matched.iter().chain(&mismatched) {
+        println!("{d:?}");
+        assert!(
+            (d.loop_turned_deg - d.turned_deg).abs() < 2.0,
+            "the loop's heading is off: {d:?}"
+        );
+        // The position inherits the encoderless speed estimate's error, which scales the
+        // distance (measured: within 17 % of it).
+        let off = (d.loop_went[0] - d.went[0]).hypot(d.loop_went[1] - d.went[1]);
+        let distance = d.went[0].hypot(d.went[1]);
+        assert!(off < 0.25 * distance, "the loop's position is off: {d:?}");
+    }
     assert!(
-        matched.iter().all(|d| d.abs() < 1.0),
-        "matched: {matched:?}°"
+        matched.iter().all(|d| d.turned_deg.abs() < 1.0),
+        "matched: {matched:?}"
     );
-    let mut turned: Vec<f32> = mismatched.iter().map(|d| d.abs()).collect();
+    let mut turned: Vec<f32> = mismatched.iter().map(|d| d.turned_deg.abs()).collect();
     turned.sort_by(f32::total_cmp);
-    assert!(turned[2] > 10.0, "5 % mismatch: {mismatched:?}°");
+    assert!(turned[2] > 10.0, "5 % mismatch: {mismatched:?}");
 }

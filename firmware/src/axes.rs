@@ -62,6 +62,15 @@ impl AxisMap {
         self.sign * gyro[self.axle.index()]
     }
 
+    /// Yaw rate in rad/s (counterclockwise seen from above) from a gyro vector in the chip's
+    /// axes: the rate about the up axis, which is the heading's rate while the robot stands near
+    /// upright. Mounted the other way round (`sign` −1: axle and forward reversed), the up axis
+    /// still points up, so no sign applies.
+    #[inline]
+    pub fn yaw_rate(&self, gyro: &[f32; 3]) -> f32 {
+        gyro[self.up.index()]
+    }
+
     /// The accelerometer's pitch estimate, `atan2(a_forward, a_up)` (eq. 5's `ATAN2(a_y, a_z)`).
     #[inline]
     pub fn accel_pitch(&self, sample: &ImuSample) -> f32 {

@@ -12,6 +12,7 @@ use crate::error::ConfigError;
 use crate::excitation::Excitation;
 use crate::imu::RawSample;
 use crate::loop_config::{Feature, LoopConfig, MAX_HISTORY, MAX_OBS};
+use crate::pose::Pose;
 use crate::qmlp::{QError, QPolicy};
 use crate::safety::compensate;
 use crate::sensing::{Attitude, Sensing, SensingOutput};
@@ -116,6 +117,7 @@ pub struct ControlLoop<P: PolicyFn> {
     turn: f32,
     attitude: Option<Attitude>,
     excitation: Excitation,
+    pose: Pose,
 }
 
 impl<P: PolicyFn> ControlLoop<P> {
@@ -136,6 +138,7 @@ impl<P: PolicyFn> ControlLoop<P> {
             turn: 0.0,
             attitude: None,
             excitation: Excitation::off(),
+            pose: Pose::default(),
         })
     }
 
@@ -239,11 +242,23 @@ impl<P: PolicyFn> ControlLoop<P> {
         self.output = 0.0;
     }
 
-    /// Starts over: controllers reset and the gyro zeroed again.
+    /// Starts over: controllers reset, the gyro zeroed again and the pose back at the origin.
     pub fn recalibrate(&mut self) {
         self.reset_controllers();
         self.sensing.recalibrate();
         self.attitude = None;
+        self.pose = Pose::default();
+    }
+
+    /// Where the robot has gone since the gyro was zeroed (or [`Self::reset_pose`]), by dead
+    /// reckoning from the yaw rate and the speed estimate ([`crate::pose`]).
+    pub fn pose(&self) -> Pose {
+        self.pose
+    }
+
+    /// Takes the robot's place and heading now as the pose's origin.
+    pub fn reset_pose(&mut self) {
+        self.pose = Pose::default();
     }
 
     /// Step 1 of a tick: processes the sample just read and says whether a decision is due.
@@ -255,6 +270,9 @@ impl<P: PolicyFn> ControlLoop<P> {
             SensingOutput::Attitude(a) => a,
         };
         self.attitude = Some(attitude);
+        let speed = self.balance.estimator().speed();
+        self.pose
+            .advance(attitude.yaw_rate, speed, self.config.sensing.dt);
         let decide = self.ticks.is_multiple_of(self.config.decision_ticks);
         self.ticks = self.ticks.wrapping_add(1);
         if decide {

@@ -59,6 +59,8 @@ pub struct Attitude {
     pub pitch_rate: f32,
     /// The accelerometer-only pitch, rad (before fusion; for telemetry and diagnostics).
     pub accel_pitch: f32,
+    /// Zeroed gyro yaw rate, rad/s, counterclockwise seen from above ([`crate::AxisMap::yaw_rate`]).
+    pub yaw_rate: f32,
 }
 
 /// What one sensing update produced.
@@ -174,6 +176,7 @@ impl Sensing {
             pitch,
             pitch_rate,
             accel_pitch,
+            yaw_rate: self.config.axes.yaw_rate(&si.gyro),
         })
     }
 }

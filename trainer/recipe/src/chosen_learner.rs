@@ -1,10 +1,9 @@
 //! The learner a training configuration chooses, as one type.
 //!
-//! Why: the training run is generic over the learner and the environment, and instantiated for
-//! every pair; with each learner its own type, every environment's run (the loop, the callbacks,
-//! the evaluation) was compiled once per learner, 13 % more build time for `cargo run --release
-//! -- train` from a clean clone. One type that forwards to the learner it holds compiles the
-//! run once per environment; the forwarding costs a branch per rollout and update.
+//! Why: the training run is generic over the learner and the environment, so with each learner
+//! its own type every environment's run (the loop, the callbacks, the evaluation) would be
+//! compiled once per learner. One type that forwards to the learner it holds compiles the run
+//! once per environment, for the cost of a branch per call.
 
 use std::path::Path;
 
