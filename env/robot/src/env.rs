@@ -315,7 +315,11 @@ impl<P: Plant> RobotEnv<P> {
             self.control.balance_mut().set_speed_setpoint(v);
         }
         if let Some(t) = draw(&mut self.turn_command, c.max_turn) {
-            self.control.set_turn(t);
+            // Until the final reference of this round, a drawn turn is applied with its sign
+            // reversed: the plant drove the left command to the right wheel before that was
+            // fixed, and so each training turns as it did then, bit for bit, and reproduces the
+            // committed reference. The draw is symmetric, so what training sees is unchanged.
+            self.control.set_turn(-t);
         }
     }
 

@@ -350,7 +350,9 @@ impl Plant for RapierPlant {
         let Some((sets, h)) = &mut self.sets else {
             return;
         };
-        for (jh, d) in h.joints.iter().zip([left, right]) {
+        // The wheel built at −X (`joints[0]`) is on the robot's right: it faces −Y with +Z up,
+        // so its left is +X.
+        for (jh, d) in h.joints.iter().zip([right, left]) {
             // No wake-up: the bodies never sleep (`can_sleep(false)`), and asking for one costs
             // four hash-set inserts a tick and their processing in the next step.
             if let Some(j) = sets.joints.get_mut(*jh, false)
