@@ -527,3 +527,150 @@ fn mismatched_motors_turn_a_robot_driving_straight_and_its_loop_sees_the_turn() 
     turned.sort_by(f32::total_cmp);
     assert!(turned[2] > 10.0, "5 % mismatch: {mismatched:?}");
 }
+
+/// Sends `line` over the wired link; the reply.
+fn send<P: PolicyFn>(rig: &mut SimRobot<P>, line: &str) -> String {
+    let mut reply = String::new();
+    rig.robot_mut()
+        .receive(format!("{line}\n").as_bytes(), Link::Wired, |r| {
+            reply = r.to_string()
+        });
+    reply
+}
+
+/// The 1 m square of the path issue, sent over the link and followed on the nominal robot (IMU
+/// noise on, no randomisation) by the reference policy: the robot completes it upright, and its
+/// true trajectory stays near the square (the issue's bounds for the robot whose loop model
+/// matches it: RMS ≤ 0.10 m, maximum ≤ 0.25 m).
+#[test]
+fn a_square_sent_over_the_link_is_driven_to_its_end_near_the_path() {
+    let mut cfg = sim();
+    cfg.randomize.enabled = false;
+    let mut rig = SimRobot::new(
+        &cfg,
+        9_200,
+        0.0,
+        epersist_policy::runner().unwrap(),
+        Mode::Policy,
+        |_| {},
+    )
+    .unwrap();
+    rig.hold_until_armed(2000).expect("arms");
+    let mut square = epersist_firmware::Path::new();
+    for (x, y) in [(0, 0), (1, 0), (1, 1), (0, 1), (0, 0)] {
+        assert_eq!(
+            send(&mut rig, &format!("WP {x} {y}")),
+            format!("OK WP {x} {y}")
+        );
+        square.push([x as f32, y as f32]).unwrap();
+    }
+    assert_eq!(send(&mut rig, "PATH START"), "OK PATH START");
+    // The path's frame is the robot's at PATH START; the truth's is the robot's at reset.
+    let t0 = rig.env().truth();
+    let (s, c) = t0.yaw.sin_cos();
+    let (mut sq, mut worst, mut n) = (0.0f32, 0.0f32, 0u32);
+    let mut done_at = None;
+    for k in 0..24_000u32 {
+        if k % 200 == 0 {
+            // The link kept alive, as the web remote does while a path runs.
+            assert!(send(&mut rig, "PATH?").starts_with("OK PATH"));
+        }
+        rig.step();
+        let t = rig.env().truth();
+        assert!(!t.body_on_ground, "fell at tick {k}");
+        let (dx, dy) = (
+            t.world_xy[0] - t0.world_xy[0],
+            t.world_xy[1] - t0.world_xy[1],
+        );
+        let p = [c * dx + s * dy, -s * dx + c * dy];
+        let e = square.project(p).unwrap().distance;
+        sq += e * e;
+        worst = worst.max(e);
+        n += 1;
+        if !rig.robot().following() {
+            done_at = Some(k as f32 * 0.005);
+            break;
+        }
+    }
+    let rms = (sq / n as f32).sqrt();
+    let status = send(&mut rig, "PATH?");
+    println!(
+        "square: done after {done_at:?} s, true cross-track RMS {rms} m, max {worst} m; {status}"
+    );
+    assert!(status.starts_with("OK PATH done 5 "), "{status}");
+    assert!(done_at.is_some(), "not completed in 120 s");
+    assert!(rms <= 0.10 && worst <= 0.25, "RMS {rms} m, max {worst} m");
+}
+
+/// `TURN` with a positive differential turns the robot right (clockwise seen from above), in
+/// the simulator as on the robot, and the loop's dead-reckoned heading sees the turn.
+#[test]
+fn a_positive_turn_turns_right_and_the_loop_sees_it() {
+    let mut cfg = sim();
+    cfg.randomize.enabled = false;
+    let mut rig = SimRobot::new(
+        &cfg,
+        9_200,
+        0.0,
+        epersist_policy::runner().unwrap(),
+        Mode::Policy,
+        |_| {},
+    )
+    .unwrap();
+    rig.hold_until_armed(2000).expect("arms");
+    let (yaw0, heading0) = (rig.env().truth().yaw, rig.robot().control().pose().heading);
+    assert_eq!(send(&mut rig, "TURN 0.1"), "OK TURN 0.1");
+    for _ in 0..200 {
+        rig.step();
+    }
+    let turned = rig.env().truth().yaw - yaw0;
+    let seen = rig.robot().control().pose().heading - heading0;
+    // Measured: −0.42 rad in the second, the loop's −0.42.
+    assert!(turned < -0.2, "turned {turned} rad");
+    assert!(
+        (seen - turned).abs() < 0.01,
+        "the loop saw {seen} rad of {turned}"
+    );
+}
+
+/// A path is refused where it cannot run and stops with the link's dead-man: `PATH START`
+/// without waypoints or before the motors run, a 33rd waypoint, and a running path on a link
+/// silent for the command timeout (1 s) all leave the robot standing.
+#[test]
+fn a_path_is_refused_where_it_cannot_run_and_stops_when_the_link_goes_silent() {
+    let mut cfg = sim();
+    cfg.randomize.enabled = false;
+    let mut rig = SimRobot::new(
+        &cfg,
+        9_201,
+        0.0,
+        epersist_policy::runner().unwrap(),
+        Mode::Policy,
+        |_| {},
+    )
+    .unwrap();
+    assert!(send(&mut rig, "PATH START").starts_with("ERR 9 no waypoints"));
+    for k in 0..32 {
+        assert!(send(&mut rig, &format!("WP {} 0", k as f32 * 0.05)).starts_with("OK WP"));
+    }
+    assert!(send(&mut rig, "WP 0 0").starts_with("ERR 9 the path holds 32"));
+    assert!(send(&mut rig, "PATH START").starts_with("ERR 9 a path needs the motors running"));
+    assert_eq!(send(&mut rig, "PATH CLEAR"), "OK PATH CLEAR");
+    rig.hold_until_armed(2000).expect("arms");
+    for w in ["WP 0 0", "WP 2 0"] {
+        assert!(send(&mut rig, w).starts_with("OK WP"));
+    }
+    assert_eq!(send(&mut rig, "PATH START"), "OK PATH START");
+    // Nothing more is sent: within the timeout and a tick the path has stopped.
+    let mut stopped_at = None;
+    for k in 0..400u32 {
+        rig.step();
+        if !rig.robot().following() {
+            stopped_at = Some(k);
+            break;
+        }
+    }
+    let k = stopped_at.expect("the path kept running on a silent link");
+    assert!((190..=210).contains(&k), "stopped after {k} ticks");
+    assert!(send(&mut rig, "PATH?").starts_with("OK PATH idle 2 "));
+}

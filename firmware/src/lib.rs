@@ -28,6 +28,7 @@ pub mod protocol;
 pub mod safety;
 pub mod sensing;
 pub mod units;
+pub mod yaw_rate;
 
 /// The fixed-point MLP kernel (its own crate, so that other microcontroller crates can run
 /// exported policies without the robot's drivers).

@@ -117,7 +117,7 @@ mod tests {
     use std::vec::Vec;
 
     #[test]
-    fn item_18_a_full_queue_drops_whole_lines_and_never_waits() {
+    fn a_full_queue_drops_whole_lines_and_never_waits() {
         let mut o = Outbox::<16>::default();
         assert!(o.push_line("T 1 2 3"));
         assert!(!o.push_line("T 4 5 6 7 8 9"), "no room: dropped, not split");
@@ -153,7 +153,7 @@ mod tests {
     }
 
     #[test]
-    fn item_19_lines_are_chunked_to_the_payload_with_their_newline() {
+    fn lines_are_chunked_to_the_payload_with_their_newline() {
         let line = b"T 1234 0.51 -3.20 0.250 0.250 PID RUN 7.40";
         for max in [1, 5, 20, 43, 44, 100] {
             let f = Framed::new(line).unwrap();

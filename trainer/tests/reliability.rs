@@ -264,7 +264,7 @@ fn a_used_run_directory_is_never_overwritten() {
 use epersist_recipe::run_lock::RunLock as RunLockProbe;
 
 #[test]
-fn item_10b_a_run_directory_another_process_trains_in_is_refused() {
+fn a_run_directory_another_process_trains_in_is_refused() {
     let dir = tmp("item10b");
     let mut cfg = short_run(&dir);
     let before = snapshot(&dir);

@@ -37,6 +37,16 @@ pub enum Command {
     TelemetryOnce,
     /// `LOG 1` / `LOG 0`: a [`LogFrame`](super::LogFrame) every control tick on the wired link, or none.
     Log(bool),
+    /// `WP <x> <y>`: append a waypoint (m, in the frame of the pose at `PATH START`: x ahead,
+    /// y to the left) to the path.
+    Waypoint([f32; 2]),
+    /// `PATH START`: follow the path from here, the robot's place and heading taken as the
+    /// waypoints' origin.
+    PathStart,
+    /// `PATH CLEAR`: stop following and forget the waypoints (allowed on any link, as `STOP`).
+    PathClear,
+    /// `PATH?`: the path's state, waypoints, progress and the estimated pose.
+    PathStatus,
     /// `EXCITE <amplitude> <seconds> <seed>`: a PRBS of that amplitude added to the PID
     /// cascade's output for that long (amplitude or seconds 0: end a running one).
     Excite {
@@ -185,6 +195,22 @@ pub fn parse(line: &[u8]) -> Result<Command, ProtoError> {
             want(1)?;
             Command::Log(unsigned(args[0], 1, 1)? == 1)
         }
+        h if upper(h, "WP") => {
+            want(2)?;
+            Command::Waypoint([
+                number(args[0], 1, limits::WAYPOINT)?,
+                number(args[1], 2, limits::WAYPOINT)?,
+            ])
+        }
+        h if upper(h, "PATH?") => want(0).map(|_| Command::PathStatus)?,
+        h if upper(h, "PATH") => {
+            want(1)?;
+            match args[0] {
+                a if upper(a, "START") => Command::PathStart,
+                a if upper(a, "CLEAR") => Command::PathClear,
+                _ => return Err(ProtoError::BadArgument(1)),
+            }
+        }
         h if upper(h, "EXCITE") => {
             want(3)?;
             let amplitude = number(args[0], 1, limits::EXCITE_AMPLITUDE)?;
@@ -218,6 +244,8 @@ impl Command {
                 | Self::Mode(_)
                 | Self::SetGains(_)
                 | Self::Start
+                | Self::Waypoint(_)
+                | Self::PathStart
                 | Self::Excite { .. }
         )
     }
@@ -255,6 +283,15 @@ impl Command {
             Self::Telemetry(hz) => write!(w, "TELEM {hz}"),
             Self::TelemetryOnce => w.write_str("TELEM?"),
             Self::Log(on) => write!(w, "LOG {}", u8::from(*on)),
+            Self::Waypoint([x, y]) => {
+                w.write_str("WP ")?;
+                write_number(w, *x)?;
+                w.write_char(' ')?;
+                write_number(w, *y)
+            }
+            Self::PathStart => w.write_str("PATH START"),
+            Self::PathClear => w.write_str("PATH CLEAR"),
+            Self::PathStatus => w.write_str("PATH?"),
             Self::Excite {
                 amplitude,
                 seconds,

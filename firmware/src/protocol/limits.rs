@@ -8,6 +8,8 @@ pub const PITCH_DEG: f32 = 10.0;
 pub const SPEED: f32 = 0.15;
 /// Turn: differential output added to one wheel and taken from the other.
 pub const TURN: f32 = 0.3;
+/// A waypoint's coordinates, m (`WP x y`): the path's own bound.
+pub const WAYPOINT: f32 = crate::path::MAX_COORDINATE;
 /// Pitch-loop gains (kp, ki, kd) at most this.
 pub const GAIN: f32 = 1000.0;
 /// Outer-loop gains (speed, position) at most this.

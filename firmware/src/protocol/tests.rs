@@ -43,12 +43,36 @@ fn every_command_round_trips() {
             seconds: 0.0,
             seed: 0,
         },
+        Command::Waypoint([1.0, -0.25]),
+        Command::Waypoint([0.0, 100.0]),
+        Command::PathStart,
+        Command::PathClear,
+        Command::PathStatus,
     ];
     for c in all {
         assert_eq!(parse(text(&c).as_bytes()), Ok(c), "{}", text(&c));
     }
     // Case and surrounding spaces do not matter.
     assert_eq!(parse(b"  mode rl "), Ok(Command::Mode(Mode::Policy)));
+}
+
+#[test]
+fn malformed_waypoints_and_path_commands_are_refused_with_their_reason() {
+    assert_eq!(parse(b"WP 1"), Err(ProtoError::ArgCount));
+    assert_eq!(parse(b"WP 1 2 3"), Err(ProtoError::ArgCount));
+    assert_eq!(parse(b"WP x 2"), Err(ProtoError::BadArgument(1)));
+    assert_eq!(parse(b"WP 1 nan"), Err(ProtoError::BadArgument(2)));
+    assert_eq!(parse(b"WP 1 inf"), Err(ProtoError::BadArgument(2)));
+    assert_eq!(parse(b"WP 100.5 0"), Err(ProtoError::OutOfRange(1)));
+    assert_eq!(parse(b"WP 0 -1e39"), Err(ProtoError::OutOfRange(2)));
+    assert_eq!(parse(b"PATH"), Err(ProtoError::ArgCount));
+    assert_eq!(parse(b"PATH GO"), Err(ProtoError::BadArgument(1)));
+    assert_eq!(parse(b"PATH? now"), Err(ProtoError::ArgCount));
+    // Moving along a path needs a paired radio link; clearing one, like STOP, does not.
+    assert!(Command::Waypoint([0.0, 0.0]).moves_or_configures());
+    assert!(Command::PathStart.moves_or_configures());
+    assert!(!Command::PathClear.moves_or_configures());
+    assert!(!Command::PathStatus.moves_or_configures());
 }
 
 #[test]
@@ -159,7 +183,7 @@ fn lines(bytes: &[u8]) -> std::vec::Vec<String> {
 }
 
 #[test]
-fn item_14_tiny_numbers_are_refused_and_canonical_forms_stay_short() {
+fn tiny_numbers_are_refused_and_canonical_forms_stay_short() {
     assert_eq!(
         parse(b"GAINS 1e-45 1e-45 0 0 0"),
         Err(ProtoError::OutOfRange(1))
@@ -173,7 +197,7 @@ fn item_14_tiny_numbers_are_refused_and_canonical_forms_stay_short() {
 }
 
 #[test]
-fn item_16_cr_lf_and_crlf_each_end_a_line_and_empty_lines_are_ignored() {
+fn cr_lf_and_crlf_each_end_a_line_and_empty_lines_are_ignored() {
     assert_eq!(lines(b"PING\r\r\n"), ["PING"]);
     assert_eq!(lines(b"PING\n\rVER\n"), ["PING", "VER"]);
     assert_eq!(lines(b"STOP\r"), ["STOP"]);
@@ -191,7 +215,7 @@ fn item_16_cr_lf_and_crlf_each_end_a_line_and_empty_lines_are_ignored() {
 }
 
 #[test]
-fn item_17_numbers_too_large_for_their_type_are_out_of_range() {
+fn numbers_too_large_for_their_type_are_out_of_range() {
     assert_eq!(parse(b"SPEED 1e39"), Err(ProtoError::OutOfRange(1)));
     assert_eq!(parse(b"TELEM 65536"), Err(ProtoError::OutOfRange(1)));
     assert_eq!(

@@ -1,0 +1,69 @@
+//! Holding a yaw rate with the differential output (`TURN`'s left-minus-right): a PI on the
+//! zeroed gyro's yaw rate, so that the robot turns at the rate asked for whatever its motors'
+//! mismatch, rather than by a fixed differential.
+
+use crate::protocol::limits;
+
+/// Proportional gain, differential per rad/s of yaw-rate error. The differential-to-yaw-rate
+/// gain of the paper's robot is about 10 rad/s per unit of differential (both wheels ± 0.1 of
+/// duty turn it at about 1 rad/s in the simulator), so this closes the loop at a gain of about
+/// 0.5; an assumption to re-measure on the real robot.
+pub const KP: f32 = 0.05;
+
+/// Integral gain, differential per rad of accumulated yaw error: it removes the motors' steady
+/// mismatch within a few seconds.
+pub const KI: f32 = 0.25;
+
+/// A PI holding the yaw rate.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct YawRateHold {
+    integral: f32,
+}
+
+impl YawRateHold {
+    /// Forgets the accumulated error (when the motors stop, or a new command begins).
+    pub fn reset(&mut self) {
+        self.integral = 0.0;
+    }
+
+    /// The differential output (`TURN`'s sign: positive turns right, clockwise) that drives the
+    /// measured yaw rate `measured` towards `wanted` (rad/s, counterclockwise), after `dt`
+    /// seconds; within ±[`limits::TURN`], the integral held where the output saturates.
+    pub fn update(&mut self, wanted: f32, measured: f32, dt: f32) -> f32 {
+        let error = wanted - measured;
+        let next = self.integral + error * dt;
+        // Counterclockwise is a negative differential (the right wheel faster).
+        let out = -(KP * error + KI * next);
+        if out.abs() <= limits::TURN {
+            self.integral = next;
+            out
+        } else {
+            (-(KP * error + KI * self.integral)).clamp(-limits::TURN, limits::TURN)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_steady_error_winds_the_output_up_to_its_limit_and_no_further_than_it() {
+        let mut h = YawRateHold::default();
+        // Wanting to turn left (counterclockwise) while still: a growing negative differential.
+        let first = h.update(0.5, 0.0, 0.005);
+        assert!(first < 0.0);
+        let mut last = first;
+        for _ in 0..10_000 {
+            last = h.update(0.5, 0.0, 0.005);
+        }
+        assert!(
+            (-limits::TURN..-limits::TURN + 1e-3).contains(&last),
+            "{last}"
+        );
+        // The integral stopped at the limit: reversing the error unwinds at once.
+        assert!(h.update(-0.5, 0.0, 0.005) > -limits::TURN);
+        h.reset();
+        assert_eq!(h.update(0.0, 0.0, 0.005), 0.0);
+    }
+}
