@@ -8,6 +8,7 @@ mod common;
 
 use common::{control_loop, reference, sim, start};
 use epersist_checkpoint::Policy;
+use epersist_env::Env;
 use epersist_evaluation::envs::Scenario;
 use epersist_firmware::{Mode, PolicyFn, Tick};
 use epersist_robot::TwsbrEnv;
@@ -157,4 +158,64 @@ fn the_embedded_policy_runs_the_loop_it_was_trained_in() {
     assert_eq!(&epersist_policy::LOOP, env.loop_config());
     assert_eq!(Some(epersist_policy::LOOP), reference().meta.loop_config);
     assert_eq!(epersist_policy::OBS_DIM, reference().meta.env.obs_dim);
+}
+
+/// The simulator runs the board's path follower (`TwsbrEnv::start_path`, the firmware's
+/// `PathRun`), so a policy stepping the environment drives a path as the chip would: the
+/// reference policy completes the 1 m square on the nominal robot near the path (the path
+/// issue's bounds: true cross-track RMS ≤ 0.10 m, maximum ≤ 0.25 m).
+#[test]
+fn the_simulated_robot_drives_a_square_with_the_firmwares_path_follower() {
+    let mut cfg = sim();
+    cfg.randomize.enabled = false;
+    cfg.episode_seconds = 150.0;
+    let mut env = TwsbrEnv::new(cfg).unwrap();
+    let mut policy = Policy::from_checkpoint(&reference()).unwrap();
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset_with_pitch(Some(9_300), 0.0, &mut obs).unwrap();
+    let mut act = |obs: &[f32]| {
+        let mut a = [0.0];
+        policy.act(obs, &mut a);
+        a
+    };
+    // Standing for a second first.
+    for _ in 0..100 {
+        let a = act(&obs);
+        assert!(!env.step(&a, &mut obs).unwrap().terminated);
+    }
+    let mut square = epersist_firmware::Path::new();
+    for w in [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]] {
+        square.push(w).unwrap();
+    }
+    let t0 = env.truth();
+    let (s, c) = t0.yaw.sin_cos();
+    env.start_path(square);
+    let (mut sq, mut worst, mut n, mut done) = (0.0f32, 0.0f32, 0u32, None);
+    for k in 0..12_000u32 {
+        let a = act(&obs);
+        assert!(
+            !env.step(&a, &mut obs).unwrap().terminated,
+            "fell at decision {k}"
+        );
+        let t = env.truth();
+        let (dx, dy) = (
+            t.world_xy[0] - t0.world_xy[0],
+            t.world_xy[1] - t0.world_xy[1],
+        );
+        let e = square
+            .project([c * dx + s * dy, -s * dx + c * dy])
+            .unwrap()
+            .distance;
+        sq += e * e;
+        worst = worst.max(e);
+        n += 1;
+        if env.path_run().state() == epersist_firmware::PathState::Done {
+            done = Some(k);
+            break;
+        }
+    }
+    let rms = (sq / n as f32).sqrt();
+    println!("square in the simulator: done at decision {done:?}, RMS {rms} m, max {worst} m");
+    assert!(done.is_some(), "not completed");
+    assert!(rms <= 0.10 && worst <= 0.25, "RMS {rms} m, max {worst} m");
 }

@@ -13,7 +13,8 @@ use crate::excitation::Excitation;
 use crate::imu::RawSample;
 use crate::l298n::{Bridge, L298n};
 use crate::mpu6050::Mpu6050;
-use crate::path::{Follower, FollowerConfig, Guidance, Path, PathError};
+use crate::path::{Path, PathError};
+use crate::path_run::{PathRun, PathState};
 use crate::pid::PidGains;
 use crate::protocol::{
     self, Channel, Command, LineBuffer, LineEvent, Link, LogFrame, MAX_LINE, ProtoError, Reply,
@@ -21,7 +22,6 @@ use crate::protocol::{
 };
 use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState, Trip};
 use crate::sensing::Attitude;
-use crate::yaw_rate::YawRateHold;
 
 /// Replies, telemetry and log frames are at most this long.
 pub const MAX_REPLY: usize = 112;
@@ -68,24 +68,8 @@ pub struct Robot<I, L, R, P: PolicyFn> {
     excitation_quiet: u32,
     /// That link sent a command since the last tick.
     excitation_heard: bool,
-    /// The waypoints `WP` sent.
-    path: Path,
-    /// Following them (`PATH START` until done, `PATH CLEAR`, the motors stop or the link goes
-    /// silent).
-    follower: Option<Follower>,
-    /// The last path run reached its end.
-    path_done: bool,
-    /// The yaw rate a running path asks for, held by the differential output.
-    yaw_hold: YawRateHold,
-}
-
-/// What a path is doing, as `PATH?` names it.
-fn path_state(follower: &Option<Follower>, done: bool) -> &'static str {
-    match (follower, done) {
-        (Some(_), _) => "running",
-        (None, true) => "done",
-        (None, false) => "idle",
-    }
+    /// The waypoints `WP` sent, and the path `PATH START` runs.
+    path: PathRun,
 }
 
 impl<I, L, R, P> Robot<I, L, R, P>
@@ -119,52 +103,18 @@ where
             excitation_link: None,
             excitation_quiet: 0,
             excitation_heard: false,
-            path: Path::new(),
-            follower: None,
-            path_done: false,
-            yaw_hold: YawRateHold::default(),
+            path: PathRun::default(),
         }
     }
 
     /// The waypoints sent with `WP`.
     pub fn path(&self) -> &Path {
-        &self.path
+        self.path.path()
     }
 
     /// Whether a path is being followed.
     pub fn following(&self) -> bool {
-        self.follower.is_some()
-    }
-
-    /// A running path's next speed and differential, from the pose the loop estimates: the
-    /// follower's speed as the setpoint, its yaw rate held by [`YawRateHold`]; at the path's
-    /// end, standing still.
-    fn follow_path(&mut self) {
-        let Some(follower) = self.follower.as_mut() else {
-            return;
-        };
-        match follower.guide(&self.path, self.control.pose()) {
-            Guidance::Drive { speed, yaw_rate } => {
-                let measured = self.attitude.map_or(0.0, |a| a.yaw_rate);
-                let dt = self.control.config().tick_dt();
-                let turn = self.yaw_hold.update(yaw_rate, measured, dt);
-                self.control.balance_mut().set_speed_setpoint(speed);
-                self.control.set_turn(turn);
-            }
-            Guidance::Done => {
-                self.stop_path();
-                self.path_done = true;
-            }
-        }
-    }
-
-    /// Ends a running path: speed and turn back to zero (the waypoints are kept).
-    fn stop_path(&mut self) {
-        if self.follower.take().is_some() {
-            self.control.balance_mut().set_speed_setpoint(0.0);
-            self.control.set_turn(0.0);
-        }
-        self.yaw_hold.reset();
+        self.path.state() == PathState::Running
     }
 
     /// The control loop (mode, gains, estimator).
@@ -220,9 +170,9 @@ where
         // the link goes silent (the dead-man); `PATH START` begins it again from where the
         // robot then stands.
         if !decision.motors || decision.link_timeout {
-            self.stop_path();
+            self.path.stop(&mut self.control);
         } else {
-            self.follow_path();
+            self.path.tick(&mut self.control);
         }
         // An excitation runs only while the motors do and the link that started it is not
         // silent (a command from that link — USB or BLE — within the command timeout: the other
@@ -391,12 +341,12 @@ where
             }
             // Driving by hand ends a running path: the user takes over.
             Command::Speed(v) => {
-                self.stop_path();
+                self.path.stop(&mut self.control);
                 self.control.balance_mut().set_speed_setpoint(v);
                 ok(reply, &cmd)
             }
             Command::Turn(t) => {
-                self.stop_path();
+                self.path.stop(&mut self.control);
                 self.control.set_turn(t);
                 ok(reply, &cmd)
             }
@@ -463,7 +413,7 @@ where
                 self.log = on;
                 ok(reply, &cmd)
             }
-            Command::Waypoint(p) => match self.path.push(p) {
+            Command::Waypoint(p) => match self.path.path_mut().push(p) {
                 Ok(()) => ok(reply, &cmd),
                 Err(PathError::Full) => {
                     let _ = write!(
@@ -480,7 +430,7 @@ where
                 }
             },
             Command::PathStart => {
-                if self.path.is_empty() {
+                if self.path.path().is_empty() {
                     let _ = write!(
                         reply,
                         "ERR {} no waypoints (send WP x y first)",
@@ -496,16 +446,11 @@ where
                     );
                     return;
                 }
-                self.control.reset_pose();
-                self.yaw_hold.reset();
-                self.follower = Some(Follower::new(FollowerConfig::default()));
-                self.path_done = false;
+                self.path.start(&mut self.control);
                 ok(reply, &cmd)
             }
             Command::PathClear => {
-                self.stop_path();
-                self.path.clear();
-                self.path_done = false;
+                self.path.clear(&mut self.control);
                 ok(reply, &cmd)
             }
             Command::PathStatus => {
@@ -513,14 +458,10 @@ where
                 write!(
                     reply,
                     "OK PATH {} {} {:.3} {:.3} {:.3} {:.3} {:.1}",
-                    path_state(&self.follower, self.path_done),
-                    self.path.len(),
-                    match (&self.follower, self.path_done) {
-                        (Some(f), _) => f.along(),
-                        (None, true) => self.path.length(),
-                        (None, false) => 0.0,
-                    },
-                    self.path.length(),
+                    self.path.state().name(),
+                    self.path.path().len(),
+                    self.path.along(),
+                    self.path.path().length(),
                     pose.x,
                     pose.y,
                     pose.heading.to_degrees()

@@ -77,6 +77,8 @@ pub struct RobotEnv<P: Plant> {
     plant: P,
     rng: EnvRng,
     control: ControlLoop<External>,
+    /// A desired path the firmware's follower drives ([`RobotEnv::start_path`]).
+    path: epersist_firmware::PathRun,
     raw: RawSample,
     /// The left and the right wheel's motor.
     motors: [MotorModel; 2],
@@ -196,6 +198,7 @@ impl<P: Plant> RobotEnv<P> {
             obs_space,
             imu,
             control,
+            path: epersist_firmware::PathRun::default(),
             rng: rng_from_seed(0),
             plant,
             config,
@@ -247,6 +250,19 @@ impl<P: Plant> RobotEnv<P> {
     /// The firmware loop the environment steps (its estimator, setpoints, mode).
     pub fn control(&self) -> &ControlLoop<External> {
         &self.control
+    }
+
+    /// Follows `path` from where the robot stands (its place and heading now become the
+    /// waypoints' origin), with the firmware's follower and yaw-rate hold as the board runs
+    /// them for `PATH START`; the episode's reset ends it.
+    pub fn start_path(&mut self, path: epersist_firmware::Path) {
+        *self.path.path_mut() = path;
+        self.path.start(&mut self.control);
+    }
+
+    /// The path being driven, its state and progress.
+    pub fn path_run(&self) -> &epersist_firmware::PathRun {
+        &self.path
     }
 
     /// Who decides at each decision: [`Mode::Policy`] (default) takes `step`'s action,
@@ -440,6 +456,7 @@ impl<P: Plant> RobotEnv<P> {
         self.needs_reset = false;
         self.control.balance_mut().set_speed_setpoint(0.0);
         self.control.set_turn(0.0);
+        self.path = epersist_firmware::PathRun::default();
         self.speed_command = Schedule::default();
         self.turn_command = Schedule::default();
         self.advance_commands();
@@ -559,6 +576,9 @@ impl<P: Plant> Env for RobotEnv<P> {
                 r.commands.push((left, right));
             }
             self.raw = self.tick_command(left, right);
+            // As the board does after each tick: a running path sets the next tick's speed
+            // and turn.
+            self.path.tick(&mut self.control);
         }
         // The next decision's sample.
         self.sense();
