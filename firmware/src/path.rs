@@ -61,14 +61,19 @@ impl Path {
         }
     }
 
-    /// Appends a waypoint; a full path, a non-finite or an out-of-range coordinate is refused
-    /// and the path is unchanged.
+    /// Appends a waypoint (a repeat of the last one is accepted and adds nothing); a full path, a
+    /// non-finite or an out-of-range coordinate is refused and the path is unchanged.
     pub fn push(&mut self, point: [f32; 2]) -> Result<(), PathError> {
         if point.iter().any(|v| !v.is_finite()) {
             return Err(PathError::NonFinite);
         }
         if point.iter().any(|v| v.abs() > MAX_COORDINATE) {
             return Err(PathError::OutOfRange);
+        }
+        // A repeat of the last waypoint (a line sent again after a lost reply) adds nothing: a
+        // zero-length segment would only stall the follower's search.
+        if self.points().last() == Some(&point) {
+            return Ok(());
         }
         let slot = self.points.get_mut(self.len).ok_or(PathError::Full)?;
         *slot = point;
@@ -121,6 +126,18 @@ impl Path {
     /// of fewer than two waypoints. Searching a window rather than every segment keeps a
     /// follower on its part of a path that crosses itself (a figure-eight).
     pub fn project_within(&self, p: [f32; 2], from: usize, to: usize) -> Option<Projection> {
+        self.project_ahead(p, from, to, f32::NEG_INFINITY)
+    }
+
+    /// [`Self::project_within`] among the points at arc length `min_along` or beyond only, so a
+    /// path that comes back along itself (out and back) is projected onto its way back.
+    pub fn project_ahead(
+        &self,
+        p: [f32; 2],
+        from: usize,
+        to: usize,
+        min_along: f32,
+    ) -> Option<Projection> {
         let pts = self.points();
         if pts.len() < 2 {
             return None;
@@ -141,9 +158,15 @@ impl Path {
             } else {
                 0.0
             };
+            // On a segment that reaches `min_along`, the nearest point at or beyond it.
+            let t = if before + t * l < min_along && l > 0.0 {
+                ((min_along - before) / l).clamp(t, 1.0)
+            } else {
+                t
+            };
             let q = [lerp(a[0], b[0], t), lerp(a[1], b[1], t)];
             let d = dist(p, q);
-            if best.is_none_or(|b| d < b.distance) {
+            if before + t * l >= min_along && best.is_none_or(|b| d < b.distance) {
                 best = Some(Projection {
                     segment,
                     along: before + t * l,
@@ -255,9 +278,10 @@ impl Follower {
             return Guidance::Done;
         };
         let total = path.length();
-        // The nearest point on this segment or the next two, never behind the progress made.
-        if let Some(p) = path.project_within(here, self.segment, self.segment + 2)
-            && p.along >= self.along
+        // The nearest point on this segment or the next two, never behind the progress made and
+        // at most a lookahead beyond it (a short closed path's last segment passes its start).
+        if let Some(p) = path.project_ahead(here, self.segment, self.segment + 2, self.along)
+            && p.along <= self.along + self.config.lookahead
         {
             self.segment = p.segment;
             self.along = p.along;
@@ -313,6 +337,32 @@ mod tests {
         assert!((p.length() - 3.1).abs() < 1e-4);
         p.clear();
         assert!(p.is_empty() && p.length() == 0.0);
+    }
+
+    #[test]
+    fn out_and_back_a_repeated_waypoint_and_a_small_triangle_are_each_driven_to_their_end() {
+        let path = |points: &[[f32; 2]]| {
+            let mut p = Path::new();
+            for w in points {
+                p.push(*w).unwrap();
+            }
+            p
+        };
+        // Out to 1 m and back along the same line.
+        let (rms, _, done) = drive(&path(&[[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]]), 60.0);
+        assert!(done.is_some(), "out and back: not done, RMS {rms}");
+        // A waypoint sent three times counts once.
+        let repeated = path(&[[0.0, 0.0], [0.5, 0.0], [0.5, 0.0], [0.5, 0.0], [0.5, 0.5]]);
+        assert_eq!(repeated.len(), 3);
+        assert!(
+            drive(&repeated, 60.0).2.is_some(),
+            "repeated waypoint: not done"
+        );
+        // A closed triangle whose last segment passes near the start: not done at the start.
+        let triangle = path(&[[0.0, 0.0], [0.6, 0.0], [0.3, 0.4], [0.0, 0.0]]);
+        let (_, _, done) = drive(&triangle, 60.0);
+        let t = done.expect("triangle: not done");
+        assert!(t > 0.8 * triangle.length() / 0.1, "done too soon: {t} s");
     }
 
     #[test]

@@ -4,10 +4,9 @@
 
 use crate::protocol::limits;
 
-/// Proportional gain, differential per rad/s of yaw-rate error. The differential-to-yaw-rate
-/// gain of the paper's robot is about 10 rad/s per unit of differential (both wheels ± 0.1 of
-/// duty turn it at about 1 rad/s in the simulator), so this closes the loop at a gain of about
-/// 0.5; an assumption to re-measure on the real robot.
+/// Proportional gain, differential per rad/s of yaw-rate error. In the simulator a differential
+/// of 0.1 turns the standing robot at about 0.42 rad/s, so the loop's gain is about 0.2: gentle,
+/// with the integral doing most of the work. An assumption to re-measure on the real robot.
 pub const KP: f32 = 0.05;
 
 /// Integral gain, differential per rad of accumulated yaw error: it removes the motors' steady

@@ -256,6 +256,8 @@ impl<P: Plant> RobotEnv<P> {
     /// waypoints' origin), with the firmware's follower and yaw-rate hold as the board runs
     /// them for `PATH START`; the episode's reset ends it.
     pub fn start_path(&mut self, path: epersist_firmware::Path) {
+        // The path is the episode's command now: the environment's own draws stop.
+        self.own_draws = false;
         *self.path.path_mut() = path;
         self.path.start(&mut self.control);
     }
@@ -571,14 +573,14 @@ impl<P: Plant> Env for RobotEnv<P> {
             if k > 0 {
                 self.sense();
             }
+            // As the board's tick: sense, decide, then a running path sets this tick's speed
+            // setpoint and turn, then the motor commands.
+            self.path.tick(&mut self.control);
             let (left, right) = self.control.commands(None);
             if let Some(r) = &mut self.recording {
                 r.commands.push((left, right));
             }
             self.raw = self.tick_command(left, right);
-            // As the board does after each tick: a running path sets the next tick's speed
-            // and turn.
-            self.path.tick(&mut self.control);
         }
         // The next decision's sample.
         self.sense();
