@@ -42,12 +42,15 @@ fuzz_target!(|data: &[u8]| {
             }
             if let Ok(Command::Waypoint(p)) = protocol::parse(line) {
                 let before = path.len();
+                let repeat = path.points().last() == Some(&p);
                 let pushed = path.push(p).is_ok();
                 assert_eq!(
                     pushed,
-                    before < MAX_WAYPOINTS,
-                    "a valid waypoint is refused only when full"
+                    before < MAX_WAYPOINTS || repeat,
+                    "a valid waypoint is refused only when full (a repeat adds nothing)"
                 );
+                let added = usize::from(pushed && !repeat);
+                assert_eq!(path.len(), before + added);
                 assert!(
                     p.iter()
                         .all(|v| v.is_finite() && v.abs() <= limits::WAYPOINT)
