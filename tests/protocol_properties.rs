@@ -46,6 +46,10 @@ fn command() -> impl Strategy<Value = Command> {
         Just(Command::Stop),
         (0..=limits::TELEMETRY_HZ).prop_map(Command::Telemetry),
         Just(Command::TelemetryOnce),
+        (f(limits::WAYPOINT), f(limits::WAYPOINT)).prop_map(|(x, y)| Command::Waypoint([x, y])),
+        Just(Command::PathStart),
+        Just(Command::PathClear),
+        Just(Command::PathStatus),
     ]
 }
 
@@ -62,7 +66,7 @@ proptest! {
     fn every_accepted_line_has_a_canonical_form_that_fits_and_parses_back(
         head in prop_oneof![
             Just("PITCH"), Just("SPEED"), Just("TURN"), Just("GAINS"), Just("TELEM"),
-            Just("LOG"), Just("EXCITE")
+            Just("LOG"), Just("EXCITE"), Just("WP")
         ],
         args in proptest::collection::vec(
             "[-+]?([0-9]{1,6}|[0-9]{0,4}[.][0-9]{1,7})([eE][-+]?[0-9]{1,2})?",
