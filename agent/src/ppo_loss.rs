@@ -13,7 +13,7 @@ use epersist_checkpoint::ActionSpec;
 
 use crate::a2c::{A2c, AgentError};
 use crate::ppo_grad::{Clip, Measured, advantages};
-use crate::update::Spread;
+use crate::update::{Spread, flat_gradient, read_vec};
 use crate::{backprop, device};
 
 /// `rows` of a flat `[n, width]` buffer, as a `[rows, width]` tensor on `device`.
@@ -119,43 +119,18 @@ impl A2c {
             || backprop::backward_with_latent(&actor, actor_trace, g_out, g_latent),
             || backprop::backward(&critic, critic_trace, g_values),
         );
-        let g_log_std = log_std.and_then(|l| l.grad(&grads));
-        let g_sde = sde_log_std.and_then(|l| l.grad(&grads));
-        let mut flat = Vec::with_capacity(self.store.values.len());
-        for slot in &self.store.slots {
-            let layer = |grads: &[backprop::Layer], rest: &str| {
-                let (i, what) = rest.split_once('.')?;
-                let layer = grads.get(i.parse::<usize>().ok()?)?;
-                match what {
-                    "weight" => Some(layer.weight.clone().reshape([slot.len()])),
-                    "bias" => Some(layer.bias.clone()),
-                    _ => None,
-                }
-            };
-            let g = if let Some(rest) = slot.name.strip_prefix("actor.") {
-                layer(&actor_grads, rest)
-            } else if let Some(rest) = slot.name.strip_prefix("critic.") {
-                layer(&critic_grads, rest)
-            } else if slot.name == "log_std" {
-                g_log_std.clone()
-            } else if slot.name == "sde_log_std" {
-                g_sde.clone().map(|g| g.reshape([slot.len()]))
-            } else {
-                None
-            };
-            flat.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
-        }
-        let read = |t: Tensor<1>, what: &str| {
-            t.into_data()
-                .try_into_vec::<f32>()
-                .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
-        };
-        let g = read(Tensor::cat(flat, 0), "gradient")?;
-        let scalars = read(
+        let g = flat_gradient(
+            &self.store,
+            &actor_grads,
+            &critic_grads,
+            log_std.and_then(|l| l.grad(&grads)),
+            sde_log_std.and_then(|l| l.grad(&grads)),
+        )?;
+        let scalars = read_vec(
             Tensor::cat(vec![policy.detach(), value.detach(), entropy.detach()], 0),
             "loss",
         )?;
-        let ratios = read(ratio.detach().reshape([b]), "ratios")?;
+        let ratios = read_vec(ratio.detach().reshape([b]), "ratios")?;
         let n = b as f32;
         let approx_kl = ratios.iter().map(|r| (r - 1.0) - r.ln()).sum::<f32>() / n;
         let clip_fraction = ratios

@@ -11,6 +11,7 @@ use crate::a2c::{A2c, AgentError, UpdateStats};
 use crate::config::LrSchedule;
 use crate::distribution;
 use crate::optim::clip_global_norm;
+use crate::params::ParamStore;
 use crate::{backprop, device, gsde, loss_grad};
 
 /// Mean Euclidean distance between the rows of two `[n, k]` tensors (ε keeps the gradient
@@ -55,6 +56,50 @@ pub(crate) enum Spread {
         /// The actor's last hidden activations.
         latent: Tensor<2>,
     },
+}
+
+/// A tensor's values read back from the plain device (`what` names it in the error).
+pub(crate) fn read_vec(t: Tensor<1>, what: &str) -> Result<Vec<f32>, AgentError> {
+    t.into_data()
+        .try_into_vec::<f32>()
+        .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
+}
+
+/// The networks' layer gradients and the spread's (the log-std's, or gSDE's) as one flat vector
+/// in `store`'s order; a parameter none of them reaches gets zeros.
+pub(crate) fn flat_gradient(
+    store: &ParamStore,
+    actor: &[backprop::Layer],
+    critic: &[backprop::Layer],
+    log_std: Option<Tensor<1>>,
+    sde_log_std: Option<Tensor<2>>,
+) -> Result<Vec<f32>, AgentError> {
+    let plain = device::cpu();
+    let mut flat = Vec::with_capacity(store.slots.len());
+    for slot in &store.slots {
+        let named = |grads: &[backprop::Layer], rest: &str| {
+            let (k, what) = rest.split_once('.')?;
+            let layer = grads.get(k.parse::<usize>().ok()?)?;
+            match what {
+                "weight" => Some(layer.weight.clone().reshape([slot.len()])),
+                "bias" => Some(layer.bias.clone()),
+                _ => None,
+            }
+        };
+        let g = if let Some(rest) = slot.name.strip_prefix("actor.") {
+            named(actor, rest)
+        } else if let Some(rest) = slot.name.strip_prefix("critic.") {
+            named(critic, rest)
+        } else if slot.name == "log_std" {
+            log_std.clone()
+        } else if slot.name == "sde_log_std" {
+            sde_log_std.clone().map(|g| g.reshape([slot.len()]))
+        } else {
+            None
+        };
+        flat.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
+    }
+    read_vec(Tensor::cat(flat, 0), "gradient")
 }
 
 impl A2c {
@@ -298,37 +343,14 @@ impl A2c {
                 parts: vec![terms.policy, value, terms.entropy, total],
             }
         };
-        let mut flat = Vec::with_capacity(self.store.slots.len());
-        for slot in &self.store.slots {
-            let named = |grads: &[backprop::Layer], rest: &str| {
-                let (k, what) = rest.split_once('.')?;
-                let layer = grads.get(k.parse::<usize>().ok()?)?;
-                match what {
-                    "weight" => Some(layer.weight.clone().reshape([slot.len()])),
-                    "bias" => Some(layer.bias.clone()),
-                    _ => None,
-                }
-            };
-            let g = if let Some(rest) = slot.name.strip_prefix("actor.") {
-                named(&grads.actor, rest)
-            } else if let Some(rest) = slot.name.strip_prefix("critic.") {
-                named(&grads.critic, rest)
-            } else if slot.name == "log_std" {
-                grads.log_std.clone()
-            } else if slot.name == "sde_log_std" {
-                grads.sde_log_std.clone().map(|g| g.reshape([slot.len()]))
-            } else {
-                None
-            };
-            flat.push(g.unwrap_or_else(|| Tensor::zeros([slot.len()], &plain)));
-        }
-        let read = |t: Tensor<1>, what: &str| {
-            t.into_data()
-                .try_into_vec::<f32>()
-                .map_err(|e| AgentError::Unsupported(format!("reading the {what}: {e:?}")))
-        };
-        let g = read(Tensor::cat(flat, 0), "gradient")?;
-        let scalars = read(Tensor::cat(grads.parts, 0), "loss")?;
+        let g = flat_gradient(
+            &self.store,
+            &grads.actor,
+            &grads.critic,
+            grads.log_std,
+            grads.sde_log_std,
+        )?;
+        let scalars = read_vec(Tensor::cat(grads.parts, 0), "loss")?;
         Ok((g, scalars))
     }
 
