@@ -134,6 +134,24 @@ pub trait SimEnv: Env + Clone {
     }
 }
 
+/// [`SimEnv::begin`] of an environment without the robot's scenarios (`name` in the error):
+/// its own seeded reset, or a refusal of the scenario asked for.
+fn reset_without_scenario<E: Env>(
+    env: &mut E,
+    name: &str,
+    seed: u64,
+    scenario: Option<Scenario>,
+    obs: &mut [f32],
+) -> anyhow::Result<()> {
+    if let Some(s) = scenario {
+        anyhow::bail!(
+            "scenario `{}` needs a robot environment (twsbr, wheeled), not {name}",
+            s.name()
+        );
+    }
+    Ok(env.reset(Some(seed), obs)?)
+}
+
 impl SimEnv for Pendulum {
     fn step_seconds(&self) -> f32 {
         0.05
@@ -148,13 +166,7 @@ impl SimEnv for Pendulum {
         scenario: Option<Scenario>,
         obs: &mut [f32],
     ) -> anyhow::Result<()> {
-        if let Some(s) = scenario {
-            anyhow::bail!(
-                "scenario `{}` needs a robot environment (twsbr, wheeled), not pendulum",
-                s.name()
-            );
-        }
-        Ok(self.reset(Some(seed), obs)?)
+        reset_without_scenario(self, "pendulum", seed, scenario, obs)
     }
     fn disturb(&mut self, _: u64, _: Option<Scenario>, _: u32) -> Result<(), EnvError> {
         Ok(())
@@ -178,13 +190,7 @@ impl SimEnv for CartPole {
         scenario: Option<Scenario>,
         obs: &mut [f32],
     ) -> anyhow::Result<()> {
-        if let Some(s) = scenario {
-            anyhow::bail!(
-                "scenario `{}` needs a robot environment (twsbr, wheeled), not cartpole",
-                s.name()
-            );
-        }
-        Ok(self.reset(Some(seed), obs)?)
+        reset_without_scenario(self, "cartpole", seed, scenario, obs)
     }
     fn disturb(&mut self, _: u64, _: Option<Scenario>, _: u32) -> Result<(), EnvError> {
         Ok(())
