@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{control_loop, reference, sim, start};
+use common::{CrossTrack, control_loop, reference, sim, square, start};
 use epersist_checkpoint::Policy;
 use epersist_env::Env;
 use epersist_evaluation::envs::Scenario;
@@ -183,38 +183,22 @@ fn the_simulated_robot_drives_a_square_with_the_firmwares_path_follower() {
         let a = act(&obs);
         assert!(!env.step(&a, &mut obs).unwrap().terminated);
     }
-    let mut square = epersist_firmware::Path::new();
-    for w in [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]] {
-        square.push(w).unwrap();
-    }
-    let t0 = env.truth();
-    let (s, c) = t0.yaw.sin_cos();
-    env.start_path(square);
-    let (mut sq, mut worst, mut n, mut done) = (0.0f32, 0.0f32, 0u32, None);
+    let mut error = CrossTrack::new(square(), &env.truth());
+    env.start_path(square());
+    let mut done = None;
     for k in 0..12_000u32 {
         let a = act(&obs);
         assert!(
             !env.step(&a, &mut obs).unwrap().terminated,
             "fell at decision {k}"
         );
-        let t = env.truth();
-        let (dx, dy) = (
-            t.world_xy[0] - t0.world_xy[0],
-            t.world_xy[1] - t0.world_xy[1],
-        );
-        let e = square
-            .project([c * dx + s * dy, -s * dx + c * dy])
-            .unwrap()
-            .distance;
-        sq += e * e;
-        worst = worst.max(e);
-        n += 1;
+        error.add(&env.truth());
         if env.path_run().state() == epersist_firmware::PathState::Done {
             done = Some(k);
             break;
         }
     }
-    let rms = (sq / n as f32).sqrt();
+    let (rms, worst) = (error.rms(), error.worst());
     println!("square in the simulator: done at decision {done:?}, RMS {rms} m, max {worst} m");
     assert!(done.is_some(), "not completed");
     assert!(rms <= 0.10 && worst <= 0.25, "RMS {rms} m, max {worst} m");

@@ -6,11 +6,12 @@
 
 mod common;
 
-use common::{sim, start};
+use common::{CrossTrack, sim, square, start};
 use epersist_firmware::app::TickReport;
 use epersist_firmware::protocol::Link;
 use epersist_firmware::safety::{SafetyState, Trip};
 use epersist_firmware::{Mode, MotorCommand, PolicyFn};
+use epersist_robot::RobotEnvConfig;
 use epersist_sim_board::SimRobot;
 
 /// The simulated board (`epersist_sim_board`) with the reference's environment, the
@@ -444,6 +445,27 @@ fn the_log_frames_every_tick_and_the_excitation_runs_only_while_the_safety_rules
     assert!(rig.sim.robot().log_due().is_none());
 }
 
+/// The simulated board running the embedded reference policy in policy mode on `cfg`'s robot
+/// (seed `seed`), standing upright, not yet armed.
+fn policy_board(cfg: &RobotEnvConfig, seed: u64) -> SimRobot<epersist_policy::Runner> {
+    SimRobot::new(
+        cfg,
+        seed,
+        0.0,
+        epersist_policy::runner().unwrap(),
+        Mode::Policy,
+        |_| {},
+    )
+    .unwrap()
+}
+
+/// The reference's robot without randomisation (the nominal robot, IMU noise on).
+fn nominal() -> RobotEnvConfig {
+    let mut cfg = sim();
+    cfg.randomize.enabled = false;
+    cfg
+}
+
 /// What a 30 s drive at `SPEED 0.1` with no turn did: the true heading change and the loop's
 /// own (degrees), and where the robot went against where its loop thinks it went (m, from the
 /// start).
@@ -460,15 +482,7 @@ struct Drive {
 fn drive_straight(seed: u64, mismatch: f32) -> Drive {
     let mut cfg = sim();
     cfg.randomize.motor_mismatch = mismatch;
-    let mut rig = SimRobot::new(
-        &cfg,
-        seed,
-        0.0,
-        epersist_policy::runner().unwrap(),
-        Mode::Policy,
-        |_| {},
-    )
-    .unwrap();
+    let mut rig = policy_board(&cfg, seed);
     rig.hold_until_armed(2000).expect("arms");
     let start = rig.env().truth();
     let loop_start = rig.robot().control().pose();
@@ -544,31 +558,16 @@ fn send<P: PolicyFn>(rig: &mut SimRobot<P>, line: &str) -> String {
 /// matches it: RMS ≤ 0.10 m, maximum ≤ 0.25 m).
 #[test]
 fn a_square_sent_over_the_link_is_driven_to_its_end_near_the_path() {
-    let mut cfg = sim();
-    cfg.randomize.enabled = false;
-    let mut rig = SimRobot::new(
-        &cfg,
-        9_200,
-        0.0,
-        epersist_policy::runner().unwrap(),
-        Mode::Policy,
-        |_| {},
-    )
-    .unwrap();
+    let mut rig = policy_board(&nominal(), 9_200);
     rig.hold_until_armed(2000).expect("arms");
-    let mut square = epersist_firmware::Path::new();
     for (x, y) in [(0, 0), (1, 0), (1, 1), (0, 1), (0, 0)] {
         assert_eq!(
             send(&mut rig, &format!("WP {x} {y}")),
             format!("OK WP {x} {y}")
         );
-        square.push([x as f32, y as f32]).unwrap();
     }
     assert_eq!(send(&mut rig, "PATH START"), "OK PATH START");
-    // The path's frame is the robot's at PATH START; the truth's is the robot's at reset.
-    let t0 = rig.env().truth();
-    let (s, c) = t0.yaw.sin_cos();
-    let (mut sq, mut worst, mut n) = (0.0f32, 0.0f32, 0u32);
+    let mut error = CrossTrack::new(square(), &rig.env().truth());
     let mut done_at = None;
     for k in 0..24_000u32 {
         if k % 200 == 0 {
@@ -578,21 +577,13 @@ fn a_square_sent_over_the_link_is_driven_to_its_end_near_the_path() {
         rig.step();
         let t = rig.env().truth();
         assert!(!t.body_on_ground, "fell at tick {k}");
-        let (dx, dy) = (
-            t.world_xy[0] - t0.world_xy[0],
-            t.world_xy[1] - t0.world_xy[1],
-        );
-        let p = [c * dx + s * dy, -s * dx + c * dy];
-        let e = square.project(p).unwrap().distance;
-        sq += e * e;
-        worst = worst.max(e);
-        n += 1;
+        error.add(&t);
         if !rig.robot().following() {
             done_at = Some(k as f32 * 0.005);
             break;
         }
     }
-    let rms = (sq / n as f32).sqrt();
+    let (rms, worst) = (error.rms(), error.worst());
     let status = send(&mut rig, "PATH?");
     println!(
         "square: done after {done_at:?} s, true cross-track RMS {rms} m, max {worst} m; {status}"
@@ -606,17 +597,7 @@ fn a_square_sent_over_the_link_is_driven_to_its_end_near_the_path() {
 /// the simulator as on the robot, and the loop's dead-reckoned heading sees the turn.
 #[test]
 fn a_positive_turn_turns_right_and_the_loop_sees_it() {
-    let mut cfg = sim();
-    cfg.randomize.enabled = false;
-    let mut rig = SimRobot::new(
-        &cfg,
-        9_200,
-        0.0,
-        epersist_policy::runner().unwrap(),
-        Mode::Policy,
-        |_| {},
-    )
-    .unwrap();
+    let mut rig = policy_board(&nominal(), 9_200);
     rig.hold_until_armed(2000).expect("arms");
     let (yaw0, heading0) = (rig.env().truth().yaw, rig.robot().control().pose().heading);
     assert_eq!(send(&mut rig, "TURN 0.1"), "OK TURN 0.1");
@@ -638,17 +619,7 @@ fn a_positive_turn_turns_right_and_the_loop_sees_it() {
 /// silent for the command timeout (1 s) all leave the robot standing.
 #[test]
 fn a_path_is_refused_where_it_cannot_run_and_stops_when_the_link_goes_silent() {
-    let mut cfg = sim();
-    cfg.randomize.enabled = false;
-    let mut rig = SimRobot::new(
-        &cfg,
-        9_201,
-        0.0,
-        epersist_policy::runner().unwrap(),
-        Mode::Policy,
-        |_| {},
-    )
-    .unwrap();
+    let mut rig = policy_board(&nominal(), 9_201);
     assert!(send(&mut rig, "PATH START").starts_with("ERR 9 no waypoints"));
     for k in 0..32 {
         assert!(send(&mut rig, &format!("WP {} 0", k as f32 * 0.05)).starts_with("OK WP"));
