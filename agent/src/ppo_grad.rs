@@ -358,10 +358,17 @@ impl A2c {
         for &r in rows {
             obs.extend_from_slice(&self.buffer.obs[r * d..(r + 1) * d]);
         }
-        let mut grad = vec![0.0f32; values.len()];
+        // The actor's side writes the whole gradient's vector (its layers and the spread), the
+        // critic's its own layers, which are then copied in.
+        let spread = if self.config.use_sde {
+            "sde_log_std"
+        } else {
+            "log_std"
+        };
+        let actor_obs = obs.clone();
         let (actor_side, critic_side) = rayon::join(
             || -> Result<_, AgentError> {
-                let pass = forward(values, &actor, activation, obs.clone(), b);
+                let pass = forward(values, &actor, activation, actor_obs, b);
                 let side = self.ppo_actor_side(&pass, rows, clip, ent_coef)?;
                 let mut g = vec![0.0f32; values.len()];
                 backward(
@@ -374,32 +381,28 @@ impl A2c {
                     b,
                     &mut g,
                 );
-                Ok((g, side.g_spread, side.measured))
+                if let Some(slot) = self
+                    .store
+                    .slot(spread)
+                    .filter(|_| !side.g_spread.is_empty())
+                {
+                    g[slot.range()].copy_from_slice(&side.g_spread);
+                }
+                Ok((g, side.measured))
             },
             || {
-                let pass = forward(values, &critic, activation, obs.clone(), b);
+                let pass = forward(values, &critic, activation, obs, b);
                 let (value, g_v) = self.ppo_value_side(pass.output(), rows, clip, vf_coef);
                 let mut g = vec![0.0f32; values.len()];
                 backward(values, &critic, activation, &pass, g_v, None, b, &mut g);
                 (g, value)
             },
         );
-        let ((g_actor, g_spread, measured), (g_critic, value)) = (actor_side?, critic_side);
-        for layer in &actor {
-            for r in [layer.weight.clone(), layer.bias.clone()] {
-                grad[r.clone()].copy_from_slice(&g_actor[r]);
-            }
-        }
+        let ((mut grad, measured), (g_critic, value)) = (actor_side?, critic_side);
         for layer in &critic {
             for r in [layer.weight.clone(), layer.bias.clone()] {
                 grad[r.clone()].copy_from_slice(&g_critic[r]);
             }
-        }
-        let spread = ["log_std", "sde_log_std"]
-            .iter()
-            .find_map(|name| self.store.slot(name).filter(|s| s.len() == g_spread.len()));
-        if let Some(slot) = spread {
-            grad[slot.range()].copy_from_slice(&g_spread);
         }
         Ok((grad, Measured { value, ..measured }))
     }
