@@ -210,37 +210,14 @@ impl WithEnv for Training<'_> {
     }
 }
 
+/// The run with the learner `cfg` chooses, restored from the run's `latest` checkpoint when
+/// resuming.
 fn run<E: SimEnv, F: Fn() -> E + Sync>(
     cfg: &TrainConfig,
     opts: &RunOptions,
     dir: &Path,
     make: F,
 ) -> anyhow::Result<Summary> {
-    run_learner(
-        cfg,
-        opts,
-        dir,
-        make,
-        |probe| ChosenLearner::new(cfg, probe),
-        |ck, probe| ChosenLearner::restore(cfg, ck, probe),
-    )
-}
-
-/// The run with the learner `fresh` makes, or `restore` restores from the run's `latest`
-/// checkpoint when resuming.
-fn run_learner<L, E, F>(
-    cfg: &TrainConfig,
-    opts: &RunOptions,
-    dir: &Path,
-    make: F,
-    fresh: impl FnOnce(&E) -> Result<L, AgentError>,
-    restore: impl FnOnce(&Checkpoint, &E) -> Result<L, AgentError>,
-) -> anyhow::Result<Summary>
-where
-    L: Learner + Send,
-    E: SimEnv,
-    F: Fn() -> E + Sync,
-{
     let mut envs = VecEnv::from_fn(cfg.envs, |_| make())?;
     let probe = make();
     let max_return = probe.max_episode_return();
@@ -252,8 +229,8 @@ where
         }
         let ck = epersist_config::upgrade::load(&path).context("resuming")?;
         check_resume(&ck, cfg, probe.loop_config().as_ref(), &path)?;
-        let agent =
-            restore(&ck, &probe).with_context(|| format!("resuming from {}", path.display()))?;
+        let agent = ChosenLearner::restore(cfg, &ck, &probe)
+            .with_context(|| format!("resuming from {}", path.display()))?;
         // What `state.trainer` keeps: the segment and the evaluation schedule and selection.
         let mut state: ResumePoint = serde_json::from_value(ck.meta.state["trainer"].clone())
             .with_context(|| format!("{}: no trainer state to resume from", path.display()))?;
@@ -277,7 +254,7 @@ where
         truncate_after(&dir.join("tb"), ck.meta.steps)?;
         (agent, state)
     } else {
-        let agent = fresh(&probe)?;
+        let agent = ChosenLearner::new(cfg, &probe)?;
         (
             agent,
             ResumePoint {
@@ -312,14 +289,14 @@ where
     let loop_config = probe.loop_config();
     let mut evaluation = EvalCallback::new(
         cfg.eval.interval_steps,
-        |agent: &L| -> Result<Evaluated, CallbackError> {
+        |agent: &ChosenLearner| -> Result<Evaluated, CallbackError> {
             let results = run_episodes(&make, &agent.policy(), &eval_seeds).map_err(boxed)?;
             Ok(Evaluated {
                 summary: EvalSummary::of(&results),
                 by_return: !cfg.env.is_robot(),
             })
         },
-        |agent: &L, req: SaveRequest<'_>| -> Result<(), CallbackError> {
+        |agent: &ChosenLearner, req: SaveRequest<'_>| -> Result<(), CallbackError> {
             let state = ResumePoint {
                 segment: req.segment,
                 eval: *req.state,
@@ -343,7 +320,7 @@ where
     let mut threshold = cfg.target_return.map(StopOnReturnThreshold::new);
     let start_steps = agent.steps();
     let outcome = {
-        let mut callbacks: Vec<&mut (dyn Callback<L> + Send)> =
+        let mut callbacks: Vec<&mut (dyn Callback<ChosenLearner> + Send)> =
             vec![&mut interrupt, &mut tb, &mut evaluation, &mut progress];
         if let Some(t) = threshold.as_mut() {
             callbacks.push(t);
