@@ -122,15 +122,11 @@ impl Path {
         Some(*pts.last().unwrap_or(&first))
     }
 
-    /// The nearest point of segments `from..=to` (clamped to the path) to `p`; None for a path
-    /// of fewer than two waypoints. Searching a window rather than every segment keeps a
-    /// follower on its part of a path that crosses itself (a figure-eight).
-    pub fn project_within(&self, p: [f32; 2], from: usize, to: usize) -> Option<Projection> {
-        self.project_ahead(p, from, to, f32::NEG_INFINITY)
-    }
-
-    /// [`Self::project_within`] among the points at arc length `min_along` or beyond only, so a
-    /// path that comes back along itself (out and back) is projected onto its way back.
+    /// The nearest point to `p` of segments `from..=to` (clamped to the path) at arc length
+    /// `min_along` or beyond; None for a path of fewer than two waypoints. Searching a window
+    /// rather than every segment keeps a follower on its part of a path that crosses itself (a
+    /// figure-eight), and the least arc length on its way back along a path that returns over
+    /// itself (out and back).
     pub fn project_ahead(
         &self,
         p: [f32; 2],
@@ -178,10 +174,10 @@ impl Path {
         best
     }
 
-    /// The nearest point of the whole path to `p` ([`Self::project_within`] every segment):
+    /// The nearest point of the whole path to `p` ([`Self::project_ahead`] every segment):
     /// the cross-track error evaluation measures a trajectory by.
     pub fn project(&self, p: [f32; 2]) -> Option<Projection> {
-        self.project_within(p, 0, MAX_WAYPOINTS)
+        self.project_ahead(p, 0, MAX_WAYPOINTS, f32::NEG_INFINITY)
     }
 }
 
