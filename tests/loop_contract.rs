@@ -8,7 +8,7 @@ use epersist_config::train::{self as config, EnvName};
 use epersist_env::Env;
 use epersist_export::embed::loop_from_source;
 use epersist_export::quantize::QFormat;
-use epersist_firmware::{ControlLoop, DriveMode, Mode, PolicyFn, QPolicyRunner, Tick};
+use epersist_firmware::{ControlLoop, DriveMode, Mode, PolicyFn, QPolicyRunner, Steering, Tick};
 use epersist_recipe::training::{RunOptions, train};
 use epersist_robot::Recording;
 use epersist_robot::RobotEnvConfig;
@@ -85,7 +85,9 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
             setpoints,
         } = env.take_recording().unwrap();
         assert!(
-            setpoints.iter().any(|s| *s != (0.0, 0.0)),
+            setpoints
+                .iter()
+                .any(|s| *s != (0.0, Steering::YawRate(0.0))),
             "the training episode drew no commands"
         );
 
@@ -102,10 +104,10 @@ fn the_exported_loop_reproduces_the_training_loop_bit_for_bit() {
         for r in &raw {
             // The commands the link would have given before each decision.
             if duties.len() % every == 0
-                && let Some(&(speed, turn)) = setpoints.get(duties.len() / every)
+                && let Some(&(speed, steering)) = setpoints.get(duties.len() / every)
             {
                 chip.balance_mut().set_speed_setpoint(speed);
-                chip.set_turn(turn);
+                chip.steer(steering);
             }
             if let Tick::Drive { left, right, .. } = chip.tick(r, None) {
                 duties.push((left, right));

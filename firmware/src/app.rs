@@ -23,8 +23,7 @@ use crate::protocol::{
 use crate::safety::{Safety, SafetyDecision, SafetyInput, SafetyState, Trip};
 use crate::sensing::Attitude;
 
-/// Replies, telemetry and log frames are at most this long.
-pub const MAX_REPLY: usize = 112;
+pub use crate::protocol::MAX_REPLY;
 
 /// What one tick did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -164,7 +163,7 @@ where
         });
         if decision.link_timeout {
             self.control.balance_mut().set_speed_setpoint(0.0);
-            self.control.set_turn(0.0);
+            self.control.set_yaw_rate(0.0);
         }
         // A running path is a standing command: it stops with the motors and, like `SPEED`, when
         // the link goes silent (the dead-man); `PATH START` begins it again from where the
@@ -227,6 +226,9 @@ where
             mode: self.control.mode(),
             state: self.safety.state().name(),
             battery_v: self.battery_v,
+            pose: self.control.pose(),
+            path: self.path.state(),
+            along: self.path.along(),
         }
     }
 
@@ -347,7 +349,7 @@ where
             }
             Command::Turn(t) => {
                 self.path.stop(&mut self.control);
-                self.control.set_turn(t);
+                self.control.set_yaw_rate(t);
                 ok(reply, &cmd)
             }
             Command::Mode(m) => {
@@ -454,7 +456,7 @@ where
                 ok(reply, &cmd)
             }
             Command::PathStatus => {
-                let pose = self.control.pose();
+                let pose = self.control.pose().reported();
                 write!(
                     reply,
                     "OK PATH {} {} {:.3} {:.3} {:.3} {:.3} {:.1}",

@@ -16,6 +16,7 @@ use crate::pose::Pose;
 use crate::qmlp::{QError, QPolicy};
 use crate::safety::compensate;
 use crate::sensing::{Attitude, Sensing, SensingOutput};
+use crate::yaw_rate::{self, YawRateHold};
 
 /// A policy the loop can run: observation → action in [−1, 1].
 pub trait PolicyFn {
@@ -96,6 +97,18 @@ pub enum Sensed {
     Decide(Attitude),
 }
 
+/// What the loop's differential output (added to the left motor, taken from the right one)
+/// follows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Steering {
+    /// A yaw rate, rad/s counterclockwise (`TURN` on the link), held by a PI on the gyro's yaw
+    /// rate ([`crate::yaw_rate`]) in both modes.
+    YawRate(f32),
+    /// A raw differential, as policies trained before the loop held yaw were
+    /// (`sim.commands.differential_turn`).
+    Differential(f32),
+}
+
 /// The loop's state: sensing, the PID cascade with its speed estimator, the policy, the action
 /// history, turn and the tick counter.
 ///
@@ -115,6 +128,8 @@ pub struct ControlLoop<P: PolicyFn> {
     ticks: u32,
     output: f32,
     turn: f32,
+    steering: Steering,
+    hold: YawRateHold,
     attitude: Option<Attitude>,
     excitation: Excitation,
     pose: Pose,
@@ -136,6 +151,8 @@ impl<P: PolicyFn> ControlLoop<P> {
             ticks: 0,
             output: 0.0,
             turn: 0.0,
+            steering: Steering::YawRate(0.0),
+            hold: YawRateHold::default(),
             attitude: None,
             excitation: Excitation::off(),
             pose: Pose::default(),
@@ -197,16 +214,46 @@ impl<P: PolicyFn> ControlLoop<P> {
         self.output
     }
 
-    /// The differential command added to the left motor and taken from the right one.
+    /// The differential command added to the left motor and taken from the right one (the
+    /// yaw-rate hold's output, or what [`Self::set_turn`] set).
     pub fn turn(&self) -> f32 {
         self.turn
     }
 
-    /// Sets the turn command (non-finite values are ignored, the result is clamped to [−1, 1]).
-    pub fn set_turn(&mut self, turn: f32) {
-        if turn.is_finite() {
-            self.turn = turn.clamp(-1.0, 1.0);
+    /// What the differential output follows.
+    pub fn steering(&self) -> Steering {
+        self.steering
+    }
+
+    /// Sets what the differential output follows from the next decision on: a yaw rate within
+    /// ±[`yaw_rate::MAX_RATE`], or a raw differential within [−1, 1] (clamped); non-finite
+    /// values are ignored.
+    pub fn steer(&mut self, steering: Steering) {
+        match steering {
+            Steering::YawRate(r) if r.is_finite() => {
+                if matches!(self.steering, Steering::Differential(_)) {
+                    self.hold.reset();
+                }
+                self.steering = Steering::YawRate(r.clamp(-yaw_rate::MAX_RATE, yaw_rate::MAX_RATE));
+            }
+            Steering::Differential(d) if d.is_finite() => {
+                self.turn = d.clamp(-1.0, 1.0);
+                self.steering = Steering::Differential(self.turn);
+            }
+            _ => {}
         }
+    }
+
+    /// Holds yaw rate `rate` (rad/s, counterclockwise; `TURN` on the link) in both modes:
+    /// [`Steering::YawRate`]. Holding 0, the loop's start, keeps the heading whatever the
+    /// motors' mismatch.
+    pub fn set_yaw_rate(&mut self, rate: f32) {
+        self.steer(Steering::YawRate(rate));
+    }
+
+    /// A raw differential output instead of a held yaw rate: [`Steering::Differential`].
+    pub fn set_turn(&mut self, turn: f32) {
+        self.steer(Steering::Differential(turn));
     }
 
     /// Starts `excitation` on the PID cascade's output (the caller checks the safety rules and
@@ -237,6 +284,10 @@ impl<P: PolicyFn> ControlLoop<P> {
     pub fn reset_controllers(&mut self) {
         self.excitation.stop();
         self.balance.reset();
+        if let Steering::YawRate(_) = self.steering {
+            self.hold.reset();
+            self.turn = 0.0;
+        }
         self.history = [0.0; MAX_HISTORY];
         self.ticks = 0;
         self.output = 0.0;
@@ -316,12 +367,21 @@ impl<P: PolicyFn> ControlLoop<P> {
         self.record(u);
     }
 
+    /// Takes `u` as the decision's output and, holding a yaw rate, decides the differential
+    /// too: both hold until the next decision, and a command given before a decision counts at
+    /// it, on the chip as in the simulator.
     fn record(&mut self, u: f32) {
         if self.history_len > 0 {
             self.history.copy_within(0..self.history_len - 1, 1);
             self.history[0] = u;
         }
         self.output = u;
+        if let Steering::YawRate(wanted) = self.steering {
+            let measured = self.attitude.map_or(0.0, |a| a.yaw_rate);
+            self.turn = self
+                .hold
+                .update(wanted, measured, self.config.decision_dt());
+        }
     }
 
     /// Step 2 as the chip does it: the active controller (cascade or policy) decides.

@@ -39,7 +39,7 @@ pub use epersist_qmlp::q_policy;
 pub use actuation::{Actuation, Direction, DriveMode, MotorCommand};
 pub use axes::{Axis, AxisMap};
 pub use balance::{Balance, BalanceGains, SpeedEstimator, SpeedEstimatorConfig};
-pub use control::{ControlLoop, Mode, PolicyFn, QPolicyRunner, Sensed, Tick};
+pub use control::{ControlLoop, Mode, PolicyFn, QPolicyRunner, Sensed, Steering, Tick};
 pub use error::ConfigError;
 pub use filter::ComplementaryFilter;
 pub use gyro_zero::{GyroZeroing, ZeroingStatus};

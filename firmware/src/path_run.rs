@@ -1,10 +1,9 @@
-//! A path being driven: the waypoints, the follower's progress and the yaw-rate hold, applied to
+//! A path being driven: the waypoints and the follower's progress, applied to
 //! the control loop tick by tick. The board's [`crate::app::Robot`] runs it for `PATH START`,
 //! and the simulator runs the same for evaluation's path scenarios.
 
 use crate::control::{ControlLoop, PolicyFn};
 use crate::path::{Follower, FollowerConfig, Guidance, Path};
-use crate::yaw_rate::YawRateHold;
 
 /// The waypoints and, while one runs, the follower driving them.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -12,7 +11,6 @@ pub struct PathRun {
     path: Path,
     follower: Option<Follower>,
     done: bool,
-    hold: YawRateHold,
 }
 
 /// What a path is doing.
@@ -70,7 +68,6 @@ impl PathRun {
     /// waypoints' origin.
     pub fn start<P: PolicyFn>(&mut self, control: &mut ControlLoop<P>) {
         control.reset_pose();
-        self.hold.reset();
         self.follower = Some(Follower::new(FollowerConfig::default()));
         self.done = false;
     }
@@ -79,9 +76,8 @@ impl PathRun {
     pub fn stop<P: PolicyFn>(&mut self, control: &mut ControlLoop<P>) {
         if self.follower.take().is_some() {
             control.balance_mut().set_speed_setpoint(0.0);
-            control.set_turn(0.0);
+            control.set_yaw_rate(0.0);
         }
-        self.hold.reset();
     }
 
     /// Stops a running path and forgets the waypoints.
@@ -92,7 +88,7 @@ impl PathRun {
     }
 
     /// One tick of a running path, after `control` sensed: the follower's speed as the
-    /// setpoint and its yaw rate held by the differential, from the loop's pose and yaw rate;
+    /// setpoint and its yaw rate the loop's to hold, from the loop's pose;
     /// at the path's end, standing still. Does nothing unless running.
     pub fn tick<P: PolicyFn>(&mut self, control: &mut ControlLoop<P>) {
         let Some(follower) = self.follower.as_mut() else {
@@ -100,11 +96,8 @@ impl PathRun {
         };
         match follower.guide(&self.path, control.pose()) {
             Guidance::Drive { speed, yaw_rate } => {
-                let measured = control.attitude().map_or(0.0, |a| a.yaw_rate);
-                let dt = control.config().tick_dt();
-                let turn = self.hold.update(yaw_rate, measured, dt);
                 control.balance_mut().set_speed_setpoint(speed);
-                control.set_turn(turn);
+                control.set_yaw_rate(yaw_rate);
             }
             Guidance::Done => {
                 self.stop(control);

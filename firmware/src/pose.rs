@@ -19,7 +19,26 @@ pub struct Pose {
     pub heading: f32,
 }
 
+/// Largest |x| and |y| the link reports, m: a bound on the replies' and telemetry's length
+/// (dead reckoning has none of its own), far beyond any room a path runs in.
+pub const REPORT_LIMIT_M: f32 = 9_999.0;
+
 impl Pose {
+    /// The pose as the link reports it (`PATH?`, telemetry): x and y within
+    /// ±[`REPORT_LIMIT_M`], the heading wrapped into (−π, π].
+    pub fn reported(&self) -> Self {
+        let wrapped = libm::remainderf(self.heading, core::f32::consts::TAU);
+        Self {
+            x: self.x.clamp(-REPORT_LIMIT_M, REPORT_LIMIT_M),
+            y: self.y.clamp(-REPORT_LIMIT_M, REPORT_LIMIT_M),
+            heading: if wrapped <= -core::f32::consts::PI {
+                wrapped + core::f32::consts::TAU
+            } else {
+                wrapped
+            },
+        }
+    }
+
     /// One tick of `dt` seconds at yaw rate `yaw_rate` (rad/s) and forward speed `speed` (m/s):
     /// the heading first, then the position along the heading at the tick's midpoint.
     #[inline]
@@ -49,6 +68,26 @@ mod tests {
             "{p:?}"
         );
         assert!((p.x - r).abs() < 1e-3 && (p.y - r).abs() < 1e-3, "{p:?}");
+    }
+
+    #[test]
+    fn the_reported_pose_is_bounded_and_its_heading_wrapped() {
+        let far = Pose {
+            x: 1e30,
+            y: f32::MIN,
+            heading: 3.0 * core::f32::consts::PI + 0.5,
+        };
+        let r = far.reported();
+        assert_eq!((r.x, r.y), (REPORT_LIMIT_M, -REPORT_LIMIT_M));
+        assert!(
+            (r.heading - (0.5 - core::f32::consts::PI)).abs() < 1e-5,
+            "{r:?}"
+        );
+        let left = Pose {
+            heading: -core::f32::consts::FRAC_PI_2,
+            ..Pose::default()
+        };
+        assert_eq!(left.reported(), left);
     }
 
     #[test]

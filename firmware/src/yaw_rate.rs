@@ -2,7 +2,14 @@
 //! zeroed gyro's yaw rate, so that the robot turns at the rate asked for whatever its motors'
 //! mismatch, rather than by a fixed differential.
 
-use crate::protocol::limits;
+/// Largest yaw rate the loop holds, rad/s (`TURN`'s limit): in the simulator the standing
+/// robot turns at about 1.3 rad/s at the largest differential, so this leaves the PI room to
+/// correct a mismatch while turning.
+pub const MAX_RATE: f32 = 1.0;
+
+/// Largest differential output, added to one wheel's duty and taken from the other's: the
+/// pitch loop keeps the rest of the duty range.
+pub const MAX_DIFFERENTIAL: f32 = 0.3;
 
 /// Proportional gain, differential per rad/s of yaw-rate error. In the simulator a differential
 /// of 0.1 turns the standing robot at about 0.42 rad/s, so the loop's gain is about 0.2: gentle,
@@ -27,17 +34,17 @@ impl YawRateHold {
 
     /// The differential output (`TURN`'s sign: positive turns right, clockwise) that drives the
     /// measured yaw rate `measured` towards `wanted` (rad/s, counterclockwise), after `dt`
-    /// seconds; within ±[`limits::TURN`], the integral held where the output saturates.
+    /// seconds; within ±[`MAX_DIFFERENTIAL`], the integral held where the output saturates.
     pub fn update(&mut self, wanted: f32, measured: f32, dt: f32) -> f32 {
         let error = wanted - measured;
         let next = self.integral + error * dt;
         // Counterclockwise is a negative differential (the right wheel faster).
         let out = -(KP * error + KI * next);
-        if out.abs() <= limits::TURN {
+        if out.abs() <= MAX_DIFFERENTIAL {
             self.integral = next;
             out
         } else {
-            (-(KP * error + KI * self.integral)).clamp(-limits::TURN, limits::TURN)
+            (-(KP * error + KI * self.integral)).clamp(-MAX_DIFFERENTIAL, MAX_DIFFERENTIAL)
         }
     }
 }
@@ -57,11 +64,11 @@ mod tests {
             last = h.update(0.5, 0.0, 0.005);
         }
         assert!(
-            (-limits::TURN..-limits::TURN + 1e-3).contains(&last),
+            (-MAX_DIFFERENTIAL..-MAX_DIFFERENTIAL + 1e-3).contains(&last),
             "{last}"
         );
         // The integral stopped at the limit: reversing the error unwinds at once.
-        assert!(h.update(-0.5, 0.0, 0.005) > -limits::TURN);
+        assert!(h.update(-0.5, 0.0, 0.005) > -MAX_DIFFERENTIAL);
         h.reset();
         assert_eq!(h.update(0.0, 0.0, 0.005), 0.0);
     }

@@ -85,8 +85,8 @@ impl RewardConfig {
 
 /// The commands an episode follows while training: a piecewise-constant forward speed (steps
 /// within ±`max_speed`, each held a uniform `hold_min_s..hold_max_s`, zero with
-/// `zero_probability`) and a turn command drawn the same way within ±`max_turn` (the
-/// differential output the firmware adds outside the policy, `TURN` on the link). Evaluation
+/// `zero_probability`) and a turn command drawn the same way within ±`max_turn` (the yaw rate
+/// the firmware loop holds outside the policy, `TURN` on the link). Evaluation
 /// episodes take their commands from the scenario only.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -95,8 +95,13 @@ pub struct CommandConfig {
     pub enabled: bool,
     /// Largest speed command, m/s (the link's `SPEED` limit).
     pub max_speed: f32,
-    /// Largest turn command (differential duty).
+    /// Largest turn command, rad/s (a differential duty with `differential_turn`).
     pub max_turn: f32,
+    /// Draws raw differential outputs instead of yaw rates, as every training did before the
+    /// loop held yaw (the committed reference policy was trained so, with `max_turn = 0.1`);
+    /// off by default and then left out of configurations.
+    #[serde(skip_serializing_if = "is_false")]
+    pub differential_turn: bool,
     /// Shortest hold of a command, s.
     pub hold_min_s: f32,
     /// Longest hold of a command, s.
@@ -110,12 +115,20 @@ impl Default for CommandConfig {
         Self {
             enabled: false,
             max_speed: epersist_firmware::protocol::limits::SPEED,
-            max_turn: 0.1,
+            // About what a differential of 0.1 turned the standing robot at (0.42 rad/s).
+            max_turn: 0.4,
+            differential_turn: false,
             hold_min_s: 2.0,
             hold_max_s: 5.0,
             zero_probability: 0.3,
         }
     }
+}
+
+/// Whether a switch is off (left out of configurations, see
+/// [`CommandConfig::differential_turn`]).
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 /// Whether a setting is at 0 (left out of configurations, see [`Randomization::motor_mismatch`]).

@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad};
 use epersist_firmware::{
     Attitude, BalanceGains, ControlLoop, Feature, LoopConfig, Mode, MotorCommand, PolicyFn,
-    RawSample, Sensed, Sensing,
+    RawSample, Sensed, Sensing, Steering,
 };
 use rand::RngExt;
 
@@ -36,9 +36,9 @@ pub struct Recording {
     pub raw: Vec<RawSample>,
     /// The (left, right) motor commands of every driving tick, in order, before latency.
     pub commands: Vec<(MotorCommand, MotorCommand)>,
-    /// The (speed, turn) commands in effect at each decision, in order (what `SPEED` and `TURN`
-    /// would have set on the chip).
-    pub setpoints: Vec<(f32, f32)>,
+    /// The speed and steering commands in effect at each decision, in order (what `SPEED` and
+    /// `TURN` would have set on the chip).
+    pub setpoints: Vec<(f32, Steering)>,
 }
 
 /// A piecewise-constant command: its value and the decision at which the next one is drawn.
@@ -79,6 +79,8 @@ pub struct RobotEnv<P: Plant> {
     control: ControlLoop<External>,
     /// A desired path the firmware's follower drives ([`RobotEnv::start_path`]).
     path: epersist_firmware::PathRun,
+    /// The truth's ground position and heading when the path started: its waypoints' frame.
+    path_origin: Option<PlantState>,
     raw: RawSample,
     /// The left and the right wheel's motor.
     motors: [MotorModel; 2],
@@ -199,6 +201,7 @@ impl<P: Plant> RobotEnv<P> {
             imu,
             control,
             path: epersist_firmware::PathRun::default(),
+            path_origin: None,
             rng: rng_from_seed(0),
             plant,
             config,
@@ -260,6 +263,14 @@ impl<P: Plant> RobotEnv<P> {
         self.own_draws = false;
         *self.path.path_mut() = path;
         self.path.start(&mut self.control);
+        self.path_origin = Some(self.truth);
+    }
+
+    /// The truth's ground position (m) and heading (rad, counterclockwise) in the frame of the
+    /// path's waypoints (where the robot stood and pointed at [`Self::start_path`]: x ahead, y
+    /// left), which the loop's own pose estimates; None before a path started.
+    pub fn truth_on_path(&self) -> Option<([f32; 2], f32)> {
+        Some(self.truth.seen_from(self.path_origin.as_ref()?))
     }
 
     /// The path being driven, its state and progress.
@@ -278,7 +289,12 @@ impl<P: Plant> RobotEnv<P> {
         self.control.balance_mut().set_speed_setpoint(speed);
     }
 
-    /// The turn command the firmware loop mixes in (`TURN` on the chip).
+    /// The yaw rate the firmware loop holds, rad/s counterclockwise (`TURN` on the chip).
+    pub fn set_yaw_rate(&mut self, rate: f32) {
+        self.control.set_yaw_rate(rate);
+    }
+
+    /// A raw differential output instead of a held yaw rate ([`ControlLoop::set_turn`]).
     pub fn set_turn(&mut self, turn: f32) {
         self.control.set_turn(turn);
     }
@@ -333,11 +349,23 @@ impl<P: Plant> RobotEnv<P> {
             self.control.balance_mut().set_speed_setpoint(v);
         }
         if let Some(t) = draw(&mut self.turn_command, c.max_turn) {
-            // Until the final reference of this round, a drawn turn is applied with its sign
-            // reversed: the plant drove the left command to the right wheel before that was
-            // fixed, and so each training turns as it did then, bit for bit, and reproduces the
-            // committed reference. The draw is symmetric, so what training sees is unchanged.
-            self.control.set_turn(-t);
+            if c.differential_turn {
+                // As policies were trained before the loop held yaw: the raw differential, its
+                // sign reversed because the plant then drove the left command to the right
+                // wheel, so that such a training turns as it did then, bit for bit.
+                self.control.set_turn(-t);
+            } else {
+                self.control.set_yaw_rate(t);
+            }
+        }
+    }
+
+    /// No turn: holding yaw rate 0, or a differential of 0 with `commands.differential_turn`.
+    fn stop_turning(&mut self) {
+        if self.config.commands.differential_turn {
+            self.control.set_turn(0.0);
+        } else {
+            self.control.set_yaw_rate(0.0);
         }
     }
 
@@ -436,6 +464,8 @@ impl<P: Plant> RobotEnv<P> {
         // Start-up: the robot is held still at its start pitch while the firmware zeroes the gyro;
         // the first sample after zeroing is the first decision's.
         self.control.recalibrate();
+        self.control.balance_mut().set_speed_setpoint(0.0);
+        self.stop_turning();
         let rest = self.rest_specific_force();
         loop {
             self.raw = self.imu.sample(rest, [0.0; 3], &mut self.rng);
@@ -456,9 +486,8 @@ impl<P: Plant> RobotEnv<P> {
         self.queue.extend(std::iter::repeat_n(off, self.latency));
         self.decisions = 0;
         self.needs_reset = false;
-        self.control.balance_mut().set_speed_setpoint(0.0);
-        self.control.set_turn(0.0);
         self.path = epersist_firmware::PathRun::default();
+        self.path_origin = None;
         self.speed_command = Schedule::default();
         self.turn_command = Schedule::default();
         self.advance_commands();
@@ -562,7 +591,7 @@ impl<P: Plant> Env for RobotEnv<P> {
         let prev = self.control.output();
         let speed_command = self.control.balance().speed_setpoint();
         if let Some(r) = &mut self.recording {
-            r.setpoints.push((speed_command, self.control.turn()));
+            r.setpoints.push((speed_command, self.control.steering()));
         }
         match self.control.mode() {
             Mode::Policy => self.control.decide(a),

@@ -32,6 +32,23 @@ pub struct PlantState {
     pub body_on_ground: bool,
 }
 
+impl PlantState {
+    /// Where this state is seen from `origin`'s place and heading (x ahead of it, y to its
+    /// left): the ground position, m, and the heading change, rad in (−π, π]. A path's
+    /// waypoints are in the frame of the state it started from.
+    pub fn seen_from(&self, origin: &PlantState) -> ([f32; 2], f32) {
+        let (s, c) = origin.yaw.sin_cos();
+        let (dx, dy) = (
+            self.world_xy[0] - origin.world_xy[0],
+            self.world_xy[1] - origin.world_xy[1],
+        );
+        let turned = self.yaw - origin.yaw;
+        let heading = (turned + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
+            - std::f32::consts::PI;
+        ([c * dx + s * dy, -s * dx + c * dy], heading)
+    }
+}
+
 /// A simulator of the robot's mechanics.
 pub trait Plant: Send {
     /// The environment's name with this plant, as checkpoints record it (`twsbr`, `wheeled`).

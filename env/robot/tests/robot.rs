@@ -5,7 +5,7 @@
 use epersist_env::rng::rng_from_seed;
 use epersist_env::{Env, VecEnv};
 use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad, rad_to_deg};
-use epersist_firmware::{Sensing, SensingConfig, SensingOutput};
+use epersist_firmware::{Sensing, SensingConfig, SensingOutput, Steering};
 use epersist_robot::imu::{ImuModel, ImuParams};
 use epersist_robot::{Plant, RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
 
@@ -431,10 +431,10 @@ fn training_episodes_draw_commands_and_evaluation_does_not() {
         env.reset_with_pitch(Some(3), 0.0, &mut obs).unwrap();
         let mut commands = Vec::new();
         for _ in 0..3000 {
-            commands.push((
-                env.control().balance().speed_setpoint(),
-                env.control().turn(),
-            ));
+            let Steering::YawRate(turn) = env.control().steering() else {
+                panic!("the drawn turns are yaw rates");
+            };
+            commands.push((env.control().balance().speed_setpoint(), turn));
             let u = feedback(&env);
             if env.step(&[u], &mut obs).unwrap().done() {
                 break;

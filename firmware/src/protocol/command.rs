@@ -19,7 +19,7 @@ pub enum Command {
     Pitch(f32),
     /// `SPEED <m/s>`: forward speed setpoint.
     Speed(f32),
-    /// `TURN <u>`: differential output, positive turns right.
+    /// `TURN <rad/s>`: the yaw rate to hold, counterclockwise (left) positive.
     Turn(f32),
     /// `MODE PID` or `MODE RL`.
     Mode(Mode),

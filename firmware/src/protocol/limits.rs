@@ -6,8 +6,9 @@ pub const PITCH_DEG: f32 = 10.0;
 /// within it): the encoderless speed estimate is an open-loop motor model, and in simulation
 /// 0.2 m/s already drove the motors into saturation and the robot over.
 pub const SPEED: f32 = 0.15;
-/// Turn: differential output added to one wheel and taken from the other.
-pub const TURN: f32 = 0.3;
+/// Turn: the yaw rate the loop holds, rad/s, counterclockwise positive (the differential that
+/// holds it stays within [`crate::yaw_rate::MAX_DIFFERENTIAL`]).
+pub const TURN: f32 = crate::yaw_rate::MAX_RATE;
 /// A waypoint's coordinates, m (`WP x y`): the path's own bound.
 pub const WAYPOINT: f32 = crate::path::MAX_COORDINATE;
 /// Pitch-loop gains (kp, ki, kd) at most this.

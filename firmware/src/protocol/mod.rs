@@ -41,3 +41,6 @@ pub use telemetry::{Telemetry, TelemetryRate};
 pub const VERSION: u32 = 3;
 /// Longest accepted line, bytes (without the newline).
 pub const MAX_LINE: usize = 64;
+
+/// Replies, telemetry and log frames are at most this long.
+pub const MAX_REPLY: usize = 112;

@@ -3,9 +3,13 @@
 use core::fmt::{self, Write};
 
 use crate::control::Mode;
+use crate::path_run::PathState;
+use crate::pose::Pose;
 
 /// One telemetry frame: `T <ms> <pitch °> <rate °/s> <left duty> <right duty> <PID|RL>
-/// <state> <battery V or ->`, duties signed in [−1, 1].
+/// <state> <battery V or -> <x m> <y m> <heading °> <idle|running|done> <along m>`, duties
+/// signed in [−1, 1], the estimated pose as [`Pose::reported`], then the path's state and how
+/// far along it the follower is.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Telemetry {
     /// Milliseconds since boot.
@@ -24,6 +28,12 @@ pub struct Telemetry {
     pub state: &'static str,
     /// Battery voltage, if measured.
     pub battery_v: Option<f32>,
+    /// The loop's dead-reckoned pose (reported: bounded, heading wrapped).
+    pub pose: Pose,
+    /// Whether a path runs.
+    pub path: PathState,
+    /// Arc length reached along the path, m.
+    pub along: f32,
 }
 
 impl Telemetry {
@@ -44,9 +54,19 @@ impl Telemetry {
             self.state
         )?;
         match self.battery_v {
-            Some(v) => write!(w, " {v:.2}"),
-            None => w.write_str(" -"),
+            Some(v) => write!(w, " {v:.2}")?,
+            None => w.write_str(" -")?,
         }
+        let p = self.pose.reported();
+        write!(
+            w,
+            " {:.3} {:.3} {:.1} {} {:.2}",
+            p.x,
+            p.y,
+            p.heading.to_degrees(),
+            self.path.name(),
+            self.along
+        )
     }
 }
 

@@ -227,3 +227,32 @@ fn numbers_too_large_for_their_type_are_out_of_range() {
     assert_eq!(parse(b"TELEM -1"), Err(ProtoError::BadArgument(1)));
     assert_eq!(parse(b"TELEM ten"), Err(ProtoError::BadArgument(1)));
 }
+
+#[test]
+fn the_longest_telemetry_frame_fits_a_reply_and_carries_the_pose_and_the_path() {
+    let worst = Telemetry {
+        time_ms: u32::MAX,
+        pitch_deg: -180.0,
+        rate_dps: -2000.0,
+        duty_left: -1.0,
+        duty_right: -1.0,
+        mode: Mode::Policy,
+        state: "NOZERO",
+        battery_v: Some(12.34),
+        // Dead reckoning has no bound of its own: the report clamps it.
+        pose: crate::pose::Pose {
+            x: -1e30,
+            y: -1e30,
+            heading: -3.0,
+        },
+        path: crate::path_run::PathState::Running,
+        along: 9_051.0,
+    };
+    let mut s = String::new();
+    worst.write(&mut s).unwrap();
+    assert!(s.len() <= MAX_REPLY, "{} bytes: {s}", s.len());
+    assert!(
+        s.ends_with(" 12.34 -9999.000 -9999.000 -171.9 running 9051.00"),
+        "{s}"
+    );
+}

@@ -810,7 +810,8 @@ fn parse_algo(v: toml::Value, origin: &str) -> Result<Algo, ConfigError> {
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 11] = [
+const OPTIONAL_KEYS: [&str; 12] = [
+    "sim.commands.differential_turn",
     "target_return",
     "sim.randomize.motor_mismatch",
     "algo",
