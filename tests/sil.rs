@@ -6,10 +6,11 @@
 
 mod common;
 
-use common::{CrossTrack, control_loop, reference, sim, square, start};
+use common::{CrossTrack, control_loop, reference, sim, start};
 use epersist_checkpoint::Policy;
 use epersist_env::Env;
 use epersist_evaluation::envs::Scenario;
+use epersist_evaluation::paths::square;
 use epersist_firmware::{Mode, PolicyFn, Tick};
 use epersist_robot::TwsbrEnv;
 use rayon::prelude::*;

@@ -6,11 +6,12 @@
 
 mod common;
 
-use common::{CrossTrack, sim, square, start};
+use common::{CrossTrack, sim, start};
+use epersist_evaluation::paths::square;
 use epersist_firmware::app::TickReport;
 use epersist_firmware::protocol::Link;
 use epersist_firmware::safety::{SafetyState, Trip};
-use epersist_firmware::{Mode, MotorCommand, PolicyFn};
+use epersist_firmware::{Mode, MotorCommand, PolicyFn, Steering};
 use epersist_robot::RobotEnvConfig;
 use epersist_sim_board::SimRobot;
 
@@ -283,7 +284,7 @@ fn an_unpaired_radio_link_may_stop_and_read_but_not_move_or_configure() {
     );
     assert_eq!(rig.sim.robot().control().balance().gains(), gains);
     assert_eq!(rig.sim.robot().control().balance().speed_setpoint(), 0.0);
-    assert_eq!(rig.sim.robot().control().turn(), 0.0);
+    assert_eq!(rig.sim.robot().control().steering(), Steering::YawRate(0.0));
     assert_eq!(rig.sim.robot().control().mode(), Mode::Pid);
     replies.clear();
     rig.sim
@@ -513,14 +514,49 @@ fn drive_straight(seed: u64, mismatch: f32) -> Drive {
     }
 }
 
+/// The heading change over 30 s at 0.1 m/s of the reference policy's robot `seed` with
+/// `mismatch` between its motors, without the yaw-rate loop: the simulated robot's own loop
+/// (the firmware's `ControlLoop`) driving a raw differential of 0, as the loop did before it
+/// held yaw.
+fn drive_straight_without_the_yaw_loop(seed: u64, mismatch: f32) -> f32 {
+    let mut cfg = sim();
+    cfg.randomize.motor_mismatch = mismatch;
+    cfg.episode_seconds = 31.0;
+    let mut env = epersist_robot::TwsbrEnv::new(cfg).unwrap();
+    env.set_own_draws(false);
+    let mut obs = vec![0.0; env.loop_config().observation.len()];
+    env.reset_with_pitch(Some(seed), 0.0, &mut obs).unwrap();
+    env.set_mode(Mode::Policy);
+    env.set_turn(0.0);
+    env.set_speed_setpoint(0.1);
+    let mut policy = epersist_policy::runner().unwrap();
+    let (mut turned, mut last) = (0.0f32, env.truth().yaw);
+    let decisions = (30.0 / env.config().decision_seconds()).round() as u32;
+    for k in 0..decisions {
+        let a = policy.act(&obs).unwrap();
+        let s = epersist_env::Env::step(&mut env, &[a], &mut obs).unwrap();
+        assert!(!s.terminated, "seed {seed} fell at decision {k}");
+        let d = env.truth().yaw - last;
+        turned +=
+            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        last = env.truth().yaw;
+    }
+    turned.to_degrees()
+}
+
 /// Two motors never match: with the left and right drawn apart (`randomize.motor_mismatch`), a
-/// robot told to drive straight turns, as a real one does without a heading loop; with them
-/// matched it keeps its heading. Either way the loop's dead-reckoned heading follows the true
-/// one, and its position the true one up to the speed estimate's error.
+/// robot told to drive straight turns without a heading loop, as a real one does, and keeps its
+/// heading within 5° in 30 s with the loop's yaw-rate hold (`TURN 0`, the loop's start). The
+/// loop's dead-reckoned heading follows the true one, and its position the true one up to the
+/// speed estimate's error.
 #[test]
-fn mismatched_motors_turn_a_robot_driving_straight_and_its_loop_sees_the_turn() {
+fn mismatched_motors_turn_a_robot_without_the_yaw_loop_and_not_with_it() {
+    let before: Vec<f32> = (0..5)
+        .map(|s| drive_straight_without_the_yaw_loop(9_100 + s, 0.05))
+        .collect();
     let matched: Vec<Drive> = (0..5).map(|s| drive_straight(9_100 + s, 0.0)).collect();
     let mismatched: Vec<Drive> = (0..5).map(|s| drive_straight(9_100 + s, 0.05)).collect();
+    println!("without the yaw loop, 5 % mismatch: {before:?}°");
     for d in matched.iter().chain(&mismatched) {
         println!("{d:?}");
         assert!(
@@ -532,14 +568,11 @@ fn mismatched_motors_turn_a_robot_driving_straight_and_its_loop_sees_the_turn() 
         let off = (d.loop_went[0] - d.went[0]).hypot(d.loop_went[1] - d.went[1]);
         let distance = d.went[0].hypot(d.went[1]);
         assert!(off < 0.25 * distance, "the loop's position is off: {d:?}");
+        assert!(d.turned_deg.abs() <= 5.0, "the heading was not held: {d:?}");
     }
-    assert!(
-        matched.iter().all(|d| d.turned_deg.abs() < 1.0),
-        "matched: {matched:?}"
-    );
-    let mut turned: Vec<f32> = mismatched.iter().map(|d| d.turned_deg.abs()).collect();
+    let mut turned: Vec<f32> = before.iter().map(|d| d.abs()).collect();
     turned.sort_by(f32::total_cmp);
-    assert!(turned[2] > 10.0, "5 % mismatch: {mismatched:?}");
+    assert!(turned[2] > 10.0, "5 % mismatch, no yaw loop: {before:?}");
 }
 
 /// Sends `line` over the wired link; the reply.
@@ -593,24 +626,40 @@ fn a_square_sent_over_the_link_is_driven_to_its_end_near_the_path() {
     assert!(rms <= 0.10 && worst <= 0.25, "RMS {rms} m, max {worst} m");
 }
 
-/// `TURN` with a positive differential turns the robot right (clockwise seen from above), in
-/// the simulator as on the robot, and the loop's dead-reckoned heading sees the turn.
+/// `TURN` is a yaw rate the loop holds: `TURN 0.5` turns the robot left (counterclockwise seen
+/// from above) at 0.5 rad/s once the hold has settled, in the simulator as on the robot, and
+/// the loop's dead-reckoned heading sees the turn.
 #[test]
-fn a_positive_turn_turns_right_and_the_loop_sees_it() {
+fn turn_holds_a_counterclockwise_yaw_rate_and_the_loop_sees_it() {
     let mut rig = policy_board(&nominal(), 9_200);
     rig.hold_until_armed(2000).expect("arms");
     let (yaw0, heading0) = (rig.env().truth().yaw, rig.robot().control().pose().heading);
-    assert_eq!(send(&mut rig, "TURN 0.1"), "OK TURN 0.1");
-    for _ in 0..200 {
+    assert_eq!(send(&mut rig, "TURN 0.5"), "OK TURN 0.5");
+    // Two seconds to settle, then one measured (the truth's yaw unwrapped, so in (−π, π]).
+    let mut yaws = Vec::new();
+    for k in 0..600 {
+        if k % 100 == 0 {
+            assert_eq!(send(&mut rig, "TURN 0.5"), "OK TURN 0.5");
+        }
         rig.step();
+        yaws.push(rig.env().truth().yaw);
     }
-    let turned = rig.env().truth().yaw - yaw0;
+    let mut turned = 0.0f32;
+    for w in yaws[399..].windows(2) {
+        let d = w[1] - w[0];
+        turned +=
+            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+    }
+    let rate = turned / 1.0;
+    assert!((0.4..0.6).contains(&rate), "turned at {rate} rad/s");
+    let all = yaws.last().unwrap() - yaw0;
     let seen = rig.robot().control().pose().heading - heading0;
-    // Measured: −0.42 rad in the second, the loop's −0.42.
-    assert!(turned < -0.2, "turned {turned} rad");
+    let wrap = |a: f32| {
+        (a + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
+    };
     assert!(
-        (seen - turned).abs() < 0.01,
-        "the loop saw {seen} rad of {turned}"
+        wrap(seen - all).abs() < 0.05,
+        "the loop saw {seen} rad of {all}"
     );
 }
 

@@ -47,63 +47,34 @@ pub fn control_loop_with<P: PolicyFn>(
     ctl
 }
 
-/// The path issue's 1 m square, turning left at each corner, from the origin back to it.
-pub fn square() -> epersist_firmware::Path {
-    let mut p = epersist_firmware::Path::new();
-    for w in [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.0, 0.0]] {
-        p.push(w).unwrap();
-    }
-    p
-}
-
 /// A true trajectory's cross-track error against a path given in the frame the robot had at
 /// its start (the truth then): RMS and largest, m.
 pub struct CrossTrack {
-    path: epersist_firmware::Path,
-    origin: [f32; 2],
-    sin_cos: (f32, f32),
-    sum_sq: f32,
-    worst: f32,
-    samples: u32,
+    error: epersist_evaluation::paths::CrossTrack,
+    start: epersist_robot::PlantState,
 }
 
 impl CrossTrack {
     /// Measures against `path` from the robot's truth `start`.
     pub fn new(path: epersist_firmware::Path, start: &epersist_robot::PlantState) -> Self {
         Self {
-            path,
-            origin: start.world_xy,
-            sin_cos: start.yaw.sin_cos(),
-            sum_sq: 0.0,
-            worst: 0.0,
-            samples: 0,
+            error: epersist_evaluation::paths::CrossTrack::new(path),
+            start: *start,
         }
     }
 
     /// Adds the robot's truth now.
     pub fn add(&mut self, t: &epersist_robot::PlantState) {
-        let (s, c) = self.sin_cos;
-        let (dx, dy) = (
-            t.world_xy[0] - self.origin[0],
-            t.world_xy[1] - self.origin[1],
-        );
-        let e = self
-            .path
-            .project([c * dx + s * dy, -s * dx + c * dy])
-            .unwrap()
-            .distance;
-        self.sum_sq += e * e;
-        self.worst = self.worst.max(e);
-        self.samples += 1;
+        self.error.add(t.seen_from(&self.start).0);
     }
 
     /// RMS of the error so far, m.
-    pub fn rms(&self) -> f32 {
-        (self.sum_sq / self.samples.max(1) as f32).sqrt()
+    pub fn rms(&self) -> f64 {
+        self.error.rms()
     }
 
     /// The largest error so far, m.
-    pub fn worst(&self) -> f32 {
-        self.worst
+    pub fn worst(&self) -> f64 {
+        self.error.worst()
     }
 }

@@ -24,13 +24,19 @@ pub enum Scenario {
     /// 4 s each (episodes last at least 20 s); `speed_rms_error_mps` compares the true forward
     /// speed with it from 1 s after each step.
     Track,
+    /// Start within ±1° of upright and follow a 1 m square, turning left at each corner, with
+    /// the firmware's path follower at 0.1 m/s, as `WP` and `PATH START` on the link do
+    /// (episodes last at least 90 s); the path metrics measure it.
+    Square,
+    /// As `square`, a figure-eight of two 0.5 m circles, left loop first (at least 120 s).
+    Eight,
 }
 
 impl Scenario {
     /// When the disturbance happens, s (metrics count from here).
     pub fn disturbance_time(self) -> f32 {
         match self {
-            Self::Tilt10 | Self::Lean10 | Self::Track => 0.0,
+            Self::Tilt10 | Self::Lean10 | Self::Track | Self::Square | Self::Eight => 0.0,
             Self::Push | Self::Push08 => 2.0,
         }
     }
@@ -65,6 +71,27 @@ impl Scenario {
         }
     }
 
+    /// The path the scenario follows, for the path scenarios.
+    pub fn path(self) -> Option<epersist_firmware::Path> {
+        match self {
+            Self::Square => Some(crate::paths::square()),
+            Self::Eight => Some(crate::paths::figure_eight()),
+            _ => None,
+        }
+    }
+
+    /// The shortest episode that shows the scenario, s (`track` and the paths; else none).
+    pub fn min_seconds(self) -> Option<f32> {
+        match self {
+            Self::Track => Some(Self::TRACK_SECONDS),
+            // The square takes about 46 s at the follower's 0.1 m/s, slowing at its corners, and
+            // the eight's 6.3 m about 65 s: twice that leaves room for a slow controller.
+            Self::Square => Some(90.0),
+            Self::Eight => Some(120.0),
+            _ => None,
+        }
+    }
+
     /// Seconds each command of `track` is held.
     pub const TRACK_STEP_S: f32 = 4.0;
     /// Seconds `track` lasts.
@@ -78,11 +105,24 @@ impl Scenario {
             Self::Push => "push",
             Self::Push08 => "push08",
             Self::Track => "track",
+            Self::Square => "square",
+            Self::Eight => "eight",
         }
     }
 
     /// The push impulse, N·s (before its direction is drawn).
     pub const PUSH_IMPULSE: f32 = 0.04;
+}
+
+/// A path scenario's robot at one moment ([`SimEnv::on_path`]), in the waypoints' frame (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OnPath {
+    /// The true ground position.
+    pub truth: [f32; 2],
+    /// The firmware loop's dead-reckoned position.
+    pub estimate: [f32; 2],
+    /// The follower reached the last waypoint.
+    pub done: bool,
 }
 
 /// An environment `train` and `eval` can run: an [`Env`] plus what evaluation measures.
@@ -123,6 +163,11 @@ pub trait SimEnv: Env + Clone {
     }
     /// The true forward speed, m/s (robot envs).
     fn true_speed(&self) -> Option<f32> {
+        None
+    }
+    /// Where a path scenario's robot is, in the waypoints' frame: the truth, the firmware
+    /// loop's estimate, and whether the follower reached the end (None without a path).
+    fn on_path(&self) -> Option<OnPath> {
         None
     }
     /// Gives the firmware loop a forward speed command, m/s (robot envs; others ignore it).
@@ -223,11 +268,19 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
             None => return Ok(self.reset(Some(seed), obs)?),
             Some(Scenario::Tilt10) => (2.0 * u - 1.0) * 10f32.to_radians(),
             Some(Scenario::Lean10) => 10f32.to_radians(),
-            Some(Scenario::Push | Scenario::Push08 | Scenario::Track) => {
-                (2.0 * u - 1.0) * 1f32.to_radians()
-            }
+            Some(
+                Scenario::Push
+                | Scenario::Push08
+                | Scenario::Track
+                | Scenario::Square
+                | Scenario::Eight,
+            ) => (2.0 * u - 1.0) * 1f32.to_radians(),
         };
-        Ok(self.reset_with_pitch(Some(seed), pitch, obs)?)
+        self.reset_with_pitch(Some(seed), pitch, obs)?;
+        if let Some(path) = scenario.and_then(Scenario::path) {
+            self.start_path(path);
+        }
+        Ok(())
     }
     fn disturb(
         &mut self,
@@ -249,8 +302,11 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
                 self.push(sign * impulse)?;
             }
         }
-        let command = s.speed_command(step as f32 * self.step_seconds());
-        self.set_speed_command(command);
+        // A path's follower sets the speed itself.
+        if s.path().is_none() {
+            let command = s.speed_command(step as f32 * self.step_seconds());
+            self.set_speed_command(command);
+        }
         Ok(())
     }
     fn robot(&self) -> Option<&RobotEnvConfig> {
@@ -270,6 +326,15 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
     }
     fn true_speed(&self) -> Option<f32> {
         Some(self.truth().speed)
+    }
+    fn on_path(&self) -> Option<OnPath> {
+        let (truth, _) = self.truth_on_path()?;
+        let pose = self.control().pose();
+        Some(OnPath {
+            truth,
+            estimate: [pose.x, pose.y],
+            done: self.path_run().state() == epersist_firmware::PathState::Done,
+        })
     }
     fn set_speed_command(&mut self, speed: f32) {
         self.set_speed_setpoint(speed);

@@ -214,6 +214,8 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
                 rms_pitch_deg: opt(15)?,
                 speed_rms_error_mps: opt(16)?,
             },
+            // The table holds the balance metrics; the path metrics are `eval`'s report's.
+            path: None,
             trace: None,
         };
         match controllers.iter_mut().find(|c| c.name == f[0]) {
@@ -296,6 +298,7 @@ mod tests {
                 rms_pitch_deg: settled.map(|_| 0.3),
                 speed_rms_error_mps: None,
             },
+            path: None,
             metrics_seconds: 10.0,
             trace: None,
         }

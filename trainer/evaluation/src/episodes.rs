@@ -9,6 +9,7 @@ use rayon::prelude::*;
 
 use crate::envs::{Scenario, SimEnv};
 use crate::metrics::{EpisodeMetrics, Sample, Trace};
+use crate::paths::PathMetrics;
 use epersist_control::controllers::{Controller, PolicyController};
 
 /// The outcome of one evaluation episode.
@@ -23,10 +24,13 @@ pub struct EpisodeResult {
     /// Ended in a terminal state (fell) rather than by the time limit.
     pub terminated: bool,
     /// Horizontal distance at the end from where the speed command put the robot (its start,
-    /// but on the speed track), m: the encoderless robot's drift.
+    /// but on the speed track; a path's end in the path scenarios), m: the encoderless robot's
+    /// drift.
     pub drift_m: f64,
     /// Settling, overshoot, distance, effort, smoothness.
     pub metrics: EpisodeMetrics,
+    /// How the path was followed, in the path scenarios.
+    pub path: Option<PathMetrics>,
     /// Seconds the metrics cover (from the disturbance to the end).
     pub metrics_seconds: f64,
     /// The whole trace, for the episodes asked for.
@@ -160,7 +164,14 @@ where
                 let (pitch, position) = env.sample();
                 // The command the step that led here ran under.
                 let applied_at = f64::from(len.saturating_sub(1)) * dt;
+                let on_path = env.on_path();
+                let xy = |p: Option<[f32; 2]>, i: usize| p.map_or(0.0, |p| f64::from(p[i]));
                 trace.push(Sample {
+                    x_m: xy(on_path.map(|p| p.truth), 0),
+                    y_m: xy(on_path.map(|p| p.truth), 1),
+                    est_x_m: xy(on_path.map(|p| p.estimate), 0),
+                    est_y_m: xy(on_path.map(|p| p.estimate), 1),
+                    path_done: on_path.is_some_and(|p| p.done),
                     t: f64::from(len) * dt,
                     pitch_deg: f64::from(pitch).to_degrees(),
                     position_m: f64::from(position) - start_position,
@@ -196,7 +207,14 @@ where
                     },
                 },
             )?;
-            let drift_m = (f64::from(env.position().unwrap_or(0.0)) - commanded_m).abs();
+            let path = spec
+                .scenario
+                .and_then(Scenario::path)
+                .map(|p| PathMetrics::of(&trace, &p));
+            let drift_m = match path {
+                Some(p) => p.final_error_m,
+                None => (f64::from(env.position().unwrap_or(0.0)) - commanded_m).abs(),
+            };
             let metrics = EpisodeMetrics::of(&trace, from, ep.terminated);
             Ok(EpisodeResult {
                 seed,
@@ -205,6 +223,7 @@ where
                 terminated: ep.terminated,
                 drift_m,
                 metrics,
+                path,
                 metrics_seconds: (f64::from(ep.len) * dt - from).max(0.0),
                 trace: match spec.keep {
                     Keep::All => Some(trace),

@@ -40,6 +40,16 @@ pub struct Trace {
     pub speed_mps: Vec<f64>,
     /// Commanded forward speed, m/s.
     pub command_mps: Vec<f64>,
+    /// True ground position along the path's x (ahead at its start), m (path scenarios; else 0).
+    pub x_m: Vec<f64>,
+    /// True ground position along the path's y (left at its start), m.
+    pub y_m: Vec<f64>,
+    /// The firmware loop's dead-reckoned x in the same frame, m.
+    pub est_x_m: Vec<f64>,
+    /// The firmware loop's dead-reckoned y, m.
+    pub est_y_m: Vec<f64>,
+    /// The follower had reached the path's end.
+    pub path_done: Vec<bool>,
 }
 
 /// One sample of a [`Trace`].
@@ -59,6 +69,16 @@ pub struct Sample {
     pub speed_mps: f64,
     /// Commanded forward speed, m/s.
     pub command_mps: f64,
+    /// True x on the path's frame, m.
+    pub x_m: f64,
+    /// True y on the path's frame, m.
+    pub y_m: f64,
+    /// Estimated x, m.
+    pub est_x_m: f64,
+    /// Estimated y, m.
+    pub est_y_m: f64,
+    /// The path's end was reached.
+    pub path_done: bool,
 }
 
 impl Trace {
@@ -71,6 +91,11 @@ impl Trace {
         self.duty.push(s.duty);
         self.speed_mps.push(s.speed_mps);
         self.command_mps.push(s.command_mps);
+        self.x_m.push(s.x_m);
+        self.y_m.push(s.y_m);
+        self.est_x_m.push(s.est_x_m);
+        self.est_y_m.push(s.est_y_m);
+        self.path_done.push(s.path_done);
     }
 }
 

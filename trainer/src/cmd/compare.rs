@@ -429,6 +429,7 @@ mod tests {
                         rms_pitch_deg: Some(0.3),
                         speed_rms_error_mps: None,
                     },
+                    path: None,
                     metrics_seconds: 10.0,
                     trace: None,
                 })

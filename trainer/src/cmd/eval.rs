@@ -16,6 +16,7 @@ use epersist_evaluation::episodes::{
     EpisodeResult, EpisodeSpec, EvalSummary, Keep, run_controlled,
 };
 use epersist_evaluation::metrics::{EpisodeMetrics, MetricsSummary, SETTLING_BAND_DEG, Trace};
+use epersist_evaluation::paths::PathSummary;
 
 /// Evaluation seeds start here (plus `seed·10000`), disjoint from training seeds (`seed + i`) and
 /// from the seeds that selected the `best` checkpoint ([`epersist_config::train::EVAL_SEED_OFFSET`]).
@@ -56,6 +57,10 @@ pub struct EvalArgs {
     /// the LQR design that of the nominal robot.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Every episode on the one nominal robot (with `--set`'s changes): no randomisation of its
+    /// parameters or latency; the IMU's noise stays, as a real sensor's does.
+    #[arg(long)]
+    pub nominal: bool,
     /// Replay a captured log (`epersist capture`) on the simulated robot (defaults, or
     /// `--config`/`--set`) instead: each 120 ms segment predicted from its measured start, the
     /// predicted and logged pitch overlaid in `--plot DIR` (default runs/replay) as
@@ -106,6 +111,7 @@ impl EvalArgs {
             control: None,
             duration: None,
             sets: Vec::new(),
+            nominal: false,
             config: None,
             replay: None,
             from: None,
@@ -141,6 +147,9 @@ pub struct ControllerReport {
     /// Settling, overshoot, oscillation, distance, effort, smoothness (see `metrics`).
     #[serde(flatten)]
     pub metrics: MetricsSummary,
+    /// How the path was followed (the path scenarios only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathSummary>,
 }
 
 /// The whole evaluation, as printed with `--json`.
@@ -319,6 +328,7 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
         (args.csv.is_some(), "--csv"),
         (args.episodes_csv.is_some(), "--episodes-csv"),
         (args.json, "--json"),
+        (args.nominal, "--nominal"),
     ] {
         if given {
             bail!(
@@ -477,17 +487,25 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         episode_table::check_names(names.iter().map(String::as_str)).context("--episodes-csv")?;
     }
     let (env, mut cfg) = environment(args, &specs)?;
+    if args.nominal {
+        if !env.is_robot() {
+            bail!("--nominal is the robot environments' (twsbr, wheeled) nominal robot");
+        }
+        cfg.sim.randomize.enabled = false;
+    }
     if let Some(d) = args.duration {
         cfg.sim.episode_seconds = d;
     }
-    if args.scenario == Some(Scenario::Track) && cfg.sim.episode_seconds < Scenario::TRACK_SECONDS {
+    if let Some((sc, min)) = args.scenario.and_then(|s| s.min_seconds().map(|m| (s, m)))
+        && cfg.sim.episode_seconds < min
+    {
         if args.duration.is_some() {
             bail!(
-                "--scenario track lasts {} s: --duration must be at least that",
-                Scenario::TRACK_SECONDS
+                "--scenario {} lasts {min} s: --duration must be at least that",
+                sc.name()
             );
         }
-        cfg.sim.episode_seconds = Scenario::TRACK_SECONDS;
+        cfg.sim.episode_seconds = min;
     }
     if let Some(why) = args
         .scenario
@@ -625,6 +643,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                 max_drift_m: s.max_drift_m,
                 mean_len: s.mean_len,
                 metrics: MetricsSummary::of(&m),
+                path: PathSummary::of(&r.iter().filter_map(|e| e.path).collect::<Vec<_>>()),
             }
         })
         .collect();
@@ -745,10 +764,39 @@ fn print_table(r: &EvalReport) {
             c.mean_return
         );
     }
+    if r.controllers.iter().all(|c| c.path.is_none()) {
+        return;
+    }
+    println!(
+        "\n{:<30} {:>9} {:>8} {:>11} {:>11} {:>11} {:>9} {:>9}",
+        "path (m, s)",
+        "completed",
+        "time s",
+        "track RMS",
+        "track max",
+        "follower",
+        "final",
+        "est drift"
+    );
+    for c in &r.controllers {
+        if let Some(p) = &c.path {
+            println!(
+                "{:<30} {:>8.1}% {:>8} {:>11.3} {:>11.3} {:>11.3} {:>9.3} {:>9.3}",
+                c.name,
+                100.0 * p.completed_rate,
+                opt(p.time_s, 1),
+                p.cross_track_rms_m,
+                p.cross_track_max_m,
+                p.follower_rms_m,
+                p.final_error_m,
+                p.estimate_drift_m
+            );
+        }
+    }
 }
 
 /// The first line of `eval --csv`'s table.
-const CSV_HEADER: &str = "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score";
+const CSV_HEADER: &str = "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score,path_completed_rate,path_time_s,cross_track_rms_m,cross_track_max_m,follower_rms_m,final_error_m,estimate_drift_m";
 
 /// Whether a first line is this table's header, or an earlier version's: every version began
 /// with these two columns, and later ones only added columns.
@@ -766,8 +814,20 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
     let o = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     for c in &r.controllers {
         let m = &c.metrics;
+        let p = c.path.as_ref();
+        let path = [
+            p.map(|p| p.completed_rate),
+            p.and_then(|p| p.time_s),
+            p.map(|p| p.cross_track_rms_m),
+            p.map(|p| p.cross_track_max_m),
+            p.map(|p| p.follower_rms_m),
+            p.map(|p| p.final_error_m),
+            p.map(|p| p.estimate_drift_m),
+        ]
+        .map(o)
+        .join(",");
         s += &format!(
-            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{path}\n",
             c.name.replace('"', "\"\""),
             c.success_rate,
             m.settled_rate,

@@ -1,0 +1,89 @@
+//! `eval --scenario square|eight`: the firmware's path follower drives the simulated robot, and
+//! the path metrics measure the true and the estimated trajectory against the path.
+
+use std::path::PathBuf;
+
+use epersist_evaluation::envs::Scenario;
+use epersist_trainer::cmd::eval::{EvalArgs, eval};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn reference_policy() -> String {
+    root()
+        .join("firmware/policy/reference.safetensors")
+        .display()
+        .to_string()
+}
+
+/// On the nominal robot (the loop's model matches it; IMU noise on), the reference policy and
+/// the PID cascade with the speed-following gains complete both paths upright, within the
+/// bounds the path work set: the true cross-track error RMS ≤ 0.10 m and at most 0.25 m, the
+/// follower's own (its estimate against the path) RMS ≤ 0.05 m.
+#[test]
+fn the_policy_and_the_speed_pid_complete_both_paths_on_the_nominal_robot() {
+    for scenario in [Scenario::Square, Scenario::Eight] {
+        let args = EvalArgs {
+            scenario: Some(scenario),
+            episodes: 3,
+            nominal: true,
+            control: Some(root().join("configs/control-speed.toml")),
+            ..EvalArgs::new(&[&reference_policy(), "pid"])
+        };
+        let r = eval(&args).unwrap();
+        for c in &r.controllers {
+            let p = c.path.expect("a path scenario reports path metrics");
+            let what = format!("{} on {}: {p:?}", c.name, scenario.name());
+            assert_eq!(c.success_rate, 1.0, "{what}");
+            assert_eq!(p.completed_rate, 1.0, "{what}");
+            assert!(
+                p.cross_track_rms_m <= 0.10 && p.cross_track_max_m <= 0.25,
+                "{what}"
+            );
+            assert!(p.follower_rms_m <= 0.05, "{what}");
+            // The follower slows at corners: the square's 4 m take longer than 40 s at 0.1 m/s.
+            let t = p.time_s.unwrap();
+            assert!(t > 40.0 && t < 90.0, "{what}");
+            // Drift is measured from the path's end, where the command put the robot.
+            assert!(c.drift_m < 0.1, "{what}");
+        }
+    }
+}
+
+/// The shipped PID gains, which do not follow speed well, fall on the square in some episodes
+/// even on the nominal robot (measured: 11 of 20), and an episode that fell never counts as
+/// completed: the scenario tells a controller that cannot drive a path from one that can.
+#[test]
+fn the_shipped_pid_falls_on_the_square_and_a_fall_never_completes_it() {
+    let args = EvalArgs {
+        scenario: Some(Scenario::Square),
+        episodes: 20,
+        nominal: true,
+        ..EvalArgs::new(&["pid"])
+    };
+    let r = eval(&args).unwrap();
+    let pid = &r.controllers[0];
+    assert!(pid.success_rate < 0.8, "upright in {}", pid.success_rate);
+    assert_eq!(pid.path.unwrap().completed_rate, pid.success_rate);
+}
+
+/// A path needs its time and a robot: a short `--duration` is refused, as is `--nominal` or a
+/// path on an environment without the robot.
+#[test]
+fn a_path_scenario_refuses_a_short_episode_and_a_non_robot_environment() {
+    let short = EvalArgs {
+        scenario: Some(Scenario::Eight),
+        duration: Some(30.0),
+        ..EvalArgs::new(&["pid"])
+    };
+    let e = format!("{:#}", eval(&short).unwrap_err());
+    assert!(e.contains("--scenario eight lasts 120 s"), "{e}");
+    let cartpole = EvalArgs {
+        env: Some(epersist_config::train::EnvName::Cartpole),
+        nominal: true,
+        ..EvalArgs::new(&[])
+    };
+    let e = format!("{:#}", eval(&cartpole).unwrap_err());
+    assert!(e.contains("--nominal"), "{e}");
+}
