@@ -162,6 +162,8 @@ pub fn limits_json_for(simulator: bool) -> String {
     serde_json::json!({
         "speed": short(limits::SPEED),
         "turn": short(limits::TURN),
+        "waypoints": epersist_firmware::path::MAX_WAYPOINTS,
+        "waypoint": short(limits::WAYPOINT),
         "telemetry_hz": limits::TELEMETRY_HZ,
         "max_line": MAX_LINE,
         "protocol": epersist_firmware::protocol::VERSION,

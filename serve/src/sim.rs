@@ -175,8 +175,13 @@ pub struct SimState {
     pub position_m: f32,
     /// True forward speed, m/s.
     pub speed_mps: f32,
-    /// True heading, degrees.
+    /// True heading, degrees, counterclockwise from the heading at reset.
     pub heading_deg: f32,
+    /// True ground position, m: x along the heading at reset, y to its left (the web app draws
+    /// it over a path in the frame the robot had at `PATH START`).
+    pub x_m: f32,
+    /// See `x_m`.
+    pub y_m: f32,
     /// The firmware's supervisor state (`RUN`, `TILT`, …).
     pub state: String,
     /// The driving link client (each `/sim` socket is told only whether it is its own).
@@ -601,6 +606,7 @@ impl Sim {
         self.stats.position_m = truth.position;
         self.stats.speed_mps = truth.speed;
         self.stats.heading_deg = truth.yaw.to_degrees();
+        [self.stats.x_m, self.stats.y_m] = truth.world_xy;
         self.stats.state = self.rig.robot().safety_state().name().to_string();
         self.stats.driver = self.driver;
         self.stats.has_driver = self.driver.is_some();

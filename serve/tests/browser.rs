@@ -2,8 +2,9 @@
 //! DevTools protocol: it loads from a running server by the address the server prints (with
 //! its control key), connects to its simulator by itself, fits the screen without sideways
 //! scrolling, drives, presses START, pushes the joystick forward, and the telemetry plot fills
-//! while the simulated robot's true speed turns positive. A screenshot is written under the
-//! target directory. Without Chromium (Debian's `chromium`; `CHROMIUM`
+//! while the simulated robot's true speed turns positive; then a path drawn with the mouse on
+//! the top view is driven to its end, the estimated and true poses drawn over it. Screenshots
+//! are written under the target directory. Without Chromium (Debian's `chromium`; `CHROMIUM`
 //! names another binary) it prints a skip line.
 
 mod common;
@@ -256,12 +257,95 @@ async fn the_page_drives_the_simulated_robot_forward() {
         json!({ "type": "mouseReleased", "x": x, "y": y, "button": "left", "clickCount": 1 }),
     )
     .await;
-    let _ = child.kill();
-    let _ = child.wait();
     assert!(
         after > before + 100,
         "the plot did not update: {before} → {after}"
     );
     assert_eq!(state, json!("RUN"));
     assert!(speed > 0.02, "the robot did not drive forward: {speed} m/s");
+
+    // Draw a path with the mouse on the top view: 0.4 m ahead of the robot, then 0.3 m to its
+    // left, and drive it; the page keeps the link alive and shows it done.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let corner = |ahead: f64, left: f64| {
+        format!(
+            "(() => {{ const c = document.getElementById('top'), b = c.getBoundingClientRect(), s = b.width / TOP_METRES; return [b.x + b.width / 2 - {left} * s, b.y + b.height / 2 - {ahead} * s]; }})()"
+        )
+    };
+    let mut points = Vec::new();
+    for k in 0..=8 {
+        points.push(cdp.eval(&corner(0.05 * f64::from(k), 0.0)).await);
+    }
+    for k in 1..=6 {
+        points.push(cdp.eval(&corner(0.4, 0.05 * f64::from(k))).await);
+    }
+    let at = |p: &Value| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+    for (i, p) in points.iter().enumerate() {
+        let (px, py) = at(p);
+        let kind = match i {
+            0 => "mousePressed",
+            _ => "mouseMoved",
+        };
+        cdp.call(
+            "Input.dispatchMouseEvent",
+            json!({ "type": kind, "x": px, "y": py, "button": "left", "buttons": 1, "clickCount": 1 }),
+        )
+        .await;
+    }
+    let (px, py) = at(points.last().unwrap());
+    cdp.call(
+        "Input.dispatchMouseEvent",
+        json!({ "type": "mouseReleased", "x": px, "y": py, "button": "left", "clickCount": 1 }),
+    )
+    .await;
+    let waypoints = cdp.eval("JSON.stringify(waypoints())").await;
+    println!("drawn waypoints {waypoints}");
+    cdp.eval("document.getElementById('path-send').click(); true")
+        .await;
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let mut path_state = json!(null);
+    while Instant::now() < deadline {
+        path_state = cdp
+            .eval("document.getElementById('path-info').dataset.state || ''")
+            .await;
+        if path_state == json!("done") {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    let (estimated, truth) = (
+        cdp.eval("estTrail.length").await,
+        cdp.eval("trueTrail.length").await,
+    );
+    let end = cdp
+        .eval("trueTrail.length ? trueTrail[trueTrail.length - 1] : null")
+        .await;
+    let info = cdp
+        .eval("document.getElementById('path-info').textContent")
+        .await;
+    let shot = cdp
+        .call("Page.captureScreenshot", json!({ "format": "png" }))
+        .await;
+    let png = base64::engine::general_purpose::STANDARD
+        .decode(shot["data"].as_str().unwrap())
+        .unwrap();
+    let path = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("epersist-path.png");
+    std::fs::write(&path, &png).unwrap();
+    println!(
+        "path: {info}; {estimated} estimated and {truth} true points, true end {end}; screenshot {}",
+        path.display()
+    );
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(path_state, json!("done"), "{info}");
+    assert!(
+        estimated.as_u64().unwrap() > 50 && truth.as_u64().unwrap() > 50,
+        "the poses were not drawn: {estimated} estimated, {truth} true"
+    );
+    // The true end is near the drawn path's end (0.4, 0.3).
+    let (ex, ey) = (end[0].as_f64().unwrap(), end[1].as_f64().unwrap());
+    assert!(
+        (ex - 0.4).hypot(ey - 0.3) < 0.15,
+        "the robot ended at ({ex:.3}, {ey:.3})"
+    );
 }

@@ -81,23 +81,26 @@ async function bluetoothTransport(onLine, onClose) {
 
 // --- the protocol ---
 
-function send(line) {
+function send(line, quiet = false) {
   if (!transport) { log("not connected", true); return; }
-  log(`> ${line}`);
+  if (!quiet) log(`> ${line}`);
   transport.send(line);
 }
 
 function onLine(line) {
   if (line.startsWith("T ")) { telemetry(line); return; }
+  if (pathReply(line)) return;
   log(line, line.startsWith("ERR"));
   const g = line.match(/^OK GAINS (\S+) (\S+) (\S+) (\S+) (\S+)/);
   if (g) ["kp", "ki", "kd", "kspeed", "kpos"].forEach((id, i) => { $(id).value = g[i + 1]; });
 }
 
-/** `T <ms> <pitch°> <rate°/s> <duty L> <duty R> <mode> <state> [battery V]` */
+/** `T <ms> <pitch°> <rate°/s> <duty L> <duty R> <mode> <state> <battery V|->
+ * <x m> <y m> <heading°> <idle|running|done> <along m>` */
 function telemetry(line) {
   const f = line.split(/\s+/);
   if (f.length < 8) return;
+  if (f.length >= 14) estimated(Number(f[9]), Number(f[10]), f[12], Number(f[13]));
   const t = Number(f[1]) / 1000;
   push(t, Number(f[2]), Number(f[3]), Number(f[4]), Number(f[5]));
   $("status").textContent = f[7];
@@ -154,6 +157,8 @@ function openSim() {
       if (s.session) { resolve(s.session); return; }
       if (s.error) { log(`simulator: ${s.error}`, true); return; }
       truePosition = s.position_m;
+      truePose = { x: s.x_m, y: s.y_m, yaw: s.heading_deg * Math.PI / 180 };
+      trueOnPath();
       const driving = s.driving ? "you drive" : (s.has_driver ? "someone else drives" : "nobody drives");
       $("sim-info").textContent = `${s.t.toFixed(1)} s, ${s.speed_mps.toFixed(2)} m/s, ${s.clients} client(s), ${driving}${s.paused ? ", paused" : ""}${s.stalls ? `, ${s.stalls} stall(s)` : ""}`;
       $("sim-info").dataset.speed = s.speed_mps;
@@ -226,6 +231,154 @@ function draw() {
   g.fillText(`${robotPitch.toFixed(1)}°`, 8, 16);
 }
 
+// --- top view: a path drawn with a finger or the mouse, sent as WP lines and PATH START; the
+// loop's estimated pose (telemetry) and, in the simulator, the true one drawn over it ---
+
+/** Metres across the view; the robot starts at its centre, facing up (x ahead, y left). */
+const TOP_METRES = 3;
+/** Waypoints closer than this to the line through their neighbours are dropped, m. */
+const PATH_TOLERANCE = 0.02;
+let stroke = [];
+let drawingPath = false;
+let estTrail = [];
+let trueTrail = [];
+let truePose = null;
+let pathOrigin = null;
+let pathStatus = "idle";
+
+function topScale() { return $("top").width / TOP_METRES; }
+function topToMetres(e) {
+  const c = $("top"), b = c.getBoundingClientRect(), s = topScale();
+  const px = (e.clientX - b.left) * c.width / b.width, py = (e.clientY - b.top) * c.height / b.height;
+  return [(c.height / 2 - py) / s, (c.width / 2 - px) / s];
+}
+function topToPixels(p) {
+  const c = $("top"), s = topScale();
+  return [c.width / 2 - p[1] * s, c.height / 2 - p[0] * s];
+}
+
+/** Ramer–Douglas–Peucker: the points that keep the line within `tol` m. */
+function simplify(pts, tol) {
+  if (pts.length < 3) return pts.slice();
+  const [a, b] = [pts[0], pts[pts.length - 1]];
+  const dx = b[0] - a[0], dy = b[1] - a[1], n = Math.hypot(dx, dy);
+  let worst = 0, at = 0;
+  for (let i = 1; i < pts.length - 1; i++) {
+    const p = pts[i];
+    const d = n > 1e-9 ? Math.abs(dx * (a[1] - p[1]) - dy * (a[0] - p[0])) / n : Math.hypot(p[0] - a[0], p[1] - a[1]);
+    if (d > worst) { worst = d; at = i; }
+  }
+  if (worst <= tol) return [a, b];
+  return simplify(pts.slice(0, at + 1), tol).slice(0, -1).concat(simplify(pts.slice(at), tol));
+}
+
+/** The drawn stroke as waypoints from the robot's start, within the firmware's count and bound. */
+function waypoints() {
+  if (stroke.length === 0) return [];
+  const bound = limits ? limits.waypoint : 100;
+  let pts = stroke.map(([x, y]) => [Math.max(-bound, Math.min(bound, x)), Math.max(-bound, Math.min(bound, y))]);
+  if (Math.hypot(pts[0][0], pts[0][1]) > 0.05) pts.unshift([0, 0]); else pts[0] = [0, 0];
+  const most = limits ? limits.waypoints : 32;
+  let tol = PATH_TOLERANCE, w = simplify(pts, tol);
+  while (w.length > most) { tol *= 1.5; w = simplify(pts, tol); }
+  return w;
+}
+
+function sendPath() {
+  const w = waypoints();
+  if (w.length < 2) { log("draw a path first", true); return; }
+  send("PATH CLEAR");
+  w.forEach(([x, y]) => send(`WP ${x.toFixed(3)} ${y.toFixed(3)}`));
+  send("PATH START");
+}
+
+/** Replies about the path: `OK PATH START` begins the trails (and is logged), `OK PATH <state>
+ * …` is the progress the page polls for (shown, not logged). Whether the reply was progress. */
+function pathReply(line) {
+  if (line === "OK PATH START") {
+    pathOrigin = truePose;
+    estTrail = []; trueTrail = [];
+    setPathStatus("running", 0);
+    return false;
+  }
+  const m = line.match(/^OK PATH (idle|running|done) (\d+) (\S+) (\S+)/);
+  if (m) setPathStatus(m[1], Number(m[3]), Number(m[4]));
+  return m !== null;
+}
+
+function setPathStatus(state, along, length) {
+  pathStatus = state;
+  const info = $("path-info");
+  info.dataset.state = state;
+  const total = length === undefined ? "" : ` of ${length.toFixed(2)} m`;
+  info.textContent = `path ${state}: ${along.toFixed(2)} m${total}`;
+}
+
+function estimated(x, y, state, along) {
+  if (state === "running") estTrail.push([x, y]);
+  if (estTrail.length > 4000) estTrail.shift();
+  if (state !== pathStatus || state === "running") setPathStatus(state, along);
+  drawTop();
+}
+
+/** The simulator's true pose, in the frame the robot had at `PATH START`. */
+function trueOnPath() {
+  if (!pathOrigin || !truePose || pathStatus !== "running") return;
+  const dx = truePose.x - pathOrigin.x, dy = truePose.y - pathOrigin.y;
+  const c = Math.cos(pathOrigin.yaw), s = Math.sin(pathOrigin.yaw);
+  trueTrail.push([c * dx + s * dy, -s * dx + c * dy]);
+  if (trueTrail.length > 4000) trueTrail.shift();
+}
+
+function drawTop() {
+  const c = $("top"), g = c.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  g.strokeStyle = "#8884";
+  for (let m = -TOP_METRES / 2; m <= TOP_METRES / 2; m += 0.5) {
+    const [px] = topToPixels([0, m]), [, py] = topToPixels([m, 0]);
+    g.beginPath(); g.moveTo(px, 0); g.lineTo(px, c.height); g.stroke();
+    g.beginPath(); g.moveTo(0, py); g.lineTo(c.width, py); g.stroke();
+  }
+  const line = (pts, colour, width) => {
+    if (pts.length < 2) return;
+    g.strokeStyle = colour; g.lineWidth = width;
+    g.beginPath();
+    pts.forEach((p, i) => { const [x, y] = topToPixels(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
+    g.stroke();
+    g.lineWidth = 1;
+  };
+  line(drawingPath ? stroke : waypoints(), "#888", 3);
+  line(trueTrail, "#2a6", 2);
+  line(estTrail, "#36c", 2);
+  // The robot's start: a triangle pointing ahead (up).
+  const [ox, oy] = topToPixels([0, 0]);
+  g.fillStyle = "#d33";
+  g.beginPath(); g.moveTo(ox, oy - 10); g.lineTo(ox - 6, oy + 6); g.lineTo(ox + 6, oy + 6); g.fill();
+  g.fillStyle = getComputedStyle(document.body).color;
+  g.fillText("path grey, true (simulator) green, estimated blue", 6, c.height - 6);
+}
+
+const topView = $("top");
+topView.addEventListener("pointerdown", (e) => {
+  topView.setPointerCapture(e.pointerId);
+  drawingPath = true;
+  stroke = [topToMetres(e)];
+  drawTop();
+});
+topView.addEventListener("pointermove", (e) => {
+  if (!drawingPath) return;
+  const p = topToMetres(e), q = stroke[stroke.length - 1];
+  if (Math.hypot(p[0] - q[0], p[1] - q[1]) >= 0.01) stroke.push(p);
+  drawTop();
+});
+const endStroke = () => { drawingPath = false; drawTop(); };
+topView.addEventListener("pointerup", endStroke);
+topView.addEventListener("pointercancel", endStroke);
+
+// While a path runs the page asks for its progress twice a second: that keeps the link alive
+// (the robot stops a path on a link silent for 1 s, as it stops `SPEED`).
+setInterval(() => { if (pathStatus === "running" && transport) send("PATH?", true); }, 500);
+
 // --- joystick (touch, mouse) and arrow keys: SPEED and TURN at 10 Hz while held ---
 
 let stick = { x: 0, y: 0, held: false };
@@ -234,7 +387,8 @@ const keys = new Set();
 function stickCommand() {
   if (!limits) return;
   const speed = (-stick.y * limits.speed).toFixed(3);
-  const turn = (stick.x * limits.turn).toFixed(3);
+  // TURN is a yaw rate, counterclockwise positive: the stick to the right turns clockwise.
+  const turn = (-stick.x * limits.turn).toFixed(3);
   send(`SPEED ${speed}`);
   send(`TURN ${turn}`);
 }
@@ -302,9 +456,12 @@ $("push-back").onclick = () => simCommand({ cmd: "push", impulse: -0.15 });
 $("push-fwd").onclick = () => simCommand({ cmd: "push", impulse: 0.15 });
 $("reset").onclick = () => simCommand({ cmd: "reset" });
 $("take").onclick = () => simCommand({ cmd: "take" });
+$("path-send").onclick = sendPath;
+$("path-clear").onclick = () => { stroke = []; estTrail = []; trueTrail = []; send("PATH CLEAR"); setPathStatus("idle", 0); drawTop(); };
 
 drawStick();
 draw();
+drawTop();
 // Served by epersist-serve (its limits.json says so), the simulator is there: connect to it
 // straight away.
 fetch("limits.json").then((r) => r.json()).then((l) => {
