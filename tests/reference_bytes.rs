@@ -38,12 +38,14 @@ fn options(dir: &Path) -> RunOptions {
 fn the_default_training_writes_the_committed_reference_policy_byte_for_byte() {
     let dir = run_dir("default");
     // What `cargo run --release -- train` resolves (no file, no flag), with the turn draws the
-    // committed reference was trained with: raw differential outputs within ±0.1, from before
-    // `TURN` became a yaw rate the loop holds. The final reference of this round, trained with
-    // yaw rates, drops these two settings and pins the defaults themselves again.
+    // committed reference was trained with — raw differential outputs within ±0.1, from before
+    // `TURN` became a yaw rate the loop holds — and, as then, one motor model for both wheels.
+    // The final reference of this round, trained on today's defaults, drops these settings and
+    // pins the defaults themselves again.
     let sets = [
         "sim.commands.differential_turn=true".to_string(),
         "sim.commands.max_turn=0.1".to_string(),
+        "sim.randomize.motor_mismatch=0".to_string(),
     ];
     let cfg = resolve(None, &sets, None, DEFAULT_ENV).unwrap();
     train(&cfg, &options(&dir)).unwrap();

@@ -152,9 +152,9 @@ pub struct Randomization {
     pub motor: f32,
     /// Relative spread of each wheel's motor apart from the pair's draw (stall torque and
     /// no-load speed, the left and the right drawn separately, uniform ±): no two motors match,
-    /// so a robot without a heading loop veers. 0 (the default until the loop holds a heading)
-    /// draws nothing, and configurations leave it out, so runs and files are as before it
-    /// existed.
+    /// so a robot without a heading loop veers. 0 (the struct's default; the training defaults
+    /// draw ±5 %) draws nothing, and configurations then leave it out, so runs and files from
+    /// before it existed are read and reproduced as they were.
     #[serde(skip_serializing_if = "is_zero")]
     pub motor_mismatch: f32,
     /// Absolute spread of the motors' dead zone around its nominal value (duty).

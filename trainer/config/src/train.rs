@@ -311,6 +311,9 @@ impl TrainConfig {
     fn robot_defaults(env: EnvName) -> Self {
         let mut sim = RobotEnvConfig::default();
         sim.randomize.enabled = true;
+        // No two motors match: ±5 %, which turned the robot 4–38° in 30 s without the loop's
+        // yaw-rate hold (docs/results/2026-12-24-heading-drift.md).
+        sim.randomize.motor_mismatch = 0.05;
         sim.commands.enabled = true;
         Self {
             env,
