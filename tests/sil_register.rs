@@ -11,6 +11,7 @@ use epersist_evaluation::paths::square;
 use epersist_firmware::app::TickReport;
 use epersist_firmware::protocol::Link;
 use epersist_firmware::safety::{SafetyState, Trip};
+use epersist_firmware::units::wrap_angle;
 use epersist_firmware::{Mode, MotorCommand, PolicyFn, Steering};
 use epersist_robot::RobotEnvConfig;
 use epersist_sim_board::SimRobot;
@@ -498,8 +499,7 @@ fn drive_straight(seed: u64, mismatch: f32) -> Drive {
         assert!(!t.body_on_ground, "seed {seed} fell at tick {k}");
         // Unwrapped: the truth's yaw is in (−π, π].
         let d = t.yaw - last;
-        turned +=
-            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        turned += wrap_angle(d);
         last = t.yaw;
     }
     let (end, loop_end) = (rig.env().truth(), rig.robot().control().pose());
@@ -537,8 +537,7 @@ fn drive_straight_without_the_yaw_loop(seed: u64, mismatch: f32) -> f32 {
         let s = epersist_env::Env::step(&mut env, &[a], &mut obs).unwrap();
         assert!(!s.terminated, "seed {seed} fell at decision {k}");
         let d = env.truth().yaw - last;
-        turned +=
-            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        turned += wrap_angle(d);
         last = env.truth().yaw;
     }
     turned.to_degrees()
@@ -647,18 +646,15 @@ fn turn_holds_a_counterclockwise_yaw_rate_and_the_loop_sees_it() {
     let mut turned = 0.0f32;
     for w in yaws[399..].windows(2) {
         let d = w[1] - w[0];
-        turned +=
-            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        turned += wrap_angle(d);
     }
-    let rate = turned / 1.0;
+    // Over the last second.
+    let rate = turned;
     assert!((0.4..0.6).contains(&rate), "turned at {rate} rad/s");
     let all = yaws.last().unwrap() - yaw0;
     let seen = rig.robot().control().pose().heading - heading0;
-    let wrap = |a: f32| {
-        (a + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
-    };
     assert!(
-        wrap(seen - all).abs() < 0.05,
+        wrap_angle(seen - all).abs() < 0.05,
         "the loop saw {seen} rad of {all}"
     );
 }

@@ -27,15 +27,10 @@ impl Pose {
     /// The pose as the link reports it (`PATH?`, telemetry): x and y within
     /// ±[`REPORT_LIMIT_M`], the heading wrapped into (−π, π].
     pub fn reported(&self) -> Self {
-        let wrapped = libm::remainderf(self.heading, core::f32::consts::TAU);
         Self {
             x: self.x.clamp(-REPORT_LIMIT_M, REPORT_LIMIT_M),
             y: self.y.clamp(-REPORT_LIMIT_M, REPORT_LIMIT_M),
-            heading: if wrapped <= -core::f32::consts::PI {
-                wrapped + core::f32::consts::TAU
-            } else {
-                wrapped
-            },
+            heading: crate::units::wrap_angle(self.heading),
         }
     }
 

@@ -1,6 +1,6 @@
-//! Holding a yaw rate with the differential output (`TURN`'s left-minus-right): a PI on the
-//! zeroed gyro's yaw rate, so that the robot turns at the rate asked for whatever its motors'
-//! mismatch, rather than by a fixed differential.
+//! Holding a yaw rate (`TURN`'s) with the differential output, added to the left motor and
+//! taken from the right one: a PI on the zeroed gyro's yaw rate, so that the robot turns at the
+//! rate asked for whatever its motors' mismatch, rather than by a fixed differential.
 
 /// Largest yaw rate the loop holds, rad/s (`TURN`'s limit): in the simulator the standing
 /// robot turns at about 1.3 rad/s at the largest differential, so this leaves the PI room to
@@ -27,12 +27,13 @@ pub struct YawRateHold {
 }
 
 impl YawRateHold {
-    /// Forgets the accumulated error (when the motors stop, or a new command begins).
+    /// Forgets the accumulated error (when the controllers reset, e.g. on arming, or the loop
+    /// returns to holding a yaw rate from a raw differential).
     pub fn reset(&mut self) {
         self.integral = 0.0;
     }
 
-    /// The differential output (`TURN`'s sign: positive turns right, clockwise) that drives the
+    /// The differential output (positive: left wheel faster, turning right, clockwise) that drives the
     /// measured yaw rate `measured` towards `wanted` (rad/s, counterclockwise), after `dt`
     /// seconds; within ±[`MAX_DIFFERENTIAL`], the integral held where the output saturates.
     pub fn update(&mut self, wanted: f32, measured: f32, dt: f32) -> f32 {

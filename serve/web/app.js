@@ -275,10 +275,10 @@ function simplify(pts, tol) {
 /** The drawn stroke as waypoints from the robot's start, within the firmware's count and bound. */
 function waypoints() {
   if (stroke.length === 0) return [];
-  const bound = limits ? limits.waypoint : 100;
+  const bound = limits?.waypoint ?? 100;
   let pts = stroke.map(([x, y]) => [Math.max(-bound, Math.min(bound, x)), Math.max(-bound, Math.min(bound, y))]);
   if (Math.hypot(pts[0][0], pts[0][1]) > 0.05) pts.unshift([0, 0]); else pts[0] = [0, 0];
-  const most = limits ? limits.waypoints : 32;
+  const most = limits?.waypoints ?? 32;
   let tol = PATH_TOLERANCE, w = simplify(pts, tol);
   while (w.length > most) { tol *= 1.5; w = simplify(pts, tol); }
   return w;
@@ -297,7 +297,7 @@ function sendPath() {
 function pathReply(line) {
   if (line === "OK PATH START") {
     pathOrigin = truePose;
-    estTrail = []; trueTrail = [];
+    estTrail = []; trueTrail = []; pathLength = null;
     setPathStatus("running", 0);
     return false;
   }
@@ -306,11 +306,13 @@ function pathReply(line) {
   return m !== null;
 }
 
+let pathLength = null;
 function setPathStatus(state, along, length) {
   pathStatus = state;
+  if (length !== undefined) pathLength = length;
   const info = $("path-info");
   info.dataset.state = state;
-  const total = length === undefined ? "" : ` of ${length.toFixed(2)} m`;
+  const total = pathLength === null ? "" : ` of ${pathLength.toFixed(2)} m`;
   info.textContent = `path ${state}: ${along.toFixed(2)} m${total}`;
 }
 

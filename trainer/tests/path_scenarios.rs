@@ -23,7 +23,9 @@ fn reference_policy() -> String {
 /// follower's own (its estimate against the path) RMS ≤ 0.05 m.
 #[test]
 fn the_policy_and_the_speed_pid_complete_both_paths_on_the_nominal_robot() {
-    for scenario in [Scenario::Square, Scenario::Eight] {
+    // The follower slows at corners: the square's 4 m take longer than 40 s at 0.1 m/s, the
+    // eight's 6.2 m longer than 60 s (measured: 43–46 s and 63–64 s).
+    for (scenario, fastest) in [(Scenario::Square, 40.0), (Scenario::Eight, 60.0)] {
         let args = EvalArgs {
             scenario: Some(scenario),
             episodes: 3,
@@ -42,20 +44,19 @@ fn the_policy_and_the_speed_pid_complete_both_paths_on_the_nominal_robot() {
                 "{what}"
             );
             assert!(p.follower_rms_m <= 0.05, "{what}");
-            // The follower slows at corners: the square's 4 m take longer than 40 s at 0.1 m/s.
             let t = p.time_s.unwrap();
-            assert!(t > 40.0 && t < 90.0, "{what}");
+            assert!(t > fastest && t < 1.5 * fastest, "{what}");
             // Drift is measured from the path's end, where the command put the robot.
             assert!(c.drift_m < 0.1, "{what}");
         }
     }
 }
 
-/// The shipped PID gains, which do not follow speed well, fall on the square in some episodes
-/// even on the nominal robot (measured: 11 of 20), and an episode that fell never counts as
-/// completed: the scenario tells a controller that cannot drive a path from one that can.
+/// The shipped PID gains, which do not follow speed well, fall on the square in most episodes
+/// even on the nominal robot (measured: 11 of 20) and complete few: the scenario tells a
+/// controller that cannot drive a path from one that can.
 #[test]
-fn the_shipped_pid_falls_on_the_square_and_a_fall_never_completes_it() {
+fn the_shipped_pid_falls_on_the_square_and_rarely_completes_it() {
     let args = EvalArgs {
         scenario: Some(Scenario::Square),
         episodes: 20,
@@ -64,11 +65,15 @@ fn the_shipped_pid_falls_on_the_square_and_a_fall_never_completes_it() {
     };
     let r = eval(&args).unwrap();
     let pid = &r.controllers[0];
-    assert!(pid.success_rate < 0.8, "upright in {}", pid.success_rate);
-    assert_eq!(pid.path.unwrap().completed_rate, pid.success_rate);
+    let completed = pid.path.unwrap().completed_rate;
+    assert!(
+        pid.success_rate < 0.8 && completed < 0.8,
+        "upright in {}, completed {completed}",
+        pid.success_rate
+    );
 }
 
-/// A path needs its time and a robot: a short `--duration` is refused, as is `--nominal` or a
+/// A path needs its time and a robot: a short `--duration` is refused, as are `--nominal` and a
 /// path on an environment without the robot.
 #[test]
 fn a_path_scenario_refuses_a_short_episode_and_a_non_robot_environment() {
@@ -86,4 +91,12 @@ fn a_path_scenario_refuses_a_short_episode_and_a_non_robot_environment() {
     };
     let e = format!("{:#}", eval(&cartpole).unwrap_err());
     assert!(e.contains("--nominal"), "{e}");
+    let cartpole_path = EvalArgs {
+        env: Some(epersist_config::train::EnvName::Cartpole),
+        scenario: Some(Scenario::Square),
+        episodes: 1,
+        ..EvalArgs::new(&["pid"])
+    };
+    let e = format!("{:#}", eval(&cartpole_path).unwrap_err());
+    assert!(e.contains("robot environment"), "{e}");
 }

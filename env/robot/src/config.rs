@@ -365,6 +365,14 @@ impl RobotEnvConfig {
         if self.commands.hold_max_s < self.commands.hold_min_s {
             return bad("commands.hold_max_s", "must be at least hold_min_s");
         }
+        if self.commands.differential_turn
+            && self.commands.max_turn > epersist_firmware::yaw_rate::MAX_DIFFERENTIAL
+        {
+            return bad(
+                "commands.max_turn",
+                "with differential_turn it is a duty: at most the loop's largest differential, 0.3",
+            );
+        }
         Ok(())
     }
 }

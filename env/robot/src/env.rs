@@ -354,13 +354,17 @@ impl<P: Plant> RobotEnv<P> {
                 // sign reversed because the plant then drove the left command to the right
                 // wheel, so that such a training turns as it did then, bit for bit.
                 self.control.set_turn(-t);
-            } else {
+            } else if P::TURNS {
                 self.control.set_yaw_rate(t);
             }
         }
     }
 
-    /// No turn: holding yaw rate 0, or a differential of 0 with `commands.differential_turn`.
+    /// No turn: holding yaw rate 0, as the chip starts; with `commands.differential_turn`, a
+    /// differential of 0, as the loop was before it held yaw. That holds for evaluation too
+    /// (training's own evaluations pick its `best` checkpoint, which must come out as it did), so
+    /// a policy trained so is evaluated on the loop it was trained on, not on today's chip; the
+    /// path scenarios hold yaw rates whatever the setting.
     fn stop_turning(&mut self) {
         if self.config.commands.differential_turn {
             self.control.set_turn(0.0);

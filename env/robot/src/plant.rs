@@ -34,7 +34,7 @@ pub struct PlantState {
 
 impl PlantState {
     /// Where this state is seen from `origin`'s place and heading (x ahead of it, y to its
-    /// left): the ground position, m, and the heading change, rad in (−π, π]. A path's
+    /// left): the ground position, m, and the heading change, rad in [−π, π). A path's
     /// waypoints are in the frame of the state it started from.
     pub fn seen_from(&self, origin: &PlantState) -> ([f32; 2], f32) {
         let (s, c) = origin.yaw.sin_cos();
@@ -42,9 +42,7 @@ impl PlantState {
             self.world_xy[0] - origin.world_xy[0],
             self.world_xy[1] - origin.world_xy[1],
         );
-        let turned = self.yaw - origin.yaw;
-        let heading = (turned + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
-            - std::f32::consts::PI;
+        let heading = epersist_firmware::units::wrap_angle(self.yaw - origin.yaw);
         ([c * dx + s * dy, -s * dx + c * dy], heading)
     }
 }
@@ -53,6 +51,9 @@ impl PlantState {
 pub trait Plant: Send {
     /// The environment's name with this plant, as checkpoints record it (`twsbr`, `wheeled`).
     const NAME: &'static str;
+    /// Whether the robot can turn (its heading change `yaw` moves): a plant that cannot is given
+    /// no turn commands, which its gyro would never see done.
+    const TURNS: bool;
     /// Rebuilds or resets the robot standing on its wheels at rest, tilted by `pitch` radians.
     fn reset(&mut self, params: &RobotParams, pitch: f32);
     /// Sets both wheel motors for the next control period.

@@ -295,6 +295,7 @@ impl RapierPlant {
 
 impl Plant for RapierPlant {
     const NAME: &'static str = "twsbr";
+    const TURNS: bool = true;
     fn reset(&mut self, params: &RobotParams, pitch: f32) {
         let geometry_changed = self
             .params

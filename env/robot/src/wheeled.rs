@@ -141,6 +141,8 @@ impl WheeledPlant {
 
 impl Plant for WheeledPlant {
     const NAME: &'static str = "wheeled";
+    // A planar model: the heading is fixed.
+    const TURNS: bool = false;
     fn reset(&mut self, params: &RobotParams, pitch: f32) {
         self.k = Some(WheeledConstants::new(params));
         self.imu_height = params.imu_height;

@@ -4,7 +4,7 @@
 
 use epersist_env::rng::rng_from_seed;
 use epersist_env::{Env, VecEnv};
-use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad, rad_to_deg};
+use epersist_firmware::units::{STANDARD_GRAVITY, deg_to_rad, rad_to_deg, wrap_angle};
 use epersist_firmware::{Sensing, SensingConfig, SensingOutput, Steering};
 use epersist_robot::imu::{ImuModel, ImuParams};
 use epersist_robot::{Plant, RobotEnv, RobotEnvConfig, RobotParams, TwsbrEnv, WheeledEnv};
@@ -391,8 +391,7 @@ fn a_turning_rapier_robot_keeps_its_truth_along_the_heading() {
         assert!(!s.terminated, "fell at decision {k}");
         let t = env.truth();
         let d = t.yaw - prev_yaw;
-        turned +=
-            (d + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        turned += wrap_angle(d);
         prev_yaw = t.yaw;
         travelled += t.speed * dt;
         if k > 100 {
@@ -417,7 +416,7 @@ fn a_turning_rapier_robot_keeps_its_truth_along_the_heading() {
 }
 
 /// Training episodes follow drawn commands (piecewise constant within the limits, held 2–5 s,
-/// the same for a seed); evaluation holds them at zero.
+/// the same for a seed; turns only where the robot can turn); evaluation holds them at zero.
 #[test]
 fn training_episodes_draw_commands_and_evaluation_does_not() {
     let mut cfg = quiet();
@@ -446,7 +445,25 @@ fn training_episodes_draw_commands_and_evaluation_does_not() {
     assert_eq!(drawn.len(), 3000, "the episode ended early");
     assert_eq!(drawn, run(true), "the same seed draws the same commands");
     assert!(run(false).iter().all(|c| *c == (0.0, 0.0)));
-    assert!(drawn.iter().any(|c| c.0 != 0.0) && drawn.iter().any(|c| c.1 != 0.0));
+    // The planar model cannot turn: it draws speeds only.
+    assert!(drawn.iter().any(|c| c.0 != 0.0) && drawn.iter().all(|c| c.1 == 0.0));
+    // The rapier robot draws yaw rates too, within the limit.
+    let mut env = TwsbrEnv::new(cfg.clone()).unwrap();
+    let mut obs = vec![0.0; env.observation_space().dim()];
+    env.reset_with_pitch(Some(3), 0.0, &mut obs).unwrap();
+    let mut turns = Vec::new();
+    for _ in 0..1500 {
+        let Steering::YawRate(turn) = env.control().steering() else {
+            panic!("the drawn turns are yaw rates");
+        };
+        turns.push(turn);
+        let u = feedback(&env);
+        if env.step(&[u], &mut obs).unwrap().done() {
+            break;
+        }
+    }
+    assert!(turns.iter().any(|t| *t != 0.0), "no turn drawn");
+    assert!(turns.iter().all(|t| t.abs() <= cfg.commands.max_turn));
     let max = cfg.commands.max_speed;
     assert!(
         drawn

@@ -236,7 +236,7 @@ fn the_longest_telemetry_frame_fits_a_reply_and_carries_the_pose_and_the_path() 
         rate_dps: -2000.0,
         duty_left: -1.0,
         duty_right: -1.0,
-        mode: Mode::Policy,
+        mode: Mode::Pid,
         state: "NOZERO",
         battery_v: Some(12.34),
         // Dead reckoning has no bound of its own: the report clamps it.
@@ -252,7 +252,7 @@ fn the_longest_telemetry_frame_fits_a_reply_and_carries_the_pose_and_the_path() 
     worst.write(&mut s).unwrap();
     assert!(s.len() <= MAX_REPLY, "{} bytes: {s}", s.len());
     assert!(
-        s.ends_with(" 12.34 -9999.000 -9999.000 -171.9 running 9051.00"),
+        s.ends_with(" PID NOZERO 12.34 -9999.000 -9999.000 -171.9 running 9051.00"),
         "{s}"
     );
 }

@@ -71,6 +71,11 @@ impl Scenario {
         }
     }
 
+    /// Whether the scenario follows a path (its follower sets the speed command).
+    pub fn is_path(self) -> bool {
+        matches!(self, Self::Square | Self::Eight)
+    }
+
     /// The path the scenario follows, for the path scenarios.
     pub fn path(self) -> Option<epersist_firmware::Path> {
         match self {
@@ -303,7 +308,7 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
             }
         }
         // A path's follower sets the speed itself.
-        if s.path().is_none() {
+        if !s.is_path() {
             let command = s.speed_command(step as f32 * self.step_seconds());
             self.set_speed_command(command);
         }

@@ -166,7 +166,7 @@ pub const TABLE: &[Range] = &[
         "sim.commands.max_turn",
         0.0,
         epersist_firmware::protocol::limits::TURN as f64,
-        "duty",
+        "rad/s (a duty within ±0.3 with `differential_turn`)",
     ),
     positive("sim.commands.hold_min_s", 3600.0, "s"),
     positive("sim.commands.hold_max_s", 3600.0, "s"),

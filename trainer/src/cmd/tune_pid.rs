@@ -292,12 +292,13 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     } else {
         args.scenarios.clone()
     };
-    // Each scenario on its own episode length: the speed track needs its whole command.
+    // Each scenario on its own episode length: the speed track needs its whole command, a
+    // path its time to be driven.
     let mut sims: Vec<(Scenario, RobotEnvConfig)> = Vec::new();
     for &sc in &scenarios {
         let mut sim = cfg.sim.clone();
-        if sc == Scenario::Track {
-            sim.episode_seconds = sim.episode_seconds.max(Scenario::TRACK_SECONDS);
+        if let Some(min) = sc.min_seconds() {
+            sim.episode_seconds = sim.episode_seconds.max(min);
         }
         if let Some(why) = sc.ends_too_soon(sim.episode_seconds) {
             anyhow::bail!("{why} (sim.episode_seconds): nothing to tune on");
