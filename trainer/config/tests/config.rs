@@ -165,3 +165,21 @@ fn the_shipped_robot_file_writes_out_every_parameter_at_its_default() {
         "only the robot and its IMU"
     );
 }
+
+#[test]
+fn a_turn_limit_is_a_yaw_rate_unless_the_draws_are_differentials() {
+    // A yaw rate of 0.8 rad/s is within TURN's limit; as a raw differential it would take more
+    // duty than the loop's largest, 0.3.
+    let sets = ["sim.commands.max_turn=0.8".to_string()];
+    resolve(None, &sets, Some(EnvName::Twsbr), EnvName::Twsbr).unwrap();
+    let e = err(&[
+        "sim.commands.max_turn=0.8",
+        "sim.commands.differential_turn=true",
+    ]);
+    assert!(
+        e.contains("sim.commands.max_turn") && e.contains("0.3"),
+        "{e}"
+    );
+    let e = err(&["sim.commands.max_turn=1.5"]);
+    assert!(e.contains("sim.commands.max_turn"), "{e}");
+}
