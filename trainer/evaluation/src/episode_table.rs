@@ -12,7 +12,7 @@ use crate::episodes::EpisodeResult;
 use crate::metrics::EpisodeMetrics;
 
 /// The header line, column by column.
-pub const HEADER: &str = "controller,scenario,seed,fell,return,length,metrics_seconds,drift_m,settling_time_s,overshoot_deg,oscillations,distance_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps";
+pub const HEADER: &str = "controller,scenario,seed,fell,return,length,metrics_seconds,drift_m,settling_time_s,overshoot_deg,oscillations,distance_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,reversals_per_s,steady_duty_smoothness";
 
 /// One controller's episodes, as one evaluation ran them.
 #[derive(Debug, Clone, PartialEq)]
@@ -47,7 +47,7 @@ pub fn to_csv(table: &EpisodeTable) -> String {
         for e in &c.episodes {
             let m = &e.metrics;
             s += &format!(
-                "{name},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "{name},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 table.scenario,
                 e.seed,
                 u8::from(e.terminated),
@@ -64,6 +64,8 @@ pub fn to_csv(table: &EpisodeTable) -> String {
                 m.duty_smoothness,
                 o(m.rms_pitch_deg),
                 o(m.speed_rms_error_mps),
+                m.reversals_per_s,
+                m.steady_duty_smoothness,
             );
         }
     }
@@ -211,6 +213,8 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
                 effort: amount(12)?,
                 smoothness: amount(13)?,
                 duty_smoothness: amount(14)?,
+                reversals_per_s: amount(17)?,
+                steady_duty_smoothness: amount(18)?,
                 rms_pitch_deg: opt(15)?,
                 speed_rms_error_mps: opt(16)?,
             },
@@ -295,6 +299,8 @@ mod tests {
                 effort: 1e-3,
                 smoothness: 0.02,
                 duty_smoothness: 0.04,
+                reversals_per_s: 0.0,
+                steady_duty_smoothness: 0.04,
                 rms_pitch_deg: settled.map(|_| 0.3),
                 speed_rms_error_mps: None,
             },

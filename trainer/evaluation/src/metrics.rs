@@ -10,6 +10,10 @@
 //! - effort: mean u²; smoothness: mean |Δu| per step (lower is smoother);
 //! - duty smoothness: mean |Δ signed duty| per step after dead-zone compensation (what the motors
 //!   see: chattering around u = 0 jumps the duty by the whole dead zone, which |Δu| hides);
+//! - reversals per second: sign changes of that duty (zero duties, motors off, skipped) per
+//!   second; each costs the motor at least twice the dead-zone compensation's jump;
+//! - steady duty smoothness: mean |Δ signed duty| over the steps without a reversal (what is
+//!   left of the chatter once the reversals are counted apart);
 //! - RMS pitch: after settling, degrees (none if never settled);
 //! - speed RMS error: true forward speed against the command, from 1 s after each change of
 //!   command ([`SPEED_SETTLE_S`]); only where a command was given.
@@ -125,6 +129,10 @@ pub struct EpisodeMetrics {
     pub smoothness: f64,
     /// Mean |Δ signed duty| per step after dead-zone compensation.
     pub duty_smoothness: f64,
+    /// Sign changes of the signed duty per second (zero duties skipped).
+    pub reversals_per_s: f64,
+    /// Mean |Δ signed duty| over the steps without a reversal.
+    pub steady_duty_smoothness: f64,
     /// RMS pitch after settling, degrees; None if never settled.
     pub rms_pitch_deg: Option<f64>,
     /// RMS of true speed minus command from [`SPEED_SETTLE_S`] after each change of command,
@@ -155,6 +163,8 @@ impl EpisodeMetrics {
                 effort: 0.0,
                 smoothness: 0.0,
                 duty_smoothness: 0.0,
+                reversals_per_s: 0.0,
+                steady_duty_smoothness: 0.0,
                 rms_pitch_deg: None,
                 speed_rms_error_mps: None,
             };
@@ -188,6 +198,7 @@ impl EpisodeMetrics {
         let effort = u.iter().map(|v| v * v).sum::<f64>() / n as f64;
         let smoothness = mean_abs_step(u);
         let duty_smoothness = mean_abs_step(&trace.duty[start..]);
+        let (reversals_per_s, steady_duty_smoothness) = reversals(&trace.duty[start..], t);
         let rms = |v: &mut dyn Iterator<Item = f64>| {
             let (sum, k) = v.fold((0.0, 0usize), |(s, k), x| (s + x * x, k + 1));
             (k > 0).then(|| (sum / k as f64).sqrt())
@@ -220,10 +231,47 @@ impl EpisodeMetrics {
             effort,
             smoothness,
             duty_smoothness,
+            reversals_per_s,
+            steady_duty_smoothness,
             rms_pitch_deg,
             speed_rms_error_mps,
         }
     }
+}
+
+/// Reversals of `duty` per second over the times `t`, and the mean |Δduty| over the steps that
+/// are not one. A reversal is a duty whose sign differs from the last non-zero duty's.
+fn reversals(duty: &[f64], t: &[f64]) -> (f64, f64) {
+    let (mut count, mut last_sign) = (0u32, 0.0);
+    let (mut steady_sum, mut steady_steps) = (0.0, 0u32);
+    for (i, &d) in duty.iter().enumerate() {
+        let reversed = d != 0.0 && last_sign != 0.0 && d.signum() != last_sign;
+        if reversed {
+            count += 1;
+        } else if i > 0 {
+            steady_sum += (d - duty[i - 1]).abs();
+            steady_steps += 1;
+        }
+        if d != 0.0 {
+            last_sign = d.signum();
+        }
+    }
+    let span = match (t.first(), t.last()) {
+        (Some(a), Some(b)) if b > a => b - a,
+        _ => 0.0,
+    };
+    (
+        if span > 0.0 {
+            f64::from(count) / span
+        } else {
+            0.0
+        },
+        if steady_steps > 0 {
+            steady_sum / f64::from(steady_steps)
+        } else {
+            0.0
+        },
+    )
 }
 
 /// Means over episodes (settling time and distance over the settled ones).
@@ -247,6 +295,10 @@ pub struct MetricsSummary {
     pub smoothness: f64,
     /// Mean |Δ signed duty|.
     pub duty_smoothness: f64,
+    /// Mean reversals of the signed duty per second.
+    pub reversals_per_s: f64,
+    /// Mean |Δ signed duty| over the steps without a reversal.
+    pub steady_duty_smoothness: f64,
     /// Mean RMS pitch after settling, over the settled episodes, degrees.
     pub rms_pitch_deg: Option<f64>,
     /// Mean speed RMS error over the episodes with a command, m/s.
@@ -276,6 +328,8 @@ impl MetricsSummary {
             effort: m.iter().map(|e| e.effort).sum::<f64>() / n,
             smoothness: m.iter().map(|e| e.smoothness).sum::<f64>() / n,
             duty_smoothness: m.iter().map(|e| e.duty_smoothness).sum::<f64>() / n,
+            reversals_per_s: m.iter().map(|e| e.reversals_per_s).sum::<f64>() / n,
+            steady_duty_smoothness: m.iter().map(|e| e.steady_duty_smoothness).sum::<f64>() / n,
             rms_pitch_deg: mean_settled(&|e| e.rms_pitch_deg.unwrap_or(0.0)),
             speed_rms_error_mps: {
                 let v: Vec<f64> = m.iter().filter_map(|e| e.speed_rms_error_mps).collect();
@@ -322,6 +376,13 @@ mod tests {
         }
         let m = EpisodeMetrics::of(&tr, 0.0, false);
         assert!((m.smoothness - 0.02).abs() < 1e-12);
+        // Every step reverses: 9 reversals over 4.5 s, and no steady step.
+        assert!(
+            (m.reversals_per_s - 2.0).abs() < 1e-12,
+            "{}",
+            m.reversals_per_s
+        );
+        assert_eq!(m.steady_duty_smoothness, 0.0);
         assert!(
             (m.duty_smoothness - 0.416).abs() < 1e-9,
             "{}",
@@ -336,6 +397,19 @@ mod tests {
             EpisodeMetrics::of(&trace(&[0.0], &[0.0], &[0.0]), 0.0, false).speed_rms_error_mps,
             None
         );
+    }
+
+    #[test]
+    fn reversals_are_sign_changes_across_zero_duties_and_the_rest_is_steady() {
+        // +0.3, 0 (off), −0.3: one reversal across the stop; then −0.3 → −0.5 steady.
+        let duty = [0.3, 0.0, -0.3, -0.5, -0.5];
+        let t = [0.0, 0.5, 1.0, 1.5, 2.0];
+        let (per_s, steady) = reversals(&duty, &t);
+        assert_eq!(per_s, 0.5);
+        // Steady steps: 0.3 → 0 (0.3), −0.3 → −0.5 (0.2), −0.5 → −0.5 (0).
+        assert!((steady - 0.5 / 3.0).abs() < 1e-12, "{steady}");
+        assert_eq!(reversals(&[0.0, 0.2, 0.4], &[0.0, 1.0, 2.0]).0, 0.0);
+        assert_eq!(reversals(&[], &[]), (0.0, 0.0));
     }
 
     #[test]

@@ -88,7 +88,7 @@ pub fn is_worse(higher_is_better: bool, value: f64, other: f64) -> bool {
 /// and where it is read.
 type LowerIsBetter = (&'static str, f64, fn(&Measures) -> Option<f64>);
 
-const LOWER_IS_BETTER: [LowerIsBetter; 10] = [
+const LOWER_IS_BETTER: [LowerIsBetter; 12] = [
     ("settling_time_s", 0.01, |m| m.summary.settling_time_s),
     ("overshoot_deg", 0.01, |m| Some(m.summary.overshoot_deg)),
     ("oscillations", 0.1, |m| Some(m.summary.oscillations)),
@@ -97,6 +97,10 @@ const LOWER_IS_BETTER: [LowerIsBetter; 10] = [
     ("effort", 1e-5, |m| Some(m.summary.effort)),
     ("smoothness", 1e-5, |m| Some(m.summary.smoothness)),
     ("duty_smoothness", 1e-5, |m| Some(m.summary.duty_smoothness)),
+    ("reversals_per_s", 0.01, |m| Some(m.summary.reversals_per_s)),
+    ("steady_duty_smoothness", 1e-5, |m| {
+        Some(m.summary.steady_duty_smoothness)
+    }),
     ("rms_pitch_deg", 0.01, |m| m.summary.rms_pitch_deg),
     ("speed_rms_error_mps", 1e-3, |m| {
         m.summary.speed_rms_error_mps
@@ -208,6 +212,8 @@ mod tests {
                 effort: 0.01,
                 smoothness: 0.01,
                 duty_smoothness: 0.02,
+                reversals_per_s: 0.0,
+                steady_duty_smoothness: 0.02,
                 rms_pitch_deg: settling.map(|_| 0.3),
                 speed_rms_error_mps: None,
             },

@@ -426,6 +426,8 @@ mod tests {
                         effort: 0.01,
                         smoothness: 0.01,
                         duty_smoothness: 0.02,
+                        reversals_per_s: 0.0,
+                        steady_duty_smoothness: 0.02,
                         rms_pitch_deg: Some(0.3),
                         speed_rms_error_mps: None,
                     },

@@ -728,7 +728,7 @@ pub fn fall_note(r: &EvalReport) -> Option<String> {
 
 fn print_table(r: &EvalReport) {
     println!(
-        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9}",
+        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>9}",
         "controller",
         "success",
         "settled",
@@ -740,6 +740,8 @@ fn print_table(r: &EvalReport) {
         "effort",
         "|Δu|",
         "|Δduty|",
+        "rev/s",
+        "|Δd|st",
         "rms °",
         "v err",
         "return"
@@ -747,7 +749,7 @@ fn print_table(r: &EvalReport) {
     for c in &r.controllers {
         let m = &c.metrics;
         println!(
-            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>7} {:>7} {:>9.2}",
+            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>6.2} {:>7.4} {:>7} {:>7} {:>9.2}",
             c.name,
             100.0 * c.success_rate,
             100.0 * m.settled_rate,
@@ -759,6 +761,8 @@ fn print_table(r: &EvalReport) {
             m.effort,
             m.smoothness,
             m.duty_smoothness,
+            m.reversals_per_s,
+            m.steady_duty_smoothness,
             opt(m.rms_pitch_deg, 3),
             opt(m.speed_rms_error_mps, 4),
             c.mean_return
@@ -796,7 +800,7 @@ fn print_table(r: &EvalReport) {
 }
 
 /// The first line of `eval --csv`'s table.
-const CSV_HEADER: &str = "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score,path_completed_rate,path_time_s,cross_track_rms_m,cross_track_max_m,follower_rms_m,final_error_m,estimate_drift_m";
+const CSV_HEADER: &str = "controller,success_rate,settled_rate,settling_time_s,max_settling_time_s,overshoot_deg,oscillations,distance_m,drift_m,max_drift_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,mean_return,normalized_score,path_completed_rate,path_time_s,cross_track_rms_m,cross_track_max_m,follower_rms_m,final_error_m,estimate_drift_m,reversals_per_s,steady_duty_smoothness";
 
 /// Whether a first line is this table's header, or an earlier version's: every version began
 /// with these two columns, and later ones only added columns.
@@ -827,7 +831,7 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
         .map(o)
         .join(",");
         s += &format!(
-            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{path}\n",
+            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{path},{},{}\n",
             c.name.replace('"', "\"\""),
             c.success_rate,
             m.settled_rate,
@@ -844,7 +848,9 @@ fn write_csv(path: &std::path::Path, r: &EvalReport) -> anyhow::Result<()> {
             o(m.rms_pitch_deg),
             o(m.speed_rms_error_mps),
             c.mean_return,
-            o(c.normalized_score)
+            o(c.normalized_score),
+            m.reversals_per_s,
+            m.steady_duty_smoothness
         );
     }
     crate::cmd::write_own_output(path, s.as_bytes(), "eval --csv", "metrics table", is_csv)

@@ -551,6 +551,8 @@ mod tests {
                 effort: 0.0,
                 smoothness: 0.0,
                 duty_smoothness: 0.0,
+                reversals_per_s: 0.0,
+                steady_duty_smoothness: 0.0,
                 rms_pitch_deg: Some(0.0),
                 speed_rms_error_mps: None,
             },
