@@ -188,6 +188,8 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             scenarios: scenarios.to_vec(),
             no_regression: false,
             search_estimator: false,
+            drift_weight: 1.0,
+            duration: None,
         };
         let r = tune(&args).unwrap();
         (r.cost, ControlConfig::load(&out).unwrap())
@@ -226,6 +228,8 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         scenarios: Vec::new(),
         no_regression: false,
         search_estimator: false,
+        drift_weight: 1.0,
+        duration: None,
     };
     let e = format!("{:#}", tune(&args).unwrap_err());
     assert!(e.contains("does not overwrite a control file"), "{e}");
@@ -251,6 +255,8 @@ fn tune_pid_no_regression_keeps_to_gains_at_least_as_good_as_the_start_on_every_
             scenarios: vec![Scenario::Tilt10, Scenario::Push],
             no_regression,
             search_estimator: false,
+            drift_weight: 1.0,
+            duration: None,
         })
         .unwrap()
     };
@@ -290,6 +296,8 @@ fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
             scenarios: Vec::new(),
             no_regression: false,
             search_estimator,
+            drift_weight: 1.0,
+            duration: None,
         })
         .unwrap();
         (r, ControlConfig::load(&out).unwrap())
@@ -456,4 +464,38 @@ fn eval_set_simulates_another_robot_with_the_controllers_made_for_the_nominal_on
         let e = format!("{:#}", eval(&args).unwrap_err());
         assert!(e.contains(key), "{set}: {e}");
     }
+}
+
+/// The position-holding PID (`configs/control-hold.toml`) drifts within LQR's + 0.05 m over
+/// 30 s from ±10°, where the shipped gains drift several times as far: the reference the
+/// learned controller's smoothness is compared with at equal position holding.
+#[test]
+fn the_position_holding_pid_drifts_no_more_than_lqr_and_the_shipped_pid_does() {
+    let run = |control: Option<PathBuf>| {
+        let args = EvalArgs {
+            scenario: Some(Scenario::Tilt10),
+            episodes: 10,
+            duration: Some(30.0),
+            seed: 1,
+            control,
+            ..EvalArgs::new(&["pid", "lqr"])
+        };
+        eval(&args).unwrap()
+    };
+    let hold = run(Some(root().join("configs/control-hold.toml")));
+    let shipped = run(None);
+    let (pid, lqr) = (&hold.controllers[0], &hold.controllers[1]);
+    assert_eq!(pid.success_rate, 1.0);
+    assert!(
+        pid.drift_m <= lqr.drift_m + 0.05,
+        "hold {} vs lqr {}",
+        pid.drift_m,
+        lqr.drift_m
+    );
+    assert!(
+        shipped.controllers[0].drift_m > 2.0 * pid.drift_m,
+        "shipped {} vs hold {}",
+        shipped.controllers[0].drift_m,
+        pid.drift_m
+    );
 }

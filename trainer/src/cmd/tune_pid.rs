@@ -6,9 +6,11 @@
 //! the mean of each scenario's mean) of
 //!
 //! ```text
-//! ITAE/(T²/2)/0.02 rad + overshoot/2° + |drift|/0.2 m + effort/0.25 + smoothness/0.05
+//! ITAE/(T²/2)/0.02 rad + overshoot/2° + w·|drift|/0.2 m + effort/0.25 + smoothness/0.05
 //!     + 10·(unfinished fraction)
 //! ```
+//!
+//! (`w` is `--drift-weight`, 1 by default.)
 //!
 //! ITAE = ∫ t·|θ| dt penalises slow settling and lingering tilt, but hardly a swing past upright
 //! early in the episode: the overshoot term (the `eval` metric) does. Each term is scaled by what
@@ -99,6 +101,26 @@ pub struct TuneArgs {
     /// run one loop.
     #[arg(long)]
     pub search_estimator: bool,
+    /// How much the cost weighs drift: its term is this × |drift| / 0.2 m (1: the shipped
+    /// gains' cost). Raise it for gains that hold their place, e.g. to compare smoothness with
+    /// LQR's at equal position holding.
+    #[arg(long, default_value_t = 1.0, value_parser = drift_weight)]
+    pub drift_weight: f64,
+    /// Length of the tuning episodes, s (default: the training configuration's, 10 s); drift
+    /// grows with it, so gains meant to hold their place over `eval --duration 30` are best
+    /// tuned on as long.
+    #[arg(long)]
+    pub duration: Option<f32>,
+}
+
+/// A `--drift-weight`: finite, in [0, 1000].
+fn drift_weight(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("`{s}`: {e}"))?;
+    if (0.0..=1000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("`{s}`: a weight in [0, 1000]"))
+    }
 }
 
 /// The searched gains in log space, with their ranges for the random phase.
@@ -139,8 +161,8 @@ fn from_pid(p: &PidConfig) -> [f32; 5] {
     [p.kp, p.ki, p.kd, p.speed, p.position].map(|v| v.max(1e-6).ln())
 }
 
-/// The cost of one episode (see the module docs).
-pub fn episode_cost(r: &EpisodeResult, max_len: u32) -> f64 {
+/// The cost of one episode (see the module docs), its drift term weighted `drift_weight`.
+pub fn episode_cost(r: &EpisodeResult, max_len: u32, drift_weight: f64) -> f64 {
     let tr = r.trace.as_ref();
     let (itae, horizon) = match tr {
         Some(t) => {
@@ -161,7 +183,7 @@ pub fn episode_cost(r: &EpisodeResult, max_len: u32) -> f64 {
     };
     itae / (horizon * horizon / 2.0).max(1e-9) / 0.02
         + r.metrics.overshoot_deg / 2.0
-        + r.drift_m / 0.2
+        + drift_weight * r.drift_m / 0.2
         + r.metrics.effort / 0.25
         + r.metrics.smoothness / 0.05
         + 10.0 * unfinished
@@ -227,6 +249,7 @@ struct Scorer<'a> {
     candidates: &'a [PidConfig],
     seeds: &'a [u64],
     scenario: Scenario,
+    drift_weight: f64,
 }
 
 /// What one candidate scored on one scenario: its cost and the `eval` measures.
@@ -257,7 +280,7 @@ impl WithEnv for Scorer<'_> {
             )?;
             let cost = results
                 .iter()
-                .map(|r| episode_cost(r, max_len))
+                .map(|r| episode_cost(r, max_len, self.drift_weight))
                 .sum::<f64>()
                 / n as f64;
             out.push((cost, Measures::of(&results)));
@@ -282,6 +305,11 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     let env = cfg.env;
     if !matches!(env, EnvName::Twsbr | EnvName::Wheeled) {
         anyhow::bail!("tune-pid needs a robot environment (twsbr, wheeled)");
+    }
+    let mut cfg = cfg;
+    if let Some(d) = args.duration {
+        cfg.sim.episode_seconds = d;
+        cfg.validate().context("--duration")?;
     }
     let seeds: Vec<u64> = (0..u64::from(args.episodes))
         .map(|i| TUNE_SEED_OFFSET + args.seed * 10_000 + i)
@@ -326,6 +354,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
                     candidates,
                     seeds: &seeds,
                     scenario: *scenario,
+                    drift_weight: args.drift_weight,
                 },
             )?;
             for (t, s) in total.iter_mut().zip(scored) {
@@ -578,15 +607,23 @@ mod tests {
 
     #[test]
     fn a_swing_past_upright_drift_and_a_fall_each_cost_their_scale() {
-        let calm = episode_cost(&result(0.0, 0.0, 1000, false), 1000);
+        let calm = episode_cost(&result(0.0, 0.0, 1000, false), 1000, 1.0);
         assert_eq!(calm, 0.0);
         // 2° past upright and 0.2 m of drift are each one "acceptable" unit.
-        let swung = episode_cost(&result(2.0, 0.0, 1000, false), 1000);
+        let swung = episode_cost(&result(2.0, 0.0, 1000, false), 1000, 1.0);
         assert!((swung - 1.0).abs() < 1e-12, "{swung}");
-        let drifted = episode_cost(&result(0.0, 0.2, 1000, false), 1000);
+        let drifted = episode_cost(&result(0.0, 0.2, 1000, false), 1000, 1.0);
         assert!((drifted - 1.0).abs() < 1e-12, "{drifted}");
         // A fall halfway through costs five units.
-        let fell = episode_cost(&result(0.0, 0.0, 500, true), 1000);
+        let fell = episode_cost(&result(0.0, 0.0, 500, true), 1000, 1.0);
         assert!((fell - 5.0).abs() < 1e-12, "{fell}");
+        // A weight is a finite number in [0, 1000].
+        assert!(drift_weight("5").is_ok() && drift_weight("0").is_ok());
+        for bad in ["-1", "NaN", "inf", "1e9", "x"] {
+            assert!(drift_weight(bad).is_err(), "{bad}");
+        }
+        // A drift weight scales the drift term alone.
+        let weighted = episode_cost(&result(2.0, 0.2, 1000, false), 1000, 10.0);
+        assert!((weighted - 11.0).abs() < 1e-12, "{weighted}");
     }
 }
