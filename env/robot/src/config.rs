@@ -41,6 +41,11 @@ pub struct RewardConfig {
     pub effort: f32,
     /// Weight of the squared action change, the smoothness term (w_Δu).
     pub smoothness: f32,
+    /// Cost of a reversal: the output changing sign from one decision to the next, which the
+    /// dead-zone compensation turns into a duty jump of at least twice the compensated dead
+    /// zone (0: none, and then left out of configurations).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub reversal: f32,
 }
 
 impl Default for RewardConfig {
@@ -56,6 +61,7 @@ impl Default for RewardConfig {
             position_scale: 0.25,
             effort: 0.05,
             smoothness: 0.2,
+            reversal: 0.0,
         }
     }
 }
@@ -78,7 +84,8 @@ impl RewardConfig {
             + kernel(self.speed, speed_error, self.speed_scale)
             + self.position * (1.0 - (-(position_error / self.position_scale).abs()).exp())
             + self.effort * u * u
-            + self.smoothness * du * du;
+            + self.smoothness * du * du
+            + self.reversal * f32::from(u8::from(u * (u - du) < 0.0));
         (1.0 - cost).clamp(0.0, 1.0)
     }
 }
