@@ -499,4 +499,25 @@ fn the_reward_counts_small_errors_near_upright_and_saturates_far_out() {
     let position = 1.0 - r.reward(0.0, 0.0, 0.0, 0.05, 0.0, 0.0);
     assert!(tracking > 0.005 && position > 0.04, "{tracking} {position}");
     assert_eq!(r.reward(0.5, 10.0, 1.0, 5.0, 1.0, 2.0), 0.0, "clamped at 0");
+    // A reversal (the output changing sign) costs its weight, and nothing by default; the same
+    // change without a sign change costs only the effort and smoothness terms.
+    let w = epersist_robot::RewardConfig {
+        reversal: 0.1,
+        ..epersist_robot::RewardConfig::default()
+    };
+    let (reversed, same_side) = (
+        w.reward(0.0, 0.0, 0.0, 0.0, 0.01, 0.02),
+        w.reward(0.0, 0.0, 0.0, 0.0, 0.03, 0.02),
+    );
+    let smooth_only = 1.0 - r.reward(0.0, 0.0, 0.0, 0.0, 0.01, 0.02);
+    assert!(smooth_only > 0.0 && smooth_only < 1e-3, "{smooth_only}");
+    assert!(
+        ((1.0 - reversed) - smooth_only - 0.1).abs() < 1e-6,
+        "{reversed}"
+    );
+    let same_side_cost = 0.05 * 0.03 * 0.03 + 0.2 * 0.02 * 0.02;
+    assert!(
+        ((1.0 - same_side) - same_side_cost).abs() < 1e-6,
+        "{same_side}"
+    );
 }
