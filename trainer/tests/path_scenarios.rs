@@ -99,4 +99,13 @@ fn a_path_scenario_refuses_a_short_episode_and_a_non_robot_environment() {
     };
     let e = format!("{:#}", eval(&cartpole_path).unwrap_err());
     assert!(e.contains("robot environment"), "{e}");
+    // The planar model cannot turn: it would drive straight off any path.
+    let wheeled = EvalArgs {
+        env: Some(epersist_config::train::EnvName::Wheeled),
+        scenario: Some(Scenario::Eight),
+        episodes: 1,
+        ..EvalArgs::new(&["pid"])
+    };
+    let e = format!("{:#}", eval(&wheeled).unwrap_err());
+    assert!(e.contains("cannot turn"), "{e}");
 }

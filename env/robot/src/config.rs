@@ -377,7 +377,7 @@ impl RobotEnvConfig {
         {
             return bad(
                 "commands.max_turn",
-                "with differential_turn it is a duty: at most the loop's largest differential, 0.3",
+                "with differential_turn it is a duty, at most the loop's largest differential, 0.3 (the default, 0.4, is a yaw rate): set it too, e.g. sim.commands.max_turn=0.1 as the reference was trained",
             );
         }
         Ok(())

@@ -14,6 +14,11 @@ use crate::metrics::EpisodeMetrics;
 /// The header line, column by column.
 pub const HEADER: &str = "controller,scenario,seed,fell,return,length,metrics_seconds,drift_m,settling_time_s,overshoot_deg,oscillations,distance_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps,reversals_per_s,steady_duty_smoothness";
 
+/// The header of the tables written before the chatter measures (`reversals_per_s`,
+/// `steady_duty_smoothness`): `eval` replaces such a table, and `compare` says to write it
+/// again.
+const HEADER_BEFORE_REVERSALS: &str = "controller,scenario,seed,fell,return,length,metrics_seconds,drift_m,settling_time_s,overshoot_deg,oscillations,distance_m,effort,smoothness,duty_smoothness,rms_pitch_deg,speed_rms_error_mps";
+
 /// One controller's episodes, as one evaluation ran them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerEpisodes {
@@ -113,6 +118,9 @@ pub fn from_csv(text: &str) -> anyhow::Result<EpisodeTable> {
     let mut lines = text.lines().enumerate();
     match lines.next() {
         Some((_, h)) if h.trim_end() == HEADER => {}
+        Some((_, h)) if h.trim_end() == HEADER_BEFORE_REVERSALS => bail!(
+            "line 1: an `eval --episodes-csv` table from before the chatter measures (it lacks reversals_per_s and steady_duty_smoothness): run that `eval --episodes-csv` again"
+        ),
         Some((_, h)) => bail!(
             "line 1: not an `eval --episodes-csv` table (its header is `{}`, expected `{HEADER}`)",
             h.chars().take(80).collect::<String>()
@@ -264,7 +272,8 @@ pub fn check_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Resu
 
 /// Whether a file whose first line is `first_line` is such a table (what `eval` may replace).
 pub fn is_table(first_line: &str) -> bool {
-    first_line.trim_end() == HEADER
+    let h = first_line.trim_end();
+    h == HEADER || h == HEADER_BEFORE_REVERSALS
 }
 
 /// Reads the table at `path` (a regular file, as large as a checkpoint may be); errors name
@@ -283,6 +292,17 @@ pub fn read(path: &Path) -> anyhow::Result<EpisodeTable> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_table_from_before_the_chatter_measures_is_replaceable_and_named_when_read() {
+        assert!(is_table(HEADER_BEFORE_REVERSALS) && is_table(HEADER));
+        let old = format!("{HEADER_BEFORE_REVERSALS}\npid,tilt10,1,0,1,1,1,0,,0,0,0,0,0,0,,\n");
+        let e = format!("{:#}", from_csv(&old).unwrap_err());
+        assert!(
+            e.contains("before the chatter measures") && e.contains("again"),
+            "{e}"
+        );
+    }
 
     fn episode(seed: u64, fell: bool, settled: Option<f64>) -> EpisodeResult {
         EpisodeResult {

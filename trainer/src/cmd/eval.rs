@@ -522,6 +522,12 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         );
     }
     let is_robot = env.is_robot();
+    if env == EnvName::Wheeled && args.scenario.is_some_and(Scenario::is_path) {
+        bail!(
+            "--scenario {}: the wheeled model is planar and cannot turn; the path scenarios need --env twsbr",
+            args.scenario.map_or("", Scenario::name)
+        );
+    }
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
     let changes = robot_changes(args)?;
@@ -720,7 +726,7 @@ pub fn fall_note(r: &EvalReport) -> Option<String> {
         .collect();
     (!fell.is_empty()).then(|| {
         format!(
-            "note: fell: {}. An episode's overshoot, oscillations, drift, effort, |Δu|, |Δduty| and speed error end with its fall, and settling, distance and RMS are over the settled episodes: those means cover shorter spans for a controller that falls than for one that stays up",
+            "note: fell: {}. An episode's overshoot, oscillations, drift, effort, |Δu|, |Δduty|, reversals, speed error and path measures end with its fall, and settling, distance and RMS are over the settled episodes: those means cover shorter spans for a controller that falls than for one that stays up",
             fell.join("; ")
         )
     })
