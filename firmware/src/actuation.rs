@@ -2,8 +2,10 @@
 //!
 //! Real gear motors do not turn below a minimum duty (the dead zone), so a small command would do
 //! nothing; the mapping lifts every non-zero command past it, keeping the sign:
-//! `duty = db + |u|·(1 − db)`. The simulator's motor model reads the same [`DriveMode`] the
-//! board glue drives the L298N with.
+//! `duty = db + |u|·(1 − db)`. So every sign change of `u` reverses the motor with a jump of at
+//! least `2·db`; an optional reversal band ([`Actuation::settle`]) holds the output at 0 until it
+//! leaves the band in its new direction. The simulator's motor model reads the same
+//! [`DriveMode`] the board glue drives the L298N with.
 
 use crate::error::{ConfigError, check_range};
 
@@ -64,12 +66,21 @@ impl MotorCommand {
     }
 }
 
-/// The actuation settings: dead zone and drive mode.
+/// The actuation settings: dead zone, drive mode and the reversal band.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Actuation {
     dead_zone: f32,
     drive_mode: DriveMode,
+    /// 0 (none) is left out of the serialised form, so loops recorded before it read the same.
+    #[cfg_attr(feature = "serde", serde(default, skip_serializing_if = "is_zero"))]
+    reversal_band: f32,
+}
+
+/// Whether a band is 0 (left out of serialised loops).
+#[cfg(feature = "serde")]
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl Default for Actuation {
@@ -77,6 +88,7 @@ impl Default for Actuation {
         Self {
             dead_zone: Self::DEFAULT_DEAD_ZONE,
             drive_mode: DriveMode::default(),
+            reversal_band: 0.0,
         }
     }
 }
@@ -89,6 +101,13 @@ impl Actuation {
     /// Largest dead zone the mapping compensates (a duty fraction; f64 so the host's setting
     /// table states it exactly): above it nearly the whole command range is the jump.
     pub const MAX_DEAD_ZONE: f64 = 0.95;
+
+    /// Largest reversal band, in controller output (f64 for the host's setting table).
+    pub const MAX_REVERSAL_BAND: f64 = 0.5;
+
+    /// The reversal band's resolution, steps per unit of output: the loop's words hold it in
+    /// steps of 1e-4.
+    pub const REVERSAL_BAND_STEPS: f32 = 10_000.0;
 
     /// A mapping with dead zone `dead_zone` (duty fraction in [0, [`Self::MAX_DEAD_ZONE`]])
     /// and the given drive mode.
@@ -103,14 +122,54 @@ impl Actuation {
         Ok(Self {
             dead_zone,
             drive_mode,
+            reversal_band: 0.0,
+        })
+    }
+
+    /// This mapping with a reversal band of `band` (controller output, in [0,
+    /// [`Self::MAX_REVERSAL_BAND`]], rounded to 1e-4, [`Self::REVERSAL_BAND_STEPS`]; 0: none).
+    pub fn with_reversal_band(self, band: f32) -> Result<Self, ConfigError> {
+        check_range(
+            band,
+            0.0,
+            Self::MAX_REVERSAL_BAND as f32,
+            "actuation.reversal_band",
+            "a controller output in [0, 0.5]",
+        )?;
+        let steps = libm::roundf(band * Self::REVERSAL_BAND_STEPS);
+        Ok(Self {
+            reversal_band: steps / Self::REVERSAL_BAND_STEPS,
+            ..self
         })
     }
 
     /// A mapping from trusted parts (decoded words; [`crate::LoopConfig::validate`] checks them).
-    pub(crate) const fn unchecked(dead_zone: f32, drive_mode: DriveMode) -> Self {
+    pub(crate) const fn unchecked(
+        dead_zone: f32,
+        drive_mode: DriveMode,
+        reversal_band: f32,
+    ) -> Self {
         Self {
             dead_zone,
             drive_mode,
+            reversal_band,
+        }
+    }
+
+    /// The reversal band (0: none).
+    pub const fn reversal_band(&self) -> f32 {
+        self.reversal_band
+    }
+
+    /// The output to apply after `previous`, for the decided `u`: 0 while `u` would start or
+    /// reverse the motors from `previous` with |u| below the reversal band, else `u`. Sensor
+    /// noise around u = 0 then rests the motors instead of reversing them at every decision.
+    #[inline]
+    pub fn settle(&self, previous: f32, u: f32) -> f32 {
+        if self.reversal_band > 0.0 && previous * u <= 0.0 && u.abs() < self.reversal_band {
+            0.0
+        } else {
+            u
         }
     }
 
@@ -163,6 +222,30 @@ mod tests {
         assert_eq!(a.command(1.0).duty, 1.0);
         assert_eq!(a.command(7.0).duty, 1.0);
         assert!((a.command(-0.5).signed_duty() + 0.6).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_reversal_band_rests_the_motors_instead_of_reversing_them() {
+        let none = Actuation::default();
+        assert_eq!(none.settle(0.3, -0.01), -0.01);
+        let a = none.with_reversal_band(0.1).unwrap();
+        assert!((a.reversal_band() - 0.1).abs() < 1e-7);
+        // Reversing or starting below the band rests at 0; beyond it, or on the same side, the
+        // output passes.
+        assert_eq!(a.settle(0.3, -0.05), 0.0);
+        assert_eq!(a.settle(0.0, 0.05), 0.0);
+        assert_eq!(a.settle(0.0, -0.15), -0.15);
+        assert_eq!(a.settle(0.3, 0.01), 0.01);
+        assert_eq!(a.settle(-0.2, -0.02), -0.02);
+        // The band is held in steps of 1e-4, and refused outside [0, 0.5].
+        let b = none.with_reversal_band(0.123_456).unwrap().reversal_band();
+        assert!((b - 0.1235).abs() < 1e-6, "{b}");
+        for bad in [-0.1, 0.6, f32::NAN] {
+            assert_eq!(
+                none.with_reversal_band(bad).unwrap_err().field,
+                "actuation.reversal_band"
+            );
+        }
     }
 
     #[test]

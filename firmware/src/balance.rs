@@ -268,6 +268,18 @@ impl Balance {
     /// [`Self::update`] with `extra` added to the output (an excitation signal): the speed
     /// estimate follows the sum, which is what the motors get.
     pub fn update_with(&mut self, pitch: f32, pitch_rate: f32, extra: f32) -> f32 {
+        self.update_shaped(pitch, pitch_rate, extra, |u| u)
+    }
+
+    /// [`Self::update_with`] with the output passed through `shape` (the loop's reversal band)
+    /// before the speed estimate follows it: the estimate models what the motors get.
+    pub fn update_shaped(
+        &mut self,
+        pitch: f32,
+        pitch_rate: f32,
+        extra: f32,
+        shape: impl FnOnce(f32) -> f32,
+    ) -> f32 {
         if !(pitch.is_finite() && pitch_rate.is_finite()) {
             return 0.0;
         }
@@ -275,7 +287,7 @@ impl Balance {
         let setpoint = self.setpoint();
         // Leaning forward (pitch above setpoint) must drive forward, so the PID's output, which
         // pushes the measurement towards the setpoint, is negated.
-        let u = -self.pitch.update_with_rate(setpoint, pitch, pitch_rate) + extra;
+        let u = shape(-self.pitch.update_with_rate(setpoint, pitch, pitch_rate) + extra);
         self.estimator.update(u, pitch_rate);
         self.last_output = u;
         u

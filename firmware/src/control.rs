@@ -353,8 +353,8 @@ impl<P: PolicyFn> ControlLoop<P> {
         features.len().min(obs.len())
     }
 
-    /// Step 2, at a decision: takes `u` as the output (clamped to [−1, 1]; non-finite gives 0),
-    /// keeps the cascade's estimator current so a switch to PID starts from the truth, and
+    /// Step 2, at a decision: takes `u` as the output (clamped to [−1, 1]; non-finite gives 0;
+    /// through the loop's reversal band, [`crate::Actuation::settle`]), keeps the cascade's estimator current so a switch to PID starts from the truth, and
     /// shifts the action history.
     pub fn decide(&mut self, u: f32) {
         let u = if u.is_finite() {
@@ -362,6 +362,7 @@ impl<P: PolicyFn> ControlLoop<P> {
         } else {
             0.0
         };
+        let u = self.config.actuation.settle(self.output, u);
         let rate = self.attitude.map_or(0.0, |a| a.pitch_rate);
         self.balance.observe(u, rate);
         self.record(u);
@@ -390,9 +391,12 @@ impl<P: PolicyFn> ControlLoop<P> {
         match self.mode {
             Mode::Pid => {
                 let e = self.excitation.next_value();
+                let (act, previous) = (self.config.actuation, self.output);
                 let u = self
                     .balance
-                    .update_with(attitude.pitch, attitude.pitch_rate, e);
+                    .update_shaped(attitude.pitch, attitude.pitch_rate, e, |u| {
+                        act.settle(previous, u)
+                    });
                 let u = if u.is_finite() {
                     u.clamp(-1.0, 1.0)
                 } else {
@@ -468,6 +472,28 @@ mod tests {
             ],
             gyro: [0; 3],
         }
+    }
+
+    #[test]
+    fn a_reversal_band_rests_the_motors_for_small_outputs_of_the_other_sign() {
+        let mut cfg = config(1);
+        cfg.actuation = cfg.actuation.with_reversal_band(0.1).unwrap();
+        let mut c = ControlLoop::from_config(&cfg, Constant(0.0)).unwrap();
+        c.set_mode(Mode::Policy);
+        while !matches!(c.sense(&still(0.0)), Sensed::Decide(_) | Sensed::Hold(_)) {}
+        // Driving forward, a small backward output rests instead of reversing; a large one
+        // reverses; from rest, a small one stays at rest.
+        for (u, applied) in [
+            (0.3, 0.3),
+            (-0.05, 0.0),
+            (0.05, 0.0),
+            (-0.2, -0.2),
+            (0.02, 0.0),
+        ] {
+            c.decide(u);
+            assert_eq!(c.output(), applied, "decided {u}");
+        }
+        assert_eq!(c.commands(None).0, MotorCommand::OFF);
     }
 
     #[test]

@@ -242,6 +242,11 @@ pub const LOOP_WORDS: usize = 31 + MAX_OBS;
 /// First word of the encoded form: "LC" and the encoding's version, 1.
 const LOOP_MAGIC: u32 = 0x4C43_0001;
 
+/// The first word of a loop with a reversal band: version 2 holds it in the drive-mode word's
+/// upper bits (in steps of 1e-4, [`Actuation::REVERSAL_BAND_STEPS`]), which version 1 leaves 0. A loop without
+/// one is written as version 1, word for word as before.
+const LOOP_MAGIC_V2: u32 = 0x4C43_0002;
+
 impl LoopConfig {
     /// The control tick period, s.
     pub fn tick_dt(&self) -> f32 {
@@ -265,7 +270,8 @@ impl LoopConfig {
             return Err(ConfigError::new("loop.decision_ticks", "in 1..=100"));
         }
         self.observation.validate()?;
-        Actuation::new(self.actuation.dead_zone(), self.actuation.drive_mode())?;
+        Actuation::new(self.actuation.dead_zone(), self.actuation.drive_mode())?
+            .with_reversal_band(self.actuation.reversal_band())?;
         let g = &self.gains;
         for (v, hi, field) in [
             (g.pitch.kp, 1e4, "loop.gains.pitch.kp"),
@@ -300,8 +306,14 @@ impl LoopConfig {
         let z = &self.safety;
         let axis = |a: Axis| a as u32;
         let mut w = [0u32; LOOP_WORDS];
+        let band_steps =
+            libm::roundf(self.actuation.reversal_band() * Actuation::REVERSAL_BAND_STEPS) as u32;
         let head = [
-            LOOP_MAGIC,
+            if band_steps == 0 {
+                LOOP_MAGIC
+            } else {
+                LOOP_MAGIC_V2
+            },
             s.dt.to_bits(),
             self.decision_ticks,
             s.accel_range as u32,
@@ -313,7 +325,7 @@ impl LoopConfig {
             u32::from(s.zeroing_samples) | u32::from(s.zeroing_max_restarts) << 16,
             s.zeroing_max_spread as u16 as u32,
             self.actuation.dead_zone().to_bits(),
-            self.actuation.drive_mode() as u32,
+            self.actuation.drive_mode() as u32 | band_steps << 8,
             self.estimator.full_speed.to_bits(),
             self.estimator.wheel_radius.to_bits(),
             self.estimator.time_constant.to_bits(),
@@ -358,11 +370,13 @@ impl LoopConfig {
         const fn f(bits: u32) -> f32 {
             f32::from_bits(bits)
         }
-        if w[0] != LOOP_MAGIC {
+        if w[0] != LOOP_MAGIC && w[0] != LOOP_MAGIC_V2 {
             return Err(bad(
-                "words written by this version of `epersist export` (LC v1)",
+                "words written by this version of `epersist export` (LC v1 or v2)",
             ));
         }
+        // Version 1 has no band: its drive-mode word is the mode alone.
+        let band_steps = if w[0] == LOOP_MAGIC { 0 } else { w[12] >> 8 };
         let accel_range = match w[3] {
             0 => AccelRange::G2,
             1 => AccelRange::G4,
@@ -386,7 +400,7 @@ impl LoopConfig {
         else {
             return Err(bad("known axis codes"));
         };
-        let drive_mode = match w[12] {
+        let drive_mode = match w[12] & if w[0] == LOOP_MAGIC { u32::MAX } else { 0xFF } {
             0 => DriveMode::Coast,
             1 => DriveMode::Brake,
             _ => return Err(bad("a known drive mode code")),
@@ -426,7 +440,11 @@ impl LoopConfig {
                 features,
                 len: n as u8,
             },
-            actuation: Actuation::unchecked(f(w[11]), drive_mode),
+            actuation: Actuation::unchecked(
+                f(w[11]),
+                drive_mode,
+                band_steps as f32 / Actuation::REVERSAL_BAND_STEPS,
+            ),
             estimator: SpeedEstimatorConfig {
                 full_speed: f(w[13]),
                 wheel_radius: f(w[14]),
@@ -540,6 +558,34 @@ pub(crate) mod tests {
         .unwrap();
         c.safety.rearm_ticks = 123;
         assert_eq!(LoopConfig::decode(&c.encode()), Ok(c));
+    }
+
+    #[test]
+    fn a_reversal_band_is_version_2_and_a_loop_without_one_stays_version_1() {
+        let plain = config(2);
+        let v1 = plain.encode();
+        assert_eq!(v1[0], LOOP_MAGIC);
+        let mut banded = plain;
+        banded.actuation = plain.actuation.with_reversal_band(0.2).unwrap();
+        let v2 = banded.encode();
+        assert_eq!(v2[0], LOOP_MAGIC_V2);
+        // Only the magic and the drive-mode word differ.
+        for i in 0..LOOP_WORDS {
+            assert_eq!(v1[i] != v2[i], i == 0 || i == 12, "word {i}");
+        }
+        assert_eq!(LoopConfig::decode(&v2), Ok(banded));
+        assert_eq!(LoopConfig::decode(&v1), Ok(plain));
+        assert_eq!(
+            LoopConfig::decode(&v1).unwrap().actuation.reversal_band(),
+            0.0
+        );
+        // Version 1 has no band bits: a version 1 word carrying them is refused.
+        let mut forged = v2;
+        forged[0] = LOOP_MAGIC;
+        assert_eq!(
+            LoopConfig::decode(&forged).unwrap_err().field,
+            "loop.encoding"
+        );
     }
 
     #[test]

@@ -251,6 +251,11 @@ pub struct RobotEnvConfig {
     pub drive_mode: DriveMode,
     /// The firmware's dead-zone compensation duty.
     pub dead_zone_compensation: f32,
+    /// The loop's reversal band, controller output (`Actuation::settle`): a decision that would
+    /// start or reverse the motors with |u| below it rests them at 0 instead. 0 (the default):
+    /// none, and then left out of configurations.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub reversal_band: f32,
     /// The speed estimator's time constant as a multiple of the motor model's (1: the model's).
     /// Below 1 the estimate leads the wheels, a phase lead for the controllers that act on it:
     /// the shipped PID gains rely on the lead the defaults' estimator has on weaker motors
@@ -289,6 +294,7 @@ impl Default for RobotEnvConfig {
             encoders: false,
             drive_mode: DriveMode::Brake,
             dead_zone_compensation: epersist_firmware::Actuation::DEFAULT_DEAD_ZONE,
+            reversal_band: 0.0,
             estimator_time_constant_scale: 1.0,
             filter_alpha: epersist_firmware::ComplementaryFilter::DEFAULT_ALPHA,
             zeroing_samples: epersist_firmware::GyroZeroing::DEFAULT_SAMPLES,

@@ -48,7 +48,9 @@ pub fn loop_config(
         decision_ticks: cfg.decision_ticks,
         observation: observation(cfg)?,
         actuation: Actuation::new(cfg.dead_zone_compensation, cfg.drive_mode)
-            .map_err(|e| err("dead_zone_compensation", e))?,
+            .map_err(|e| err("dead_zone_compensation", e))?
+            .with_reversal_band(cfg.reversal_band)
+            .map_err(|e| err("reversal_band", e))?,
         estimator: estimator_config(cfg),
         gains,
         nominal_battery_v: cfg.robot.battery_voltage,

@@ -108,6 +108,12 @@ pub const TABLE: &[Range] = &[
         "duty",
     ),
     closed(
+        "sim.reversal_band",
+        0.0,
+        epersist_firmware::Actuation::MAX_REVERSAL_BAND,
+        "controller output",
+    ),
+    closed(
         "sim.estimator_time_constant_scale",
         0.05,
         20.0,
