@@ -171,7 +171,7 @@ fn the_build_script_path_embeds_checked_exports_only_and_refuses_the_rest() {
     // An exported file whose loop contract was edited fails the build, naming it: by its
     // content hash, and (re-hashed, as a tool might) by the contract's own check.
     let bad = dir.join("bad.q15.rs");
-    let edited = text.replacen("0x4c430001", "0x4c430002", 1);
+    let edited = text.replacen("0x4c430001", "0x4c430003", 1);
     std::fs::write(&bad, &edited).unwrap();
     let e = embed_source(&bad).unwrap_err().to_string();
     assert!(
