@@ -134,6 +134,31 @@ fn the_shipped_control_file_equals_the_defaults_and_bad_files_name_the_key() {
     std::fs::write(&f, "[lqr]\nr = -1.0\n").unwrap();
     let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
     assert!(e.contains("lqr.r"), "{e}");
+    // A tuned loop's reversal band is read, bounded, and carried into the loop the gains run on.
+    let hold = std::fs::read_to_string(root().join("configs/control-hold.toml")).unwrap();
+    let banded = hold.replace("[tuned_on]\n", "[tuned_on]\nreversal_band = 0.2\n");
+    std::fs::write(&f, &banded).unwrap();
+    let c = ControlConfig::load(&f).unwrap();
+    let tuned = c.tuned_on.unwrap();
+    let contract = tuned
+        .loop_config(&RobotEnvConfig::default(), c.pid.gains())
+        .unwrap();
+    assert_eq!(contract.actuation.reversal_band(), 0.2);
+    std::fs::write(
+        &f,
+        banded.replace("reversal_band = 0.2", "reversal_band = 0.7"),
+    )
+    .unwrap();
+    let e = format!("{:#}", ControlConfig::load(&f).unwrap_err());
+    assert!(e.contains("tuned_on.reversal_band"), "{e}");
+    // Without one (the shipped hold file) the loop has none.
+    let c = ControlConfig::load(&root().join("configs/control-hold.toml")).unwrap();
+    let contract = c
+        .tuned_on
+        .unwrap()
+        .loop_config(&RobotEnvConfig::default(), c.pid.gains())
+        .unwrap();
+    assert_eq!(contract.actuation.reversal_band(), 0.0);
 }
 
 #[test]

@@ -130,7 +130,7 @@ pub struct ControlConfig {
 }
 
 /// What of the firmware loop a PID's gains depend on beyond the robot: the dead-zone
-/// compensation and the speed estimator's motor model.
+/// compensation, the reversal band and the speed estimator's motor model.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TunedLoop {
@@ -138,6 +138,14 @@ pub struct TunedLoop {
     pub dead_zone_compensation: f32,
     /// The speed estimator's motor model.
     pub estimator: epersist_firmware::SpeedEstimatorConfig,
+    /// The loop's reversal band (`sim.reversal_band`; 0, none, is left out of control files).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub reversal_band: f32,
+}
+
+/// Whether a band is 0 (left out of control files, which then read as before it existed).
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl TunedLoop {
@@ -146,6 +154,7 @@ impl TunedLoop {
         Self {
             dead_zone_compensation: sim.dead_zone_compensation,
             estimator: estimator_config(sim),
+            reversal_band: sim.reversal_band,
         }
     }
 
@@ -159,7 +168,9 @@ impl TunedLoop {
         let mut c = epersist_robot::loop_config(sim, gains)?;
         c.actuation =
             epersist_firmware::Actuation::new(self.dead_zone_compensation, sim.drive_mode)
-                .map_err(|e| anyhow::anyhow!("tuned_on.dead_zone_compensation: {e}"))?;
+                .map_err(|e| anyhow::anyhow!("tuned_on.dead_zone_compensation: {e}"))?
+                .with_reversal_band(self.reversal_band)
+                .map_err(|e| anyhow::anyhow!("tuned_on.reversal_band: {e}"))?;
         c.estimator = self.estimator;
         c.validate()
             .map_err(|e| anyhow::anyhow!("the loop of tuned_on: {e}"))?;
@@ -228,6 +239,9 @@ impl ControlConfig {
         if let Some(t) = &self.tuned_on {
             epersist_firmware::Actuation::new(t.dead_zone_compensation, Default::default())
                 .map_err(|e| anyhow::anyhow!("invalid `tuned_on.dead_zone_compensation`: {e}"))?;
+            epersist_firmware::Actuation::default()
+                .with_reversal_band(t.reversal_band)
+                .map_err(|e| anyhow::anyhow!("invalid `tuned_on.reversal_band`: {e}"))?;
             epersist_firmware::SpeedEstimator::new(
                 t.estimator,
                 RobotEnvConfig::default().control_dt,
