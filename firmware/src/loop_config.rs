@@ -400,7 +400,12 @@ impl LoopConfig {
         else {
             return Err(bad("known axis codes"));
         };
-        let drive_mode = match w[12] & if w[0] == LOOP_MAGIC { u32::MAX } else { 0xFF } {
+        let mode_word = if w[0] == LOOP_MAGIC {
+            w[12]
+        } else {
+            w[12] & 0xFF
+        };
+        let drive_mode = match mode_word {
             0 => DriveMode::Coast,
             1 => DriveMode::Brake,
             _ => return Err(bad("a known drive mode code")),

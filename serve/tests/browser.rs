@@ -123,6 +123,30 @@ impl Cdp {
         assert!(r.get("exceptionDetails").is_none(), "{js}: {r}");
         r["result"]["value"].clone()
     }
+
+    /// A left-button mouse event of `kind` (`mousePressed`, `mouseMoved` with the button held,
+    /// `mouseReleased`) at (`x`, `y`) in CSS pixels.
+    async fn mouse(&mut self, kind: &str, x: f64, y: f64) {
+        let held = u8::from(kind != "mouseReleased");
+        self.call(
+            "Input.dispatchMouseEvent",
+            json!({ "type": kind, "x": x, "y": y, "button": "left", "buttons": held, "clickCount": 1 }),
+        )
+        .await;
+    }
+
+    /// A screenshot of the page written as `name` under the target directory; its path.
+    async fn screenshot(&mut self, name: &str) -> std::path::PathBuf {
+        let shot = self
+            .call("Page.captureScreenshot", json!({ "format": "png" }))
+            .await;
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(shot["data"].as_str().unwrap())
+            .unwrap();
+        let path = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+        std::fs::write(&path, &png).unwrap();
+        path
+    }
 }
 
 /// The simulated robot's true forward speed, from the simulator channel.
@@ -229,34 +253,19 @@ async fn the_page_drives_the_simulated_robot_forward() {
         .eval("(() => { const b = document.getElementById('joystick').getBoundingClientRect(); return [b.x + b.width / 2, b.y + b.height / 4]; })()")
         .await;
     let (x, y) = (rect[0].as_f64().unwrap(), rect[1].as_f64().unwrap());
-    cdp.call(
-        "Input.dispatchMouseEvent",
-        json!({ "type": "mousePressed", "x": x, "y": y, "button": "left", "clickCount": 1 }),
-    )
-    .await;
+    cdp.mouse("mousePressed", x, y).await;
     tokio::time::sleep(Duration::from_secs(4)).await;
     let speed = true_speed(addr).await;
     let after = cdp.eval("series[0].length").await.as_u64().unwrap();
     let state = cdp
         .eval("document.getElementById('status').textContent")
         .await;
-    let shot = cdp
-        .call("Page.captureScreenshot", json!({ "format": "png" }))
-        .await;
-    let png = base64::engine::general_purpose::STANDARD
-        .decode(shot["data"].as_str().unwrap())
-        .unwrap();
-    let path = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("epersist-remote.png");
-    std::fs::write(&path, &png).unwrap();
+    let path = cdp.screenshot("epersist-remote.png").await;
     println!(
         "plot points {before} → {after}, state {state}, true speed {speed:.3} m/s; screenshot {}",
         path.display()
     );
-    cdp.call(
-        "Input.dispatchMouseEvent",
-        json!({ "type": "mouseReleased", "x": x, "y": y, "button": "left", "clickCount": 1 }),
-    )
-    .await;
+    cdp.mouse("mouseReleased", x, y).await;
     assert!(
         after > before + 100,
         "the plot did not update: {before} → {after}"
@@ -282,22 +291,11 @@ async fn the_page_drives_the_simulated_robot_forward() {
     let at = |p: &Value| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
     for (i, p) in points.iter().enumerate() {
         let (px, py) = at(p);
-        let kind = match i {
-            0 => "mousePressed",
-            _ => "mouseMoved",
-        };
-        cdp.call(
-            "Input.dispatchMouseEvent",
-            json!({ "type": kind, "x": px, "y": py, "button": "left", "buttons": 1, "clickCount": 1 }),
-        )
-        .await;
+        let kind = if i == 0 { "mousePressed" } else { "mouseMoved" };
+        cdp.mouse(kind, px, py).await;
     }
     let (px, py) = at(points.last().unwrap());
-    cdp.call(
-        "Input.dispatchMouseEvent",
-        json!({ "type": "mouseReleased", "x": px, "y": py, "button": "left", "clickCount": 1 }),
-    )
-    .await;
+    cdp.mouse("mouseReleased", px, py).await;
     let waypoints = cdp.eval("JSON.stringify(waypoints())").await;
     println!("drawn waypoints {waypoints}");
     cdp.eval("document.getElementById('path-send').click(); true")
@@ -323,14 +321,7 @@ async fn the_page_drives_the_simulated_robot_forward() {
     let info = cdp
         .eval("document.getElementById('path-info').textContent")
         .await;
-    let shot = cdp
-        .call("Page.captureScreenshot", json!({ "format": "png" }))
-        .await;
-    let png = base64::engine::general_purpose::STANDARD
-        .decode(shot["data"].as_str().unwrap())
-        .unwrap();
-    let path = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("epersist-path.png");
-    std::fs::write(&path, &png).unwrap();
+    let path = cdp.screenshot("epersist-path.png").await;
     println!(
         "path: {info}; {estimated} estimated and {truth} true points, true end {end}; screenshot {}",
         path.display()

@@ -13,16 +13,8 @@ use epersist_robot::{RobotEnvConfig, TwsbrEnv};
 use epersist_trainer::cmd::eval::{EvalArgs, eval, fall_note};
 use epersist_trainer::cmd::tune_pid::{TuneArgs, tune};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn reference_policy() -> String {
-    root()
-        .join("firmware/policy/reference.safetensors")
-        .display()
-        .to_string()
-}
+mod common;
+use common::{reference_policy, root};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-control-{name}-{}", std::process::id()));

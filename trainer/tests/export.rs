@@ -8,13 +8,8 @@ use epersist_export::embed::embed_source;
 use epersist_export::quantize::QFormat;
 use epersist_trainer::cmd::export::{ExportArgs, export, export_source};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn reference() -> PathBuf {
-    root().join("firmware/policy/reference.safetensors")
-}
+mod common;
+use common::{reference, root};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("epersist-export-{name}-{}", std::process::id()));

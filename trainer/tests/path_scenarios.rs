@@ -1,21 +1,11 @@
 //! `eval --scenario square|eight`: the firmware's path follower drives the simulated robot, and
 //! the path metrics measure the true and the estimated trajectory against the path.
 
-use std::path::PathBuf;
-
 use epersist_evaluation::envs::Scenario;
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn reference_policy() -> String {
-    root()
-        .join("firmware/policy/reference.safetensors")
-        .display()
-        .to_string()
-}
+mod common;
+use common::{reference_policy, root};
 
 /// On the nominal robot (the loop's model matches it; IMU noise on), the reference policy and
 /// the PID cascade with the speed-following gains complete both paths upright, within the

@@ -268,6 +268,13 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
         self.set_own_draws(false);
         // The start tilt comes from its own stream so that every scenario sees the same robot,
         // sensor and latency draws for a seed.
+        if let Some(s) = scenario.filter(|s| s.is_path() && !P::TURNS) {
+            anyhow::bail!(
+                "scenario `{}`: the {} model cannot turn, so it cannot follow a path; the path scenarios need twsbr",
+                s.name(),
+                P::NAME
+            );
+        }
         let u = unit_from_seed(seed);
         let pitch = match scenario {
             None => return Ok(self.reset(Some(seed), obs)?),

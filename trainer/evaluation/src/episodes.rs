@@ -164,14 +164,16 @@ where
                 let (pitch, position) = env.sample();
                 // The command the step that led here ran under.
                 let applied_at = f64::from(len.saturating_sub(1)) * dt;
-                let on_path = env.on_path();
-                let xy = |p: Option<[f32; 2]>, i: usize| p.map_or(0.0, |p| f64::from(p[i]));
+                let (truth, estimate, path_done) =
+                    env.on_path().map_or(([0.0; 2], [0.0; 2], false), |p| {
+                        (p.truth, p.estimate, p.done)
+                    });
                 trace.push(Sample {
-                    x_m: xy(on_path.map(|p| p.truth), 0),
-                    y_m: xy(on_path.map(|p| p.truth), 1),
-                    est_x_m: xy(on_path.map(|p| p.estimate), 0),
-                    est_y_m: xy(on_path.map(|p| p.estimate), 1),
-                    path_done: on_path.is_some_and(|p| p.done),
+                    x_m: f64::from(truth[0]),
+                    y_m: f64::from(truth[1]),
+                    est_x_m: f64::from(estimate[0]),
+                    est_y_m: f64::from(estimate[1]),
+                    path_done,
                     t: f64::from(len) * dt,
                     pitch_deg: f64::from(pitch).to_degrees(),
                     position_m: f64::from(position) - start_position,

@@ -123,19 +123,11 @@ impl PathMetrics {
             truth.add([trace.x_m[i] as f32, trace.y_m[i] as f32]);
             estimate.add([trace.est_x_m[i] as f32, trace.est_y_m[i] as f32]);
         }
-        let (at, goal) = (
-            end.min(n.saturating_sub(1)),
-            path.points().last().copied().unwrap_or([0.0, 0.0]),
-        );
-        let point = |x: &[f64], y: &[f64]| (x.get(at).copied(), y.get(at).copied());
-        let (tx, ty) = point(&trace.x_m, &trace.y_m);
-        let (ex, ey) = point(&trace.est_x_m, &trace.est_y_m);
-        let (tx, ty, ex, ey) = (
-            tx.unwrap_or(0.0),
-            ty.unwrap_or(0.0),
-            ex.unwrap_or(0.0),
-            ey.unwrap_or(0.0),
-        );
+        let goal = path.points().last().copied().unwrap_or([0.0, 0.0]);
+        // The end sample (none in an empty trace: 0).
+        let at_end = |x: &[f64]| x.get(end).copied().unwrap_or(0.0);
+        let (tx, ty) = (at_end(&trace.x_m), at_end(&trace.y_m));
+        let (ex, ey) = (at_end(&trace.est_x_m), at_end(&trace.est_y_m));
         Self {
             completed: done.is_some(),
             time_s: done.map(|i| trace.t[i] - trace.t[0]),

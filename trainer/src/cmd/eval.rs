@@ -522,12 +522,6 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         );
     }
     let is_robot = env.is_robot();
-    if env == EnvName::Wheeled && args.scenario.is_some_and(Scenario::is_path) {
-        bail!(
-            "--scenario {}: the wheeled model is planar and cannot turn; the path scenarios need --env twsbr",
-            args.scenario.map_or("", Scenario::name)
-        );
-    }
     // The simulated robot may differ from the nominal one the controllers and the loop were
     // made for.
     let changes = robot_changes(args)?;

@@ -306,11 +306,6 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     if !matches!(env, EnvName::Twsbr | EnvName::Wheeled) {
         anyhow::bail!("tune-pid needs a robot environment (twsbr, wheeled)");
     }
-    if env == EnvName::Wheeled && args.scenarios.iter().any(|s| s.is_path()) {
-        anyhow::bail!(
-            "the wheeled model is planar and cannot turn; the path scenarios need --env twsbr"
-        );
-    }
     let mut cfg = cfg;
     if let Some(d) = args.duration {
         cfg.sim.episode_seconds = d;
