@@ -73,7 +73,8 @@ pub enum Tick {
     ZeroingFailed,
     /// A command for each motor.
     Drive {
-        /// Left motor: output + turn, through battery compensation and the dead-zone mapping.
+        /// Left motor: output + turn, through the reversal band, battery compensation and the
+        /// dead-zone mapping.
         left: MotorCommand,
         /// Right motor: output − turn, likewise.
         right: MotorCommand,
@@ -128,6 +129,9 @@ pub struct ControlLoop<P: PolicyFn> {
     ticks: u32,
     output: f32,
     turn: f32,
+    /// Each motor's mixed output (left `output + turn`, right `output − turn`) through the
+    /// reversal band, kept so that the band rests a motor the turn alone would reverse.
+    wheels: [f32; 2],
     steering: Steering,
     hold: YawRateHold,
     attitude: Option<Attitude>,
@@ -151,6 +155,7 @@ impl<P: PolicyFn> ControlLoop<P> {
             ticks: 0,
             output: 0.0,
             turn: 0.0,
+            wheels: [0.0; 2],
             steering: Steering::YawRate(0.0),
             hold: YawRateHold::default(),
             attitude: None,
@@ -239,6 +244,7 @@ impl<P: PolicyFn> ControlLoop<P> {
             Steering::Differential(d) if d.is_finite() => {
                 self.turn = d.clamp(-1.0, 1.0);
                 self.steering = Steering::Differential(self.turn);
+                self.mix();
             }
             _ => {}
         }
@@ -291,6 +297,8 @@ impl<P: PolicyFn> ControlLoop<P> {
         self.history = [0.0; MAX_HISTORY];
         self.ticks = 0;
         self.output = 0.0;
+        self.wheels = [0.0; 2];
+        self.mix();
     }
 
     /// Starts over: controllers reset, the gyro zeroed again and the pose back at the origin.
@@ -383,6 +391,19 @@ impl<P: PolicyFn> ControlLoop<P> {
                 .hold
                 .update(wanted, measured, self.config.decision_dt());
         }
+        self.mix();
+    }
+
+    /// Mixes the output and the turn into each motor's output, each through the reversal band
+    /// from its own last value: at u = 0 a yaw-rate hold's small corrections would otherwise
+    /// reverse one motor or the other at every decision, at a duty jump of twice the dead zone.
+    fn mix(&mut self) {
+        let act = self.config.actuation;
+        let [left, right] = self.wheels;
+        self.wheels = [
+            act.settle(left, self.output + self.turn),
+            act.settle(right, self.output - self.turn),
+        ];
     }
 
     /// Step 2 as the chip does it: the active controller (cascade or policy) decides.
@@ -414,7 +435,8 @@ impl<P: PolicyFn> ControlLoop<P> {
     }
 
     /// Step 3: the motor commands for the held output, with turn mixing (left `u + turn`, right
-    /// `u − turn`) and battery compensation at `battery_v` (none: no compensation).
+    /// `u − turn`, each through the reversal band) and battery compensation at `battery_v`
+    /// (none: no compensation).
     pub fn commands(&self, battery_v: Option<f32>) -> (MotorCommand, MotorCommand) {
         let v = self.config.nominal_battery_v;
         let act = &self.config.actuation;
@@ -422,7 +444,7 @@ impl<P: PolicyFn> ControlLoop<P> {
             let d = compensate(x.abs(), v, battery_v);
             act.command(d.copysign(x))
         };
-        (side(self.output + self.turn), side(self.output - self.turn))
+        (side(self.wheels[0]), side(self.wheels[1]))
     }
 
     /// One tick with the sample just read and the battery voltage, if one is wired.
@@ -494,6 +516,52 @@ mod tests {
             assert_eq!(c.output(), applied, "decided {u}");
         }
         assert_eq!(c.commands(None).0, MotorCommand::OFF);
+    }
+
+    #[test]
+    fn a_reversal_band_rests_a_motor_the_turn_alone_would_reverse() {
+        let mut cfg = config(1);
+        cfg.actuation = cfg.actuation.with_reversal_band(0.1).unwrap();
+        let mut c = ControlLoop::from_config(&cfg, Constant(0.0)).unwrap();
+        c.set_mode(Mode::Policy);
+        while !matches!(c.sense(&still(0.0)), Sensed::Decide(_) | Sensed::Hold(_)) {}
+        let signed = |c: &ControlLoop<Constant>| {
+            let (l, r) = c.commands(None);
+            (l.signed_duty(), r.signed_duty())
+        };
+        // At rest a small differential of either sign starts neither motor.
+        for t in [0.03, -0.03, 0.05] {
+            c.set_turn(t);
+            c.decide(0.0);
+            assert_eq!(signed(&c), (0.0, 0.0), "turn {t}");
+        }
+        // Driving forward, a turn larger than the output rests the inner motor instead of
+        // reversing it; a turn past the band reverses it, and it then keeps turning backward
+        // for any differential that does not ask it forward.
+        c.set_turn(0.0);
+        c.decide(0.3);
+        c.set_turn(-0.35);
+        c.decide(0.3);
+        let (l, r) = signed(&c);
+        assert_eq!(l, 0.0);
+        assert!(r > 0.0);
+        c.set_turn(-0.45);
+        c.decide(0.3);
+        assert!(signed(&c).0 < 0.0);
+        c.set_turn(-0.31);
+        c.decide(0.3);
+        assert!(signed(&c).0 < 0.0);
+        // Without a band both motors follow the mix exactly.
+        let mut plain = ControlLoop::from_config(&config(1), Constant(0.0)).unwrap();
+        plain.set_mode(Mode::Policy);
+        while !matches!(
+            plain.sense(&still(0.0)),
+            Sensed::Decide(_) | Sensed::Hold(_)
+        ) {}
+        plain.set_turn(0.03);
+        plain.decide(0.0);
+        let (l, r) = signed(&plain);
+        assert!(l > 0.0 && r < 0.0);
     }
 
     #[test]
