@@ -27,6 +27,8 @@ pub enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Whether one evaluation's controllers are better or worse than another's, beyond chance.
     Compare(cmd::compare::CompareArgs),
+    /// Each controller's motor chatter against its push recovery (from `eval --episodes-csv`).
+    Tradeoff(cmd::tradeoff::TradeoffArgs),
     /// Export a checkpoint as fixed-point Rust source for the firmware.
     Export(cmd::export::ExportArgs),
     /// Rewrite older checkpoints in the current format (in place, atomically).
@@ -56,6 +58,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             None => cmd::eval::eval(&args).map(|_| ()),
         },
         Command::Compare(args) => cmd::compare::compare(&args).map(|_| ()),
+        Command::Tradeoff(args) => cmd::tradeoff::tradeoff(&args).map(|_| ()),
         Command::Export(args) => cmd::export::export(&args).map(|_| ()),
         Command::Upgrade(args) => cmd::upgrade::run(&args),
         Command::Analyze(args) => cmd::analyze::analyze(&args).map(|_| ()),

@@ -1,4 +1,5 @@
-//! Line plots as PNG and SVG (plotters), for Fig. 6 and the analysis' step responses.
+//! Line and scatter plots as PNG and SVG (plotters), for Fig. 6, the analysis' step responses
+//! and `tradeoff`'s chatter against push recovery.
 //!
 //! The font (DejaVu Sans Mono, Bitstream Vera licence in `assets/`) is compiled in, so plots
 //! render the same on a machine without any fonts installed.
@@ -24,13 +25,25 @@ fn register_font() {
     });
 }
 
-/// One line: a label and its points.
+/// One line (or set of marked points): a label and its points.
 #[derive(Debug, Clone)]
 pub struct Series {
     /// Legend text.
     pub label: String,
     /// `(x, y)` points.
     pub points: Vec<(f64, f64)>,
+    /// How the points are drawn.
+    pub style: Style,
+}
+
+/// How a series is drawn.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum Style {
+    /// A line through the points, in order.
+    #[default]
+    Line,
+    /// A dot at each point with the text beside it (one text per point; missing ones blank).
+    Points(Vec<String>),
 }
 
 /// One panel: axes labels and the lines overlaid on it.
@@ -103,14 +116,32 @@ where
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         for (i, s) in panel.series.iter().enumerate() {
             let color = COLORS[i % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(
+            let drawn = match &s.style {
+                Style::Line => chart.draw_series(LineSeries::new(
                     s.points.iter().copied(),
                     color.stroke_width(2),
-                ))
+                )),
+                Style::Points(texts) => {
+                    chart.draw_series(s.points.iter().enumerate().map(|(k, &p)| {
+                        let text = texts.get(k).cloned().unwrap_or_default();
+                        EmptyElement::at(p)
+                            + Circle::new((0, 0), 5, color.filled())
+                            + Text::new(text, (8, -6), ("sans-serif", 13).into_font())
+                    }))
+                }
+            };
+            let legend = move |(x, y): (i32, i32)| {
+                EmptyElement::at((x + 10, y)) + Circle::new((0, 0), 5, color.filled())
+            };
+            let drawn = drawn
                 .map_err(|e| anyhow::anyhow!("{e}"))?
-                .label(s.label.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+                .label(s.label.as_str());
+            match s.style {
+                Style::Line => {
+                    drawn.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color))
+                }
+                Style::Points(_) => drawn.legend(legend),
+            };
         }
         chart
             .configure_series_labels()

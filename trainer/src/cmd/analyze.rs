@@ -16,7 +16,7 @@ use epersist_robot::wheeled::linearize;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use crate::plot::{self, Panel, Series};
+use crate::plot::{self, Panel, Series, Style};
 use epersist_config::train::{EnvName, TrainConfig};
 use epersist_control::analysis::cart::CartParams;
 use epersist_control::analysis::closed_loop::{
@@ -330,6 +330,7 @@ fn plots(
         .map(|(l, tf)| Series {
             label: l.to_string(),
             points: tf_impulse(tf, 1.0),
+            style: Style::Line,
         })
         .collect(),
     };
@@ -348,6 +349,7 @@ fn plots(
                 .map(|(n, tr)| Series {
                     label: n.clone(),
                     points: tr.iter().map(|p| (p.0, f(p))).collect(),
+                    style: Style::Line,
                 })
                 .collect(),
         };

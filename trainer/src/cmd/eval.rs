@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use serde::Serialize;
 
-use crate::plot::{self, Panel, Series};
+use crate::plot::{self, Panel, Series, Style};
 use epersist_config::train::{EnvName, TrainConfig};
 use epersist_control::controllers::{ControlConfig, ControllerFactory, ControllerSpec, factory};
 use epersist_evaluation::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
@@ -393,10 +393,12 @@ pub fn replay(args: &EvalArgs, log_path: &std::path::Path) -> anyhow::Result<Rep
             Series {
                 label: "reconstructed from the log".into(),
                 points: logged,
+                style: Style::Line,
             },
             Series {
                 label: format!("simulated (RMS error {window_rms_deg:.3}°)"),
                 points: predicted,
+                style: Style::Line,
             },
         ],
     };
@@ -892,6 +894,7 @@ fn plot_fig6(
             .map(|(name, t)| Series {
                 label: name.clone(),
                 points: t.t.iter().copied().zip(f(t).iter().copied()).collect(),
+                style: Style::Line,
             })
             .collect()
     };

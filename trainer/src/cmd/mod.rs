@@ -7,6 +7,7 @@ pub mod compare;
 pub mod eval;
 pub mod export;
 pub mod sysid;
+pub mod tradeoff;
 pub mod train;
 pub mod tune_pid;
 pub mod upgrade;
