@@ -10,14 +10,16 @@ use crate::rapier_plant::PhysicsSettings;
 
 /// Reward weights and scales. Per decision
 /// `r = clamp(1 − Σ_i w_i·(1 − exp(−(e_i/s_i)²)) − w_x·(1 − exp(−|e_x|/s_x)) − w_u·u² −
-/// w_Δu·(u − u_prev)², 0, 1)` over the errors `e_i`: the true pitch, the true pitch rate and the
+/// w_Δu·g(θ)·(u − u_prev)², 0, 1)` over the errors `e_i`: the true pitch, the true pitch rate and the
 /// true forward speed minus the speed command; `e_x` is the true position along the heading
 /// minus the setpoint that integrates the command. Each squared kernel costs `w·(e/s)²` near
 /// zero, so a 1° lean still costs `w_p·(1/s_p)²` (0.019 per step at the defaults: above the
 /// advantage noise), and saturates at `w` far out, so recovering from 10° is not a cliff. The
 /// position kernel is linear near zero (a squared one left 0.3 m of drift unpunished) and
-/// saturates over metres. A step earns at most 1, an episode at most its number of
-/// decisions.
+/// saturates over metres. `g(θ)` is 1, or with a smoothness scale `s_Δu` the pitch kernel's
+/// complement `exp(−(θ/s_Δu)²)`: changes of output then cost near upright and not when the
+/// robot is knocked over, so a smooth policy may still answer a push at once. A step earns at
+/// most 1, an episode at most its number of decisions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
@@ -41,6 +43,11 @@ pub struct RewardConfig {
     pub effort: f32,
     /// Weight of the squared action change, the smoothness term (w_Δu).
     pub smoothness: f32,
+    /// Pitch scale of the smoothness term, degrees (s_Δu): its weight falls as
+    /// `exp(−(θ/s_Δu)²)` away from upright (0: the same weight at every pitch, and then left out
+    /// of configurations).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub smoothness_scale_deg: f32,
     /// Cost of a reversal: the output changing sign from one decision to the next, which the
     /// dead-zone compensation turns into a duty jump of at least twice the compensated dead
     /// zone (0: none, and then left out of configurations).
@@ -61,6 +68,7 @@ impl Default for RewardConfig {
             position_scale: 0.25,
             effort: 0.05,
             smoothness: 0.2,
+            smoothness_scale_deg: 0.0,
             reversal: 0.0,
         }
     }
@@ -79,12 +87,18 @@ impl RewardConfig {
         du: f32,
     ) -> f32 {
         let kernel = |w: f32, e: f32, s: f32| w * (1.0 - (-(e / s) * (e / s)).exp());
+        let smoothness = if self.smoothness_scale_deg > 0.0 {
+            let e = pitch.to_degrees() / self.smoothness_scale_deg;
+            self.smoothness * (-e * e).exp()
+        } else {
+            self.smoothness
+        };
         let cost = kernel(self.pitch, pitch.to_degrees(), self.pitch_scale_deg)
             + kernel(self.rate, rate, self.rate_scale)
             + kernel(self.speed, speed_error, self.speed_scale)
             + self.position * (1.0 - (-(position_error / self.position_scale).abs()).exp())
             + self.effort * u * u
-            + self.smoothness * du * du
+            + smoothness * du * du
             + self.reversal * f32::from(u8::from(u * (u - du) < 0.0));
         (1.0 - cost).clamp(0.0, 1.0)
     }

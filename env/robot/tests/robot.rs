@@ -521,3 +521,36 @@ fn the_reward_counts_small_errors_near_upright_and_saturates_far_out() {
         "{same_side}"
     );
 }
+
+#[test]
+fn a_smoothness_scale_charges_output_changes_near_upright_and_not_when_knocked_over() {
+    let d = epersist_robot::RewardConfig::default();
+    let scaled = epersist_robot::RewardConfig {
+        pitch: 0.0,
+        smoothness: 1.0,
+        smoothness_scale_deg: 2.0,
+        ..d.clone()
+    };
+    let flat = epersist_robot::RewardConfig {
+        smoothness_scale_deg: 0.0,
+        ..scaled.clone()
+    };
+    let du_cost = |r: &epersist_robot::RewardConfig, deg: f32| {
+        r.reward(deg_to_rad(deg), 0.0, 0.0, 0.0, 0.0, 0.0)
+            - r.reward(deg_to_rad(deg), 0.0, 0.0, 0.0, 0.0, 0.3)
+    };
+    // Upright the change costs its full weight; 6° over (three scales) almost nothing, where the
+    // flat term still charges it all.
+    assert!((du_cost(&scaled, 0.0) - 0.09).abs() < 1e-6);
+    assert!(du_cost(&scaled, 6.0) < 0.001 * 0.09);
+    assert!((du_cost(&flat, 6.0) - 0.09).abs() < 1e-6);
+    assert!(du_cost(&scaled, 1.0) > du_cost(&scaled, 2.0));
+    // Left at 0 it is not written, so configurations from before it read and write the same.
+    let toml = toml::to_string(&d).unwrap();
+    assert!(!toml.contains("smoothness_scale_deg"), "{toml}");
+    assert!(
+        toml::to_string(&scaled)
+            .unwrap()
+            .contains("smoothness_scale_deg = 2.0")
+    );
+}

@@ -813,9 +813,10 @@ fn parse_algo(v: toml::Value, origin: &str) -> Result<Algo, ConfigError> {
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 14] = [
+const OPTIONAL_KEYS: [&str; 15] = [
     "sim.reversal_band",
     "sim.reward.reversal",
+    "sim.reward.smoothness_scale_deg",
     "sim.commands.differential_turn",
     "target_return",
     "sim.randomize.motor_mismatch",
