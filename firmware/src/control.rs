@@ -496,13 +496,19 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_reversal_band_rests_the_motors_for_small_outputs_of_the_other_sign() {
+    /// A loop in policy mode with reversal band `band`, past its gyro zeroing.
+    fn banded(band: f32) -> ControlLoop<Constant> {
         let mut cfg = config(1);
-        cfg.actuation = cfg.actuation.with_reversal_band(0.1).unwrap();
+        cfg.actuation = cfg.actuation.with_reversal_band(band).unwrap();
         let mut c = ControlLoop::from_config(&cfg, Constant(0.0)).unwrap();
         c.set_mode(Mode::Policy);
         while !matches!(c.sense(&still(0.0)), Sensed::Decide(_) | Sensed::Hold(_)) {}
+        c
+    }
+
+    #[test]
+    fn a_reversal_band_rests_the_motors_for_small_outputs_of_the_other_sign() {
+        let mut c = banded(0.1);
         // Driving forward, a small backward output rests instead of reversing; a large one
         // reverses; from rest, a small one stays at rest.
         for (u, applied) in [
@@ -520,11 +526,7 @@ mod tests {
 
     #[test]
     fn a_reversal_band_rests_a_motor_the_turn_alone_would_reverse() {
-        let mut cfg = config(1);
-        cfg.actuation = cfg.actuation.with_reversal_band(0.1).unwrap();
-        let mut c = ControlLoop::from_config(&cfg, Constant(0.0)).unwrap();
-        c.set_mode(Mode::Policy);
-        while !matches!(c.sense(&still(0.0)), Sensed::Decide(_) | Sensed::Hold(_)) {}
+        let mut c = banded(0.1);
         let signed = |c: &ControlLoop<Constant>| {
             let (l, r) = c.commands(None);
             (l.signed_duty(), r.signed_duty())
@@ -552,12 +554,7 @@ mod tests {
         c.decide(0.3);
         assert!(signed(&c).0 < 0.0);
         // Without a band both motors follow the mix exactly.
-        let mut plain = ControlLoop::from_config(&config(1), Constant(0.0)).unwrap();
-        plain.set_mode(Mode::Policy);
-        while !matches!(
-            plain.sense(&still(0.0)),
-            Sensed::Decide(_) | Sensed::Hold(_)
-        ) {}
+        let mut plain = banded(0.0);
         plain.set_turn(0.03);
         plain.decide(0.0);
         let (l, r) = signed(&plain);

@@ -141,6 +141,21 @@ pub struct EpisodeMetrics {
 }
 
 impl EpisodeMetrics {
+    /// The metrics of an episode without samples: no settling, every amount 0.
+    pub const EMPTY: Self = Self {
+        settling_time_s: None,
+        overshoot_deg: 0.0,
+        oscillations: 0,
+        distance_m: 0.0,
+        effort: 0.0,
+        smoothness: 0.0,
+        duty_smoothness: 0.0,
+        reversals_per_s: 0.0,
+        steady_duty_smoothness: 0.0,
+        rms_pitch_deg: None,
+        speed_rms_error_mps: None,
+    };
+
     /// Metrics of `trace` counted from time `from` (the disturbance); `fell` marks an episode
     /// that ended by falling (never settled).
     pub fn of(trace: &Trace, from: f64, fell: bool) -> Self {
@@ -155,19 +170,7 @@ impl EpisodeMetrics {
         let u = &trace.u[start..];
         let n = t.len();
         if n == 0 {
-            return Self {
-                settling_time_s: None,
-                overshoot_deg: 0.0,
-                oscillations: 0,
-                distance_m: 0.0,
-                effort: 0.0,
-                smoothness: 0.0,
-                duty_smoothness: 0.0,
-                reversals_per_s: 0.0,
-                steady_duty_smoothness: 0.0,
-                rms_pitch_deg: None,
-                speed_rms_error_mps: None,
-            };
+            return Self::EMPTY;
         }
         // The last sample outside the band; settled from the next one on.
         let settled_index = match th.iter().rposition(|v| v.abs() > SETTLING_BAND_DEG) {

@@ -257,17 +257,9 @@ mod tests {
             terminated: fell,
             drift_m: 0.0,
             metrics: EpisodeMetrics {
-                settling_time_s: None,
-                overshoot_deg: 0.0,
-                oscillations: 0,
-                distance_m: 0.0,
-                effort: 0.0,
-                smoothness: 0.0,
                 duty_smoothness: duty,
                 reversals_per_s: 10.0 * duty,
-                steady_duty_smoothness: 0.0,
-                rms_pitch_deg: None,
-                speed_rms_error_mps: None,
+                ..EpisodeMetrics::EMPTY
             },
             path: None,
             metrics_seconds: 1.0,

@@ -575,15 +575,8 @@ mod tests {
             metrics: EpisodeMetrics {
                 settling_time_s: Some(0.1),
                 overshoot_deg,
-                oscillations: 0,
-                distance_m: 0.0,
-                effort: 0.0,
-                smoothness: 0.0,
-                duty_smoothness: 0.0,
-                reversals_per_s: 0.0,
-                steady_duty_smoothness: 0.0,
                 rms_pitch_deg: Some(0.0),
-                speed_rms_error_mps: None,
+                ..EpisodeMetrics::EMPTY
             },
             path: None,
             metrics_seconds: 10.0,
