@@ -919,17 +919,20 @@ fn plot_fig6(
     plot::record(dir, std::slice::from_ref(&csv_name))?;
     let csv = dir.join(csv_name);
     let mut f = Vec::new();
-    writeln!(f, "controller,t_s,pitch_deg,position_m,u")?;
+    // The left motor's duty beside the output: what the reversals are counted on, which the
+    // turn mixed in can reverse while u does not.
+    writeln!(f, "controller,t_s,pitch_deg,position_m,u,duty_left")?;
     for (name, t) in traces {
         for i in 0..t.t.len() {
             writeln!(
                 f,
-                "\"{}\",{},{},{},{}",
+                "\"{}\",{},{},{},{},{}",
                 name.replace('"', "\"\""),
                 t.t[i],
                 t.pitch_deg[i],
                 t.position_m[i],
-                t.u[i]
+                t.u[i],
+                t.duty[i]
             )?;
         }
     }
