@@ -260,6 +260,18 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     let e = format!("{:#}", tune(&args).unwrap_err());
     assert!(e.contains("does not overwrite a control file"), "{e}");
     assert_eq!(std::fs::read(dir.join("a.toml")).unwrap(), kept);
+    // An asked-for episode length a scenario cannot run in is refused, as `eval` refuses it,
+    // not quietly lengthened.
+    let short = TuneArgs {
+        out: dir.join("short.toml"),
+        control: None,
+        scenarios: vec![Scenario::Track],
+        duration: Some(10.0),
+        ..args.clone()
+    };
+    let e = format!("{:#}", tune(&short).unwrap_err());
+    assert!(e.contains("--scenario track lasts 20 s"), "{e}");
+    assert!(!dir.join("short.toml").exists());
     // The shipped gains are candidate 0, so the result is never worse than them on this set.
     assert!(cost_a.is_finite());
 }

@@ -106,7 +106,8 @@ pub struct TuneArgs {
     /// LQR's at equal position holding.
     #[arg(long, default_value_t = 1.0, value_parser = drift_weight)]
     pub drift_weight: f64,
-    /// Length of the tuning episodes, s (default: the training configuration's, 10 s); drift
+    /// Length of the tuning episodes, s (default: the training configuration's, 10 s, raised
+    /// to a scenario's own length where it needs one; given, it must be at least that); drift
     /// grows with it, so gains meant to hold their place over `eval --duration 30` are best
     /// tuned on as long.
     #[arg(long)]
@@ -325,8 +326,17 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     let mut sims: Vec<(Scenario, RobotEnvConfig)> = Vec::new();
     for &sc in &scenarios {
         let mut sim = cfg.sim.clone();
-        if let Some(min) = sc.min_seconds() {
-            sim.episode_seconds = sim.episode_seconds.max(min);
+        if let Some(min) = sc.min_seconds()
+            && sim.episode_seconds < min
+        {
+            // As `eval`: an asked-for length the scenario cannot run in is refused, not raised.
+            if args.duration.is_some() {
+                anyhow::bail!(
+                    "--scenario {} lasts {min} s: --duration must be at least that",
+                    sc.name()
+                );
+            }
+            sim.episode_seconds = min;
         }
         if let Some(why) = sc.ends_too_soon(sim.episode_seconds) {
             anyhow::bail!("{why} (sim.episode_seconds): nothing to tune on");
