@@ -785,6 +785,18 @@ pub fn resolve_text(
         if k.trim() == "env" {
             continue;
         }
+        // The Gymnasium environments read nothing of `[sim]`: a robot setting asked for there
+        // would be recorded and silently ignored. (Files keep their `[sim]`: every recorded
+        // configuration has one.)
+        if !env.is_robot() && (k.trim() == "sim" || k.trim().starts_with("sim.")) {
+            return Err(ConfigError::Invalid {
+                key: k.trim().into(),
+                reason: format!(
+                    "the {} environment simulates no robot: `sim` settings are for twsbr and wheeled",
+                    env.as_str()
+                ),
+            });
+        }
         apply_set(&mut table, k.trim(), v.trim(), "--set")?;
     }
     table.insert("env".into(), toml::Value::String(env.as_str().into()));

@@ -67,6 +67,24 @@ fn gsde_settings_that_cannot_work_are_refused_by_name() {
 }
 
 #[test]
+fn robot_settings_asked_for_a_gymnasium_environment_are_refused_by_name() {
+    for env in [EnvName::Cartpole, EnvName::Pendulum] {
+        let sets = ["sim.robot.body_mass=0.2".to_string()];
+        let e = resolve(None, &sets, Some(env), EnvName::Twsbr)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`sim.robot.body_mass`") && e.contains("simulates no robot"),
+            "{e}"
+        );
+    }
+    // The robot environments take them.
+    let sets = ["sim.robot.body_mass=0.2".to_string()];
+    let c = resolve(None, &sets, Some(EnvName::Wheeled), EnvName::Twsbr).unwrap();
+    assert_eq!(c.sim.robot.body_mass, 0.2);
+}
+
+#[test]
 fn unknown_keys_wrong_types_and_bad_values_are_refused_by_name() {
     let e = err(&["agent.learnig_rate=0.1"]);
     assert!(e.contains("`agent.learnig_rate`"), "{e}");
