@@ -729,8 +729,16 @@ pub fn fall_note(r: &EvalReport) -> Option<String> {
 }
 
 fn print_table(r: &EvalReport) {
+    // Checkpoint paths run long: the name column grows to the longest so the columns line up.
+    let w = r
+        .controllers
+        .iter()
+        .map(|c| c.name.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(30);
     println!(
-        "{:<30} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>9}",
+        "{:<w$} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>6} {:>7} {:>7} {:>7} {:>9}",
         "controller",
         "success",
         "settled",
@@ -751,7 +759,7 @@ fn print_table(r: &EvalReport) {
     for c in &r.controllers {
         let m = &c.metrics;
         println!(
-            "{:<30} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>6.2} {:>7.4} {:>7} {:>7} {:>9.2}",
+            "{:<w$} {:>7.1}% {:>7.1}% {:>8} {:>10.2} {:>6.1} {:>8} {:>8.3} {:>7.3} {:>7.4} {:>7.4} {:>6.2} {:>7.4} {:>7} {:>7} {:>9.2}",
             c.name,
             100.0 * c.success_rate,
             100.0 * m.settled_rate,
@@ -774,7 +782,7 @@ fn print_table(r: &EvalReport) {
         return;
     }
     println!(
-        "\n{:<30} {:>9} {:>8} {:>11} {:>11} {:>11} {:>9} {:>9}",
+        "\n{:<w$} {:>9} {:>8} {:>11} {:>11} {:>11} {:>9} {:>9}",
         "path (m, s)",
         "completed",
         "time s",
@@ -787,7 +795,7 @@ fn print_table(r: &EvalReport) {
     for c in &r.controllers {
         if let Some(p) = &c.path {
             println!(
-                "{:<30} {:>8.1}% {:>8} {:>11.3} {:>11.3} {:>11.3} {:>9.3} {:>9.3}",
+                "{:<w$} {:>8.1}% {:>8} {:>11.3} {:>11.3} {:>11.3} {:>9.3} {:>9.3}",
                 c.name,
                 100.0 * p.completed_rate,
                 opt(p.time_s, 1),
