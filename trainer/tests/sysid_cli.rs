@@ -74,12 +74,15 @@ fn quick_train(out: &Path, extra: &[&str]) {
 /// The smallest `tune-pid` search: one episode, one random candidate beside the start.
 const QUICK_TUNE: [&str; 6] = ["--episodes", "1", "--random", "1", "--local", "0"];
 
-/// The `pid` row of an `eval` table.
+/// The `pid` row of an `eval` table, its values (the name column is as wide as the longest
+/// name of that table).
 fn pid_row(out: &str) -> String {
     out.lines()
         .find(|l| l.starts_with("pid "))
         .unwrap_or_else(|| panic!("no pid row: {out}"))
-        .to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// The replay's RMS from its report line.
