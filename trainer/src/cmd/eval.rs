@@ -498,16 +498,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     if let Some(d) = args.duration {
         cfg.sim.episode_seconds = d;
     }
-    if let Some((sc, min)) = args.scenario.and_then(|s| s.min_seconds().map(|m| (s, m)))
-        && cfg.sim.episode_seconds < min
-    {
-        if args.duration.is_some() {
-            bail!(
-                "--scenario {} lasts {min} s: --duration must be at least that",
-                sc.name()
-            );
-        }
-        cfg.sim.episode_seconds = min;
+    if let Some(sc) = args.scenario {
+        cfg.sim.episode_seconds =
+            scenario_seconds(sc, cfg.sim.episode_seconds, args.duration.is_some())?;
     }
     if let Some(why) = args
         .scenario
@@ -726,6 +719,24 @@ pub fn fall_note(r: &EvalReport) -> Option<String> {
             fell.join("; ")
         )
     })
+}
+
+/// The episode length scenario `sc` runs with: `seconds`, raised to the scenario's own length
+/// ([`Scenario::min_seconds`]) unless it was asked for (`--duration`, `given`), which is then
+/// refused if shorter (`eval` and `tune-pid` alike).
+pub fn scenario_seconds(sc: Scenario, seconds: f32, given: bool) -> anyhow::Result<f32> {
+    match sc.min_seconds() {
+        Some(min) if seconds < min => {
+            if given {
+                bail!(
+                    "--scenario {} lasts {min} s: --duration must be at least that",
+                    sc.name()
+                );
+            }
+            Ok(min)
+        }
+        _ => Ok(seconds),
+    }
 }
 
 fn print_table(r: &EvalReport) {

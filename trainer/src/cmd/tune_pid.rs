@@ -326,18 +326,8 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     let mut sims: Vec<(Scenario, RobotEnvConfig)> = Vec::new();
     for &sc in &scenarios {
         let mut sim = cfg.sim.clone();
-        if let Some(min) = sc.min_seconds()
-            && sim.episode_seconds < min
-        {
-            // As `eval`: an asked-for length the scenario cannot run in is refused, not raised.
-            if args.duration.is_some() {
-                anyhow::bail!(
-                    "--scenario {} lasts {min} s: --duration must be at least that",
-                    sc.name()
-                );
-            }
-            sim.episode_seconds = min;
-        }
+        sim.episode_seconds =
+            crate::cmd::eval::scenario_seconds(sc, sim.episode_seconds, args.duration.is_some())?;
         if let Some(why) = sc.ends_too_soon(sim.episode_seconds) {
             anyhow::bail!("{why} (sim.episode_seconds): nothing to tune on");
         }
