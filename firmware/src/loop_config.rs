@@ -376,7 +376,11 @@ impl LoopConfig {
             ));
         }
         // Version 1 has no band: its drive-mode word is the mode alone.
-        let band_steps = if w[0] == LOOP_MAGIC { 0 } else { w[12] >> 8 };
+        let (mode_word, band_steps) = if w[0] == LOOP_MAGIC {
+            (w[12], 0)
+        } else {
+            (w[12] & 0xFF, w[12] >> 8)
+        };
         let accel_range = match w[3] {
             0 => AccelRange::G2,
             1 => AccelRange::G4,
@@ -399,11 +403,6 @@ impl LoopConfig {
         let (Some(axle), Some(forward), Some(up)) = (axis(w[6]), axis(w[6] >> 2), axis(w[6] >> 4))
         else {
             return Err(bad("known axis codes"));
-        };
-        let mode_word = if w[0] == LOOP_MAGIC {
-            w[12]
-        } else {
-            w[12] & 0xFF
         };
         let drive_mode = match mode_word {
             0 => DriveMode::Coast,
