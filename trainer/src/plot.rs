@@ -130,9 +130,6 @@ where
                     }))
                 }
             };
-            let legend = move |(x, y): (i32, i32)| {
-                EmptyElement::at((x + 10, y)) + Circle::new((0, 0), 5, color.filled())
-            };
             let drawn = drawn
                 .map_err(|e| anyhow::anyhow!("{e}"))?
                 .label(s.label.as_str());
@@ -140,7 +137,9 @@ where
                 Style::Line => {
                     drawn.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color))
                 }
-                Style::Points(_) => drawn.legend(legend),
+                Style::Points(_) => drawn.legend(move |(x, y)| {
+                    EmptyElement::at((x + 10, y)) + Circle::new((0, 0), 5, color.filled())
+                }),
             };
         }
         chart

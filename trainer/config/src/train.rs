@@ -782,22 +782,23 @@ pub fn resolve_text(
         let (k, v) = s
             .split_once('=')
             .ok_or_else(|| ConfigError::SetSyntax(s.clone()))?;
-        if k.trim() == "env" {
+        let k = k.trim();
+        if k == "env" {
             continue;
         }
         // The Gymnasium environments read nothing of `[sim]`: a robot setting asked for there
         // would be recorded and silently ignored. (Files keep their `[sim]`: every recorded
         // configuration has one.)
-        if !env.is_robot() && (k.trim() == "sim" || k.trim().starts_with("sim.")) {
+        if !env.is_robot() && (k == "sim" || k.starts_with("sim.")) {
             return Err(ConfigError::Invalid {
-                key: k.trim().into(),
+                key: k.into(),
                 reason: format!(
                     "the {} environment simulates no robot: `sim` settings are for twsbr and wheeled",
                     env.as_str()
                 ),
             });
         }
-        apply_set(&mut table, k.trim(), v.trim(), "--set")?;
+        apply_set(&mut table, k, v.trim(), "--set")?;
     }
     table.insert("env".into(), toml::Value::String(env.as_str().into()));
     // Round-trip through text so the parser's messages name the offending key.
