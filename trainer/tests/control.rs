@@ -230,6 +230,19 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
             &RobotEnvConfig::default()
         ))
     );
+    // And how the search ran, so the file can be made again; a key it does not know is refused.
+    let with = a.tuned_with.clone().expect("tune-pid records its settings");
+    assert_eq!(
+        (with.seed, with.episodes, with.random, with.local),
+        (5, 4, 3, 2)
+    );
+    assert_eq!(with.scenarios, ["tilt10"]);
+    assert_eq!((with.drift_weight, with.duration), (1.0, None));
+    let text = std::fs::read_to_string(dir.join("a.toml")).unwrap();
+    let odd = dir.join("odd.toml");
+    std::fs::write(&odd, text.replace("drift_weight", "drift_wieght")).unwrap();
+    let e = format!("{:#}", ControlConfig::load(&odd).unwrap_err());
+    assert!(e.contains("drift_wieght"), "{e}");
     // The default scenario is the tilt the shipped gains were tuned on; a speed track added is
     // scored too (its own 20 s episodes), and changes the search.
     assert_eq!(run("c.toml", &[Scenario::Tilt10]), (cost_a, a));

@@ -127,6 +127,39 @@ pub struct ControlConfig {
     /// defaults' loop).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tuned_on: Option<TunedLoop>,
+    /// How `tune-pid` searched for the gains (none: not written by `tune-pid`, or by one from
+    /// before it was recorded), so a file says how to reproduce it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tuned_with: Option<TuneSettings>,
+}
+
+/// The settings of the `tune-pid` run that wrote a control file: its command line's, each
+/// with its default filled in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TuneSettings {
+    /// `--seed`: the search's and its episode set's.
+    pub seed: u64,
+    /// `--episodes`: randomised episodes each candidate was scored on.
+    pub episodes: u32,
+    /// `--random`: candidates drawn at random.
+    pub random: u32,
+    /// `--local`: local-search candidates after them.
+    pub local: u32,
+    /// `--scenario`s scored (their `eval` names).
+    pub scenarios: Vec<String>,
+    /// `--drift-weight`: the weight of the cost's drift term.
+    pub drift_weight: f64,
+    /// `--duration`, s (none: the training configuration's episode length).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f32>,
+    /// `--no-regression`.
+    pub no_regression: bool,
+    /// `--search-estimator`.
+    pub search_estimator: bool,
+    /// `--set`s on the configuration tuned on, as given.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sets: Vec<String>,
 }
 
 /// What of the firmware loop a PID's gains depend on beyond the robot: the dead-zone

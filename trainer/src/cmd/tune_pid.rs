@@ -37,7 +37,7 @@ use serde::Serialize;
 
 use epersist_config::train::{EnvName, TrainConfig};
 use epersist_control::controllers::{
-    ControlConfig, Controller, PidConfig, PidController, TunedLoop,
+    ControlConfig, Controller, PidConfig, PidController, TuneSettings, TunedLoop,
 };
 use epersist_evaluation::envs::{Scenario, SimEnv, WithEnv, with_env_loop};
 use epersist_evaluation::episodes::{EpisodeResult, EpisodeSpec, Keep, run_controlled};
@@ -474,6 +474,18 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         tuned_sim.estimator_time_constant_scale = estimator_scale(best.1);
     }
     control.tuned_on = Some(TunedLoop::of(&tuned_sim));
+    control.tuned_with = Some(TuneSettings {
+        seed: args.seed,
+        episodes: args.episodes,
+        random: args.random,
+        local: args.local,
+        scenarios: scenarios.iter().map(|sc| sc.name().to_string()).collect(),
+        drift_weight: args.drift_weight,
+        duration: args.duration,
+        no_regression: args.no_regression,
+        search_estimator: args.search_estimator,
+        sets: args.sets.clone(),
+    });
     let p = control.pid;
     // Printed before the file is written, so a write that fails does not lose them.
     let scored: Vec<&str> = scenarios.iter().map(|sc| sc.name()).collect();
