@@ -1,5 +1,5 @@
-//! Line and scatter plots as PNG and SVG (plotters), for Fig. 6, the analysis' step responses
-//! and `tradeoff`'s chatter against push recovery.
+//! Line and scatter plots as PNG and SVG (plotters), for Fig. 6, the path scenarios' top view,
+//! the analysis' step responses and `tradeoff`'s chatter against push recovery.
 //!
 //! The font (DejaVu Sans Mono, Bitstream Vera licence in `assets/`) is compiled in, so plots
 //! render the same on a machine without any fonts installed.
@@ -81,7 +81,22 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, panels: &[Panel]) -> anyhow::Result<()>
+/// Widens the narrower of two ranges about its centre to the wider one's span, so a metre is as
+/// long across as up (a top view).
+fn equal_spans(xs: (f64, f64), ys: (f64, f64)) -> ((f64, f64), (f64, f64)) {
+    let span = (xs.1 - xs.0).max(ys.1 - ys.0);
+    let widen = |r: (f64, f64)| {
+        let c = 0.5 * (r.0 + r.1);
+        (c - 0.5 * span, c + 0.5 * span)
+    };
+    (widen(xs), widen(ys))
+}
+
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    panels: &[Panel],
+    equal_axes: bool,
+) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -100,6 +115,11 @@ where
                 .iter()
                 .flat_map(|s| s.points.iter().map(|p| p.1)),
         );
+        let (xs, ys) = if equal_axes {
+            equal_spans(xs, ys)
+        } else {
+            (xs, ys)
+        };
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 20))
             .margin(12)
@@ -156,6 +176,23 @@ where
 
 /// Writes `dir/name.png` and `dir/name.svg` with `panels` stacked; returns both paths.
 pub fn write(dir: &Path, name: &str, panels: &[Panel]) -> anyhow::Result<[PathBuf; 2]> {
+    let size = (1000, 380 * panels.len().max(1) as u32);
+    write_sized(dir, name, panels, size, false)
+}
+
+/// Writes `dir/name.png` and `dir/name.svg` with `panel` square and its axes to one scale (a
+/// top view: x and y in the same unit); returns both paths.
+pub fn write_top_view(dir: &Path, name: &str, panel: &Panel) -> anyhow::Result<[PathBuf; 2]> {
+    write_sized(dir, name, std::slice::from_ref(panel), (790, 800), true)
+}
+
+fn write_sized(
+    dir: &Path,
+    name: &str,
+    panels: &[Panel],
+    size: (u32, u32),
+    equal_axes: bool,
+) -> anyhow::Result<[PathBuf; 2]> {
     register_font();
     let files = [format!("{name}.png"), format!("{name}.svg")];
     check_replaceable(dir, &files)?;
@@ -163,12 +200,19 @@ pub fn write(dir: &Path, name: &str, panels: &[Panel]) -> anyhow::Result<[PathBu
         .with_context(|| format!("cannot create plot directory {}", dir.display()))?;
     // Listed before they are written: a write cut short leaves a file the next run may replace.
     record(dir, &files)?;
-    let size = (1000, 380 * panels.len().max(1) as u32);
     let [png, svg] = files.map(|f| dir.join(f));
-    draw(&BitMapBackend::new(&png, size).into_drawing_area(), panels)
-        .with_context(|| format!("writing {}", png.display()))?;
-    draw(&SVGBackend::new(&svg, size).into_drawing_area(), panels)
-        .with_context(|| format!("writing {}", svg.display()))?;
+    draw(
+        &BitMapBackend::new(&png, size).into_drawing_area(),
+        panels,
+        equal_axes,
+    )
+    .with_context(|| format!("writing {}", png.display()))?;
+    draw(
+        &SVGBackend::new(&svg, size).into_drawing_area(),
+        panels,
+        equal_axes,
+    )
+    .with_context(|| format!("writing {}", svg.display()))?;
     Ok([png, svg])
 }
 
@@ -216,4 +260,20 @@ pub fn record(dir: &Path, names: &[String]) -> anyhow::Result<()> {
     let text: String = all.iter().map(|n| format!("{n}\n")).collect();
     epersist_checkpoint::atomic::write_atomic(&dir.join(MARKER), text.as_bytes())
         .with_context(|| format!("writing {}", dir.join(MARKER).display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_top_view_gives_both_axes_the_wider_span_about_their_centres() {
+        let (xs, ys) = equal_spans((0.0, 1.0), (-0.25, 0.25));
+        assert_eq!(xs, (0.0, 1.0));
+        assert_eq!(ys, (-0.5, 0.5));
+        assert_eq!(
+            equal_spans((2.0, 3.0), (0.0, 4.0)),
+            ((0.5, 4.5), (0.0, 4.0))
+        );
+    }
 }

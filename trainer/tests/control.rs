@@ -65,6 +65,8 @@ fn tuned_pid_and_lqr_hold_all_50_randomised_episodes_and_fig6_comes_out_of_one_c
     );
     let svg = std::fs::read_to_string(plots.join("fig6.svg")).unwrap();
     assert!(svg.contains("<svg") && svg.contains("lqr"));
+    // A top view is a path scenario's only.
+    assert!(!plots.join("path.png").exists());
     let table = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(table.lines().count(), 4, "{table}");
     let traces = std::fs::read_to_string(plots.join("fig6.csv")).unwrap();

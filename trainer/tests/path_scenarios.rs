@@ -16,14 +16,29 @@ fn the_policy_and_the_speed_pid_complete_both_paths_on_the_nominal_robot() {
     // The follower slows at corners: the square's 4 m take longer than 40 s at 0.1 m/s, the
     // eight's 6.2 m longer than 60 s (measured: 43–46 s and 63–64 s).
     for (scenario, fastest) in [(Scenario::Square, 40.0), (Scenario::Eight, 60.0)] {
+        let plots = std::env::temp_dir().join(format!(
+            "epersist-path-plot-{}-{}",
+            std::process::id(),
+            scenario.name()
+        ));
+        let _ = std::fs::remove_dir_all(&plots);
         let args = EvalArgs {
             scenario: Some(scenario),
             episodes: 3,
             nominal: true,
             control: Some(root().join("configs/control-speed.toml")),
+            plot: Some(plots.clone()),
             ..EvalArgs::new(&[&reference_policy(), "pid"])
         };
         let r = eval(&args).unwrap();
+        // The top view: the path, and each controller's true and estimated trajectory.
+        assert_eq!(
+            &std::fs::read(plots.join("path.png")).unwrap()[..4],
+            b"\x89PNG"
+        );
+        let svg = std::fs::read_to_string(plots.join("path.svg")).unwrap();
+        assert!(svg.contains("Top view") && svg.contains("pid, its estimate"));
+        let _ = std::fs::remove_dir_all(&plots);
         for c in &r.controllers {
             let p = c.path.expect("a path scenario reports path metrics");
             let what = format!("{} on {}: {p:?}", c.name, scenario.name());

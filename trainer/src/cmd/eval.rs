@@ -88,7 +88,8 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE")]
     pub episodes_csv: Option<PathBuf>,
     /// Write the paper's Fig. 6 (pitch and position over time, controllers overlaid) as PNG and
-    /// SVG into DIR, with the traces as CSV.
+    /// SVG into DIR, with the traces as CSV; on `square` and `eight` also `path.png`/`.svg`, the
+    /// top view of the path and each controller's true and estimated trajectory.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
     /// Which episode (index into the set) the plot shows.
@@ -462,9 +463,9 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     }
     if let Some(dir) = &args.plot {
         // A foreign file of those names is refused before the episodes run.
-        plot::check_replaceable(dir, &plot_files())?;
+        plot::check_replaceable(dir, &plot_files(args.scenario))?;
         for (flag, out) in outputs {
-            for name in plot_files() {
+            for name in plot_files(args.scenario) {
                 if let Some(out) = out
                     && same_target(out, &dir.join(&name))
                 {
@@ -895,10 +896,52 @@ fn same_target(a: &std::path::Path, b: &std::path::Path) -> bool {
 
 /// The name of the files `--plot DIR` writes into `DIR`, before their extensions.
 const PLOT_STEM: &str = "fig6";
+const TOP_VIEW_STEM: &str = "path";
 
-/// The files `--plot DIR` writes into `DIR`.
-fn plot_files() -> [String; 3] {
-    ["png", "svg", "csv"].map(|ext| format!("{PLOT_STEM}.{ext}"))
+/// The files `--plot DIR` writes into `DIR`: Fig. 6 and its traces, and on a path scenario
+/// the top view of the path and the trajectories.
+fn plot_files(scenario: Option<Scenario>) -> Vec<String> {
+    let mut files: Vec<String> = ["png", "svg", "csv"]
+        .iter()
+        .map(|ext| format!("{PLOT_STEM}.{ext}"))
+        .collect();
+    if scenario.is_some_and(Scenario::is_path) {
+        files.extend(["png", "svg"].map(|ext| format!("{TOP_VIEW_STEM}.{ext}")));
+    }
+    files
+}
+
+/// The top view of a path scenario: the path, and each controller's true and dead-reckoned
+/// trajectory in the path's frame.
+fn top_view(path: &epersist_firmware::Path, traces: &[(String, Trace)], what: &str) -> Panel {
+    let mut series = vec![Series {
+        label: "path".into(),
+        points: path
+            .points()
+            .iter()
+            .map(|p| (f64::from(p[0]), f64::from(p[1])))
+            .collect(),
+        style: Style::Line,
+    }];
+    for (name, t) in traces {
+        let xy = |x: &[f64], y: &[f64]| x.iter().copied().zip(y.iter().copied()).collect();
+        series.push(Series {
+            label: name.clone(),
+            points: xy(&t.x_m, &t.y_m),
+            style: Style::Line,
+        });
+        series.push(Series {
+            label: format!("{name}, its estimate"),
+            points: xy(&t.est_x_m, &t.est_y_m),
+            style: Style::Line,
+        });
+    }
+    Panel {
+        title: format!("Top view ({what}): true and estimated"),
+        x_label: "x, ahead at the start (m)".into(),
+        y_label: "y, left (m)".into(),
+        series,
+    }
 }
 
 /// Writes [`plot_files`] into `dir`.
@@ -933,6 +976,11 @@ fn plot_fig6(
         },
     ];
     let [png, svg] = plot::write(dir, PLOT_STEM, &panels)?;
+    let mut written = vec![png, svg];
+    if let Some(path) = scenario.and_then(Scenario::path) {
+        let [png, svg] = plot::write_top_view(dir, TOP_VIEW_STEM, &top_view(&path, traces, what))?;
+        written.extend([png, svg]);
+    }
     let csv_name = format!("{PLOT_STEM}.csv");
     plot::check_replaceable(dir, std::slice::from_ref(&csv_name))?;
     plot::record(dir, std::slice::from_ref(&csv_name))?;
@@ -957,10 +1005,8 @@ fn plot_fig6(
     }
     epersist_checkpoint::atomic::write_atomic(&csv, &f)
         .with_context(|| format!("writing {}", csv.display()))?;
-    Ok([png, svg, csv]
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect())
+    written.push(csv);
+    Ok(written.iter().map(|p| p.display().to_string()).collect())
 }
 
 /// `--episodes-csv`'s output, as its refusals name it.
