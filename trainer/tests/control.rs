@@ -239,6 +239,8 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
         (5, 4, 3, 2)
     );
     assert_eq!(with.scenarios, ["tilt10"]);
+    assert_eq!(with.env, epersist_config::train::EnvName::Twsbr);
+    assert_eq!((with.config, with.control), (None, None));
     assert_eq!((with.drift_weight, with.duration), (1.0, None));
     let text = std::fs::read_to_string(dir.join("a.toml")).unwrap();
     let odd = dir.join("odd.toml");

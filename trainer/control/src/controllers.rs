@@ -138,6 +138,8 @@ pub struct ControlConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TuneSettings {
+    /// The environment tuned on.
+    pub env: epersist_config::train::EnvName,
     /// `--seed`: the search's and its episode set's.
     pub seed: u64,
     /// `--episodes`: randomised episodes each candidate was scored on.
@@ -157,6 +159,13 @@ pub struct TuneSettings {
     pub no_regression: bool,
     /// `--search-estimator`.
     pub search_estimator: bool,
+    /// `--config`: the configuration (robot file) tuned on, as given (none: the defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<String>,
+    /// `--control`: the control file the search started from, as given (none: the shipped
+    /// gains).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<String>,
     /// `--set`s on the configuration tuned on, as given.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sets: Vec<String>,

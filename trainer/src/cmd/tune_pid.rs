@@ -475,6 +475,7 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
     }
     control.tuned_on = Some(TunedLoop::of(&tuned_sim));
     control.tuned_with = Some(TuneSettings {
+        env: cfg.env,
         seed: args.seed,
         episodes: args.episodes,
         random: args.random,
@@ -484,6 +485,8 @@ pub fn tune(args: &TuneArgs) -> anyhow::Result<TuneReport> {
         duration: args.duration,
         no_regression: args.no_regression,
         search_estimator: args.search_estimator,
+        config: args.config.as_ref().map(|p| p.display().to_string()),
+        control: args.control.as_ref().map(|p| p.display().to_string()),
         sets: args.sets.clone(),
     });
     let p = control.pid;
