@@ -72,14 +72,16 @@ fn tuned_pid_and_lqr_hold_all_50_randomised_episodes_and_fig6_comes_out_of_one_c
     let traces = std::fs::read_to_string(plots.join("fig6.csv")).unwrap();
     // One episode of 10 s at 100 decisions/s per controller that stays up, plus the start.
     assert!(traces.lines().filter(|l| l.starts_with("\"pid\"")).count() == 1001);
-    // Each sample's left-motor duty: off, or past the compensated dead zone (0.2) and at most 1.
-    assert!(traces.starts_with("controller,t_s,pitch_deg,position_m,u,duty_left\n"));
+    // Each sample's motor duties: off, or past the compensated dead zone (0.2) and at most 1.
+    assert!(traces.starts_with("controller,t_s,pitch_deg,position_m,u,duty_left,duty_right\n"));
     for line in traces.lines().skip(1) {
-        let d: f64 = line.rsplit(',').next().unwrap().parse().unwrap();
-        assert!(
-            d == 0.0 || (0.2 - 1e-6..=1.0 + 1e-6).contains(&d.abs()),
-            "{line}"
-        );
+        for d in line.rsplit(',').take(2) {
+            let d: f64 = d.parse().unwrap();
+            assert!(
+                d == 0.0 || (0.2 - 1e-6..=1.0 + 1e-6).contains(&d.abs()),
+                "{line}"
+            );
+        }
     }
 }
 

@@ -161,9 +161,9 @@ pub trait SimEnv: Env + Clone {
     fn applied(&self) -> Option<f32> {
         None
     }
-    /// The left motor's signed duty the last step applied, after dead-zone compensation
-    /// (robot envs).
-    fn applied_duty(&self) -> Option<f32> {
+    /// The left and the right motor's signed duties the last step applied, after dead-zone
+    /// compensation (robot envs).
+    fn applied_duty(&self) -> Option<[f32; 2]> {
         None
     }
     /// The true forward speed, m/s (robot envs).
@@ -333,8 +333,9 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
     fn applied(&self) -> Option<f32> {
         Some(self.control().output())
     }
-    fn applied_duty(&self) -> Option<f32> {
-        Some(self.control().commands(None).0.signed_duty())
+    fn applied_duty(&self) -> Option<[f32; 2]> {
+        let (left, right) = self.control().commands(None);
+        Some([left.signed_duty(), right.signed_duty()])
     }
     fn true_speed(&self) -> Option<f32> {
         Some(self.truth().speed)

@@ -168,6 +168,7 @@ where
                     env.on_path().map_or(([0.0; 2], [0.0; 2], false), |p| {
                         (p.truth, p.estimate, p.done)
                     });
+                let duties = env.applied_duty().map_or([u, u], |d| d.map(f64::from));
                 trace.push(Sample {
                     x_m: f64::from(truth[0]),
                     y_m: f64::from(truth[1]),
@@ -178,7 +179,8 @@ where
                     pitch_deg: f64::from(pitch).to_degrees(),
                     position_m: f64::from(position) - start_position,
                     u,
-                    duty: env.applied_duty().map_or(u, f64::from),
+                    duty: duties[0],
+                    duty_right: duties[1],
                     speed_mps: f64::from(env.true_speed().unwrap_or(0.0)),
                     command_mps: f64::from(
                         spec.scenario

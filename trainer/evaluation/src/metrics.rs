@@ -38,8 +38,11 @@ pub struct Trace {
     pub position_m: Vec<f64>,
     /// Controller output.
     pub u: Vec<f64>,
-    /// Left motor's signed duty after dead-zone compensation (robot envs; else the output).
+    /// Left motor's signed duty after dead-zone compensation (robot envs; else the output):
+    /// what the chatter measures count.
     pub duty: Vec<f64>,
+    /// Right motor's signed duty likewise (the turn mixed in the other way).
+    pub duty_right: Vec<f64>,
     /// True forward speed, m/s (robot envs; else 0).
     pub speed_mps: Vec<f64>,
     /// Commanded forward speed, m/s.
@@ -67,8 +70,10 @@ pub struct Sample {
     pub position_m: f64,
     /// Controller output.
     pub u: f64,
-    /// Signed duty after dead-zone compensation.
+    /// Left motor's signed duty after dead-zone compensation.
     pub duty: f64,
+    /// Right motor's signed duty after dead-zone compensation.
+    pub duty_right: f64,
     /// True forward speed, m/s.
     pub speed_mps: f64,
     /// Commanded forward speed, m/s.
@@ -93,6 +98,7 @@ impl Trace {
         self.position_m.push(s.position_m);
         self.u.push(s.u);
         self.duty.push(s.duty);
+        self.duty_right.push(s.duty_right);
         self.speed_mps.push(s.speed_mps);
         self.command_mps.push(s.command_mps);
         self.x_m.push(s.x_m);

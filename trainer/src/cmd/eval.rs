@@ -986,20 +986,24 @@ fn plot_fig6(
     plot::record(dir, std::slice::from_ref(&csv_name))?;
     let csv = dir.join(csv_name);
     let mut f = Vec::new();
-    // The left motor's duty beside the output: what the reversals are counted on, which the
-    // turn mixed in can reverse while u does not.
-    writeln!(f, "controller,t_s,pitch_deg,position_m,u,duty_left")?;
+    // Each motor's duty beside the output: the reversals are counted on the left one, which
+    // the turn mixed in can reverse while u does not.
+    writeln!(
+        f,
+        "controller,t_s,pitch_deg,position_m,u,duty_left,duty_right"
+    )?;
     for (name, t) in traces {
         for i in 0..t.t.len() {
             writeln!(
                 f,
-                "\"{}\",{},{},{},{},{}",
+                "\"{}\",{},{},{},{},{},{}",
                 name.replace('"', "\"\""),
                 t.t[i],
                 t.pitch_deg[i],
                 t.position_m[i],
                 t.u[i],
-                t.duty[i]
+                t.duty[i],
+                t.duty_right[i]
             )?;
         }
     }
