@@ -16,6 +16,7 @@ use clap::Args;
 use serde::Serialize;
 
 use epersist_evaluation::episode_table::{self, EpisodeTable};
+use epersist_evaluation::episodes::EvalSummary;
 use epersist_evaluation::metrics::MetricsSummary;
 
 use crate::plot::{self, Panel, Series, Style};
@@ -91,10 +92,6 @@ pub fn pair_points(
     if chatter.controllers.is_empty() {
         bail!("the chatter table has no controllers");
     }
-    let upright = |episodes: &[epersist_evaluation::episodes::EpisodeResult]| {
-        let n = episodes.len().max(1) as f64;
-        episodes.iter().filter(|e| !e.terminated).count() as f64 / n
-    };
     chatter
         .controllers
         .iter()
@@ -111,8 +108,8 @@ pub fn pair_points(
                 controller: c.name.clone(),
                 duty_smoothness: m.duty_smoothness,
                 reversals_per_s: m.reversals_per_s,
-                upright_rate: upright(&c.episodes),
-                push_recovery_rate: upright(&p.episodes),
+                upright_rate: EvalSummary::of(&c.episodes).success_rate,
+                push_recovery_rate: EvalSummary::of(&p.episodes).success_rate,
             })
         })
         .collect()
