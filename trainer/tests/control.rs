@@ -556,3 +556,27 @@ fn the_position_holding_pid_drifts_no_more_than_lqr_and_the_shipped_pid_does() {
         pid.drift_m
     );
 }
+
+#[test]
+fn a_track_scenario_on_ten_second_episodes_runs_its_whole_twenty_second_profile() {
+    // Training's own evaluation runs `track` on its 10 s episodes (`eval.track_episodes`).
+    let cfg =
+        epersist_config::train::TrainConfig::defaults_for(epersist_config::train::EnvName::Twsbr)
+            .sim;
+    assert_eq!(cfg.episode_seconds, 10.0);
+    let proto = TwsbrEnv::new(cfg).unwrap();
+    let ck = epersist_checkpoint::Checkpoint::load(&common::reference()).unwrap();
+    let policy = epersist_checkpoint::Policy::from_checkpoint(&ck).unwrap();
+    let make = || proto.clone();
+    let track =
+        epersist_evaluation::episodes::run_scenario(make, &policy, &[1, 2], Some(Scenario::Track))
+            .unwrap();
+    for r in &track {
+        assert!(!r.terminated, "{r:?}");
+        assert_eq!(r.len, 2_000, "20 s of 10 ms decisions");
+        assert!(r.metrics.speed_rms_error_mps.unwrap() < 0.05);
+    }
+    // The environment's own episodes keep their configured length.
+    let own = epersist_evaluation::episodes::run_episodes(make, &policy, &[1]).unwrap();
+    assert_eq!(own[0].len, 1_000);
+}

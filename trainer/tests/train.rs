@@ -194,6 +194,43 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
 }
 
 #[test]
+fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config() {
+    let dir = tmp("track-eval");
+    let mut cfg = short(EnvName::Twsbr, 6_400);
+    cfg.eval.track_episodes = 2;
+    train(&cfg, &opts(&dir, false)).unwrap();
+    let bytes = std::fs::read(
+        std::fs::read_dir(dir.join("tb"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| p.to_string_lossy().contains("tfevents"))
+            .unwrap(),
+    )
+    .unwrap();
+    let recs = records(&bytes);
+    let count = |tag: &str| {
+        recs.iter()
+            .filter(|r| r.windows(tag.len()).any(|w| w == tag.as_bytes()))
+            .count()
+    };
+    // Both evaluations (at 3,200 and 6,400 steps) ran the speed profile beside their own
+    // episodes; an early policy may fall in it, so the error is logged when it has one.
+    assert_eq!(count("eval/track_success_rate"), 2);
+    assert_eq!(count("eval/return"), 2);
+    let written = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(written.contains("track_episodes = 2"), "{written}");
+    // Without track episodes the key is left out, so configurations from before it read alike.
+    let plain = short(EnvName::Twsbr, 6_400).to_toml();
+    assert!(!plain.contains("track_episodes"), "{plain}");
+    // CartPole has no speed command to follow.
+    let mut cart = short(EnvName::Cartpole, 1_000);
+    cart.eval.track_episodes = 1;
+    let e = cart.validate().unwrap_err().to_string();
+    assert!(e.contains("eval.track_episodes"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn an_unwritable_output_directory_is_refused_before_training() {
     let e = train(
         &short(EnvName::Cartpole, 1000),

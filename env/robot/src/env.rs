@@ -299,6 +299,13 @@ impl<P: Plant> RobotEnv<P> {
         self.control.set_turn(turn);
     }
 
+    /// Ends episodes after `seconds` (at least one decision) instead
+    /// of the configuration's `episode_seconds`: how an evaluation runs a scenario that lasts
+    /// longer than training's episodes.
+    pub fn set_episode_seconds(&mut self, seconds: f32) {
+        self.max_decisions = ((seconds / self.config.decision_seconds()).round() as u32).max(1);
+    }
+
     /// Whether episodes draw their own disturbances: speed and turn commands (with
     /// `sim.commands.enabled`) and random pushes (with randomisation on and a push rate), as in
     /// training (the default). Evaluation turns it off and disturbs through its scenario. Pushes

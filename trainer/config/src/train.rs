@@ -141,6 +141,17 @@ pub struct EvalConfig {
     pub interval_steps: u64,
     /// Episodes per evaluation.
     pub episodes: usize,
+    /// Episodes of the `track` speed profile added to each evaluation of a robot run (0: none,
+    /// and then left out of configurations). Their upright rate and speed error join the control
+    /// score that picks `best`: the evaluation's own episodes hold the command at zero, so
+    /// without them `best` is blind to speed following.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub track_episodes: usize,
+}
+
+/// Whether a count is 0 (left out of serialised configurations).
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for EvalConfig {
@@ -148,6 +159,7 @@ impl Default for EvalConfig {
         Self {
             interval_steps: 25_000,
             episodes: 10,
+            track_episodes: 0,
         }
     }
 }
@@ -324,6 +336,7 @@ impl TrainConfig {
             eval: EvalConfig {
                 interval_steps: 50_000,
                 episodes: 50,
+                track_episodes: 0,
             },
             agent: AgentConfig::A2c(A2cConfig {
                 n_steps: 8,
@@ -438,6 +451,12 @@ impl TrainConfig {
         }
         if self.eval.episodes == 0 {
             return bad("eval.episodes", "must be at least 1");
+        }
+        if self.eval.track_episodes > 0 && !self.env.is_robot() {
+            return bad(
+                "eval.track_episodes",
+                "only the robot environments follow speed commands; leave it at 0",
+            );
         }
         let shared = self.agent.actor_critic();
         if shared.use_sde && self.env == EnvName::Cartpole {

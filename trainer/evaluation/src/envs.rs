@@ -275,6 +275,14 @@ impl<P: Plant + Clone> SimEnv for RobotEnv<P> {
                 P::NAME
             );
         }
+        // A scenario lasts as long as it needs (training's evaluation runs `track` on its 10 s
+        // episodes; `eval` lengthens them itself).
+        let configured = self.config().episode_seconds;
+        self.set_episode_seconds(
+            scenario
+                .and_then(Scenario::min_seconds)
+                .map_or(configured, |s| s.max(configured)),
+        );
         let u = unit_from_seed(seed);
         let pitch = match scenario {
             None => return Ok(self.reset(Some(seed), obs)?),

@@ -52,6 +52,8 @@ pub struct EvalSummary {
     pub mean_drift_m: f64,
     /// Largest distance from the start at an episode end, m.
     pub max_drift_m: f64,
+    /// Mean speed RMS error of the episodes with a speed command (`track`), m/s; None without.
+    pub speed_rms_error_mps: Option<f64>,
     /// How `best` is chosen: see [`EvalSummary::control_score`].
     pub control_score: f64,
 }
@@ -71,6 +73,9 @@ pub mod score_scale {
     pub const DUTY_SMOOTHNESS: f64 = 0.1;
     /// Drift, m.
     pub const DRIFT_M: f64 = 0.1;
+    /// Speed RMS error under a speed command, m/s (LQR on `track`: 0.073), for the training
+    /// evaluation's `track` episodes (`eval.track_episodes`).
+    pub const SPEED_ERROR_MPS: f64 = 0.05;
 }
 
 impl EvalSummary {
@@ -94,6 +99,10 @@ impl EvalSummary {
                 + m.duty_smoothness / DUTY_SMOOTHNESS
                 + r.drift_m / DRIFT_M
         });
+        let tracked: Vec<f64> = results
+            .iter()
+            .filter_map(|r| r.metrics.speed_rms_error_mps)
+            .collect();
         Self {
             control_score: 1000.0 * success_rate - cost,
             episodes: results.len(),
@@ -102,6 +111,8 @@ impl EvalSummary {
             mean_len: mean(&|r| f64::from(r.len)),
             mean_drift_m: mean(&|r| r.drift_m),
             max_drift_m: results.iter().map(|r| r.drift_m).fold(0.0, f64::max),
+            speed_rms_error_mps: (!tracked.is_empty())
+                .then(|| tracked.iter().sum::<f64>() / tracked.len() as f64),
         }
     }
 }
@@ -245,11 +256,23 @@ pub fn run_episodes<E: SimEnv, F: Fn() -> E + Sync>(
     policy: &Policy,
     seeds: &[u64],
 ) -> anyhow::Result<Vec<EpisodeResult>> {
+    run_scenario(make, policy, seeds, None)
+}
+
+/// [`run_episodes`] of `scenario` (None: the environment's own resets); a scenario longer than
+/// the environment's episodes (`track`) gets the time it needs.
+pub fn run_scenario<E: SimEnv, F: Fn() -> E + Sync>(
+    make: F,
+    policy: &Policy,
+    seeds: &[u64],
+    scenario: Option<Scenario>,
+) -> anyhow::Result<Vec<EpisodeResult>> {
     run_controlled(
         make,
         || Box::new(PolicyController(policy.clone())),
         EpisodeSpec {
             seeds,
+            scenario,
             ..EpisodeSpec::default()
         },
     )

@@ -19,8 +19,8 @@ use serde::Serialize;
 use crate::chosen_learner::ChosenLearner;
 use crate::run_lock::{LOCK_NAME, RunLock};
 use epersist_config::train::{AgentConfig, EVAL_SEED_OFFSET, TrainConfig};
-use epersist_evaluation::envs::{SimEnv, WithEnv, with_env};
-use epersist_evaluation::episodes::{EvalSummary, run_episodes};
+use epersist_evaluation::envs::{Scenario, SimEnv, WithEnv, with_env};
+use epersist_evaluation::episodes::{EvalSummary, run_episodes, run_scenario, score_scale};
 
 /// Where and how a run writes.
 #[derive(Debug, Clone)]
@@ -286,13 +286,27 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64)
         .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
         .collect();
+    // The `track` episodes take the seeds after the held-position ones.
+    let track_seeds: Vec<u64> = (0..cfg.eval.track_episodes as u64)
+        .map(|i| eval_seeds.len() as u64 + i)
+        .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
+        .collect();
     let loop_config = probe.loop_config();
     let mut evaluation = EvalCallback::new(
         cfg.eval.interval_steps,
         |agent: &ChosenLearner| -> Result<Evaluated, CallbackError> {
-            let results = run_episodes(&make, &agent.policy(), &eval_seeds).map_err(boxed)?;
+            let policy = agent.policy();
+            let results = run_episodes(&make, &policy, &eval_seeds).map_err(boxed)?;
+            let track = if track_seeds.is_empty() {
+                None
+            } else {
+                let results = run_scenario(&make, &policy, &track_seeds, Some(Scenario::Track))
+                    .map_err(boxed)?;
+                Some(EvalSummary::of(&results))
+            };
             Ok(Evaluated {
                 summary: EvalSummary::of(&results),
+                track,
                 by_return: !cfg.env.is_robot(),
             })
         },
@@ -379,10 +393,13 @@ fn boxed(e: anyhow::Error) -> CallbackError {
 
 /// A periodic evaluation as `best` selects it: by the mean return for CartPole (the learner's
 /// benchmark), by the control score for the robots ([`EvalSummary::control_score`]: upright,
-/// then the comparison metrics).
+/// then the comparison metrics), with the speed error of the `track` episodes when there are
+/// some.
 #[derive(Debug, Clone, Copy)]
 struct Evaluated {
     summary: EvalSummary,
+    /// The `eval.track_episodes` episodes of the speed profile, if any.
+    track: Option<EvalSummary>,
     /// Chosen by the mean return (not the robot's control score).
     by_return: bool,
 }
@@ -392,7 +409,18 @@ impl Scored for Evaluated {
         if self.by_return {
             self.summary.mean_return
         } else {
-            self.summary.control_score
+            let Some(t) = &self.track else {
+                return self.summary.control_score;
+            };
+            // Upright over all the episodes, each counting alike, then the held-position
+            // episodes' cost and the speed error. Not the track episodes' own cost: a robot that
+            // follows the speed steps leans with each, so by the pitch band it settles late.
+            let (main, track) = (self.summary.episodes as f64, t.episodes as f64);
+            let upright =
+                (main * self.summary.success_rate + track * t.success_rate) / (main + track);
+            let cost = 1000.0 * self.summary.success_rate - self.summary.control_score;
+            let speed = t.speed_rms_error_mps.unwrap_or(0.0) / score_scale::SPEED_ERROR_MPS;
+            1000.0 * upright - cost - speed
         }
     }
     fn mean_return(&self) -> f64 {
@@ -402,6 +430,12 @@ impl Scored for Evaluated {
         ctx.record("eval/return", self.summary.mean_return);
         ctx.record("eval/success_rate", self.summary.success_rate);
         ctx.record("eval/drift_m", self.summary.mean_drift_m);
+        if let Some(t) = &self.track {
+            ctx.record("eval/track_success_rate", t.success_rate);
+            if let Some(e) = t.speed_rms_error_mps {
+                ctx.record("eval/track_speed_error_mps", e);
+            }
+        }
     }
 }
 
@@ -526,4 +560,46 @@ fn remove_partial_writes(dir: &Path) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(episodes: usize, success_rate: f64, cost: f64, speed: Option<f64>) -> EvalSummary {
+        EvalSummary {
+            episodes,
+            mean_return: 0.0,
+            success_rate,
+            mean_len: 0.0,
+            mean_drift_m: 0.0,
+            max_drift_m: 0.0,
+            speed_rms_error_mps: speed,
+            control_score: 1000.0 * success_rate - cost,
+        }
+    }
+
+    fn scored(track: Option<EvalSummary>) -> f64 {
+        Evaluated {
+            summary: summary(50, 1.0, 2.0, None),
+            track,
+            by_return: false,
+        }
+        .score()
+    }
+
+    #[test]
+    fn track_episodes_make_best_prefer_the_closer_speed_following() {
+        // Without them, the held-position episodes' control score alone.
+        assert_eq!(scored(None), 998.0);
+        // The speed error over its scale joins the cost; the track episodes' own cost (their
+        // late settling while leaning into each speed step) does not.
+        let close = scored(Some(summary(10, 1.0, 50.0, Some(0.015))));
+        let loose = scored(Some(summary(10, 1.0, 5.0, Some(0.026))));
+        assert!((close - (998.0 - 0.3)).abs() < 1e-9, "{close}");
+        assert!(close > loose, "{close} vs {loose}");
+        // Upright still comes first: one fall in the 60 episodes outweighs any speed error.
+        let fell = scored(Some(summary(10, 0.9, 0.0, Some(0.0))));
+        assert!(fell < loose - 10.0, "{fell} vs {loose}");
+    }
 }
