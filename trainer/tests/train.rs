@@ -158,14 +158,7 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
     let mut cfg = short(EnvName::Twsbr, 12_800);
     cfg.eval.interval_steps = 6_400;
     train(&cfg, &opts(&dir, false)).unwrap();
-    let tb = dir.join("tb");
-    let files: Vec<_> = std::fs::read_dir(&tb)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().contains("tfevents"))
-        .collect();
-    assert_eq!(files.len(), 1, "{files:?}");
-    let bytes = std::fs::read(&files[0]).unwrap();
+    let bytes = event_file(&dir);
     let recs = records(&bytes);
     assert!(recs.len() > 10, "only {} records", recs.len());
     let all: Vec<u8> = recs.concat();
@@ -185,12 +178,25 @@ fn a_short_run_writes_tensorboard_records_with_valid_crcs_and_the_tags() {
     }
     // Item 11 of the reliability issue: the last periodic evaluation (at 12,800) is the final
     // one, logged once — two evaluations at 6,400 and 12,800, not three records.
-    let count = |tag: &str| {
-        recs.iter()
-            .filter(|r| r.windows(tag.len()).any(|w| w == tag.as_bytes()))
-            .count()
-    };
-    assert_eq!(count("eval/return"), 2);
+    assert_eq!(count_tag(&recs, "eval/return"), 2);
+}
+
+/// The bytes of the run's one TensorBoard event file.
+fn event_file(dir: &std::path::Path) -> Vec<u8> {
+    let files: Vec<_> = std::fs::read_dir(dir.join("tb"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains("tfevents"))
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    std::fs::read(&files[0]).unwrap()
+}
+
+/// How many records carry `tag`.
+fn count_tag(recs: &[&[u8]], tag: &str) -> usize {
+    recs.iter()
+        .filter(|r| r.windows(tag.len()).any(|w| w == tag.as_bytes()))
+        .count()
 }
 
 #[test]
@@ -199,20 +205,9 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
     let mut cfg = short(EnvName::Twsbr, 6_400);
     cfg.eval.track_episodes = 2;
     train(&cfg, &opts(&dir, false)).unwrap();
-    let bytes = std::fs::read(
-        std::fs::read_dir(dir.join("tb"))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .find(|p| p.to_string_lossy().contains("tfevents"))
-            .unwrap(),
-    )
-    .unwrap();
+    let bytes = event_file(&dir);
     let recs = records(&bytes);
-    let count = |tag: &str| {
-        recs.iter()
-            .filter(|r| r.windows(tag.len()).any(|w| w == tag.as_bytes()))
-            .count()
-    };
+    let count = |tag: &str| count_tag(&recs, tag);
     // Both evaluations (at 3,200 and 6,400 steps) ran the speed profile beside their own
     // episodes; an early policy may fall in it, so the error is logged when it has one.
     assert_eq!(count("eval/track_success_rate"), 2);
