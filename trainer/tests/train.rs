@@ -226,6 +226,41 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
 }
 
 #[test]
+fn keep_checkpoints_keeps_each_evaluations_checkpoint_in_training_order() {
+    let dir = tmp("keep");
+    let mut cfg = short(EnvName::Twsbr, 6_400);
+    cfg.eval.keep_checkpoints = true;
+    train(&cfg, &opts(&dir, false)).unwrap();
+    let mut kept: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("eval-"))
+        .collect();
+    kept.sort();
+    // One per evaluation (at 3,200 and 6,400 steps), each named by its own step count.
+    assert_eq!(kept.len(), 2, "{kept:?}");
+    for name in &kept {
+        let ck = epersist_checkpoint::Checkpoint::load(&dir.join(name)).unwrap();
+        assert_eq!(
+            name,
+            &epersist_recipe::training::kept_checkpoint_name(ck.meta.steps)
+        );
+    }
+    let read = |n: &str| std::fs::read(dir.join(n)).unwrap();
+    assert_eq!(read(&kept[1]), read("latest.safetensors"));
+    assert!(kept.iter().any(|n| read(n) == read("best.safetensors")));
+    let written = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(written.contains("keep_checkpoints = true"), "{written}");
+    // Off, the key is left out of the configuration.
+    assert!(
+        !short(EnvName::Twsbr, 6_400)
+            .to_toml()
+            .contains("keep_checkpoints")
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn an_unwritable_output_directory_is_refused_before_training() {
     let e = train(
         &short(EnvName::Cartpole, 1000),

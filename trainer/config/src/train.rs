@@ -147,6 +147,11 @@ pub struct EvalConfig {
     /// without them `best` is blind to speed following.
     #[serde(skip_serializing_if = "is_zero")]
     pub track_episodes: usize,
+    /// Also keeps each evaluation's checkpoint, as `eval-<steps>.safetensors` beside `latest`
+    /// (false: only `best` and `latest`, and then left out of configurations): for choosing
+    /// among a run's checkpoints afterwards.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub keep_checkpoints: bool,
 }
 
 /// Whether a count is 0 (left out of serialised configurations).
@@ -160,6 +165,7 @@ impl Default for EvalConfig {
             interval_steps: 25_000,
             episodes: 10,
             track_episodes: 0,
+            keep_checkpoints: false,
         }
     }
 }
@@ -337,6 +343,7 @@ impl TrainConfig {
                 interval_steps: 50_000,
                 episodes: 50,
                 track_episodes: 0,
+                keep_checkpoints: false,
             },
             agent: AgentConfig::A2c(A2cConfig {
                 n_steps: 8,

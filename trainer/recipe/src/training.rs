@@ -325,7 +325,15 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             let path = dir.join(format!("{}.safetensors", req.name));
             ck.save(&path)
                 .with_context(|| format!("saving checkpoint {}", path.display()))
-                .map_err(boxed)
+                .map_err(boxed)?;
+            // `latest` is saved after every evaluation: its copy keeps this one.
+            if cfg.eval.keep_checkpoints && req.name == "latest" {
+                let kept = dir.join(kept_checkpoint_name(ck.meta.steps));
+                ck.save(&kept)
+                    .with_context(|| format!("saving checkpoint {}", kept.display()))
+                    .map_err(boxed)?;
+            }
+            Ok(())
         },
     )
     .resumed(state.eval);
@@ -384,6 +392,12 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     write_atomic(&dir.join("summary.json"), json.as_bytes())
         .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
     Ok(summary)
+}
+
+/// The file name `eval.keep_checkpoints` keeps the evaluation at `steps` under: zero-padded,
+/// so that a directory listing is in training order.
+pub fn kept_checkpoint_name(steps: u64) -> String {
+    format!("eval-{steps:09}.safetensors")
 }
 
 /// An anyhow error as a callback's error, its whole chain in the message.
