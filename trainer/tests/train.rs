@@ -202,8 +202,17 @@ fn count_tag(recs: &[&[u8]], tag: &str) -> usize {
 #[test]
 fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config() {
     let dir = tmp("track-eval");
+    // As `--set` gives it (the defaults leave the key out).
+    let set = epersist_config::train::resolve(
+        None,
+        &["eval.track_episodes=2".into()],
+        None,
+        EnvName::Twsbr,
+    )
+    .unwrap();
     let mut cfg = short(EnvName::Twsbr, 6_400);
-    cfg.eval.track_episodes = 2;
+    cfg.eval.track_episodes = set.eval.track_episodes;
+    assert_eq!(cfg.eval.track_episodes, 2);
     train(&cfg, &opts(&dir, false)).unwrap();
     let bytes = event_file(&dir);
     let recs = records(&bytes);
@@ -228,8 +237,16 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
 #[test]
 fn keep_checkpoints_keeps_each_evaluations_checkpoint_in_training_order() {
     let dir = tmp("keep");
+    let set = epersist_config::train::resolve(
+        None,
+        &["eval.keep_checkpoints=true".into()],
+        None,
+        EnvName::Twsbr,
+    )
+    .unwrap();
     let mut cfg = short(EnvName::Twsbr, 6_400);
-    cfg.eval.keep_checkpoints = true;
+    cfg.eval.keep_checkpoints = set.eval.keep_checkpoints;
+    assert!(cfg.eval.keep_checkpoints);
     train(&cfg, &opts(&dir, false)).unwrap();
     let mut kept: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()

@@ -852,8 +852,10 @@ fn parse_algo(v: toml::Value, origin: &str) -> Result<Algo, ConfigError> {
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 15] = [
+const OPTIONAL_KEYS: [&str; 17] = [
     "sim.reversal_band",
+    "eval.track_episodes",
+    "eval.keep_checkpoints",
     "sim.reward.reversal",
     "sim.reward.smoothness_scale_deg",
     "sim.commands.differential_turn",
