@@ -71,6 +71,8 @@ pub mod score_scale {
     pub const SMOOTHNESS: f64 = 0.03;
     /// Mean |Δ duty|.
     pub const DUTY_SMOOTHNESS: f64 = 0.1;
+    /// Motor reversals per second (LQR on the banded loop: 3.2).
+    pub const REVERSALS_PER_S: f64 = 2.0;
     /// Drift, m.
     pub const DRIFT_M: f64 = 0.1;
     /// Speed RMS error under a speed command, m/s (LQR on `track`: 0.073), for the training
@@ -81,7 +83,8 @@ pub mod score_scale {
 impl EvalSummary {
     /// Summarises episode results. The control score, which picks a robot run's `best`, is
     /// `1000 × success rate − mean cost`, the cost summing settling time (the whole episode if
-    /// never), oscillations per second, |Δu|, |Δduty| and drift, each over its
+    /// never), oscillations per second, |Δu|, |Δduty|, motor reversals per second and drift,
+    /// each over its
     /// [`score_scale`]: upright first, then the metrics the paper and the guide compare
     /// controllers by, none of which the return alone can trade away.
     pub fn of(results: &[EpisodeResult]) -> Self {
@@ -97,6 +100,7 @@ impl EvalSummary {
                 + f64::from(m.oscillations) / seconds / OSCILLATIONS_PER_S
                 + m.smoothness / SMOOTHNESS
                 + m.duty_smoothness / DUTY_SMOOTHNESS
+                + m.reversals_per_s / REVERSALS_PER_S
                 + r.drift_m / DRIFT_M
         });
         let tracked: Vec<f64> = results
