@@ -1,5 +1,5 @@
-//! Training is reproducible byte for byte: the default `train` (with the turn draws of its day)
-//! writes the committed reference policy exactly, and CartPole seed 6 (the slowest of the learner's benchmark seeds) writes a
+//! Training is reproducible byte for byte: the default `train` writes the committed reference
+//! policy exactly, and CartPole seed 6 (the slowest of the learner's benchmark seeds) writes a
 //! `best` checkpoint with the committed SHA-256. Any change to the environment, the learner, the
 //! loop or the checkpoint writer that alters a single bit of training shows here first; a change
 //! that alters the bytes on purpose (a new checkpoint format) keeps the tensors bit-identical and
@@ -7,7 +7,6 @@
 
 use std::path::{Path, PathBuf};
 
-use epersist_checkpoint::Checkpoint;
 use epersist_checkpoint::digest::sha256_hex;
 use epersist_config::train::{EnvName, resolve};
 use epersist_recipe::training::{RunOptions, train};
@@ -37,31 +36,17 @@ fn options(dir: &Path) -> RunOptions {
 #[test]
 fn the_default_training_writes_the_committed_reference_policy_byte_for_byte() {
     let dir = run_dir("default");
-    // What `cargo run --release -- train` resolves (no file, no flag), with the turn draws the
-    // committed reference was trained with — raw differential outputs within ±0.1, from before
-    // `TURN` became a yaw rate the loop holds — and, as then, one motor model for both wheels.
-    // The final reference of this round, trained on today's defaults, drops these settings and
-    // pins the defaults themselves again.
-    let sets = [
-        "sim.commands.differential_turn=true".to_string(),
-        "sim.commands.max_turn=0.1".to_string(),
-        "sim.randomize.motor_mismatch=0".to_string(),
-    ];
-    let cfg = resolve(None, &sets, None, DEFAULT_ENV).unwrap();
+    // What `cargo run --release -- train` resolves: no file, no flag.
+    let cfg = resolve(None, &[], None, DEFAULT_ENV).unwrap();
     train(&cfg, &options(&dir)).unwrap();
-    // The reference's recorded configuration predates the setting: without it, the checkpoint
-    // must be the reference, tensors, metadata and digest.
-    let mut ck = Checkpoint::load(&dir.join("best.safetensors")).unwrap();
-    let commands = ck.meta.config["sim"]["commands"].as_object_mut().unwrap();
-    assert_eq!(commands.remove("differential_turn"), Some(true.into()));
-    let written = ck.to_bytes().unwrap();
+    let written = std::fs::read(dir.join("best.safetensors")).unwrap();
     let reference = std::fs::read(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware/policy/reference.safetensors"),
     )
     .unwrap();
     assert!(
         written == reference,
-        "the default training's best.safetensors, recorded as the reference was ({} bytes, sha256 {}), differs from firmware/policy/reference.safetensors ({} bytes, sha256 {})",
+        "the default training's best.safetensors ({} bytes, sha256 {}) differs from firmware/policy/reference.safetensors ({} bytes, sha256 {})",
         written.len(),
         sha256_hex(&written),
         reference.len(),

@@ -143,7 +143,7 @@ fn fixed_point_and_float_policies_follow_the_speed_profile_on_20_seeds() {
         "speed error fixed {e_fixed} vs float {e_float}"
     );
     // It tracks: an error well under the 0.1 m/s steps (standing still would score ≈ 0.07;
-    // measured 0.012).
+    // measured 0.016 with the reversal band; 0.012 without it).
     assert!(e_fixed < 0.03, "speed RMS error {e_fixed} m/s: {r_fixed:?}");
     // For comparison (not asserted): the cascade on the same profile falls (its encoderless
     // speed estimate under-reads at speed; docs/results/2026-12-24-pid-vs-rl.md).

@@ -333,24 +333,44 @@ impl TrainConfig {
         // yaw-rate hold (docs/results/2026-12-24-heading-drift.md).
         sim.randomize.motor_mismatch = 0.05;
         sim.commands.enabled = true;
+        // The smooth controller's recipe (docs/results/2026-12-24-smooth-candidate.md): the loop
+        // rests a motor rather than reverse it for |u| < 0.15, a quarter of the dead-zone jump
+        // every reversal costs; pushes up to 0.25 N·s at 0.25 Hz, and the pitch rate weighed
+        // twice, keep the calmer policy firm when pushed.
+        sim.reversal_band = 0.15;
+        sim.randomize.push_rate_hz = 0.25;
+        sim.randomize.push_impulse = 0.25;
+        sim.reward.rate = 0.2;
+        // Speed errors weighed 1.5 times, and a small cost on each reversal: with `best` chosen
+        // by the track episodes too, the policy follows the link's speed steps as closely as the
+        // reference before the band (docs/results/2026-12-24-smooth-candidate.md, "The recipe
+        // shipped").
+        sim.reward.speed = 0.3;
+        sim.reward.reversal = 0.03;
         Self {
             env,
             seed: 0,
             steps: 600_000,
-            envs: 16,
+            envs: 24,
             target_return: None,
+            // Evaluations twice as often: checkpoints 50k steps apart differ by up to a third of
+            // the heavy body's episodes, so `best` needs the closer choice.
+            // Ten `track` episodes per evaluation, so that `best` follows speed commands
+            // (docs/results/2026-12-24-smooth-candidate.md, "best does not see speed following").
             eval: EvalConfig {
-                interval_steps: 50_000,
+                interval_steps: 25_000,
                 episodes: 50,
-                track_episodes: 0,
+                track_episodes: 10,
                 keep_checkpoints: false,
             },
             agent: AgentConfig::A2c(A2cConfig {
                 n_steps: 8,
-                gamma: 0.99,
-                gae_lambda: 0.95,
+                // A 0.5 s horizon: the banded loop's policy overshot less with it.
+                gamma: 0.98,
+                gae_lambda: 0.92,
+                max_grad_norm: 1.0,
                 ent_coef: 0.0,
-                learning_rate: 1e-3,
+                learning_rate: 1.3e-3,
                 lr_schedule: LrSchedule::Linear,
                 normalize_obs: true,
                 log_std_init: -0.5,
@@ -405,8 +425,10 @@ impl TrainConfig {
                     n_steps: 128,
                     batch_size: 256,
                     n_epochs: 10,
-                    gamma: shared.gamma,
-                    gae_lambda: shared.gae_lambda,
+                    // PPO's robot recipe as measured (docs/results/2026-12-24-ppo.md), before the
+                    // A2C defaults took the smooth controller's shorter horizon.
+                    gamma: 0.99,
+                    gae_lambda: 0.95,
                     learning_rate: 3e-4,
                     lr_schedule: LrSchedule::Linear,
                     normalize_obs: shared.normalize_obs,
@@ -420,7 +442,8 @@ impl TrainConfig {
         let (steps, envs) = match env {
             EnvName::Cartpole => (100_000, 8),
             EnvName::Pendulum => (100_000, 4),
-            EnvName::Twsbr | EnvName::Wheeled => (a2c.steps, a2c.envs),
+            // 16 environments, as PPO's robot recipe was measured.
+            EnvName::Twsbr | EnvName::Wheeled => (a2c.steps, 16),
         };
         Self {
             steps,
