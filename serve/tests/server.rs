@@ -68,6 +68,10 @@ async fn telemetry_at_50_hz_arrives_and_stop_zeroes_both_duties() {
     tokio::time::sleep(Duration::from_millis(1500)).await;
     send(&mut ws, "TELEM 50\n").await;
     assert_eq!(reply(&mut ws).await, "OK TELEM 50\n");
+    // Standing still, the loop's reversal band may rest both motors for seconds: a speed makes
+    // it drive.
+    send(&mut ws, "SPEED 0.05\n").await;
+    assert_eq!(reply(&mut ws).await, "OK SPEED 0.05\n");
     let frames = telemetry(&mut ws, Duration::from_secs(2)).await;
     println!("{} telemetry frames in 2 s", frames.len());
     assert!(frames.len() >= 90, "{} frames in 2 s", frames.len());
