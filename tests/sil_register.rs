@@ -151,7 +151,9 @@ fn without_commands_the_speed_setpoint_returns_to_zero_and_it_keeps_balancing() 
     let mut replies = Vec::new();
     rig.sim
         .robot_mut()
-        .receive(b"SPEED 0.05\n", Link::Wired, |r| replies.push(r.to_string()));
+        .receive(b"SPEED 0.05\n", Link::Wired, |r| {
+            replies.push(r.to_string())
+        });
     assert_eq!(replies, ["OK SPEED 0.05"]);
     assert_eq!(rig.sim.robot().control().balance().speed_setpoint(), 0.05);
     let timeout = (0..400).position(|_| rig.step().unwrap().decision.link_timeout);

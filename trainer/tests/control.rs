@@ -227,11 +227,15 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     let (cost_a, a) = run("a.toml", &[]);
     let (cost_b, b) = run("b.toml", &[]);
     assert_eq!((cost_a, &a), (cost_b, &b));
-    // The file records the loop the gains were tuned on.
+    // The file records the loop the gains were tuned on: the training defaults' (the reversal
+    // band included).
     assert_eq!(
         a.tuned_on,
         Some(epersist_control::controllers::TunedLoop::of(
-            &RobotEnvConfig::default()
+            &epersist_config::train::TrainConfig::defaults_for(
+                epersist_config::train::EnvName::Twsbr
+            )
+            .sim
         ))
     );
     // And how the search ran, so the file can be made again; a key it does not know is refused.
@@ -371,7 +375,8 @@ fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
     assert!(scale != 1.0 && (0.05..=20.0).contains(&scale), "{scale}");
     let sim = RobotEnvConfig {
         estimator_time_constant_scale: scale,
-        ..RobotEnvConfig::default()
+        ..epersist_config::train::TrainConfig::defaults_for(epersist_config::train::EnvName::Twsbr)
+            .sim
     };
     assert_eq!(
         file.tuned_on.unwrap(),

@@ -21,7 +21,9 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn both_formats_match_the_float_policy_within_one_percent_on_rollout_states() {
     for format in [QFormat::Q15, QFormat::Q7] {
-        let (_, q, r) = export_source(&reference(), format, 10).unwrap();
+        // 15 episodes: on the training robots, pushed up to 0.25 N·s, the reference's episodes
+        // last 3.6 s on average, and the check needs its 5,000 states.
+        let (_, q, r) = export_source(&reference(), format, 15).unwrap();
         assert!(r.check.states >= 5_000, "{}", r.check.states);
         assert!(
             r.check.max_abs_error_frac <= 0.01,
@@ -166,7 +168,9 @@ fn the_build_script_path_embeds_checked_exports_only_and_refuses_the_rest() {
     // An exported file whose loop contract was edited fails the build, naming it: by its
     // content hash, and (re-hashed, as a tool might) by the contract's own check.
     let bad = dir.join("bad.q15.rs");
-    let edited = text.replacen("0x4c430001", "0x4c430003", 1);
+    // The first word is the contract's magic and version (`0x4c43000N`).
+    let edited = text.replacen("0x4c43000", "0x4c43010", 1);
+    assert_ne!(edited, text);
     std::fs::write(&bad, &edited).unwrap();
     let e = embed_source(&bad).unwrap_err().to_string();
     assert!(
@@ -215,10 +219,12 @@ fn as_version_1(ck: &Checkpoint) -> Checkpoint {
 
 #[test]
 fn a_version_2_checkpoint_upgrades_to_the_committed_reference_byte_for_byte() {
-    // The reference as the last format 2 release wrote it (the same tensors).
+    // The reference before the reversal band, as the last format 2 release wrote it, and as
+    // format 3 keeps it (the same tensors).
     let fixture = root().join("tests/fixtures/reference_v2.safetensors");
-    let reference_bytes = std::fs::read(reference()).unwrap();
-    let v3 = Checkpoint::load(&reference()).unwrap();
+    let before_band = root().join("tests/fixtures/reference_v3_before_band.safetensors");
+    let reference_bytes = std::fs::read(&before_band).unwrap();
+    let v3 = Checkpoint::load(&before_band).unwrap();
     assert_eq!(v3.meta.format_version, 3);
     let dir = tmp("upgrade2");
     let p = dir.join("old.safetensors");
@@ -229,10 +235,15 @@ fn a_version_2_checkpoint_upgrades_to_the_committed_reference_byte_for_byte() {
     assert_eq!(epersist_config::upgrade::load(&p).unwrap(), v3);
     epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert!(std::fs::read(&p).unwrap() == reference_bytes);
-    // The synthetic format 2 layout the other tests start from converts alike.
+    // The synthetic format 2 layout the other tests start from converts alike, for the
+    // reference of today too.
     std::fs::write(&p, as_version_2(&v3).to_bytes().unwrap()).unwrap();
     epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
     assert!(std::fs::read(&p).unwrap() == reference_bytes);
+    let today = Checkpoint::load(&reference()).unwrap();
+    std::fs::write(&p, as_version_2(&today).to_bytes().unwrap()).unwrap();
+    epersist_trainer::cmd::upgrade::upgrade_files(std::slice::from_ref(&p)).unwrap();
+    assert!(std::fs::read(&p).unwrap() == std::fs::read(reference()).unwrap());
 }
 
 #[test]

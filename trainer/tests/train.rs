@@ -224,7 +224,9 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
     let written = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(written.contains("track_episodes = 2"), "{written}");
     // Without track episodes the key is left out, so configurations from before it read alike.
-    let plain = short(EnvName::Twsbr, 6_400).to_toml();
+    let mut plain = short(EnvName::Twsbr, 6_400);
+    plain.eval.track_episodes = 0;
+    let plain = plain.to_toml();
     assert!(!plain.contains("track_episodes"), "{plain}");
     // CartPole has no speed command to follow.
     let mut cart = short(EnvName::Cartpole, 1_000);
@@ -363,6 +365,8 @@ fn a_resume_with_a_new_evaluation_interval_evaluates_and_saves_on_the_new_schedu
 fn a_resumed_run_matches_an_uninterrupted_one() {
     let mut whole = short(EnvName::Twsbr, 12_800);
     whole.eval.interval_steps = 6_400;
+    // Batches of 16 × 8 steps: both budgets are whole numbers of them.
+    whole.envs = 16;
     // The first part has a smaller budget; a linear schedule would decay over it instead.
     whole.agent.a2c_mut().unwrap().lr_schedule = epersist_agent::config::LrSchedule::Constant;
     let a = tmp("resume-a");

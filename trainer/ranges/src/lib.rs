@@ -67,6 +67,7 @@ pub const TABLE: &[Range] = &[
     closed("target_return", -1e9, 1e9, ""),
     closed("eval.interval_steps", 1.0, 1e10, "environment steps"),
     closed("eval.episodes", 1.0, 10_000.0, "episodes"),
+    closed("eval.track_episodes", 0.0, 10_000.0, "episodes"),
     // The learner.
     closed("agent.n_steps", 1.0, 4096.0, "steps"),
     closed("agent.gamma", 0.0, 1.0, ""),
