@@ -19,7 +19,13 @@ fn opts(dir: &std::path::Path, resume: bool) -> RunOptions {
 }
 
 fn short(env: EnvName, steps: u64) -> TrainConfig {
-    let mut c = TrainConfig::defaults_for(env);
+    short_with(env, steps, &[])
+}
+
+/// [`short`] with `--set`s, resolved as the command line resolves them.
+fn short_with(env: EnvName, steps: u64, sets: &[&str]) -> TrainConfig {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let mut c = epersist_config::train::resolve(None, &sets, None, env).unwrap();
     c.steps = steps;
     c.eval.interval_steps = steps / 2;
     c.eval.episodes = 3;
@@ -202,16 +208,7 @@ fn count_tag(recs: &[&[u8]], tag: &str) -> usize {
 #[test]
 fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config() {
     let dir = tmp("track-eval");
-    // As `--set` gives it (the defaults leave the key out).
-    let set = epersist_config::train::resolve(
-        None,
-        &["eval.track_episodes=2".into()],
-        None,
-        EnvName::Twsbr,
-    )
-    .unwrap();
-    let mut cfg = short(EnvName::Twsbr, 6_400);
-    cfg.eval.track_episodes = set.eval.track_episodes;
+    let cfg = short_with(EnvName::Twsbr, 6_400, &["eval.track_episodes=2"]);
     assert_eq!(cfg.eval.track_episodes, 2);
     train(&cfg, &opts(&dir, false)).unwrap();
     let bytes = event_file(&dir);
@@ -239,15 +236,7 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
 #[test]
 fn keep_checkpoints_keeps_each_evaluations_checkpoint_in_training_order() {
     let dir = tmp("keep");
-    let set = epersist_config::train::resolve(
-        None,
-        &["eval.keep_checkpoints=true".into()],
-        None,
-        EnvName::Twsbr,
-    )
-    .unwrap();
-    let mut cfg = short(EnvName::Twsbr, 6_400);
-    cfg.eval.keep_checkpoints = set.eval.keep_checkpoints;
+    let cfg = short_with(EnvName::Twsbr, 6_400, &["eval.keep_checkpoints=true"]);
     assert!(cfg.eval.keep_checkpoints);
     train(&cfg, &opts(&dir, false)).unwrap();
     let mut kept: Vec<String> = std::fs::read_dir(&dir)

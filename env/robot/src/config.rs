@@ -344,7 +344,12 @@ impl RobotEnvConfig {
 
     /// Decisions per episode (the episode's largest possible return).
     pub fn decisions_per_episode(&self) -> u32 {
-        (self.episode_seconds / self.decision_seconds()).round() as u32
+        self.decisions_in(self.episode_seconds)
+    }
+
+    /// Decisions in `seconds`, to the nearest one.
+    pub fn decisions_in(&self, seconds: f32) -> u32 {
+        (seconds / self.decision_seconds()).round() as u32
     }
 
     /// Checks every value; the error names the key. Each number's range is the validation

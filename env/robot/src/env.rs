@@ -299,11 +299,11 @@ impl<P: Plant> RobotEnv<P> {
         self.control.set_turn(turn);
     }
 
-    /// Ends episodes after `seconds` (at least one decision) instead
-    /// of the configuration's `episode_seconds`: how an evaluation runs a scenario that lasts
-    /// longer than training's episodes.
+    /// Ends episodes after `seconds` (at least one decision) instead of the configuration's
+    /// `episode_seconds`: how an evaluation runs a scenario that lasts longer than training's
+    /// episodes.
     pub fn set_episode_seconds(&mut self, seconds: f32) {
-        self.max_decisions = ((seconds / self.config.decision_seconds()).round() as u32).max(1);
+        self.max_decisions = self.config.decisions_in(seconds).max(1);
     }
 
     /// Whether episodes draw their own disturbances: speed and turn commands (with

@@ -283,13 +283,12 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
     write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
     let config_json = serde_json::to_value(cfg)?;
-    let eval_seeds: Vec<u64> = (0..cfg.eval.episodes as u64)
-        .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
-        .collect();
+    let eval_seed = |i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i;
+    let held = cfg.eval.episodes as u64;
+    let eval_seeds: Vec<u64> = (0..held).map(eval_seed).collect();
     // The `track` episodes take the seeds after the held-position ones.
-    let track_seeds: Vec<u64> = (0..cfg.eval.track_episodes as u64)
-        .map(|i| eval_seeds.len() as u64 + i)
-        .map(|i| EVAL_SEED_OFFSET + cfg.seed * 10_000 + i)
+    let track_seeds: Vec<u64> = (held..held + cfg.eval.track_episodes as u64)
+        .map(eval_seed)
         .collect();
     let loop_config = probe.loop_config();
     let mut evaluation = EvalCallback::new(
