@@ -319,6 +319,52 @@ fn a_run_saved_by_eval_callback_in_dir_resumes_bit_for_bit() {
 }
 
 #[test]
+fn evaluating_from_a_step_skips_the_earlier_evaluations_and_trains_alike() {
+    // Points every 400 steps to 2,000; the second run evaluates from 1,200 on.
+    let counted = |from: u64, dir: &std::path::Path| {
+        let (mut envs, mut agent) = cartpole(4, 3);
+        let mut at = Vec::new();
+        let saves = dir.to_path_buf();
+        let mut eval = EvalCallback::new(
+            400,
+            |a: &A2c| {
+                at.push(a.steps());
+                Ok(evaluate_policy(&a.policy(), CartPole::new, 3, 1_000_000)?)
+            },
+            move |a: &A2c, req: epersist_agent::callbacks::SaveRequest<'_>| {
+                let point = ResumePoint {
+                    segment: req.segment,
+                    eval: *req.state,
+                };
+                Ok(a.save_with_state(
+                    &saves.join(format!("{}.safetensors", req.name)),
+                    serde_json::to_value(point)?,
+                )?)
+            },
+        )
+        .evaluating_from(from);
+        agent.learn(&mut envs, 2_000, 3, &mut [&mut eval]).unwrap();
+        drop(eval);
+        (agent.params().values.clone(), at)
+    };
+    let all = tmp("from-all");
+    let later = tmp("from-later");
+    let (every, at_every) = counted(0, &all);
+    let (skipping, at_later) = counted(1_200, &later);
+    // Training is the same: the skipped points still restart the environments.
+    assert_eq!(every, skipping);
+    assert_eq!(at_every.len(), 5, "{at_every:?}");
+    assert_eq!(at_later, at_every[2..], "{at_later:?} against {at_every:?}");
+    // `latest` is saved at every point; `best` comes from an evaluated one.
+    let latest = Checkpoint::load(&later.join("latest.safetensors")).unwrap();
+    assert_eq!(latest.meta.steps, 2_000);
+    let best = Checkpoint::load(&later.join("best.safetensors")).unwrap();
+    assert!(best.meta.steps >= 1_200, "{}", best.meta.steps);
+    let _ = std::fs::remove_dir_all(&all);
+    let _ = std::fs::remove_dir_all(&later);
+}
+
+#[test]
 fn evaluation_and_export_refuse_what_cannot_be_measured() {
     let agent = A2c::new(A2cConfig::default(), &CartPole::new(), 1, 0).unwrap();
     let e = evaluate_policy(&agent.policy(), CartPole::new, 0, 0).unwrap_err();

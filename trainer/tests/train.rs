@@ -234,6 +234,39 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
 }
 
 #[test]
+fn start_fraction_skips_the_early_evaluations_and_trains_the_same_policy() {
+    // Points every 1,600 steps to 6,400; the second run skips those in its first half.
+    let run = |name: &str, share: &str| {
+        let dir = tmp(name);
+        let mut cfg = short_with(EnvName::Twsbr, 6_400, &[share]);
+        cfg.eval.interval_steps = 1_600;
+        train(&cfg, &opts(&dir, false)).unwrap();
+        let evaluations = count_tag(&records(&event_file(&dir)), "eval/return");
+        let latest = epersist_checkpoint::Checkpoint::load(&dir.join("latest.safetensors"));
+        let best = epersist_checkpoint::Checkpoint::load(&dir.join("best.safetensors"));
+        let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        (evaluations, latest.unwrap(), best.unwrap(), config)
+    };
+    let (all, latest_all, _, config_all) = run("start-all", "eval.start_fraction=0");
+    let (later, latest_later, best_later, config_later) =
+        run("start-half", "eval.start_fraction=0.5");
+    assert_eq!((all, later), (4, 3));
+    assert_eq!(latest_all.tensors, latest_later.tensors);
+    assert!(best_later.meta.steps >= 3_200, "{}", best_later.meta.steps);
+    // The share is recorded when set, and left out at 0 (configurations from before read alike).
+    assert!(
+        config_later.contains("start_fraction = 0.5"),
+        "{config_later}"
+    );
+    assert!(!config_all.contains("start_fraction"), "{config_all}");
+    let mut bad = short(EnvName::Twsbr, 6_400);
+    bad.eval.start_fraction = 1.5;
+    let e = bad.validate().unwrap_err().to_string();
+    assert!(e.contains("eval.start_fraction"), "{e}");
+}
+
+#[test]
 fn keep_checkpoints_keeps_each_evaluations_checkpoint_in_training_order() {
     let dir = tmp("keep");
     let cfg = short_with(EnvName::Twsbr, 6_400, &["eval.keep_checkpoints=true"]);

@@ -93,7 +93,7 @@ impl ResumePoint {
 /// What [`EvalCallback`] asks its saver to write.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SaveRequest<'a> {
-    /// `"best"` (a new best score) or `"latest"` (after every evaluation).
+    /// `"best"` (a new best score) or `"latest"` (at every scheduled evaluation point).
     pub name: &'static str,
     /// The schedule and selection after this evaluation, to store for a resume.
     pub state: &'a EvalState,
@@ -116,8 +116,13 @@ type Save<'a, L> = Box<dyn FnMut(&L, SaveRequest<'_>) -> Result<(), CallbackErro
 /// The restart is what makes the saved checkpoints resume bit for bit. Its cost: the training
 /// episodes running at an evaluation are cut. The learner bootstraps them from its critic, as at
 /// a time limit, but they never finish, so `on_episode_end` and `episodes()` do not count them.
+///
+/// With [`EvalCallback::evaluating_from`], the scheduled points before a step count restart the
+/// environments and save `latest` but do not evaluate: training runs exactly as with every
+/// evaluation, and `best` is chosen among the later ones.
 pub struct EvalCallback<'a, L, R> {
     interval: u64,
+    start: u64,
     evaluate: Evaluate<'a, L, R>,
     save: Save<'a, L>,
     state: EvalState,
@@ -130,6 +135,7 @@ impl<L, R> std::fmt::Debug for EvalCallback<'_, L, R> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("EvalCallback")
             .field("interval", &self.interval)
+            .field("start", &self.start)
             .field("state", &self.state)
             .field("seconds", &self.seconds)
             .finish_non_exhaustive()
@@ -145,6 +151,7 @@ impl<'a, L, R: Scored + Clone> EvalCallback<'a, L, R> {
     ) -> Self {
         Self {
             interval: interval.max(1),
+            start: 0,
             evaluate: Box::new(evaluate),
             save: Box::new(save),
             state: EvalState::first(interval.max(1)),
@@ -152,6 +159,31 @@ impl<'a, L, R: Scored + Clone> EvalCallback<'a, L, R> {
             final_eval: None,
             seconds: 0.0,
         }
+    }
+
+    /// Evaluates only at the scheduled points from `steps` on; the earlier ones restart the
+    /// environments and save `latest` alone (0, the default: every point evaluates). For a
+    /// recipe whose early checkpoints are never its best, this is the time of those evaluations
+    /// saved without changing what training does.
+    ///
+    /// ```
+    /// use epersist_agent::{a2c::A2c, callbacks::EvalCallback, config::A2cConfig};
+    /// use epersist_env::{CartPole, VecEnv};
+    ///
+    /// let dir = std::env::temp_dir().join(format!("eval-from-doc-{}", std::process::id()));
+    /// let mut envs = VecEnv::from_fn(4, |_| CartPole::new()).unwrap();
+    /// let mut agent = A2c::new(A2cConfig::default(), &CartPole::new(), 4, 0).unwrap();
+    /// let mut eval = EvalCallback::in_dir(&dir, 500, CartPole::new, 5, 10_000).evaluating_from(1_000);
+    /// agent.learn(&mut envs, 1_500, 0, &mut [&mut eval]).unwrap();
+    /// // Evaluated at 1,000 and 1,500 steps only: `best` is one of those two.
+    /// let best = epersist_checkpoint::Checkpoint::load(&dir.join("best.safetensors")).unwrap();
+    /// assert!(best.meta.steps >= 1_000);
+    /// # std::fs::remove_dir_all(&dir).unwrap();
+    /// ```
+    #[must_use]
+    pub fn evaluating_from(mut self, steps: u64) -> Self {
+        self.start = steps;
+        self
     }
 
     /// Continues a schedule and selection a checkpoint saved.
@@ -199,6 +231,10 @@ impl<'a, L, R: Scored + Clone> EvalCallback<'a, L, R> {
                 },
             )?;
         }
+        self.save_latest(learner, segment)
+    }
+
+    fn save_latest(&mut self, learner: &L, segment: u64) -> Result<(), CallbackError> {
         let state = self.state;
         (self.save)(
             learner,
@@ -272,6 +308,11 @@ impl<L: Learner, R: Scored + Clone> Callback<L> for EvalCallback<'_, L, R> {
         // The checkpoints below resume into a fresh segment, so the run restarts its
         // environments here too.
         ctx.restart_envs();
+        if learner.steps() < self.start {
+            return self
+                .save_latest(learner, ctx.segment())
+                .map(|()| Flow::Continue);
+        }
         let e = self.evaluate(learner)?;
         e.record(ctx);
         self.keep(learner, &e, ctx.segment())?;

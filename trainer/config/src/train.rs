@@ -147,6 +147,13 @@ pub struct EvalConfig {
     /// without them `best` is blind to speed following.
     #[serde(skip_serializing_if = "is_zero")]
     pub track_episodes: usize,
+    /// No evaluation in this share of `steps` (0: from the first interval, and then left out of
+    /// configurations): a share, so that a shorter or longer run (whose learning rate decays
+    /// over its own length) skips alike. The points before it still restart the environments
+    /// and save `latest`, so training and resuming are as with every evaluation; `best` is
+    /// chosen among the later ones.
+    #[serde(skip_serializing_if = "is_zero_share")]
+    pub start_fraction: f64,
     /// Also keeps each evaluation's checkpoint, as `eval-<steps>.safetensors` beside `latest`
     /// (false: only `best` and `latest`, and then left out of configurations): for choosing
     /// among a run's checkpoints afterwards.
@@ -159,12 +166,25 @@ fn is_zero(n: &usize) -> bool {
     *n == 0
 }
 
+/// Whether a share is 0 (left out of serialised configurations).
+fn is_zero_share(x: &f64) -> bool {
+    *x == 0.0
+}
+
+impl EvalConfig {
+    /// The step count the evaluations start at in a run of `steps` (`start_fraction` of it).
+    pub fn start_steps(&self, steps: u64) -> u64 {
+        (self.start_fraction * steps as f64) as u64
+    }
+}
+
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {
             interval_steps: 25_000,
             episodes: 10,
             track_episodes: 0,
+            start_fraction: 0.0,
             keep_checkpoints: false,
         }
     }
@@ -357,10 +377,14 @@ impl TrainConfig {
             // the heavy body's episodes, so `best` needs the closer choice.
             // Ten `track` episodes per evaluation, so that `best` follows speed commands
             // (docs/results/2026-12-24-smooth-candidate.md, "best does not see speed following").
+            // No evaluation in the first 30 % (180k steps): training seeds 0–4 found their best
+            // at 225k–450k, and the seven points before took a sixth of the run's time (same
+            // results doc, "Evaluations after the first 30 %").
             eval: EvalConfig {
                 interval_steps: 25_000,
                 episodes: 50,
                 track_episodes: 10,
+                start_fraction: 0.3,
                 keep_checkpoints: false,
             },
             agent: AgentConfig::A2c(A2cConfig {
@@ -449,6 +473,11 @@ impl TrainConfig {
             steps,
             envs,
             agent: AgentConfig::Ppo(agent),
+            // PPO's robot recipe was measured evaluating from the first interval.
+            eval: EvalConfig {
+                start_fraction: 0.0,
+                ..a2c.eval
+            },
             ..a2c
         }
     }
@@ -875,9 +904,10 @@ fn parse_algo(v: toml::Value, origin: &str) -> Result<Algo, ConfigError> {
 /// Keys (dotted) that are valid although the defaults leave them out: an unset option, and a
 /// setting not written at its default value (so configurations and checkpoints from before it
 /// existed are the same bytes).
-const OPTIONAL_KEYS: [&str; 17] = [
+const OPTIONAL_KEYS: [&str; 18] = [
     "sim.reversal_band",
     "eval.track_episodes",
+    "eval.start_fraction",
     "eval.keep_checkpoints",
     "sim.reward.reversal",
     "sim.reward.smoothness_scale_deg",

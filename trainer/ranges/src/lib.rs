@@ -68,6 +68,7 @@ pub const TABLE: &[Range] = &[
     closed("eval.interval_steps", 1.0, 1e10, "environment steps"),
     closed("eval.episodes", 1.0, 10_000.0, "episodes"),
     closed("eval.track_episodes", 0.0, 10_000.0, "episodes"),
+    closed("eval.start_fraction", 0.0, 1.0, ""),
     // The learner.
     closed("agent.n_steps", 1.0, 4096.0, "steps"),
     closed("agent.gamma", 0.0, 1.0, ""),

@@ -335,6 +335,7 @@ fn run<E: SimEnv, F: Fn() -> E + Sync>(
             Ok(())
         },
     )
+    .evaluating_from(cfg.eval.start_steps(cfg.steps))
     .resumed(state.eval);
     let mut interrupt = StopOnInterrupt::install();
     let mut progress = ProgressBar::new(opts.quiet);
