@@ -5,6 +5,9 @@ use epersist_control::analysis::cart::CartParams;
 use epersist_control::analysis::linear::all_stable;
 use epersist_trainer::cmd::analyze::{AnalyzeArgs, analyze};
 
+mod common;
+use common::Scratch;
+
 #[test]
 fn eq3_and_eq4_coefficients_match_a_hand_calculation() {
     // m1 = 1, m2 = 0.5, l = 0.5, I2 = 0.1, f = 0.2, g = 10:
@@ -36,13 +39,12 @@ fn eq3_and_eq4_coefficients_match_a_hand_calculation() {
 
 #[test]
 fn analyze_names_the_unstable_pole_and_the_shipped_loops_are_stable() {
-    let dir = std::env::temp_dir().join(format!("epersist-analyze-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = Scratch::unmade("analyze", "plots");
     let a = analyze(&AnalyzeArgs {
         params: None,
         control: None,
         json: true,
-        plot: Some(dir.clone()),
+        plot: Some(dir.to_path_buf()),
     })
     .unwrap();
     // The upright robot falls: one open-loop pole in the right half plane, in every model.
@@ -95,9 +97,7 @@ fn a_bad_params_file_is_refused_naming_it() {
 
 #[test]
 fn params_takes_the_robot_file_other_commands_take_and_the_bare_keys() {
-    let dir = std::env::temp_dir().join(format!("epersist-analyze-p-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = Scratch::new("analyze", "params");
     let run = |params: Option<std::path::PathBuf>| {
         analyze(&AnalyzeArgs {
             params,

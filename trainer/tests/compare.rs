@@ -2,17 +2,18 @@
 //! same controller against itself is alike everywhere, and tables of other episodes, other
 //! scenarios or broken files are refused.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use epersist_evaluation::envs::Scenario;
 use epersist_trainer::cmd::compare::{CompareArgs, Unit, Verdict, compare};
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-compare-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+mod common;
+use common::Scratch;
+
+/// This test's scratch directory: an empty directory, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("compare", name)
 }
 
 fn args(a: &Path, b: &Path) -> CompareArgs {

@@ -14,12 +14,11 @@ use epersist_trainer::cmd::eval::{EvalArgs, eval, fall_note};
 use epersist_trainer::cmd::tune_pid::{TuneArgs, tune};
 
 mod common;
-use common::{reference_policy, root};
+use common::{Scratch, reference_policy, root};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-control-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// This test's scratch directory: a fresh path, not created, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::unmade("control", name)
 }
 
 #[test]
@@ -28,7 +27,7 @@ fn tuned_pid_and_lqr_hold_all_50_randomised_episodes_and_fig6_comes_out_of_one_c
     let csv = plots.join("metrics.csv");
     let policy = reference_policy();
     let args = EvalArgs {
-        plot: Some(plots.clone()),
+        plot: Some(plots.to_path_buf()),
         csv: Some(csv.clone()),
         json: true,
         ..EvalArgs::new(&["pid", "lqr", &policy])

@@ -1,7 +1,7 @@
 //! `epersist export`: error against the float policy on rollout states, determinism and
 //! provenance of the committed reference, and refusal of bad checkpoints without writing.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use epersist_checkpoint::Checkpoint;
 use epersist_export::embed::embed_source;
@@ -9,13 +9,11 @@ use epersist_export::quantize::QFormat;
 use epersist_trainer::cmd::export::{ExportArgs, export, export_source};
 
 mod common;
-use common::{reference, root};
+use common::{Scratch, reference, root};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-export-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// This test's scratch directory: an empty directory, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("export", name)
 }
 
 #[test]

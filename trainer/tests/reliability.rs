@@ -15,10 +15,12 @@ use epersist_trainer::cmd::eval::{EvalArgs, eval};
 use epersist_trainer::cmd::export::{ExportArgs, export};
 use serde_json::Value;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-rel-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+mod common;
+use common::Scratch;
+
+/// This test's scratch directory: a fresh path, not created, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::unmade("rel", name)
 }
 
 fn opts(dir: &Path, resume: bool) -> RunOptions {
@@ -106,7 +108,7 @@ fn absurd_finite_values_are_refused() {
     args.episodes = 1;
     let e = format!("{:#}", eval(&args).unwrap_err());
     assert!(e.contains("episode_seconds"), "{e}");
-    let dir = tmp("item03");
+    let dir = tmp("absurd-values");
     std::fs::create_dir_all(&dir).unwrap();
     let params = dir.join("robot.toml");
     std::fs::write(&params, "body_mass = 1e30\n").unwrap();
@@ -137,7 +139,7 @@ fn set_env_chooses_the_environment_or_is_refused() {
 
 #[test]
 fn negative_pid_gains_in_a_control_file_are_refused() {
-    let dir = tmp("item05");
+    let dir = tmp("negative-gains");
     std::fs::create_dir_all(&dir).unwrap();
     let f = dir.join("control.toml");
     std::fs::write(&f, "[pid]\nkp = -4.0\n").unwrap();
@@ -196,7 +198,7 @@ fn bench_env_refuses_a_fork_join_that_would_far_outlast_its_seconds() {
 
 #[test]
 fn a_refused_resume_writes_nothing() {
-    let dir = tmp("item07");
+    let dir = tmp("refused-resume");
     let cfg = short_run(&dir);
     let before = snapshot(&dir);
     let mut bigger = cfg.clone();
@@ -212,7 +214,7 @@ fn a_refused_resume_writes_nothing() {
 
 #[test]
 fn a_budget_below_the_steps_done_is_refused() {
-    let dir = tmp("item08");
+    let dir = tmp("budget-below");
     let mut cfg = short_run(&dir);
     let before = snapshot(&dir);
     cfg.steps = 1_000;
@@ -226,7 +228,7 @@ fn a_budget_below_the_steps_done_is_refused() {
 
 #[test]
 fn a_changed_network_is_refused_on_resume() {
-    let dir = tmp("item09");
+    let dir = tmp("changed-network");
     let mut cfg = short_run(&dir);
     cfg.steps = 8_000;
     cfg.agent.a2c_mut().unwrap().hidden = vec![32, 32];
@@ -240,7 +242,7 @@ fn a_changed_network_is_refused_on_resume() {
 
 #[test]
 fn a_used_run_directory_is_never_overwritten() {
-    let dir = tmp("item10");
+    let dir = tmp("used-dir");
     let cfg = short_run(&dir);
     std::fs::remove_file(dir.join("latest.safetensors")).unwrap();
     std::fs::write(dir.join("notes.txt"), "mine").unwrap();
@@ -253,7 +255,7 @@ fn a_used_run_directory_is_never_overwritten() {
         "a new run wrote into a used directory"
     );
     // An empty directory is fine.
-    let empty = tmp("item10-empty");
+    let empty = tmp("used-dir-empty");
     std::fs::create_dir_all(&empty).unwrap();
     let mut c = cfg.clone();
     c.steps = 500;
@@ -265,7 +267,7 @@ use epersist_recipe::run_lock::RunLock as RunLockProbe;
 
 #[test]
 fn a_run_directory_another_process_trains_in_is_refused() {
-    let dir = tmp("item10b");
+    let dir = tmp("locked-dir");
     let mut cfg = short_run(&dir);
     let before = snapshot(&dir);
     // Another process's lock (the lock is per open file, so a second one in this process
@@ -276,7 +278,7 @@ fn a_run_directory_another_process_trains_in_is_refused() {
     assert!(e.contains("another epersist process is training"), "{e}");
     assert_eq!(snapshot(&dir), before, "a refused resume changed the run");
     // A new run into an empty directory that is locked is refused too.
-    let empty = tmp("item10b-empty");
+    let empty = tmp("locked-dir-empty");
     std::fs::create_dir_all(&empty).unwrap();
     let other = epersist_recipe::run_lock::RunLock::acquire(&empty).unwrap();
     let e = format!("{:#}", train(&cfg, &opts(&empty, false)).unwrap_err());
@@ -286,12 +288,12 @@ fn a_run_directory_another_process_trains_in_is_refused() {
     drop((held, other));
     train(&cfg, &opts(&dir, true)).unwrap();
     // The lock is held for the whole run: taken while a run is under way, it is refused.
-    let busy = tmp("item10b-busy");
+    let busy = tmp("locked-dir-busy");
     let mut long = cfg.clone();
     long.steps = 100_000;
     long.target_return = None;
     let run = {
-        let (long, busy) = (long.clone(), busy.clone());
+        let (long, busy) = (long.clone(), busy.to_path_buf());
         std::thread::spawn(move || train(&long, &opts(&busy, false)))
     };
     let started = std::time::Instant::now();
@@ -310,7 +312,7 @@ fn a_run_directory_another_process_trains_in_is_refused() {
 
 #[test]
 fn partial_writes_of_a_killed_run_are_removed_on_resume() {
-    let dir = tmp("item11");
+    let dir = tmp("partial-writes");
     let mut cfg = short_run(&dir);
     let partial = dir.join(".latest.safetensors.tmp-4242");
     std::fs::write(&partial, b"half a checkpoint").unwrap();
@@ -331,7 +333,7 @@ fn with_bounds(dir: &Path, name: &str, low: Vec<f32>, high: Vec<f32>) -> PathBuf
 
 #[test]
 fn crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
-    let dir = tmp("item12");
+    let dir = tmp("crossed-bounds");
     std::fs::create_dir_all(&dir).unwrap();
     for (name, low, high) in [
         ("crossed.safetensors", vec![1.0], vec![-1.0]),
@@ -348,7 +350,7 @@ fn crossed_or_empty_action_bounds_are_refused_by_eval_and_export() {
 
 #[test]
 fn infinite_bounds_and_exports_above_the_error_target_are_refused() {
-    let dir = tmp("item13");
+    let dir = tmp("infinite-bounds");
     std::fs::create_dir_all(&dir).unwrap();
     // Bounds of ±1e39 (beyond f32: they read as infinite), written as a careless tool would,
     // in format 2 (a format 3 file so patched fails its integrity check first; see
@@ -870,7 +872,7 @@ fn plots_replace_only_their_own_earlier_files() {
     std::fs::write(&foreign, b"the user's figure").unwrap();
     let mut e = EvalArgs::new(&["pid"]);
     e.episodes = 1;
-    e.plot = Some(dir.clone());
+    e.plot = Some(dir.to_path_buf());
     let err = format!("{:#}", eval(&e).unwrap_err());
     assert!(
         err.contains("fig6.png") && err.contains("did not write"),
@@ -890,7 +892,7 @@ fn plots_replace_only_their_own_earlier_files() {
         params: None,
         control: None,
         json: false,
-        plot: Some(analyze_dir.clone()),
+        plot: Some(analyze_dir.to_path_buf()),
     };
     let err = format!("{:#}", analyze(&args).unwrap_err());
     assert!(err.contains("closed_loop_step.svg"), "{err}");

@@ -2,14 +2,15 @@
 //! simulated robot, fit it, replay the log on the fit; and every mistake a user can make on the
 //! way refused with the reason, nothing saved overwritten.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-sysid-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+mod common;
+use common::Scratch;
+
+/// This test's scratch directory: an empty directory, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("sysid", name)
 }
 
 fn epersist(args: &[&str]) -> Output {

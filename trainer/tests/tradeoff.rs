@@ -1,17 +1,18 @@
 //! `tradeoff`: the shipped PID cascade, smooth because it barely reverses, shows its price in
 //! push recovery beside LQR; the plot is written, and tables in the wrong order are refused.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use epersist_evaluation::envs::Scenario;
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
 use epersist_trainer::cmd::tradeoff::{TradeoffArgs, tradeoff};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-tradeoff-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+mod common;
+use common::Scratch;
+
+/// This test's scratch directory: an empty directory, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("tradeoff", name)
 }
 
 fn table(path: &Path, scenario: Scenario) {

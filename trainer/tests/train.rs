@@ -4,10 +4,12 @@ use epersist_config::train::{EnvName, TrainConfig};
 use epersist_recipe::training::{RunOptions, train};
 use epersist_trainer::cmd::eval::{EvalArgs, eval};
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("epersist-train-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+mod common;
+use common::Scratch;
+
+/// This test's scratch directory: a fresh path, not created, removed when the test passes.
+fn tmp(name: &str) -> Scratch {
+    Scratch::unmade("train", name)
 }
 
 fn opts(dir: &std::path::Path, resume: bool) -> RunOptions {
