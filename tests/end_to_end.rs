@@ -61,4 +61,5 @@ fn train_export_and_run_in_the_firmware_loop() {
             }
         }
     });
+    let _ = std::fs::remove_dir_all(&dir);
 }

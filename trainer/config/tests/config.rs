@@ -156,6 +156,7 @@ fn a_missing_or_broken_config_file_is_named() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("bad.toml"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
