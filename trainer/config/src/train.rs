@@ -154,9 +154,9 @@ pub struct EvalConfig {
     /// chosen among the later ones.
     #[serde(skip_serializing_if = "is_zero_share")]
     pub start_fraction: f64,
-    /// Also keeps each evaluation's checkpoint, as `eval-<steps>.safetensors` beside `latest`
-    /// (false: only `best` and `latest`, and then left out of configurations): for choosing
-    /// among a run's checkpoints afterwards.
+    /// Also keeps each evaluation point's checkpoint (those `start_fraction` skips too), as
+    /// `eval-<steps>.safetensors` beside `latest` (false: only `best` and `latest`, and then
+    /// left out of configurations): for choosing among a run's checkpoints afterwards.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub keep_checkpoints: bool,
 }
