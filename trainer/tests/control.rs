@@ -21,6 +21,11 @@ fn tmp(name: &str) -> Scratch {
     Scratch::unmade("control", name)
 }
 
+/// The robot the training defaults simulate (the reversal band included).
+fn training_sim() -> RobotEnvConfig {
+    epersist_config::train::TrainConfig::defaults_for(epersist_config::train::EnvName::Twsbr).sim
+}
+
 #[test]
 fn tuned_pid_and_lqr_hold_all_50_randomised_episodes_and_fig6_comes_out_of_one_call() {
     let plots = tmp("fig6");
@@ -230,12 +235,7 @@ fn tune_pid_is_seeded_and_writes_a_loadable_control_file() {
     // band included).
     assert_eq!(
         a.tuned_on,
-        Some(epersist_control::controllers::TunedLoop::of(
-            &epersist_config::train::TrainConfig::defaults_for(
-                epersist_config::train::EnvName::Twsbr
-            )
-            .sim
-        ))
+        Some(epersist_control::controllers::TunedLoop::of(&training_sim()))
     );
     // And how the search ran, so the file can be made again; a key it does not know is refused.
     let with = a.tuned_with.clone().expect("tune-pid records its settings");
@@ -374,8 +374,7 @@ fn tune_pid_search_estimator_tunes_the_loops_time_constant_and_records_it() {
     assert!(scale != 1.0 && (0.05..=20.0).contains(&scale), "{scale}");
     let sim = RobotEnvConfig {
         estimator_time_constant_scale: scale,
-        ..epersist_config::train::TrainConfig::defaults_for(epersist_config::train::EnvName::Twsbr)
-            .sim
+        ..training_sim()
     };
     assert_eq!(
         file.tuned_on.unwrap(),
@@ -564,9 +563,7 @@ fn the_position_holding_pid_drifts_no_more_than_lqr_and_the_shipped_pid_does() {
 #[test]
 fn a_track_scenario_on_ten_second_episodes_runs_its_whole_twenty_second_profile() {
     // Training's own evaluation runs `track` on its 10 s episodes (`eval.track_episodes`).
-    let cfg =
-        epersist_config::train::TrainConfig::defaults_for(epersist_config::train::EnvName::Twsbr)
-            .sim;
+    let cfg = training_sim();
     assert_eq!(cfg.episode_seconds, 10.0);
     let proto = TwsbrEnv::new(cfg).unwrap();
     let ck = epersist_checkpoint::Checkpoint::load(&common::reference()).unwrap();

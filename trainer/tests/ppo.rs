@@ -141,9 +141,6 @@ fn a_resumed_ppo_run_matches_an_uninterrupted_one() {
     ] {
         assert!(text.contains(tag), "no {tag} in the TensorBoard log");
     }
-    for d in [a, b] {
-        let _ = std::fs::remove_dir_all(d);
-    }
 }
 
 #[test]
@@ -165,12 +162,10 @@ fn a_run_keeps_its_learner_on_resume_and_each_learner_refuses_the_others_checkpo
         .unwrap()
         .to_string();
     assert!(e.contains("ppo"), "{e}");
-    let reference = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../firmware/policy/reference.safetensors");
+    let reference = common::reference();
     let e = epersist_agent::ppo::Ppo::load(&reference, &env, 4)
         .err()
         .unwrap()
         .to_string();
     assert!(e.contains("a2c") && e.contains("PPO"), "{e}");
-    let _ = std::fs::remove_dir_all(dir);
 }

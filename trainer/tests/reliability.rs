@@ -16,7 +16,7 @@ use epersist_trainer::cmd::export::{ExportArgs, export};
 use serde_json::Value;
 
 mod common;
-use common::Scratch;
+use common::{Scratch, reference};
 
 /// This test's scratch directory: a fresh path, not created, removed when the test passes.
 fn tmp(name: &str) -> Scratch {
@@ -34,10 +34,6 @@ fn opts(dir: &Path, resume: bool) -> RunOptions {
 fn resolve(sets: &[&str]) -> Result<TrainConfig, String> {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     config::resolve(None, &sets, None, EnvName::Twsbr).map_err(|e| e.to_string())
-}
-
-fn reference() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors")
 }
 
 /// Every file of `dir` with its bytes.

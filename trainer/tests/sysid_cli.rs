@@ -159,8 +159,7 @@ fn capture_sysid_and_replay_close_the_loop_and_keep_what_was_saved() {
     ]
     .concat());
     assert!(tuned.contains("of each of tilt10 ("), "{tuned}");
-    let reference =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
+    let reference = common::reference();
     let out = ok(&[
         "eval",
         "--controller",
@@ -508,8 +507,7 @@ fn checkpoints_made_for_different_loop_contracts_are_not_evaluated_on_one() {
     let d = tmp("contracts");
     let run = d.join("other");
     quick_train(&run, &["--set", "sim.robot.motor_no_load_speed=25"]);
-    let reference =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/policy/reference.safetensors");
+    let reference = common::reference();
     let other = run.join("best.safetensors");
     let e = fails(&[
         "eval",

@@ -82,5 +82,4 @@ fn the_shipped_pid_is_smoother_than_lqr_and_recovers_from_fewer_pushes() {
         ..args
     };
     assert!(format!("{:#}", tradeoff(&labels).unwrap_err()).contains("--label"));
-    let _ = std::fs::remove_dir_all(&d);
 }

@@ -232,7 +232,6 @@ fn track_episodes_in_the_training_evaluation_are_logged_and_kept_in_the_config()
     cart.eval.track_episodes = 1;
     let e = cart.validate().unwrap_err().to_string();
     assert!(e.contains("eval.track_episodes"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -247,7 +246,6 @@ fn start_fraction_skips_the_early_evaluations_and_trains_the_same_policy() {
         let latest = epersist_checkpoint::Checkpoint::load(&dir.join("latest.safetensors"));
         let best = epersist_checkpoint::Checkpoint::load(&dir.join("best.safetensors"));
         let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
-        let _ = std::fs::remove_dir_all(&dir);
         (evaluations, latest.unwrap(), best.unwrap(), config)
     };
     let (all, latest_all, _, config_all) = run("start-all", "eval.start_fraction=0");
@@ -300,7 +298,6 @@ fn keep_checkpoints_keeps_each_evaluations_checkpoint_in_training_order() {
             .to_toml()
             .contains("keep_checkpoints")
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
